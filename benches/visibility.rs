@@ -1,0 +1,25 @@
+//! `cargo bench --bench visibility`: the same measurement as `diffippo-gpu bench visibility`
+//! at the default sizes (256 x 256, T = 144, K = 1, 5, 64).
+
+use clap::Parser;
+use diffippo_gpu::cli::bench::{print_report, visibility_bench, VisBenchArgs};
+
+#[derive(Parser)]
+struct Wrap {
+    #[command(flatten)]
+    args: VisBenchArgs,
+    /// Passed by `cargo bench`; ignored.
+    #[arg(long, hide = true)]
+    bench: bool,
+}
+
+fn main() {
+    let w = Wrap::parse();
+    match visibility_bench(None, &w.args) {
+        Ok(r) => print_report(&r),
+        Err(e) => {
+            eprintln!("error: {e}");
+            std::process::exit(e.exit_code());
+        }
+    }
+}

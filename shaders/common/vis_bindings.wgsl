@@ -1,0 +1,41 @@
+// Parameters and buffers shared by the visibility kernels (vis_*.wgsl). Every
+// kernel of the family uses this one bind group layout (src/kernels/visibility.rs).
+//
+// Keep in sync with `VisParams` in src/kernels/visibility.rs.
+struct VisParams {
+    width: u32,       // map columns W
+    band_rows: u32,   // rows of the map in this band
+    row0: u32,        // first map row of this band
+    n_traj: u32,      // K
+    n_poses: u32,     // P = total poses over all trajectories
+    tiles_x: u32,     // ceil(W / 16)
+    tiles_y: u32,     // ceil(band_rows / 16)
+    accumulate: u32,  // 1: add into totals / grad (not the first band)
+    r_max: f32,
+    half_fov: f32,    // radians
+    k_r: f32,
+    k_theta: f32,
+    r_cut: f32,       // cells farther than this from a pose see V_t = 0
+    eps_j: f32,       // epsilon of J = sum(B V) / (sum B + eps)
+    n_values: u32,    // 2K + 3 sums per tile
+    win: u32,         // half width of the gradient window, ceil(r_cut)
+}
+
+@group(0) @binding(0) var<uniform> params: VisParams;
+// poses[2p] = (x, y, theta, 0) as given; poses[2p + 1] = (cos theta, sin theta, 0, 0)
+@group(0) @binding(1) var<storage, read_write> poses: array<vec4<f32>>;
+// traj_off[b] .. traj_off[b + 1] are the poses of trajectory b (K + 1 entries)
+@group(0) @binding(2) var<storage, read> traj_off: array<u32>;
+// belief of this band, row-major band_rows x W, removed cells already 0
+@group(0) @binding(3) var<storage, read> belief: array<f32>;
+// bins[tile * K + b] = count; bins[tiles * K + tile * P + traj_off[b] + i] = pose index
+@group(0) @binding(4) var<storage, read_write> bins: array<u32>;
+// vb[b * cells + cell] = V_b of trajectory b
+@group(0) @binding(5) var<storage, read_write> vb: array<f32>;
+// logq[cell] = sum over all poses of log(1 - V_t) = log(1 - V_union)
+@group(0) @binding(6) var<storage, read_write> logq: array<f32>;
+// sums[0 .. n_values] = totals; sums[n_values * (1 + tile) + v] = per-tile partials
+// value v: 2b -> sum B V_b, 2b + 1 -> sum V_b, 2K -> sum B V_u, 2K + 1 -> sum V_u, 2K + 2 -> sum B
+@group(0) @binding(7) var<storage, read_write> sums: array<f32>;
+// grad[p] = (dJ/dx, dJ/dy, dJ/dtheta, 0)
+@group(0) @binding(8) var<storage, read_write> grad: array<vec4<f32>>;

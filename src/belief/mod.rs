@@ -1,0 +1,239 @@
+//! Belief maps: H x W non-negative weights in the grid frame (row 0 at the top), NaN for
+//! cells removed by thresholding (they weigh 0). Read from `.npy` (2-D float32/float64) or
+//! grayscale PNG (8/16 bit, scaled to [0, 1]); written as `.npy` (float32) or 8-bit PNG.
+
+pub mod synthetic;
+
+use std::path::Path;
+
+use crate::error::{Error, Result};
+use crate::export::atomic_write;
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct BeliefMap {
+    pub height: usize,
+    pub width: usize,
+    /// Row-major, `height * width`; NaN marks a removed cell.
+    pub data: Vec<f32>,
+}
+
+impl BeliefMap {
+    /// Checks shape and values; `source` names the file (or flag) in errors.
+    pub fn new(height: usize, width: usize, data: Vec<f32>, source: &Path) -> Result<Self> {
+        if height == 0 || width == 0 {
+            return Err(Error::format(
+                source,
+                format!("belief map is empty ({height} x {width})"),
+            ));
+        }
+        if height * width == 1 {
+            return Err(Error::format(
+                source,
+                "belief map has a single cell; need at least 2",
+            ));
+        }
+        if data.len() != height * width {
+            return Err(Error::format(
+                source,
+                format!("{} values for a {height} x {width} map", data.len()),
+            ));
+        }
+        for (k, &v) in data.iter().enumerate() {
+            if v.is_infinite() {
+                return Err(Error::format(
+                    source,
+                    format!("infinite value at row {}, column {}", k / width, k % width),
+                ));
+            }
+            if v < 0.0 {
+                return Err(Error::format(
+                    source,
+                    format!(
+                        "negative value {v} at row {}, column {}",
+                        k / width,
+                        k % width
+                    ),
+                ));
+            }
+        }
+        Ok(BeliefMap {
+            height,
+            width,
+            data,
+        })
+    }
+
+    /// Reads `.npy` or `.png` by extension.
+    pub fn load(path: &Path) -> Result<Self> {
+        let ext = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .unwrap_or("")
+            .to_ascii_lowercase();
+        match ext.as_str() {
+            "npy" => Self::load_npy(path),
+            "png" => Self::load_png(path),
+            _ => Err(Error::format(
+                path,
+                "unknown belief format: expected a .npy or .png file",
+            )),
+        }
+    }
+
+    fn load_npy(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let npy = npyz::NpyFile::new(&bytes[..])
+            .map_err(|e| Error::format(path, format!("not a .npy file: {e}")))?;
+        let shape = npy.shape().to_vec();
+        if shape.len() != 2 {
+            return Err(Error::format(
+                path,
+                format!("belief must be a 2-D array, found shape {shape:?}"),
+            ));
+        }
+        let (h, w) = (shape[0] as usize, shape[1] as usize);
+        let fortran = npy.order() == npyz::Order::Fortran;
+        let size = match npy.dtype() {
+            npyz::DType::Plain(ts) if ts.type_char() == npyz::TypeChar::Float => ts.size_field(),
+            other => {
+                return Err(Error::format(
+                    path,
+                    format!(
+                        "belief dtype must be float32 or float64, found {}",
+                        other.descr()
+                    ),
+                ))
+            }
+        };
+        let data: Vec<f32> = match size {
+            4 => npy.into_vec::<f32>(),
+            8 => npy
+                .into_vec::<f64>()
+                .map(|v| v.into_iter().map(|x| x as f32).collect()),
+            s => {
+                return Err(Error::format(
+                    path,
+                    format!(
+                        "belief dtype must be float32 or float64, found float{}",
+                        s * 8
+                    ),
+                ))
+            }
+        }
+        .map_err(|e| Error::format(path, format!("reading array data: {e}")))?;
+        let data = if fortran && h > 0 && w > 0 && data.len() == h * w {
+            let mut c = vec![0.0; h * w];
+            for i in 0..h {
+                for j in 0..w {
+                    c[i * w + j] = data[j * h + i];
+                }
+            }
+            c
+        } else {
+            data
+        };
+        Self::new(h, w, data, path)
+    }
+
+    fn load_png(path: &Path) -> Result<Self> {
+        let img = image::ImageReader::open(path)
+            .map_err(|e| Error::io(path, e))?
+            .with_guessed_format()
+            .map_err(|e| Error::io(path, e))?
+            .decode()
+            .map_err(|e| Error::format(path, format!("cannot decode PNG: {e}")))?;
+        let (w, h) = (img.width() as usize, img.height() as usize);
+        let data: Vec<f32> = match img {
+            image::DynamicImage::ImageLuma8(b) => b.into_raw().into_iter().map(|v| v as f32 / 255.0).collect(),
+            image::DynamicImage::ImageLuma16(b) => b.into_raw().into_iter().map(|v| v as f32 / 65535.0).collect(),
+            other => {
+                return Err(Error::format(
+                    path,
+                    format!(
+                        "belief PNG must be 8- or 16-bit grayscale, found {:?}; convert it to gray first \
+                         (an RGB aerial image goes to `--image`, not `--belief`)",
+                        other.color()
+                    ),
+                ))
+            }
+        };
+        Self::new(h, w, data, path)
+    }
+
+    /// Cell weights for the metric: NaN (removed) becomes 0.
+    pub fn weights(&self) -> Vec<f32> {
+        self.data
+            .iter()
+            .map(|&v| if v.is_nan() { 0.0 } else { v })
+            .collect()
+    }
+
+    pub fn total(&self) -> f64 {
+        self.data
+            .iter()
+            .filter(|v| !v.is_nan())
+            .map(|&v| v as f64)
+            .sum()
+    }
+
+    /// Largest finite value (0 for an all-removed map).
+    pub fn max(&self) -> f32 {
+        self.data
+            .iter()
+            .copied()
+            .filter(|v| !v.is_nan())
+            .fold(0.0, f32::max)
+    }
+
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let ext = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .unwrap_or("")
+            .to_ascii_lowercase();
+        match ext.as_str() {
+            "npy" => self.save_npy(path),
+            "png" => self.save_png(path),
+            _ => Err(Error::format(
+                path,
+                "unknown belief format: expected a .npy or .png file",
+            )),
+        }
+    }
+
+    pub fn save_npy(&self, path: &Path) -> Result<()> {
+        write_npy_f32(path, &[self.height as u64, self.width as u64], &self.data)
+    }
+
+    /// 8-bit gray, value * 255 clamped; removed cells are written as 0.
+    pub fn save_png(&self, path: &Path) -> Result<()> {
+        let px: Vec<u8> = self
+            .data
+            .iter()
+            .map(|&v| {
+                if v.is_nan() {
+                    0
+                } else {
+                    (v.clamp(0.0, 1.0) * 255.0).round() as u8
+                }
+            })
+            .collect();
+        let img = image::GrayImage::from_raw(self.width as u32, self.height as u32, px)
+            .ok_or_else(|| Error::invalid(path.display().to_string(), "bad image size"))?;
+        crate::render::save_png(&image::DynamicImage::ImageLuma8(img), path)
+    }
+}
+
+/// Writes a C-order float32 `.npy` atomically.
+pub fn write_npy_f32(path: &Path, shape: &[u64], data: &[f32]) -> Result<()> {
+    use npyz::WriterBuilder;
+    atomic_write(path, |w| {
+        let mut wr = npyz::WriteOptions::new()
+            .default_dtype()
+            .shape(shape)
+            .writer(w)
+            .begin_nd()?;
+        wr.extend(data.iter().copied())?;
+        wr.finish()
+    })
+}

@@ -1,0 +1,353 @@
+//! The command line: `info`, `eval`, `render`, `demo`, `bench`.
+
+pub mod bench;
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+
+use clap::{Args, Parser, Subcommand};
+
+use crate::belief::BeliefMap;
+use crate::error::{Error, Result};
+use crate::eval::Metrics;
+use crate::gpu::{adapter_report, GpuContext};
+use crate::kernels::visibility::{run_visibility, VisRequest, VisSums, VisibilityKernels};
+use crate::reference;
+use crate::render::{load_rgb, render_panels, save_png, RenderInput};
+use crate::sensor::Sensor;
+use crate::trajectory::TrajectorySet;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "diffippo-gpu",
+    version,
+    about = "DIFF-IPPO drone search planning on the GPU (wgpu + WGSL)"
+)]
+pub struct Cli {
+    /// Adapter to use: a case-insensitive substring of its name, or a backend (vulkan, metal, dx12).
+    #[arg(long, global = true, env = "DIFFIPPO_ADAPTER")]
+    pub adapter: Option<String>,
+    /// More logging on stderr (-v debug, -vv trace); RUST_LOG overrides.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    pub verbose: u8,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// List every GPU adapter with backend, type and the limits that matter.
+    Info {
+        #[arg(long)]
+        json: bool,
+    },
+    /// Score trajectories on a belief map: P_det, path length, coverage, efficiency, redundancy.
+    Eval(EvalArgs),
+    /// Render belief | visibility | belief left, with the trajectories, to a PNG.
+    Render(RenderArgs),
+    /// Synthetic belief map + lawnmower team, evaluated and rendered (the main job until the
+    /// full pipeline lands).
+    Demo(DemoArgs),
+    /// Throughput benchmarks.
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
+}
+
+#[derive(Args, Debug, Clone, Copy)]
+pub struct SensorArgs {
+    /// Sensor range in px.
+    #[arg(long, default_value_t = 25.0)]
+    pub r_max: f64,
+    /// Total field of view in degrees.
+    #[arg(long, default_value_t = 60.0)]
+    pub fov_deg: f64,
+    /// Range sharpness k_r.
+    #[arg(long, default_value_t = 1.0)]
+    pub k_r: f64,
+    /// Angle sharpness k_theta.
+    #[arg(long, default_value_t = 5.0)]
+    pub k_theta: f64,
+}
+
+impl SensorArgs {
+    pub fn sensor(&self) -> Result<Sensor> {
+        let s = Sensor {
+            r_max: self.r_max,
+            fov_deg: self.fov_deg,
+            k_r: self.k_r,
+            k_theta: self.k_theta,
+        };
+        s.validate()?;
+        Ok(s)
+    }
+}
+
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    /// Belief map (.npy or gray .png).
+    #[arg(long)]
+    pub belief: PathBuf,
+    /// Trajectories CSV (traj,t,x,y,theta).
+    #[arg(long)]
+    pub trajectories: PathBuf,
+    #[command(flatten)]
+    pub sensor: SensorArgs,
+    /// Machine-readable output on stdout.
+    #[arg(long)]
+    pub json: bool,
+    /// Use the f64 CPU twin instead of the GPU.
+    #[arg(long)]
+    pub cpu: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct RenderArgs {
+    #[arg(long)]
+    pub belief: PathBuf,
+    /// RGB image to blend the belief over (resized to the belief's size).
+    #[arg(long)]
+    pub image: Option<PathBuf>,
+    #[arg(long)]
+    pub trajectories: PathBuf,
+    /// Output PNG.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Blending strength of the belief over --image, in [0, 1].
+    #[arg(long, default_value_t = 0.5)]
+    pub rho: f64,
+    #[command(flatten)]
+    pub sensor: SensorArgs,
+    #[arg(long)]
+    pub cpu: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct DemoArgs {
+    /// Output directory.
+    #[arg(long, default_value = "out/demo")]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
+    /// Map size (square).
+    #[arg(long, default_value_t = 256)]
+    pub size: usize,
+    /// Team size.
+    #[arg(long, default_value_t = 3)]
+    pub k: usize,
+    #[command(flatten)]
+    pub sensor: SensorArgs,
+    #[arg(long)]
+    pub json: bool,
+    #[arg(long)]
+    pub cpu: bool,
+}
+
+/// Runs the forward pass on the GPU (or the CPU twin) and returns sums plus, when asked,
+/// the union visibility map.
+pub fn visibility(
+    adapter: Option<&str>,
+    cpu: bool,
+    belief: &BeliefMap,
+    trajs: &TrajectorySet,
+    sensor: Sensor,
+    union_map: bool,
+) -> Result<(VisSums, Vec<f32>, String)> {
+    if trajs.is_empty() {
+        return Err(Error::invalid("--trajectories", "no trajectories"));
+    }
+    if cpu {
+        let t: Vec<_> = trajs.trajectories.iter().map(|t| t.poses.clone()).collect();
+        let f = reference::visibility::forward(belief, &t, &sensor);
+        let map = if union_map {
+            f.union_map().into_iter().map(|v| v as f32).collect()
+        } else {
+            Vec::new()
+        };
+        return Ok((f.sums, map, "CPU twin (f64)".into()));
+    }
+    let ctx = GpuContext::new(adapter)?;
+    let kernels = VisibilityKernels::new(&ctx)?;
+    let out = run_visibility(
+        &ctx,
+        &kernels,
+        belief,
+        trajs,
+        sensor,
+        VisRequest {
+            union_map,
+            ..Default::default()
+        },
+    )?;
+    let sums = out
+        .sums
+        .ok_or_else(|| Error::Gpu("no sums read back".into()))?;
+    Ok((sums, out.union_map, ctx.adapter_label()))
+}
+
+fn print_json<T: serde::Serialize>(v: &T) -> Result<()> {
+    let s = serde_json::to_string_pretty(v).map_err(|e| Error::invalid("json", e.to_string()))?;
+    println!("{s}");
+    Ok(())
+}
+
+fn eval(adapter: Option<&str>, a: &EvalArgs) -> Result<()> {
+    let sensor = a.sensor.sensor()?;
+    let belief = BeliefMap::load(&a.belief)?;
+    let trajs = TrajectorySet::read_csv(&a.trajectories)?;
+    let (sums, _, label) = visibility(adapter, a.cpu, &belief, &trajs, sensor, false)?;
+    tracing::info!(adapter = %label, "evaluated");
+    let m = Metrics::from_sums(&sums, &trajs, &sensor, belief.height, belief.width);
+    if a.json {
+        print_json(&m)
+    } else {
+        print!("{}", m.table());
+        Ok(())
+    }
+}
+
+/// Renders to `out`, computing visibility with the GPU or the twin.
+pub fn render_to(
+    adapter: Option<&str>,
+    cpu: bool,
+    belief: &BeliefMap,
+    image: Option<&Path>,
+    rho: f64,
+    trajs: &TrajectorySet,
+    sensor: Sensor,
+    out: &Path,
+) -> Result<VisSums> {
+    if !(0.0..=1.0).contains(&rho) {
+        return Err(Error::invalid("--rho", format!("{rho} is not in [0, 1]")));
+    }
+    let rgb = image
+        .map(|p| load_rgb(p, belief.width, belief.height))
+        .transpose()?;
+    let (sums, vis, _) = visibility(adapter, cpu, belief, trajs, sensor, true)?;
+    let img = render_panels(&RenderInput {
+        height: belief.height,
+        width: belief.width,
+        belief: &belief.data,
+        visibility: &vis,
+        trajectories: trajs,
+        overlay: rgb.as_ref().map(|i| (i, rho)),
+    })?;
+    save_png(&image::DynamicImage::ImageRgb8(img), out)?;
+    Ok(sums)
+}
+
+fn render(adapter: Option<&str>, a: &RenderArgs) -> Result<()> {
+    let sensor = a.sensor.sensor()?;
+    let belief = BeliefMap::load(&a.belief)?;
+    let trajs = TrajectorySet::read_csv(&a.trajectories)?;
+    render_to(
+        adapter,
+        a.cpu,
+        &belief,
+        a.image.as_deref(),
+        a.rho,
+        &trajs,
+        sensor,
+        &a.out,
+    )?;
+    tracing::info!(out = %a.out.display(), "rendered");
+    Ok(())
+}
+
+fn demo(adapter: Option<&str>, a: &DemoArgs) -> Result<()> {
+    let sensor = a.sensor.sensor()?;
+    if a.size < 16 || a.size > 8192 {
+        return Err(Error::invalid(
+            "--size",
+            format!("{} is not in 16..=8192", a.size),
+        ));
+    }
+    if a.k == 0 || a.k > a.size / 4 {
+        return Err(Error::invalid(
+            "--k",
+            format!("{} agents do not fit a {} px map", a.k, a.size),
+        ));
+    }
+    std::fs::create_dir_all(&a.out).map_err(|e| Error::io(&a.out, e))?;
+    let belief = crate::belief::synthetic::gaussians(a.size, a.size, 6, a.seed);
+    // Lanes as far apart as the sector's width at full range: 2 r_max sin(fov / 2).
+    let spacing = (2.0 * sensor.r_max * sensor.half_fov().sin()).max(2.0);
+    let trajs = crate::planner::lawnmower(a.size, a.size, a.k, spacing, 4.0);
+    belief.save(&a.out.join("belief.npy"))?;
+    belief.save(&a.out.join("belief.png"))?;
+    trajs.write_csv(&a.out.join("trajectories.csv"))?;
+    let sums = render_to(
+        adapter,
+        a.cpu,
+        &belief,
+        None,
+        0.5,
+        &trajs,
+        sensor,
+        &a.out.join("render.png"),
+    )?;
+    let m = Metrics::from_sums(&sums, &trajs, &sensor, belief.height, belief.width);
+    let json =
+        serde_json::to_string_pretty(&m).map_err(|e| Error::invalid("json", e.to_string()))?;
+    crate::export::atomic_write(&a.out.join("metrics.json"), |w| {
+        w.write_all(json.as_bytes())
+    })?;
+    if a.json {
+        println!("{json}");
+    } else {
+        print!("{}", m.table());
+        println!(
+            "\nwrote belief.npy, belief.png, trajectories.csv, render.png, metrics.json to {}",
+            a.out.display()
+        );
+    }
+    Ok(())
+}
+
+fn info(adapter: Option<&str>, json: bool) -> Result<()> {
+    let list = adapter_report(adapter);
+    if list.is_empty() {
+        return Err(Error::NoAdapter);
+    }
+    if json {
+        return print_json(&list);
+    }
+    for a in &list {
+        println!(
+            "{} {} [{} / {}] driver {} {}",
+            if a.chosen { "*" } else { " " },
+            a.name,
+            a.backend,
+            a.device_type,
+            a.driver,
+            a.driver_info
+        );
+        println!(
+            "    max storage binding {} MiB, max buffer {} MiB, storage buffers/stage {}, workgroup {} (x {}), \
+             shared {} KiB, groups/dim {}",
+            a.max_storage_buffer_binding_size >> 20,
+            a.max_buffer_size >> 20,
+            a.max_storage_buffers_per_shader_stage,
+            a.max_compute_invocations_per_workgroup,
+            a.max_compute_workgroup_size_x,
+            a.max_compute_workgroup_storage_size >> 10,
+            a.max_compute_workgroups_per_dimension
+        );
+    }
+    Ok(())
+}
+
+/// Whether progress bars should be drawn (stderr is a terminal).
+pub fn interactive() -> bool {
+    std::io::stderr().is_terminal()
+}
+
+pub fn run(cli: &Cli) -> Result<()> {
+    let adapter = cli.adapter.as_deref();
+    match &cli.command {
+        Command::Info { json } => info(adapter, *json),
+        Command::Eval(a) => eval(adapter, a),
+        Command::Render(a) => render(adapter, a),
+        Command::Demo(a) => demo(adapter, a),
+        Command::Bench(b) => bench::run(adapter, b),
+    }
+}

@@ -1,0 +1,265 @@
+//! Adapter ranking and device creation. Errors the GPU raises (validation, out of memory,
+//! device loss) are captured and returned as [`Error::Gpu`], never left to wgpu's default
+//! handler, which panics.
+
+use std::sync::{Arc, Mutex};
+
+use serde::Serialize;
+
+use crate::error::{Error, Result};
+
+/// Environment variable that chooses an adapter by (case-insensitive) name substring.
+pub const ADAPTER_ENV: &str = "DIFFIPPO_ADAPTER";
+
+/// A device and queue plus what we learnt about the adapter.
+pub struct GpuContext {
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub info: wgpu::AdapterInfo,
+    pub limits: wgpu::Limits,
+    /// First error captured outside an error scope, or the device-lost reason.
+    errors: Arc<Mutex<Option<String>>>,
+}
+
+fn rank(t: wgpu::DeviceType) -> u8 {
+    match t {
+        wgpu::DeviceType::DiscreteGpu => 0,
+        wgpu::DeviceType::IntegratedGpu => 1,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Other => 3,
+        wgpu::DeviceType::Cpu => 4,
+    }
+}
+
+fn backend_rank(b: wgpu::Backend) -> u8 {
+    match b {
+        wgpu::Backend::Vulkan | wgpu::Backend::Metal | wgpu::Backend::Dx12 => 0,
+        _ => 1,
+    }
+}
+
+fn instance() -> wgpu::Instance {
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
+    // GL adapters lack the compute limits we rely on; use them only if asked for via WGPU_BACKEND.
+    if std::env::var_os("WGPU_BACKEND").is_none() {
+        desc.backends = wgpu::Backends::VULKAN | wgpu::Backends::METAL | wgpu::Backends::DX12;
+    }
+    wgpu::Instance::new(desc)
+}
+
+fn all_adapters() -> Vec<wgpu::Adapter> {
+    let inst = instance();
+    let mut v = pollster::block_on(inst.enumerate_adapters(wgpu::Backends::all()));
+    v.sort_by_key(|a| {
+        let i = a.get_info();
+        (rank(i.device_type), backend_rank(i.backend))
+    });
+    v
+}
+
+/// One adapter as `diffippo-gpu info` reports it.
+#[derive(Debug, Clone, Serialize)]
+pub struct AdapterReport {
+    pub name: String,
+    pub backend: String,
+    pub device_type: String,
+    pub driver: String,
+    pub driver_info: String,
+    pub max_storage_buffer_binding_size: u64,
+    pub max_buffer_size: u64,
+    pub max_storage_buffers_per_shader_stage: u32,
+    pub max_compute_workgroup_size_x: u32,
+    pub max_compute_invocations_per_workgroup: u32,
+    pub max_compute_workgroup_storage_size: u32,
+    pub max_compute_workgroups_per_dimension: u32,
+    /// Whether this is the adapter `GpuContext::new(None)` would pick.
+    pub chosen: bool,
+}
+
+/// Every adapter, best first, with the limits that matter for our kernels.
+pub fn adapter_report(wanted: Option<&str>) -> Vec<AdapterReport> {
+    let adapters = all_adapters();
+    let chosen = pick(&adapters, wanted).ok();
+    adapters
+        .iter()
+        .enumerate()
+        .map(|(i, a)| {
+            let info = a.get_info();
+            let l = a.limits();
+            AdapterReport {
+                name: info.name.clone(),
+                backend: format!("{:?}", info.backend),
+                device_type: format!("{:?}", info.device_type),
+                driver: info.driver.clone(),
+                driver_info: info.driver_info.clone(),
+                max_storage_buffer_binding_size: l.max_storage_buffer_binding_size as u64,
+                max_buffer_size: l.max_buffer_size,
+                max_storage_buffers_per_shader_stage: l.max_storage_buffers_per_shader_stage,
+                max_compute_workgroup_size_x: l.max_compute_workgroup_size_x,
+                max_compute_invocations_per_workgroup: l.max_compute_invocations_per_workgroup,
+                max_compute_workgroup_storage_size: l.max_compute_workgroup_storage_size,
+                max_compute_workgroups_per_dimension: l.max_compute_workgroups_per_dimension,
+                chosen: chosen == Some(i),
+            }
+        })
+        .collect()
+}
+
+fn pick(adapters: &[wgpu::Adapter], wanted: Option<&str>) -> Result<usize> {
+    if adapters.is_empty() {
+        return Err(Error::NoAdapter);
+    }
+    match wanted {
+        None => Ok(0),
+        Some(w) => {
+            let wl = w.to_lowercase();
+            adapters
+                .iter()
+                .position(|a| {
+                    let i = a.get_info();
+                    i.name.to_lowercase().contains(&wl)
+                        || format!("{:?}", i.backend).to_lowercase() == wl
+                })
+                .ok_or_else(|| Error::AdapterNotFound {
+                    wanted: w.to_string(),
+                    available: adapters
+                        .iter()
+                        .map(|a| {
+                            let i = a.get_info();
+                            format!("{} ({:?}, {:?})", i.name, i.backend, i.device_type)
+                        })
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                })
+        }
+    }
+}
+
+impl GpuContext {
+    /// Opens the best adapter, or the one whose name contains `wanted` (falling back to
+    /// the `DIFFIPPO_ADAPTER` environment variable when `wanted` is None).
+    pub fn new(wanted: Option<&str>) -> Result<Self> {
+        let env = std::env::var(ADAPTER_ENV).ok().filter(|s| !s.is_empty());
+        let wanted = wanted.map(str::to_string).or(env);
+        let adapters = all_adapters();
+        let idx = pick(&adapters, wanted.as_deref())?;
+        let adapter = &adapters[idx];
+        let info = adapter.get_info();
+        let limits = adapter.limits();
+        let desc = wgpu::DeviceDescriptor {
+            label: Some("diffippo-gpu"),
+            required_features: wgpu::Features::empty(),
+            // Ask for everything the adapter offers: binding sizes and storage buffer counts
+            // above WebGPU's defaults matter for large maps.
+            required_limits: limits.clone(),
+            ..Default::default()
+        };
+        let (device, queue) = pollster::block_on(adapter.request_device(&desc))
+            .map_err(|e| Error::Gpu(format!("cannot open {}: {e}", info.name)))?;
+        let errors: Arc<Mutex<Option<String>>> = Arc::new(Mutex::new(None));
+        let e1 = errors.clone();
+        device.on_uncaptured_error(Arc::new(move |err: wgpu::Error| {
+            let mut g = e1.lock().unwrap_or_else(|p| p.into_inner());
+            if g.is_none() {
+                *g = Some(err.to_string());
+            }
+        }));
+        let e2 = errors.clone();
+        device.set_device_lost_callback(move |reason, msg| {
+            if reason == wgpu::DeviceLostReason::Destroyed {
+                return;
+            }
+            let mut g = e2.lock().unwrap_or_else(|p| p.into_inner());
+            if g.is_none() {
+                *g = Some(format!("device lost ({reason:?}): {msg}"));
+            }
+        });
+        tracing::debug!(adapter = %info.name, backend = ?info.backend, "opened GPU device");
+        Ok(GpuContext {
+            device,
+            queue,
+            info,
+            limits,
+            errors,
+        })
+    }
+
+    /// Largest storage buffer binding, in bytes.
+    pub fn max_binding(&self) -> u64 {
+        (self.limits.max_storage_buffer_binding_size as u64).min(self.limits.max_buffer_size)
+    }
+
+    /// Runs `f` inside validation and out-of-memory error scopes and turns what they
+    /// catch (or an earlier uncaptured error / device loss) into [`Error::Gpu`].
+    pub fn scoped<T>(&self, what: &str, f: impl FnOnce() -> T) -> Result<T> {
+        let oom = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let val = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let out = f();
+        let v = pollster::block_on(val.pop());
+        let o = pollster::block_on(oom.pop());
+        if let Some(e) = o {
+            return Err(Error::Gpu(format!("{what}: out of GPU memory: {e}")));
+        }
+        if let Some(e) = v {
+            return Err(Error::Gpu(format!("{what}: {e}")));
+        }
+        self.check()?;
+        Ok(out)
+    }
+
+    /// Reports an error captured outside a scope, or device loss.
+    pub fn check(&self) -> Result<()> {
+        let g = self.errors.lock().unwrap_or_else(|p| p.into_inner());
+        match &*g {
+            Some(e) => Err(Error::Gpu(e.clone())),
+            None => Ok(()),
+        }
+    }
+
+    /// Waits for all submitted work.
+    pub fn wait(&self) -> Result<()> {
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| Error::Gpu(format!("waiting for the device: {e}")))?;
+        self.check()
+    }
+
+    /// A compute pipeline for composed kernel `name` with an explicit layout.
+    pub fn pipeline(
+        &self,
+        name: &str,
+        layout: &wgpu::BindGroupLayout,
+    ) -> Result<wgpu::ComputePipeline> {
+        self.scoped(&format!("building kernel {name}"), || {
+            let module = self
+                .device
+                .create_shader_module(wgpu::ShaderModuleDescriptor {
+                    label: Some(name),
+                    source: wgpu::ShaderSource::Wgsl(super::shaders::source(name).into()),
+                });
+            let pl = self
+                .device
+                .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                    label: Some(name),
+                    bind_group_layouts: &[Some(layout)],
+                    immediate_size: 0,
+                });
+            self.device
+                .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                    label: Some(name),
+                    layout: Some(&pl),
+                    module: &module,
+                    entry_point: Some("main"),
+                    compilation_options: Default::default(),
+                    cache: None,
+                })
+        })
+    }
+
+    pub fn adapter_label(&self) -> String {
+        format!(
+            "{} ({:?}, {:?})",
+            self.info.name, self.info.backend, self.info.device_type
+        )
+    }
+}

@@ -1,0 +1,22 @@
+//! GPU plumbing: adapter choice, device with error capture, buffers and readback.
+
+mod buffers;
+mod context;
+
+pub use buffers::{read_buffer, storage_buffer, uniform_buffer};
+pub use context::{adapter_report, AdapterReport, GpuContext, ADAPTER_ENV};
+
+/// Every composed shader (build.rs output), by kernel name.
+pub mod shaders {
+    include!(concat!(env!("OUT_DIR"), "/shaders.rs"));
+
+    /// The composed source of kernel `name`; panics only on a programming error
+    /// (a name that has no file in shaders/), which tests cover.
+    pub fn source(name: &str) -> &'static str {
+        SHADERS
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, s)| *s)
+            .unwrap_or_else(|| panic!("no shader named {name} in shaders/"))
+    }
+}

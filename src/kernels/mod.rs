@@ -1,0 +1,3 @@
+//! Rust wrappers of the WGSL kernels (shaders/*.wgsl).
+
+pub mod visibility;

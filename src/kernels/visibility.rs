@@ -1,0 +1,550 @@
+//! Host side of the visibility kernels: vis_poses, vis_bin, vis_forward, vis_reduce and
+//! vis_grad (shaders/), which share one bind group layout (shaders/common/vis_bindings.wgsl).
+//!
+//! The map is processed in row bands small enough that every buffer fits the adapter's
+//! `max_storage_buffer_binding_size`; results of all bands are accumulated on the GPU.
+//! CPU twin: [`crate::reference::visibility`].
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::belief::BeliefMap;
+use crate::error::{Error, Result};
+use crate::gpu::{read_buffer, storage_buffer, uniform_buffer, GpuContext};
+use crate::sensor::{Sensor, EPS_J};
+use crate::trajectory::{Pose, TrajectorySet};
+
+const TILE: usize = 16;
+
+/// Keep in sync with `VisParams` in shaders/common/vis_bindings.wgsl.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+pub struct VisParams {
+    pub width: u32,
+    pub band_rows: u32,
+    pub row0: u32,
+    pub n_traj: u32,
+    pub n_poses: u32,
+    pub tiles_x: u32,
+    pub tiles_y: u32,
+    pub accumulate: u32,
+    pub r_max: f32,
+    pub half_fov: f32,
+    pub k_r: f32,
+    pub k_theta: f32,
+    pub r_cut: f32,
+    pub eps_j: f32,
+    pub n_values: u32,
+    pub win: u32,
+}
+
+/// Belief-weighted and plain sums of one forward pass.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VisSums {
+    /// Per trajectory: (sum B V_b, sum V_b).
+    pub per_traj: Vec<(f64, f64)>,
+    pub union_bv: f64,
+    pub union_v: f64,
+    pub belief: f64,
+}
+
+impl VisSums {
+    /// The joint coverage objective J = sum(B V_union) / (sum B + eps).
+    pub fn objective(&self) -> f64 {
+        self.union_bv / (self.belief + EPS_J)
+    }
+}
+
+/// What [`VisibilityPlan::execute`] should compute and read back.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct VisRequest {
+    pub gradient: bool,
+    /// Read back V_union (H x W).
+    pub union_map: bool,
+    /// Read back every V_b (K x H x W).
+    pub traj_maps: bool,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct VisOutput {
+    pub sums: Option<VisSums>,
+    /// dJ/d(x, y, theta) per pose, in trajectory order.
+    pub grad: Vec<[f32; 3]>,
+    pub union_map: Vec<f32>,
+    pub traj_maps: Vec<f32>,
+}
+
+/// The five pipelines and their layout, built once per device.
+pub struct VisibilityKernels {
+    layout: wgpu::BindGroupLayout,
+    poses: wgpu::ComputePipeline,
+    bin: wgpu::ComputePipeline,
+    forward: wgpu::ComputePipeline,
+    reduce: wgpu::ComputePipeline,
+    grad: wgpu::ComputePipeline,
+}
+
+fn layout_entry(binding: u32, ty: wgpu::BufferBindingType) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty,
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    }
+}
+
+impl VisibilityKernels {
+    pub fn new(ctx: &GpuContext) -> Result<Self> {
+        use wgpu::BufferBindingType as T;
+        let ro = T::Storage { read_only: true };
+        let rw = T::Storage { read_only: false };
+        let layout = ctx
+            .device
+            .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                label: Some("visibility"),
+                entries: &[
+                    layout_entry(0, T::Uniform),
+                    layout_entry(1, rw),
+                    layout_entry(2, ro),
+                    layout_entry(3, ro),
+                    layout_entry(4, rw),
+                    layout_entry(5, rw),
+                    layout_entry(6, rw),
+                    layout_entry(7, rw),
+                    layout_entry(8, rw),
+                ],
+            });
+        Ok(VisibilityKernels {
+            poses: ctx.pipeline("vis_poses", &layout)?,
+            bin: ctx.pipeline("vis_bin", &layout)?,
+            forward: ctx.pipeline("vis_forward", &layout)?,
+            reduce: ctx.pipeline("vis_reduce", &layout)?,
+            grad: ctx.pipeline("vis_grad", &layout)?,
+            layout,
+        })
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Band {
+    row0: usize,
+    rows: usize,
+}
+
+/// Buffers for one (map, trajectory shape, sensor) problem, reusable across pose updates.
+pub struct VisibilityPlan {
+    height: usize,
+    width: usize,
+    n_traj: usize,
+    n_poses: usize,
+    sensor: Sensor,
+    weights: Vec<f32>,
+    bands: Vec<Band>,
+    params: wgpu::Buffer,
+    poses: wgpu::Buffer,
+    belief: wgpu::Buffer,
+    vb: wgpu::Buffer,
+    logq: wgpu::Buffer,
+    sums: wgpu::Buffer,
+    grad: wgpu::Buffer,
+    bind: wgpu::BindGroup,
+}
+
+fn n_values(k: usize) -> usize {
+    2 * k + 3
+}
+
+/// Largest band height whose buffers each fit `limit` bytes (a multiple of 16 unless the
+/// whole map fits), or an error when not even one row fits.
+fn band_rows(h: usize, w: usize, k: usize, p: usize, limit: u64, max_groups: u64) -> Result<usize> {
+    let tiles_x = w.div_ceil(TILE) as u64;
+    let nv = n_values(k) as u64;
+    let fits = |rows: usize| -> bool {
+        let r = rows as u64;
+        let tiles = tiles_x * r.div_ceil(TILE as u64);
+        let cells = r * w as u64;
+        let biggest = [
+            cells * 4 * k.max(1) as u64,
+            tiles * (k + p) as u64 * 4,
+            (1 + tiles) * nv * 4,
+        ];
+        biggest.iter().all(|&b| b <= limit)
+            && tiles.div_ceil(64) <= max_groups
+            && r.div_ceil(TILE as u64) <= max_groups
+    };
+    if fits(h) {
+        return Ok(h);
+    }
+    // Largest multiple of the tile height that fits; binary search over tile rows.
+    let (mut lo, mut hi) = (0usize, h.div_ceil(TILE));
+    while lo < hi {
+        let mid = (lo + hi + 1) / 2;
+        if fits(mid * TILE) {
+            lo = mid;
+        } else {
+            hi = mid - 1;
+        }
+    }
+    if lo > 0 {
+        return Ok(lo * TILE);
+    }
+    let one = (1..TILE.min(h)).rev().find(|&r| fits(r));
+    one.ok_or_else(|| {
+        Error::invalid(
+            "visibility",
+            format!(
+                "a single row of {w} cells with K = {k} trajectories and {p} poses does not fit one \
+                 GPU binding of {limit} bytes"
+            ),
+        )
+    })
+}
+
+impl VisibilityPlan {
+    /// Allocates buffers for `belief` and trajectories of the given lengths. `binding_limit`
+    /// overrides the adapter's binding size (tests use it to force banding).
+    pub fn new(
+        ctx: &GpuContext,
+        kernels: &VisibilityKernels,
+        belief: &BeliefMap,
+        lengths: &[usize],
+        sensor: Sensor,
+        binding_limit: Option<u64>,
+    ) -> Result<Self> {
+        sensor.validate()?;
+        let (h, w, k) = (belief.height, belief.width, lengths.len());
+        if k == 0 {
+            return Err(Error::invalid("trajectories", "no trajectories"));
+        }
+        if let Some(i) = lengths.iter().position(|&n| n == 0) {
+            return Err(Error::invalid(
+                "trajectories",
+                format!("trajectory {i} has no poses"),
+            ));
+        }
+        let p: usize = lengths.iter().sum();
+        let max_groups = ctx.limits.max_compute_workgroups_per_dimension as u64;
+        if p.div_ceil(64) as u64 > max_groups
+            || k as u64 > max_groups
+            || n_values(k) as u64 > max_groups
+        {
+            return Err(Error::invalid(
+                "trajectories",
+                format!("{k} trajectories / {p} poses exceed one dispatch"),
+            ));
+        }
+        let limit = binding_limit
+            .unwrap_or(ctx.max_binding())
+            .min(ctx.max_binding());
+        if (p as u64) * 32 > limit {
+            return Err(Error::invalid(
+                "trajectories",
+                format!("{p} poses do not fit one GPU binding"),
+            ));
+        }
+        let rows = band_rows(h, w, k, p, limit, max_groups)?;
+        let bands: Vec<Band> = (0..h)
+            .step_by(rows)
+            .map(|row0| Band {
+                row0,
+                rows: rows.min(h - row0),
+            })
+            .collect();
+        let tiles = w.div_ceil(TILE) * rows.div_ceil(TILE);
+        let cells = (rows * w) as u64;
+        let nv = n_values(k) as u64;
+        tracing::debug!(bands = bands.len(), rows, "visibility plan");
+
+        let mut offsets = Vec::with_capacity(k + 1);
+        offsets.push(0u32);
+        for &n in lengths {
+            offsets.push(offsets.last().unwrap() + n as u32);
+        }
+        ctx.scoped("allocating visibility buffers", || {
+            let params = uniform_buffer(ctx, "vis params", std::mem::size_of::<VisParams>() as u64);
+            let poses = storage_buffer(ctx, "vis poses", p as u64 * 32);
+            let off = storage_buffer(ctx, "vis traj_off", (k as u64 + 1) * 4);
+            ctx.queue
+                .write_buffer(&off, 0, bytemuck::cast_slice(&offsets));
+            let belief_buf = storage_buffer(ctx, "vis belief", cells * 4);
+            let bins = storage_buffer(ctx, "vis bins", tiles as u64 * (k + p) as u64 * 4);
+            let vb = storage_buffer(ctx, "vis vb", cells * 4 * k as u64);
+            let logq = storage_buffer(ctx, "vis logq", cells * 4);
+            let sums = storage_buffer(ctx, "vis sums", (1 + tiles as u64) * nv * 4);
+            let grad = storage_buffer(ctx, "vis grad", p as u64 * 16);
+            let bufs = [
+                &params,
+                &poses,
+                &off,
+                &belief_buf,
+                &bins,
+                &vb,
+                &logq,
+                &sums,
+                &grad,
+            ];
+            let entries: Vec<_> = bufs
+                .iter()
+                .enumerate()
+                .map(|(i, b)| wgpu::BindGroupEntry {
+                    binding: i as u32,
+                    resource: b.as_entire_binding(),
+                })
+                .collect();
+            let bind = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("visibility"),
+                layout: &kernels.layout,
+                entries: &entries,
+            });
+            VisibilityPlan {
+                height: h,
+                width: w,
+                n_traj: k,
+                n_poses: p,
+                sensor,
+                weights: belief.weights(),
+                bands,
+                params,
+                poses,
+                belief: belief_buf,
+                vb,
+                logq,
+                sums,
+                grad,
+                bind,
+            }
+        })
+    }
+
+    pub fn n_bands(&self) -> usize {
+        self.bands.len()
+    }
+
+    /// Uploads poses (all trajectories concatenated, in the order of `lengths`).
+    pub fn set_poses(&self, ctx: &GpuContext, poses: &[Pose]) -> Result<()> {
+        if poses.len() != self.n_poses {
+            return Err(Error::invalid(
+                "poses",
+                format!("{} poses given, plan has {}", poses.len(), self.n_poses),
+            ));
+        }
+        let mut data = Vec::with_capacity(poses.len() * 8);
+        for p in poses {
+            data.extend_from_slice(&[
+                p.x as f32,
+                p.y as f32,
+                p.theta as f32,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            ]);
+        }
+        ctx.queue
+            .write_buffer(&self.poses, 0, bytemuck::cast_slice(&data));
+        Ok(())
+    }
+
+    fn params(&self, band: Band, accumulate: bool) -> VisParams {
+        let s = &self.sensor;
+        VisParams {
+            width: self.width as u32,
+            band_rows: band.rows as u32,
+            row0: band.row0 as u32,
+            n_traj: self.n_traj as u32,
+            n_poses: self.n_poses as u32,
+            tiles_x: self.width.div_ceil(TILE) as u32,
+            tiles_y: band.rows.div_ceil(TILE) as u32,
+            accumulate: accumulate as u32,
+            r_max: s.r_max as f32,
+            half_fov: s.half_fov() as f32,
+            k_r: s.k_r as f32,
+            k_theta: s.k_theta as f32,
+            r_cut: s.r_cut() as f32,
+            eps_j: EPS_J as f32,
+            n_values: n_values(self.n_traj) as u32,
+            win: s.r_cut().ceil() as u32,
+        }
+    }
+
+    /// Records the dispatches of one band into `enc`.
+    fn record(
+        &self,
+        kernels: &VisibilityKernels,
+        enc: &mut wgpu::CommandEncoder,
+        band: Band,
+        reduce: bool,
+        grad: bool,
+    ) {
+        let tiles_x = self.width.div_ceil(TILE) as u32;
+        let tiles_y = band.rows.div_ceil(TILE) as u32;
+        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: Some("visibility"),
+            timestamp_writes: None,
+        });
+        pass.set_bind_group(0, &self.bind, &[]);
+        pass.set_pipeline(&kernels.poses);
+        pass.dispatch_workgroups((self.n_poses as u32).div_ceil(64), 1, 1);
+        pass.set_pipeline(&kernels.bin);
+        pass.dispatch_workgroups((tiles_x * tiles_y).div_ceil(64), self.n_traj as u32, 1);
+        pass.set_pipeline(&kernels.forward);
+        pass.dispatch_workgroups(tiles_x, tiles_y, 1);
+        if reduce {
+            pass.set_pipeline(&kernels.reduce);
+            pass.dispatch_workgroups(n_values(self.n_traj) as u32, 1, 1);
+        }
+        if grad {
+            pass.set_pipeline(&kernels.grad);
+            let gx = (self.n_poses as u32).min(65535);
+            pass.dispatch_workgroups(gx, (self.n_poses as u32).div_ceil(gx), 1);
+        }
+    }
+
+    fn upload_band(&self, ctx: &GpuContext, band: Band, accumulate: bool) {
+        ctx.queue.write_buffer(
+            &self.params,
+            0,
+            bytemuck::bytes_of(&self.params(band, accumulate)),
+        );
+        let a = band.row0 * self.width;
+        let b = a + band.rows * self.width;
+        ctx.queue
+            .write_buffer(&self.belief, 0, bytemuck::cast_slice(&self.weights[a..b]));
+    }
+
+    /// Runs the kernels on the uploaded poses and reads back what `req` asks for.
+    pub fn execute(
+        &self,
+        ctx: &GpuContext,
+        kernels: &VisibilityKernels,
+        req: VisRequest,
+    ) -> Result<VisOutput> {
+        let mut out = VisOutput::default();
+        let cells = self.height * self.width;
+        if req.union_map {
+            out.union_map = vec![0.0; cells];
+        }
+        if req.traj_maps {
+            out.traj_maps = vec![0.0; cells * self.n_traj];
+        }
+        let single = self.bands.len() == 1;
+        ctx.scoped("visibility", || -> Result<()> {
+            for (i, &band) in self.bands.iter().enumerate() {
+                self.upload_band(ctx, band, i > 0);
+                let mut enc = ctx.device.create_command_encoder(&Default::default());
+                self.record(kernels, &mut enc, band, true, req.gradient && single);
+                ctx.queue.submit([enc.finish()]);
+                self.read_maps(ctx, band, &mut out, req)?;
+            }
+            if req.gradient && !single {
+                // J's normaliser is known only now: recompute each band's logq, then accumulate.
+                for (i, &band) in self.bands.iter().enumerate() {
+                    self.upload_band(ctx, band, i > 0);
+                    let mut enc = ctx.device.create_command_encoder(&Default::default());
+                    self.record(kernels, &mut enc, band, false, true);
+                    ctx.queue.submit([enc.finish()]);
+                }
+            }
+            Ok(())
+        })??;
+        let nv = n_values(self.n_traj);
+        let raw: Vec<f32> =
+            bytemuck::cast_slice(&read_buffer(ctx, &self.sums, 0, nv as u64 * 4)?).to_vec();
+        let k2 = 2 * self.n_traj;
+        out.sums = Some(VisSums {
+            per_traj: (0..self.n_traj)
+                .map(|b| (raw[2 * b] as f64, raw[2 * b + 1] as f64))
+                .collect(),
+            union_bv: raw[k2] as f64,
+            union_v: raw[k2 + 1] as f64,
+            belief: raw[k2 + 2] as f64,
+        });
+        if req.gradient {
+            let g: Vec<[f32; 4]> =
+                bytemuck::cast_slice(&read_buffer(ctx, &self.grad, 0, self.n_poses as u64 * 16)?)
+                    .to_vec();
+            out.grad = g.into_iter().map(|v| [v[0], v[1], v[2]]).collect();
+        }
+        Ok(out)
+    }
+
+    fn read_maps(
+        &self,
+        ctx: &GpuContext,
+        band: Band,
+        out: &mut VisOutput,
+        req: VisRequest,
+    ) -> Result<()> {
+        let n = band.rows * self.width;
+        let at = band.row0 * self.width;
+        if req.union_map {
+            let lq: Vec<f32> =
+                bytemuck::cast_slice(&read_buffer(ctx, &self.logq, 0, n as u64 * 4)?).to_vec();
+            for (o, l) in out.union_map[at..at + n].iter_mut().zip(lq) {
+                *o = -(l as f64).exp_m1() as f32;
+            }
+        }
+        if req.traj_maps {
+            let cells = self.height * self.width;
+            for b in 0..self.n_traj {
+                let v = read_buffer(ctx, &self.vb, (b * n) as u64 * 4, n as u64 * 4)?;
+                out.traj_maps[b * cells + at..b * cells + at + n]
+                    .copy_from_slice(bytemuck::cast_slice(&v));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One-shot convenience: plan, upload and execute for a trajectory set.
+pub fn run_visibility(
+    ctx: &GpuContext,
+    kernels: &VisibilityKernels,
+    belief: &BeliefMap,
+    trajs: &TrajectorySet,
+    sensor: Sensor,
+    req: VisRequest,
+) -> Result<VisOutput> {
+    let lengths: Vec<usize> = trajs.trajectories.iter().map(|t| t.poses.len()).collect();
+    let plan = VisibilityPlan::new(ctx, kernels, belief, &lengths, sensor, None)?;
+    let poses: Vec<Pose> = trajs
+        .trajectories
+        .iter()
+        .flat_map(|t| t.poses.iter().copied())
+        .collect();
+    plan.set_poses(ctx, &poses)?;
+    plan.execute(ctx, kernels, req)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn params_size_matches_wgsl() {
+        // 16 four-byte fields in vis_bindings.wgsl's VisParams.
+        assert_eq!(std::mem::size_of::<VisParams>(), 64);
+        let src = crate::gpu::shaders::source("vis_forward");
+        let start = src.find("struct VisParams {").unwrap();
+        let body = &src[start..start + src[start..].find('}').unwrap()];
+        let fields = body
+            .lines()
+            .filter(|l| l.contains(':') && !l.trim_start().starts_with("//"))
+            .count();
+        assert_eq!(fields * 4, std::mem::size_of::<VisParams>());
+    }
+
+    #[test]
+    fn bands_fit_the_limit() {
+        // 256 x 256, K = 5: vb is 1.25 MiB; a 64 KiB limit must split the map in bands of <= 12 rows.
+        let rows = band_rows(256, 256, 5, 720, 64 * 1024, 65535).unwrap();
+        assert!(rows * 256 * 4 * 5 <= 64 * 1024, "rows = {rows}");
+        assert!(rows >= 1);
+        assert_eq!(band_rows(256, 256, 5, 720, 1 << 30, 65535).unwrap(), 256);
+        assert!(band_rows(256, 100_000, 64, 10, 1024, 65535).is_err());
+    }
+}

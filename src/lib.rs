@@ -1,0 +1,17 @@
+//! diffippo-gpu: the DIFF-IPPO drone search pipeline on wgpu with hand-written WGSL
+//! compute shaders. See README.md for the commands and ../DESIGN.md for conventions.
+
+pub mod belief;
+pub mod cli;
+pub mod error;
+pub mod eval;
+pub mod export;
+pub mod gpu;
+pub mod kernels;
+pub mod planner;
+pub mod reference;
+pub mod render;
+pub mod sensor;
+pub mod trajectory;
+
+pub use error::{Error, Result};
