@@ -20,7 +20,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let base = n_tiles * params.n_traj + tile * params.n_poses + first;
     var n = 0u;
     for (var p = first; p < last; p++) {
-        let q = poses[2u * p].xy;
+        let q = poses[p].xy;
         let nearest = clamp(q, lo, hi);
         let e = q - nearest;
         if dot(e, e) <= rc2 {

@@ -1,5 +1,5 @@
 // Gradient of J = sum(B V_union) / (sum B + eps) with respect to every pose (x, y, theta):
-// dJ/dpose_p = sum_cells B / (S + eps) * Q / (1 - V_p) * dV_p/dpose, Q = exp(logq).
+// dJ/dpose_p = sum_cells B Q / (1 - V_p) * dV_p/dpose / (S + eps), with B Q = logq[cell].y.
 // Workgroup = pose; invocations stride over the cells of the pose's window in this band.
 #import vis_bindings
 #import sensor
@@ -11,8 +11,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let p = wid.y * nwg.x + wid.x;
     var g = vec4<f32>(0.0);
     if p < params.n_poses {
-        let q = poses[2u * p];
-        let h = poses[2u * p + 1u];
+        let q = poses[p];
         let w = i32(params.win);
         // Clamped so that far-away poses cannot overflow the integer window bounds.
         let fx = i32(floor(clamp(q.x, -1e7, 1e7)));
@@ -24,13 +23,15 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         if c1 >= c0 && r1 >= r0 {
             let ww = u32(c1 - c0 + 1);
             let n = ww * u32(r1 - r0 + 1);
+            let fww = f32(ww);
             for (var k = li; k < n; k += 256u) {
-                let col = u32(c0) + k % ww;
-                let row = u32(r0) + k / ww;
+                // k / ww in float: exact for windows below 2^22 cells, and vectorises
+                let dr = u32(floor((f32(k) + 0.5) / fww));
+                let col = u32(c0) + k - dr * ww;
+                let row = u32(r0) + dr;
                 let cell = (row - params.row0) * params.width + col;
-                let bel = belief[cell];
-                let pc = pose_visibility_grad(f32(col), f32(row), q.x, q.y, h.x, h.y);
-                let wgt = bel * exp(logq[cell] - log1p_(-pc.v));
+                let pc = pose_visibility_grad(f32(col), f32(row), q.x, q.y, q.z, q.w);
+                let wgt = logq[cell].y / (1.0 - pc.v);
                 g += wgt * vec4<f32>(pc.dv_dx, pc.dv_dy, pc.dv_dtheta, 0.0);
             }
         }

@@ -1,5 +1,5 @@
-// Prepares each pose's heading vector: poses[2p + 1] = (cos theta, sin theta) of poses[2p].z.
-// One invocation per pose.
+// Prepares each pose for the hot loops: poses[p] = (x, y, cos theta, sin theta) from the
+// input pose poses[P + p] = (x, y, theta, 0). One invocation per pose.
 #import vis_bindings
 
 @compute @workgroup_size(64)
@@ -8,6 +8,6 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if p >= params.n_poses {
         return;
     }
-    let th = poses[2u * p].z;
-    poses[2u * p + 1u] = vec4<f32>(cos(th), sin(th), 0.0, 0.0);
+    let q = poses[params.n_poses + p];
+    poses[p] = vec4<f32>(q.x, q.y, cos(q.z), sin(q.z));
 }

@@ -1,15 +1,16 @@
-// Sums the per-tile partials of vis_forward into the totals sums[0 .. n_values], adding to
-// the previous band's totals when params.accumulate is set. Workgroup = value index.
+// Second stage of the sums: adds the per-chunk partials of vis_sum into the totals
+// sums[0 .. n_values], plus the previous band's totals when params.accumulate is set.
+// Workgroup = value index.
 #import vis_bindings
 #import reduce
 
 @compute @workgroup_size(256)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) li: u32) {
     let v = wid.x;
-    let n_tiles = params.tiles_x * params.tiles_y;
+    let n_chunks = params.n_chunks;
     var acc = 0.0;
     if v < params.n_values {
-        for (var t = li; t < n_tiles; t += 256u) {
+        for (var t = li; t < n_chunks; t += 256u) {
             acc += sums[params.n_values * (1u + t) + v];
         }
     }

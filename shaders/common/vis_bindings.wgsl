@@ -19,10 +19,15 @@ struct VisParams {
     eps_j: f32,       // epsilon of J = sum(B V) / (sum B + eps)
     n_values: u32,    // 2K + 3 sums per tile
     win: u32,         // half width of the gradient window, ceil(r_cut)
+    n_chunks: u32,    // ceil(cells of the band / 16384): partial sums of vis_sum
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 @group(0) @binding(0) var<uniform> params: VisParams;
-// poses[2p] = (x, y, theta, 0) as given; poses[2p + 1] = (cos theta, sin theta, 0, 0)
+// poses[P + p] = (x, y, theta, 0) as given; poses[p] = (x, y, cos theta, sin theta), prepared
+// by vis_poses so that the hot loops load one vec4 per pose.
 @group(0) @binding(1) var<storage, read_write> poses: array<vec4<f32>>;
 // traj_off[b] .. traj_off[b + 1] are the poses of trajectory b (K + 1 entries)
 @group(0) @binding(2) var<storage, read> traj_off: array<u32>;
@@ -32,9 +37,9 @@ struct VisParams {
 @group(0) @binding(4) var<storage, read_write> bins: array<u32>;
 // vb[b * cells + cell] = V_b of trajectory b
 @group(0) @binding(5) var<storage, read_write> vb: array<f32>;
-// logq[cell] = sum over all poses of log(1 - V_t) = log(1 - V_union)
-@group(0) @binding(6) var<storage, read_write> logq: array<f32>;
-// sums[0 .. n_values] = totals; sums[n_values * (1 + tile) + v] = per-tile partials
+// logq[cell] = (sum over all poses of log(1 - V_t) = log(1 - V_union), B * (1 - V_union))
+@group(0) @binding(6) var<storage, read_write> logq: array<vec2<f32>>;
+// sums[0 .. n_values] = totals; sums[n_values * (1 + chunk) + v] = per-chunk partials
 // value v: 2b -> sum B V_b, 2b + 1 -> sum V_b, 2K -> sum B V_u, 2K + 1 -> sum V_u, 2K + 2 -> sum B
 @group(0) @binding(7) var<storage, read_write> sums: array<f32>;
 // grad[p] = (dJ/dx, dJ/dy, dJ/dtheta, 0)

@@ -1,5 +1,5 @@
-//! Host side of the visibility kernels: vis_poses, vis_bin, vis_forward, vis_reduce and
-//! vis_grad (shaders/), which share one bind group layout (shaders/common/vis_bindings.wgsl).
+//! Host side of the visibility kernels: vis_poses, vis_bin, vis_forward, vis_sum, vis_reduce
+//! and vis_grad (shaders/), which share one bind group layout (shaders/common/vis_bindings.wgsl).
 //!
 //! The map is processed in row bands small enough that every buffer fits the adapter's
 //! `max_storage_buffer_binding_size`; results of all bands are accumulated on the GPU.
@@ -14,6 +14,8 @@ use crate::sensor::{Sensor, EPS_J};
 use crate::trajectory::{Pose, TrajectorySet};
 
 const TILE: usize = 16;
+/// Cells per workgroup of vis_sum; keep in sync with SUM_CHUNK in vis_sum.wgsl.
+const SUM_CHUNK: usize = 16384;
 
 /// Keep in sync with `VisParams` in shaders/common/vis_bindings.wgsl.
 #[repr(C)]
@@ -35,6 +37,8 @@ pub struct VisParams {
     pub eps_j: f32,
     pub n_values: u32,
     pub win: u32,
+    pub n_chunks: u32,
+    pub _pad: [u32; 3],
 }
 
 /// Belief-weighted and plain sums of one forward pass.
@@ -73,12 +77,13 @@ pub struct VisOutput {
     pub traj_maps: Vec<f32>,
 }
 
-/// The five pipelines and their layout, built once per device.
+/// The six pipelines and their layout, built once per device.
 pub struct VisibilityKernels {
     layout: wgpu::BindGroupLayout,
     poses: wgpu::ComputePipeline,
     bin: wgpu::ComputePipeline,
     forward: wgpu::ComputePipeline,
+    sum: wgpu::ComputePipeline,
     reduce: wgpu::ComputePipeline,
     grad: wgpu::ComputePipeline,
 }
@@ -121,6 +126,7 @@ impl VisibilityKernels {
             poses: ctx.pipeline("vis_poses", &layout)?,
             bin: ctx.pipeline("vis_bin", &layout)?,
             forward: ctx.pipeline("vis_forward", &layout)?,
+            sum: ctx.pipeline("vis_sum", &layout)?,
             reduce: ctx.pipeline("vis_reduce", &layout)?,
             grad: ctx.pipeline("vis_grad", &layout)?,
             layout,
@@ -166,10 +172,12 @@ fn band_rows(h: usize, w: usize, k: usize, p: usize, limit: u64, max_groups: u64
         let r = rows as u64;
         let tiles = tiles_x * r.div_ceil(TILE as u64);
         let cells = r * w as u64;
+        let chunks = cells.div_ceil(SUM_CHUNK as u64);
+        // vb (K maps), logq (two floats a cell), bins, sums
         let biggest = [
-            cells * 4 * k.max(1) as u64,
+            cells * 4 * k.max(2) as u64,
             tiles * (k + p) as u64 * 4,
-            (1 + tiles) * nv * 4,
+            (1 + chunks) * nv * 4,
         ];
         biggest.iter().all(|&b| b <= limit)
             && tiles.div_ceil(64) <= max_groups
@@ -272,8 +280,12 @@ impl VisibilityPlan {
             let belief_buf = storage_buffer(ctx, "vis belief", cells * 4);
             let bins = storage_buffer(ctx, "vis bins", tiles as u64 * (k + p) as u64 * 4);
             let vb = storage_buffer(ctx, "vis vb", cells * 4 * k as u64);
-            let logq = storage_buffer(ctx, "vis logq", cells * 4);
-            let sums = storage_buffer(ctx, "vis sums", (1 + tiles as u64) * nv * 4);
+            let logq = storage_buffer(ctx, "vis logq", cells * 8);
+            let sums = storage_buffer(
+                ctx,
+                "vis sums",
+                (1 + cells.div_ceil(SUM_CHUNK as u64)) * nv * 4,
+            );
             let grad = storage_buffer(ctx, "vis grad", p as u64 * 16);
             let bufs = [
                 &params,
@@ -319,6 +331,12 @@ impl VisibilityPlan {
         })
     }
 
+    #[doc(hidden)]
+    pub fn debug_poses(&self, ctx: &GpuContext) -> Vec<f32> {
+        bytemuck::cast_slice(&read_buffer(ctx, &self.poses, 0, self.n_poses as u64 * 32).unwrap())
+            .to_vec()
+    }
+
     pub fn n_bands(&self) -> usize {
         self.bands.len()
     }
@@ -331,21 +349,16 @@ impl VisibilityPlan {
                 format!("{} poses given, plan has {}", poses.len(), self.n_poses),
             ));
         }
-        let mut data = Vec::with_capacity(poses.len() * 8);
+        let mut data = Vec::with_capacity(poses.len() * 4);
         for p in poses {
-            data.extend_from_slice(&[
-                p.x as f32,
-                p.y as f32,
-                p.theta as f32,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-            ]);
+            data.extend_from_slice(&[p.x as f32, p.y as f32, p.theta as f32, 0.0]);
         }
-        ctx.queue
-            .write_buffer(&self.poses, 0, bytemuck::cast_slice(&data));
+        // raw poses live in the second half; vis_poses prepares the first
+        ctx.queue.write_buffer(
+            &self.poses,
+            self.n_poses as u64 * 16,
+            bytemuck::cast_slice(&data),
+        );
         Ok(())
     }
 
@@ -368,6 +381,8 @@ impl VisibilityPlan {
             eps_j: EPS_J as f32,
             n_values: n_values(self.n_traj) as u32,
             win: s.r_cut().ceil() as u32,
+            n_chunks: (band.rows * self.width).div_ceil(SUM_CHUNK) as u32,
+            _pad: [0; 3],
         }
     }
 
@@ -394,6 +409,12 @@ impl VisibilityPlan {
         pass.set_pipeline(&kernels.forward);
         pass.dispatch_workgroups(tiles_x, tiles_y, 1);
         if reduce {
+            pass.set_pipeline(&kernels.sum);
+            pass.dispatch_workgroups(
+                (band.rows * self.width).div_ceil(SUM_CHUNK) as u32,
+                self.n_traj as u32 + 1,
+                1,
+            );
             pass.set_pipeline(&kernels.reduce);
             pass.dispatch_workgroups(n_values(self.n_traj) as u32, 1, 1);
         }
@@ -482,10 +503,10 @@ impl VisibilityPlan {
         let n = band.rows * self.width;
         let at = band.row0 * self.width;
         if req.union_map {
-            let lq: Vec<f32> =
-                bytemuck::cast_slice(&read_buffer(ctx, &self.logq, 0, n as u64 * 4)?).to_vec();
+            let lq: Vec<[f32; 2]> =
+                bytemuck::cast_slice(&read_buffer(ctx, &self.logq, 0, n as u64 * 8)?).to_vec();
             for (o, l) in out.union_map[at..at + n].iter_mut().zip(lq) {
-                *o = -(l as f64).exp_m1() as f32;
+                *o = -(l[0] as f64).exp_m1() as f32;
             }
         }
         if req.traj_maps {
@@ -526,8 +547,8 @@ mod tests {
 
     #[test]
     fn params_size_matches_wgsl() {
-        // 16 four-byte fields in vis_bindings.wgsl's VisParams.
-        assert_eq!(std::mem::size_of::<VisParams>(), 64);
+        // 20 four-byte fields in vis_bindings.wgsl's VisParams.
+        assert_eq!(std::mem::size_of::<VisParams>(), 80);
         let src = crate::gpu::shaders::source("vis_forward");
         let start = src.find("struct VisParams {").unwrap();
         let body = &src[start..start + src[start..].find('}').unwrap()];

@@ -202,6 +202,13 @@ pub fn gradient(
     let win = sensor.r_cut().ceil() as i64;
     let scale = 1.0 / (fwd.sums.belief + EPS_J);
     let poses: Vec<P4> = trajs.iter().flatten().map(prep).collect();
+    // B * Q = B (1 - V_union), as vis_forward stores it in logq[cell].y
+    let bq: Vec<f64> = fwd
+        .logq
+        .iter()
+        .zip(&weights)
+        .map(|(l, &b)| b as f64 * l.exp())
+        .collect();
     poses
         .par_iter()
         .map(|q| {
@@ -212,7 +219,7 @@ pub fn gradient(
                 for col in (fx - win).max(0)..=(fx + win + 1).min(w - 1) {
                     let cell = (row * w + col) as usize;
                     let pc = pose_visibility_grad(&s, col as f64, row as f64, q);
-                    let wgt = weights[cell] as f64 * (fwd.logq[cell] - (-pc[0]).ln_1p()).exp();
+                    let wgt = bq[cell] / (1.0 - pc[0]);
                     g[0] += wgt * pc[1];
                     g[1] += wgt * pc[2];
                     g[2] += wgt * pc[3];
