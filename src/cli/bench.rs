@@ -42,6 +42,9 @@ pub struct VisBenchArgs {
     pub seed: u64,
     #[arg(long)]
     pub json: bool,
+    /// Also time each kernel on its own (one submit per dispatch), printed to stderr.
+    #[arg(long)]
+    pub profile: bool,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -136,6 +139,13 @@ pub fn visibility_bench(adapter: Option<&str>, a: &VisBenchArgs) -> Result<VisBe
         };
         for _ in 0..2 {
             plan.execute(&ctx, &kernels, grad)?;
+        }
+        if a.profile {
+            for _ in 0..3 {
+                let prof = plan.profile(&ctx, &kernels, true)?;
+                let line: Vec<String> = prof.iter().map(|(n, t)| format!("{n} {t:.2}ms")).collect();
+                eprintln!("K = {k}: {}", line.join(", "));
+            }
         }
         let g_f = median_ms(|| plan.execute(&ctx, &kernels, fwd).map(|_| ()), a.repeats)?;
         let g_g = median_ms(|| plan.execute(&ctx, &kernels, grad).map(|_| ()), a.repeats)?;

@@ -322,10 +322,11 @@ fn info(adapter: Option<&str>, json: bool) -> Result<()> {
             a.driver_info
         );
         println!(
-            "    max storage binding {} MiB, max buffer {} MiB, storage buffers/stage {}, workgroup {} (x {}), \
-             shared {} KiB, groups/dim {}",
+            "    max storage binding {} MiB, max buffer {} MiB, uniform binding {} KiB, storage buffers/stage {}, \
+             workgroup {} (x {}), shared {} KiB, groups/dim {}",
             a.max_storage_buffer_binding_size >> 20,
             a.max_buffer_size >> 20,
+            a.max_uniform_buffer_binding_size >> 10,
             a.max_storage_buffers_per_shader_stage,
             a.max_compute_invocations_per_workgroup,
             a.max_compute_workgroup_size_x,

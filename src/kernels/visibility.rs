@@ -387,6 +387,43 @@ impl VisibilityPlan {
     }
 
     /// Records the dispatches of one band into `enc`.
+    /// The dispatches of one band, in order: (kernel name, pipeline, workgroups).
+    fn dispatches<'k>(
+        &self,
+        kernels: &'k VisibilityKernels,
+        band: Band,
+        reduce: bool,
+        grad: bool,
+    ) -> Vec<(&'static str, &'k wgpu::ComputePipeline, [u32; 3])> {
+        let tiles_x = self.width.div_ceil(TILE) as u32;
+        let tiles_y = band.rows.div_ceil(TILE) as u32;
+        let (k, p) = (self.n_traj as u32, self.n_poses as u32);
+        let mut d = vec![
+            ("vis_poses", &kernels.poses, [p.div_ceil(64), 1, 1]),
+            (
+                "vis_bin",
+                &kernels.bin,
+                [(tiles_x * tiles_y).div_ceil(64), k, 1],
+            ),
+            ("vis_forward", &kernels.forward, [tiles_x, tiles_y, 1]),
+        ];
+        if reduce {
+            let chunks = (band.rows * self.width).div_ceil(SUM_CHUNK) as u32;
+            d.push(("vis_sum", &kernels.sum, [chunks, k + 1, 1]));
+            d.push((
+                "vis_reduce",
+                &kernels.reduce,
+                [n_values(self.n_traj) as u32, 1, 1],
+            ));
+        }
+        if grad {
+            let gx = p.min(65535);
+            d.push(("vis_grad", &kernels.grad, [gx, p.div_ceil(gx), 1]));
+        }
+        d
+    }
+
+    /// Records the dispatches of one band into one compute pass of `enc`.
     fn record(
         &self,
         kernels: &VisibilityKernels,
@@ -395,34 +432,43 @@ impl VisibilityPlan {
         reduce: bool,
         grad: bool,
     ) {
-        let tiles_x = self.width.div_ceil(TILE) as u32;
-        let tiles_y = band.rows.div_ceil(TILE) as u32;
         let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
             label: Some("visibility"),
             timestamp_writes: None,
         });
         pass.set_bind_group(0, &self.bind, &[]);
-        pass.set_pipeline(&kernels.poses);
-        pass.dispatch_workgroups((self.n_poses as u32).div_ceil(64), 1, 1);
-        pass.set_pipeline(&kernels.bin);
-        pass.dispatch_workgroups((tiles_x * tiles_y).div_ceil(64), self.n_traj as u32, 1);
-        pass.set_pipeline(&kernels.forward);
-        pass.dispatch_workgroups(tiles_x, tiles_y, 1);
-        if reduce {
-            pass.set_pipeline(&kernels.sum);
-            pass.dispatch_workgroups(
-                (band.rows * self.width).div_ceil(SUM_CHUNK) as u32,
-                self.n_traj as u32 + 1,
-                1,
-            );
-            pass.set_pipeline(&kernels.reduce);
-            pass.dispatch_workgroups(n_values(self.n_traj) as u32, 1, 1);
+        for (_, pipeline, [x, y, z]) in self.dispatches(kernels, band, reduce, grad) {
+            pass.set_pipeline(pipeline);
+            pass.dispatch_workgroups(x, y, z);
         }
-        if grad {
-            pass.set_pipeline(&kernels.grad);
-            let gx = (self.n_poses as u32).min(65535);
-            pass.dispatch_workgroups(gx, (self.n_poses as u32).div_ceil(gx), 1);
+    }
+
+    /// Debug mode: runs the first band's dispatches one submit at a time, waiting after each,
+    /// and returns the wall time of each kernel in ms (for `bench visibility --profile`).
+    pub fn profile(
+        &self,
+        ctx: &GpuContext,
+        kernels: &VisibilityKernels,
+        gradient: bool,
+    ) -> Result<Vec<(String, f64)>> {
+        let band = self.bands[0];
+        self.upload_band(ctx, band, false);
+        ctx.wait()?;
+        let mut out = Vec::new();
+        for (name, pipeline, [x, y, z]) in self.dispatches(kernels, band, true, gradient) {
+            let t0 = std::time::Instant::now();
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            {
+                let mut pass = enc.begin_compute_pass(&Default::default());
+                pass.set_bind_group(0, &self.bind, &[]);
+                pass.set_pipeline(pipeline);
+                pass.dispatch_workgroups(x, y, z);
+            }
+            ctx.queue.submit([enc.finish()]);
+            ctx.wait()?;
+            out.push((name.to_string(), t0.elapsed().as_secs_f64() * 1e3));
         }
+        Ok(out)
     }
 
     fn upload_band(&self, ctx: &GpuContext, band: Band, accumulate: bool) {
