@@ -1,14 +1,14 @@
-// Per-trajectory soft-union visibility V_b = 1 - prod_t (1 - V_t) for each cell of a 16 x 16
+// Per-trajectory soft-union visibility V_b = 1 - prod_t (1 - V_t) for each cell of a 8 x 8
 // tile, and logq = (log(1 - V_union), B (1 - V_union)), V_union over all K trajectories.
-// Workgroup = tile of 16 x 16 cells, invocation = cell; the poses of each trajectory near
+// Workgroup = tile of 8 x 8 cells, invocation = cell; the poses of each trajectory near
 // the tile come from vis_bin's list.
 #import vis_bindings
 #import sensor
 
-@compute @workgroup_size(16, 16)
+@compute @workgroup_size(8, 8)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
-    let col = wid.x * 16u + lid.x;
-    let row = wid.y * 16u + lid.y;
+    let col = wid.x * 8u + lid.x;
+    let row = wid.y * 8u + lid.y;
     if col >= params.width || row >= params.band_rows {
         return;
     }

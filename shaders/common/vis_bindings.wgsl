@@ -8,8 +8,8 @@ struct VisParams {
     row0: u32,        // first map row of this band
     n_traj: u32,      // K
     n_poses: u32,     // P = total poses over all trajectories
-    tiles_x: u32,     // ceil(W / 16)
-    tiles_y: u32,     // ceil(band_rows / 16)
+    tiles_x: u32,     // ceil(W / 8)
+    tiles_y: u32,     // ceil(band_rows / 8)
     accumulate: u32,  // 1: add into totals / grad (not the first band)
     r_max: f32,
     half_fov: f32,    // radians
@@ -44,3 +44,12 @@ struct VisParams {
 @group(0) @binding(7) var<storage, read_write> sums: array<f32>;
 // grad[p] = (dJ/dx, dJ/dy, dJ/dtheta, 0)
 @group(0) @binding(8) var<storage, read_write> grad: array<vec4<f32>>;
+
+// Whether tile (tx, ty) of this band lists pose position q: its 8 x 8 cell box lies within
+// r_cut.
+fn tile_sees(tx: u32, ty: u32, q: vec2<f32>) -> bool {
+    let lo = vec2<f32>(f32(tx * 8u), f32(params.row0 + ty * 8u));
+    let hi = lo + vec2<f32>(7.0, 7.0);
+    let e = q - clamp(q, lo, hi);
+    return dot(e, e) <= params.r_cut * params.r_cut;
+}

@@ -150,7 +150,9 @@ impl GpuContext {
         let limits = adapter.limits();
         let desc = wgpu::DeviceDescriptor {
             label: Some("diffippo-gpu"),
-            required_features: wgpu::Features::empty(),
+            // Subgroups speed up vis_forward where the adapter has them; kernels fall back
+            // to portable variants otherwise.
+            required_features: adapter.features() & wgpu::Features::SUBGROUP,
             // Ask for everything the adapter offers: binding sizes and storage buffer counts
             // above WebGPU's defaults matter for large maps.
             required_limits: limits.clone(),

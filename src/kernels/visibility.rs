@@ -13,7 +13,8 @@ use crate::gpu::{read_buffer, storage_buffer, uniform_buffer, GpuContext};
 use crate::sensor::{Sensor, EPS_J};
 use crate::trajectory::{Pose, TrajectorySet};
 
-const TILE: usize = 16;
+/// Tile edge of vis_bin / vis_forward; keep in sync with the shaders.
+const TILE: usize = 8;
 /// Cells per workgroup of vis_sum; keep in sync with SUM_CHUNK in vis_sum.wgsl.
 const SUM_CHUNK: usize = 16384;
 
@@ -86,6 +87,7 @@ pub struct VisibilityKernels {
     sum: wgpu::ComputePipeline,
     reduce: wgpu::ComputePipeline,
     grad: wgpu::ComputePipeline,
+    subgroups: bool,
 }
 
 fn layout_entry(binding: u32, ty: wgpu::BufferBindingType) -> wgpu::BindGroupLayoutEntry {
@@ -102,8 +104,24 @@ fn layout_entry(binding: u32, ty: wgpu::BufferBindingType) -> wgpu::BindGroupLay
 }
 
 impl VisibilityKernels {
+    /// Builds the pipelines, with the subgroup variant of vis_forward where the device has
+    /// subgroups.
     pub fn new(ctx: &GpuContext) -> Result<Self> {
+        Self::with_subgroups(
+            ctx,
+            ctx.device.features().contains(wgpu::Features::SUBGROUP),
+        )
+    }
+
+    /// As [`Self::new`] with the forward kernel chosen explicitly (tests run both).
+    pub fn with_subgroups(ctx: &GpuContext, subgroups: bool) -> Result<Self> {
         use wgpu::BufferBindingType as T;
+        if subgroups && !ctx.device.features().contains(wgpu::Features::SUBGROUP) {
+            return Err(Error::Gpu(format!(
+                "{} has no subgroup support",
+                ctx.info.name
+            )));
+        }
         let ro = T::Storage { read_only: true };
         let rw = T::Storage { read_only: false };
         let layout = ctx
@@ -125,12 +143,25 @@ impl VisibilityKernels {
         Ok(VisibilityKernels {
             poses: ctx.pipeline("vis_poses", &layout)?,
             bin: ctx.pipeline("vis_bin", &layout)?,
-            forward: ctx.pipeline("vis_forward", &layout)?,
+            forward: ctx.pipeline(
+                if subgroups {
+                    "vis_forward_sg"
+                } else {
+                    "vis_forward"
+                },
+                &layout,
+            )?,
             sum: ctx.pipeline("vis_sum", &layout)?,
             reduce: ctx.pipeline("vis_reduce", &layout)?,
             grad: ctx.pipeline("vis_grad", &layout)?,
+            subgroups,
             layout,
         })
+    }
+
+    /// Whether vis_forward runs in its subgroup variant.
+    pub fn uses_subgroups(&self) -> bool {
+        self.subgroups
     }
 }
 

@@ -1,0 +1,49 @@
+// vis_forward for adapters with subgroups: the same per-cell sums, but each lane of a
+// subgroup loads one binned pose and the subgroup walks them with subgroupShuffle, so a
+// pose costs one memory load per subgroup instead of one per invocation. Layout and
+// results as vis_forward.wgsl (8 x 8 tile per workgroup, invocation = cell).
+
+
+#import vis_bindings
+#import sensor
+
+// One-dimensional workgroup (subgroup builtins require it): invocation li is cell
+// (li % 8, li / 8) of the tile.
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) li: u32,
+        @builtin(subgroup_size) sg_size: u32, @builtin(subgroup_invocation_id) sg_lane: u32) {
+    let col = wid.x * 8u + li % 8u;
+    let row = wid.y * 8u + li / 8u;
+    // No early return: every lane must take part in the shuffles.
+    let inside = col < params.width && row < params.band_rows;
+    let tile = wid.y * params.tiles_x + wid.x;
+    let n_tiles = params.tiles_x * params.tiles_y;
+    let cells = params.width * params.band_rows;
+    let cell = row * params.width + col;
+    let cx = f32(col);
+    let cy = f32(params.row0 + row);
+    var lq = 0.0;
+    for (var b = 0u; b < params.n_traj; b++) {
+        let n = bins[tile * params.n_traj + b];
+        let base = n_tiles * params.n_traj + tile * params.n_poses + traj_off[b];
+        var lb = 0.0;
+        for (var c0 = 0u; c0 < n; c0 += sg_size) {
+            var mine = vec4<f32>(0.0);
+            if c0 + sg_lane < n {
+                mine = poses[bins[base + c0 + sg_lane]];
+            }
+            let m = min(sg_size, n - c0);
+            for (var j = 0u; j < m; j++) {
+                let q = subgroupShuffle(mine, j);
+                lb += log1p_(-pose_visibility(cx, cy, q.x, q.y, q.z, q.w));
+            }
+        }
+        lq += lb;
+        if inside {
+            vb[b * cells + cell] = 1.0 - exp(lb);
+        }
+    }
+    if inside {
+        logq[cell] = vec2<f32>(lq, belief[cell] * exp(lq));
+    }
+}
