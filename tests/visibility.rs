@@ -151,3 +151,346 @@ fn gpu_matches_twin_on_random_inputs() {
         compare(&g, &belief, &trajs, Sensor::default(), None);
     }
 }
+
+#[test]
+fn portable_kernels_match_twin_too() {
+    // The adapter may offer subgroups; the portable vis_forward must stay correct as well.
+    let Some(ctx) = gpu() else { return };
+    let kernels = VisibilityKernels::with_subgroups(&ctx, false).unwrap();
+    let g = Gpu { ctx, kernels };
+    let mut rng = ChaCha8Rng::seed_from_u64(fresh_seed());
+    let belief = random_belief(&mut rng, 70, 45, 0.05);
+    let trajs = random_trajs(&mut rng, 70, 45, 4, 17, 5.0);
+    compare(&g, &belief, &trajs, Sensor::default(), None);
+}
+
+#[test]
+fn twin_gradient_matches_central_differences() {
+    let mut rng = ChaCha8Rng::seed_from_u64(fresh_seed());
+    let belief = random_belief(&mut rng, 48, 40, 0.1);
+    // poses well inside so that no cell sits on a pose (the bearing is undefined there)
+    let trajs: Vec<Vec<Pose>> = (0..3)
+        .map(|_| {
+            (0..6)
+                .map(|_| {
+                    Pose::new(
+                        rng.random_range(5.3..34.7),
+                        rng.random_range(5.3..42.7),
+                        rng.random_range(-3.0..3.0),
+                    )
+                })
+                .collect()
+        })
+        .collect();
+    for sensor in [
+        Sensor::default(),
+        Sensor {
+            r_max: 12.0,
+            fov_deg: 90.0,
+            k_r: 0.5,
+            k_theta: 3.0,
+        },
+    ] {
+        let f = twin::forward(&belief, &trajs, &sensor);
+        let g = twin::gradient(&belief, &trajs, &sensor, &f);
+        let h = 1e-5;
+        let mut fd = Vec::new();
+        for b in 0..trajs.len() {
+            for t in 0..trajs[b].len() {
+                for c in 0..3 {
+                    let mut plus = trajs.clone();
+                    let mut minus = trajs.clone();
+                    let bump = |p: &mut Pose, d: f64| match c {
+                        0 => p.x += d,
+                        1 => p.y += d,
+                        _ => p.theta += d,
+                    };
+                    bump(&mut plus[b][t], h);
+                    bump(&mut minus[b][t], -h);
+                    fd.push(
+                        (twin::objective(&belief, &plus, &sensor)
+                            - twin::objective(&belief, &minus, &sensor))
+                            / (2.0 * h),
+                    );
+                }
+            }
+        }
+        let an: Vec<f64> = g.iter().flatten().copied().collect();
+        let scale = fd.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        assert!(scale > 1e-4, "gradient too small to test: {scale}");
+        assert_close(
+            "twin gradient vs finite differences",
+            &an,
+            &fd,
+            1e-5 * scale,
+            1e-4,
+        );
+    }
+}
+
+#[test]
+fn range_cut_changes_j_by_less_than_1e6() {
+    let mut rng = ChaCha8Rng::seed_from_u64(fresh_seed());
+    let belief = random_belief(&mut rng, 96, 96, 0.0);
+    let trajs = random_trajs(&mut rng, 96, 96, 2, 30, 0.0);
+    let s = Sensor::default();
+    let cut = twin::objective(&belief, &trajs, &s);
+    let exact = twin::objective_uncut(&belief, &trajs, &s);
+    assert!((cut - exact).abs() < 1e-6, "cut {cut} exact {exact}");
+    assert!(
+        exact > 0.05,
+        "trajectories should see something: J = {exact}"
+    );
+}
+
+#[test]
+fn edge_cases_match_twin() {
+    let Some(g) = setup() else { return };
+    let mut rng = ChaCha8Rng::seed_from_u64(fresh_seed());
+    // K = 1, T = 1
+    let belief = random_belief(&mut rng, 33, 29, 0.0);
+    compare(
+        &g,
+        &belief,
+        &[vec![Pose::new(14.0, 16.0, 0.3)]],
+        Sensor::default(),
+        None,
+    );
+    // poses far outside the map (and one exactly on a cell centre)
+    let trajs = vec![
+        vec![
+            Pose::new(-500.0, 12.0, 0.0),
+            Pose::new(1e6, -1e6, 1.0),
+            Pose::new(3.0, 3.0, 2.0),
+        ],
+        vec![Pose::new(-30.0, -30.0, 0.78), Pose::new(60.0, 40.0, -2.0)],
+    ];
+    compare(&g, &belief, &trajs, Sensor::default(), None);
+    // sizes that are not multiples of the tile, wide and tall
+    for &(h, w) in &[(2usize, 3usize), (1, 300), (300, 1), (17, 9)] {
+        let b = random_belief(&mut rng, h, w, 0.0);
+        let t = random_trajs(&mut rng, h, w, 2, 5, 3.0);
+        compare(&g, &b, &t, Sensor::default(), None);
+    }
+    // 360 degree field of view, sharp sensor
+    let t = random_trajs(&mut rng, 33, 29, 3, 7, 0.0);
+    compare(
+        &g,
+        &belief,
+        &t,
+        Sensor {
+            r_max: 8.0,
+            fov_deg: 360.0,
+            k_r: 4.0,
+            k_theta: 20.0,
+        },
+        None,
+    );
+}
+
+#[test]
+fn all_zero_belief_gives_zero_objective_and_no_nan() {
+    let Some(g) = setup() else { return };
+    let belief = BeliefMap {
+        height: 40,
+        width: 50,
+        data: vec![0.0; 2000],
+    };
+    let trajs = vec![vec![Pose::new(20.0, 20.0, 0.0), Pose::new(25.0, 20.0, 0.0)]];
+    let plan =
+        VisibilityPlan::new(&g.ctx, &g.kernels, &belief, &[2], Sensor::default(), None).unwrap();
+    plan.set_poses(&g.ctx, &trajs[0]).unwrap();
+    let out = plan
+        .execute(
+            &g.ctx,
+            &g.kernels,
+            VisRequest {
+                gradient: true,
+                union_map: true,
+                traj_maps: false,
+            },
+        )
+        .unwrap();
+    let s = out.sums.unwrap();
+    assert_eq!(s.objective(), 0.0);
+    assert!(
+        s.union_v > 10.0,
+        "visibility is geometric and must not vanish: {}",
+        s.union_v
+    );
+    assert!(
+        out.grad.iter().flatten().all(|v| *v == 0.0),
+        "{:?}",
+        out.grad
+    );
+    assert!(out.union_map.iter().all(|v| v.is_finite()));
+    // the same through the twin
+    let f = twin::forward(&belief, &trajs, &Sensor::default());
+    assert_eq!(f.objective(), 0.0);
+    assert!(twin::gradient(&belief, &trajs, &Sensor::default(), &f)
+        .iter()
+        .flatten()
+        .all(|v| *v == 0.0));
+}
+
+#[test]
+fn banded_work_matches_unbanded_and_twin() {
+    // A 16 KiB binding limit forces the 150 x 130 map with K = 3 into many row bands.
+    let Some(g) = setup() else { return };
+    let mut rng = ChaCha8Rng::seed_from_u64(fresh_seed());
+    let belief = random_belief(&mut rng, 150, 130, 0.05);
+    let trajs = random_trajs(&mut rng, 150, 130, 3, 25, 10.0);
+    let bands = compare(&g, &belief, &trajs, Sensor::default(), Some(16 * 1024));
+    assert!(bands >= 10, "expected many bands, got {bands}");
+    assert_eq!(compare(&g, &belief, &trajs, Sensor::default(), None), 1);
+}
+
+#[test]
+fn map_larger_than_one_binding_is_split() {
+    // V_b of 9 trajectories over 2048 x 2048 cells is 151 MiB, above lavapipe's 128 MiB binding.
+    let Some(g) = setup() else { return };
+    let (h, w, k) = (2048usize, 2048usize, 9usize);
+    let mut rng = ChaCha8Rng::seed_from_u64(fresh_seed());
+    let belief = BeliefMap {
+        height: h,
+        width: w,
+        data: (0..h * w).map(|i| ((i % 7) as f32) / 7.0).collect(),
+    };
+    let trajs: Vec<Vec<Pose>> = (0..k)
+        .map(|_| {
+            (0..3)
+                .map(|_| {
+                    Pose::new(
+                        rng.random_range(0.0..2047.0),
+                        rng.random_range(0.0..2047.0),
+                        rng.random_range(-3.0..3.0),
+                    )
+                })
+                .collect()
+        })
+        .collect();
+    let lengths = vec![3; k];
+    let plan = VisibilityPlan::new(
+        &g.ctx,
+        &g.kernels,
+        &belief,
+        &lengths,
+        Sensor::default(),
+        None,
+    )
+    .unwrap();
+    let needed = (h * w * k * 4) as u64;
+    if needed > g.ctx.max_binding() {
+        assert!(
+            plan.n_bands() > 1,
+            "{needed} bytes must be split over bands"
+        );
+    }
+    plan.set_poses(&g.ctx, &trajs.iter().flatten().copied().collect::<Vec<_>>())
+        .unwrap();
+    let out = plan
+        .execute(
+            &g.ctx,
+            &g.kernels,
+            VisRequest {
+                gradient: true,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+    let f = twin::forward(&belief, &trajs, &Sensor::default());
+    let s = out.sums.unwrap();
+    assert_close(
+        "J (large map)",
+        &[s.objective()],
+        &[f.objective()],
+        1e-6,
+        1e-3,
+    );
+    assert_close(
+        "sum V_union (large map)",
+        &[s.union_v],
+        &[f.sums.union_v],
+        1e-2,
+        1e-4,
+    );
+    let gref: Vec<f64> = twin::gradient(&belief, &trajs, &Sensor::default(), &f)
+        .into_iter()
+        .flatten()
+        .collect();
+    let scale = gref.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let ggot: Vec<f64> = out
+        .grad
+        .iter()
+        .flat_map(|g| g.iter().map(|&v| v as f64))
+        .collect();
+    assert_close("gradient (large map)", &ggot, &gref, 1e-3 * scale, 1e-3);
+}
+
+#[test]
+fn same_inputs_give_identical_bits() {
+    let Some(g) = setup() else { return };
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let belief = random_belief(&mut rng, 64, 64, 0.1);
+    let trajs = random_trajs(&mut rng, 64, 64, 3, 20, 0.0);
+    let run = || {
+        let plan = VisibilityPlan::new(
+            &g.ctx,
+            &g.kernels,
+            &belief,
+            &[20, 20, 20],
+            Sensor::default(),
+            None,
+        )
+        .unwrap();
+        plan.set_poses(&g.ctx, &trajs.iter().flatten().copied().collect::<Vec<_>>())
+            .unwrap();
+        plan.execute(
+            &g.ctx,
+            &g.kernels,
+            VisRequest {
+                gradient: true,
+                union_map: true,
+                traj_maps: false,
+            },
+        )
+        .unwrap()
+    };
+    let (a, b) = (run(), run());
+    assert_eq!(a.grad, b.grad);
+    assert_eq!(a.union_map, b.union_map);
+    assert_eq!(a.sums, b.sums);
+}
+
+#[test]
+fn bad_plans_are_refused() {
+    let Some(g) = setup() else { return };
+    let belief = BeliefMap {
+        height: 8,
+        width: 8,
+        data: vec![0.5; 64],
+    };
+    assert!(
+        VisibilityPlan::new(&g.ctx, &g.kernels, &belief, &[], Sensor::default(), None).is_err()
+    );
+    assert!(VisibilityPlan::new(
+        &g.ctx,
+        &g.kernels,
+        &belief,
+        &[3, 0],
+        Sensor::default(),
+        None
+    )
+    .is_err());
+    let bad = Sensor {
+        r_max: -1.0,
+        ..Sensor::default()
+    };
+    let e = VisibilityPlan::new(&g.ctx, &g.kernels, &belief, &[3], bad, None)
+        .err()
+        .unwrap();
+    assert!(e.to_string().contains("--r-max"), "{e}");
+    let plan =
+        VisibilityPlan::new(&g.ctx, &g.kernels, &belief, &[3], Sensor::default(), None).unwrap();
+    assert!(plan.set_poses(&g.ctx, &[Pose::default()]).is_err());
+}
