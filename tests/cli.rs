@@ -1,0 +1,275 @@
+//! The binary end to end: JSON shape, exit codes, no partial output on bad input.
+
+mod common;
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_diffippo-gpu"));
+    c.env_remove("DIFFIPPO_ADAPTER");
+    c
+}
+
+fn run(args: &[&str]) -> Output {
+    bin().args(args).output().expect("binary runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Writes a demo scene (belief.npy, trajectories.csv) into `dir` with the CPU twin.
+fn demo(dir: &Path) {
+    let o = run(&[
+        "demo",
+        "--cpu",
+        "--size",
+        "64",
+        "--k",
+        "2",
+        "--out",
+        dir.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+#[test]
+fn eval_json_has_the_documented_shape_and_gpu_matches_cpu() {
+    let dir = tempfile::tempdir().unwrap();
+    demo(dir.path());
+    let b = dir.path().join("belief.npy");
+    let t = dir.path().join("trajectories.csv");
+    let args = [
+        "eval",
+        "--belief",
+        b.to_str().unwrap(),
+        "--trajectories",
+        t.to_str().unwrap(),
+        "--json",
+        "--r-max",
+        "20",
+    ];
+    let cpu = run(&[&args[..], &["--cpu"]].concat());
+    assert!(cpu.status.success(), "{}", stderr(&cpu));
+    let j: serde_json::Value = serde_json::from_slice(&cpu.stdout).unwrap();
+    assert_eq!(j["sensor"]["r_max"], 20.0);
+    assert_eq!(j["sensor"]["fov_deg"], 60.0);
+    assert_eq!(j["sensor"]["k_r"], 1.0);
+    assert_eq!(j["sensor"]["k_theta"], 5.0);
+    let per = j["per_trajectory"].as_array().unwrap();
+    assert_eq!(per.len(), 2);
+    assert_eq!(per[0]["traj"], 0);
+    assert_eq!(per[1]["traj"], 1);
+    for p in per {
+        for key in ["p_det", "path_length", "coverage", "efficiency"] {
+            assert!(
+                p[key].as_f64().is_some(),
+                "per_trajectory.{key} missing in {p}"
+            );
+        }
+        let (pd, len) = (
+            p["p_det"].as_f64().unwrap(),
+            p["path_length"].as_f64().unwrap(),
+        );
+        assert!((p["efficiency"].as_f64().unwrap() - pd / len).abs() < 1e-12);
+    }
+    let u = &j["union"];
+    for key in ["p_det", "coverage", "v_total", "v_redundant", "redundancy"] {
+        assert!(u[key].as_f64().is_some(), "union.{key} missing");
+    }
+    let sum_p: f64 = per.iter().map(|p| p["p_det"].as_f64().unwrap()).sum();
+    assert!(
+        u["p_det"].as_f64().unwrap() <= sum_p + 1e-9,
+        "union cannot exceed the sum"
+    );
+    let r = u["redundancy"].as_f64().unwrap();
+    assert!(
+        (u["v_redundant"].as_f64().unwrap() / u["v_total"].as_f64().unwrap() - r).abs() < 1e-12
+    );
+
+    if common::gpu().is_none() {
+        return;
+    }
+    let gpu = run(&args);
+    assert!(gpu.status.success(), "{}", stderr(&gpu));
+    let g: serde_json::Value = serde_json::from_slice(&gpu.stdout).unwrap();
+    for (a, b) in [
+        (&g["union"]["p_det"], &u["p_det"]),
+        (&g["union"]["coverage"], &u["coverage"]),
+        (&g["per_trajectory"][1]["p_det"], &per[1]["p_det"]),
+    ] {
+        let (a, b) = (a.as_f64().unwrap(), b.as_f64().unwrap());
+        assert!((a - b).abs() < 1e-4, "GPU {a} vs CPU {b}");
+    }
+    // the table form
+    let table = run(&[&args[..5], &["--cpu"]].concat());
+    let s = String::from_utf8_lossy(&table.stdout);
+    assert!(s.contains("P_det") && s.contains("redundancy"), "{s}");
+}
+
+#[test]
+fn bad_inputs_exit_2_and_leave_no_output() {
+    let dir = tempfile::tempdir().unwrap();
+    demo(dir.path());
+    let b = dir.path().join("belief.npy");
+    let rgb = dir.path().join("rgb.png");
+    image::RgbImage::new(8, 8).save(&rgb).unwrap();
+    let bad_t = dir.path().join("bad.csv");
+    std::fs::write(&bad_t, "traj,t,x,y,theta\n0,0,1,2,0\n0,1,1,inf,0\n").unwrap();
+    let out = dir.path().join("r.png");
+    let t = dir.path().join("trajectories.csv");
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec![
+                "eval",
+                "--cpu",
+                "--belief",
+                rgb.to_str().unwrap(),
+                "--trajectories",
+                t.to_str().unwrap(),
+            ],
+            "rgb.png",
+        ),
+        (
+            vec![
+                "render",
+                "--cpu",
+                "--belief",
+                b.to_str().unwrap(),
+                "--trajectories",
+                bad_t.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+            ],
+            "bad.csv: line 3",
+        ),
+        (
+            vec![
+                "render",
+                "--cpu",
+                "--belief",
+                b.to_str().unwrap(),
+                "--trajectories",
+                t.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+                "--rho",
+                "1.5",
+            ],
+            "--rho",
+        ),
+        (
+            vec![
+                "eval",
+                "--cpu",
+                "--belief",
+                b.to_str().unwrap(),
+                "--trajectories",
+                t.to_str().unwrap(),
+                "--k-theta",
+                "0",
+            ],
+            "--k-theta",
+        ),
+        (
+            vec![
+                "render",
+                "--cpu",
+                "--belief",
+                b.to_str().unwrap(),
+                "--trajectories",
+                t.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+                "--image",
+                "nope.png",
+            ],
+            "nope.png",
+        ),
+    ];
+    for (args, want) in cases {
+        let o = run(&args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(want), "{args:?}: {}", stderr(&o));
+        assert!(!out.exists(), "{args:?} left {}", out.display());
+    }
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().contains(".tmp"))
+        .collect();
+    assert!(leftovers.is_empty(), "temporary files left: {leftovers:?}");
+}
+
+#[test]
+fn render_writes_a_png_of_three_panels() {
+    let dir = tempfile::tempdir().unwrap();
+    demo(dir.path());
+    let out = dir.path().join("r.png");
+    let o = run(&[
+        "render",
+        "--cpu",
+        "--belief",
+        dir.path().join("belief.png").to_str().unwrap(),
+        "--trajectories",
+        dir.path().join("trajectories.csv").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let img = image::open(&out).unwrap();
+    assert!(
+        img.width() > 3 * img.height() / 2,
+        "three panels side by side: {}x{}",
+        img.width(),
+        img.height()
+    );
+}
+
+#[test]
+fn unknown_adapter_and_no_adapter_have_their_own_exit_code() {
+    let o = run(&["info", "--adapter", "no-such-gpu-xyz"]);
+    if common::gpu().is_some() {
+        // info lists adapters even when the filter matches none; eval must refuse it
+        let dir = tempfile::tempdir().unwrap();
+        demo(dir.path());
+        let o = run(&[
+            "eval",
+            "--adapter",
+            "no-such-gpu-xyz",
+            "--belief",
+            dir.path().join("belief.npy").to_str().unwrap(),
+            "--trajectories",
+            dir.path().join("trajectories.csv").to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+        assert!(stderr(&o).contains("no adapter matches"), "{}", stderr(&o));
+    }
+    drop(o);
+    // Hide every Vulkan driver: the error must say which package provides a software one.
+    let o = bin()
+        .args(["info"])
+        .env("VK_ICD_FILENAMES", "/nonexistent.json")
+        .env("VK_DRIVER_FILES", "/nonexistent.json")
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+    assert!(stderr(&o).contains("mesa-vulkan-drivers"), "{}", stderr(&o));
+}
+
+#[test]
+fn info_lists_adapters_with_limits() {
+    if common::gpu().is_none() {
+        return;
+    }
+    let o = run(&["info", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let list = j.as_array().unwrap();
+    assert!(!list.is_empty());
+    assert_eq!(list.iter().filter(|a| a["chosen"] == true).count(), 1);
+    assert!(list[0]["max_storage_buffer_binding_size"].as_u64().unwrap() > 0);
+    assert!(list[0]["backend"].as_str().is_some());
+}

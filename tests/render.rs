@@ -1,0 +1,104 @@
+//! Snapshot tests of renders. `DIFFIPPO_UPDATE_SNAPSHOTS=1 cargo test --release --test render`
+//! rewrites assets/snapshots/ (look at the PNGs before committing them).
+
+use std::path::PathBuf;
+
+use diffippo_gpu::belief::synthetic;
+use diffippo_gpu::reference::visibility as twin;
+use diffippo_gpu::render::{render_panels, RenderInput};
+use diffippo_gpu::sensor::Sensor;
+use diffippo_gpu::trajectory::{Pose, Trajectory, TrajectorySet};
+
+fn snapshot(name: &str, img: &image::RgbImage) {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("assets/snapshots")
+        .join(name);
+    if std::env::var("DIFFIPPO_UPDATE_SNAPSHOTS").is_ok_and(|v| v == "1") {
+        img.save(&path).unwrap();
+        eprintln!("rewrote {}", path.display());
+        return;
+    }
+    let want = image::open(&path)
+        .unwrap_or_else(|e| {
+            panic!(
+                "{}: {e} (DIFFIPPO_UPDATE_SNAPSHOTS=1 writes it)",
+                path.display()
+            )
+        })
+        .to_rgb8();
+    assert_eq!(want.dimensions(), img.dimensions(), "{name}: size changed");
+    // Tolerate last-bit colour differences from libm, not changed drawings.
+    let mut off = 0usize;
+    for (a, b) in want.pixels().zip(img.pixels()) {
+        if a.0.iter().zip(b.0).any(|(x, y)| x.abs_diff(y) > 2) {
+            off += 1;
+        }
+    }
+    let total = (img.width() * img.height()) as usize;
+    assert!(
+        off * 1000 <= total,
+        "{name}: {off} of {total} pixels differ from the snapshot"
+    );
+}
+
+fn scene() -> (diffippo_gpu::belief::BeliefMap, TrajectorySet) {
+    let mut belief = synthetic::gaussians(72, 96, 4, 3);
+    for i in 0..10 {
+        belief.data[30 * 96 + 40 + i] = f32::NAN; // a removed strip
+    }
+    let line = |id, y: f64, th: f64| Trajectory {
+        id,
+        poses: (0..20)
+            .map(|t| Pose::new(5.0 + 4.5 * t as f64, y + 0.6 * t as f64, th))
+            .collect(),
+    };
+    (
+        belief,
+        TrajectorySet::new(vec![line(0, 15.0, 0.13), line(1, 50.0, 0.13)]),
+    )
+}
+
+fn render(with_image: bool) -> image::RgbImage {
+    let (belief, trajs) = scene();
+    let t: Vec<Vec<Pose>> = trajs.trajectories.iter().map(|t| t.poses.clone()).collect();
+    let vis: Vec<f32> = twin::forward(&belief, &t, &Sensor::default())
+        .union_map()
+        .into_iter()
+        .map(|v| v as f32)
+        .collect();
+    let rgb = image::RgbImage::from_fn(96, 72, |x, y| {
+        image::Rgb([(x * 2) as u8, (y * 3) as u8, 90])
+    });
+    render_panels(&RenderInput {
+        height: belief.height,
+        width: belief.width,
+        belief: &belief.data,
+        visibility: &vis,
+        trajectories: &trajs,
+        overlay: with_image.then_some((&rgb, 0.6)),
+    })
+    .unwrap()
+}
+
+#[test]
+fn three_panel_render_matches_snapshot() {
+    snapshot("render_panels.png", &render(false));
+}
+
+#[test]
+fn overlay_render_matches_snapshot() {
+    let img = render(true);
+    snapshot("render_overlay.png", &img);
+    // the overlay panel blends: neither the plain colour map nor the image alone
+    assert_ne!(img, render(false));
+}
+
+#[test]
+fn trajectory_colours_are_distinct() {
+    let c: Vec<[u8; 3]> = (0..10).map(diffippo_gpu::render::traj_colour).collect();
+    for i in 0..10 {
+        for j in 0..i {
+            assert_ne!(c[i], c[j]);
+        }
+    }
+}
