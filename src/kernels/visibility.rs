@@ -194,7 +194,7 @@ fn n_values(k: usize) -> usize {
     2 * k + 3
 }
 
-/// Largest band height whose buffers each fit `limit` bytes (a multiple of 16 unless the
+/// Largest band height whose buffers each fit `limit` bytes (a multiple of TILE unless the
 /// whole map fits), or an error when not even one row fits.
 fn band_rows(h: usize, w: usize, k: usize, p: usize, limit: u64, max_groups: u64) -> Result<usize> {
     let tiles_x = w.div_ceil(TILE) as u64;
@@ -638,10 +638,11 @@ mod tests {
 
     #[test]
     fn bands_fit_the_limit() {
-        // 256 x 256, K = 5: vb is 1.25 MiB; a 64 KiB limit must split the map in bands of <= 12 rows.
-        let rows = band_rows(256, 256, 5, 720, 64 * 1024, 65535).unwrap();
-        assert!(rows * 256 * 4 * 5 <= 64 * 1024, "rows = {rows}");
-        assert!(rows >= 1);
+        // 256 x 256, K = 5, P = 720 under a 256 KiB limit: vb allows 51 rows, the bins of
+        // 32 tiles x 725 entries per tile row allow two tile rows, so 16 rows.
+        let rows = band_rows(256, 256, 5, 720, 256 * 1024, 65535).unwrap();
+        assert_eq!(rows, 2 * TILE);
+        assert!(rows * 256 * 4 * 5 <= 256 * 1024);
         assert_eq!(band_rows(256, 256, 5, 720, 1 << 30, 65535).unwrap(), 256);
         assert!(band_rows(256, 100_000, 64, 10, 1024, 65535).is_err());
     }
