@@ -207,11 +207,11 @@ fn twin_gradient_matches_central_differences() {
                     };
                     bump(&mut plus[b][t], h);
                     bump(&mut minus[b][t], -h);
-                    fd.push(
-                        (twin::objective(&belief, &plus, &sensor)
-                            - twin::objective(&belief, &minus, &sensor))
-                            / (2.0 * h),
-                    );
+                    // The uncut objective is smooth; the cut one jumps by < 1e-8 where a cell
+                    // crosses r_cut, which central differences would amplify by 1 / 2h.
+                    let jp = twin::objective_uncut(&belief, &plus, &sensor);
+                    let jm = twin::objective_uncut(&belief, &minus, &sensor);
+                    fd.push((jp - jm) / (2.0 * h));
                 }
             }
         }

@@ -11,38 +11,11 @@ fn sigmoid(z: f32) -> f32 {
     return 1.0 / (1.0 + exp(-clamp(z, -80.0, 80.0)));
 }
 
-// log(1 + x) accurate for small |x| (Goldberg's trick).
+// log(1 + x) accurate for small |x| (Goldberg's trick); a select, not a branch, so SIMD
+// adapters do not pay for both sides.
 fn log1p_(x: f32) -> f32 {
     let u = 1.0 + x;
-    if u == 1.0 {
-        return x;
-    }
-    return log(u) * (x / (u - 1.0));
-}
-
-// log(1 + x) per component (Goldberg's trick, as log1p_).
-fn log1p4(x: vec4<f32>) -> vec4<f32> {
-    let u = 1.0 + x;
-    return select(log(u) * (x / (u - 1.0)), x, u == vec4<f32>(1.0));
-}
-
-fn sigmoid4(z: vec4<f32>) -> vec4<f32> {
-    return 1.0 / (1.0 + exp(-clamp(z, vec4<f32>(-80.0), vec4<f32>(80.0))));
-}
-
-// pose_visibility for the four cells (cx[k], cy) at once; q = (x, y, cos theta, sin theta).
-fn pose_visibility4(cx: vec4<f32>, cy: f32, q: vec4<f32>, rc2: f32) -> vec4<f32> {
-    let dx = cx - q.x;
-    let dy = vec4<f32>(cy - q.y);
-    let d2 = dx * dx + dy * dy;
-    let d = sqrt(d2);
-    let r = sigmoid4(params.k_r * (params.r_max - d));
-    let cr = q.z * dy - q.w * dx;
-    let dt = q.z * dx + q.w * dy;
-    let ang = select(atan2(cr, dt), vec4<f32>(0.0), d2 < vec4<f32>(D2_MIN));
-    let a = sigmoid4(params.k_theta * (params.half_fov - abs(ang)));
-    let v = min(r * a, vec4<f32>(V_MAX));
-    return select(v, vec4<f32>(0.0), d2 > vec4<f32>(rc2));
+    return select(log(u) * (x / (u - 1.0)), x, u == 1.0);
 }
 
 struct PoseCell {
