@@ -351,19 +351,20 @@ fn map_larger_than_one_binding_is_split() {
     let Some(g) = setup() else { return };
     let (h, w, k) = (2048usize, 2048usize, 9usize);
     let mut rng = ChaCha8Rng::seed_from_u64(fresh_seed());
-    let belief = BeliefMap {
-        height: h,
-        width: w,
-        data: (0..h * w).map(|i| ((i % 7) as f32) / 7.0).collect(),
-    };
+    // smooth belief: a striped one makes the per-pose gradient a near-cancelling sum whose
+    // f32 error is set by the cancellation, not by the kernels
+    let belief = diffippo_gpu::belief::synthetic::gaussians(h, w, 8, rng.random());
     let trajs: Vec<Vec<Pose>> = (0..k)
         .map(|_| {
             (0..3)
                 .map(|_| {
+                    // f32 spacing near 2048 is 1.2e-4 px; give both sides the same pose,
+                    // so that what is compared is the banded arithmetic, not input rounding
+                    let f32_exact = |v: f64| (v * 64.0).round() / 64.0;
                     Pose::new(
-                        rng.random_range(0.0..2047.0),
-                        rng.random_range(0.0..2047.0),
-                        rng.random_range(-3.0..3.0),
+                        f32_exact(rng.random_range(0.0..2047.0)),
+                        f32_exact(rng.random_range(0.0..2047.0)),
+                        f32_exact(rng.random_range(-3.0..3.0)),
                     )
                 })
                 .collect()
