@@ -193,25 +193,30 @@ fn twin_gradient_matches_central_differences() {
     ] {
         let f = twin::forward(&belief, &trajs, &sensor);
         let g = twin::gradient(&belief, &trajs, &sensor, &f);
-        let h = 1e-5;
+        // Five-point central differences with a small step: truncation O(h^4) keeps cells close
+        // to a pose (sharp curvature) harmless, and the step stays well inside the kink of
+        // |dtheta| that a cell exactly on the heading ray puts into the paper's model.
+        let h = 2e-6;
         let mut fd = Vec::new();
         for b in 0..trajs.len() {
             for t in 0..trajs[b].len() {
                 for c in 0..3 {
-                    let mut plus = trajs.clone();
-                    let mut minus = trajs.clone();
-                    let bump = |p: &mut Pose, d: f64| match c {
-                        0 => p.x += d,
-                        1 => p.y += d,
-                        _ => p.theta += d,
-                    };
-                    bump(&mut plus[b][t], h);
-                    bump(&mut minus[b][t], -h);
                     // The uncut objective is smooth; the cut one jumps by < 1e-8 where a cell
-                    // crosses r_cut, which central differences would amplify by 1 / 2h.
-                    let jp = twin::objective_uncut(&belief, &plus, &sensor);
-                    let jm = twin::objective_uncut(&belief, &minus, &sensor);
-                    fd.push((jp - jm) / (2.0 * h));
+                    // crosses r_cut, which differences would amplify by 1 / h.
+                    let j_at = |d: f64| {
+                        let mut moved = trajs.clone();
+                        let p = &mut moved[b][t];
+                        match c {
+                            0 => p.x += d,
+                            1 => p.y += d,
+                            _ => p.theta += d,
+                        }
+                        twin::objective_uncut(&belief, &moved, &sensor)
+                    };
+                    fd.push(
+                        (j_at(-2.0 * h) - 8.0 * j_at(-h) + 8.0 * j_at(h) - j_at(2.0 * h))
+                            / (12.0 * h),
+                    );
                 }
             }
         }
