@@ -65,18 +65,9 @@ impl BeliefMap {
 
     /// Reads `.npy` or `.png` by extension.
     pub fn load(path: &Path) -> Result<Self> {
-        let ext = path
-            .extension()
-            .and_then(|e| e.to_str())
-            .unwrap_or("")
-            .to_ascii_lowercase();
-        match ext.as_str() {
-            "npy" => Self::load_npy(path),
-            "png" => Self::load_png(path),
-            _ => Err(Error::format(
-                path,
-                "unknown belief format: expected a .npy or .png file",
-            )),
+        match format_of(path)? {
+            Format::Npy => Self::load_npy(path),
+            Format::Png => Self::load_png(path),
         }
     }
 
@@ -176,28 +167,11 @@ impl BeliefMap {
             .sum()
     }
 
-    /// Largest finite value (0 for an all-removed map).
-    pub fn max(&self) -> f32 {
-        self.data
-            .iter()
-            .copied()
-            .filter(|v| !v.is_nan())
-            .fold(0.0, f32::max)
-    }
-
+    /// Writes `.npy` or `.png` by extension.
     pub fn save(&self, path: &Path) -> Result<()> {
-        let ext = path
-            .extension()
-            .and_then(|e| e.to_str())
-            .unwrap_or("")
-            .to_ascii_lowercase();
-        match ext.as_str() {
-            "npy" => self.save_npy(path),
-            "png" => self.save_png(path),
-            _ => Err(Error::format(
-                path,
-                "unknown belief format: expected a .npy or .png file",
-            )),
+        match format_of(path)? {
+            Format::Npy => self.save_npy(path),
+            Format::Png => self.save_png(path),
         }
     }
 
@@ -221,6 +195,27 @@ impl BeliefMap {
         let img = image::GrayImage::from_raw(self.width as u32, self.height as u32, px)
             .ok_or_else(|| Error::invalid(path.display().to_string(), "bad image size"))?;
         crate::render::save_png(&image::DynamicImage::ImageLuma8(img), path)
+    }
+}
+
+enum Format {
+    Npy,
+    Png,
+}
+
+fn format_of(path: &Path) -> Result<Format> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    match ext.as_str() {
+        "npy" => Ok(Format::Npy),
+        "png" => Ok(Format::Png),
+        _ => Err(Error::format(
+            path,
+            "unknown belief format: expected a .npy or .png file",
+        )),
     }
 }
 

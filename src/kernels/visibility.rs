@@ -297,11 +297,12 @@ impl VisibilityPlan {
         let nv = n_values(k) as u64;
         tracing::debug!(bands = bands.len(), rows, "visibility plan");
 
-        let mut offsets = Vec::with_capacity(k + 1);
-        offsets.push(0u32);
-        for &n in lengths {
-            offsets.push(offsets.last().unwrap() + n as u32);
-        }
+        let offsets: Vec<u32> = std::iter::once(0)
+            .chain(lengths.iter().scan(0u32, |acc, &n| {
+                *acc += n as u32;
+                Some(*acc)
+            }))
+            .collect();
         ctx.scoped("allocating visibility buffers", || {
             let params = uniform_buffer(ctx, "vis params", std::mem::size_of::<VisParams>() as u64);
             let poses = storage_buffer(ctx, "vis poses", p as u64 * 32);
@@ -360,12 +361,6 @@ impl VisibilityPlan {
                 bind,
             }
         })
-    }
-
-    #[doc(hidden)]
-    pub fn debug_poses(&self, ctx: &GpuContext) -> Vec<f32> {
-        bytemuck::cast_slice(&read_buffer(ctx, &self.poses, 0, self.n_poses as u64 * 32).unwrap())
-            .to_vec()
     }
 
     pub fn n_bands(&self) -> usize {
