@@ -412,7 +412,6 @@ impl VisibilityPlan {
         }
     }
 
-    /// Records the dispatches of one band into `enc`.
     /// The dispatches of one band, in order: (kernel name, pipeline, workgroups).
     fn dispatches<'k>(
         &self,
