@@ -45,6 +45,28 @@ fn random_belief(rng: &mut ChaCha8Rng, h: usize, w: usize, removed: f64) -> Beli
     }
 }
 
+/// Whether pose `p` is clear of the model's corners: its heading ray (ahead or behind) misses
+/// every cell centre within `r` by more than 1e-4 rad, and no centre is within 0.3 px. On the
+/// ray |dtheta| has a corner, so f32 and f64 may take different sides and finite
+/// differences straddle it; such poses test rounding, not the kernels.
+fn clear_of_cells(p: &Pose, h: usize, w: usize, r: f64) -> bool {
+    let (i0, i1) = (
+        (p.y - r).floor().max(0.0) as usize,
+        ((p.y + r).ceil().max(0.0) as usize).min(h),
+    );
+    let (j0, j1) = (
+        (p.x - r).floor().max(0.0) as usize,
+        ((p.x + r).ceil().max(0.0) as usize).min(w),
+    );
+    (i0..i1).all(|i| {
+        (j0..j1).all(|j| {
+            let (dx, dy) = (j as f64 - p.x, i as f64 - p.y);
+            let d = dx.hypot(dy);
+            d > r || (d > 0.3 && (dy.atan2(dx) - p.theta).sin().abs() > 1e-4)
+        })
+    })
+}
+
 fn random_trajs(
     rng: &mut ChaCha8Rng,
     h: usize,
@@ -53,15 +75,19 @@ fn random_trajs(
     t: usize,
     margin: f64,
 ) -> Vec<Vec<Pose>> {
+    let r = Sensor::default().r_cut().max(50.0);
     (0..k)
         .map(|_| {
             (0..t)
-                .map(|_| {
-                    Pose::new(
+                .map(|_| loop {
+                    let p = Pose::new(
                         rng.random_range(-margin..w as f64 + margin),
                         rng.random_range(-margin..h as f64 + margin),
                         rng.random_range(-4.0..4.0),
-                    )
+                    );
+                    if clear_of_cells(&p, h, w, r) {
+                        break p;
+                    }
                 })
                 .collect()
         })
@@ -168,16 +194,19 @@ fn portable_kernels_match_twin_too() {
 fn twin_gradient_matches_central_differences() {
     let mut rng = ChaCha8Rng::seed_from_u64(fresh_seed());
     let belief = random_belief(&mut rng, 48, 40, 0.1);
-    // poses well inside so that no cell sits on a pose (the bearing is undefined there)
+    // Poses clear of the |dtheta| corner (see clear_of_cells) and well inside the map.
     let trajs: Vec<Vec<Pose>> = (0..3)
         .map(|_| {
             (0..6)
-                .map(|_| {
-                    Pose::new(
+                .map(|_| loop {
+                    let p = Pose::new(
                         rng.random_range(5.3..34.7),
                         rng.random_range(5.3..42.7),
                         rng.random_range(-3.0..3.0),
-                    )
+                    );
+                    if clear_of_cells(&p, 48, 40, 100.0) {
+                        break p;
+                    }
                 })
                 .collect()
         })
@@ -362,15 +391,18 @@ fn map_larger_than_one_binding_is_split() {
     let trajs: Vec<Vec<Pose>> = (0..k)
         .map(|_| {
             (0..3)
-                .map(|_| {
+                .map(|_| loop {
                     // f32 spacing near 2048 is 1.2e-4 px; give both sides the same pose,
                     // so that what is compared is the banded arithmetic, not input rounding
                     let f32_exact = |v: f64| (v * 64.0).round() / 64.0;
-                    Pose::new(
+                    let p = Pose::new(
                         f32_exact(rng.random_range(0.0..2047.0)),
                         f32_exact(rng.random_range(0.0..2047.0)),
                         f32_exact(rng.random_range(-3.0..3.0)),
-                    )
+                    );
+                    if clear_of_cells(&p, h, w, 50.0) {
+                        break p;
+                    }
                 })
                 .collect()
         })
