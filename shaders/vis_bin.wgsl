@@ -14,7 +14,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let ty = tile / params.tiles_x;
     let first = traj_off[b];
     let last = traj_off[b + 1u];
-    let base = n_tiles * params.n_traj + tile * params.n_poses + first;
+    let base = bin_base(tile, b);
     var n = 0u;
     for (var p = first; p < last; p++) {
         if tile_sees(tx, ty, poses[p].xy) {

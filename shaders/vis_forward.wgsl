@@ -1,27 +1,25 @@
 // Per-trajectory soft-union visibility V_b = 1 - prod_t (1 - V_t) for each cell of a 8 x 8
 // tile, and logq = (log(1 - V_union), B (1 - V_union)), V_union over all K trajectories.
-// Workgroup = tile of 8 x 8 cells, invocation = cell; the poses of each trajectory near
+// Workgroup = tile of 8 x 8 cells, invocation = cell (tile_cell); the poses of each trajectory near
 // the tile come from vis_bin's list.
 #import vis_bindings
 #import sensor
 
-@compute @workgroup_size(8, 8)
-fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
-    let col = wid.x * 8u + lid.x;
-    let row = wid.y * 8u + lid.y;
-    if col >= params.width || row >= params.band_rows {
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+    let tc = tile_cell(wid, li);
+    if !tc.inside {
         return;
     }
-    let tile = wid.y * params.tiles_x + wid.x;
-    let n_tiles = params.tiles_x * params.tiles_y;
+    let tile = tc.tile;
+    let cell = tc.cell;
     let cells = params.width * params.band_rows;
-    let cell = row * params.width + col;
-    let cx = f32(col);
-    let cy = f32(params.row0 + row);
+    let cx = tc.centre.x;
+    let cy = tc.centre.y;
     var lq = 0.0;
     for (var b = 0u; b < params.n_traj; b++) {
         let n = bins[tile * params.n_traj + b];
-        let base = n_tiles * params.n_traj + tile * params.n_poses + traj_off[b];
+        let base = bin_base(tile, b);
         var lb = 0.0;
         for (var i = 0u; i < n; i++) {
             let q = poses[bins[base + i]];

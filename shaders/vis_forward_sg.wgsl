@@ -12,20 +12,18 @@
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) li: u32,
         @builtin(subgroup_size) sg_size: u32, @builtin(subgroup_invocation_id) sg_lane: u32) {
-    let col = wid.x * 8u + li % 8u;
-    let row = wid.y * 8u + li / 8u;
+    let tc = tile_cell(wid, li);
     // No early return: every lane must take part in the shuffles.
-    let inside = col < params.width && row < params.band_rows;
-    let tile = wid.y * params.tiles_x + wid.x;
-    let n_tiles = params.tiles_x * params.tiles_y;
+    let inside = tc.inside;
+    let tile = tc.tile;
+    let cell = tc.cell;
     let cells = params.width * params.band_rows;
-    let cell = row * params.width + col;
-    let cx = f32(col);
-    let cy = f32(params.row0 + row);
+    let cx = tc.centre.x;
+    let cy = tc.centre.y;
     var lq = 0.0;
     for (var b = 0u; b < params.n_traj; b++) {
         let n = bins[tile * params.n_traj + b];
-        let base = n_tiles * params.n_traj + tile * params.n_poses + traj_off[b];
+        let base = bin_base(tile, b);
         var lb = 0.0;
         for (var c0 = 0u; c0 < n; c0 += sg_size) {
             var mine = vec4<f32>(0.0);

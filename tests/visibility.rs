@@ -6,7 +6,7 @@ mod common;
 use common::{assert_close, gpu};
 use diffippo_gpu::belief::BeliefMap;
 use diffippo_gpu::gpu::GpuContext;
-use diffippo_gpu::kernels::visibility::{VisRequest, VisibilityKernels, VisibilityPlan};
+use diffippo_gpu::kernels::visibility::{VisOutput, VisRequest, VisibilityKernels, VisibilityPlan};
 use diffippo_gpu::reference::visibility as twin;
 use diffippo_gpu::sensor::Sensor;
 use diffippo_gpu::trajectory::Pose;
@@ -105,6 +105,30 @@ fn setup() -> Option<Gpu> {
     Some(Gpu { ctx, kernels })
 }
 
+/// Plans, uploads and runs the GPU with every output; returns the bands used and the output.
+fn run_gpu(
+    g: &Gpu,
+    belief: &BeliefMap,
+    trajs: &[Vec<Pose>],
+    sensor: Sensor,
+    limit: Option<u64>,
+) -> (usize, VisOutput) {
+    let lengths: Vec<usize> = trajs.iter().map(|t| t.len()).collect();
+    let plan =
+        VisibilityPlan::new(&g.ctx, &g.kernels, belief, &lengths, sensor, limit).expect("plan");
+    let flat: Vec<Pose> = trajs.iter().flatten().copied().collect();
+    plan.set_poses(&g.ctx, &flat).unwrap();
+    let all = VisRequest {
+        gradient: true,
+        union_map: true,
+        traj_maps: true,
+    };
+    (
+        plan.n_bands(),
+        plan.execute(&g.ctx, &g.kernels, all).expect("execute"),
+    )
+}
+
 /// Runs the GPU with every output, compares with the twin. Returns the number of bands used.
 fn compare(
     g: &Gpu,
@@ -113,22 +137,7 @@ fn compare(
     sensor: Sensor,
     limit: Option<u64>,
 ) -> usize {
-    let lengths: Vec<usize> = trajs.iter().map(|t| t.len()).collect();
-    let plan =
-        VisibilityPlan::new(&g.ctx, &g.kernels, belief, &lengths, sensor, limit).expect("plan");
-    let flat: Vec<Pose> = trajs.iter().flatten().copied().collect();
-    plan.set_poses(&g.ctx, &flat).unwrap();
-    let out = plan
-        .execute(
-            &g.ctx,
-            &g.kernels,
-            VisRequest {
-                gradient: true,
-                union_map: true,
-                traj_maps: true,
-            },
-        )
-        .expect("execute");
+    let (bands, out) = run_gpu(g, belief, trajs, sensor, limit);
     let f = twin::forward(belief, trajs, &sensor);
     let grad_ref = twin::gradient(belief, trajs, &sensor, &f);
     let f64s = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<_>>();
@@ -160,7 +169,7 @@ fn compare(
     let scale = gref.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     assert!(ggot.iter().all(|v| v.is_finite()), "non-finite gradient");
     assert_close("gradient", &ggot, &gref, 1e-3 * scale, 1e-3);
-    plan.n_bands()
+    bands
 }
 
 #[test]
@@ -471,29 +480,7 @@ fn same_inputs_give_identical_bits() {
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let belief = random_belief(&mut rng, 64, 64, 0.1);
     let trajs = random_trajs(&mut rng, 64, 64, 3, 20, 0.0);
-    let run = || {
-        let plan = VisibilityPlan::new(
-            &g.ctx,
-            &g.kernels,
-            &belief,
-            &[20, 20, 20],
-            Sensor::default(),
-            None,
-        )
-        .unwrap();
-        plan.set_poses(&g.ctx, &trajs.iter().flatten().copied().collect::<Vec<_>>())
-            .unwrap();
-        plan.execute(
-            &g.ctx,
-            &g.kernels,
-            VisRequest {
-                gradient: true,
-                union_map: true,
-                traj_maps: false,
-            },
-        )
-        .unwrap()
-    };
+    let run = || run_gpu(&g, &belief, &trajs, Sensor::default(), None).1;
     let (a, b) = (run(), run());
     assert_eq!(a.grad, b.grad);
     assert_eq!(a.union_map, b.union_map);

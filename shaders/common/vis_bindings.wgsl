@@ -53,3 +53,27 @@ fn tile_sees(tx: u32, ty: u32, q: vec2<f32>) -> bool {
     let e = q - clamp(q, lo, hi);
     return dot(e, e) <= params.r_cut * params.r_cut;
 }
+
+// Cell `li` (row-major, 8 x 8) of tile `wid` in this band: indices and centre.
+struct TileCell {
+    inside: bool,  // within the band (edge tiles overhang the map)
+    tile: u32,
+    cell: u32,     // row * W + col within the band
+    centre: vec2<f32>,
+}
+
+fn tile_cell(wid: vec3<u32>, li: u32) -> TileCell {
+    let col = wid.x * 8u + li % 8u;
+    let row = wid.y * 8u + li / 8u;
+    return TileCell(
+        col < params.width && row < params.band_rows,
+        wid.y * params.tiles_x + wid.x,
+        row * params.width + col,
+        vec2<f32>(f32(col), f32(params.row0 + row)),
+    );
+}
+
+// Start of trajectory b's pose list of `tile` in `bins` (its count is bins[tile * K + b]).
+fn bin_base(tile: u32, b: u32) -> u32 {
+    return params.tiles_x * params.tiles_y * params.n_traj + tile * params.n_poses + traj_off[b];
+}
