@@ -120,11 +120,7 @@ pub fn visibility_bench(adapter: Option<&str>, a: &VisBenchArgs) -> Result<VisBe
     let kernels = VisibilityKernels::new(&ctx)?;
     let sensor = Sensor::default();
     let belief: BeliefMap = synthetic::gaussians(a.size, a.size, 6, a.seed);
-    let bar = if super::interactive() {
-        indicatif::ProgressBar::new(a.k.len() as u64)
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
+    let bar = super::progress_bar(a.k.len() as u64, "team sizes");
     let mut rows = Vec::new();
     for &k in &a.k {
         bar.set_message(format!("K = {k}"));

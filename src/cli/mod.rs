@@ -48,6 +48,8 @@ pub enum Command {
     /// Synthetic belief map + lawnmower team, evaluated and rendered (the main job until the
     /// full pipeline lands).
     Demo(DemoArgs),
+    /// Synthetic belief datasets (blobs, scattered Gaussians, mixed) with previews and a manifest.
+    Dataset(DatasetArgs),
     /// Throughput benchmarks.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -140,6 +142,62 @@ pub struct DemoArgs {
     pub json: bool,
     #[arg(long)]
     pub cpu: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct DatasetArgs {
+    #[arg(long, value_enum)]
+    pub kind: crate::belief::dataset::Kind,
+    /// Number of maps in the whole run (all shards together).
+    #[arg(long)]
+    pub count: usize,
+    #[arg(long, default_value_t = 256)]
+    pub size: usize,
+    #[arg(long)]
+    pub seed: u64,
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Make only the maps with index = I mod N; manifests of all shards concatenate.
+    #[arg(long)]
+    pub shard: Option<crate::belief::dataset::Shard>,
+}
+
+fn dataset(a: &DatasetArgs) -> Result<()> {
+    use crate::belief::dataset::{write, DatasetSpec};
+    let spec = DatasetSpec {
+        kind: a.kind,
+        count: a.count,
+        size: a.size,
+        seed: a.seed,
+        out: a.out.clone(),
+        shard: a.shard,
+    };
+    spec.validate()?;
+    let bar = progress_bar(spec.indices().len() as u64, "maps");
+    let t0 = std::time::Instant::now();
+    let entries = write(&spec, &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    tracing::info!(
+        maps = entries.len(),
+        seconds = t0.elapsed().as_secs_f64(),
+        manifest = %spec.manifest_path().display(),
+        "dataset written"
+    );
+    Ok(())
+}
+
+/// A progress bar on stderr when it is a terminal, hidden otherwise.
+pub fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
+    if !interactive() {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new(len);
+    if let Ok(style) = indicatif::ProgressStyle::with_template(&format!(
+        "{{bar:40}} {{pos}}/{{len}} {what} [{{elapsed}} < {{eta}}]"
+    )) {
+        bar.set_style(style);
+    }
+    bar
 }
 
 /// Runs the forward pass on the GPU (or the CPU twin) and returns sums plus, when asked,
@@ -349,6 +407,7 @@ pub fn run(cli: &Cli) -> Result<()> {
         Command::Eval(a) => eval(adapter, a),
         Command::Render(a) => render(adapter, a),
         Command::Demo(a) => demo(adapter, a),
+        Command::Dataset(a) => dataset(a),
         Command::Bench(b) => bench::run(adapter, b),
     }
 }

@@ -1,0 +1,316 @@
+//! Synthetic belief datasets as in the paper's experiments: irregular smooth blobs, sparse
+//! scattered anisotropic Gaussians, and both in one map. Every map has its own seed derived
+//! from the run seed and its index, so shards of one run produce exactly the maps (and the
+//! bytes) of the unsharded run.
+
+use std::path::{Path, PathBuf};
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::Serialize;
+use serde_json::json;
+
+use super::BeliefMap;
+use crate::error::{Error, Result};
+use crate::export::atomic_write;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Kind {
+    Blobs,
+    Gaussians,
+    Mixed,
+}
+
+impl Kind {
+    pub fn name(self) -> &'static str {
+        match self {
+            Kind::Blobs => "blobs",
+            Kind::Gaussians => "gaussians",
+            Kind::Mixed => "mixed",
+        }
+    }
+}
+
+/// `I/N`: this process makes the maps whose index is I modulo N.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    pub index: usize,
+    pub count: usize,
+}
+
+impl std::str::FromStr for Shard {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        let (i, n) = s
+            .split_once('/')
+            .ok_or_else(|| format!("{s:?} is not I/N"))?;
+        let (index, count): (usize, usize) = (
+            i.trim()
+                .parse()
+                .map_err(|_| format!("{i:?} is not a number"))?,
+            n.trim()
+                .parse()
+                .map_err(|_| format!("{n:?} is not a number"))?,
+        );
+        if count == 0 || index >= count {
+            return Err(format!("shard {index}/{count}: need 0 <= I < N"));
+        }
+        Ok(Shard { index, count })
+    }
+}
+
+/// SplitMix64 step: decorrelates the per-map seeds of one run.
+fn mix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The seed of map `index` of a run seeded with `seed`.
+pub fn map_seed(seed: u64, index: usize) -> u64 {
+    mix(seed ^ mix(index as u64))
+}
+
+fn smoothstep(e0: f64, e1: f64, x: f64) -> f64 {
+    let t = ((x - e0) / (e1 - e0)).clamp(0.0, 1.0);
+    t * t * (3.0 - 2.0 * t)
+}
+
+/// Value noise in [0, 1]: random values on a grid of `cell` px, smoothly interpolated.
+fn value_noise(rng: &mut ChaCha8Rng, size: usize, cell: f64) -> Vec<f64> {
+    let g = (size as f64 / cell).ceil() as usize + 2;
+    let grid: Vec<f64> = (0..g * g).map(|_| rng.random::<f64>()).collect();
+    let mut out = vec![0.0; size * size];
+    for i in 0..size {
+        let fy = i as f64 / cell;
+        let (y0, ty) = (fy.floor() as usize, smoothstep(0.0, 1.0, fy.fract()));
+        for j in 0..size {
+            let fx = j as f64 / cell;
+            let (x0, tx) = (fx.floor() as usize, smoothstep(0.0, 1.0, fx.fract()));
+            let v = |y: usize, x: usize| grid[y * g + x];
+            let top = v(y0, x0) * (1.0 - tx) + v(y0, x0 + 1) * tx;
+            let bottom = v(y0 + 1, x0) * (1.0 - tx) + v(y0 + 1, x0 + 1) * tx;
+            out[i * size + j] = top * (1.0 - ty) + bottom * ty;
+        }
+    }
+    out
+}
+
+fn normalise(v: &mut [f64]) {
+    let (lo, hi) = v
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
+    let span = (hi - lo).max(1e-12);
+    for x in v {
+        *x = (*x - lo) / span;
+    }
+}
+
+/// Irregular smooth blobs: two octaves of value noise, thresholded with a soft edge, times a
+/// slowly varying intensity.
+fn blobs(rng: &mut ChaCha8Rng, size: usize, sparse: bool) -> (Vec<f64>, serde_json::Value) {
+    let cell = rng.random_range(0.08..0.22) * size as f64;
+    let mut field = value_noise(rng, size, cell);
+    let detail = value_noise(rng, size, cell * 0.45);
+    for (f, d) in field.iter_mut().zip(&detail) {
+        *f = 0.72 * *f + 0.28 * d;
+    }
+    normalise(&mut field);
+    let threshold = if sparse {
+        rng.random_range(0.68..0.8)
+    } else {
+        rng.random_range(0.55..0.72)
+    };
+    let edge = rng.random_range(0.04..0.12);
+    let mut intensity = value_noise(rng, size, cell * 2.5);
+    normalise(&mut intensity);
+    let (i_lo, i_hi) = (rng.random_range(0.25..0.6), rng.random_range(0.8..1.0));
+    let out = field
+        .iter()
+        .zip(&intensity)
+        .map(|(&f, &s)| smoothstep(threshold, threshold + edge, f) * (i_lo + (i_hi - i_lo) * s))
+        .collect();
+    (
+        out,
+        json!({ "cell_px": cell, "threshold": threshold, "edge": edge, "intensity": [i_lo, i_hi] }),
+    )
+}
+
+/// A random number of sparse anisotropic Gaussians, max-combined.
+fn scattered(rng: &mut ChaCha8Rng, size: usize, few: bool) -> (Vec<f64>, serde_json::Value) {
+    let n = if few {
+        rng.random_range(2..=6)
+    } else {
+        rng.random_range(3..=12)
+    };
+    let s = size as f64;
+    let g: Vec<[f64; 6]> = (0..n)
+        .map(|_| {
+            [
+                rng.random_range(0.05..0.95) * s,
+                rng.random_range(0.05..0.95) * s,
+                rng.random_range(0.012..0.06) * s,
+                rng.random_range(0.012..0.06) * s,
+                rng.random_range(0.0..std::f64::consts::PI),
+                rng.random_range(0.3..1.0),
+            ]
+        })
+        .collect();
+    let mut out = vec![0.0; size * size];
+    for (k, o) in out.iter_mut().enumerate() {
+        let (x, y) = ((k % size) as f64, (k / size) as f64);
+        for &[cx, cy, sa, sb, rot, peak] in &g {
+            let (dx, dy) = (x - cx, y - cy);
+            let (c, sn) = (rot.cos(), rot.sin());
+            let (u, w) = (c * dx + sn * dy, -sn * dx + c * dy);
+            *o = f64::max(
+                *o,
+                peak * (-0.5 * ((u / sa).powi(2) + (w / sb).powi(2))).exp(),
+            );
+        }
+    }
+    (out, json!({ "count": n, "gaussians": g }))
+}
+
+/// One map of `kind` with its generation parameters.
+pub fn generate(kind: Kind, size: usize, seed: u64) -> (BeliefMap, serde_json::Value) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (values, params) = match kind {
+        Kind::Blobs => blobs(&mut rng, size, false),
+        Kind::Gaussians => scattered(&mut rng, size, false),
+        Kind::Mixed => {
+            let (a, pa) = blobs(&mut rng, size, true);
+            let (b, pb) = scattered(&mut rng, size, true);
+            (
+                a.iter().zip(&b).map(|(x, y)| x.max(*y)).collect(),
+                json!({ "blobs": pa, "gaussians": pb }),
+            )
+        }
+    };
+    let data = values
+        .into_iter()
+        .map(|v| v.clamp(0.0, 1.0) as f32)
+        .collect();
+    (
+        BeliefMap {
+            height: size,
+            width: size,
+            data,
+        },
+        params,
+    )
+}
+
+/// One manifest line.
+#[derive(Debug, Clone, Serialize)]
+pub struct Entry {
+    pub file: String,
+    pub preview: String,
+    pub kind: Kind,
+    pub index: usize,
+    pub seed: u64,
+    pub size: usize,
+    pub params: serde_json::Value,
+}
+
+#[derive(Debug, Clone)]
+pub struct DatasetSpec {
+    pub kind: Kind,
+    pub count: usize,
+    pub size: usize,
+    pub seed: u64,
+    pub out: PathBuf,
+    pub shard: Option<Shard>,
+}
+
+impl DatasetSpec {
+    pub fn validate(&self) -> Result<()> {
+        if self.count == 0 {
+            return Err(Error::invalid("--count", "must be at least 1"));
+        }
+        if !(16..=8192).contains(&self.size) {
+            return Err(Error::invalid(
+                "--size",
+                format!("{} is not in 16..=8192", self.size),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The indices this process makes.
+    pub fn indices(&self) -> Vec<usize> {
+        let s = self.shard.unwrap_or(Shard { index: 0, count: 1 });
+        (s.index..self.count).step_by(s.count).collect()
+    }
+
+    /// Manifest path: `manifest.jsonl`, or `manifest-I-of-N.jsonl` for a shard.
+    pub fn manifest_path(&self) -> PathBuf {
+        match self.shard {
+            None => self.out.join("manifest.jsonl"),
+            Some(s) => self
+                .out
+                .join(format!("manifest-{}-of-{}.jsonl", s.index, s.count)),
+        }
+    }
+
+    pub fn map_name(&self, index: usize) -> String {
+        format!("{}_{index:06}", self.kind.name())
+    }
+}
+
+fn preview(b: &BeliefMap, path: &Path) -> Result<()> {
+    let px: Vec<u8> = b
+        .data
+        .iter()
+        .map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+        .collect();
+    let img = image::GrayImage::from_raw(b.width as u32, b.height as u32, px)
+        .ok_or_else(|| Error::invalid("preview", "bad size"))?;
+    let side = 128u32.min(b.width as u32);
+    let small = image::imageops::resize(&img, side, side, image::imageops::FilterType::Triangle);
+    crate::render::save_png(&image::DynamicImage::ImageLuma8(small), path)
+}
+
+/// Makes the maps of `spec` (in parallel) and writes them with their previews and the
+/// manifest; returns the manifest entries in index order. `progress` is told of each map.
+pub fn write(spec: &DatasetSpec, progress: &(dyn Fn() + Sync)) -> Result<Vec<Entry>> {
+    spec.validate()?;
+    for d in [spec.out.join("maps"), spec.out.join("previews")] {
+        std::fs::create_dir_all(&d).map_err(|e| Error::io(&d, e))?;
+    }
+    let entries: Vec<Entry> = spec
+        .indices()
+        .into_par_iter()
+        .map(|i| -> Result<Entry> {
+            let seed = map_seed(spec.seed, i);
+            let (b, params) = generate(spec.kind, spec.size, seed);
+            let name = spec.map_name(i);
+            let file = format!("maps/{name}.npy");
+            let prev = format!("previews/{name}.png");
+            b.save_npy(&spec.out.join(&file))?;
+            preview(&b, &spec.out.join(&prev))?;
+            progress();
+            Ok(Entry {
+                file,
+                preview: prev,
+                kind: spec.kind,
+                index: i,
+                seed,
+                size: spec.size,
+                params,
+            })
+        })
+        .collect::<Result<_>>()?;
+    let mut text = String::new();
+    for e in &entries {
+        text.push_str(
+            &serde_json::to_string(e).map_err(|e| Error::invalid("manifest", e.to_string()))?,
+        );
+        text.push('\n');
+    }
+    atomic_write(&spec.manifest_path(), |w| w.write_all(text.as_bytes()))?;
+    Ok(entries)
+}

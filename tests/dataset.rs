@@ -1,0 +1,130 @@
+//! Synthetic belief datasets: values in [0, 1], same seed -> same bytes, shards merge.
+
+use std::collections::BTreeSet;
+use std::path::Path;
+
+use diffippo_gpu::belief::dataset::{generate, write, DatasetSpec, Kind, Shard};
+use diffippo_gpu::belief::BeliefMap;
+
+fn spec(kind: Kind, count: usize, out: &Path, shard: Option<Shard>) -> DatasetSpec {
+    DatasetSpec {
+        kind,
+        count,
+        size: 64,
+        seed: 42,
+        out: out.to_path_buf(),
+        shard,
+    }
+}
+
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut v = Vec::new();
+    for sub in ["maps", "previews"] {
+        let mut names: Vec<_> = std::fs::read_dir(dir.join(sub))
+            .unwrap()
+            .flatten()
+            .map(|e| e.path())
+            .collect();
+        names.sort();
+        for p in names {
+            v.push((
+                format!("{sub}/{}", p.file_name().unwrap().to_string_lossy()),
+                std::fs::read(&p).unwrap(),
+            ));
+        }
+    }
+    v
+}
+
+#[test]
+fn maps_are_in_unit_range_and_kinds_differ() {
+    for kind in [Kind::Blobs, Kind::Gaussians, Kind::Mixed] {
+        for seed in 0..6 {
+            let (b, _) = generate(kind, 96, seed);
+            assert!(
+                b.data.iter().all(|v| (0.0..=1.0).contains(v)),
+                "{kind:?} {seed}"
+            );
+            let max = b.data.iter().copied().fold(0.0f32, f32::max);
+            assert!(
+                max > 0.2,
+                "{kind:?} seed {seed}: nearly empty map (max {max})"
+            );
+        }
+    }
+    // blobs are plateaus (many cells near their intensity), scattered Gaussians are sparse peaks
+    let frac_above = |k: Kind| -> f64 {
+        (0..8)
+            .map(|s| {
+                let (b, _) = generate(k, 96, s);
+                b.data.iter().filter(|&&v| v > 0.2).count() as f64 / b.data.len() as f64
+            })
+            .sum::<f64>()
+            / 8.0
+    };
+    let (fb, fg) = (frac_above(Kind::Blobs), frac_above(Kind::Gaussians));
+    assert!(fb > 2.0 * fg, "blobs cover {fb}, gaussians {fg}");
+}
+
+#[test]
+fn same_seed_same_bytes_and_shards_merge() {
+    let a = tempfile::tempdir().unwrap();
+    let b = tempfile::tempdir().unwrap();
+    let entries = write(&spec(Kind::Mixed, 7, a.path(), None), &|| {}).unwrap();
+    assert_eq!(entries.len(), 7);
+    write(&spec(Kind::Mixed, 7, b.path(), None), &|| {}).unwrap();
+    assert_eq!(files(a.path()), files(b.path()));
+    assert_eq!(
+        std::fs::read(a.path().join("manifest.jsonl")).unwrap(),
+        std::fs::read(b.path().join("manifest.jsonl")).unwrap()
+    );
+
+    // three shards in one folder: the same maps, and manifests that concatenate to the whole
+    let c = tempfile::tempdir().unwrap();
+    let mut lines = BTreeSet::new();
+    for i in 0..3 {
+        let sp = spec(Kind::Mixed, 7, c.path(), Some(Shard { index: i, count: 3 }));
+        write(&sp, &|| {}).unwrap();
+        for l in std::fs::read_to_string(sp.manifest_path()).unwrap().lines() {
+            lines.insert(l.to_string());
+        }
+    }
+    let whole: BTreeSet<String> = std::fs::read_to_string(a.path().join("manifest.jsonl"))
+        .unwrap()
+        .lines()
+        .map(str::to_string)
+        .collect();
+    assert_eq!(lines, whole);
+    assert_eq!(files(a.path()), files(c.path()));
+    // the manifest points at loadable maps
+    let first: serde_json::Value = serde_json::from_str(whole.iter().next().unwrap()).unwrap();
+    let m = BeliefMap::load(&a.path().join(first["file"].as_str().unwrap())).unwrap();
+    assert_eq!((m.height, m.width), (64, 64));
+    assert!(first["params"].is_object() && first["kind"] == "mixed");
+}
+
+#[test]
+fn bad_dataset_flags_are_refused() {
+    assert!("2/2".parse::<Shard>().is_err());
+    assert!("1/0".parse::<Shard>().is_err());
+    assert!("x/3".parse::<Shard>().is_err());
+    assert_eq!(
+        "1/3".parse::<Shard>().unwrap(),
+        Shard { index: 1, count: 3 }
+    );
+    let d = tempfile::tempdir().unwrap();
+    assert!(write(&spec(Kind::Blobs, 0, d.path(), None), &|| {}).is_err());
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_diffippo-gpu"))
+        .args([
+            "dataset", "--kind", "blobs", "--count", "3", "--seed", "1", "--shard", "3/3", "--out",
+        ])
+        .arg(d.path())
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("--shard"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
