@@ -48,6 +48,8 @@ pub enum Command {
     /// Synthetic belief map + lawnmower team, evaluated and rendered (the main job until the
     /// full pipeline lands).
     Demo(DemoArgs),
+    /// Plan trajectories with a classical planner (TIGRIS, lawnmower, greedy).
+    Plan(PlanArgs),
     /// Synthetic belief datasets (blobs, scattered Gaussians, mixed) with previews and a manifest.
     Dataset(DatasetArgs),
     /// Throughput benchmarks.
@@ -408,6 +410,180 @@ pub fn run(cli: &Cli) -> Result<()> {
         Command::Render(a) => render(adapter, a),
         Command::Demo(a) => demo(adapter, a),
         Command::Dataset(a) => dataset(a),
+        Command::Plan(a) => plan(a),
         Command::Bench(b) => bench::run(adapter, b),
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PlannerName {
+    Tigris,
+    Lawnmower,
+    Greedy,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct PlanArgs {
+    #[arg(long, value_enum)]
+    pub planner: PlannerName,
+    #[arg(long)]
+    pub belief: PathBuf,
+    /// Start pose `x,y,theta` (grid frame, radians); give one per agent. Without: seeded
+    /// random starts in the upper-left quarter.
+    #[arg(long, value_parser = parse_pose)]
+    pub start: Vec<crate::trajectory::Pose>,
+    /// Path-length budget of one planning round, px (TIGRIS plans --replans rounds).
+    #[arg(long, default_value_t = 500.0)]
+    pub budget: f64,
+    /// TIGRIS planning rounds.
+    #[arg(long, default_value_t = 4)]
+    pub replans: usize,
+    /// TIGRIS tree iterations per round.
+    #[arg(long, default_value_t = 400)]
+    pub iterations: usize,
+    /// Switch off TIGRIS's Near-set expansion / pruning / closed nodes / smoothing.
+    #[arg(long)]
+    pub no_near: bool,
+    #[arg(long)]
+    pub no_prune: bool,
+    #[arg(long)]
+    pub no_closed: bool,
+    #[arg(long)]
+    pub no_smooth: bool,
+    /// Lawnmower over the bounding box of the belief mass instead of the whole map.
+    #[arg(long)]
+    pub bbox: bool,
+    /// Team size.
+    #[arg(long, default_value_t = 1)]
+    pub k: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Pose spacing of the output, px.
+    #[arg(long, default_value_t = 6.0)]
+    pub spacing: f64,
+    #[command(flatten)]
+    pub sensor: SensorArgs,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn parse_pose(s: &str) -> std::result::Result<crate::trajectory::Pose, String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|t| {
+            t.trim()
+                .parse::<f64>()
+                .map_err(|_| format!("{t:?} is not a number"))
+        })
+        .collect::<std::result::Result<_, _>>()?;
+    match v[..] {
+        [x, y, th] if v.iter().all(|c| c.is_finite()) => Ok(crate::trajectory::Pose::new(x, y, th)),
+        _ => Err(format!("{s:?} is not x,y,theta")),
+    }
+}
+
+impl PlanArgs {
+    /// The planner these flags describe.
+    pub fn planner(&self) -> Box<dyn crate::planner::Planner> {
+        use crate::planner::{Greedy, Lawnmower, Tigris, TigrisParams};
+        match self.planner {
+            PlannerName::Lawnmower => Box::new(Lawnmower {
+                bbox: self.bbox,
+                spacing: self.spacing,
+            }),
+            PlannerName::Greedy => Box::new(Greedy::default()),
+            PlannerName::Tigris => Box::new(Tigris {
+                params: TigrisParams {
+                    iterations: self.iterations,
+                    replans: self.replans,
+                    near: !self.no_near,
+                    prune: !self.no_prune,
+                    closed: !self.no_closed,
+                    smooth: !self.no_smooth,
+                    ..TigrisParams::default()
+                },
+            }),
+        }
+    }
+}
+
+#[derive(serde::Serialize)]
+struct PlanReport {
+    planner: PlannerName,
+    k: usize,
+    seed: u64,
+    budget_per_round: f64,
+    total_length: f64,
+    lengths: Vec<f64>,
+    planning_seconds: f64,
+    out: String,
+}
+
+pub fn plan(a: &PlanArgs) -> Result<()> {
+    let sensor = a.sensor.sensor()?;
+    let belief = BeliefMap::load(&a.belief)?;
+    if a.k == 0 {
+        return Err(Error::invalid("--k", "must be at least 1"));
+    }
+    if a.replans == 0 || a.iterations == 0 {
+        return Err(Error::invalid(
+            "--replans/--iterations",
+            "must be at least 1",
+        ));
+    }
+    let starts = if a.start.is_empty() {
+        crate::planner::random_starts(belief.height, belief.width, a.k, a.seed)
+    } else if a.start.len() == a.k {
+        a.start.clone()
+    } else {
+        return Err(Error::invalid(
+            "--start",
+            format!("{} start poses for --k {}", a.start.len(), a.k),
+        ));
+    };
+    let t0 = std::time::Instant::now();
+    let planner = a.planner();
+    let trajs = crate::planner::plan_team(
+        planner.as_ref(),
+        &belief,
+        &starts,
+        a.budget,
+        a.spacing,
+        sensor,
+        a.seed,
+    )?;
+    let secs = t0.elapsed().as_secs_f64();
+    trajs.write_csv(&a.out)?;
+    let lengths: Vec<f64> = trajs.trajectories.iter().map(|t| t.path_length()).collect();
+    let report = PlanReport {
+        planner: a.planner,
+        k: a.k,
+        seed: a.seed,
+        budget_per_round: a.budget,
+        total_length: lengths.iter().sum(),
+        lengths,
+        planning_seconds: secs,
+        out: a.out.display().to_string(),
+    };
+    if a.json {
+        print_json(&report)
+    } else {
+        println!(
+            "{} trajectories, total length {:.1} px ({}), planned in {:.2} s -> {}",
+            a.k,
+            report.total_length,
+            report
+                .lengths
+                .iter()
+                .map(|l| format!("{l:.1}"))
+                .collect::<Vec<_>>()
+                .join(", "),
+            secs,
+            a.out.display()
+        );
+        Ok(())
     }
 }

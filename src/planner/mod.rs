@@ -1,75 +1,243 @@
-//! Planners. For now the straight-line lawnmower used by the demo; the TIGRIS, greedy and
-//! diffusion planners come in later issues and plug in beside it.
+//! Classical planners (lawnmower, greedy, TIGRIS) and what they share: the plan request,
+//! seeded start poses, decoupled team planning, arc-length resampling and smoothing.
 
+mod greedy;
+mod lawnmower;
+pub mod tigris;
+
+pub use greedy::Greedy;
+pub use lawnmower::{lawnmower, Lawnmower};
+pub use tigris::{Tigris, TigrisParams};
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::belief::BeliefMap;
+use crate::error::{Error, Result};
+use crate::reference::visibility::observe;
+use crate::sensor::Sensor;
 use crate::trajectory::{Pose, Trajectory, TrajectorySet};
 
-/// Boustrophedon lawnmower for a team of `k`: the map is cut into `k` vertical strips and
-/// each agent sweeps its strip in horizontal lanes `spacing` px apart, with a pose every
-/// `step` px, heading along the direction of travel.
-pub fn lawnmower(height: usize, width: usize, k: usize, spacing: f64, step: f64) -> TrajectorySet {
-    let k = k.max(1);
-    let strip = width as f64 / k as f64;
-    let mut out = Vec::with_capacity(k);
-    for a in 0..k {
-        let x0 = a as f64 * strip + spacing * 0.5;
-        let x1 = (a as f64 + 1.0) * strip - spacing * 0.5;
-        let mut waypoints = Vec::new();
-        let mut y = spacing * 0.5;
-        let mut left_to_right = true;
-        while y <= height as f64 - 1.0 {
-            let (s, e) = if left_to_right { (x0, x1) } else { (x1, x0) };
-            waypoints.push((s, y));
-            waypoints.push((e, y));
-            y += spacing;
-            left_to_right = !left_to_right;
+/// What one agent's planning needs.
+pub struct PlanInput<'a> {
+    pub height: usize,
+    pub width: usize,
+    /// Remaining belief (NaN already 0), row-major.
+    pub belief: &'a [f64],
+    pub start: Pose,
+    /// Path-length budget of one planning round, px.
+    pub budget: f64,
+    pub sensor: Sensor,
+}
+
+/// A single-agent planner. Deterministic for a given `rng` state.
+pub trait Planner: Sync {
+    fn name(&self) -> &'static str;
+    /// The agent's poses, the start first, in the grid frame with headings.
+    fn plan(&self, input: &PlanInput, rng: &mut ChaCha8Rng) -> Vec<Pose>;
+}
+
+/// `k` seeded start poses in the upper-left quarter of the map (as the authors' baseline draws
+/// them), headings uniform.
+pub fn random_starts(height: usize, width: usize, k: usize, seed: u64) -> Vec<Pose> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5157_4152_5453);
+    (0..k)
+        .map(|_| {
+            Pose::new(
+                rng.random_range(0.0..(width as f64 / 2.0).max(1.0)),
+                rng.random_range(0.0..(height as f64 / 2.0).max(1.0)),
+                rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
+            )
+        })
+        .collect()
+}
+
+/// Plans `starts.len()` agents one after another, each on the belief left by the earlier
+/// agents' observations (the usual decoupled team baseline). Every path is resampled to a
+/// pose every `spacing` px, so that planners are scored at the same pose density (the soft
+/// union rewards denser poses).
+pub fn plan_team(
+    planner: &dyn Planner,
+    belief: &BeliefMap,
+    starts: &[Pose],
+    budget: f64,
+    spacing: f64,
+    sensor: Sensor,
+    seed: u64,
+) -> Result<TrajectorySet> {
+    if !(spacing.is_finite() && spacing > 0.0) {
+        return Err(Error::invalid(
+            "--spacing",
+            format!("{spacing} is not a positive length"),
+        ));
+    }
+    sensor.validate()?;
+    if !(budget.is_finite() && budget > 0.0) {
+        return Err(Error::invalid(
+            "--budget",
+            format!("{budget} is not a positive length"),
+        ));
+    }
+    let (h, w) = (belief.height, belief.width);
+    for (n, s) in starts.iter().enumerate() {
+        if !(s.x >= 0.0
+            && s.y >= 0.0
+            && s.x <= (w - 1) as f64
+            && s.y <= (h - 1) as f64
+            && s.theta.is_finite())
+        {
+            return Err(Error::invalid(
+                "--start",
+                format!("start {n} ({}, {}) is outside the {w} x {h} map", s.x, s.y),
+            ));
         }
+    }
+    let mut remaining: Vec<f64> = belief.weights().into_iter().map(f64::from).collect();
+    let mut out = Vec::with_capacity(starts.len());
+    for (n, &start) in starts.iter().enumerate() {
+        let mut rng = ChaCha8Rng::seed_from_u64(crate::belief::dataset::map_seed(seed, n));
+        let input = PlanInput {
+            height: h,
+            width: w,
+            belief: &remaining,
+            start,
+            budget,
+            sensor,
+        };
+        let mut poses = resample_spacing(&planner.plan(&input, &mut rng), spacing);
+        poses[0].theta = start.theta;
+        observe(&mut remaining, h, w, &poses, &sensor);
         out.push(Trajectory {
-            id: a as u32,
-            poses: resample(&waypoints, step),
+            id: n as u32,
+            poses,
         });
     }
-    TrajectorySet::new(out)
+    Ok(TrajectorySet::new(out))
 }
 
-/// Poses every `step` px along a polyline, heading along the current segment.
-fn resample(wp: &[(f64, f64)], step: f64) -> Vec<Pose> {
-    let mut poses = Vec::new();
-    for seg in wp.windows(2) {
-        let ((ax, ay), (bx, by)) = (seg[0], seg[1]);
-        let len = (bx - ax).hypot(by - ay);
-        let th = (by - ay).atan2(bx - ax);
-        let n = (len / step).ceil().max(1.0) as usize;
-        for i in 0..n {
-            let t = i as f64 / n as f64;
-            poses.push(Pose::new(ax + (bx - ax) * t, ay + (by - ay) * t, th));
-        }
-    }
-    if let (Some(&(x, y)), Some(last)) = (wp.last(), poses.last().copied()) {
-        poses.push(Pose::new(x, y, last.theta));
-    }
-    poses
+/// Poses every `spacing` px of arc length along the polyline through `poses` (the last pose
+/// kept), headings along the path.
+pub fn resample_spacing(poses: &[Pose], spacing: f64) -> Vec<Pose> {
+    let len: f64 = poses
+        .windows(2)
+        .map(|w| (w[1].x - w[0].x).hypot(w[1].y - w[0].y))
+        .sum();
+    let n = ((len / spacing).ceil() as usize).max(1) + 1;
+    resample_count(poses, n)
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn lawnmower_stays_in_map_and_steps_evenly() {
-        let t = lawnmower(64, 96, 3, 16.0, 4.0);
-        assert_eq!(t.len(), 3);
-        for tr in &t.trajectories {
-            assert!(tr.poses.len() > 10);
-            for p in &tr.poses {
-                assert!(
-                    p.x >= 0.0 && p.x <= 95.0 && p.y >= 0.0 && p.y <= 63.0,
-                    "{p:?}"
-                );
-            }
-            for w in tr.poses.windows(2) {
-                let d = (w[1].x - w[0].x).hypot(w[1].y - w[0].y);
-                assert!(d <= 4.0 + 1e-9, "step {d}");
-            }
-        }
+/// Exactly `n` poses evenly spaced by arc length along the polyline through `poses`, with
+/// headings from the local direction of travel (the first pose keeps its own if the path
+/// does not move).
+pub fn resample_count(poses: &[Pose], n: usize) -> Vec<Pose> {
+    if poses.is_empty() || n == 0 {
+        return Vec::new();
     }
+    let mut cum = vec![0.0];
+    for w in poses.windows(2) {
+        cum.push(cum.last().unwrap_or(&0.0) + (w[1].x - w[0].x).hypot(w[1].y - w[0].y));
+    }
+    let total = *cum.last().unwrap_or(&0.0);
+    if total <= 0.0 || n == 1 {
+        return vec![poses[0]; n];
+    }
+    let mut out = Vec::with_capacity(n);
+    let mut seg = 0;
+    for k in 0..n {
+        let s = total * k as f64 / (n - 1) as f64;
+        while seg + 2 < cum.len() && cum[seg + 1] < s {
+            seg += 1;
+        }
+        let (a, b) = (poses[seg], poses[seg + 1]);
+        let l = cum[seg + 1] - cum[seg];
+        let t = if l > 0.0 {
+            ((s - cum[seg]) / l).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        out.push(Pose::new(a.x + (b.x - a.x) * t, a.y + (b.y - a.y) * t, 0.0));
+    }
+    set_headings(&mut out, poses[0].theta);
+    out
+}
+
+/// Headings from central differences of positions (one-sided at the ends).
+pub fn set_headings(p: &mut [Pose], first: f64) {
+    let n = p.len();
+    for k in 0..n {
+        let (a, b) = (p[k.saturating_sub(1)], p[(k + 1).min(n - 1)]);
+        let (dx, dy) = (b.x - a.x, b.y - a.y);
+        p[k].theta = if dx == 0.0 && dy == 0.0 {
+            if k == 0 {
+                first
+            } else {
+                p[k - 1].theta
+            }
+        } else {
+            dy.atan2(dx)
+        };
+    }
+}
+
+/// Savitzky-Golay smoothing of positions (quadratic, window 7), ends and start kept, headings
+/// recomputed.
+pub fn savitzky_golay(poses: &[Pose]) -> Vec<Pose> {
+    const C: [f64; 7] = [-2.0, 3.0, 6.0, 7.0, 6.0, 3.0, -2.0];
+    let n = poses.len();
+    if n < 7 {
+        return poses.to_vec();
+    }
+    let mut out = poses.to_vec();
+    for k in 3..n - 3 {
+        let (mut x, mut y) = (0.0, 0.0);
+        for (j, c) in C.iter().enumerate() {
+            x += c * poses[k + j - 3].x;
+            y += c * poses[k + j - 3].y;
+        }
+        out[k].x = x / 21.0;
+        out[k].y = y / 21.0;
+    }
+    set_headings(&mut out, poses[0].theta);
+    out
+}
+
+/// Keeps a polyline inside the map (clamps positions).
+pub fn clamp_to_map(poses: &mut [Pose], height: usize, width: usize) {
+    for p in poses {
+        p.x = p.x.clamp(0.0, (width - 1) as f64);
+        p.y = p.y.clamp(0.0, (height - 1) as f64);
+    }
+}
+
+/// Path length of a pose sequence, px.
+pub fn path_length(p: &[Pose]) -> f64 {
+    p.windows(2)
+        .map(|w| (w[1].x - w[0].x).hypot(w[1].y - w[0].y))
+        .sum()
+}
+
+/// Cuts a polyline at arc length `budget` (interpolating the last pose).
+pub fn cut_at(poses: &[Pose], budget: f64) -> Vec<Pose> {
+    let mut out = Vec::new();
+    let mut used = 0.0;
+    for (k, p) in poses.iter().enumerate() {
+        if k == 0 {
+            out.push(*p);
+            continue;
+        }
+        let a = poses[k - 1];
+        let l = (p.x - a.x).hypot(p.y - a.y);
+        if used + l > budget {
+            let t = if l > 0.0 { (budget - used) / l } else { 0.0 };
+            out.push(Pose::new(
+                a.x + (p.x - a.x) * t,
+                a.y + (p.y - a.y) * t,
+                p.theta,
+            ));
+            break;
+        }
+        used += l;
+        out.push(*p);
+    }
+    out
 }

@@ -256,3 +256,44 @@ pub fn objective_uncut(belief: &BeliefMap, trajs: &[Vec<Pose>], sensor: &Sensor)
     let den: f64 = weights.iter().map(|&v| v as f64).sum();
     num / (den + EPS_J)
 }
+
+/// Calls `f(cell, V_t)` for every cell of an `h` x `w` map within r_cut of `pose`.
+fn for_disc(h: usize, w: usize, pose: &Pose, sensor: &Sensor, mut f: impl FnMut(usize, f64)) {
+    let s = S::from(sensor);
+    let q = prep(pose);
+    let r = s.r_cut;
+    let (i0, i1) = (
+        (q.y - r).floor().max(0.0),
+        (q.y + r).ceil().min(h as f64 - 1.0),
+    );
+    let (j0, j1) = (
+        (q.x - r).floor().max(0.0),
+        (q.x + r).ceil().min(w as f64 - 1.0),
+    );
+    if i1 < i0 || j1 < j0 {
+        return;
+    }
+    for i in i0 as usize..=i1 as usize {
+        for j in j0 as usize..=j1 as usize {
+            let v = pose_visibility(&s, j as f64, i as f64, &q);
+            if v > 0.0 {
+                f(i * w + j, v);
+            }
+        }
+    }
+}
+
+/// Expected detection gain of one pose on the remaining belief: sum over cells of B V_t.
+pub fn pose_gain(belief: &[f64], h: usize, w: usize, pose: &Pose, sensor: &Sensor) -> f64 {
+    let mut g = 0.0;
+    for_disc(h, w, pose, sensor, |c, v| g += belief[c] * v);
+    g
+}
+
+/// The belief left after observing from `poses`: B <- B (1 - V_t) for each pose, the same
+/// soft union the metric uses (planners use it to plan on what earlier poses left).
+pub fn observe(belief: &mut [f64], h: usize, w: usize, poses: &[Pose], sensor: &Sensor) {
+    for p in poses {
+        for_disc(h, w, p, sensor, |c, v| belief[c] *= 1.0 - v);
+    }
+}
