@@ -252,3 +252,79 @@ fn resampling_and_smoothing() {
     assert_eq!((sz[0].x, sz[0].y), (zig[0].x, zig[0].y));
     assert_eq!((sz[19].x, sz[19].y), (zig[19].x, zig[19].y));
 }
+
+#[test]
+fn benchmark_report_on_a_tiny_dataset_has_every_column() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let out = dir.path().join("report");
+    let bin = env!("CARGO_BIN_EXE_diffippo-gpu");
+    for (kind, seed) in [("blobs", "1"), ("gaussians", "2")] {
+        let o = std::process::Command::new(bin)
+            .args([
+                "dataset", "--kind", kind, "--count", "2", "--size", "64", "--seed", seed,
+                "--shard", "0/1", "--out",
+            ])
+            .arg(&data)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        // a second kind in the same folder: rename its shard manifest so both are read
+        std::fs::rename(
+            data.join("manifest-0-of-1.jsonl"),
+            data.join(format!("manifest-{kind}.jsonl")),
+        )
+        .unwrap();
+    }
+    let o = std::process::Command::new(bin)
+        .args([
+            "benchmark",
+            "--cpu",
+            "--k",
+            "1,2",
+            "--iterations",
+            "40",
+            "--replans",
+            "1",
+            "--budget",
+            "120",
+            "--dataset",
+        ])
+        .arg(&data)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    for col in [
+        "Norm. Det.",
+        "Path Len.",
+        "Norm. Cov.",
+        "Expl. Eff. x 1e4",
+        "Planning time",
+        "Avg. Norm. Det.",
+        "Avg. Path Len.",
+        "Redundancy",
+    ] {
+        assert!(md.contains(col), "report lacks {col}:\n{md}");
+    }
+    for row in [
+        "| blobs | tigris",
+        "| gaussians | greedy",
+        "| all | lawnmower",
+        "| K = 2 | tigris",
+    ] {
+        assert!(md.contains(row), "report lacks {row}:\n{md}");
+    }
+    let csv = std::fs::read_to_string(out.join("per_map.csv")).unwrap();
+    // 4 maps x 3 planners x 2 team sizes, plus the header
+    assert_eq!(csv.lines().count(), 1 + 4 * 3 * 2, "{csv}");
+    for f in [
+        "detection_vs_length.png",
+        "detection_vs_k.png",
+        "redundancy_vs_k.png",
+    ] {
+        assert!(image::open(out.join(f)).is_ok(), "{f}");
+    }
+}

@@ -50,6 +50,8 @@ pub enum Command {
     Demo(DemoArgs),
     /// Plan trajectories with a classical planner (TIGRIS, lawnmower, greedy).
     Plan(PlanArgs),
+    /// Every planner on every map of a dataset: per-map CSV, Table I/II report, plots.
+    Benchmark(BenchmarkArgs),
     /// Synthetic belief datasets (blobs, scattered Gaussians, mixed) with previews and a manifest.
     Dataset(DatasetArgs),
     /// Throughput benchmarks.
@@ -411,6 +413,7 @@ pub fn run(cli: &Cli) -> Result<()> {
         Command::Demo(a) => demo(adapter, a),
         Command::Dataset(a) => dataset(a),
         Command::Plan(a) => plan(a),
+        Command::Benchmark(a) => benchmark(adapter, a),
         Command::Bench(b) => bench::run(adapter, b),
     }
 }
@@ -423,19 +426,9 @@ pub enum PlannerName {
     Greedy,
 }
 
+/// Planner settings shared by `plan` and `benchmark`.
 #[derive(Args, Debug, Clone)]
-pub struct PlanArgs {
-    #[arg(long, value_enum)]
-    pub planner: PlannerName,
-    #[arg(long)]
-    pub belief: PathBuf,
-    /// Start pose `x,y,theta` (grid frame, radians); give one per agent. Without: seeded
-    /// random starts in the upper-left quarter.
-    #[arg(long, value_parser = parse_pose)]
-    pub start: Vec<crate::trajectory::Pose>,
-    /// Path-length budget of one planning round, px (TIGRIS plans --replans rounds).
-    #[arg(long, default_value_t = 500.0)]
-    pub budget: f64,
+pub struct PlannerOpts {
     /// TIGRIS planning rounds.
     #[arg(long, default_value_t = 4)]
     pub replans: usize,
@@ -454,14 +447,66 @@ pub struct PlanArgs {
     /// Lawnmower over the bounding box of the belief mass instead of the whole map.
     #[arg(long)]
     pub bbox: bool,
+    /// Pose spacing of every output trajectory, px.
+    #[arg(long, default_value_t = 6.0)]
+    pub spacing: f64,
+}
+
+impl PlannerOpts {
+    pub fn validate(&self) -> Result<()> {
+        if self.replans == 0 || self.iterations == 0 {
+            return Err(Error::invalid(
+                "--replans/--iterations",
+                "must be at least 1",
+            ));
+        }
+        Ok(())
+    }
+
+    /// The planner `name` with these settings.
+    pub fn planner(&self, name: PlannerName) -> Box<dyn crate::planner::Planner> {
+        use crate::planner::{Greedy, Lawnmower, Tigris, TigrisParams};
+        match name {
+            PlannerName::Lawnmower => Box::new(Lawnmower {
+                bbox: self.bbox,
+                spacing: self.spacing,
+            }),
+            PlannerName::Greedy => Box::new(Greedy::default()),
+            PlannerName::Tigris => Box::new(Tigris {
+                params: TigrisParams {
+                    iterations: self.iterations,
+                    replans: self.replans,
+                    near: !self.no_near,
+                    prune: !self.no_prune,
+                    closed: !self.no_closed,
+                    smooth: !self.no_smooth,
+                    ..TigrisParams::default()
+                },
+            }),
+        }
+    }
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct PlanArgs {
+    #[arg(long, value_enum)]
+    pub planner: PlannerName,
+    #[arg(long)]
+    pub belief: PathBuf,
+    /// Start pose `x,y,theta` (grid frame, radians); give one per agent. Without: seeded
+    /// random starts in the upper-left quarter.
+    #[arg(long, value_parser = parse_pose)]
+    pub start: Vec<crate::trajectory::Pose>,
+    /// Path-length budget of one planning round, px (TIGRIS plans --replans rounds).
+    #[arg(long, default_value_t = 500.0)]
+    pub budget: f64,
+    #[command(flatten)]
+    pub opts: PlannerOpts,
     /// Team size.
     #[arg(long, default_value_t = 1)]
     pub k: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Pose spacing of the output, px.
-    #[arg(long, default_value_t = 6.0)]
-    pub spacing: f64,
     #[command(flatten)]
     pub sensor: SensorArgs,
     #[arg(long)]
@@ -485,31 +530,6 @@ fn parse_pose(s: &str) -> std::result::Result<crate::trajectory::Pose, String> {
     }
 }
 
-impl PlanArgs {
-    /// The planner these flags describe.
-    pub fn planner(&self) -> Box<dyn crate::planner::Planner> {
-        use crate::planner::{Greedy, Lawnmower, Tigris, TigrisParams};
-        match self.planner {
-            PlannerName::Lawnmower => Box::new(Lawnmower {
-                bbox: self.bbox,
-                spacing: self.spacing,
-            }),
-            PlannerName::Greedy => Box::new(Greedy::default()),
-            PlannerName::Tigris => Box::new(Tigris {
-                params: TigrisParams {
-                    iterations: self.iterations,
-                    replans: self.replans,
-                    near: !self.no_near,
-                    prune: !self.no_prune,
-                    closed: !self.no_closed,
-                    smooth: !self.no_smooth,
-                    ..TigrisParams::default()
-                },
-            }),
-        }
-    }
-}
-
 #[derive(serde::Serialize)]
 struct PlanReport {
     planner: PlannerName,
@@ -528,12 +548,7 @@ pub fn plan(a: &PlanArgs) -> Result<()> {
     if a.k == 0 {
         return Err(Error::invalid("--k", "must be at least 1"));
     }
-    if a.replans == 0 || a.iterations == 0 {
-        return Err(Error::invalid(
-            "--replans/--iterations",
-            "must be at least 1",
-        ));
-    }
+    a.opts.validate()?;
     let starts = if a.start.is_empty() {
         crate::planner::random_starts(belief.height, belief.width, a.k, a.seed)
     } else if a.start.len() == a.k {
@@ -545,13 +560,13 @@ pub fn plan(a: &PlanArgs) -> Result<()> {
         ));
     };
     let t0 = std::time::Instant::now();
-    let planner = a.planner();
+    let planner = a.opts.planner(a.planner);
     let trajs = crate::planner::plan_team(
         planner.as_ref(),
         &belief,
         &starts,
         a.budget,
-        a.spacing,
+        a.opts.spacing,
         sensor,
         a.seed,
     )?;
@@ -586,4 +601,106 @@ pub fn plan(a: &PlanArgs) -> Result<()> {
         );
         Ok(())
     }
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct BenchmarkArgs {
+    /// A dataset folder made by `diffippo-gpu dataset` (all its manifest*.jsonl are read).
+    #[arg(long)]
+    pub dataset: PathBuf,
+    #[arg(long, value_enum, value_delimiter = ',', default_values_t = vec![PlannerName::Tigris, PlannerName::Greedy, PlannerName::Lawnmower])]
+    pub planners: Vec<PlannerName>,
+    /// Team sizes.
+    #[arg(long, value_delimiter = ',', default_values_t = vec![1])]
+    pub k: Vec<usize>,
+    /// Use the first N maps only.
+    #[arg(long)]
+    pub limit: Option<usize>,
+    /// Path-length budget of one planning round, px.
+    #[arg(long, default_value_t = 500.0)]
+    pub budget: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[command(flatten)]
+    pub opts: PlannerOpts,
+    #[command(flatten)]
+    pub sensor: SensorArgs,
+    /// Score with the f64 CPU twin instead of the GPU.
+    #[arg(long)]
+    pub cpu: bool,
+    /// Report folder: per_map.csv, report.md, PNG plots.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+pub fn benchmark(adapter: Option<&str>, a: &BenchmarkArgs) -> Result<()> {
+    use crate::eval::benchmark::{read_manifests, run, write_outputs, BenchmarkSpec};
+    let sensor = a.sensor.sensor()?;
+    a.opts.validate()?;
+    if a.k.iter().any(|&k| k == 0) || a.k.is_empty() {
+        return Err(Error::invalid("--k", "team sizes must be at least 1"));
+    }
+    let mut maps = read_manifests(&a.dataset)?;
+    if let Some(n) = a.limit {
+        maps.truncate(n);
+    }
+    if maps.is_empty() {
+        return Err(Error::invalid("--limit", "no maps to run"));
+    }
+    let spec = BenchmarkSpec {
+        maps,
+        planners: a.planners.iter().map(|&p| a.opts.planner(p)).collect(),
+        ks: a.k.clone(),
+        budget: a.budget,
+        spacing: a.opts.spacing,
+        sensor,
+        seed: a.seed,
+    };
+    let gpu = if a.cpu {
+        None
+    } else {
+        let ctx = GpuContext::new(adapter)?;
+        let kernels = VisibilityKernels::new(&ctx)?;
+        Some(std::sync::Mutex::new((ctx, kernels)))
+    };
+    let score = |b: &BeliefMap, t: &TrajectorySet| -> Result<VisSums> {
+        match &gpu {
+            // one plan at a time on the device; planning itself runs on all cores
+            Some(g) => {
+                let g = g
+                    .lock()
+                    .map_err(|_| Error::Gpu("GPU lock poisoned".into()))?;
+                run_visibility(&g.0, &g.1, b, t, sensor, VisRequest::default())?
+                    .sums
+                    .ok_or_else(|| Error::Gpu("no sums".into()))
+            }
+            None => visibility(None, true, b, t, sensor, false).map(|r| r.0),
+        }
+    };
+    let bar = progress_bar(spec.maps.len() as u64, "maps");
+    let t0 = std::time::Instant::now();
+    let rows = run(&spec, &score, &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    let scorer = match &gpu {
+        Some(g) => g.lock().map(|g| g.0.adapter_label()).unwrap_or_default(),
+        None => "CPU twin (f64)".into(),
+    };
+    let line = format!(
+        "{} maps from {}, planners {:?}, K {:?}, budget {} px per round, spacing {} px, seed {}, sensor r_max {} fov {} deg; \
+         scored on {scorer}; {} CPU threads; wall time {:.1} s.",
+        spec.maps.len(),
+        a.dataset.display(),
+        a.planners,
+        a.k,
+        a.budget,
+        a.opts.spacing,
+        a.seed,
+        sensor.r_max,
+        sensor.fov_deg,
+        rayon::current_num_threads(),
+        t0.elapsed().as_secs_f64()
+    );
+    write_outputs(&rows, &line, &a.out)?;
+    print!("{}", crate::eval::benchmark::report(&rows, &line));
+    Ok(())
 }

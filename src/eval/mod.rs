@@ -1,6 +1,9 @@
 //! The paper's metrics: P_det, C, eta per trajectory; V_union, V_total, V_redundant, R for
 //! the team.
 
+pub mod benchmark;
+mod plot;
+
 use serde::Serialize;
 
 use crate::kernels::visibility::VisSums;

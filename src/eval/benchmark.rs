@@ -1,0 +1,354 @@
+//! The benchmark suite: every planner on every map of a dataset, scored with the visibility
+//! metric, written as a per-map CSV, a markdown report shaped like the paper's Tables I and
+//! II, and PNG plots.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::belief::BeliefMap;
+use crate::error::{Error, Result};
+use crate::eval::Metrics;
+use crate::export::atomic_write;
+use crate::kernels::visibility::VisSums;
+use crate::planner::{plan_team, random_starts, Planner};
+use crate::sensor::Sensor;
+use crate::trajectory::TrajectorySet;
+
+/// One dataset map from the manifest(s).
+#[derive(Debug, Clone)]
+pub struct MapRef {
+    pub path: PathBuf,
+    pub name: String,
+    pub kind: String,
+    pub index: usize,
+}
+
+/// Reads every `manifest*.jsonl` of `dir` (shards concatenate), in index order.
+pub fn read_manifests(dir: &Path) -> Result<Vec<MapRef>> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| Error::io(dir, e))?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("manifest") && n.ends_with(".jsonl"))
+        })
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        return Err(Error::format(
+            dir,
+            "no manifest*.jsonl (make one with `diffippo-gpu dataset`)",
+        ));
+    }
+    let mut maps = Vec::new();
+    for f in files {
+        let text = std::fs::read_to_string(&f).map_err(|e| Error::io(&f, e))?;
+        for (n, line) in text
+            .lines()
+            .enumerate()
+            .filter(|(_, l)| !l.trim().is_empty())
+        {
+            let v: serde_json::Value = serde_json::from_str(line)
+                .map_err(|e| Error::format(&f, format!("line {}: {e}", n + 1)))?;
+            let file = v["file"]
+                .as_str()
+                .ok_or_else(|| Error::format(&f, format!("line {}: no `file`", n + 1)))?;
+            maps.push(MapRef {
+                path: dir.join(file),
+                name: Path::new(file)
+                    .file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+                kind: v["kind"].as_str().unwrap_or("unknown").to_string(),
+                index: v["index"].as_u64().unwrap_or(maps.len() as u64) as usize,
+            });
+        }
+    }
+    maps.sort_by_key(|m| (m.kind.clone(), m.index));
+    Ok(maps)
+}
+
+/// One (map, planner, K) result.
+#[derive(Debug, Clone, Serialize)]
+pub struct Row {
+    pub map: String,
+    pub kind: String,
+    pub planner: String,
+    pub k: usize,
+    /// Union P_det of the team (K = 1: the trajectory's).
+    pub p_det: f64,
+    /// Total path length of the team, px.
+    pub path_length: f64,
+    pub coverage: f64,
+    /// p_det / path_length.
+    pub efficiency: f64,
+    pub avg_traj_p_det: f64,
+    pub avg_traj_length: f64,
+    pub redundancy: f64,
+    pub planning_s: f64,
+}
+
+pub struct BenchmarkSpec<'a> {
+    pub maps: Vec<MapRef>,
+    pub planners: Vec<Box<dyn Planner + 'a>>,
+    pub ks: Vec<usize>,
+    pub budget: f64,
+    pub spacing: f64,
+    pub sensor: Sensor,
+    pub seed: u64,
+}
+
+/// Plans every (map, planner, K) in parallel over maps; `score` turns a plan into the
+/// metric's sums (GPU or CPU twin). `progress` is told of each finished map.
+pub fn run(
+    spec: &BenchmarkSpec,
+    score: &(dyn Fn(&BeliefMap, &TrajectorySet) -> Result<VisSums> + Sync),
+    progress: &(dyn Fn() + Sync),
+) -> Result<Vec<Row>> {
+    let per_map: Vec<Vec<Row>> = spec
+        .maps
+        .par_iter()
+        .map(|m| -> Result<Vec<Row>> {
+            let belief = BeliefMap::load(&m.path)?;
+            let mut rows = Vec::new();
+            for p in &spec.planners {
+                for &k in &spec.ks {
+                    let seed = crate::belief::dataset::map_seed(spec.seed, m.index);
+                    let starts = random_starts(belief.height, belief.width, k, seed);
+                    let t0 = Instant::now();
+                    let trajs = plan_team(
+                        p.as_ref(),
+                        &belief,
+                        &starts,
+                        spec.budget,
+                        spec.spacing,
+                        spec.sensor,
+                        seed,
+                    )?;
+                    let planning_s = t0.elapsed().as_secs_f64();
+                    let sums = score(&belief, &trajs)?;
+                    let mt = Metrics::from_sums(
+                        &sums,
+                        &trajs,
+                        &spec.sensor,
+                        belief.height,
+                        belief.width,
+                    );
+                    let u = &mt.union;
+                    let kk = mt.per_trajectory.len().max(1) as f64;
+                    rows.push(Row {
+                        map: m.name.clone(),
+                        kind: m.kind.clone(),
+                        planner: p.name().to_string(),
+                        k,
+                        p_det: u.p_det,
+                        path_length: u.path_length,
+                        coverage: u.coverage,
+                        efficiency: if u.path_length > 0.0 {
+                            u.p_det / u.path_length
+                        } else {
+                            0.0
+                        },
+                        avg_traj_p_det: mt.per_trajectory.iter().map(|t| t.p_det).sum::<f64>() / kk,
+                        avg_traj_length: mt
+                            .per_trajectory
+                            .iter()
+                            .map(|t| t.path_length)
+                            .sum::<f64>()
+                            / kk,
+                        redundancy: u.redundancy,
+                        planning_s,
+                    });
+                }
+            }
+            progress();
+            Ok(rows)
+        })
+        .collect::<Result<_>>()?;
+    Ok(per_map.into_iter().flatten().collect())
+}
+
+fn mean(v: impl Iterator<Item = f64>) -> f64 {
+    let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+    if n == 0 {
+        f64::NAN
+    } else {
+        s / n as f64
+    }
+}
+
+/// Means per group key of the rows that `keep`.
+fn groups<'r>(
+    rows: &'r [Row],
+    keep: impl Fn(&Row) -> bool,
+    key: impl Fn(&Row) -> (String, String),
+) -> BTreeMap<(String, String), Vec<&'r Row>> {
+    let mut g: BTreeMap<(String, String), Vec<&Row>> = BTreeMap::new();
+    for r in rows.iter().filter(|r| keep(r)) {
+        g.entry(key(r)).or_default().push(r);
+    }
+    g
+}
+
+/// The markdown report: Table I (K = 1, per dataset kind and all) and Table II (K > 1).
+pub fn report(rows: &[Row], spec_line: &str) -> String {
+    let mut s = format!("# Benchmark\n\n{spec_line}\n\n## Table I: single trajectory (K = 1)\n\n");
+    s.push_str("| Dataset | Method | Norm. Det. | Path Len. | Norm. Cov. | Expl. Eff. x 1e4 | Planning time (s) | Maps |\n|---|---|---:|---:|---:|---:|---:|---:|\n");
+    let single = |r: &Row| r.k == 1;
+    let mut kinds: Vec<String> = rows
+        .iter()
+        .filter(|r| single(r))
+        .map(|r| r.kind.clone())
+        .collect();
+    kinds.sort();
+    kinds.dedup();
+    let mut sections: Vec<(String, Option<String>)> =
+        kinds.iter().map(|k| (k.clone(), Some(k.clone()))).collect();
+    sections.push(("all".into(), None));
+    for (label, kind) in &sections {
+        let g = groups(
+            rows,
+            |r| single(r) && kind.as_ref().is_none_or(|k| &r.kind == k),
+            |r| (r.planner.clone(), String::new()),
+        );
+        for ((planner, _), rs) in g {
+            s.push_str(&format!(
+                "| {label} | {planner} | {:.4} | {:.2} | {:.4} | {:.2} | {:.3} | {} |\n",
+                mean(rs.iter().map(|r| r.p_det)),
+                mean(rs.iter().map(|r| r.path_length)),
+                mean(rs.iter().map(|r| r.coverage)),
+                mean(rs.iter().map(|r| r.efficiency)) * 1e4,
+                mean(rs.iter().map(|r| r.planning_s)),
+                rs.len()
+            ));
+        }
+    }
+    let teams: Vec<usize> = {
+        let mut v: Vec<usize> = rows.iter().map(|r| r.k).filter(|&k| k > 1).collect();
+        v.sort();
+        v.dedup();
+        v
+    };
+    if !teams.is_empty() {
+        s.push_str("\n## Table II: teams (K > 1), all maps\n\n");
+        s.push_str("| Config | Method | Avg. Norm. Det. | Avg. Path Len. | Norm. Det. | Redundancy | Expl. Eff. x 1e4 | Planning time (s) |\n|---|---|---:|---:|---:|---:|---:|---:|\n");
+        for k in teams {
+            let g = groups(rows, |r| r.k == k, |r| (r.planner.clone(), String::new()));
+            for ((planner, _), rs) in g {
+                s.push_str(&format!(
+                    "| K = {k} | {planner} | {:.4} | {:.2} | {:.4} | {:.4} | {:.2} | {:.3} |\n",
+                    mean(rs.iter().map(|r| r.avg_traj_p_det)),
+                    mean(rs.iter().map(|r| r.avg_traj_length)),
+                    mean(rs.iter().map(|r| r.p_det)),
+                    mean(rs.iter().map(|r| r.redundancy)),
+                    mean(rs.iter().map(|r| r.efficiency)) * 1e4,
+                    mean(rs.iter().map(|r| r.planning_s)),
+                ));
+            }
+        }
+    }
+    s.push_str(
+        "\nNorm. Det. = P_det of the union of the team; Path Len. = total length (px); Expl. Eff. = \
+         Norm. Det. / total length; Avg. columns average over the team's trajectories. Planning time is \
+         per (map, planner, K) task, with maps planned in parallel on all cores.\n",
+    );
+    s
+}
+
+/// Writes `per_map.csv`, `report.md` and the plots into `out`.
+pub fn write_outputs(rows: &[Row], spec_line: &str, out: &Path) -> Result<()> {
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    let mut csv = String::from("map,kind,planner,k,p_det,path_length,coverage,efficiency,avg_traj_p_det,avg_traj_length,redundancy,planning_s\n");
+    for r in rows {
+        csv.push_str(&format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            r.map,
+            r.kind,
+            r.planner,
+            r.k,
+            r.p_det,
+            r.path_length,
+            r.coverage,
+            r.efficiency,
+            r.avg_traj_p_det,
+            r.avg_traj_length,
+            r.redundancy,
+            r.planning_s
+        ));
+    }
+    atomic_write(&out.join("per_map.csv"), |w| w.write_all(csv.as_bytes()))?;
+    let md = report(rows, spec_line);
+    atomic_write(&out.join("report.md"), |w| w.write_all(md.as_bytes()))?;
+    let planners: Vec<String> = {
+        let mut v: Vec<String> = rows.iter().map(|r| r.planner.clone()).collect();
+        v.sort();
+        v.dedup();
+        v
+    };
+    // detection against path length, one colour per planner (K = 1)
+    let series: Vec<(String, Vec<(f64, f64)>)> = planners
+        .iter()
+        .map(|p| {
+            (
+                p.clone(),
+                rows.iter()
+                    .filter(|r| &r.planner == p && r.k == 1)
+                    .map(|r| (r.path_length, r.p_det))
+                    .collect(),
+            )
+        })
+        .collect();
+    if series.iter().any(|s| !s.1.is_empty()) {
+        let img = super::plot::scatter("detection vs path length", &series, false);
+        crate::render::save_png(
+            &image::DynamicImage::ImageRgb8(img),
+            &out.join("detection_vs_length.png"),
+        )?;
+    }
+    let ks: Vec<usize> = {
+        let mut v: Vec<usize> = rows.iter().map(|r| r.k).collect();
+        v.sort();
+        v.dedup();
+        v
+    };
+    if ks.len() > 1 {
+        for (file, title, f) in [
+            (
+                "detection_vs_k.png",
+                "detection vs k",
+                (|r: &Row| r.p_det) as fn(&Row) -> f64,
+            ),
+            ("redundancy_vs_k.png", "redundancy vs k", |r: &Row| {
+                r.redundancy
+            }),
+        ] {
+            let series: Vec<(String, Vec<(f64, f64)>)> = planners
+                .iter()
+                .map(|p| {
+                    (
+                        p.clone(),
+                        ks.iter()
+                            .map(|&k| {
+                                (
+                                    k as f64,
+                                    mean(
+                                        rows.iter().filter(|r| &r.planner == p && r.k == k).map(f),
+                                    ),
+                                )
+                            })
+                            .collect(),
+                    )
+                })
+                .collect();
+            let img = super::plot::scatter(title, &series, true);
+            crate::render::save_png(&image::DynamicImage::ImageRgb8(img), &out.join(file))?;
+        }
+    }
+    Ok(())
+}
