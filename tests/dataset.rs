@@ -128,3 +128,62 @@ fn bad_dataset_flags_are_refused() {
         String::from_utf8_lossy(&o.stderr)
     );
 }
+
+#[test]
+fn expert_data_is_resampled_and_resumable() {
+    use diffippo_gpu::belief::dataset::{write_with, Expert};
+    use diffippo_gpu::planner::{Tigris, TigrisParams};
+    let d = tempfile::tempdir().unwrap();
+    let sp = spec(Kind::Blobs, 4, d.path(), None);
+    let expert = Expert {
+        planner: Box::new(Tigris {
+            params: TigrisParams {
+                iterations: 60,
+                replans: 2,
+                ..TigrisParams::default()
+            },
+        }),
+        poses: 32,
+        budget: 150.0,
+        sensor: diffippo_gpu::sensor::Sensor::default(),
+    };
+    let entries = write_with(&sp, Some(&expert), &|| {}).unwrap();
+    assert_eq!(sp.pending(true), 0);
+    let first = d.path().join(entries[1].expert.as_ref().unwrap());
+    let t = diffippo_gpu::trajectory::TrajectorySet::read_csv(&first).unwrap();
+    assert_eq!(t.trajectories[0].poses.len(), 32);
+    assert!((t.trajectories[0].path_length() - entries[1].expert_length.unwrap()).abs() < 1e-9);
+    let steps: Vec<f64> = t.trajectories[0]
+        .poses
+        .windows(2)
+        .map(|w| (w[1].x - w[0].x).hypot(w[1].y - w[0].y))
+        .collect();
+    // equal arc length between poses: chords equal it on straight stretches and are shorter
+    // only across corners
+    let longest = steps.iter().copied().fold(0.0f64, f64::max);
+    let even = steps.iter().filter(|&&s| s > 0.9 * longest).count();
+    assert!(
+        even * 10 >= steps.len() * 8,
+        "arc-length resampling: {steps:?}"
+    );
+    // a killed run: one expert and one map missing; the rerun makes exactly those again
+    let before = std::fs::read(&first).unwrap();
+    let untouched = d.path().join(entries[2].expert.as_ref().unwrap());
+    let mtime = std::fs::metadata(&untouched).unwrap().modified().unwrap();
+    std::fs::remove_file(&first).unwrap();
+    std::fs::remove_file(d.path().join(&entries[3].file)).unwrap();
+    assert_eq!(sp.pending(true), 2);
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    write_with(&sp, Some(&expert), &|| {}).unwrap();
+    assert_eq!(
+        std::fs::read(&first).unwrap(),
+        before,
+        "the same seed must give the same expert"
+    );
+    assert_eq!(
+        std::fs::metadata(&untouched).unwrap().modified().unwrap(),
+        mtime,
+        "finished maps are skipped"
+    );
+    assert_eq!(sp.pending(true), 0);
+}

@@ -214,6 +214,20 @@ pub struct Entry {
     pub seed: u64,
     pub size: usize,
     pub params: serde_json::Value,
+    /// The expert trajectory (CSV) and its length, when the run makes expert data.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub expert: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub expert_length: Option<f64>,
+}
+
+/// Expert trajectories for training: each map's plan from a seeded start in the upper-left
+/// quarter, resampled by arc length to `poses` poses with heading.
+pub struct Expert {
+    pub planner: Box<dyn crate::planner::Planner>,
+    pub poses: usize,
+    pub budget: f64,
+    pub sensor: crate::sensor::Sensor,
 }
 
 #[derive(Debug, Clone)]
@@ -227,6 +241,22 @@ pub struct DatasetSpec {
 }
 
 impl DatasetSpec {
+    /// The maps of this run that still need making (a killed run resumes with the rest).
+    pub fn pending(&self, expert: bool) -> usize {
+        self.indices()
+            .into_iter()
+            .filter(|&i| !self.done(i, expert))
+            .count()
+    }
+
+    fn done(&self, i: usize, expert: bool) -> bool {
+        let name = self.map_name(i);
+        let have = |p: String| self.out.join(p).is_file();
+        have(format!("maps/{name}.npy"))
+            && have(format!("previews/{name}.png"))
+            && (!expert || have(format!("experts/{name}.csv")))
+    }
+
     pub fn validate(&self) -> Result<()> {
         if self.count == 0 {
             return Err(Error::invalid("--count", "must be at least 1"));
@@ -277,8 +307,23 @@ fn preview(b: &BeliefMap, path: &Path) -> Result<()> {
 /// Makes the maps of `spec` (in parallel) and writes them with their previews and the
 /// manifest; returns the manifest entries in index order. `progress` is told of each map.
 pub fn write(spec: &DatasetSpec, progress: &(dyn Fn() + Sync)) -> Result<Vec<Entry>> {
+    write_with(spec, None, progress)
+}
+
+/// As [`write`], and with `expert`, also each map's expert trajectory. Maps whose files all
+/// exist already are not made again (their files are complete: every write is atomic), so a
+/// killed run continues where it stopped; the manifest is written at the end.
+pub fn write_with(
+    spec: &DatasetSpec,
+    expert: Option<&Expert>,
+    progress: &(dyn Fn() + Sync),
+) -> Result<Vec<Entry>> {
     spec.validate()?;
-    for d in [spec.out.join("maps"), spec.out.join("previews")] {
+    let mut dirs = vec![spec.out.join("maps"), spec.out.join("previews")];
+    if expert.is_some() {
+        dirs.push(spec.out.join("experts"));
+    }
+    for d in dirs {
         std::fs::create_dir_all(&d).map_err(|e| Error::io(&d, e))?;
     }
     let entries: Vec<Entry> = spec
@@ -290,8 +335,38 @@ pub fn write(spec: &DatasetSpec, progress: &(dyn Fn() + Sync)) -> Result<Vec<Ent
             let name = spec.map_name(i);
             let file = format!("maps/{name}.npy");
             let prev = format!("previews/{name}.png");
-            b.save_npy(&spec.out.join(&file))?;
-            preview(&b, &spec.out.join(&prev))?;
+            let skip = spec.done(i, expert.is_some());
+            if !skip {
+                b.save_npy(&spec.out.join(&file))?;
+                preview(&b, &spec.out.join(&prev))?;
+            }
+            let (mut exp_file, mut exp_len) = (None, None);
+            if let Some(x) = expert {
+                let path = format!("experts/{name}.csv");
+                let full = spec.out.join(&path);
+                let traj = if skip {
+                    crate::trajectory::TrajectorySet::read_csv(&full)?
+                } else {
+                    let start = crate::planner::random_starts(b.height, b.width, 1, seed);
+                    let planned = crate::planner::plan_team(
+                        x.planner.as_ref(),
+                        &b,
+                        &start,
+                        x.budget,
+                        1.0,
+                        x.sensor,
+                        seed,
+                    )?;
+                    let mut t = planned;
+                    for tr in &mut t.trajectories {
+                        tr.poses = crate::planner::resample_count(&tr.poses, x.poses);
+                    }
+                    t.write_csv(&full)?;
+                    t
+                };
+                exp_len = Some(traj.trajectories.iter().map(|t| t.path_length()).sum());
+                exp_file = Some(path);
+            }
             progress();
             Ok(Entry {
                 file,
@@ -301,6 +376,8 @@ pub fn write(spec: &DatasetSpec, progress: &(dyn Fn() + Sync)) -> Result<Vec<Ent
                 seed,
                 size: spec.size,
                 params,
+                expert: exp_file,
+                expert_length: exp_len,
             })
         })
         .collect::<Result<_>>()?;

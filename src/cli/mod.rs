@@ -164,10 +164,23 @@ pub struct DatasetArgs {
     /// Make only the maps with index = I mod N; manifests of all shards concatenate.
     #[arg(long)]
     pub shard: Option<crate::belief::dataset::Shard>,
+    /// Also store each map's expert trajectory from this planner (training data).
+    #[arg(long, value_enum)]
+    pub expert: Option<PlannerName>,
+    /// Poses per expert trajectory (arc-length resampled).
+    #[arg(long, default_value_t = 144)]
+    pub expert_poses: usize,
+    /// Path-length budget of one planning round of the expert, px.
+    #[arg(long, default_value_t = 500.0)]
+    pub budget: f64,
+    #[command(flatten)]
+    pub opts: PlannerOpts,
+    #[command(flatten)]
+    pub sensor: SensorArgs,
 }
 
 fn dataset(a: &DatasetArgs) -> Result<()> {
-    use crate::belief::dataset::{write, DatasetSpec};
+    use crate::belief::dataset::{write_with, DatasetSpec, Expert};
     let spec = DatasetSpec {
         kind: a.kind,
         count: a.count,
@@ -177,13 +190,38 @@ fn dataset(a: &DatasetArgs) -> Result<()> {
         shard: a.shard,
     };
     spec.validate()?;
-    let bar = progress_bar(spec.indices().len() as u64, "maps");
+    a.opts.validate()?;
+    if a.expert_poses < 2 {
+        return Err(Error::invalid("--expert-poses", "need at least 2"));
+    }
+    let expert = match a.expert {
+        Some(name) => Some(Expert {
+            planner: a.opts.planner(name),
+            poses: a.expert_poses,
+            budget: a.budget,
+            sensor: a.sensor.sensor()?,
+        }),
+        None => None,
+    };
+    let todo = spec.pending(expert.is_some());
+    let total = spec.indices().len();
+    if todo < total {
+        tracing::info!(
+            done = total - todo,
+            todo,
+            "resuming: finished maps are kept"
+        );
+    }
+    let bar = progress_bar(total as u64, "maps");
     let t0 = std::time::Instant::now();
-    let entries = write(&spec, &|| bar.inc(1))?;
+    let entries = write_with(&spec, expert.as_ref(), &|| bar.inc(1))?;
     bar.finish_and_clear();
+    let secs = t0.elapsed().as_secs_f64();
     tracing::info!(
         maps = entries.len(),
-        seconds = t0.elapsed().as_secs_f64(),
+        made = todo,
+        seconds = secs,
+        maps_per_minute = if secs > 0.0 { todo as f64 / secs * 60.0 } else { 0.0 },
         manifest = %spec.manifest_path().display(),
         "dataset written"
     );
