@@ -34,22 +34,13 @@ pub enum Error {
 
 impl Error {
     pub fn format(path: impl Into<PathBuf>, msg: impl Into<String>) -> Self {
-        Error::Format {
-            path: path.into(),
-            msg: msg.into(),
-        }
+        Error::Format { path: path.into(), msg: msg.into() }
     }
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Error::Io {
-            path: path.into(),
-            source,
-        }
+        Error::Io { path: path.into(), source }
     }
     pub fn invalid(what: impl Into<String>, msg: impl Into<String>) -> Self {
-        Error::Invalid {
-            what: what.into(),
-            msg: msg.into(),
-        }
+        Error::Invalid { what: what.into(), msg: msg.into() }
     }
 
     /// Process exit code for this error: 2 bad input, 3 no adapter, 4 GPU failure.

@@ -10,18 +10,11 @@ fn main() {
     };
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_target(false)
-        .init();
+    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).init();
     if let Err(e) = run(&cli) {
         let err = anyhow::Error::from(e);
         eprintln!("error: {err:#}");
-        let code = err
-            .downcast_ref::<diffippo_gpu::Error>()
-            .map(|e| e.exit_code())
-            .unwrap_or(1);
+        let code = err.downcast_ref::<diffippo_gpu::Error>().map(|e| e.exit_code()).unwrap_or(1);
         std::process::exit(code);
     }
 }

@@ -29,12 +29,7 @@ pub struct Sensor {
 
 impl Default for Sensor {
     fn default() -> Self {
-        Sensor {
-            r_max: 25.0,
-            fov_deg: 60.0,
-            k_r: 1.0,
-            k_theta: 5.0,
-        }
+        Sensor { r_max: 25.0, fov_deg: 60.0, k_r: 1.0, k_theta: 5.0 }
     }
 }
 
@@ -48,18 +43,8 @@ impl Sensor {
                 Ok(())
             }
         };
-        check(
-            "--r-max",
-            self.r_max,
-            self.r_max > 0.0,
-            "a positive range in pixels",
-        )?;
-        check(
-            "--fov-deg",
-            self.fov_deg,
-            self.fov_deg > 0.0 && self.fov_deg <= 360.0,
-            "in (0, 360]",
-        )?;
+        check("--r-max", self.r_max, self.r_max > 0.0, "a positive range in pixels")?;
+        check("--fov-deg", self.fov_deg, self.fov_deg > 0.0 && self.fov_deg <= 360.0, "in (0, 360]")?;
         check("--k-r", self.k_r, self.k_r > 0.0, "positive")?;
         check("--k-theta", self.k_theta, self.k_theta > 0.0, "positive")?;
         Ok(())

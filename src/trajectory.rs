@@ -30,10 +30,7 @@ pub struct Trajectory {
 impl Trajectory {
     /// Sum of Euclidean segment lengths, in pixels.
     pub fn path_length(&self) -> f64 {
-        self.poses
-            .windows(2)
-            .map(|w| (w[1].x - w[0].x).hypot(w[1].y - w[0].y))
-            .sum()
+        self.poses.windows(2).map(|w| (w[1].x - w[0].x).hypot(w[1].y - w[0].y)).sum()
     }
 }
 
@@ -68,13 +65,8 @@ impl TrajectorySet {
     }
 
     pub fn parse_csv(reader: impl std::io::Read, path: &Path) -> Result<Self> {
-        let mut rdr = csv::ReaderBuilder::new()
-            .trim(csv::Trim::All)
-            .from_reader(reader);
-        let headers = rdr
-            .headers()
-            .map_err(|e| Error::format(path, format!("header: {e}")))?
-            .clone();
+        let mut rdr = csv::ReaderBuilder::new().trim(csv::Trim::All).from_reader(reader);
+        let headers = rdr.headers().map_err(|e| Error::format(path, format!("header: {e}")))?.clone();
         let col = |name: &str| {
             headers.iter().position(|h| h == name).ok_or_else(|| {
                 Error::format(
@@ -92,38 +84,27 @@ impl TrajectorySet {
             let line = n + 2;
             let rec = rec.map_err(|e| Error::format(path, format!("line {line}: {e}")))?;
             let field = |c: usize, name: &str| -> Result<&str> {
-                rec.get(c).ok_or_else(|| {
-                    Error::format(path, format!("line {line}: no value for `{name}`"))
-                })
+                rec.get(c).ok_or_else(|| Error::format(path, format!("line {line}: no value for `{name}`")))
             };
             let int = |c: usize, name: &str| -> Result<u64> {
                 let s = field(c, name)?;
                 s.parse::<u64>().map_err(|_| {
-                    Error::format(
-                        path,
-                        format!("line {line}: `{name}` = {s:?} is not a non-negative integer"),
-                    )
+                    Error::format(path, format!("line {line}: `{name}` = {s:?} is not a non-negative integer"))
                 })
             };
             let float = |c: usize, name: &str| -> Result<f64> {
                 let s = field(c, name)?;
-                let v: f64 = s.parse().map_err(|_| {
-                    Error::format(
-                        path,
-                        format!("line {line}: `{name}` = {s:?} is not a number"),
-                    )
-                })?;
+                let v: f64 = s
+                    .parse()
+                    .map_err(|_| Error::format(path, format!("line {line}: `{name}` = {s:?} is not a number")))?;
                 if !v.is_finite() {
-                    return Err(Error::format(
-                        path,
-                        format!("line {line}: `{name}` = {s} is not finite"),
-                    ));
+                    return Err(Error::format(path, format!("line {line}: `{name}` = {s} is not finite")));
                 }
                 Ok(v)
             };
             let id = int(ci, "traj")?;
-            let id = u32::try_from(id)
-                .map_err(|_| Error::format(path, format!("line {line}: traj id {id} too large")))?;
+            let id =
+                u32::try_from(id).map_err(|_| Error::format(path, format!("line {line}: traj id {id} too large")))?;
             let t = int(ct, "t")?;
             let pose = Pose::new(float(cx, "x")?, float(cy, "y")?, float(cth, "theta")?);
             by_id.entry(id).or_default().push((t, line, pose));
@@ -139,17 +120,12 @@ impl TrajectorySet {
                     let msg = if *t < want as u64 {
                         format!("line {line}: trajectory {id} repeats t = {t}")
                     } else {
-                        format!(
-                            "line {line}: trajectory {id} jumps to t = {t}; t = {want} is missing"
-                        )
+                        format!("line {line}: trajectory {id} jumps to t = {t}; t = {want} is missing")
                     };
                     return Err(Error::format(path, msg));
                 }
             }
-            trajectories.push(Trajectory {
-                id,
-                poses: rows.into_iter().map(|r| r.2).collect(),
-            });
+            trajectories.push(Trajectory { id, poses: rows.into_iter().map(|r| r.2).collect() });
         }
         Ok(TrajectorySet { trajectories })
     }

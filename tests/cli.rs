@@ -21,17 +21,7 @@ fn stderr(o: &Output) -> String {
 
 /// Writes a demo scene (belief.npy, trajectories.csv) into `dir` with the CPU twin.
 fn demo(dir: &Path) {
-    let o = run(&[
-        "demo",
-        "--cpu",
-        "--size",
-        "64",
-        "--k",
-        "2",
-        "--out",
-        dir.to_str().unwrap(),
-        "--json",
-    ]);
+    let o = run(&["demo", "--cpu", "--size", "64", "--k", "2", "--out", dir.to_str().unwrap(), "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
 }
 
@@ -41,16 +31,8 @@ fn eval_json_has_the_documented_shape_and_gpu_matches_cpu() {
     demo(dir.path());
     let b = dir.path().join("belief.npy");
     let t = dir.path().join("trajectories.csv");
-    let args = [
-        "eval",
-        "--belief",
-        b.to_str().unwrap(),
-        "--trajectories",
-        t.to_str().unwrap(),
-        "--json",
-        "--r-max",
-        "20",
-    ];
+    let args =
+        ["eval", "--belief", b.to_str().unwrap(), "--trajectories", t.to_str().unwrap(), "--json", "--r-max", "20"];
     let cpu = run(&[&args[..], &["--cpu"]].concat());
     assert!(cpu.status.success(), "{}", stderr(&cpu));
     let j: serde_json::Value = serde_json::from_slice(&cpu.stdout).unwrap();
@@ -64,15 +46,9 @@ fn eval_json_has_the_documented_shape_and_gpu_matches_cpu() {
     assert_eq!(per[1]["traj"], 1);
     for p in per {
         for key in ["p_det", "path_length", "coverage", "efficiency"] {
-            assert!(
-                p[key].as_f64().is_some(),
-                "per_trajectory.{key} missing in {p}"
-            );
+            assert!(p[key].as_f64().is_some(), "per_trajectory.{key} missing in {p}");
         }
-        let (pd, len) = (
-            p["p_det"].as_f64().unwrap(),
-            p["path_length"].as_f64().unwrap(),
-        );
+        let (pd, len) = (p["p_det"].as_f64().unwrap(), p["path_length"].as_f64().unwrap());
         assert!((p["efficiency"].as_f64().unwrap() - pd / len).abs() < 1e-12);
     }
     let u = &j["union"];
@@ -80,14 +56,9 @@ fn eval_json_has_the_documented_shape_and_gpu_matches_cpu() {
         assert!(u[key].as_f64().is_some(), "union.{key} missing");
     }
     let sum_p: f64 = per.iter().map(|p| p["p_det"].as_f64().unwrap()).sum();
-    assert!(
-        u["p_det"].as_f64().unwrap() <= sum_p + 1e-9,
-        "union cannot exceed the sum"
-    );
+    assert!(u["p_det"].as_f64().unwrap() <= sum_p + 1e-9, "union cannot exceed the sum");
     let r = u["redundancy"].as_f64().unwrap();
-    assert!(
-        (u["v_redundant"].as_f64().unwrap() / u["v_total"].as_f64().unwrap() - r).abs() < 1e-12
-    );
+    assert!((u["v_redundant"].as_f64().unwrap() / u["v_total"].as_f64().unwrap() - r).abs() < 1e-12);
 
     if common::gpu().is_none() {
         return;
@@ -121,17 +92,7 @@ fn bad_inputs_exit_2_and_leave_no_output() {
     let out = dir.path().join("r.png");
     let t = dir.path().join("trajectories.csv");
     let cases: Vec<(Vec<&str>, &str)> = vec![
-        (
-            vec![
-                "eval",
-                "--cpu",
-                "--belief",
-                rgb.to_str().unwrap(),
-                "--trajectories",
-                t.to_str().unwrap(),
-            ],
-            "rgb.png",
-        ),
+        (vec!["eval", "--cpu", "--belief", rgb.to_str().unwrap(), "--trajectories", t.to_str().unwrap()], "rgb.png"),
         (
             vec![
                 "render",
@@ -220,12 +181,7 @@ fn render_writes_a_png_of_three_panels() {
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let img = image::open(&out).unwrap();
-    assert!(
-        img.width() > 3 * img.height() / 2,
-        "three panels side by side: {}x{}",
-        img.width(),
-        img.height()
-    );
+    assert!(img.width() > 3 * img.height() / 2, "three panels side by side: {}x{}", img.width(), img.height());
 }
 
 #[test]

@@ -7,30 +7,16 @@ use diffippo_gpu::belief::dataset::{generate, write, DatasetSpec, Kind, Shard};
 use diffippo_gpu::belief::BeliefMap;
 
 fn spec(kind: Kind, count: usize, out: &Path, shard: Option<Shard>) -> DatasetSpec {
-    DatasetSpec {
-        kind,
-        count,
-        size: 64,
-        seed: 42,
-        out: out.to_path_buf(),
-        shard,
-    }
+    DatasetSpec { kind, count, size: 64, seed: 42, out: out.to_path_buf(), shard }
 }
 
 fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
     let mut v = Vec::new();
     for sub in ["maps", "previews"] {
-        let mut names: Vec<_> = std::fs::read_dir(dir.join(sub))
-            .unwrap()
-            .flatten()
-            .map(|e| e.path())
-            .collect();
+        let mut names: Vec<_> = std::fs::read_dir(dir.join(sub)).unwrap().flatten().map(|e| e.path()).collect();
         names.sort();
         for p in names {
-            v.push((
-                format!("{sub}/{}", p.file_name().unwrap().to_string_lossy()),
-                std::fs::read(&p).unwrap(),
-            ));
+            v.push((format!("{sub}/{}", p.file_name().unwrap().to_string_lossy()), std::fs::read(&p).unwrap()));
         }
     }
     v
@@ -41,15 +27,9 @@ fn maps_are_in_unit_range_and_kinds_differ() {
     for kind in [Kind::Blobs, Kind::Gaussians, Kind::Mixed] {
         for seed in 0..6 {
             let (b, _) = generate(kind, 96, seed);
-            assert!(
-                b.data.iter().all(|v| (0.0..=1.0).contains(v)),
-                "{kind:?} {seed}"
-            );
+            assert!(b.data.iter().all(|v| (0.0..=1.0).contains(v)), "{kind:?} {seed}");
             let max = b.data.iter().copied().fold(0.0f32, f32::max);
-            assert!(
-                max > 0.2,
-                "{kind:?} seed {seed}: nearly empty map (max {max})"
-            );
+            assert!(max > 0.2, "{kind:?} seed {seed}: nearly empty map (max {max})");
         }
     }
     // blobs are plateaus (many cells near their intensity), scattered Gaussians are sparse peaks
@@ -89,11 +69,8 @@ fn same_seed_same_bytes_and_shards_merge() {
             lines.insert(l.to_string());
         }
     }
-    let whole: BTreeSet<String> = std::fs::read_to_string(a.path().join("manifest.jsonl"))
-        .unwrap()
-        .lines()
-        .map(str::to_string)
-        .collect();
+    let whole: BTreeSet<String> =
+        std::fs::read_to_string(a.path().join("manifest.jsonl")).unwrap().lines().map(str::to_string).collect();
     assert_eq!(lines, whole);
     assert_eq!(files(a.path()), files(c.path()));
     // the manifest points at loadable maps
@@ -108,25 +85,16 @@ fn bad_dataset_flags_are_refused() {
     assert!("2/2".parse::<Shard>().is_err());
     assert!("1/0".parse::<Shard>().is_err());
     assert!("x/3".parse::<Shard>().is_err());
-    assert_eq!(
-        "1/3".parse::<Shard>().unwrap(),
-        Shard { index: 1, count: 3 }
-    );
+    assert_eq!("1/3".parse::<Shard>().unwrap(), Shard { index: 1, count: 3 });
     let d = tempfile::tempdir().unwrap();
     assert!(write(&spec(Kind::Blobs, 0, d.path(), None), &|| {}).is_err());
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_diffippo-gpu"))
-        .args([
-            "dataset", "--kind", "blobs", "--count", "3", "--seed", "1", "--shard", "3/3", "--out",
-        ])
+        .args(["dataset", "--kind", "blobs", "--count", "3", "--seed", "1", "--shard", "3/3", "--out"])
         .arg(d.path())
         .output()
         .unwrap();
     assert_eq!(o.status.code(), Some(2));
-    assert!(
-        String::from_utf8_lossy(&o.stderr).contains("--shard"),
-        "{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--shard"), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
 #[test]
@@ -136,13 +104,7 @@ fn expert_data_is_resampled_and_resumable() {
     let d = tempfile::tempdir().unwrap();
     let sp = spec(Kind::Blobs, 4, d.path(), None);
     let expert = Expert {
-        planner: Box::new(Tigris {
-            params: TigrisParams {
-                iterations: 60,
-                replans: 2,
-                ..TigrisParams::default()
-            },
-        }),
+        planner: Box::new(Tigris { params: TigrisParams { iterations: 60, replans: 2, ..TigrisParams::default() } }),
         poses: 32,
         budget: 150.0,
         sensor: diffippo_gpu::sensor::Sensor::default(),
@@ -153,19 +115,13 @@ fn expert_data_is_resampled_and_resumable() {
     let t = diffippo_gpu::trajectory::TrajectorySet::read_csv(&first).unwrap();
     assert_eq!(t.trajectories[0].poses.len(), 32);
     assert!((t.trajectories[0].path_length() - entries[1].expert_length.unwrap()).abs() < 1e-9);
-    let steps: Vec<f64> = t.trajectories[0]
-        .poses
-        .windows(2)
-        .map(|w| (w[1].x - w[0].x).hypot(w[1].y - w[0].y))
-        .collect();
+    let steps: Vec<f64> =
+        t.trajectories[0].poses.windows(2).map(|w| (w[1].x - w[0].x).hypot(w[1].y - w[0].y)).collect();
     // equal arc length between poses: chords equal it on straight stretches and are shorter
     // only across corners
     let longest = steps.iter().copied().fold(0.0f64, f64::max);
     let even = steps.iter().filter(|&&s| s > 0.9 * longest).count();
-    assert!(
-        even * 10 >= steps.len() * 8,
-        "arc-length resampling: {steps:?}"
-    );
+    assert!(even * 10 >= steps.len() * 8, "arc-length resampling: {steps:?}");
     // a killed run: one expert and one map missing; the rerun makes exactly those again
     let before = std::fs::read(&first).unwrap();
     let untouched = d.path().join(entries[2].expert.as_ref().unwrap());
@@ -175,15 +131,7 @@ fn expert_data_is_resampled_and_resumable() {
     assert_eq!(sp.pending(true), 2);
     std::thread::sleep(std::time::Duration::from_millis(20));
     write_with(&sp, Some(&expert), &|| {}).unwrap();
-    assert_eq!(
-        std::fs::read(&first).unwrap(),
-        before,
-        "the same seed must give the same expert"
-    );
-    assert_eq!(
-        std::fs::metadata(&untouched).unwrap().modified().unwrap(),
-        mtime,
-        "finished maps are skipped"
-    );
+    assert_eq!(std::fs::read(&first).unwrap(), before, "the same seed must give the same expert");
+    assert_eq!(std::fs::metadata(&untouched).unwrap().modified().unwrap(), mtime, "finished maps are skipped");
     assert_eq!(sp.pending(true), 0);
 }

@@ -33,19 +33,9 @@ fn work_on_a_lost_device_is_an_error() {
     let Some(ctx) = common::gpu() else { return };
     let kernels = VisibilityKernels::new(&ctx).unwrap();
     let belief = synthetic::gaussians(32, 32, 2, 1);
-    let trajs = TrajectorySet::new(vec![Trajectory {
-        id: 0,
-        poses: vec![Pose::new(10.0, 10.0, 0.0)],
-    }]);
+    let trajs = TrajectorySet::new(vec![Trajectory { id: 0, poses: vec![Pose::new(10.0, 10.0, 0.0)] }]);
     ctx.device.destroy();
-    let r = run_visibility(
-        &ctx,
-        &kernels,
-        &belief,
-        &trajs,
-        Sensor::default(),
-        VisRequest::default(),
-    );
+    let r = run_visibility(&ctx, &kernels, &belief, &trajs, Sensor::default(), VisRequest::default());
     assert!(matches!(r, Err(Error::Gpu(_))), "{:?}", r.map(|_| ()));
 }
 
@@ -55,11 +45,6 @@ fn adapter_names_are_matched_case_insensitively() {
     let name = ctx.info.name.to_uppercase();
     let again = diffippo_gpu::gpu::GpuContext::new(Some(&name[..name.len().min(5)])).unwrap();
     assert_eq!(again.info.name, ctx.info.name);
-    let e = diffippo_gpu::gpu::GpuContext::new(Some("definitely-not-a-gpu"))
-        .err()
-        .unwrap();
-    assert!(
-        matches!(e, Error::AdapterNotFound { .. }) && e.exit_code() == 3,
-        "{e}"
-    );
+    let e = diffippo_gpu::gpu::GpuContext::new(Some("definitely-not-a-gpu")).err().unwrap();
+    assert!(matches!(e, Error::AdapterNotFound { .. }) && e.exit_code() == 3, "{e}");
 }

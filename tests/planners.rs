@@ -2,8 +2,8 @@
 
 use diffippo_gpu::belief::dataset::{generate, Kind};
 use diffippo_gpu::planner::{
-    path_length, plan_team, random_starts, resample_count, savitzky_golay, tigris, Greedy,
-    Lawnmower, Planner, Tigris, TigrisParams,
+    path_length, plan_team, random_starts, resample_count, savitzky_golay, tigris, Greedy, Lawnmower, Planner, Tigris,
+    TigrisParams,
 };
 use diffippo_gpu::reference::visibility as twin;
 use diffippo_gpu::sensor::Sensor;
@@ -11,22 +11,10 @@ use diffippo_gpu::trajectory::Pose;
 
 fn planners() -> Vec<Box<dyn Planner>> {
     vec![
-        Box::new(Lawnmower {
-            bbox: false,
-            spacing: 6.0,
-        }),
-        Box::new(Lawnmower {
-            bbox: true,
-            spacing: 6.0,
-        }),
+        Box::new(Lawnmower { bbox: false, spacing: 6.0 }),
+        Box::new(Lawnmower { bbox: true, spacing: 6.0 }),
         Box::new(Greedy::default()),
-        Box::new(Tigris {
-            params: TigrisParams {
-                iterations: 150,
-                replans: 2,
-                ..TigrisParams::default()
-            },
-        }),
+        Box::new(Tigris { params: TigrisParams { iterations: 150, replans: 2, ..TigrisParams::default() } }),
     ]
 }
 
@@ -35,33 +23,12 @@ fn planners_respect_budget_bounds_and_seeds() {
     let (belief, _) = generate(Kind::Mixed, 96, 5);
     let starts = random_starts(96, 96, 3, 9);
     for s in &starts {
-        assert!(
-            s.x < 48.0 && s.y < 48.0,
-            "random starts lie in the upper-left quarter: {s:?}"
-        );
+        assert!(s.x < 48.0 && s.y < 48.0, "random starts lie in the upper-left quarter: {s:?}");
     }
     for p in planners() {
         let budget = 180.0;
-        let a = plan_team(
-            p.as_ref(),
-            &belief,
-            &starts,
-            budget,
-            6.0,
-            Sensor::default(),
-            4,
-        )
-        .unwrap();
-        let b = plan_team(
-            p.as_ref(),
-            &belief,
-            &starts,
-            budget,
-            6.0,
-            Sensor::default(),
-            4,
-        )
-        .unwrap();
+        let a = plan_team(p.as_ref(), &belief, &starts, budget, 6.0, Sensor::default(), 4).unwrap();
+        let b = plan_team(p.as_ref(), &belief, &starts, budget, 6.0, Sensor::default(), 4).unwrap();
         assert_eq!(a, b, "{} is not deterministic for a seed", p.name());
         let rounds = if p.name() == "tigris" { 2.0 } else { 1.0 };
         for (t, s) in a.trajectories.iter().zip(&starts) {
@@ -87,11 +54,7 @@ fn planners_respect_budget_bounds_and_seeds() {
             }
         }
         let lengths: Vec<f64> = a.trajectories.iter().map(|t| t.path_length()).collect();
-        assert!(
-            lengths.iter().all(|&l| l > 20.0),
-            "{}: {lengths:?}",
-            p.name()
-        );
+        assert!(lengths.iter().all(|&l| l > 20.0), "{}: {lengths:?}", p.name());
     }
 }
 
@@ -104,23 +67,14 @@ fn informed_planners_beat_doing_nothing_and_teams_spread() {
         let poses: Vec<Vec<Pose>> = t.trajectories.iter().map(|t| t.poses.clone()).collect();
         twin::forward(&belief, &poses, &s).sums
     };
-    let tig = Tigris {
-        params: TigrisParams {
-            iterations: 200,
-            replans: 2,
-            ..TigrisParams::default()
-        },
-    };
+    let tig = Tigris { params: TigrisParams { iterations: 200, replans: 2, ..TigrisParams::default() } };
     let team = plan_team(&tig, &belief, &starts, 300.0, 6.0, s, 1).unwrap();
     let sums = score(&team);
     let still = diffippo_gpu::trajectory::TrajectorySet::new(
         starts
             .iter()
             .enumerate()
-            .map(|(i, p)| diffippo_gpu::trajectory::Trajectory {
-                id: i as u32,
-                poses: vec![*p],
-            })
+            .map(|(i, p)| diffippo_gpu::trajectory::Trajectory { id: i as u32, poses: vec![*p] })
             .collect(),
     );
     assert!(
@@ -133,73 +87,25 @@ fn informed_planners_beat_doing_nothing_and_teams_spread() {
     // that each planned alone on the original belief
     let alone: Vec<_> = starts
         .iter()
-        .map(|st| {
-            plan_team(&tig, &belief, std::slice::from_ref(st), 300.0, 6.0, s, 1)
-                .unwrap()
-                .trajectories
-                .remove(0)
-        })
+        .map(|st| plan_team(&tig, &belief, std::slice::from_ref(st), 300.0, 6.0, s, 1).unwrap().trajectories.remove(0))
         .collect();
     let independent = score(&diffippo_gpu::trajectory::TrajectorySet::new(alone));
-    assert!(
-        sums.union_bv > independent.union_bv,
-        "team {} vs independent {}",
-        sums.union_bv,
-        independent.union_bv
-    );
+    assert!(sums.union_bv > independent.union_bv, "team {} vs independent {}", sums.union_bv, independent.union_bv);
 }
 
 #[test]
 fn tigris_switches_change_the_search() {
     let (belief, _) = generate(Kind::Mixed, 96, 8);
     let start = [Pose::new(5.0, 5.0, 0.3)];
-    let base = TigrisParams {
-        iterations: 400,
-        replans: 1,
-        ..TigrisParams::default()
-    };
-    let run = |p: TigrisParams| {
-        plan_team(
-            &Tigris { params: p },
-            &belief,
-            &start,
-            250.0,
-            6.0,
-            Sensor::default(),
-            2,
-        )
-        .unwrap()
-    };
+    let base = TigrisParams { iterations: 400, replans: 1, ..TigrisParams::default() };
+    let run =
+        |p: TigrisParams| plan_team(&Tigris { params: p }, &belief, &start, 250.0, 6.0, Sensor::default(), 2).unwrap();
     let all = run(base);
     for (name, v) in [
-        (
-            "near",
-            TigrisParams {
-                near: false,
-                ..base
-            },
-        ),
-        (
-            "prune",
-            TigrisParams {
-                prune: false,
-                ..base
-            },
-        ),
-        (
-            "closed",
-            TigrisParams {
-                closed: false,
-                ..base
-            },
-        ),
-        (
-            "smooth",
-            TigrisParams {
-                smooth: false,
-                ..base
-            },
-        ),
+        ("near", TigrisParams { near: false, ..base }),
+        ("prune", TigrisParams { prune: false, ..base }),
+        ("closed", TigrisParams { closed: false, ..base }),
+        ("smooth", TigrisParams { smooth: false, ..base }),
     ] {
         assert_ne!(run(v), all, "switching off {name} must change the result");
     }
@@ -214,28 +120,21 @@ fn bayes_update_matches_the_formula() {
     // k observations compose: two single updates equal one double update
     let once = tigris::negative_posterior(0.3, 1, 0.9, 0.8);
     assert!(
-        (tigris::negative_posterior(once, 1, 0.9, 0.8)
-            - tigris::negative_posterior(0.3, 2, 0.9, 0.8))
-        .abs()
-            < 1e-12
+        (tigris::negative_posterior(once, 1, 0.9, 0.8) - tigris::negative_posterior(0.3, 2, 0.9, 0.8)).abs() < 1e-12
     );
     assert_eq!(tigris::negative_posterior(0.0, 3, 0.9, 0.9), 0.0);
     // optimistic reward: the larger of the two entropy reductions, never negative
     let h = |q: f64| -(q * q.ln() + (1.0 - q) * (1.0 - q).ln());
     let (tpr, tnr, q) = (0.9, 0.9, 0.2);
     let pos = tpr * q + (1.0 - tnr) * (1.0 - q);
-    let want = (h(q) - h(tpr * q / pos))
-        .max(h(q) - h((1.0 - tpr) * q / (1.0 - pos)))
-        .max(0.0);
+    let want = (h(q) - h(tpr * q / pos)).max(h(q) - h((1.0 - tpr) * q / (1.0 - pos))).max(0.0);
     assert!((tigris::optimistic_reward(q, tpr, tnr) - want).abs() < 1e-12);
     assert_eq!(tigris::optimistic_reward(0.0, tpr, tnr), 0.0);
 }
 
 #[test]
 fn resampling_and_smoothing() {
-    let line: Vec<Pose> = (0..11)
-        .map(|i| Pose::new(i as f64 * 3.0, 5.0, 0.0))
-        .collect();
+    let line: Vec<Pose> = (0..11).map(|i| Pose::new(i as f64 * 3.0, 5.0, 0.0)).collect();
     let r = resample_count(&line, 4);
     assert_eq!(r.len(), 4);
     assert!((r[1].x - 10.0).abs() < 1e-9 && (r[3].x - 30.0).abs() < 1e-9);
@@ -244,9 +143,7 @@ fn resampling_and_smoothing() {
     for (a, b) in s.iter().zip(&line) {
         assert!((a.x - b.x).abs() < 1e-9 && (a.y - b.y).abs() < 1e-9);
     }
-    let zig: Vec<Pose> = (0..20)
-        .map(|i| Pose::new(i as f64 * 2.0, if i % 2 == 0 { 0.0 } else { 1.0 }, 0.0))
-        .collect();
+    let zig: Vec<Pose> = (0..20).map(|i| Pose::new(i as f64 * 2.0, if i % 2 == 0 { 0.0 } else { 1.0 }, 0.0)).collect();
     let sz = savitzky_golay(&zig);
     assert!(path_length(&sz) < path_length(&zig));
     assert_eq!((sz[0].x, sz[0].y), (zig[0].x, zig[0].y));
@@ -262,19 +159,14 @@ fn benchmark_report_on_a_tiny_dataset_has_every_column() {
     for (kind, seed) in [("blobs", "1"), ("gaussians", "2")] {
         let o = std::process::Command::new(bin)
             .args([
-                "dataset", "--kind", kind, "--count", "2", "--size", "64", "--seed", seed,
-                "--shard", "0/1", "--out",
+                "dataset", "--kind", kind, "--count", "2", "--size", "64", "--seed", seed, "--shard", "0/1", "--out",
             ])
             .arg(&data)
             .output()
             .unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         // a second kind in the same folder: rename its shard manifest so both are read
-        std::fs::rename(
-            data.join("manifest-0-of-1.jsonl"),
-            data.join(format!("manifest-{kind}.jsonl")),
-        )
-        .unwrap();
+        std::fs::rename(data.join("manifest-0-of-1.jsonl"), data.join(format!("manifest-{kind}.jsonl"))).unwrap();
     }
     let o = std::process::Command::new(bin)
         .args([
@@ -309,22 +201,13 @@ fn benchmark_report_on_a_tiny_dataset_has_every_column() {
     ] {
         assert!(md.contains(col), "report lacks {col}:\n{md}");
     }
-    for row in [
-        "| blobs | tigris",
-        "| gaussians | greedy",
-        "| all | lawnmower",
-        "| K = 2 | tigris",
-    ] {
+    for row in ["| blobs | tigris", "| gaussians | greedy", "| all | lawnmower", "| K = 2 | tigris"] {
         assert!(md.contains(row), "report lacks {row}:\n{md}");
     }
     let csv = std::fs::read_to_string(out.join("per_map.csv")).unwrap();
     // 4 maps x 3 planners x 2 team sizes, plus the header
     assert_eq!(csv.lines().count(), 1 + 4 * 3 * 2, "{csv}");
-    for f in [
-        "detection_vs_length.png",
-        "detection_vs_k.png",
-        "redundancy_vs_k.png",
-    ] {
+    for f in ["detection_vs_length.png", "detection_vs_k.png", "redundancy_vs_k.png"] {
         assert!(image::open(out.join(f)).is_ok(), "{f}");
     }
 }

@@ -10,21 +10,14 @@ use diffippo_gpu::sensor::Sensor;
 use diffippo_gpu::trajectory::{Pose, Trajectory, TrajectorySet};
 
 fn snapshot(name: &str, img: &image::RgbImage) {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("assets/snapshots")
-        .join(name);
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/snapshots").join(name);
     if std::env::var("DIFFIPPO_UPDATE_SNAPSHOTS").is_ok_and(|v| v == "1") {
         img.save(&path).unwrap();
         eprintln!("rewrote {}", path.display());
         return;
     }
     let want = image::open(&path)
-        .unwrap_or_else(|e| {
-            panic!(
-                "{}: {e} (DIFFIPPO_UPDATE_SNAPSHOTS=1 writes it)",
-                path.display()
-            )
-        })
+        .unwrap_or_else(|e| panic!("{}: {e} (DIFFIPPO_UPDATE_SNAPSHOTS=1 writes it)", path.display()))
         .to_rgb8();
     assert_eq!(want.dimensions(), img.dimensions(), "{name}: size changed");
     // Tolerate last-bit colour differences from libm, not changed drawings.
@@ -35,10 +28,7 @@ fn snapshot(name: &str, img: &image::RgbImage) {
         }
     }
     let total = (img.width() * img.height()) as usize;
-    assert!(
-        off * 1000 <= total,
-        "{name}: {off} of {total} pixels differ from the snapshot"
-    );
+    assert!(off * 1000 <= total, "{name}: {off} of {total} pixels differ from the snapshot");
 }
 
 fn scene() -> (diffippo_gpu::belief::BeliefMap, TrajectorySet) {
@@ -48,27 +38,17 @@ fn scene() -> (diffippo_gpu::belief::BeliefMap, TrajectorySet) {
     }
     let line = |id, y: f64, th: f64| Trajectory {
         id,
-        poses: (0..20)
-            .map(|t| Pose::new(5.0 + 4.5 * t as f64, y + 0.6 * t as f64, th))
-            .collect(),
+        poses: (0..20).map(|t| Pose::new(5.0 + 4.5 * t as f64, y + 0.6 * t as f64, th)).collect(),
     };
-    (
-        belief,
-        TrajectorySet::new(vec![line(0, 15.0, 0.13), line(1, 50.0, 0.13)]),
-    )
+    (belief, TrajectorySet::new(vec![line(0, 15.0, 0.13), line(1, 50.0, 0.13)]))
 }
 
 fn render(with_image: bool) -> image::RgbImage {
     let (belief, trajs) = scene();
     let t: Vec<Vec<Pose>> = trajs.trajectories.iter().map(|t| t.poses.clone()).collect();
-    let vis: Vec<f32> = twin::forward(&belief, &t, &Sensor::default())
-        .union_map()
-        .into_iter()
-        .map(|v| v as f32)
-        .collect();
-    let rgb = image::RgbImage::from_fn(96, 72, |x, y| {
-        image::Rgb([(x * 2) as u8, (y * 3) as u8, 90])
-    });
+    let vis: Vec<f32> =
+        twin::forward(&belief, &t, &Sensor::default()).union_map().into_iter().map(|v| v as f32).collect();
+    let rgb = image::RgbImage::from_fn(96, 72, |x, y| image::Rgb([(x * 2) as u8, (y * 3) as u8, 90]));
     render_panels(&RenderInput {
         height: belief.height,
         width: belief.width,

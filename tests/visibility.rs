@@ -15,34 +15,17 @@ use rand_chacha::ChaCha8Rng;
 
 fn fresh_seed() -> u64 {
     // Fresh inputs every run; the seed is printed so a failure can be replayed.
-    let s = std::env::var("DIFFIPPO_TEST_SEED")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or_else(|| {
-            std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .unwrap()
-                .as_nanos() as u64
-        });
+    let s = std::env::var("DIFFIPPO_TEST_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or_else(|| {
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64
+    });
     eprintln!("DIFFIPPO_TEST_SEED={s}");
     s
 }
 
 fn random_belief(rng: &mut ChaCha8Rng, h: usize, w: usize, removed: f64) -> BeliefMap {
-    let data = (0..h * w)
-        .map(|_| {
-            if rng.random_bool(removed) {
-                f32::NAN
-            } else {
-                rng.random_range(0.0f32..1.0)
-            }
-        })
-        .collect();
-    BeliefMap {
-        height: h,
-        width: w,
-        data,
-    }
+    let data =
+        (0..h * w).map(|_| if rng.random_bool(removed) { f32::NAN } else { rng.random_range(0.0f32..1.0) }).collect();
+    BeliefMap { height: h, width: w, data }
 }
 
 /// Whether pose `p` is clear of the model's corners: its heading ray (ahead or behind) misses
@@ -50,14 +33,8 @@ fn random_belief(rng: &mut ChaCha8Rng, h: usize, w: usize, removed: f64) -> Beli
 /// ray |dtheta| has a corner, so f32 and f64 may take different sides and finite
 /// differences straddle it; such poses test rounding, not the kernels.
 fn clear_of_cells(p: &Pose, h: usize, w: usize, r: f64) -> bool {
-    let (i0, i1) = (
-        (p.y - r).floor().max(0.0) as usize,
-        ((p.y + r).ceil().max(0.0) as usize).min(h),
-    );
-    let (j0, j1) = (
-        (p.x - r).floor().max(0.0) as usize,
-        ((p.x + r).ceil().max(0.0) as usize).min(w),
-    );
+    let (i0, i1) = ((p.y - r).floor().max(0.0) as usize, ((p.y + r).ceil().max(0.0) as usize).min(h));
+    let (j0, j1) = ((p.x - r).floor().max(0.0) as usize, ((p.x + r).ceil().max(0.0) as usize).min(w));
     (i0..i1).all(|i| {
         (j0..j1).all(|j| {
             let (dx, dy) = (j as f64 - p.x, i as f64 - p.y);
@@ -67,14 +44,7 @@ fn clear_of_cells(p: &Pose, h: usize, w: usize, r: f64) -> bool {
     })
 }
 
-fn random_trajs(
-    rng: &mut ChaCha8Rng,
-    h: usize,
-    w: usize,
-    k: usize,
-    t: usize,
-    margin: f64,
-) -> Vec<Vec<Pose>> {
+fn random_trajs(rng: &mut ChaCha8Rng, h: usize, w: usize, k: usize, t: usize, margin: f64) -> Vec<Vec<Pose>> {
     let r = Sensor::default().r_cut().max(50.0);
     (0..k)
         .map(|_| {
@@ -106,49 +76,23 @@ fn setup() -> Option<Gpu> {
 }
 
 /// Plans, uploads and runs the GPU with every output; returns the bands used and the output.
-fn run_gpu(
-    g: &Gpu,
-    belief: &BeliefMap,
-    trajs: &[Vec<Pose>],
-    sensor: Sensor,
-    limit: Option<u64>,
-) -> (usize, VisOutput) {
+fn run_gpu(g: &Gpu, belief: &BeliefMap, trajs: &[Vec<Pose>], sensor: Sensor, limit: Option<u64>) -> (usize, VisOutput) {
     let lengths: Vec<usize> = trajs.iter().map(|t| t.len()).collect();
-    let plan =
-        VisibilityPlan::new(&g.ctx, &g.kernels, belief, &lengths, sensor, limit).expect("plan");
+    let plan = VisibilityPlan::new(&g.ctx, &g.kernels, belief, &lengths, sensor, limit).expect("plan");
     let flat: Vec<Pose> = trajs.iter().flatten().copied().collect();
     plan.set_poses(&g.ctx, &flat).unwrap();
-    let all = VisRequest {
-        gradient: true,
-        union_map: true,
-        traj_maps: true,
-    };
-    (
-        plan.n_bands(),
-        plan.execute(&g.ctx, &g.kernels, all).expect("execute"),
-    )
+    let all = VisRequest { gradient: true, union_map: true, traj_maps: true };
+    (plan.n_bands(), plan.execute(&g.ctx, &g.kernels, all).expect("execute"))
 }
 
 /// Runs the GPU with every output, compares with the twin. Returns the number of bands used.
-fn compare(
-    g: &Gpu,
-    belief: &BeliefMap,
-    trajs: &[Vec<Pose>],
-    sensor: Sensor,
-    limit: Option<u64>,
-) -> usize {
+fn compare(g: &Gpu, belief: &BeliefMap, trajs: &[Vec<Pose>], sensor: Sensor, limit: Option<u64>) -> usize {
     let (bands, out) = run_gpu(g, belief, trajs, sensor, limit);
     let f = twin::forward(belief, trajs, &sensor);
     let grad_ref = twin::gradient(belief, trajs, &sensor, &f);
     let f64s = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<_>>();
     assert_close("V_b maps", &f64s(&out.traj_maps), &f.traj_maps, 1e-4, 1e-4);
-    assert_close(
-        "V_union map",
-        &f64s(&out.union_map),
-        &f.union_map(),
-        1e-4,
-        1e-4,
-    );
+    assert_close("V_union map", &f64s(&out.union_map), &f.union_map(), 1e-4, 1e-4);
     let s = out.sums.unwrap();
     let mut got = vec![s.union_bv, s.union_v, s.belief];
     let mut want = vec![f.sums.union_bv, f.sums.union_v, f.sums.belief];
@@ -161,11 +105,7 @@ fn compare(
     // Gradients: rtol 1e-3, atol 1e-3 of the largest reference component (the raw values
     // scale with 1 / sum B, so an absolute 1e-3 would accept anything).
     let gref: Vec<f64> = grad_ref.iter().flatten().copied().collect();
-    let ggot: Vec<f64> = out
-        .grad
-        .iter()
-        .flat_map(|g| g.iter().map(|&v| v as f64))
-        .collect();
+    let ggot: Vec<f64> = out.grad.iter().flat_map(|g| g.iter().map(|&v| v as f64)).collect();
     let scale = gref.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     assert!(ggot.iter().all(|v| v.is_finite()), "non-finite gradient");
     assert_close("gradient", &ggot, &gref, 1e-3 * scale, 1e-3);
@@ -176,11 +116,7 @@ fn compare(
 fn gpu_matches_twin_on_random_inputs() {
     let Some(g) = setup() else { return };
     let mut rng = ChaCha8Rng::seed_from_u64(fresh_seed());
-    for &(h, w, k, t) in &[
-        (64usize, 80usize, 3usize, 20usize),
-        (37, 53, 2, 9),
-        (128, 128, 5, 40),
-    ] {
+    for &(h, w, k, t) in &[(64usize, 80usize, 3usize, 20usize), (37, 53, 2, 9), (128, 128, 5, 40)] {
         let belief = random_belief(&mut rng, h, w, 0.1);
         let trajs = random_trajs(&mut rng, h, w, k, t, 10.0);
         compare(&g, &belief, &trajs, Sensor::default(), None);
@@ -220,15 +156,7 @@ fn twin_gradient_matches_central_differences() {
                 .collect()
         })
         .collect();
-    for sensor in [
-        Sensor::default(),
-        Sensor {
-            r_max: 12.0,
-            fov_deg: 90.0,
-            k_r: 0.5,
-            k_theta: 3.0,
-        },
-    ] {
+    for sensor in [Sensor::default(), Sensor { r_max: 12.0, fov_deg: 90.0, k_r: 0.5, k_theta: 3.0 }] {
         let f = twin::forward(&belief, &trajs, &sensor);
         let g = twin::gradient(&belief, &trajs, &sensor, &f);
         // Five-point central differences with a small step: truncation O(h^4) keeps cells close
@@ -251,23 +179,14 @@ fn twin_gradient_matches_central_differences() {
                         }
                         twin::objective_uncut(&belief, &moved, &sensor)
                     };
-                    fd.push(
-                        (j_at(-2.0 * h) - 8.0 * j_at(-h) + 8.0 * j_at(h) - j_at(2.0 * h))
-                            / (12.0 * h),
-                    );
+                    fd.push((j_at(-2.0 * h) - 8.0 * j_at(-h) + 8.0 * j_at(h) - j_at(2.0 * h)) / (12.0 * h));
                 }
             }
         }
         let an: Vec<f64> = g.iter().flatten().copied().collect();
         let scale = fd.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         assert!(scale > 1e-4, "gradient too small to test: {scale}");
-        assert_close(
-            "twin gradient vs finite differences",
-            &an,
-            &fd,
-            1e-5 * scale,
-            1e-4,
-        );
+        assert_close("twin gradient vs finite differences", &an, &fd, 1e-5 * scale, 1e-4);
     }
 }
 
@@ -280,10 +199,7 @@ fn range_cut_changes_j_by_less_than_1e6() {
     let cut = twin::objective(&belief, &trajs, &s);
     let exact = twin::objective_uncut(&belief, &trajs, &s);
     assert!((cut - exact).abs() < 1e-6, "cut {cut} exact {exact}");
-    assert!(
-        exact > 0.05,
-        "trajectories should see something: J = {exact}"
-    );
+    assert!(exact > 0.05, "trajectories should see something: J = {exact}");
 }
 
 #[test]
@@ -292,20 +208,10 @@ fn edge_cases_match_twin() {
     let mut rng = ChaCha8Rng::seed_from_u64(fresh_seed());
     // K = 1, T = 1
     let belief = random_belief(&mut rng, 33, 29, 0.0);
-    compare(
-        &g,
-        &belief,
-        &[vec![Pose::new(14.0, 16.0, 0.3)]],
-        Sensor::default(),
-        None,
-    );
+    compare(&g, &belief, &[vec![Pose::new(14.0, 16.0, 0.3)]], Sensor::default(), None);
     // poses far outside the map (and one exactly on a cell centre)
     let trajs = vec![
-        vec![
-            Pose::new(-500.0, 12.0, 0.0),
-            Pose::new(1e6, -1e6, 1.0),
-            Pose::new(3.0, 3.0, 2.0),
-        ],
+        vec![Pose::new(-500.0, 12.0, 0.0), Pose::new(1e6, -1e6, 1.0), Pose::new(3.0, 3.0, 2.0)],
         vec![Pose::new(-30.0, -30.0, 0.78), Pose::new(60.0, 40.0, -2.0)],
     ];
     compare(&g, &belief, &trajs, Sensor::default(), None);
@@ -317,63 +223,27 @@ fn edge_cases_match_twin() {
     }
     // 360 degree field of view, sharp sensor
     let t = random_trajs(&mut rng, 33, 29, 3, 7, 0.0);
-    compare(
-        &g,
-        &belief,
-        &t,
-        Sensor {
-            r_max: 8.0,
-            fov_deg: 360.0,
-            k_r: 4.0,
-            k_theta: 20.0,
-        },
-        None,
-    );
+    compare(&g, &belief, &t, Sensor { r_max: 8.0, fov_deg: 360.0, k_r: 4.0, k_theta: 20.0 }, None);
 }
 
 #[test]
 fn all_zero_belief_gives_zero_objective_and_no_nan() {
     let Some(g) = setup() else { return };
-    let belief = BeliefMap {
-        height: 40,
-        width: 50,
-        data: vec![0.0; 2000],
-    };
+    let belief = BeliefMap { height: 40, width: 50, data: vec![0.0; 2000] };
     let trajs = vec![vec![Pose::new(20.0, 20.0, 0.0), Pose::new(25.0, 20.0, 0.0)]];
-    let plan =
-        VisibilityPlan::new(&g.ctx, &g.kernels, &belief, &[2], Sensor::default(), None).unwrap();
+    let plan = VisibilityPlan::new(&g.ctx, &g.kernels, &belief, &[2], Sensor::default(), None).unwrap();
     plan.set_poses(&g.ctx, &trajs[0]).unwrap();
-    let out = plan
-        .execute(
-            &g.ctx,
-            &g.kernels,
-            VisRequest {
-                gradient: true,
-                union_map: true,
-                traj_maps: false,
-            },
-        )
-        .unwrap();
+    let out =
+        plan.execute(&g.ctx, &g.kernels, VisRequest { gradient: true, union_map: true, traj_maps: false }).unwrap();
     let s = out.sums.unwrap();
     assert_eq!(s.objective(), 0.0);
-    assert!(
-        s.union_v > 10.0,
-        "visibility is geometric and must not vanish: {}",
-        s.union_v
-    );
-    assert!(
-        out.grad.iter().flatten().all(|v| *v == 0.0),
-        "{:?}",
-        out.grad
-    );
+    assert!(s.union_v > 10.0, "visibility is geometric and must not vanish: {}", s.union_v);
+    assert!(out.grad.iter().flatten().all(|v| *v == 0.0), "{:?}", out.grad);
     assert!(out.union_map.iter().all(|v| v.is_finite()));
     // the same through the twin
     let f = twin::forward(&belief, &trajs, &Sensor::default());
     assert_eq!(f.objective(), 0.0);
-    assert!(twin::gradient(&belief, &trajs, &Sensor::default(), &f)
-        .iter()
-        .flatten()
-        .all(|v| *v == 0.0));
+    assert!(twin::gradient(&belief, &trajs, &Sensor::default(), &f).iter().flatten().all(|v| *v == 0.0));
 }
 
 #[test]
@@ -417,60 +287,20 @@ fn map_larger_than_one_binding_is_split() {
         })
         .collect();
     let lengths = vec![3; k];
-    let plan = VisibilityPlan::new(
-        &g.ctx,
-        &g.kernels,
-        &belief,
-        &lengths,
-        Sensor::default(),
-        None,
-    )
-    .unwrap();
+    let plan = VisibilityPlan::new(&g.ctx, &g.kernels, &belief, &lengths, Sensor::default(), None).unwrap();
     let needed = (h * w * k * 4) as u64;
     if needed > g.ctx.max_binding() {
-        assert!(
-            plan.n_bands() > 1,
-            "{needed} bytes must be split over bands"
-        );
+        assert!(plan.n_bands() > 1, "{needed} bytes must be split over bands");
     }
-    plan.set_poses(&g.ctx, &trajs.iter().flatten().copied().collect::<Vec<_>>())
-        .unwrap();
-    let out = plan
-        .execute(
-            &g.ctx,
-            &g.kernels,
-            VisRequest {
-                gradient: true,
-                ..Default::default()
-            },
-        )
-        .unwrap();
+    plan.set_poses(&g.ctx, &trajs.iter().flatten().copied().collect::<Vec<_>>()).unwrap();
+    let out = plan.execute(&g.ctx, &g.kernels, VisRequest { gradient: true, ..Default::default() }).unwrap();
     let f = twin::forward(&belief, &trajs, &Sensor::default());
     let s = out.sums.unwrap();
-    assert_close(
-        "J (large map)",
-        &[s.objective()],
-        &[f.objective()],
-        1e-6,
-        1e-3,
-    );
-    assert_close(
-        "sum V_union (large map)",
-        &[s.union_v],
-        &[f.sums.union_v],
-        1e-2,
-        1e-4,
-    );
-    let gref: Vec<f64> = twin::gradient(&belief, &trajs, &Sensor::default(), &f)
-        .into_iter()
-        .flatten()
-        .collect();
+    assert_close("J (large map)", &[s.objective()], &[f.objective()], 1e-6, 1e-3);
+    assert_close("sum V_union (large map)", &[s.union_v], &[f.sums.union_v], 1e-2, 1e-4);
+    let gref: Vec<f64> = twin::gradient(&belief, &trajs, &Sensor::default(), &f).into_iter().flatten().collect();
     let scale = gref.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-    let ggot: Vec<f64> = out
-        .grad
-        .iter()
-        .flat_map(|g| g.iter().map(|&v| v as f64))
-        .collect();
+    let ggot: Vec<f64> = out.grad.iter().flat_map(|g| g.iter().map(|&v| v as f64)).collect();
     assert_close("gradient (large map)", &ggot, &gref, 1e-3 * scale, 1e-3);
 }
 
@@ -490,32 +320,12 @@ fn same_inputs_give_identical_bits() {
 #[test]
 fn bad_plans_are_refused() {
     let Some(g) = setup() else { return };
-    let belief = BeliefMap {
-        height: 8,
-        width: 8,
-        data: vec![0.5; 64],
-    };
-    assert!(
-        VisibilityPlan::new(&g.ctx, &g.kernels, &belief, &[], Sensor::default(), None).is_err()
-    );
-    assert!(VisibilityPlan::new(
-        &g.ctx,
-        &g.kernels,
-        &belief,
-        &[3, 0],
-        Sensor::default(),
-        None
-    )
-    .is_err());
-    let bad = Sensor {
-        r_max: -1.0,
-        ..Sensor::default()
-    };
-    let e = VisibilityPlan::new(&g.ctx, &g.kernels, &belief, &[3], bad, None)
-        .err()
-        .unwrap();
+    let belief = BeliefMap { height: 8, width: 8, data: vec![0.5; 64] };
+    assert!(VisibilityPlan::new(&g.ctx, &g.kernels, &belief, &[], Sensor::default(), None).is_err());
+    assert!(VisibilityPlan::new(&g.ctx, &g.kernels, &belief, &[3, 0], Sensor::default(), None).is_err());
+    let bad = Sensor { r_max: -1.0, ..Sensor::default() };
+    let e = VisibilityPlan::new(&g.ctx, &g.kernels, &belief, &[3], bad, None).err().unwrap();
     assert!(e.to_string().contains("--r-max"), "{e}");
-    let plan =
-        VisibilityPlan::new(&g.ctx, &g.kernels, &belief, &[3], Sensor::default(), None).unwrap();
+    let plan = VisibilityPlan::new(&g.ctx, &g.kernels, &belief, &[3], Sensor::default(), None).unwrap();
     assert!(plan.set_poses(&g.ctx, &[Pose::default()]).is_err());
 }

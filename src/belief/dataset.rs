@@ -43,16 +43,10 @@ pub struct Shard {
 impl std::str::FromStr for Shard {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
-        let (i, n) = s
-            .split_once('/')
-            .ok_or_else(|| format!("{s:?} is not I/N"))?;
+        let (i, n) = s.split_once('/').ok_or_else(|| format!("{s:?} is not I/N"))?;
         let (index, count): (usize, usize) = (
-            i.trim()
-                .parse()
-                .map_err(|_| format!("{i:?} is not a number"))?,
-            n.trim()
-                .parse()
-                .map_err(|_| format!("{n:?} is not a number"))?,
+            i.trim().parse().map_err(|_| format!("{i:?} is not a number"))?,
+            n.trim().parse().map_err(|_| format!("{n:?} is not a number"))?,
         );
         if count == 0 || index >= count {
             return Err(format!("shard {index}/{count}: need 0 <= I < N"));
@@ -100,9 +94,7 @@ fn value_noise(rng: &mut ChaCha8Rng, size: usize, cell: f64) -> Vec<f64> {
 }
 
 fn normalise(v: &mut [f64]) {
-    let (lo, hi) = v
-        .iter()
-        .fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
+    let (lo, hi) = v.iter().fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
     let span = (hi - lo).max(1e-12);
     for x in v {
         *x = (*x - lo) / span;
@@ -119,11 +111,7 @@ fn blobs(rng: &mut ChaCha8Rng, size: usize, sparse: bool) -> (Vec<f64>, serde_js
         *f = 0.72 * *f + 0.28 * d;
     }
     normalise(&mut field);
-    let threshold = if sparse {
-        rng.random_range(0.68..0.8)
-    } else {
-        rng.random_range(0.55..0.72)
-    };
+    let threshold = if sparse { rng.random_range(0.68..0.8) } else { rng.random_range(0.55..0.72) };
     let edge = rng.random_range(0.04..0.12);
     let mut intensity = value_noise(rng, size, cell * 2.5);
     normalise(&mut intensity);
@@ -133,19 +121,12 @@ fn blobs(rng: &mut ChaCha8Rng, size: usize, sparse: bool) -> (Vec<f64>, serde_js
         .zip(&intensity)
         .map(|(&f, &s)| smoothstep(threshold, threshold + edge, f) * (i_lo + (i_hi - i_lo) * s))
         .collect();
-    (
-        out,
-        json!({ "cell_px": cell, "threshold": threshold, "edge": edge, "intensity": [i_lo, i_hi] }),
-    )
+    (out, json!({ "cell_px": cell, "threshold": threshold, "edge": edge, "intensity": [i_lo, i_hi] }))
 }
 
 /// A random number of sparse anisotropic Gaussians, max-combined.
 fn scattered(rng: &mut ChaCha8Rng, size: usize, few: bool) -> (Vec<f64>, serde_json::Value) {
-    let n = if few {
-        rng.random_range(2..=6)
-    } else {
-        rng.random_range(3..=12)
-    };
+    let n = if few { rng.random_range(2..=6) } else { rng.random_range(3..=12) };
     let s = size as f64;
     let g: Vec<[f64; 6]> = (0..n)
         .map(|_| {
@@ -166,10 +147,7 @@ fn scattered(rng: &mut ChaCha8Rng, size: usize, few: bool) -> (Vec<f64>, serde_j
             let (dx, dy) = (x - cx, y - cy);
             let (c, sn) = (rot.cos(), rot.sin());
             let (u, w) = (c * dx + sn * dy, -sn * dx + c * dy);
-            *o = f64::max(
-                *o,
-                peak * (-0.5 * ((u / sa).powi(2) + (w / sb).powi(2))).exp(),
-            );
+            *o = f64::max(*o, peak * (-0.5 * ((u / sa).powi(2) + (w / sb).powi(2))).exp());
         }
     }
     (out, json!({ "count": n, "gaussians": g }))
@@ -184,24 +162,11 @@ pub fn generate(kind: Kind, size: usize, seed: u64) -> (BeliefMap, serde_json::V
         Kind::Mixed => {
             let (a, pa) = blobs(&mut rng, size, true);
             let (b, pb) = scattered(&mut rng, size, true);
-            (
-                a.iter().zip(&b).map(|(x, y)| x.max(*y)).collect(),
-                json!({ "blobs": pa, "gaussians": pb }),
-            )
+            (a.iter().zip(&b).map(|(x, y)| x.max(*y)).collect(), json!({ "blobs": pa, "gaussians": pb }))
         }
     };
-    let data = values
-        .into_iter()
-        .map(|v| v.clamp(0.0, 1.0) as f32)
-        .collect();
-    (
-        BeliefMap {
-            height: size,
-            width: size,
-            data,
-        },
-        params,
-    )
+    let data = values.into_iter().map(|v| v.clamp(0.0, 1.0) as f32).collect();
+    (BeliefMap { height: size, width: size, data }, params)
 }
 
 /// One manifest line.
@@ -243,10 +208,7 @@ pub struct DatasetSpec {
 impl DatasetSpec {
     /// The maps of this run that still need making (a killed run resumes with the rest).
     pub fn pending(&self, expert: bool) -> usize {
-        self.indices()
-            .into_iter()
-            .filter(|&i| !self.done(i, expert))
-            .count()
+        self.indices().into_iter().filter(|&i| !self.done(i, expert)).count()
     }
 
     fn done(&self, i: usize, expert: bool) -> bool {
@@ -262,10 +224,7 @@ impl DatasetSpec {
             return Err(Error::invalid("--count", "must be at least 1"));
         }
         if !(16..=8192).contains(&self.size) {
-            return Err(Error::invalid(
-                "--size",
-                format!("{} is not in 16..=8192", self.size),
-            ));
+            return Err(Error::invalid("--size", format!("{} is not in 16..=8192", self.size)));
         }
         Ok(())
     }
@@ -280,9 +239,7 @@ impl DatasetSpec {
     pub fn manifest_path(&self) -> PathBuf {
         match self.shard {
             None => self.out.join("manifest.jsonl"),
-            Some(s) => self
-                .out
-                .join(format!("manifest-{}-of-{}.jsonl", s.index, s.count)),
+            Some(s) => self.out.join(format!("manifest-{}-of-{}.jsonl", s.index, s.count)),
         }
     }
 
@@ -292,11 +249,7 @@ impl DatasetSpec {
 }
 
 fn preview(b: &BeliefMap, path: &Path) -> Result<()> {
-    let px: Vec<u8> = b
-        .data
-        .iter()
-        .map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
-        .collect();
+    let px: Vec<u8> = b.data.iter().map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
     let img = image::GrayImage::from_raw(b.width as u32, b.height as u32, px)
         .ok_or_else(|| Error::invalid("preview", "bad size"))?;
     let side = 128u32.min(b.width as u32);
@@ -313,11 +266,7 @@ pub fn write(spec: &DatasetSpec, progress: &(dyn Fn() + Sync)) -> Result<Vec<Ent
 /// As [`write`], and with `expert`, also each map's expert trajectory. Maps whose files all
 /// exist already are not made again (their files are complete: every write is atomic), so a
 /// killed run continues where it stopped; the manifest is written at the end.
-pub fn write_with(
-    spec: &DatasetSpec,
-    expert: Option<&Expert>,
-    progress: &(dyn Fn() + Sync),
-) -> Result<Vec<Entry>> {
+pub fn write_with(spec: &DatasetSpec, expert: Option<&Expert>, progress: &(dyn Fn() + Sync)) -> Result<Vec<Entry>> {
     spec.validate()?;
     let mut dirs = vec![spec.out.join("maps"), spec.out.join("previews")];
     if expert.is_some() {
@@ -348,15 +297,8 @@ pub fn write_with(
                     crate::trajectory::TrajectorySet::read_csv(&full)?
                 } else {
                     let start = crate::planner::random_starts(b.height, b.width, 1, seed);
-                    let planned = crate::planner::plan_team(
-                        x.planner.as_ref(),
-                        &b,
-                        &start,
-                        x.budget,
-                        1.0,
-                        x.sensor,
-                        seed,
-                    )?;
+                    let planned =
+                        crate::planner::plan_team(x.planner.as_ref(), &b, &start, x.budget, 1.0, x.sensor, seed)?;
                     let mut t = planned;
                     for tr in &mut t.trajectories {
                         tr.poses = crate::planner::resample_count(&tr.poses, x.poses);
@@ -383,9 +325,7 @@ pub fn write_with(
         .collect::<Result<_>>()?;
     let mut text = String::new();
     for e in &entries {
-        text.push_str(
-            &serde_json::to_string(e).map_err(|e| Error::invalid("manifest", e.to_string()))?,
-        );
+        text.push_str(&serde_json::to_string(e).map_err(|e| Error::invalid("manifest", e.to_string()))?);
         text.push('\n');
     }
     atomic_write(&spec.manifest_path(), |w| w.write_all(text.as_bytes()))?;

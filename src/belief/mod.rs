@@ -22,22 +22,13 @@ impl BeliefMap {
     /// Checks shape and values; `source` names the file (or flag) in errors.
     pub fn new(height: usize, width: usize, data: Vec<f32>, source: &Path) -> Result<Self> {
         if height == 0 || width == 0 {
-            return Err(Error::format(
-                source,
-                format!("belief map is empty ({height} x {width})"),
-            ));
+            return Err(Error::format(source, format!("belief map is empty ({height} x {width})")));
         }
         if height * width == 1 {
-            return Err(Error::format(
-                source,
-                "belief map has a single cell; need at least 2",
-            ));
+            return Err(Error::format(source, "belief map has a single cell; need at least 2"));
         }
         if data.len() != height * width {
-            return Err(Error::format(
-                source,
-                format!("{} values for a {height} x {width} map", data.len()),
-            ));
+            return Err(Error::format(source, format!("{} values for a {height} x {width} map", data.len())));
         }
         for (k, &v) in data.iter().enumerate() {
             if v.is_infinite() {
@@ -49,19 +40,11 @@ impl BeliefMap {
             if v < 0.0 {
                 return Err(Error::format(
                     source,
-                    format!(
-                        "negative value {v} at row {}, column {}",
-                        k / width,
-                        k % width
-                    ),
+                    format!("negative value {v} at row {}, column {}", k / width, k % width),
                 ));
             }
         }
-        Ok(BeliefMap {
-            height,
-            width,
-            data,
-        })
+        Ok(BeliefMap { height, width, data })
     }
 
     /// Reads `.npy` or `.png` by extension.
@@ -74,14 +57,10 @@ impl BeliefMap {
 
     fn load_npy(path: &Path) -> Result<Self> {
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-        let npy = npyz::NpyFile::new(&bytes[..])
-            .map_err(|e| Error::format(path, format!("not a .npy file: {e}")))?;
+        let npy = npyz::NpyFile::new(&bytes[..]).map_err(|e| Error::format(path, format!("not a .npy file: {e}")))?;
         let shape = npy.shape().to_vec();
         if shape.len() != 2 {
-            return Err(Error::format(
-                path,
-                format!("belief must be a 2-D array, found shape {shape:?}"),
-            ));
+            return Err(Error::format(path, format!("belief must be a 2-D array, found shape {shape:?}")));
         }
         let (h, w) = (shape[0] as usize, shape[1] as usize);
         let fortran = npy.order() == npyz::Order::Fortran;
@@ -90,25 +69,17 @@ impl BeliefMap {
             other => {
                 return Err(Error::format(
                     path,
-                    format!(
-                        "belief dtype must be float32 or float64, found {}",
-                        other.descr()
-                    ),
+                    format!("belief dtype must be float32 or float64, found {}", other.descr()),
                 ))
             }
         };
         let data: Vec<f32> = match size {
             4 => npy.into_vec::<f32>(),
-            8 => npy
-                .into_vec::<f64>()
-                .map(|v| v.into_iter().map(|x| x as f32).collect()),
+            8 => npy.into_vec::<f64>().map(|v| v.into_iter().map(|x| x as f32).collect()),
             s => {
                 return Err(Error::format(
                     path,
-                    format!(
-                        "belief dtype must be float32 or float64, found float{}",
-                        s * 8
-                    ),
+                    format!("belief dtype must be float32 or float64, found float{}", s * 8),
                 ))
             }
         }
@@ -154,18 +125,11 @@ impl BeliefMap {
 
     /// Cell weights for the metric: NaN (removed) becomes 0.
     pub fn weights(&self) -> Vec<f32> {
-        self.data
-            .iter()
-            .map(|&v| if v.is_nan() { 0.0 } else { v })
-            .collect()
+        self.data.iter().map(|&v| if v.is_nan() { 0.0 } else { v }).collect()
     }
 
     pub fn total(&self) -> f64 {
-        self.data
-            .iter()
-            .filter(|v| !v.is_nan())
-            .map(|&v| v as f64)
-            .sum()
+        self.data.iter().filter(|v| !v.is_nan()).map(|&v| v as f64).sum()
     }
 
     /// Writes `.npy` or `.png` by extension.
@@ -182,17 +146,8 @@ impl BeliefMap {
 
     /// 8-bit gray, value * 255 clamped; removed cells are written as 0.
     pub fn save_png(&self, path: &Path) -> Result<()> {
-        let px: Vec<u8> = self
-            .data
-            .iter()
-            .map(|&v| {
-                if v.is_nan() {
-                    0
-                } else {
-                    (v.clamp(0.0, 1.0) * 255.0).round() as u8
-                }
-            })
-            .collect();
+        let px: Vec<u8> =
+            self.data.iter().map(|&v| if v.is_nan() { 0 } else { (v.clamp(0.0, 1.0) * 255.0).round() as u8 }).collect();
         let img = image::GrayImage::from_raw(self.width as u32, self.height as u32, px)
             .ok_or_else(|| Error::invalid(path.display().to_string(), "bad image size"))?;
         crate::render::save_png(&image::DynamicImage::ImageLuma8(img), path)
@@ -205,18 +160,11 @@ enum Format {
 }
 
 fn format_of(path: &Path) -> Result<Format> {
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .unwrap_or("")
-        .to_ascii_lowercase();
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
     match ext.as_str() {
         "npy" => Ok(Format::Npy),
         "png" => Ok(Format::Png),
-        _ => Err(Error::format(
-            path,
-            "unknown belief format: expected a .npy or .png file",
-        )),
+        _ => Err(Error::format(path, "unknown belief format: expected a .npy or .png file")),
     }
 }
 
@@ -224,11 +172,7 @@ fn format_of(path: &Path) -> Result<Format> {
 pub fn write_npy_f32(path: &Path, shape: &[u64], data: &[f32]) -> Result<()> {
     use npyz::WriterBuilder;
     atomic_write(path, |w| {
-        let mut wr = npyz::WriteOptions::new()
-            .default_dtype()
-            .shape(shape)
-            .writer(w)
-            .begin_nd()?;
+        let mut wr = npyz::WriteOptions::new().default_dtype().shape(shape).writer(w).begin_nd()?;
         wr.extend(data.iter().copied())?;
         wr.finish()
     })

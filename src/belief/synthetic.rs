@@ -40,9 +40,5 @@ pub fn gaussians(height: usize, width: usize, n: usize, seed: u64) -> BeliefMap 
     for v in &mut data {
         *v /= max;
     }
-    BeliefMap {
-        height,
-        width,
-        data,
-    }
+    BeliefMap { height, width, data }
 }

@@ -111,10 +111,7 @@ fn median_ms(mut f: impl FnMut() -> Result<()>, n: usize) -> Result<f64> {
 
 pub fn visibility_bench(adapter: Option<&str>, a: &VisBenchArgs) -> Result<VisBenchReport> {
     if a.size < 16 || a.t == 0 || a.k.iter().any(|&k| k == 0) {
-        return Err(Error::invalid(
-            "bench visibility",
-            "need --size >= 16, --t >= 1 and every --k >= 1",
-        ));
+        return Err(Error::invalid("bench visibility", "need --size >= 16, --t >= 1 and every --k >= 1"));
     }
     let ctx = GpuContext::new(adapter)?;
     let kernels = VisibilityKernels::new(&ctx)?;
@@ -129,10 +126,7 @@ pub fn visibility_bench(adapter: Option<&str>, a: &VisBenchArgs) -> Result<VisBe
         let flat: Vec<Pose> = trajs.iter().flatten().copied().collect();
         plan.set_poses(&ctx, &flat)?;
         let fwd = VisRequest::default();
-        let grad = VisRequest {
-            gradient: true,
-            ..Default::default()
-        };
+        let grad = VisRequest { gradient: true, ..Default::default() };
         for _ in 0..2 {
             plan.execute(&ctx, &kernels, grad)?;
         }
@@ -155,9 +149,7 @@ pub fn visibility_bench(adapter: Option<&str>, a: &VisBenchArgs) -> Result<VisBe
         let c_g = median_ms(
             || {
                 let f = reference::visibility::forward(&belief, &trajs, &sensor);
-                std::hint::black_box(reference::visibility::gradient(
-                    &belief, &trajs, &sensor, &f,
-                ));
+                std::hint::black_box(reference::visibility::gradient(&belief, &trajs, &sensor, &f));
                 Ok(())
             },
             a.cpu_repeats,
@@ -180,30 +172,14 @@ pub fn visibility_bench(adapter: Option<&str>, a: &VisBenchArgs) -> Result<VisBe
         bar.inc(1);
     }
     bar.finish_and_clear();
-    Ok(VisBenchReport {
-        adapter: ctx.adapter_label(),
-        cpu_threads: rayon::current_num_threads(),
-        rows,
-    })
+    Ok(VisBenchReport { adapter: ctx.adapter_label(), cpu_threads: rayon::current_num_threads(), rows })
 }
 
 pub fn print_report(r: &VisBenchReport) {
-    println!(
-        "adapter: {}   CPU twin: f64 on {} threads",
-        r.adapter, r.cpu_threads
-    );
+    println!("adapter: {}   CPU twin: f64 on {} threads", r.adapter, r.cpu_threads);
     println!(
         "{:>4} {:>5} {:>6} {:>10} {:>12} {:>10} {:>12} {:>8} {:>8} {:>14}",
-        "K",
-        "T",
-        "size",
-        "gpu fwd",
-        "gpu fwd+grad",
-        "cpu fwd",
-        "cpu fwd+grad",
-        "x fwd",
-        "x grad",
-        "GPU pose-cell/s"
+        "K", "T", "size", "gpu fwd", "gpu fwd+grad", "cpu fwd", "cpu fwd+grad", "x fwd", "x grad", "GPU pose-cell/s"
     );
     for w in &r.rows {
         println!(
@@ -227,8 +203,7 @@ pub fn run(adapter: Option<&str>, cmd: &BenchCommand) -> Result<()> {
         BenchCommand::Visibility(a) => {
             let r = visibility_bench(adapter, a)?;
             if a.json {
-                let s = serde_json::to_string_pretty(&r)
-                    .map_err(|e| Error::invalid("json", e.to_string()))?;
+                let s = serde_json::to_string_pretty(&r).map_err(|e| Error::invalid("json", e.to_string()))?;
                 println!("{s}");
             } else {
                 print_report(&r);

@@ -18,11 +18,7 @@ use crate::sensor::Sensor;
 use crate::trajectory::TrajectorySet;
 
 #[derive(Parser, Debug)]
-#[command(
-    name = "diffippo-gpu",
-    version,
-    about = "DIFF-IPPO drone search planning on the GPU (wgpu + WGSL)"
-)]
+#[command(name = "diffippo-gpu", version, about = "DIFF-IPPO drone search planning on the GPU (wgpu + WGSL)")]
 pub struct Cli {
     /// Adapter to use: a case-insensitive substring of its name, or a backend (vulkan, metal, dx12).
     #[arg(long, global = true, env = "DIFFIPPO_ADAPTER")]
@@ -77,12 +73,7 @@ pub struct SensorArgs {
 
 impl SensorArgs {
     pub fn sensor(&self) -> Result<Sensor> {
-        let s = Sensor {
-            r_max: self.r_max,
-            fov_deg: self.fov_deg,
-            k_r: self.k_r,
-            k_theta: self.k_theta,
-        };
+        let s = Sensor { r_max: self.r_max, fov_deg: self.fov_deg, k_r: self.k_r, k_theta: self.k_theta };
         s.validate()?;
         Ok(s)
     }
@@ -181,14 +172,8 @@ pub struct DatasetArgs {
 
 fn dataset(a: &DatasetArgs) -> Result<()> {
     use crate::belief::dataset::{write_with, DatasetSpec, Expert};
-    let spec = DatasetSpec {
-        kind: a.kind,
-        count: a.count,
-        size: a.size,
-        seed: a.seed,
-        out: a.out.clone(),
-        shard: a.shard,
-    };
+    let spec =
+        DatasetSpec { kind: a.kind, count: a.count, size: a.size, seed: a.seed, out: a.out.clone(), shard: a.shard };
     spec.validate()?;
     a.opts.validate()?;
     if a.expert_poses < 2 {
@@ -206,11 +191,7 @@ fn dataset(a: &DatasetArgs) -> Result<()> {
     let todo = spec.pending(expert.is_some());
     let total = spec.indices().len();
     if todo < total {
-        tracing::info!(
-            done = total - todo,
-            todo,
-            "resuming: finished maps are kept"
-        );
+        tracing::info!(done = total - todo, todo, "resuming: finished maps are kept");
     }
     let bar = progress_bar(total as u64, "maps");
     let t0 = std::time::Instant::now();
@@ -234,9 +215,9 @@ pub fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
         return indicatif::ProgressBar::hidden();
     }
     let bar = indicatif::ProgressBar::new(len);
-    if let Ok(style) = indicatif::ProgressStyle::with_template(&format!(
-        "{{bar:40}} {{pos}}/{{len}} {what} [{{elapsed}} < {{eta}}]"
-    )) {
+    if let Ok(style) =
+        indicatif::ProgressStyle::with_template(&format!("{{bar:40}} {{pos}}/{{len}} {what} [{{elapsed}} < {{eta}}]"))
+    {
         bar.set_style(style);
     }
     bar
@@ -258,29 +239,13 @@ pub fn visibility(
     if cpu {
         let t: Vec<_> = trajs.trajectories.iter().map(|t| t.poses.clone()).collect();
         let f = reference::visibility::forward(belief, &t, &sensor);
-        let map = if union_map {
-            f.union_map().into_iter().map(|v| v as f32).collect()
-        } else {
-            Vec::new()
-        };
+        let map = if union_map { f.union_map().into_iter().map(|v| v as f32).collect() } else { Vec::new() };
         return Ok((f.sums, map, "CPU twin (f64)".into()));
     }
     let ctx = GpuContext::new(adapter)?;
     let kernels = VisibilityKernels::new(&ctx)?;
-    let out = run_visibility(
-        &ctx,
-        &kernels,
-        belief,
-        trajs,
-        sensor,
-        VisRequest {
-            union_map,
-            ..Default::default()
-        },
-    )?;
-    let sums = out
-        .sums
-        .ok_or_else(|| Error::Gpu("no sums read back".into()))?;
+    let out = run_visibility(&ctx, &kernels, belief, trajs, sensor, VisRequest { union_map, ..Default::default() })?;
+    let sums = out.sums.ok_or_else(|| Error::Gpu("no sums read back".into()))?;
     Ok((sums, out.union_map, ctx.adapter_label()))
 }
 
@@ -319,9 +284,7 @@ pub fn render_to(
     if !(0.0..=1.0).contains(&rho) {
         return Err(Error::invalid("--rho", format!("{rho} is not in [0, 1]")));
     }
-    let rgb = image
-        .map(|p| load_rgb(p, belief.width, belief.height))
-        .transpose()?;
+    let rgb = image.map(|p| load_rgb(p, belief.width, belief.height)).transpose()?;
     let (sums, vis, _) = visibility(adapter, cpu, belief, trajs, sensor, true)?;
     let img = render_panels(&RenderInput {
         height: belief.height,
@@ -339,16 +302,7 @@ fn render(adapter: Option<&str>, a: &RenderArgs) -> Result<()> {
     let sensor = a.sensor.sensor()?;
     let belief = BeliefMap::load(&a.belief)?;
     let trajs = TrajectorySet::read_csv(&a.trajectories)?;
-    render_to(
-        adapter,
-        a.cpu,
-        &belief,
-        a.image.as_deref(),
-        a.rho,
-        &trajs,
-        sensor,
-        &a.out,
-    )?;
+    render_to(adapter, a.cpu, &belief, a.image.as_deref(), a.rho, &trajs, sensor, &a.out)?;
     tracing::info!(out = %a.out.display(), "rendered");
     Ok(())
 }
@@ -356,16 +310,10 @@ fn render(adapter: Option<&str>, a: &RenderArgs) -> Result<()> {
 fn demo(adapter: Option<&str>, a: &DemoArgs) -> Result<()> {
     let sensor = a.sensor.sensor()?;
     if a.size < 16 || a.size > 8192 {
-        return Err(Error::invalid(
-            "--size",
-            format!("{} is not in 16..=8192", a.size),
-        ));
+        return Err(Error::invalid("--size", format!("{} is not in 16..=8192", a.size)));
     }
     if a.k == 0 || a.k > a.size / 4 {
-        return Err(Error::invalid(
-            "--k",
-            format!("{} agents do not fit a {} px map", a.k, a.size),
-        ));
+        return Err(Error::invalid("--k", format!("{} agents do not fit a {} px map", a.k, a.size)));
     }
     std::fs::create_dir_all(&a.out).map_err(|e| Error::io(&a.out, e))?;
     let belief = crate::belief::synthetic::gaussians(a.size, a.size, 6, a.seed);
@@ -375,30 +323,15 @@ fn demo(adapter: Option<&str>, a: &DemoArgs) -> Result<()> {
     belief.save(&a.out.join("belief.npy"))?;
     belief.save(&a.out.join("belief.png"))?;
     trajs.write_csv(&a.out.join("trajectories.csv"))?;
-    let sums = render_to(
-        adapter,
-        a.cpu,
-        &belief,
-        None,
-        0.5,
-        &trajs,
-        sensor,
-        &a.out.join("render.png"),
-    )?;
+    let sums = render_to(adapter, a.cpu, &belief, None, 0.5, &trajs, sensor, &a.out.join("render.png"))?;
     let m = Metrics::from_sums(&sums, &trajs, &sensor, belief.height, belief.width);
-    let json =
-        serde_json::to_string_pretty(&m).map_err(|e| Error::invalid("json", e.to_string()))?;
-    crate::export::atomic_write(&a.out.join("metrics.json"), |w| {
-        w.write_all(json.as_bytes())
-    })?;
+    let json = serde_json::to_string_pretty(&m).map_err(|e| Error::invalid("json", e.to_string()))?;
+    crate::export::atomic_write(&a.out.join("metrics.json"), |w| w.write_all(json.as_bytes()))?;
     if a.json {
         println!("{json}");
     } else {
         print!("{}", m.table());
-        println!(
-            "\nwrote belief.npy, belief.png, trajectories.csv, render.png, metrics.json to {}",
-            a.out.display()
-        );
+        println!("\nwrote belief.npy, belief.png, trajectories.csv, render.png, metrics.json to {}", a.out.display());
     }
     Ok(())
 }
@@ -482,6 +415,9 @@ pub struct PlannerOpts {
     pub no_closed: bool,
     #[arg(long)]
     pub no_smooth: bool,
+    /// TIGRIS: take the shortest branch reaching this fraction of the best branch's reward.
+    #[arg(long, default_value_t = 1.0)]
+    pub reward_fraction: f64,
     /// Lawnmower over the bounding box of the belief mass instead of the whole map.
     #[arg(long)]
     pub bbox: bool,
@@ -493,10 +429,10 @@ pub struct PlannerOpts {
 impl PlannerOpts {
     pub fn validate(&self) -> Result<()> {
         if self.replans == 0 || self.iterations == 0 {
-            return Err(Error::invalid(
-                "--replans/--iterations",
-                "must be at least 1",
-            ));
+            return Err(Error::invalid("--replans/--iterations", "must be at least 1"));
+        }
+        if !(self.reward_fraction > 0.0 && self.reward_fraction <= 1.0) {
+            return Err(Error::invalid("--reward-fraction", format!("{} is not in (0, 1]", self.reward_fraction)));
         }
         Ok(())
     }
@@ -505,10 +441,7 @@ impl PlannerOpts {
     pub fn planner(&self, name: PlannerName) -> Box<dyn crate::planner::Planner> {
         use crate::planner::{Greedy, Lawnmower, Tigris, TigrisParams};
         match name {
-            PlannerName::Lawnmower => Box::new(Lawnmower {
-                bbox: self.bbox,
-                spacing: self.spacing,
-            }),
+            PlannerName::Lawnmower => Box::new(Lawnmower { bbox: self.bbox, spacing: self.spacing }),
             PlannerName::Greedy => Box::new(Greedy::default()),
             PlannerName::Tigris => Box::new(Tigris {
                 params: TigrisParams {
@@ -518,6 +451,7 @@ impl PlannerOpts {
                     prune: !self.no_prune,
                     closed: !self.no_closed,
                     smooth: !self.no_smooth,
+                    reward_fraction: self.reward_fraction,
                     ..TigrisParams::default()
                 },
             }),
@@ -556,11 +490,7 @@ pub struct PlanArgs {
 fn parse_pose(s: &str) -> std::result::Result<crate::trajectory::Pose, String> {
     let v: Vec<f64> = s
         .split(',')
-        .map(|t| {
-            t.trim()
-                .parse::<f64>()
-                .map_err(|_| format!("{t:?} is not a number"))
-        })
+        .map(|t| t.trim().parse::<f64>().map_err(|_| format!("{t:?} is not a number")))
         .collect::<std::result::Result<_, _>>()?;
     match v[..] {
         [x, y, th] if v.iter().all(|c| c.is_finite()) => Ok(crate::trajectory::Pose::new(x, y, th)),
@@ -592,22 +522,12 @@ pub fn plan(a: &PlanArgs) -> Result<()> {
     } else if a.start.len() == a.k {
         a.start.clone()
     } else {
-        return Err(Error::invalid(
-            "--start",
-            format!("{} start poses for --k {}", a.start.len(), a.k),
-        ));
+        return Err(Error::invalid("--start", format!("{} start poses for --k {}", a.start.len(), a.k)));
     };
     let t0 = std::time::Instant::now();
     let planner = a.opts.planner(a.planner);
-    let trajs = crate::planner::plan_team(
-        planner.as_ref(),
-        &belief,
-        &starts,
-        a.budget,
-        a.opts.spacing,
-        sensor,
-        a.seed,
-    )?;
+    let trajs =
+        crate::planner::plan_team(planner.as_ref(), &belief, &starts, a.budget, a.opts.spacing, sensor, a.seed)?;
     let secs = t0.elapsed().as_secs_f64();
     trajs.write_csv(&a.out)?;
     let lengths: Vec<f64> = trajs.trajectories.iter().map(|t| t.path_length()).collect();
@@ -628,12 +548,7 @@ pub fn plan(a: &PlanArgs) -> Result<()> {
             "{} trajectories, total length {:.1} px ({}), planned in {:.2} s -> {}",
             a.k,
             report.total_length,
-            report
-                .lengths
-                .iter()
-                .map(|l| format!("{l:.1}"))
-                .collect::<Vec<_>>()
-                .join(", "),
+            report.lengths.iter().map(|l| format!("{l:.1}")).collect::<Vec<_>>().join(", "),
             secs,
             a.out.display()
         );
@@ -705,9 +620,7 @@ pub fn benchmark(adapter: Option<&str>, a: &BenchmarkArgs) -> Result<()> {
         match &gpu {
             // one plan at a time on the device; planning itself runs on all cores
             Some(g) => {
-                let g = g
-                    .lock()
-                    .map_err(|_| Error::Gpu("GPU lock poisoned".into()))?;
+                let g = g.lock().map_err(|_| Error::Gpu("GPU lock poisoned".into()))?;
                 run_visibility(&g.0, &g.1, b, t, sensor, VisRequest::default())?
                     .sums
                     .ok_or_else(|| Error::Gpu("no sums".into()))

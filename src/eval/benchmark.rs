@@ -34,37 +34,23 @@ pub fn read_manifests(dir: &Path) -> Result<Vec<MapRef>> {
         .flatten()
         .map(|e| e.path())
         .filter(|p| {
-            p.file_name()
-                .and_then(|n| n.to_str())
-                .is_some_and(|n| n.starts_with("manifest") && n.ends_with(".jsonl"))
+            p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("manifest") && n.ends_with(".jsonl"))
         })
         .collect();
     files.sort();
     if files.is_empty() {
-        return Err(Error::format(
-            dir,
-            "no manifest*.jsonl (make one with `diffippo-gpu dataset`)",
-        ));
+        return Err(Error::format(dir, "no manifest*.jsonl (make one with `diffippo-gpu dataset`)"));
     }
     let mut maps = Vec::new();
     for f in files {
         let text = std::fs::read_to_string(&f).map_err(|e| Error::io(&f, e))?;
-        for (n, line) in text
-            .lines()
-            .enumerate()
-            .filter(|(_, l)| !l.trim().is_empty())
-        {
-            let v: serde_json::Value = serde_json::from_str(line)
-                .map_err(|e| Error::format(&f, format!("line {}: {e}", n + 1)))?;
-            let file = v["file"]
-                .as_str()
-                .ok_or_else(|| Error::format(&f, format!("line {}: no `file`", n + 1)))?;
+        for (n, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+            let v: serde_json::Value =
+                serde_json::from_str(line).map_err(|e| Error::format(&f, format!("line {}: {e}", n + 1)))?;
+            let file = v["file"].as_str().ok_or_else(|| Error::format(&f, format!("line {}: no `file`", n + 1)))?;
             maps.push(MapRef {
                 path: dir.join(file),
-                name: Path::new(file)
-                    .file_stem()
-                    .map(|s| s.to_string_lossy().into_owned())
-                    .unwrap_or_default(),
+                name: Path::new(file).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(),
                 kind: v["kind"].as_str().unwrap_or("unknown").to_string(),
                 index: v["index"].as_u64().unwrap_or(maps.len() as u64) as usize,
             });
@@ -122,24 +108,10 @@ pub fn run(
                     let seed = crate::belief::dataset::map_seed(spec.seed, m.index);
                     let starts = random_starts(belief.height, belief.width, k, seed);
                     let t0 = Instant::now();
-                    let trajs = plan_team(
-                        p.as_ref(),
-                        &belief,
-                        &starts,
-                        spec.budget,
-                        spec.spacing,
-                        spec.sensor,
-                        seed,
-                    )?;
+                    let trajs = plan_team(p.as_ref(), &belief, &starts, spec.budget, spec.spacing, spec.sensor, seed)?;
                     let planning_s = t0.elapsed().as_secs_f64();
                     let sums = score(&belief, &trajs)?;
-                    let mt = Metrics::from_sums(
-                        &sums,
-                        &trajs,
-                        &spec.sensor,
-                        belief.height,
-                        belief.width,
-                    );
+                    let mt = Metrics::from_sums(&sums, &trajs, &spec.sensor, belief.height, belief.width);
                     let u = &mt.union;
                     let kk = mt.per_trajectory.len().max(1) as f64;
                     rows.push(Row {
@@ -150,18 +122,9 @@ pub fn run(
                         p_det: u.p_det,
                         path_length: u.path_length,
                         coverage: u.coverage,
-                        efficiency: if u.path_length > 0.0 {
-                            u.p_det / u.path_length
-                        } else {
-                            0.0
-                        },
+                        efficiency: if u.path_length > 0.0 { u.p_det / u.path_length } else { 0.0 },
                         avg_traj_p_det: mt.per_trajectory.iter().map(|t| t.p_det).sum::<f64>() / kk,
-                        avg_traj_length: mt
-                            .per_trajectory
-                            .iter()
-                            .map(|t| t.path_length)
-                            .sum::<f64>()
-                            / kk,
+                        avg_traj_length: mt.per_trajectory.iter().map(|t| t.path_length).sum::<f64>() / kk,
                         redundancy: u.redundancy,
                         planning_s,
                     });
@@ -201,15 +164,10 @@ pub fn report(rows: &[Row], spec_line: &str) -> String {
     let mut s = format!("# Benchmark\n\n{spec_line}\n\n## Table I: single trajectory (K = 1)\n\n");
     s.push_str("| Dataset | Method | Norm. Det. | Path Len. | Norm. Cov. | Expl. Eff. x 1e4 | Planning time (s) | Maps |\n|---|---|---:|---:|---:|---:|---:|---:|\n");
     let single = |r: &Row| r.k == 1;
-    let mut kinds: Vec<String> = rows
-        .iter()
-        .filter(|r| single(r))
-        .map(|r| r.kind.clone())
-        .collect();
+    let mut kinds: Vec<String> = rows.iter().filter(|r| single(r)).map(|r| r.kind.clone()).collect();
     kinds.sort();
     kinds.dedup();
-    let mut sections: Vec<(String, Option<String>)> =
-        kinds.iter().map(|k| (k.clone(), Some(k.clone()))).collect();
+    let mut sections: Vec<(String, Option<String>)> = kinds.iter().map(|k| (k.clone(), Some(k.clone()))).collect();
     sections.push(("all".into(), None));
     for (label, kind) in &sections {
         let g = groups(
@@ -295,21 +253,12 @@ pub fn write_outputs(rows: &[Row], spec_line: &str, out: &Path) -> Result<()> {
     let series: Vec<(String, Vec<(f64, f64)>)> = planners
         .iter()
         .map(|p| {
-            (
-                p.clone(),
-                rows.iter()
-                    .filter(|r| &r.planner == p && r.k == 1)
-                    .map(|r| (r.path_length, r.p_det))
-                    .collect(),
-            )
+            (p.clone(), rows.iter().filter(|r| &r.planner == p && r.k == 1).map(|r| (r.path_length, r.p_det)).collect())
         })
         .collect();
     if series.iter().any(|s| !s.1.is_empty()) {
         let img = super::plot::scatter("detection vs path length", &series, false);
-        crate::render::save_png(
-            &image::DynamicImage::ImageRgb8(img),
-            &out.join("detection_vs_length.png"),
-        )?;
+        crate::render::save_png(&image::DynamicImage::ImageRgb8(img), &out.join("detection_vs_length.png"))?;
     }
     let ks: Vec<usize> = {
         let mut v: Vec<usize> = rows.iter().map(|r| r.k).collect();
@@ -319,14 +268,8 @@ pub fn write_outputs(rows: &[Row], spec_line: &str, out: &Path) -> Result<()> {
     };
     if ks.len() > 1 {
         for (file, title, f) in [
-            (
-                "detection_vs_k.png",
-                "detection vs k",
-                (|r: &Row| r.p_det) as fn(&Row) -> f64,
-            ),
-            ("redundancy_vs_k.png", "redundancy vs k", |r: &Row| {
-                r.redundancy
-            }),
+            ("detection_vs_k.png", "detection vs k", (|r: &Row| r.p_det) as fn(&Row) -> f64),
+            ("redundancy_vs_k.png", "redundancy vs k", |r: &Row| r.redundancy),
         ] {
             let series: Vec<(String, Vec<(f64, f64)>)> = planners
                 .iter()
@@ -334,14 +277,7 @@ pub fn write_outputs(rows: &[Row], spec_line: &str, out: &Path) -> Result<()> {
                     (
                         p.clone(),
                         ks.iter()
-                            .map(|&k| {
-                                (
-                                    k as f64,
-                                    mean(
-                                        rows.iter().filter(|r| &r.planner == p && r.k == k).map(f),
-                                    ),
-                                )
-                            })
+                            .map(|&k| (k as f64, mean(rows.iter().filter(|r| &r.planner == p && r.k == k).map(f))))
                             .collect(),
                     )
                 })

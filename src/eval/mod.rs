@@ -20,12 +20,7 @@ pub struct SensorReport {
 
 impl From<&Sensor> for SensorReport {
     fn from(s: &Sensor) -> Self {
-        SensorReport {
-            r_max: s.r_max,
-            fov_deg: s.fov_deg,
-            k_r: s.k_r,
-            k_theta: s.k_theta,
-        }
+        SensorReport { r_max: s.r_max, fov_deg: s.fov_deg, k_r: s.k_r, k_theta: s.k_theta }
     }
 }
 
@@ -75,13 +70,7 @@ fn ratio(a: f64, b: f64) -> f64 {
 }
 
 impl Metrics {
-    pub fn from_sums(
-        sums: &VisSums,
-        trajs: &TrajectorySet,
-        sensor: &Sensor,
-        height: usize,
-        width: usize,
-    ) -> Self {
+    pub fn from_sums(sums: &VisSums, trajs: &TrajectorySet, sensor: &Sensor, height: usize, width: usize) -> Self {
         let cells = (height * width) as f64;
         let per_trajectory: Vec<TrajectoryMetrics> = trajs
             .trajectories
@@ -131,10 +120,7 @@ impl Metrics {
             "traj", "poses", "P_det", "path [px]", "coverage", "eta x 1e4"
         ));
         for t in &self.per_trajectory {
-            let eff = t
-                .efficiency
-                .map(|e| format!("{:.3}", e * 1e4))
-                .unwrap_or_else(|| "-".into());
+            let eff = t.efficiency.map(|e| format!("{:.3}", e * 1e4)).unwrap_or_else(|| "-".into());
             out.push_str(&format!(
                 "{:>6} {:>6} {:>10.4} {:>12.2} {:>10.4} {:>14}\n",
                 t.traj, t.poses, t.p_det, t.path_length, t.coverage, eff

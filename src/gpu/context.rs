@@ -119,8 +119,7 @@ fn pick(adapters: &[wgpu::Adapter], wanted: Option<&str>) -> Result<usize> {
                 .iter()
                 .position(|a| {
                     let i = a.get_info();
-                    i.name.to_lowercase().contains(&wl)
-                        || format!("{:?}", i.backend).to_lowercase() == wl
+                    i.name.to_lowercase().contains(&wl) || format!("{:?}", i.backend).to_lowercase() == wl
                 })
                 .ok_or_else(|| Error::AdapterNotFound {
                     wanted: w.to_string(),
@@ -179,13 +178,7 @@ impl GpuContext {
             }
         });
         tracing::debug!(adapter = %info.name, backend = ?info.backend, "opened GPU device");
-        Ok(GpuContext {
-            device,
-            queue,
-            info,
-            limits,
-            errors,
-        })
+        Ok(GpuContext { device, queue, info, limits, errors })
     }
 
     /// Largest storage buffer binding, in bytes.
@@ -229,41 +222,29 @@ impl GpuContext {
     }
 
     /// A compute pipeline for composed kernel `name` with an explicit layout.
-    pub fn pipeline(
-        &self,
-        name: &str,
-        layout: &wgpu::BindGroupLayout,
-    ) -> Result<wgpu::ComputePipeline> {
+    pub fn pipeline(&self, name: &str, layout: &wgpu::BindGroupLayout) -> Result<wgpu::ComputePipeline> {
         self.scoped(&format!("building kernel {name}"), || {
-            let module = self
-                .device
-                .create_shader_module(wgpu::ShaderModuleDescriptor {
-                    label: Some(name),
-                    source: wgpu::ShaderSource::Wgsl(super::shaders::source(name).into()),
-                });
-            let pl = self
-                .device
-                .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-                    label: Some(name),
-                    bind_group_layouts: &[Some(layout)],
-                    immediate_size: 0,
-                });
-            self.device
-                .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                    label: Some(name),
-                    layout: Some(&pl),
-                    module: &module,
-                    entry_point: Some("main"),
-                    compilation_options: Default::default(),
-                    cache: None,
-                })
+            let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(name),
+                source: wgpu::ShaderSource::Wgsl(super::shaders::source(name).into()),
+            });
+            let pl = self.device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some(name),
+                bind_group_layouts: &[Some(layout)],
+                immediate_size: 0,
+            });
+            self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(name),
+                layout: Some(&pl),
+                module: &module,
+                entry_point: Some("main"),
+                compilation_options: Default::default(),
+                cache: None,
+            })
         })
     }
 
     pub fn adapter_label(&self) -> String {
-        format!(
-            "{} ({:?}, {:?})",
-            self.info.name, self.info.backend, self.info.device_type
-        )
+        format!("{} ({:?}, {:?})", self.info.name, self.info.backend, self.info.device_type)
     }
 }

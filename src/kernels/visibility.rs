@@ -94,11 +94,7 @@ fn layout_entry(binding: u32, ty: wgpu::BufferBindingType) -> wgpu::BindGroupLay
     wgpu::BindGroupLayoutEntry {
         binding,
         visibility: wgpu::ShaderStages::COMPUTE,
-        ty: wgpu::BindingType::Buffer {
-            ty,
-            has_dynamic_offset: false,
-            min_binding_size: None,
-        },
+        ty: wgpu::BindingType::Buffer { ty, has_dynamic_offset: false, min_binding_size: None },
         count: None,
     }
 }
@@ -107,50 +103,35 @@ impl VisibilityKernels {
     /// Builds the pipelines, with the subgroup variant of vis_forward where the device has
     /// subgroups.
     pub fn new(ctx: &GpuContext) -> Result<Self> {
-        Self::with_subgroups(
-            ctx,
-            ctx.device.features().contains(wgpu::Features::SUBGROUP),
-        )
+        Self::with_subgroups(ctx, ctx.device.features().contains(wgpu::Features::SUBGROUP))
     }
 
     /// As [`Self::new`] with the forward kernel chosen explicitly (tests run both).
     pub fn with_subgroups(ctx: &GpuContext, subgroups: bool) -> Result<Self> {
         use wgpu::BufferBindingType as T;
         if subgroups && !ctx.device.features().contains(wgpu::Features::SUBGROUP) {
-            return Err(Error::Gpu(format!(
-                "{} has no subgroup support",
-                ctx.info.name
-            )));
+            return Err(Error::Gpu(format!("{} has no subgroup support", ctx.info.name)));
         }
         let ro = T::Storage { read_only: true };
         let rw = T::Storage { read_only: false };
-        let layout = ctx
-            .device
-            .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-                label: Some("visibility"),
-                entries: &[
-                    layout_entry(0, T::Uniform),
-                    layout_entry(1, rw),
-                    layout_entry(2, ro),
-                    layout_entry(3, ro),
-                    layout_entry(4, rw),
-                    layout_entry(5, rw),
-                    layout_entry(6, rw),
-                    layout_entry(7, rw),
-                    layout_entry(8, rw),
-                ],
-            });
+        let layout = ctx.device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("visibility"),
+            entries: &[
+                layout_entry(0, T::Uniform),
+                layout_entry(1, rw),
+                layout_entry(2, ro),
+                layout_entry(3, ro),
+                layout_entry(4, rw),
+                layout_entry(5, rw),
+                layout_entry(6, rw),
+                layout_entry(7, rw),
+                layout_entry(8, rw),
+            ],
+        });
         Ok(VisibilityKernels {
             poses: ctx.pipeline("vis_poses", &layout)?,
             bin: ctx.pipeline("vis_bin", &layout)?,
-            forward: ctx.pipeline(
-                if subgroups {
-                    "vis_forward_sg"
-                } else {
-                    "vis_forward"
-                },
-                &layout,
-            )?,
+            forward: ctx.pipeline(if subgroups { "vis_forward_sg" } else { "vis_forward" }, &layout)?,
             sum: ctx.pipeline("vis_sum", &layout)?,
             reduce: ctx.pipeline("vis_reduce", &layout)?,
             grad: ctx.pipeline("vis_grad", &layout)?,
@@ -205,14 +186,8 @@ fn band_rows(h: usize, w: usize, k: usize, p: usize, limit: u64, max_groups: u64
         let cells = r * w as u64;
         let chunks = cells.div_ceil(SUM_CHUNK as u64);
         // vb (K maps), logq (two floats a cell), bins, sums
-        let biggest = [
-            cells * 4 * k.max(2) as u64,
-            tiles * (k + p) as u64 * 4,
-            (1 + chunks) * nv * 4,
-        ];
-        biggest.iter().all(|&b| b <= limit)
-            && tiles.div_ceil(64) <= max_groups
-            && r.div_ceil(TILE as u64) <= max_groups
+        let biggest = [cells * 4 * k.max(2) as u64, tiles * (k + p) as u64 * 4, (1 + chunks) * nv * 4];
+        biggest.iter().all(|&b| b <= limit) && tiles.div_ceil(64) <= max_groups && r.div_ceil(TILE as u64) <= max_groups
     };
     if fits(h) {
         return Ok(h);
@@ -259,39 +234,19 @@ impl VisibilityPlan {
             return Err(Error::invalid("trajectories", "no trajectories"));
         }
         if let Some(i) = lengths.iter().position(|&n| n == 0) {
-            return Err(Error::invalid(
-                "trajectories",
-                format!("trajectory {i} has no poses"),
-            ));
+            return Err(Error::invalid("trajectories", format!("trajectory {i} has no poses")));
         }
         let p: usize = lengths.iter().sum();
         let max_groups = ctx.limits.max_compute_workgroups_per_dimension as u64;
-        if p.div_ceil(64) as u64 > max_groups
-            || k as u64 > max_groups
-            || n_values(k) as u64 > max_groups
-        {
-            return Err(Error::invalid(
-                "trajectories",
-                format!("{k} trajectories / {p} poses exceed one dispatch"),
-            ));
+        if p.div_ceil(64) as u64 > max_groups || k as u64 > max_groups || n_values(k) as u64 > max_groups {
+            return Err(Error::invalid("trajectories", format!("{k} trajectories / {p} poses exceed one dispatch")));
         }
-        let limit = binding_limit
-            .unwrap_or(ctx.max_binding())
-            .min(ctx.max_binding());
+        let limit = binding_limit.unwrap_or(ctx.max_binding()).min(ctx.max_binding());
         if (p as u64) * 32 > limit {
-            return Err(Error::invalid(
-                "trajectories",
-                format!("{p} poses do not fit one GPU binding"),
-            ));
+            return Err(Error::invalid("trajectories", format!("{p} poses do not fit one GPU binding")));
         }
         let rows = band_rows(h, w, k, p, limit, max_groups)?;
-        let bands: Vec<Band> = (0..h)
-            .step_by(rows)
-            .map(|row0| Band {
-                row0,
-                rows: rows.min(h - row0),
-            })
-            .collect();
+        let bands: Vec<Band> = (0..h).step_by(rows).map(|row0| Band { row0, rows: rows.min(h - row0) }).collect();
         let tiles = w.div_ceil(TILE) * rows.div_ceil(TILE);
         let cells = (rows * w) as u64;
         let nv = n_values(k) as u64;
@@ -307,36 +262,18 @@ impl VisibilityPlan {
             let params = uniform_buffer(ctx, "vis params", std::mem::size_of::<VisParams>() as u64);
             let poses = storage_buffer(ctx, "vis poses", p as u64 * 32);
             let off = storage_buffer(ctx, "vis traj_off", (k as u64 + 1) * 4);
-            ctx.queue
-                .write_buffer(&off, 0, bytemuck::cast_slice(&offsets));
+            ctx.queue.write_buffer(&off, 0, bytemuck::cast_slice(&offsets));
             let belief_buf = storage_buffer(ctx, "vis belief", cells * 4);
             let bins = storage_buffer(ctx, "vis bins", tiles as u64 * (k + p) as u64 * 4);
             let vb = storage_buffer(ctx, "vis vb", cells * 4 * k as u64);
             let logq = storage_buffer(ctx, "vis logq", cells * 8);
-            let sums = storage_buffer(
-                ctx,
-                "vis sums",
-                (1 + cells.div_ceil(SUM_CHUNK as u64)) * nv * 4,
-            );
+            let sums = storage_buffer(ctx, "vis sums", (1 + cells.div_ceil(SUM_CHUNK as u64)) * nv * 4);
             let grad = storage_buffer(ctx, "vis grad", p as u64 * 16);
-            let bufs = [
-                &params,
-                &poses,
-                &off,
-                &belief_buf,
-                &bins,
-                &vb,
-                &logq,
-                &sums,
-                &grad,
-            ];
+            let bufs = [&params, &poses, &off, &belief_buf, &bins, &vb, &logq, &sums, &grad];
             let entries: Vec<_> = bufs
                 .iter()
                 .enumerate()
-                .map(|(i, b)| wgpu::BindGroupEntry {
-                    binding: i as u32,
-                    resource: b.as_entire_binding(),
-                })
+                .map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() })
                 .collect();
             let bind = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("visibility"),
@@ -370,21 +307,14 @@ impl VisibilityPlan {
     /// Uploads poses (all trajectories concatenated, in the order of `lengths`).
     pub fn set_poses(&self, ctx: &GpuContext, poses: &[Pose]) -> Result<()> {
         if poses.len() != self.n_poses {
-            return Err(Error::invalid(
-                "poses",
-                format!("{} poses given, plan has {}", poses.len(), self.n_poses),
-            ));
+            return Err(Error::invalid("poses", format!("{} poses given, plan has {}", poses.len(), self.n_poses)));
         }
         let mut data = Vec::with_capacity(poses.len() * 4);
         for p in poses {
             data.extend_from_slice(&[p.x as f32, p.y as f32, p.theta as f32, 0.0]);
         }
         // raw poses live in the second half; vis_poses prepares the first
-        ctx.queue.write_buffer(
-            &self.poses,
-            self.n_poses as u64 * 16,
-            bytemuck::cast_slice(&data),
-        );
+        ctx.queue.write_buffer(&self.poses, self.n_poses as u64 * 16, bytemuck::cast_slice(&data));
         Ok(())
     }
 
@@ -425,21 +355,13 @@ impl VisibilityPlan {
         let (k, p) = (self.n_traj as u32, self.n_poses as u32);
         let mut d = vec![
             ("vis_poses", &kernels.poses, [p.div_ceil(64), 1, 1]),
-            (
-                "vis_bin",
-                &kernels.bin,
-                [(tiles_x * tiles_y).div_ceil(64), k, 1],
-            ),
+            ("vis_bin", &kernels.bin, [(tiles_x * tiles_y).div_ceil(64), k, 1]),
             ("vis_forward", &kernels.forward, [tiles_x, tiles_y, 1]),
         ];
         if reduce {
             let chunks = (band.rows * self.width).div_ceil(SUM_CHUNK) as u32;
             d.push(("vis_sum", &kernels.sum, [chunks, k + 1, 1]));
-            d.push((
-                "vis_reduce",
-                &kernels.reduce,
-                [n_values(self.n_traj) as u32, 1, 1],
-            ));
+            d.push(("vis_reduce", &kernels.reduce, [n_values(self.n_traj) as u32, 1, 1]));
         }
         if grad {
             let gx = p.min(65535);
@@ -457,10 +379,8 @@ impl VisibilityPlan {
         reduce: bool,
         grad: bool,
     ) {
-        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-            label: Some("visibility"),
-            timestamp_writes: None,
-        });
+        let mut pass =
+            enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("visibility"), timestamp_writes: None });
         pass.set_bind_group(0, &self.bind, &[]);
         for (_, pipeline, [x, y, z]) in self.dispatches(kernels, band, reduce, grad) {
             pass.set_pipeline(pipeline);
@@ -470,12 +390,7 @@ impl VisibilityPlan {
 
     /// Debug mode: runs the first band's dispatches one submit at a time, waiting after each,
     /// and returns the wall time of each kernel in ms (for `bench visibility --profile`).
-    pub fn profile(
-        &self,
-        ctx: &GpuContext,
-        kernels: &VisibilityKernels,
-        gradient: bool,
-    ) -> Result<Vec<(String, f64)>> {
+    pub fn profile(&self, ctx: &GpuContext, kernels: &VisibilityKernels, gradient: bool) -> Result<Vec<(String, f64)>> {
         let band = self.bands[0];
         self.upload_band(ctx, band, false);
         ctx.wait()?;
@@ -497,24 +412,14 @@ impl VisibilityPlan {
     }
 
     fn upload_band(&self, ctx: &GpuContext, band: Band, accumulate: bool) {
-        ctx.queue.write_buffer(
-            &self.params,
-            0,
-            bytemuck::bytes_of(&self.params(band, accumulate)),
-        );
+        ctx.queue.write_buffer(&self.params, 0, bytemuck::bytes_of(&self.params(band, accumulate)));
         let a = band.row0 * self.width;
         let b = a + band.rows * self.width;
-        ctx.queue
-            .write_buffer(&self.belief, 0, bytemuck::cast_slice(&self.weights[a..b]));
+        ctx.queue.write_buffer(&self.belief, 0, bytemuck::cast_slice(&self.weights[a..b]));
     }
 
     /// Runs the kernels on the uploaded poses and reads back what `req` asks for.
-    pub fn execute(
-        &self,
-        ctx: &GpuContext,
-        kernels: &VisibilityKernels,
-        req: VisRequest,
-    ) -> Result<VisOutput> {
+    pub fn execute(&self, ctx: &GpuContext, kernels: &VisibilityKernels, req: VisRequest) -> Result<VisOutput> {
         let mut out = VisOutput::default();
         let cells = self.height * self.width;
         if req.union_map {
@@ -544,38 +449,27 @@ impl VisibilityPlan {
             Ok(())
         })??;
         let nv = n_values(self.n_traj);
-        let raw: Vec<f32> =
-            bytemuck::cast_slice(&read_buffer(ctx, &self.sums, 0, nv as u64 * 4)?).to_vec();
+        let raw: Vec<f32> = bytemuck::cast_slice(&read_buffer(ctx, &self.sums, 0, nv as u64 * 4)?).to_vec();
         let k2 = 2 * self.n_traj;
         out.sums = Some(VisSums {
-            per_traj: (0..self.n_traj)
-                .map(|b| (raw[2 * b] as f64, raw[2 * b + 1] as f64))
-                .collect(),
+            per_traj: (0..self.n_traj).map(|b| (raw[2 * b] as f64, raw[2 * b + 1] as f64)).collect(),
             union_bv: raw[k2] as f64,
             union_v: raw[k2 + 1] as f64,
             belief: raw[k2 + 2] as f64,
         });
         if req.gradient {
             let g: Vec<[f32; 4]> =
-                bytemuck::cast_slice(&read_buffer(ctx, &self.grad, 0, self.n_poses as u64 * 16)?)
-                    .to_vec();
+                bytemuck::cast_slice(&read_buffer(ctx, &self.grad, 0, self.n_poses as u64 * 16)?).to_vec();
             out.grad = g.into_iter().map(|v| [v[0], v[1], v[2]]).collect();
         }
         Ok(out)
     }
 
-    fn read_maps(
-        &self,
-        ctx: &GpuContext,
-        band: Band,
-        out: &mut VisOutput,
-        req: VisRequest,
-    ) -> Result<()> {
+    fn read_maps(&self, ctx: &GpuContext, band: Band, out: &mut VisOutput, req: VisRequest) -> Result<()> {
         let n = band.rows * self.width;
         let at = band.row0 * self.width;
         if req.union_map {
-            let lq: Vec<[f32; 2]> =
-                bytemuck::cast_slice(&read_buffer(ctx, &self.logq, 0, n as u64 * 8)?).to_vec();
+            let lq: Vec<[f32; 2]> = bytemuck::cast_slice(&read_buffer(ctx, &self.logq, 0, n as u64 * 8)?).to_vec();
             for (o, l) in out.union_map[at..at + n].iter_mut().zip(lq) {
                 *o = -(l[0] as f64).exp_m1() as f32;
             }
@@ -584,8 +478,7 @@ impl VisibilityPlan {
             let cells = self.height * self.width;
             for b in 0..self.n_traj {
                 let v = read_buffer(ctx, &self.vb, (b * n) as u64 * 4, n as u64 * 4)?;
-                out.traj_maps[b * cells + at..b * cells + at + n]
-                    .copy_from_slice(bytemuck::cast_slice(&v));
+                out.traj_maps[b * cells + at..b * cells + at + n].copy_from_slice(bytemuck::cast_slice(&v));
             }
         }
         Ok(())
@@ -603,11 +496,7 @@ pub fn run_visibility(
 ) -> Result<VisOutput> {
     let lengths: Vec<usize> = trajs.trajectories.iter().map(|t| t.poses.len()).collect();
     let plan = VisibilityPlan::new(ctx, kernels, belief, &lengths, sensor, None)?;
-    let poses: Vec<Pose> = trajs
-        .trajectories
-        .iter()
-        .flat_map(|t| t.poses.iter().copied())
-        .collect();
+    let poses: Vec<Pose> = trajs.trajectories.iter().flat_map(|t| t.poses.iter().copied()).collect();
     plan.set_poses(ctx, &poses)?;
     plan.execute(ctx, kernels, req)
 }
@@ -623,10 +512,7 @@ mod tests {
         let src = crate::gpu::shaders::source("vis_forward");
         let start = src.find("struct VisParams {").unwrap();
         let body = &src[start..start + src[start..].find('}').unwrap()];
-        let fields = body
-            .lines()
-            .filter(|l| l.contains(':') && !l.trim_start().starts_with("//"))
-            .count();
+        let fields = body.lines().filter(|l| l.contains(':') && !l.trim_start().starts_with("//")).count();
         assert_eq!(fields * 4, std::mem::size_of::<VisParams>());
     }
 

@@ -18,11 +18,7 @@ pub struct Greedy {
 
 impl Default for Greedy {
     fn default() -> Self {
-        Greedy {
-            step: 8.0,
-            turns: 9,
-            max_turn: std::f64::consts::FRAC_PI_2,
-        }
+        Greedy { step: 8.0, turns: 9, max_turn: std::f64::consts::FRAC_PI_2 }
     }
 }
 
@@ -42,26 +38,13 @@ impl Planner for Greedy {
             let cur = *poses.last().unwrap_or(&inp.start);
             let candidates: Vec<Pose> = (0..n)
                 .map(|k| {
-                    let d = if n == 1 {
-                        0.0
-                    } else {
-                        -self.max_turn + 2.0 * self.max_turn * k as f64 / (n - 1) as f64
-                    };
+                    let d = if n == 1 { 0.0 } else { -self.max_turn + 2.0 * self.max_turn * k as f64 / (n - 1) as f64 };
                     let th = cur.theta + d;
-                    Pose::new(
-                        cur.x + self.step * th.cos(),
-                        cur.y + self.step * th.sin(),
-                        th,
-                    )
+                    Pose::new(cur.x + self.step * th.cos(), cur.y + self.step * th.sin(), th)
                 })
-                .filter(|p| {
-                    p.x >= 0.0 && p.y >= 0.0 && p.x <= (w - 1) as f64 && p.y <= (h - 1) as f64
-                })
+                .filter(|p| p.x >= 0.0 && p.y >= 0.0 && p.x <= (w - 1) as f64 && p.y <= (h - 1) as f64)
                 .collect();
-            let gains: Vec<f64> = candidates
-                .par_iter()
-                .map(|p| pose_gain(&belief, h, w, p, &inp.sensor))
-                .collect();
+            let gains: Vec<f64> = candidates.par_iter().map(|p| pose_gain(&belief, h, w, p, &inp.sensor)).collect();
             // sequential argmax: ties (nothing left to see) go to the straightest move
             let mut best: Option<usize> = None;
             for (k, g) in gains.iter().enumerate() {
@@ -70,8 +53,7 @@ impl Planner for Greedy {
                     Some(b) => {
                         *g > gains[b]
                             || (*g == gains[b]
-                                && (candidates[k].theta - cur.theta).abs()
-                                    < (candidates[b].theta - cur.theta).abs())
+                                && (candidates[k].theta - cur.theta).abs() < (candidates[b].theta - cur.theta).abs())
                     }
                 };
                 if better {

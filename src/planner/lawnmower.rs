@@ -17,10 +17,7 @@ pub fn lawnmower(height: usize, width: usize, k: usize, spacing: f64, step: f64)
         let x0 = a as f64 * strip + spacing * 0.5;
         let x1 = (a as f64 + 1.0) * strip - spacing * 0.5;
         let wp = sweep(x0, x1, spacing * 0.5, height as f64 - 1.0, spacing, false);
-        out.push(Trajectory {
-            id: a as u32,
-            poses: resample_spacing(&wp, step),
-        });
+        out.push(Trajectory { id: a as u32, poses: resample_spacing(&wp, step) });
     }
     TrajectorySet::new(out)
 }

@@ -66,26 +66,15 @@ pub fn plan_team(
     seed: u64,
 ) -> Result<TrajectorySet> {
     if !(spacing.is_finite() && spacing > 0.0) {
-        return Err(Error::invalid(
-            "--spacing",
-            format!("{spacing} is not a positive length"),
-        ));
+        return Err(Error::invalid("--spacing", format!("{spacing} is not a positive length")));
     }
     sensor.validate()?;
     if !(budget.is_finite() && budget > 0.0) {
-        return Err(Error::invalid(
-            "--budget",
-            format!("{budget} is not a positive length"),
-        ));
+        return Err(Error::invalid("--budget", format!("{budget} is not a positive length")));
     }
     let (h, w) = (belief.height, belief.width);
     for (n, s) in starts.iter().enumerate() {
-        if !(s.x >= 0.0
-            && s.y >= 0.0
-            && s.x <= (w - 1) as f64
-            && s.y <= (h - 1) as f64
-            && s.theta.is_finite())
-        {
+        if !(s.x >= 0.0 && s.y >= 0.0 && s.x <= (w - 1) as f64 && s.y <= (h - 1) as f64 && s.theta.is_finite()) {
             return Err(Error::invalid(
                 "--start",
                 format!("start {n} ({}, {}) is outside the {w} x {h} map", s.x, s.y),
@@ -96,21 +85,11 @@ pub fn plan_team(
     let mut out = Vec::with_capacity(starts.len());
     for (n, &start) in starts.iter().enumerate() {
         let mut rng = ChaCha8Rng::seed_from_u64(crate::belief::dataset::map_seed(seed, n));
-        let input = PlanInput {
-            height: h,
-            width: w,
-            belief: &remaining,
-            start,
-            budget,
-            sensor,
-        };
+        let input = PlanInput { height: h, width: w, belief: &remaining, start, budget, sensor };
         let mut poses = resample_spacing(&planner.plan(&input, &mut rng), spacing);
         poses[0].theta = start.theta;
         observe(&mut remaining, h, w, &poses, &sensor);
-        out.push(Trajectory {
-            id: n as u32,
-            poses,
-        });
+        out.push(Trajectory { id: n as u32, poses });
     }
     Ok(TrajectorySet::new(out))
 }
@@ -118,10 +97,7 @@ pub fn plan_team(
 /// Poses every `spacing` px of arc length along the polyline through `poses` (the last pose
 /// kept), headings along the path.
 pub fn resample_spacing(poses: &[Pose], spacing: f64) -> Vec<Pose> {
-    let len: f64 = poses
-        .windows(2)
-        .map(|w| (w[1].x - w[0].x).hypot(w[1].y - w[0].y))
-        .sum();
+    let len: f64 = poses.windows(2).map(|w| (w[1].x - w[0].x).hypot(w[1].y - w[0].y)).sum();
     let n = ((len / spacing).ceil() as usize).max(1) + 1;
     resample_count(poses, n)
 }
@@ -150,11 +126,7 @@ pub fn resample_count(poses: &[Pose], n: usize) -> Vec<Pose> {
         }
         let (a, b) = (poses[seg], poses[seg + 1]);
         let l = cum[seg + 1] - cum[seg];
-        let t = if l > 0.0 {
-            ((s - cum[seg]) / l).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
+        let t = if l > 0.0 { ((s - cum[seg]) / l).clamp(0.0, 1.0) } else { 0.0 };
         out.push(Pose::new(a.x + (b.x - a.x) * t, a.y + (b.y - a.y) * t, 0.0));
     }
     set_headings(&mut out, poses[0].theta);
@@ -211,9 +183,7 @@ pub fn clamp_to_map(poses: &mut [Pose], height: usize, width: usize) {
 
 /// Path length of a pose sequence, px.
 pub fn path_length(p: &[Pose]) -> f64 {
-    p.windows(2)
-        .map(|w| (w[1].x - w[0].x).hypot(w[1].y - w[0].y))
-        .sum()
+    p.windows(2).map(|w| (w[1].x - w[0].x).hypot(w[1].y - w[0].y)).sum()
 }
 
 /// Cuts a polyline at arc length `budget` (interpolating the last pose).
@@ -229,11 +199,7 @@ pub fn cut_at(poses: &[Pose], budget: f64) -> Vec<Pose> {
         let l = (p.x - a.x).hypot(p.y - a.y);
         if used + l > budget {
             let t = if l > 0.0 { (budget - used) / l } else { 0.0 };
-            out.push(Pose::new(
-                a.x + (p.x - a.x) * t,
-                a.y + (p.y - a.y) * t,
-                p.theta,
-            ));
+            out.push(Pose::new(a.x + (p.x - a.x) * t, a.y + (p.y - a.y) * t, p.theta));
             break;
         }
         used += l;

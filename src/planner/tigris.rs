@@ -45,6 +45,9 @@ pub struct TigrisParams {
     pub closed: bool,
     /// Savitzky-Golay smoothing of the result.
     pub smooth: bool,
+    /// Take the shortest branch whose reward reaches this fraction of the best (1 = the best
+    /// branch, as TIGRIS does).
+    pub reward_fraction: f64,
 }
 
 impl Default for TigrisParams {
@@ -64,6 +67,7 @@ impl Default for TigrisParams {
             prune_radius: 4.0,
             closed: true,
             smooth: true,
+            reward_fraction: 1.0,
         }
     }
 }
@@ -101,11 +105,7 @@ pub fn optimistic_reward(p: f64, tpr: f64, tnr: f64) -> f64 {
     let neg = 1.0 - pos;
     let h = entropy(p);
     let after_pos = if pos > 0.0 { entropy(tpr * p / pos) } else { h };
-    let after_neg = if neg > 0.0 {
-        entropy((1.0 - tpr) * p / neg)
-    } else {
-        h
-    };
+    let after_neg = if neg > 0.0 { entropy((1.0 - tpr) * p / neg) } else { h };
     (h - after_pos).max(h - after_neg).max(0.0)
 }
 
@@ -140,14 +140,8 @@ impl Round<'_> {
     /// Cells inside the sector of `pose`.
     fn footprint(&self, pose: &Pose, out: &mut Vec<u32>) {
         let r = self.range;
-        let (i0, i1) = (
-            (pose.y - r).floor().max(0.0) as i64,
-            (pose.y + r).ceil().min(self.h as f64 - 1.0) as i64,
-        );
-        let (j0, j1) = (
-            (pose.x - r).floor().max(0.0) as i64,
-            (pose.x + r).ceil().min(self.w as f64 - 1.0) as i64,
-        );
+        let (i0, i1) = ((pose.y - r).floor().max(0.0) as i64, (pose.y + r).ceil().min(self.h as f64 - 1.0) as i64);
+        let (j0, j1) = ((pose.x - r).floor().max(0.0) as i64, (pose.x + r).ceil().min(self.w as f64 - 1.0) as i64);
         let (c, s) = (pose.theta.cos(), pose.theta.sin());
         let cos_half = self.half_fov.cos();
         for i in i0..=i1 {
@@ -175,10 +169,7 @@ impl Round<'_> {
         let mut cells = Vec::new();
         for k in 1..=n {
             let t = k as f64 / n as f64;
-            self.footprint(
-                &Pose::new(parent.pose.x + dx * t, parent.pose.y + dy * t, to.theta),
-                &mut cells,
-            );
+            self.footprint(&Pose::new(parent.pose.x + dx * t, parent.pose.y + dy * t, to.theta), &mut cells);
         }
         cells.sort_unstable();
         // merge the edge's observations into the branch's, rewarding each in turn
@@ -219,14 +210,8 @@ impl Round<'_> {
             cdf.push(acc);
         }
         let uniform = acc <= 0.0;
-        let mut nodes = vec![Node {
-            pose: start,
-            parent: None,
-            cost: 0.0,
-            reward: 0.0,
-            seen: Vec::new(),
-            closed: false,
-        }];
+        let mut nodes =
+            vec![Node { pose: start, parent: None, cost: 0.0, reward: 0.0, seen: Vec::new(), closed: false }];
         for _ in 0..prm.iterations {
             let cell = if uniform {
                 rng.random_range(0..self.prior.len())
@@ -249,9 +234,7 @@ impl Round<'_> {
             let mut parents = vec![nearest];
             if prm.near {
                 let mut near: Vec<usize> = (0..nodes.len())
-                    .filter(|&i| {
-                        i != nearest && open(&nodes[i]) && dist(&nodes[i]) <= prm.near_radius
-                    })
+                    .filter(|&i| i != nearest && open(&nodes[i]) && dist(&nodes[i]) <= prm.near_radius)
                     .collect();
                 near.sort_by(|&a, &b| dist(&nodes[a]).total_cmp(&dist(&nodes[b])).then(a.cmp(&b)));
                 parents.extend(near.into_iter().take(prm.near_max));
@@ -273,11 +256,7 @@ impl Round<'_> {
                     if par.cost + l > budget {
                         return None;
                     }
-                    let to = Pose::new(
-                        par.pose.x + dx / d * l,
-                        par.pose.y + dy / d * l,
-                        dy.atan2(dx),
-                    );
+                    let to = Pose::new(par.pose.x + dx / d * l, par.pose.y + dy / d * l, dy.atan2(dx));
                     let (r, seen) = self.extend(par, to);
                     Some((pi, to, par.cost + l, par.reward + r, seen))
                 })
@@ -296,10 +275,7 @@ impl Round<'_> {
                             && (n.pose.theta - pose.theta).sin().abs() < 0.7
                             && (n.pose.theta - pose.theta).cos() > 0.0
                     };
-                    if nodes
-                        .iter()
-                        .any(|n| near(n) && n.reward >= reward && n.cost <= cost)
-                    {
+                    if nodes.iter().any(|n| near(n) && n.reward >= reward && n.cost <= cost) {
                         continue;
                     }
                     if prm.closed {
@@ -310,23 +286,21 @@ impl Round<'_> {
                         }
                     }
                 }
-                nodes.push(Node {
-                    pose,
-                    parent: Some(pi),
-                    cost,
-                    reward,
-                    seen,
-                    closed: false,
-                });
+                nodes.push(Node { pose, parent: Some(pi), cost, reward, seen, closed: false });
             }
         }
-        // best branch: the highest reward (ties: the shorter)
+        // best branch: the highest reward (ties: the shorter); with reward_fraction < 1, the
+        // shortest branch that reaches that fraction of the highest reward
+        let top = nodes.iter().map(|n| n.reward).fold(0.0f64, f64::max);
         let best = (0..nodes.len())
-            .max_by(|&a, &b| {
-                nodes[a]
-                    .reward
-                    .total_cmp(&nodes[b].reward)
-                    .then(nodes[b].cost.total_cmp(&nodes[a].cost))
+            .filter(|&i| nodes[i].reward >= prm.reward_fraction * top)
+            .min_by(|&a, &b| {
+                let (na, nb) = (&nodes[a], &nodes[b]);
+                if prm.reward_fraction >= 1.0 {
+                    nb.reward.total_cmp(&na.reward).then(na.cost.total_cmp(&nb.cost))
+                } else {
+                    na.cost.total_cmp(&nb.cost).then(nb.reward.total_cmp(&na.reward))
+                }
             })
             .unwrap_or(0);
         let mut branch = Vec::new();
@@ -344,11 +318,7 @@ impl Tigris {
     /// Plans `replans` rounds, each from the end of the last round's best branch.
     pub fn plan_rounds(&self, inp: &PlanInput, rng: &mut ChaCha8Rng) -> Vec<Pose> {
         let prm = &self.params;
-        let mut prior: Vec<f64> = inp
-            .belief
-            .iter()
-            .map(|&b| b.clamp(0.0, 1.0 - 1e-9))
-            .collect();
+        let mut prior: Vec<f64> = inp.belief.iter().map(|&b| b.clamp(0.0, 1.0 - 1e-9)).collect();
         let mut path = vec![inp.start];
         let mut start = inp.start;
         for _ in 0..prm.replans.max(1) {
@@ -365,24 +335,11 @@ impl Tigris {
                 break;
             }
             // the belief this branch leaves, for the next round
-            let mut leaf = Node {
-                pose: branch[0],
-                parent: None,
-                cost: 0.0,
-                reward: 0.0,
-                seen: Vec::new(),
-                closed: false,
-            };
+            let mut leaf =
+                Node { pose: branch[0], parent: None, cost: 0.0, reward: 0.0, seen: Vec::new(), closed: false };
             for w in branch.windows(2) {
                 let (_, seen) = round.extend(&leaf, w[1]);
-                leaf = Node {
-                    pose: w[1],
-                    parent: None,
-                    cost: 0.0,
-                    reward: 0.0,
-                    seen,
-                    closed: false,
-                };
+                leaf = Node { pose: w[1], parent: None, cost: 0.0, reward: 0.0, seen, closed: false };
             }
             let next: Vec<f64> = {
                 let mut p = prior.clone();

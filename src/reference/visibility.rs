@@ -34,12 +34,7 @@ struct P4 {
 }
 
 fn prep(p: &Pose) -> P4 {
-    P4 {
-        x: p.x,
-        y: p.y,
-        c: p.theta.cos(),
-        s: p.theta.sin(),
-    }
+    P4 { x: p.x, y: p.y, c: p.theta.cos(), s: p.theta.sin() }
 }
 
 /// The sensor constants as the kernels see them.
@@ -54,13 +49,7 @@ struct S {
 
 impl From<&Sensor> for S {
     fn from(s: &Sensor) -> Self {
-        S {
-            r_max: s.r_max,
-            half_fov: s.half_fov(),
-            k_r: s.k_r,
-            k_theta: s.k_theta,
-            r_cut: s.r_cut(),
-        }
+        S { r_max: s.r_max, half_fov: s.half_fov(), k_r: s.k_r, k_theta: s.k_theta, r_cut: s.r_cut() }
     }
 }
 
@@ -90,17 +79,8 @@ fn pose_visibility_grad(s: &S, cx: f64, cy: f64, q: &P4) -> [f64; 4] {
     }
     let dv_dd = -a * s.k_r * r * (1.0 - r);
     let dv_dang = -r * s.k_theta * a * (1.0 - a) * sign0(ang);
-    let (inv_d, inv_d2) = if tiny {
-        (0.0, 0.0)
-    } else {
-        (1.0 / d, 1.0 / d2)
-    };
-    [
-        v,
-        dv_dd * (-dx * inv_d) + dv_dang * (dy * inv_d2),
-        dv_dd * (-dy * inv_d) + dv_dang * (-dx * inv_d2),
-        -dv_dang,
-    ]
+    let (inv_d, inv_d2) = if tiny { (0.0, 0.0) } else { (1.0 / d, 1.0 / d2) };
+    [v, dv_dd * (-dx * inv_d) + dv_dang * (dy * inv_d2), dv_dd * (-dy * inv_d) + dv_dang * (-dx * inv_d2), -dv_dang]
 }
 
 /// Forward result of the twin.
@@ -138,10 +118,7 @@ pub fn forward(belief: &BeliefMap, trajs: &[Vec<Pose>], sensor: &Sensor) -> RefF
             let mut vb = vec![0.0; k * w];
             let mut lq = vec![0.0; w];
             for (b, traj) in prepared.iter().enumerate() {
-                let near: Vec<&P4> = traj
-                    .iter()
-                    .filter(|q| (q.y - cy).abs() <= s.r_cut)
-                    .collect();
+                let near: Vec<&P4> = traj.iter().filter(|q| (q.y - cy).abs() <= s.r_cut).collect();
                 for j in 0..w {
                     let cx = j as f64;
                     let mut lb = 0.0;
@@ -159,18 +136,14 @@ pub fn forward(belief: &BeliefMap, trajs: &[Vec<Pose>], sensor: &Sensor) -> RefF
     let mut logq = vec![0.0; h * w];
     for (i, (vb, lq)) in rows.into_iter().enumerate() {
         for b in 0..k {
-            traj_maps[b * h * w + i * w..b * h * w + (i + 1) * w]
-                .copy_from_slice(&vb[b * w..(b + 1) * w]);
+            traj_maps[b * h * w + i * w..b * h * w + (i + 1) * w].copy_from_slice(&vb[b * w..(b + 1) * w]);
         }
         logq[i * w..(i + 1) * w].copy_from_slice(&lq);
     }
     let per_traj = (0..k)
         .map(|b| {
             let m = &traj_maps[b * h * w..(b + 1) * h * w];
-            (
-                m.iter().zip(&weights).map(|(v, bw)| v * bw).sum(),
-                m.iter().sum(),
-            )
+            (m.iter().zip(&weights).map(|(v, bw)| v * bw).sum(), m.iter().sum())
         })
         .collect();
     let union: Vec<f64> = logq.iter().map(|l| -l.exp_m1()).collect();
@@ -180,22 +153,11 @@ pub fn forward(belief: &BeliefMap, trajs: &[Vec<Pose>], sensor: &Sensor) -> RefF
         union_v: union.iter().sum(),
         belief: weights.iter().sum(),
     };
-    RefForward {
-        height: h,
-        width: w,
-        traj_maps,
-        logq,
-        sums,
-    }
+    RefForward { height: h, width: w, traj_maps, logq, sums }
 }
 
 /// dJ/d(x, y, theta) for every pose, trajectories concatenated (twin of vis_grad).
-pub fn gradient(
-    belief: &BeliefMap,
-    trajs: &[Vec<Pose>],
-    sensor: &Sensor,
-    fwd: &RefForward,
-) -> Vec<[f64; 3]> {
+pub fn gradient(belief: &BeliefMap, trajs: &[Vec<Pose>], sensor: &Sensor, fwd: &RefForward) -> Vec<[f64; 3]> {
     let s = S::from(sensor);
     let (h, w) = (belief.height as i64, belief.width as i64);
     let weights = belief.weights();
@@ -203,12 +165,7 @@ pub fn gradient(
     let scale = 1.0 / (fwd.sums.belief + EPS_J);
     let poses: Vec<P4> = trajs.iter().flatten().map(prep).collect();
     // B * Q = B (1 - V_union), as vis_forward stores it in logq[cell].y
-    let bq: Vec<f64> = fwd
-        .logq
-        .iter()
-        .zip(&weights)
-        .map(|(l, &b)| b as f64 * l.exp())
-        .collect();
+    let bq: Vec<f64> = fwd.logq.iter().zip(&weights).map(|(l, &b)| b as f64 * l.exp()).collect();
     poses
         .par_iter()
         .map(|q| {
@@ -246,10 +203,7 @@ pub fn objective_uncut(belief: &BeliefMap, trajs: &[Vec<Pose>], sensor: &Sensor)
         .into_par_iter()
         .map(|cell| {
             let (cx, cy) = ((cell % w) as f64, (cell / w) as f64);
-            let l: f64 = poses
-                .iter()
-                .map(|q| (-pose_visibility(&s, cx, cy, q)).ln_1p())
-                .sum();
+            let l: f64 = poses.iter().map(|q| (-pose_visibility(&s, cx, cy, q)).ln_1p()).sum();
             weights[cell] as f64 * -l.exp_m1()
         })
         .sum();
@@ -262,14 +216,8 @@ fn for_disc(h: usize, w: usize, pose: &Pose, sensor: &Sensor, mut f: impl FnMut(
     let s = S::from(sensor);
     let q = prep(pose);
     let r = s.r_cut;
-    let (i0, i1) = (
-        (q.y - r).floor().max(0.0),
-        (q.y + r).ceil().min(h as f64 - 1.0),
-    );
-    let (j0, j1) = (
-        (q.x - r).floor().max(0.0),
-        (q.x + r).ceil().min(w as f64 - 1.0),
-    );
+    let (i0, i1) = ((q.y - r).floor().max(0.0), (q.y + r).ceil().min(h as f64 - 1.0));
+    let (j0, j1) = ((q.x - r).floor().max(0.0), (q.x + r).ceil().min(w as f64 - 1.0));
     if i1 < i0 || j1 < j0 {
         return;
     }

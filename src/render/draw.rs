@@ -12,10 +12,7 @@ pub struct Canvas {
 
 impl Canvas {
     pub fn new(w: u32, h: u32, bg: [u8; 3]) -> Self {
-        Canvas {
-            img: RgbImage::from_pixel(w, h, Pixel::from(bg)),
-            clip: (0, 0, w, h),
-        }
+        Canvas { img: RgbImage::from_pixel(w, h, Pixel::from(bg)), clip: (0, 0, w, h) }
     }
 
     pub fn set_clip(&mut self, x0: u32, y0: u32, x1: u32, y1: u32) {

@@ -18,8 +18,7 @@ pub use draw::{draw_text, Canvas};
 pub fn save_png(img: &image::DynamicImage, path: &Path) -> Result<()> {
     atomic_write(path, |w| {
         let mut buf = Vec::new();
-        img.write_to(&mut std::io::Cursor::new(&mut buf), image::ImageFormat::Png)
-            .map_err(std::io::Error::other)?;
+        img.write_to(&mut std::io::Cursor::new(&mut buf), image::ImageFormat::Png).map_err(std::io::Error::other)?;
         w.write_all(&buf)
     })
 }
@@ -71,38 +70,20 @@ fn to_u8(c: [f64; 3]) -> [u8; 3] {
 pub fn render_panels(inp: &RenderInput) -> Result<RgbImage> {
     let (h, w) = (inp.height, inp.width);
     if inp.belief.len() != h * w || inp.visibility.len() != h * w {
-        return Err(Error::invalid(
-            "render",
-            "belief / visibility sizes do not match the map",
-        ));
+        return Err(Error::invalid("render", "belief / visibility sizes do not match the map"));
     }
-    let bmax = inp
-        .belief
-        .iter()
-        .copied()
-        .filter(|v| !v.is_nan())
-        .fold(0.0f32, f32::max);
+    let bmax = inp.belief.iter().copied().filter(|v| !v.is_nan()).fold(0.0f32, f32::max);
     let norm = if bmax > 1.0 { bmax as f64 } else { 1.0 };
     let scale = panel_scale(h, w);
-    let (pw, ph) = (
-        ((w as f64) * scale).round() as u32,
-        ((h as f64) * scale).round() as u32,
-    );
+    let (pw, ph) = (((w as f64) * scale).round() as u32, ((h as f64) * scale).round() as u32);
     let margin = 8u32;
     let bar_w = 56u32;
     let title_h = 14u32;
-    let (iw, ih) = (
-        margin + 3 * (pw + margin) + bar_w,
-        title_h + ph + 2 * margin,
-    );
+    let (iw, ih) = (margin + 3 * (pw + margin) + bar_w, title_h + ph + 2 * margin);
     let mut canvas = Canvas::new(iw, ih, [255, 255, 255]);
     let panels: [(&str, Box<dyn Fn(usize) -> [u8; 3]>); 3] = [
         (
-            if inp.overlay.is_some() {
-                "belief over image"
-            } else {
-                "belief"
-            },
+            if inp.overlay.is_some() { "belief over image" } else { "belief" },
             Box::new(|k: usize| {
                 let b = inp.belief[k];
                 match inp.overlay {
@@ -120,10 +101,7 @@ pub fn render_panels(inp: &RenderInput) -> Result<RgbImage> {
                 }
             }),
         ),
-        (
-            "visibility",
-            Box::new(|k: usize| to_u8(colormap(inp.visibility[k] as f64))),
-        ),
+        ("visibility", Box::new(|k: usize| to_u8(colormap(inp.visibility[k] as f64)))),
         (
             "belief left",
             Box::new(|k: usize| {
@@ -162,16 +140,8 @@ pub fn render_panels(inp: &RenderInput) -> Result<RgbImage> {
             canvas.put(bx + px, by + py, c);
         }
     }
-    let top = if norm > 1.0 {
-        format!("{norm:.3}")
-    } else {
-        "1".into()
-    };
-    let mid = if norm > 1.0 {
-        format!("{:.3}", norm / 2.0)
-    } else {
-        "0.5".into()
-    };
+    let top = if norm > 1.0 { format!("{norm:.3}") } else { "1".into() };
+    let mid = if norm > 1.0 { format!("{:.3}", norm / 2.0) } else { "0.5".into() };
     for (label, frac) in [(top.as_str(), 0.0), (mid.as_str(), 0.5), ("0", 1.0)] {
         let y = by + ((ph - 1) as f64 * frac) as u32;
         for px in 14..18 {
@@ -182,12 +152,7 @@ pub fn render_panels(inp: &RenderInput) -> Result<RgbImage> {
     Ok(canvas.into_image())
 }
 
-fn draw_trajectories(
-    canvas: &mut Canvas,
-    trajs: &TrajectorySet,
-    to_px: &dyn Fn(f64, f64) -> (f64, f64),
-    scale: f64,
-) {
+fn draw_trajectories(canvas: &mut Canvas, trajs: &TrajectorySet, to_px: &dyn Fn(f64, f64) -> (f64, f64), scale: f64) {
     let thick = (scale * 0.6).clamp(1.0, 2.5);
     for (n, t) in trajs.trajectories.iter().enumerate() {
         let col = traj_colour(n);
@@ -205,12 +170,7 @@ fn draw_trajectories(
             canvas.line((x, y), tip, 1.0, col);
             for side in [-1.0f64, 1.0] {
                 let a = p.theta + std::f64::consts::PI - side * 0.5;
-                canvas.line(
-                    tip,
-                    (tip.0 + a.cos() * len * 0.45, tip.1 + a.sin() * len * 0.45),
-                    1.0,
-                    col,
-                );
+                canvas.line(tip, (tip.0 + a.cos() * len * 0.45, tip.1 + a.sin() * len * 0.45), 1.0, col);
             }
         }
         if let (Some(&a), Some(&b)) = (pts.first(), pts.last()) {
@@ -234,12 +194,7 @@ pub fn load_rgb(path: &Path, width: usize, height: usize) -> Result<RgbImage> {
     if img.width() as usize == width && img.height() as usize == height {
         return Ok(img);
     }
-    Ok(image::imageops::resize(
-        &img,
-        width as u32,
-        height as u32,
-        image::imageops::FilterType::Triangle,
-    ))
+    Ok(image::imageops::resize(&img, width as u32, height as u32, image::imageops::FilterType::Triangle))
 }
 
 pub(crate) type Pixel = Rgb<u8>;

@@ -34,11 +34,8 @@ pub fn assert_close(what: &str, got: &[f64], want: &[f64], atol: f64, rtol: f64)
         }
     }
     if !bad.is_empty() {
-        let first: Vec<String> = bad
-            .iter()
-            .take(8)
-            .map(|(i, g, w, e)| format!("[{i}] got {g:.7e} want {w:.7e} err {e:.2e}"))
-            .collect();
+        let first: Vec<String> =
+            bad.iter().take(8).map(|(i, g, w, e)| format!("[{i}] got {g:.7e} want {w:.7e} err {e:.2e}")).collect();
         panic!(
             "{what}: {} of {} values outside atol {atol:e} + rtol {rtol:e}:\n  {}",
             bad.len(),
@@ -46,8 +43,5 @@ pub fn assert_close(what: &str, got: &[f64], want: &[f64], atol: f64, rtol: f64)
             first.join("\n  ")
         );
     }
-    eprintln!(
-        "{what}: {} values ok, worst err/tol = {worst:.3}",
-        got.len()
-    );
+    eprintln!("{what}: {} values ok, worst err/tol = {worst:.3}", got.len());
 }
