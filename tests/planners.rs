@@ -211,3 +211,40 @@ fn benchmark_report_on_a_tiny_dataset_has_every_column() {
         assert!(image::open(out.join(f)).is_ok(), "{f}");
     }
 }
+
+#[test]
+fn plan_command_reports_lengths_and_refuses_bad_starts() {
+    let dir = tempfile::tempdir().unwrap();
+    let bin = env!("CARGO_BIN_EXE_diffippo-gpu");
+    let (b, _) = generate(Kind::Gaussians, 64, 4);
+    let bp = dir.path().join("b.npy");
+    b.save(&bp).unwrap();
+    let out = dir.path().join("t.csv");
+    let run = |extra: &[&str]| {
+        std::process::Command::new(bin)
+            .args(["plan", "--belief", bp.to_str().unwrap(), "--out", out.to_str().unwrap(), "--seed", "3"])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let o = run(&["--planner", "greedy", "--k", "2", "--budget", "100", "--json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let lengths: Vec<f64> = j["lengths"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    assert_eq!(lengths.len(), 2);
+    assert!((j["total_length"].as_f64().unwrap() - lengths.iter().sum::<f64>()).abs() < 1e-9);
+    let t = diffippo_gpu::trajectory::TrajectorySet::read_csv(&out).unwrap();
+    assert_eq!(t.len(), 2);
+    std::fs::remove_file(&out).unwrap();
+    for (args, want) in [
+        (vec!["--planner", "tigris", "--start", "100,5,0"], "outside"),
+        (vec!["--planner", "lawnmower", "--k", "2", "--start", "5,5,0"], "--start"),
+        (vec!["--planner", "greedy", "--budget=-4"], "--budget"),
+        (vec!["--planner", "tigris", "--reward-fraction", "0"], "--reward-fraction"),
+    ] {
+        let o = run(&args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}");
+        assert!(String::from_utf8_lossy(&o.stderr).contains(want), "{args:?}: {}", String::from_utf8_lossy(&o.stderr));
+        assert!(!out.exists(), "{args:?} left output behind");
+    }
+}
