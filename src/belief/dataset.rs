@@ -127,30 +127,8 @@ fn blobs(rng: &mut ChaCha8Rng, size: usize, sparse: bool) -> (Vec<f64>, serde_js
 /// A random number of sparse anisotropic Gaussians, max-combined.
 fn scattered(rng: &mut ChaCha8Rng, size: usize, few: bool) -> (Vec<f64>, serde_json::Value) {
     let n = if few { rng.random_range(2..=6) } else { rng.random_range(3..=12) };
-    let s = size as f64;
-    let g: Vec<[f64; 6]> = (0..n)
-        .map(|_| {
-            [
-                rng.random_range(0.05..0.95) * s,
-                rng.random_range(0.05..0.95) * s,
-                rng.random_range(0.012..0.06) * s,
-                rng.random_range(0.012..0.06) * s,
-                rng.random_range(0.0..std::f64::consts::PI),
-                rng.random_range(0.3..1.0),
-            ]
-        })
-        .collect();
-    let mut out = vec![0.0; size * size];
-    for (k, o) in out.iter_mut().enumerate() {
-        let (x, y) = ((k % size) as f64, (k / size) as f64);
-        for &[cx, cy, sa, sb, rot, peak] in &g {
-            let (dx, dy) = (x - cx, y - cy);
-            let (c, sn) = (rot.cos(), rot.sin());
-            let (u, w) = (c * dx + sn * dy, -sn * dx + c * dy);
-            *o = f64::max(*o, peak * (-0.5 * ((u / sa).powi(2) + (w / sb).powi(2))).exp());
-        }
-    }
-    (out, json!({ "count": n, "gaussians": g }))
+    let g = super::synthetic::random_gaussians(rng, size, size, n, 0.05..0.95, 0.012..0.06, 0.3..1.0);
+    (super::synthetic::gaussian_field(size, size, &g), json!({ "count": n, "gaussians": g }))
 }
 
 /// One map of `kind` with its generation parameters.
