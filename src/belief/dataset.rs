@@ -111,7 +111,7 @@ fn blobs(rng: &mut ChaCha8Rng, size: usize, sparse: bool) -> (Vec<f64>, serde_js
         *f = 0.72 * *f + 0.28 * d;
     }
     normalise(&mut field);
-    let threshold = if sparse { rng.random_range(0.68..0.8) } else { rng.random_range(0.55..0.72) };
+    let threshold = if sparse { rng.random_range(0.74..0.84) } else { rng.random_range(0.64..0.78) };
     let edge = rng.random_range(0.04..0.12);
     let mut intensity = value_noise(rng, size, cell * 2.5);
     normalise(&mut intensity);
