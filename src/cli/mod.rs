@@ -415,6 +415,14 @@ pub struct PlannerOpts {
     pub no_closed: bool,
     #[arg(long)]
     pub no_smooth: bool,
+    /// TIGRIS Near set: radius (px) and how many of the nearest open nodes are extended.
+    #[arg(long, default_value_t = 12.0)]
+    pub near_radius: f64,
+    #[arg(long, default_value_t = 3)]
+    pub near_max: usize,
+    /// TIGRIS pruning radius, px.
+    #[arg(long, default_value_t = 4.0)]
+    pub prune_radius: f64,
     /// TIGRIS: take the shortest branch reaching this fraction of the best branch's reward.
     #[arg(long, default_value_t = 1.0)]
     pub reward_fraction: f64,
@@ -430,6 +438,9 @@ impl PlannerOpts {
     pub fn validate(&self) -> Result<()> {
         if self.replans == 0 || self.iterations == 0 {
             return Err(Error::invalid("--replans/--iterations", "must be at least 1"));
+        }
+        if !(self.near_radius >= 0.0 && self.prune_radius >= 0.0) {
+            return Err(Error::invalid("--near-radius/--prune-radius", "must be non-negative"));
         }
         if !(self.reward_fraction > 0.0 && self.reward_fraction <= 1.0) {
             return Err(Error::invalid("--reward-fraction", format!("{} is not in (0, 1]", self.reward_fraction)));
@@ -452,6 +463,9 @@ impl PlannerOpts {
                     closed: !self.no_closed,
                     smooth: !self.no_smooth,
                     reward_fraction: self.reward_fraction,
+                    near_radius: self.near_radius,
+                    near_max: self.near_max,
+                    prune_radius: self.prune_radius,
                     ..TigrisParams::default()
                 },
             }),
