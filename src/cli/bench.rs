@@ -58,6 +58,8 @@ pub struct VisBenchRow {
     pub gpu_forward_grad_ms: f64,
     pub cpu_forward_ms: f64,
     pub cpu_forward_grad_ms: f64,
+    pub gpu_forward_pose_cells_per_s: f64,
+    pub cpu_forward_pose_cells_per_s: f64,
     pub gpu_forward_grad_pose_cells_per_s: f64,
     pub cpu_forward_grad_pose_cells_per_s: f64,
     /// CPU time / GPU time.
@@ -164,6 +166,8 @@ pub fn visibility_bench(adapter: Option<&str>, a: &VisBenchArgs) -> Result<VisBe
             gpu_forward_grad_ms: g_g,
             cpu_forward_ms: c_f,
             cpu_forward_grad_ms: c_g,
+            gpu_forward_pose_cells_per_s: pc as f64 / (g_f * 1e-3),
+            cpu_forward_pose_cells_per_s: pc as f64 / (c_f * 1e-3),
             gpu_forward_grad_pose_cells_per_s: pc as f64 / (g_g * 1e-3),
             cpu_forward_grad_pose_cells_per_s: pc as f64 / (c_g * 1e-3),
             speedup_forward: c_f / g_f,
