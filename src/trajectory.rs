@@ -30,8 +30,13 @@ pub struct Trajectory {
 impl Trajectory {
     /// Sum of Euclidean segment lengths, in pixels.
     pub fn path_length(&self) -> f64 {
-        self.poses.windows(2).map(|w| (w[1].x - w[0].x).hypot(w[1].y - w[0].y)).sum()
+        path_length(&self.poses)
     }
+}
+
+/// Sum of Euclidean segment lengths of a pose sequence, in pixels.
+pub fn path_length(poses: &[Pose]) -> f64 {
+    poses.windows(2).map(|w| (w[1].x - w[0].x).hypot(w[1].y - w[0].y)).sum()
 }
 
 /// Trajectories in ascending id order.

@@ -91,64 +91,19 @@ fn bad_inputs_exit_2_and_leave_no_output() {
     std::fs::write(&bad_t, "traj,t,x,y,theta\n0,0,1,2,0\n0,1,1,inf,0\n").unwrap();
     let out = dir.path().join("r.png");
     let t = dir.path().join("trajectories.csv");
+    let (b, t, bad_t, out_s) =
+        (b.to_str().unwrap(), t.to_str().unwrap(), bad_t.to_str().unwrap(), out.to_str().unwrap());
+    fn cat<'a>(head: &[&'a str], extra: &[&'a str]) -> Vec<&'a str> {
+        [head, extra].concat()
+    }
+    let eval = ["eval", "--cpu", "--belief", b, "--trajectories"];
+    let render = ["render", "--cpu", "--belief", b, "--out", out_s, "--trajectories"];
     let cases: Vec<(Vec<&str>, &str)> = vec![
-        (vec!["eval", "--cpu", "--belief", rgb.to_str().unwrap(), "--trajectories", t.to_str().unwrap()], "rgb.png"),
-        (
-            vec![
-                "render",
-                "--cpu",
-                "--belief",
-                b.to_str().unwrap(),
-                "--trajectories",
-                bad_t.to_str().unwrap(),
-                "--out",
-                out.to_str().unwrap(),
-            ],
-            "bad.csv: line 3",
-        ),
-        (
-            vec![
-                "render",
-                "--cpu",
-                "--belief",
-                b.to_str().unwrap(),
-                "--trajectories",
-                t.to_str().unwrap(),
-                "--out",
-                out.to_str().unwrap(),
-                "--rho",
-                "1.5",
-            ],
-            "--rho",
-        ),
-        (
-            vec![
-                "eval",
-                "--cpu",
-                "--belief",
-                b.to_str().unwrap(),
-                "--trajectories",
-                t.to_str().unwrap(),
-                "--k-theta",
-                "0",
-            ],
-            "--k-theta",
-        ),
-        (
-            vec![
-                "render",
-                "--cpu",
-                "--belief",
-                b.to_str().unwrap(),
-                "--trajectories",
-                t.to_str().unwrap(),
-                "--out",
-                out.to_str().unwrap(),
-                "--image",
-                "nope.png",
-            ],
-            "nope.png",
-        ),
+        (vec!["eval", "--cpu", "--belief", rgb.to_str().unwrap(), "--trajectories", t], "rgb.png"),
+        (cat(&render, &[bad_t]), "bad.csv: line 3"),
+        (cat(&render, &[t, "--rho", "1.5"]), "--rho"),
+        (cat(&eval, &[t, "--k-theta", "0"]), "--k-theta"),
+        (cat(&render, &[t, "--image", "nope.png"]), "nope.png"),
     ];
     for (args, want) in cases {
         let o = run(&args);
@@ -186,7 +141,6 @@ fn render_writes_a_png_of_three_panels() {
 
 #[test]
 fn unknown_adapter_and_no_adapter_have_their_own_exit_code() {
-    let o = run(&["info", "--adapter", "no-such-gpu-xyz"]);
     if common::gpu().is_some() {
         // info lists adapters even when the filter matches none; eval must refuse it
         let dir = tempfile::tempdir().unwrap();
@@ -203,7 +157,6 @@ fn unknown_adapter_and_no_adapter_have_their_own_exit_code() {
         assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
         assert!(stderr(&o).contains("no adapter matches"), "{}", stderr(&o));
     }
-    drop(o);
     // Hide every Vulkan driver: the error must say which package provides a software one.
     let o = bin()
         .args(["info"])

@@ -87,7 +87,6 @@ pub struct VisibilityKernels {
     sum: wgpu::ComputePipeline,
     reduce: wgpu::ComputePipeline,
     grad: wgpu::ComputePipeline,
-    subgroups: bool,
 }
 
 fn layout_entry(binding: u32, ty: wgpu::BufferBindingType) -> wgpu::BindGroupLayoutEntry {
@@ -135,14 +134,8 @@ impl VisibilityKernels {
             sum: ctx.pipeline("vis_sum", &layout)?,
             reduce: ctx.pipeline("vis_reduce", &layout)?,
             grad: ctx.pipeline("vis_grad", &layout)?,
-            subgroups,
             layout,
         })
-    }
-
-    /// Whether vis_forward runs in its subgroup variant.
-    pub fn uses_subgroups(&self) -> bool {
-        self.subgroups
     }
 }
 
@@ -258,7 +251,7 @@ impl VisibilityPlan {
                 Some(*acc)
             }))
             .collect();
-        ctx.scoped("allocating visibility buffers", || {
+        let plan = ctx.scoped("allocating visibility buffers", || {
             let params = uniform_buffer(ctx, "vis params", std::mem::size_of::<VisParams>() as u64);
             let poses = storage_buffer(ctx, "vis poses", p as u64 * 32);
             let off = storage_buffer(ctx, "vis traj_off", (k as u64 + 1) * 4);
@@ -297,7 +290,13 @@ impl VisibilityPlan {
                 grad,
                 bind,
             }
-        })
+        })?;
+        // A single band's belief and parameters never change: upload them once, not on
+        // every execute (the planner's guidance loop executes a plan many times).
+        if plan.bands.len() == 1 {
+            plan.write_band(ctx, plan.bands[0], false);
+        }
+        Ok(plan)
     }
 
     pub fn n_bands(&self) -> usize {
@@ -411,7 +410,14 @@ impl VisibilityPlan {
         Ok(out)
     }
 
+    /// Makes `band` current on the GPU; a no-op for single-band plans (uploaded at creation).
     fn upload_band(&self, ctx: &GpuContext, band: Band, accumulate: bool) {
+        if self.bands.len() > 1 {
+            self.write_band(ctx, band, accumulate);
+        }
+    }
+
+    fn write_band(&self, ctx: &GpuContext, band: Band, accumulate: bool) {
         ctx.queue.write_buffer(&self.params, 0, bytemuck::bytes_of(&self.params(band, accumulate)));
         let a = band.row0 * self.width;
         let b = a + band.rows * self.width;

@@ -16,6 +16,7 @@ use crate::belief::BeliefMap;
 use crate::error::{Error, Result};
 use crate::reference::visibility::observe;
 use crate::sensor::Sensor;
+pub use crate::trajectory::path_length;
 use crate::trajectory::{Pose, Trajectory, TrajectorySet};
 
 /// What one agent's planning needs.
@@ -97,8 +98,7 @@ pub fn plan_team(
 /// Poses every `spacing` px of arc length along the polyline through `poses` (the last pose
 /// kept), headings along the path.
 pub fn resample_spacing(poses: &[Pose], spacing: f64) -> Vec<Pose> {
-    let len: f64 = poses.windows(2).map(|w| (w[1].x - w[0].x).hypot(w[1].y - w[0].y)).sum();
-    let n = ((len / spacing).ceil() as usize).max(1) + 1;
+    let n = ((path_length(poses) / spacing).ceil() as usize).max(1) + 1;
     resample_count(poses, n)
 }
 
@@ -171,19 +171,6 @@ pub fn savitzky_golay(poses: &[Pose]) -> Vec<Pose> {
     }
     set_headings(&mut out, poses[0].theta);
     out
-}
-
-/// Keeps a polyline inside the map (clamps positions).
-pub fn clamp_to_map(poses: &mut [Pose], height: usize, width: usize) {
-    for p in poses {
-        p.x = p.x.clamp(0.0, (width - 1) as f64);
-        p.y = p.y.clamp(0.0, (height - 1) as f64);
-    }
-}
-
-/// Path length of a pose sequence, px.
-pub fn path_length(p: &[Pose]) -> f64 {
-    p.windows(2).map(|w| (w[1].x - w[0].x).hypot(w[1].y - w[0].y)).sum()
 }
 
 /// Cuts a polyline at arc length `budget` (interpolating the last pose).
