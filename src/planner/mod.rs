@@ -1,6 +1,7 @@
 //! Classical planners (lawnmower, greedy, TIGRIS) and what they share: the plan request,
 //! seeded start poses, decoupled team planning, arc-length resampling and smoothing.
 
+pub mod diffusion;
 mod greedy;
 mod lawnmower;
 pub mod tigris;

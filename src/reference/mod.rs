@@ -1,3 +1,4 @@
 //! CPU twins (f64) of the math kernels, for tests and the CPU baseline of benchmarks.
 
+pub mod unet;
 pub mod visibility;

@@ -1,0 +1,39 @@
+// Conv2d 3 x 3, stride 2, padding 1, + bias, then Mish, on (B, Cin, H, W) -> (B, Cout, Ho, Wo).
+// One invocation per output: x over Ho Wo, y = output channel, z = batch.
+// Words: 0 B, 1 Cin, 2 H, 3 W, 4 Cout, 5 Ho, 6 Wo.
+#import nn_bindings
+
+@compute @workgroup_size(64)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let cin = pu(1u);
+    let h = pu(2u);
+    let w = pu(3u);
+    let ho = pu(5u);
+    let wo = pu(6u);
+    if gid.x >= ho * wo {
+        return;
+    }
+    let co = gid.y;
+    let b = gid.z;
+    let oy = gid.x / wo;
+    let ox = gid.x % wo;
+    var s = bias[co];
+    for (var ci = 0u; ci < cin; ci++) {
+        let ib = (b * cin + ci) * h * w;
+        let wb = (co * cin + ci) * 9u;
+        for (var ky = 0u; ky < 3u; ky++) {
+            let iy = i32(oy * 2u + ky) - 1;
+            if iy < 0 || iy >= i32(h) {
+                continue;
+            }
+            for (var kx = 0u; kx < 3u; kx++) {
+                let ix = i32(ox * 2u + kx) - 1;
+                if ix < 0 || ix >= i32(w) {
+                    continue;
+                }
+                s += src[ib + u32(iy) * w + u32(ix)] * wt[wb + ky * 3u + kx];
+            }
+        }
+    }
+    dst[((b * pu(4u) + co) * ho + oy) * wo + ox] = mish(s);
+}

@@ -1,0 +1,48 @@
+// GroupNorm (biased variance) with its affine, then Mish, then the epilogues of the UNet's
+// blocks: + time bias, FiLM h (1 + gamma) + beta, + residual. One workgroup per (b, group).
+// Words: 0 B, 1 C, 2 T, 3 groups, 4 eps (f32), 5 flags (1 mish, 2 + src2[tb_off + b * tb_sb + c],
+//        4 FiLM from extra[film_off + b * film_sb + (c | C + c)], 8 + res (same shape)),
+//        6 tb_off, 7 tb_sb, 8 film_off, 9 film_sb.
+#import nn_bindings
+#import wg_reduce
+
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let c_all = pu(1u);
+    let t = pu(2u);
+    let cg = c_all / pu(3u);
+    let g = wg.x;
+    let b = wg.y;
+    let n = cg * t;
+    let base = (b * c_all + g * cg) * t;
+    var s = 0.0;
+    for (var i = lid; i < n; i += 64u) {
+        s += src[base + i];
+    }
+    let mean = wg_sum(s, lid) / f32(n);
+    var q = 0.0;
+    for (var i = lid; i < n; i += 64u) {
+        let d = src[base + i] - mean;
+        q += d * d;
+    }
+    let rstd = inverseSqrt(wg_sum(q, lid) / f32(n) + pf(4u));
+    let f = pu(5u);
+    for (var i = lid; i < n; i += 64u) {
+        let c = g * cg + i / t;
+        var y = (src[base + i] - mean) * rstd * wt[c] + bias[c];
+        if (f & 1u) != 0u {
+            y = mish(y);
+        }
+        if (f & 2u) != 0u {
+            y += src2[pu(6u) + b * pu(7u) + c];
+        }
+        if (f & 4u) != 0u {
+            let fo = pu(8u) + b * pu(9u);
+            y = y * (1.0 + extra[fo + c]) + extra[fo + c_all + c];
+        }
+        if (f & 8u) != 0u {
+            y += res[base + i];
+        }
+        dst[base + i] = y;
+    }
+}

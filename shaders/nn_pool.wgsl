@@ -1,0 +1,37 @@
+// Adaptive average pooling of (B, C, H, W) to a G x G grid (PyTorch's bins
+// [floor(i H / G), ceil((i + 1) H / G))). Output channels-first (B, C, G, G), or with
+// layout 1 as tokens (B, G G, C). One invocation per output: x over G G, y = channel, z = batch.
+// Words: 0 B, 1 C, 2 H, 3 W, 4 G, 5 layout.
+#import nn_bindings
+
+@compute @workgroup_size(64)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let c_all = pu(1u);
+    let h = pu(2u);
+    let w = pu(3u);
+    let g = pu(4u);
+    if gid.x >= g * g {
+        return;
+    }
+    let c = gid.y;
+    let b = gid.z;
+    let i = gid.x / g;
+    let j = gid.x % g;
+    let r0 = i * h / g;
+    let r1 = ((i + 1u) * h + g - 1u) / g;
+    let c0 = j * w / g;
+    let c1 = ((j + 1u) * w + g - 1u) / g;
+    let base = (b * c_all + c) * h * w;
+    var s = 0.0;
+    for (var r = r0; r < r1; r++) {
+        for (var q = c0; q < c1; q++) {
+            s += src[base + r * w + q];
+        }
+    }
+    let v = s / f32((r1 - r0) * (c1 - c0));
+    if pu(5u) == 1u {
+        dst[(b * g * g + gid.x) * c_all + c] = v;
+    } else {
+        dst[(b * c_all + c) * g * g + gid.x] = v;
+    }
+}

@@ -1,0 +1,216 @@
+//! Rust side of the network and sampler kernels (shaders/nn_*.wgsl, diff_*.wgsl): one bind
+//! group layout for all of them, a recorded list of dispatches ([`Graph`]) that replays
+//! with one compute pass, and the parameter words of each layer.
+
+use crate::error::Result;
+use crate::gpu::{storage_buffer, GpuContext};
+
+/// Kernels of the family, in the order of [`NnKernels::pipelines`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kernel {
+    Conv1d,
+    Linear,
+    GroupNorm,
+    LayerNorm,
+    LinAttn,
+    CrossAttn,
+    Conv2d,
+    Pool,
+    TimeEmb,
+    DiffInit,
+    DiffStep,
+    DiffPoses,
+}
+
+const KERNELS: [(Kernel, &str); 12] = [
+    (Kernel::Conv1d, "nn_conv1d"),
+    (Kernel::Linear, "nn_linear"),
+    (Kernel::GroupNorm, "nn_groupnorm"),
+    (Kernel::LayerNorm, "nn_layernorm"),
+    (Kernel::LinAttn, "nn_linattn"),
+    (Kernel::CrossAttn, "nn_xattn"),
+    (Kernel::Conv2d, "nn_conv2d"),
+    (Kernel::Pool, "nn_pool"),
+    (Kernel::TimeEmb, "nn_timeemb"),
+    (Kernel::DiffInit, "diff_init"),
+    (Kernel::DiffStep, "diff_step"),
+    (Kernel::DiffPoses, "diff_poses"),
+];
+
+/// The compiled kernels and their shared layout.
+pub struct NnKernels {
+    pub layout: wgpu::BindGroupLayout,
+    pipelines: Vec<wgpu::ComputePipeline>,
+}
+
+impl NnKernels {
+    pub fn new(ctx: &GpuContext) -> Result<Self> {
+        let storage = |binding: u32, read_only: bool| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer {
+                ty: wgpu::BufferBindingType::Storage { read_only },
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
+            count: None,
+        };
+        let mut entries = vec![wgpu::BindGroupLayoutEntry {
+            binding: 0,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer {
+                ty: wgpu::BufferBindingType::Uniform,
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
+            count: None,
+        }];
+        entries.extend((1..7).map(|b| storage(b, true)));
+        entries.push(storage(7, false));
+        let layout = ctx
+            .device
+            .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some("nn"), entries: &entries });
+        let pipelines = KERNELS.iter().map(|(_, n)| ctx.pipeline(n, &layout)).collect::<Result<Vec<_>>>()?;
+        Ok(NnKernels { layout, pipelines })
+    }
+
+    pub fn pipeline(&self, k: Kernel) -> &wgpu::ComputePipeline {
+        &self.pipelines[KERNELS.iter().position(|(x, _)| *x == k).expect("every kernel is listed")]
+    }
+}
+
+/// 16 parameter words; f32 values are stored by their bits.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Words(pub [u32; 16]);
+
+impl Words {
+    pub fn u(mut self, i: usize, v: usize) -> Self {
+        self.0[i] = u32::try_from(v).expect("parameter fits u32");
+        self
+    }
+    pub fn f(mut self, i: usize, v: f64) -> Self {
+        self.0[i] = (v as f32).to_bits();
+        self
+    }
+}
+
+/// Buffer slots of a dispatch: src, src2, wt, bias, res, extra (read) and dst (written).
+#[derive(Default, Clone, Copy)]
+pub struct Slots<'a> {
+    pub src: Option<&'a wgpu::Buffer>,
+    pub src2: Option<&'a wgpu::Buffer>,
+    pub wt: Option<&'a wgpu::Buffer>,
+    pub bias: Option<&'a wgpu::Buffer>,
+    pub res: Option<&'a wgpu::Buffer>,
+    pub extra: Option<&'a wgpu::Buffer>,
+}
+
+/// One recorded dispatch.
+pub struct Op {
+    pub kernel: Kernel,
+    pub label: String,
+    pub params: wgpu::Buffer,
+    pub bind: wgpu::BindGroup,
+    pub groups: [u32; 3],
+    /// The buffer it writes (tests read intermediate results through it).
+    pub dst: wgpu::Buffer,
+}
+
+/// A list of dispatches over buffers that live as long as the graph.
+pub struct Graph {
+    pub ops: Vec<Op>,
+    dummy: wgpu::Buffer,
+}
+
+impl Graph {
+    pub fn new(ctx: &GpuContext) -> Self {
+        Graph { ops: Vec::new(), dummy: storage_buffer(ctx, "nn dummy", 16) }
+    }
+
+    /// Records `kernel` over `groups` workgroups writing `dst`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn push(
+        &mut self,
+        ctx: &GpuContext,
+        kernels: &NnKernels,
+        kernel: Kernel,
+        label: &str,
+        words: Words,
+        slots: Slots,
+        dst: &wgpu::Buffer,
+        groups: [u32; 3],
+    ) -> usize {
+        let params = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: 64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        ctx.queue.write_buffer(&params, 0, bytemuck::cast_slice(&words.0));
+        let d = &self.dummy;
+        let bufs = [
+            slots.src.unwrap_or(d),
+            slots.src2.unwrap_or(d),
+            slots.wt.unwrap_or(d),
+            slots.bias.unwrap_or(d),
+            slots.res.unwrap_or(d),
+            slots.extra.unwrap_or(d),
+            dst,
+        ];
+        let mut entries = vec![wgpu::BindGroupEntry { binding: 0, resource: params.as_entire_binding() }];
+        entries.extend(
+            bufs.iter()
+                .enumerate()
+                .map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32 + 1, resource: b.as_entire_binding() }),
+        );
+        let bind = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(label),
+            layout: &kernels.layout,
+            entries: &entries,
+        });
+        self.ops.push(Op { kernel, label: label.to_string(), params, bind, groups, dst: dst.clone() });
+        self.ops.len() - 1
+    }
+
+    /// Rewrites the parameter words of op `i` (takes effect at the next submit).
+    pub fn set_words(&self, ctx: &GpuContext, i: usize, words: Words) {
+        ctx.queue.write_buffer(&self.ops[i].params, 0, bytemuck::cast_slice(&words.0));
+    }
+
+    /// Records ops `range` into one compute pass of `enc`.
+    pub fn record(&self, kernels: &NnKernels, enc: &mut wgpu::CommandEncoder, range: std::ops::Range<usize>) {
+        let mut pass =
+            enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("nn"), timestamp_writes: None });
+        for op in &self.ops[range] {
+            pass.set_pipeline(kernels.pipeline(op.kernel));
+            pass.set_bind_group(0, &op.bind, &[]);
+            let [x, y, z] = op.groups;
+            pass.dispatch_workgroups(x, y, z);
+        }
+    }
+}
+
+/// Workgroups of a GEMM-tiled kernel (32 x 32 outputs each) for M x N outputs.
+pub fn gemm_groups(m: usize, n: usize) -> [u32; 3] {
+    [n.div_ceil(32) as u32, m.div_ceil(32) as u32, 1]
+}
+
+/// A storage buffer holding `data`.
+pub fn upload(ctx: &GpuContext, label: &str, data: &[f32]) -> wgpu::Buffer {
+    let b = storage_buffer(ctx, label, (data.len() * 4) as u64);
+    if !data.is_empty() {
+        ctx.queue.write_buffer(&b, 0, bytemuck::cast_slice(data));
+    }
+    b
+}
+
+/// A zeroed storage buffer of `n` f32.
+pub fn scratch(ctx: &GpuContext, label: &str, n: usize) -> wgpu::Buffer {
+    storage_buffer(ctx, label, (n * 4) as u64)
+}
+
+/// Reads `n` f32 of `buf` back.
+pub fn download(ctx: &GpuContext, buf: &wgpu::Buffer, n: usize) -> Result<Vec<f32>> {
+    let raw = crate::gpu::read_buffer(ctx, buf, 0, (n * 4) as u64)?;
+    Ok(bytemuck::cast_slice(&raw).to_vec())
+}

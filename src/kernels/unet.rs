@@ -1,0 +1,698 @@
+//! The ConditionalTemporalUnet on the GPU: weights uploaded once, the belief encoders and the
+//! key/value projection of the belief tokens recorded in a per-plan graph, and every network
+//! evaluation recorded once as a per-step graph that replays with one compute pass.
+
+use std::collections::HashMap;
+
+use super::nn::{download, gemm_groups, scratch, upload, Graph, Kernel, NnKernels, Slots, Words};
+use crate::error::{Error, Result};
+use crate::gpu::GpuContext;
+use crate::planner::diffusion::{UnetConfig, Weights};
+
+/// An activation (B, C, T) channels-first on the GPU.
+#[derive(Clone)]
+pub struct Act {
+    pub buf: wgpu::Buffer,
+    pub c: usize,
+    pub t: usize,
+}
+
+/// Records layers into a graph; the layer methods are public so tests can check each one.
+pub struct Builder<'a> {
+    pub ctx: &'a GpuContext,
+    pub kernels: &'a NnKernels,
+    pub w: &'a HashMap<String, wgpu::Buffer>,
+    pub config: &'a UnetConfig,
+    pub graph: Graph,
+    pub batch: usize,
+}
+
+/// Where the block epilogues of one ResidualTemporalBlock find their conditioning in the
+/// `cond` buffer (rows of `stride` values per batch row).
+#[derive(Clone)]
+pub struct Cond {
+    pub buf: wgpu::Buffer,
+    pub stride: usize,
+    pub offsets: HashMap<String, usize>,
+}
+
+impl<'a> Builder<'a> {
+    pub fn new(
+        ctx: &'a GpuContext,
+        kernels: &'a NnKernels,
+        w: &'a HashMap<String, wgpu::Buffer>,
+        config: &'a UnetConfig,
+        batch: usize,
+    ) -> Self {
+        Builder { ctx, kernels, w, config, graph: Graph::new(ctx), batch }
+    }
+
+    fn wb(&self, name: &str) -> &'a wgpu::Buffer {
+        let w: &'a HashMap<String, wgpu::Buffer> = self.w;
+        w.get(name).unwrap_or_else(|| panic!("no GPU tensor {name} (weights are checked at load)"))
+    }
+
+    fn act(&self, label: &str, c: usize, t: usize) -> Act {
+        Act { buf: scratch(self.ctx, label, self.batch * c * t), c, t }
+    }
+
+    /// Conv1d (`transposed`: ConvTranspose1d) of concat(x, x2) with weights `p.weight`
+    /// (+ `p.bias`), optionally + res.
+    #[allow(clippy::too_many_arguments)]
+    pub fn conv1d(
+        &mut self,
+        p: &str,
+        x: &Act,
+        x2: Option<&Act>,
+        cout: usize,
+        k: usize,
+        stride: usize,
+        pad: usize,
+        bias: bool,
+        transposed: bool,
+        res: Option<&Act>,
+    ) -> Act {
+        let c2 = x2.map_or(0, |a| a.c);
+        let tout = if transposed { (x.t - 1) * stride + k - 2 * pad } else { (x.t + 2 * pad - k) / stride + 1 };
+        let out = self.act(p, cout, tout);
+        let flags = bias as usize | (res.is_some() as usize) << 1 | (transposed as usize) << 2;
+        let words = Words::default()
+            .u(0, self.batch)
+            .u(1, x.c)
+            .u(2, c2)
+            .u(3, cout)
+            .u(4, x.t)
+            .u(5, tout)
+            .u(6, k)
+            .u(7, stride)
+            .u(8, pad)
+            .u(9, flags);
+        let wname = format!("{p}.weight");
+        let bname = format!("{p}.bias");
+        let slots = Slots {
+            src: Some(&x.buf),
+            src2: x2.map(|a| &a.buf),
+            wt: Some(self.wb(&wname)),
+            bias: if bias { Some(self.wb(&bname)) } else { None },
+            res: res.map(|a| &a.buf),
+            extra: None,
+        };
+        self.graph.push(
+            self.ctx,
+            self.kernels,
+            Kernel::Conv1d,
+            p,
+            words,
+            slots,
+            &out.buf,
+            gemm_groups(cout, self.batch * tout),
+        );
+        out
+    }
+
+    /// GroupNorm with affine `p`, Mish, then + time bias / FiLM from `cond` at `rtb`, + res.
+    pub fn group_norm(&mut self, p: &str, x: &Act, mish: bool, cond: Option<(&Cond, &str)>, res: Option<&Act>) -> Act {
+        let out = self.act(p, x.c, x.t);
+        let mut words = Words::default().u(0, self.batch).u(1, x.c).u(2, x.t).u(3, self.config.groups).f(4, 1e-5);
+        let mut flags = mish as usize | (res.is_some() as usize) << 3;
+        if let Some((c, rtb)) = cond {
+            let off = c.offsets[rtb];
+            flags |= 2 | 4;
+            words = words.u(6, off).u(7, c.stride).u(8, off + x.c).u(9, c.stride);
+        }
+        let words = words.u(5, flags);
+        let slots = Slots {
+            src: Some(&x.buf),
+            src2: cond.map(|c| &c.0.buf),
+            wt: Some(self.wb(&format!("{p}.weight"))),
+            bias: Some(self.wb(&format!("{p}.bias"))),
+            res: res.map(|a| &a.buf),
+            extra: cond.map(|c| &c.0.buf),
+        };
+        let groups = [self.config.groups as u32, self.batch as u32, 1];
+        self.graph.push(self.ctx, self.kernels, Kernel::GroupNorm, p, words, slots, &out.buf, groups);
+        out
+    }
+
+    /// Conv1dBlock: conv k (pad k/2) -> GroupNorm -> Mish (+ epilogues).
+    pub fn conv_block(
+        &mut self,
+        p: &str,
+        x: &Act,
+        x2: Option<&Act>,
+        cout: usize,
+        cond: Option<(&Cond, &str)>,
+        res: Option<&Act>,
+    ) -> Act {
+        let h = self.conv1d(&format!("{p}.block.0"), x, x2, cout, 5, 1, 2, true, false, None);
+        self.group_norm(&format!("{p}.block.2"), &h, true, cond, res)
+    }
+
+    /// ResidualTemporalBlock `p` on concat(x, x2).
+    pub fn rtb(&mut self, p: &str, x: &Act, x2: Option<&Act>, cout: usize, cond: &Cond) -> Act {
+        let h = self.conv_block(&format!("{p}.block1"), x, x2, cout, Some((cond, p)), None);
+        let cin = x.c + x2.map_or(0, |a| a.c);
+        let res = if cin != cout {
+            self.conv1d(&format!("{p}.residual"), x, x2, cout, 1, 1, 0, true, false, None)
+        } else {
+            x.clone()
+        };
+        self.conv_block(&format!("{p}.block2"), &h, None, cout, None, Some(&res))
+    }
+
+    /// LayerNorm over channels with `p.g`, `p.b`.
+    pub fn layer_norm(&mut self, p: &str, x: &Act) -> Act {
+        let out = self.act(p, x.c, x.t);
+        let words = Words::default().u(0, self.batch).u(1, x.c).u(2, x.t).f(3, 1e-5);
+        let slots = Slots {
+            src: Some(&x.buf),
+            wt: Some(self.wb(&format!("{p}.g"))),
+            bias: Some(self.wb(&format!("{p}.b"))),
+            ..Default::default()
+        };
+        let n = self.batch * x.t;
+        self.graph.push(
+            self.ctx,
+            self.kernels,
+            Kernel::LayerNorm,
+            p,
+            words,
+            slots,
+            &out.buf,
+            [n.div_ceil(64) as u32, 1, 1],
+        );
+        out
+    }
+
+    /// LinearAttention `p` (to_qkv, core, to_out), + res when given.
+    pub fn linear_attention(&mut self, p: &str, x: &Act, res: Option<&Act>) -> Act {
+        let (heads, dh) = (self.config.attn_heads, self.config.attn_dim_head);
+        let hidden = heads * dh;
+        let qkv = self.conv1d(&format!("{p}.to_qkv"), x, None, 3 * hidden, 1, 1, 0, false, false, None);
+        let core = self.act(&format!("{p}.core"), hidden, x.t);
+        let words = Words::default().u(0, self.batch).u(1, heads).u(2, dh).u(3, x.t).f(4, (dh as f64).powf(-0.5));
+        let slots = Slots { src: Some(&qkv.buf), ..Default::default() };
+        self.graph.push(
+            self.ctx,
+            self.kernels,
+            Kernel::LinAttn,
+            p,
+            words,
+            slots,
+            &core.buf,
+            [heads as u32, self.batch as u32, 1],
+        );
+        self.conv1d(&format!("{p}.to_out"), &core, None, x.c, 1, 1, 0, true, false, res)
+    }
+
+    /// Residual(PreNorm(LinearAttention)) named `p`.
+    pub fn attn_block(&mut self, p: &str, x: &Act) -> Act {
+        let n = self.layer_norm(&format!("{p}.fn.norm"), x);
+        self.linear_attention(&format!("{p}.fn.fn"), &n, Some(x))
+    }
+
+    /// Linear layer over `rows` rows with explicit strides (see nn_linear.wgsl).
+    #[allow(clippy::too_many_arguments)]
+    pub fn linear(
+        &mut self,
+        p: &str,
+        x: &wgpu::Buffer,
+        rows: usize,
+        t: usize,
+        xs: [usize; 3],
+        i: usize,
+        o: usize,
+        y: &wgpu::Buffer,
+        ys: [usize; 3],
+        y_off: usize,
+        flags: usize,
+        res: Option<&wgpu::Buffer>,
+    ) {
+        let words = Words::default()
+            .u(0, rows)
+            .u(1, i)
+            .u(2, o)
+            .u(3, t)
+            .u(4, xs[0])
+            .u(5, xs[1])
+            .u(6, xs[2])
+            .u(7, ys[0])
+            .u(8, ys[1])
+            .u(9, ys[2])
+            .u(10, flags | (res.is_some() as usize) << 3)
+            .u(11, y_off);
+        let slots = Slots {
+            src: Some(x),
+            wt: Some(self.wb(&format!("{p}.weight"))),
+            bias: if flags & 1 != 0 { Some(self.wb(&format!("{p}.bias"))) } else { None },
+            res,
+            ..Default::default()
+        };
+        self.graph.push(self.ctx, self.kernels, Kernel::Linear, p, words, slots, y, gemm_groups(o, rows));
+    }
+
+    /// Stride-2 3x3 Conv2d + Mish on (batch 1, C, H, W).
+    pub fn conv2d_mish(
+        &mut self,
+        p: &str,
+        x: &wgpu::Buffer,
+        cin: usize,
+        h: usize,
+        w: usize,
+        cout: usize,
+    ) -> (wgpu::Buffer, usize, usize) {
+        let (ho, wo) = ((h - 1) / 2 + 1, (w - 1) / 2 + 1);
+        let out = scratch(self.ctx, p, cout * ho * wo);
+        let words = Words::default().u(0, 1).u(1, cin).u(2, h).u(3, w).u(4, cout).u(5, ho).u(6, wo);
+        let slots = Slots {
+            src: Some(x),
+            wt: Some(self.wb(&format!("{p}.weight"))),
+            bias: Some(self.wb(&format!("{p}.bias"))),
+            ..Default::default()
+        };
+        self.graph.push(
+            self.ctx,
+            self.kernels,
+            Kernel::Conv2d,
+            p,
+            words,
+            slots,
+            &out,
+            [(ho * wo).div_ceil(64) as u32, cout as u32, 1],
+        );
+        (out, ho, wo)
+    }
+
+    /// Adaptive average pool of (1, C, H, W) to g x g; `tokens`: (g g, C) row-major.
+    pub fn pool(
+        &mut self,
+        label: &str,
+        x: &wgpu::Buffer,
+        c: usize,
+        h: usize,
+        w: usize,
+        g: usize,
+        tokens: bool,
+    ) -> wgpu::Buffer {
+        let out = scratch(self.ctx, label, c * g * g);
+        let words = Words::default().u(0, 1).u(1, c).u(2, h).u(3, w).u(4, g).u(5, tokens as usize);
+        let slots = Slots { src: Some(x), ..Default::default() };
+        self.graph.push(
+            self.ctx,
+            self.kernels,
+            Kernel::Pool,
+            label,
+            words,
+            slots,
+            &out,
+            [(g * g).div_ceil(64) as u32, c as u32, 1],
+        );
+        out
+    }
+
+    /// Cross-attention of x (B, mid, T) over kv (N, 2 inner); returns x + attention.
+    pub fn cross_attention(&mut self, x: &Act, kv: &wgpu::Buffer, n_tok: usize) -> Act {
+        let (heads, dh) = (self.config.cross_heads, self.config.cross_dim_head);
+        let inner = heads * dh;
+        let (c, t, b) = (x.c, x.t, self.batch);
+        let q = scratch(self.ctx, "xattn q", b * t * inner);
+        self.linear(
+            "mid_cross_attn.to_q",
+            &x.buf,
+            b * t,
+            t,
+            [c * t, 1, t],
+            c,
+            inner,
+            &q,
+            [t * inner, inner, 1],
+            0,
+            0,
+            None,
+        );
+        let o = scratch(self.ctx, "xattn o", b * t * inner);
+        let words = Words::default().u(0, b * t).u(1, n_tok).u(2, heads).u(3, dh).f(4, (dh as f64).powf(-0.5));
+        let slots = Slots { src: Some(&q), src2: Some(kv), ..Default::default() };
+        self.graph.push(
+            self.ctx,
+            self.kernels,
+            Kernel::CrossAttn,
+            "mid_cross_attn",
+            words,
+            slots,
+            &o,
+            [(b * t) as u32, heads as u32, 1],
+        );
+        let out = self.act("xattn out", c, t);
+        self.linear(
+            "mid_cross_attn.to_out",
+            &o,
+            b * t,
+            t,
+            [t * inner, inner, 1],
+            inner,
+            c,
+            &out.buf,
+            [c * t, 1, t],
+            0,
+            1,
+            Some(&x.buf),
+        );
+        out
+    }
+}
+
+/// Uploads every tensor (f32) and the fused conditioning matrix `cond.weight`/`cond.bias`:
+/// returns the buffers by name, each block's row offset in `cond` and its row count.
+pub fn upload_weights(
+    ctx: &GpuContext,
+    w: &Weights,
+) -> Result<(HashMap<String, wgpu::Buffer>, HashMap<String, usize>, usize)> {
+    let cfg = &w.config;
+    let mut bufs = HashMap::new();
+    let too_big = w.tensors.iter().find(|(_, t)| (t.data.len() * 4) as u64 > ctx.max_binding());
+    if let Some((n, _)) = too_big {
+        return Err(Error::invalid(
+            "weights",
+            format!("tensor {n} is larger than one GPU binding ({} bytes)", ctx.max_binding()),
+        ));
+    }
+    ctx.scoped("uploading network weights", || {
+        for (n, t) in &w.tensors {
+            bufs.insert(n.clone(), upload(ctx, n, &t.data));
+        }
+    })?;
+    // Every block's time bias (Linear on emb) and FiLM (Linear on Mish(emb)) as one matrix over
+    // [emb, mish(emb)]: rows (out time rows, 2 out film rows) per block, zero-padded halves.
+    let td = cfg.time_dim;
+    let rtbs: Vec<(String, usize)> = w
+        .tensors
+        .iter()
+        .filter(|(n, _)| n.ends_with(".time_mlp.weight"))
+        .map(|(n, t)| (n.trim_end_matches(".time_mlp.weight").to_string(), t.shape[0]))
+        .collect();
+    let rows: usize = rtbs.iter().map(|(_, o)| 3 * o).sum();
+    let mut m = vec![0f32; rows * 2 * td];
+    let mut b = vec![0f32; rows];
+    let mut offsets = HashMap::new();
+    let mut r = 0;
+    for (p, o) in &rtbs {
+        offsets.insert(p.clone(), r);
+        let tw = w.get(&format!("{p}.time_mlp.weight"));
+        let tb = w.get(&format!("{p}.time_mlp.bias"));
+        let fw = w.get(&format!("{p}.film.net.1.weight"));
+        let fb = w.get(&format!("{p}.film.net.1.bias"));
+        for i in 0..*o {
+            m[(r + i) * 2 * td..(r + i) * 2 * td + td].copy_from_slice(&tw.data[i * td..(i + 1) * td]);
+            b[r + i] = tb.data[i];
+        }
+        for i in 0..2 * o {
+            let row = r + o + i;
+            m[row * 2 * td + td..(row + 1) * 2 * td].copy_from_slice(&fw.data[i * td..(i + 1) * td]);
+            b[row] = fb.data[i];
+        }
+        r += 3 * o;
+    }
+    bufs.insert("cond.weight".into(), upload(ctx, "cond.weight", &m));
+    bufs.insert("cond.bias".into(), upload(ctx, "cond.bias", &b));
+    Ok((bufs, offsets, rows))
+}
+
+/// The network for a batch of `batch` samples of `horizon` poses over an H x W belief.
+pub struct GpuUnet {
+    pub config: UnetConfig,
+    pub batch: usize,
+    pub horizon: usize,
+    pub height: usize,
+    pub width: usize,
+    /// Per plan: belief -> belief embedding (into `ctxin`) and token keys/values.
+    pub encode: Graph,
+    /// Per step: x (+ k) -> eps.
+    pub step: Graph,
+    time_op: usize,
+    pub belief: wgpu::Buffer,
+    /// Input sample (B, C, T) channels-first.
+    pub x: wgpu::Buffer,
+    /// Predicted noise (B, C, T) channels-first.
+    pub eps: wgpu::Buffer,
+    _weights: HashMap<String, wgpu::Buffer>,
+}
+
+impl GpuUnet {
+    pub fn new(
+        ctx: &GpuContext,
+        kernels: &NnKernels,
+        w: &Weights,
+        batch: usize,
+        horizon: usize,
+        height: usize,
+        width: usize,
+    ) -> Result<Self> {
+        let cfg = w.config.clone();
+        if batch == 0 {
+            return Err(Error::invalid("--k", "the batch needs at least one trajectory"));
+        }
+        let div = 1usize << cfg.n_down();
+        if horizon == 0 || horizon % div != 0 {
+            return Err(Error::invalid("--horizon", format!("{horizon} is not a positive multiple of {div}")));
+        }
+        if height < 2 || width < 2 {
+            return Err(Error::invalid("belief", "the map must be at least 2 x 2"));
+        }
+        for (what, dh) in [("attn_dim_head", cfg.attn_dim_head), ("cross_dim_head", cfg.cross_dim_head)] {
+            if dh > 32 || 64 % dh != 0 {
+                return Err(Error::invalid(
+                    "network config",
+                    format!("{what} = {dh}: the kernels need a divisor of 32"),
+                ));
+            }
+        }
+        let tokens = cfg.token_grid * cfg.token_grid;
+        if tokens > 2048 {
+            return Err(Error::invalid("network config", format!("{tokens} belief tokens; at most 2048")));
+        }
+        let (wbufs, offsets, cond_rows) = upload_weights(ctx, w)?;
+        let td = cfg.time_dim;
+        let bd = cfg.belief_dim;
+        let (b, t) = (batch, horizon);
+        let belief = scratch(ctx, "belief", height * width);
+        let ctxin = scratch(ctx, "ctxin", b * (td + bd));
+        let kv = scratch(ctx, "kv", tokens * 2 * cfg.cross_heads * cfg.cross_dim_head);
+
+        // ---- per-plan encoders ----
+        let mut eb = Builder::new(ctx, kernels, &wbufs, &cfg, 1);
+        let (mut h, mut hh, mut ww, mut c) = (belief.clone(), height, width, 1);
+        for (i, &co) in cfg.belief_channels.iter().enumerate() {
+            let (o, a, bb) = eb.conv2d_mish(&format!("belief_encoder.net.{}", 2 * i), &h, c, hh, ww, co);
+            (h, hh, ww, c) = (o, a, bb, co);
+        }
+        let pooled = eb.pool("belief pool", &h, c, hh, ww, 1, false);
+        // the same embedding for every batch row (x row stride 0), into ctxin[:, td..]
+        eb.linear("belief_encoder.net.8", &pooled, b, 1, [0, 0, 1], c, bd, &ctxin, [td + bd, 0, 1], td, 1, None);
+        let (mut h, mut hh, mut ww, mut c) = (belief.clone(), height, width, 1);
+        let chans: Vec<usize> = cfg.token_channels.iter().copied().chain(std::iter::once(cfg.mid_dim())).collect();
+        for (i, &co) in chans.iter().enumerate() {
+            let (o, a, bb) = eb.conv2d_mish(&format!("belief_token_encoder.conv.{}", 2 * i), &h, c, hh, ww, co);
+            (h, hh, ww, c) = (o, a, bb, co);
+        }
+        let g = cfg.token_grid;
+        let toks = eb.pool("token pool", &h, c, hh, ww, g, true);
+        let inner = cfg.cross_heads * cfg.cross_dim_head;
+        eb.linear(
+            "mid_cross_attn.to_kv",
+            &toks,
+            tokens,
+            1,
+            [c, 0, 1],
+            c,
+            2 * inner,
+            &kv,
+            [2 * inner, 0, 1],
+            0,
+            0,
+            None,
+        );
+        let encode = eb.graph;
+
+        // ---- per-step network ----
+        let mut sb = Builder::new(ctx, kernels, &wbufs, &cfg, b);
+        let te = scratch(ctx, "time emb", b * td);
+        let time_op = sb.graph.push(
+            ctx,
+            kernels,
+            Kernel::TimeEmb,
+            "time emb",
+            Words::default().u(0, b).u(1, td).f(2, 0.0),
+            Slots::default(),
+            &te,
+            [(b * td).div_ceil(64) as u32, 1, 1],
+        );
+        let h1 = scratch(ctx, "time hidden", b * 4 * td);
+        sb.linear("time_mlp.1", &te, b, 1, [td, 0, 1], td, 4 * td, &h1, [4 * td, 0, 1], 0, 1 | 4, None);
+        sb.linear("time_mlp.3", &h1, b, 1, [4 * td, 0, 1], 4 * td, td, &ctxin, [td + bd, 0, 1], 0, 1, None);
+        let emb2 = scratch(ctx, "emb, mish(emb)", b * 2 * td);
+        sb.linear("context_proj", &ctxin, b, 1, [td + bd, 0, 1], td + bd, td, &emb2, [2 * td, 0, 1], 0, 1, None);
+        sb.linear("context_proj", &ctxin, b, 1, [td + bd, 0, 1], td + bd, td, &emb2, [2 * td, 0, 1], td, 1 | 4, None);
+        let cond = Cond { buf: scratch(ctx, "cond", b * cond_rows), stride: cond_rows, offsets };
+        sb.linear("cond", &emb2, b, 1, [2 * td, 0, 1], 2 * td, cond_rows, &cond.buf, [cond_rows, 0, 1], 0, 1, None);
+
+        let x = Act { buf: scratch(ctx, "x", b * cfg.transition_dim * t), c: cfg.transition_dim, t };
+        let dims = cfg.dims();
+        let levels = dims.len() - 1;
+        let mut h = x.clone();
+        let mut skips = Vec::new();
+        for l in 0..levels {
+            let o = dims[l + 1];
+            h = sb.rtb(&format!("downs.{l}.0"), &h, None, o, &cond);
+            h = sb.rtb(&format!("downs.{l}.1"), &h, None, o, &cond);
+            h = sb.attn_block(&format!("downs.{l}.2"), &h);
+            skips.push(h.clone());
+            if l + 1 < levels {
+                h = sb.conv1d(&format!("downs.{l}.3.conv"), &h, None, o, 3, 2, 1, true, false, None);
+            }
+        }
+        let mid = cfg.mid_dim();
+        h = sb.rtb("mid1", &h, None, mid, &cond);
+        h = sb.cross_attention(&h, &kv, tokens);
+        h = sb.attn_block("mid_attn", &h);
+        h = sb.rtb("mid2", &h, None, mid, &cond);
+        for (u, l) in (1..levels).rev().enumerate() {
+            let i = dims[l];
+            let skip = skips.pop().expect("one skip per level");
+            h = sb.rtb(&format!("ups.{u}.0"), &h, Some(&skip), i, &cond);
+            h = sb.rtb(&format!("ups.{u}.1"), &h, None, i, &cond);
+            h = sb.attn_block(&format!("ups.{u}.2"), &h);
+            h = sb.conv1d(&format!("ups.{u}.3.conv"), &h, None, i, 4, 2, 1, true, true, None);
+        }
+        h = sb.conv_block("final.0", &h, None, cfg.dim, None, None);
+        let eps = sb.conv1d("final.1", &h, None, cfg.transition_dim, 1, 1, 0, true, false, None);
+        ctx.check()?;
+        Ok(GpuUnet {
+            config: w.config.clone(),
+            batch: b,
+            horizon: t,
+            height,
+            width,
+            encode,
+            step: sb.graph,
+            time_op,
+            belief,
+            x: x.buf,
+            eps: eps.buf,
+            _weights: wbufs,
+        })
+    }
+
+    /// Uploads the belief (NaN as 0) and runs the encoders; once per plan.
+    pub fn set_belief(&self, ctx: &GpuContext, kernels: &NnKernels, belief: &[f32]) -> Result<()> {
+        if belief.len() != self.height * self.width {
+            return Err(Error::invalid(
+                "belief",
+                format!("{} cells given, the network was built for {}", belief.len(), self.height * self.width),
+            ));
+        }
+        let clean: Vec<f32> = belief.iter().map(|v| if v.is_finite() { *v } else { 0.0 }).collect();
+        ctx.queue.write_buffer(&self.belief, 0, bytemuck::cast_slice(&clean));
+        ctx.scoped("belief encoders", || {
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            self.encode.record(kernels, &mut enc, 0..self.encode.ops.len());
+            ctx.queue.submit([enc.finish()]);
+        })
+    }
+
+    /// Sets the diffusion step of the next evaluation.
+    pub fn set_step(&self, ctx: &GpuContext, k: f64) {
+        let w = Words::default().u(0, self.batch).u(1, self.config.time_dim).f(2, k);
+        self.step.set_words(ctx, self.time_op, w);
+    }
+
+    /// Records one network evaluation (x -> eps) into `enc`.
+    pub fn record(&self, kernels: &NnKernels, enc: &mut wgpu::CommandEncoder) {
+        self.step.record(kernels, enc, 0..self.step.ops.len());
+    }
+
+    /// One evaluation on a (B, T, C) sample at step k (tests, `denoise`): uploads, runs, reads back
+    /// (B, T, C).
+    pub fn denoise(&self, ctx: &GpuContext, kernels: &NnKernels, sample: &[f32], k: f64) -> Result<Vec<f32>> {
+        let (b, t, c) = (self.batch, self.horizon, self.config.transition_dim);
+        if sample.len() != b * t * c {
+            return Err(Error::invalid("sample", format!("{} values given, ({b}, {t}, {c}) expected", sample.len())));
+        }
+        ctx.queue.write_buffer(&self.x, 0, bytemuck::cast_slice(&to_channels_first(sample, b, t, c)));
+        self.set_step(ctx, k);
+        ctx.scoped("network evaluation", || {
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            self.record(kernels, &mut enc);
+            ctx.queue.submit([enc.finish()]);
+        })?;
+        let out = download(ctx, &self.eps, b * c * t)?;
+        Ok(to_time_major(&out, b, t, c))
+    }
+
+    /// FLOPs of one evaluation (2 per multiply-add) of the convolutions, projections and
+    /// attention products, the terms that dominate; for the FLOP/s of `bench unet`.
+    pub fn flops_per_step(&self) -> f64 {
+        let cfg = &self.config;
+        let dims = cfg.dims();
+        let (b, mut t) = (self.batch as f64, self.horizon as f64);
+        let conv = |ci: usize, co: usize, k: usize, t: f64| 2.0 * (ci * co * k) as f64 * t;
+        let hidden = cfg.attn_heads * cfg.attn_dim_head;
+        let attn = |c: usize, t: f64| {
+            conv(c, 3 * hidden, 1, t) + conv(hidden, c, 1, t) + 4.0 * (hidden * cfg.attn_dim_head) as f64 * t
+        };
+        let rtb = |ci: usize, co: usize, t: f64| {
+            conv(ci, co, 5, t) + conv(co, co, 5, t) + if ci != co { conv(ci, co, 1, t) } else { 0.0 }
+        };
+        let mut f = 0.0;
+        let levels = dims.len() - 1;
+        for l in 0..levels {
+            let (i, o) = (dims[l], dims[l + 1]);
+            f += rtb(i, o, t) + rtb(o, o, t) + attn(o, t);
+            if l + 1 < levels {
+                t /= 2.0;
+                f += conv(o, o, 3, t);
+            }
+        }
+        let mid = cfg.mid_dim();
+        let inner = cfg.cross_heads * cfg.cross_dim_head;
+        let ntok = (cfg.token_grid * cfg.token_grid) as f64;
+        f += 2.0 * rtb(mid, mid, t)
+            + attn(mid, t)
+            + 2.0 * (mid * inner) as f64 * t * 2.0
+            + 4.0 * ntok * inner as f64 * t;
+        for l in (1..levels).rev() {
+            let (i, o) = (dims[l], dims[l + 1]);
+            f += rtb(2 * o, i, t) + rtb(i, i, t) + attn(i, t);
+            f += conv(i, i, 4, 2.0 * t) / 2.0;
+            t *= 2.0;
+        }
+        f += conv(cfg.dim, cfg.dim, 5, t) + conv(cfg.dim, cfg.transition_dim, 1, t);
+        f * b
+    }
+}
+
+/// (B, T, C) -> (B, C, T).
+pub fn to_channels_first(x: &[f32], b: usize, t: usize, c: usize) -> Vec<f32> {
+    let mut out = vec![0f32; x.len()];
+    for bi in 0..b {
+        for ti in 0..t {
+            for ci in 0..c {
+                out[(bi * c + ci) * t + ti] = x[(bi * t + ti) * c + ci];
+            }
+        }
+    }
+    out
+}
+
+/// (B, C, T) -> (B, T, C).
+pub fn to_time_major(x: &[f32], b: usize, t: usize, c: usize) -> Vec<f32> {
+    let mut out = vec![0f32; x.len()];
+    for bi in 0..b {
+        for ci in 0..c {
+            for ti in 0..t {
+                out[(bi * t + ti) * c + ci] = x[(bi * c + ci) * t + ti];
+            }
+        }
+    }
+    out
+}

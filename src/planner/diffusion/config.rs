@@ -1,0 +1,257 @@
+//! The ConditionalTemporalUnet's hyper-parameters and the exact list of its tensors
+//! (PyTorch module paths and shapes, DESIGN.md "The diffusion network").
+
+use std::collections::HashMap;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// Hyper-parameters, stored in the safetensors `__metadata__` (one key each, values JSON).
+/// The defaults are the authors'.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct UnetConfig {
+    /// Channels of a pose: (x/W - 0.5, y/H - 0.5, sin theta, cos theta).
+    pub transition_dim: usize,
+    /// Channels of the first level; level l has dim * dim_mults[l].
+    pub dim: usize,
+    pub dim_mults: Vec<usize>,
+    /// Width of the sinusoidal step embedding and of the context `emb`.
+    pub time_dim: usize,
+    /// Output width of `belief_encoder` (its Linear).
+    pub belief_dim: usize,
+    /// Channels of the three stride-2 convolutions of `belief_encoder`.
+    pub belief_channels: Vec<usize>,
+    /// Channels of the first two convolutions of `belief_token_encoder` (the third gives the
+    /// bottleneck width).
+    pub token_channels: Vec<usize>,
+    /// Side of the adaptive-average-pooled token grid (32 -> 1024 tokens).
+    pub token_grid: usize,
+    pub attn_heads: usize,
+    pub attn_dim_head: usize,
+    pub cross_heads: usize,
+    pub cross_dim_head: usize,
+    pub groups: usize,
+    /// Horizon the model was trained with (plans may use any multiple of 8).
+    pub horizon: usize,
+    /// Training diffusion steps of the schedule.
+    pub n_timesteps: usize,
+}
+
+impl Default for UnetConfig {
+    fn default() -> Self {
+        UnetConfig {
+            transition_dim: 4,
+            dim: 64,
+            dim_mults: vec![1, 2, 4, 8],
+            time_dim: 64,
+            belief_dim: 256,
+            belief_channels: vec![32, 64, 128],
+            token_channels: vec![32, 64],
+            token_grid: 32,
+            attn_heads: 4,
+            attn_dim_head: 32,
+            cross_heads: 6,
+            cross_dim_head: 32,
+            groups: 8,
+            horizon: 144,
+            n_timesteps: 150,
+        }
+    }
+}
+
+/// One tensor the network expects.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TensorSpec {
+    pub name: String,
+    pub shape: Vec<usize>,
+}
+
+impl UnetConfig {
+    /// A small configuration for tests (every layer kind present, few channels).
+    pub fn tiny() -> Self {
+        UnetConfig {
+            transition_dim: 4,
+            dim: 8,
+            dim_mults: vec![1, 2, 4, 8],
+            time_dim: 16,
+            belief_dim: 16,
+            belief_channels: vec![4, 8, 8],
+            token_channels: vec![4, 8],
+            token_grid: 4,
+            attn_heads: 2,
+            attn_dim_head: 8,
+            cross_heads: 2,
+            cross_dim_head: 8,
+            groups: 4,
+            horizon: 16,
+            n_timesteps: 150,
+        }
+    }
+
+    /// Level widths: [transition_dim, dim * m for m in dim_mults].
+    pub fn dims(&self) -> Vec<usize> {
+        std::iter::once(self.transition_dim).chain(self.dim_mults.iter().map(|m| self.dim * m)).collect()
+    }
+
+    pub fn mid_dim(&self) -> usize {
+        *self.dims().last().unwrap()
+    }
+
+    /// How many times T is halved (every level but the last downsamples).
+    pub fn n_down(&self) -> usize {
+        self.dim_mults.len() - 1
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::invalid("network config", m));
+        if self.dim_mults.len() < 2 {
+            return bad(format!("dim_mults {:?} needs at least two levels", self.dim_mults));
+        }
+        if self.belief_channels.len() != 3 || self.token_channels.len() != 2 {
+            return bad("belief_channels needs 3 entries and token_channels 2".into());
+        }
+        let all = [
+            self.transition_dim,
+            self.dim,
+            self.time_dim,
+            self.belief_dim,
+            self.token_grid,
+            self.attn_heads,
+            self.attn_dim_head,
+            self.cross_heads,
+            self.cross_dim_head,
+            self.groups,
+            self.n_timesteps,
+        ];
+        if all.contains(&0) || self.dim_mults.contains(&0) || self.belief_channels.contains(&0) {
+            return bad("every size must be positive".into());
+        }
+        if self.time_dim % 2 != 0 || self.time_dim < 4 {
+            return bad(format!("time_dim {} must be even and at least 4", self.time_dim));
+        }
+        for d in &self.dims()[1..] {
+            if d % self.groups != 0 {
+                return bad(format!("level width {d} is not a multiple of groups {}", self.groups));
+            }
+        }
+        Ok(())
+    }
+
+    /// Every tensor in the checkpoint, in module order.
+    pub fn tensors(&self) -> Vec<TensorSpec> {
+        let mut v = Vec::new();
+        let mut t = |name: String, shape: &[usize]| v.push(TensorSpec { name, shape: shape.to_vec() });
+        let td = self.time_dim;
+        // time_mlp: sinusoidal -> Linear(td, 4 td) -> Mish -> Linear(4 td, td)
+        t("time_mlp.1.weight".into(), &[td * 4, td]);
+        t("time_mlp.1.bias".into(), &[td * 4]);
+        t("time_mlp.3.weight".into(), &[td, td * 4]);
+        t("time_mlp.3.bias".into(), &[td]);
+        let bc = &self.belief_channels;
+        let mut cin = 1;
+        for (i, &c) in bc.iter().enumerate() {
+            t(format!("belief_encoder.net.{}.weight", 2 * i), &[c, cin, 3, 3]);
+            t(format!("belief_encoder.net.{}.bias", 2 * i), &[c]);
+            cin = c;
+        }
+        t("belief_encoder.net.8.weight".into(), &[self.belief_dim, bc[2]]);
+        t("belief_encoder.net.8.bias".into(), &[self.belief_dim]);
+        let mid = self.mid_dim();
+        let mut cin = 1;
+        for (i, &c) in self.token_channels.iter().chain(std::iter::once(&mid)).enumerate() {
+            t(format!("belief_token_encoder.conv.{}.weight", 2 * i), &[c, cin, 3, 3]);
+            t(format!("belief_token_encoder.conv.{}.bias", 2 * i), &[c]);
+            cin = c;
+        }
+        t("context_proj.weight".into(), &[td, td + self.belief_dim]);
+        t("context_proj.bias".into(), &[td]);
+
+        let dims = self.dims();
+        let levels = dims.len() - 1;
+        for l in 0..levels {
+            let (i, o) = (dims[l], dims[l + 1]);
+            self.rtb(&mut t, &format!("downs.{l}.0"), i, o);
+            self.rtb(&mut t, &format!("downs.{l}.1"), o, o);
+            self.lin_attn(&mut t, &format!("downs.{l}.2"), o);
+            if l + 1 < levels {
+                t(format!("downs.{l}.3.conv.weight"), &[o, o, 3]);
+                t(format!("downs.{l}.3.conv.bias"), &[o]);
+            }
+        }
+        self.rtb(&mut t, "mid1", mid, mid);
+        let inner = self.cross_heads * self.cross_dim_head;
+        t("mid_cross_attn.to_q.weight".into(), &[inner, mid]);
+        t("mid_cross_attn.to_kv.weight".into(), &[2 * inner, mid]);
+        t("mid_cross_attn.to_out.weight".into(), &[mid, inner]);
+        t("mid_cross_attn.to_out.bias".into(), &[mid]);
+        self.lin_attn(&mut t, "mid_attn", mid);
+        self.rtb(&mut t, "mid2", mid, mid);
+        for (u, l) in (1..levels).rev().enumerate() {
+            let (i, o) = (dims[l], dims[l + 1]);
+            self.rtb(&mut t, &format!("ups.{u}.0"), 2 * o, i);
+            self.rtb(&mut t, &format!("ups.{u}.1"), i, i);
+            self.lin_attn(&mut t, &format!("ups.{u}.2"), i);
+            t(format!("ups.{u}.3.conv.weight"), &[i, i, 4]);
+            t(format!("ups.{u}.3.conv.bias"), &[i]);
+        }
+        let d = self.dim;
+        t("final.0.block.0.weight".into(), &[d, d, 5]);
+        t("final.0.block.0.bias".into(), &[d]);
+        t("final.0.block.2.weight".into(), &[d]);
+        t("final.0.block.2.bias".into(), &[d]);
+        t("final.1.weight".into(), &[self.transition_dim, d, 1]);
+        t("final.1.bias".into(), &[self.transition_dim]);
+        v
+    }
+
+    fn rtb(&self, t: &mut impl FnMut(String, &[usize]), p: &str, i: usize, o: usize) {
+        for (b, cin) in [("block1", i), ("block2", o)] {
+            t(format!("{p}.{b}.block.0.weight"), &[o, cin, 5]);
+            t(format!("{p}.{b}.block.0.bias"), &[o]);
+            t(format!("{p}.{b}.block.2.weight"), &[o]);
+            t(format!("{p}.{b}.block.2.bias"), &[o]);
+        }
+        t(format!("{p}.time_mlp.weight"), &[o, self.time_dim]);
+        t(format!("{p}.time_mlp.bias"), &[o]);
+        t(format!("{p}.film.net.1.weight"), &[2 * o, self.time_dim]);
+        t(format!("{p}.film.net.1.bias"), &[2 * o]);
+        if i != o {
+            t(format!("{p}.residual.weight"), &[o, i, 1]);
+            t(format!("{p}.residual.bias"), &[o]);
+        }
+    }
+
+    fn lin_attn(&self, t: &mut impl FnMut(String, &[usize]), p: &str, c: usize) {
+        let hidden = self.attn_heads * self.attn_dim_head;
+        t(format!("{p}.fn.norm.g"), &[1, c, 1]);
+        t(format!("{p}.fn.norm.b"), &[1, c, 1]);
+        t(format!("{p}.fn.fn.to_qkv.weight"), &[3 * hidden, c, 1]);
+        t(format!("{p}.fn.fn.to_out.weight"), &[c, hidden, 1]);
+        t(format!("{p}.fn.fn.to_out.bias"), &[c]);
+    }
+
+    /// Reads the hyper-parameters from safetensors metadata (each key a JSON value; absent
+    /// keys keep the authors' defaults).
+    pub fn from_metadata(meta: &HashMap<String, String>, file: &str) -> Result<Self> {
+        let mut obj = serde_json::to_value(UnetConfig::default()).expect("config serialises");
+        let map = obj.as_object_mut().expect("config is an object");
+        for (k, v) in meta {
+            if let Some(slot) = map.get_mut(k) {
+                *slot = serde_json::from_str(v)
+                    .map_err(|e| Error::format(file, format!("metadata {k:?} = {v:?} is not JSON: {e}")))?;
+            }
+        }
+        let cfg: UnetConfig = serde_json::from_value(obj)
+            .map_err(|e| Error::format(file, format!("metadata does not describe a network: {e}")))?;
+        cfg.validate().map_err(|e| Error::format(file, e.to_string()))?;
+        Ok(cfg)
+    }
+
+    /// The metadata that `from_metadata` reads back.
+    pub fn to_metadata(&self) -> HashMap<String, String> {
+        let v = serde_json::to_value(self).expect("config serialises");
+        v.as_object().unwrap().iter().map(|(k, v)| (k.clone(), v.to_string())).collect()
+    }
+}

@@ -1,0 +1,10 @@
+//! The diffusion planner: the authors' ConditionalTemporalUnet (config, weights), its noise
+//! schedule and samplers, and coverage guidance through the GPU visibility gradient.
+
+mod config;
+pub mod schedule;
+mod weights;
+
+pub use config::{TensorSpec, UnetConfig};
+pub use schedule::{Sampler, Schedule, StepCoefs};
+pub use weights::{Tensor, Weights};

@@ -1,0 +1,272 @@
+//! The WGSL network against the candle reference: every layer kind and the whole network
+//! on random weights and inputs (seed printed; DIFFIPPO_TEST_SEED replays).
+mod common;
+
+use diffippo_gpu::kernels::nn::NnKernels;
+use diffippo_gpu::kernels::unet::GpuUnet;
+use diffippo_gpu::planner::diffusion::{UnetConfig, Weights};
+use diffippo_gpu::reference::unet::CandleUnet;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn seed() -> u64 {
+    let s = std::env::var("DIFFIPPO_TEST_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or_else(|| {
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64
+    });
+    eprintln!("DIFFIPPO_TEST_SEED={s}");
+    s
+}
+
+fn randn(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
+    (0..n).map(|_| rng.random_range(-1.5f32..1.5)).collect()
+}
+
+fn f64s(v: &[f32]) -> Vec<f64> {
+    v.iter().map(|&x| x as f64).collect()
+}
+
+fn whole_network(cfg: UnetConfig, b: usize, t: usize, h: usize, w: usize) {
+    let Some(ctx) = common::gpu() else { return };
+    let s = seed();
+    let mut rng = ChaCha8Rng::seed_from_u64(s);
+    let weights = Weights::random(&cfg, s ^ 1).unwrap();
+    let kernels = NnKernels::new(&ctx).unwrap();
+    let net = GpuUnet::new(&ctx, &kernels, &weights, b, t, h, w).unwrap();
+    let belief: Vec<f32> = (0..h * w).map(|_| rng.random_range(0.0f32..1.0)).collect();
+    let x = randn(&mut rng, b * t * cfg.transition_dim);
+    let k = rng.random_range(0..cfg.n_timesteps) as f32;
+    net.set_belief(&ctx, &kernels, &belief).unwrap();
+    let got = net.denoise(&ctx, &kernels, &x, k as f64).unwrap();
+    let reference = CandleUnet::new(&weights).unwrap();
+    let want = reference.forward(&x, b, t, k, &belief, h, w).unwrap();
+    common::assert_close("unet eps", &f64s(&got), &f64s(&want), 1e-4, 1e-4);
+}
+
+#[test]
+fn tiny_network_matches_candle() {
+    whole_network(UnetConfig::tiny(), 3, 16, 32, 32);
+}
+
+mod layers {
+    use super::*;
+    use candle_core::{Device, Tensor};
+    use diffippo_gpu::kernels::nn::{download, upload, Graph};
+    use diffippo_gpu::kernels::unet::{upload_weights, Act, Builder, Cond};
+
+    struct Setup {
+        ctx: diffippo_gpu::gpu::GpuContext,
+        kernels: NnKernels,
+        weights: Weights,
+        reference: CandleUnet,
+    }
+
+    fn setup() -> Option<(Setup, ChaCha8Rng)> {
+        let ctx = common::gpu()?;
+        let s = seed();
+        let weights = Weights::random(&UnetConfig::tiny(), s).unwrap();
+        let kernels = NnKernels::new(&ctx).unwrap();
+        let reference = CandleUnet::new(&weights).unwrap();
+        Some((Setup { ctx, kernels, weights, reference }, ChaCha8Rng::seed_from_u64(s ^ 7)))
+    }
+
+    fn run(s: &Setup, g: &Graph) {
+        let mut enc = s.ctx.device.create_command_encoder(&Default::default());
+        g.record(&s.kernels, &mut enc, 0..g.ops.len());
+        s.ctx.queue.submit([enc.finish()]);
+    }
+
+    fn tensor(v: &[f32], shape: &[usize]) -> Tensor {
+        Tensor::from_vec(v.to_vec(), shape, &Device::Cpu).unwrap()
+    }
+
+    fn flat(t: &Tensor) -> Vec<f64> {
+        t.flatten_all().unwrap().to_vec1::<f32>().unwrap().into_iter().map(|v| v as f64).collect()
+    }
+
+    fn act(ctx: &diffippo_gpu::gpu::GpuContext, rng: &mut ChaCha8Rng, b: usize, c: usize, t: usize) -> (Act, Tensor) {
+        let v = randn(rng, b * c * t);
+        (Act { buf: upload(ctx, "x", &v), c, t }, tensor(&v, &[b, c, t]))
+    }
+
+    fn check(s: &Setup, what: &str, got: &wgpu::Buffer, want: &Tensor) {
+        let w = flat(want);
+        let g: Vec<f64> = f64s(&download(&s.ctx, got, w.len()).unwrap());
+        common::assert_close(what, &g, &w, 1e-4, 1e-4);
+    }
+
+    #[test]
+    fn conv1d_kernels() {
+        let Some((s, mut rng)) = setup() else { return };
+        let (b, t) = (3, 16);
+        let wb = upload_weights(&s.ctx, &s.weights).unwrap().0;
+        // k5 pad 2 (block conv), concat input, k1 residual, k3 stride 2 (downsample)
+        let (x, xt) = act(&s.ctx, &mut rng, b, 32, t);
+        let (x2, x2t) = act(&s.ctx, &mut rng, b, 32, t);
+        let (xs, xst) = act(&s.ctx, &mut rng, b, 16, t);
+        let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, &s.weights.config, b);
+        let y5 = bl.conv1d("ups.1.0.block1.block.0", &x, Some(&x2), 16, 5, 1, 2, true, false, None);
+        let (r, rt) = act(&s.ctx, &mut rng, b, 16, t);
+        let y1 = bl.conv1d("ups.1.0.residual", &x, Some(&x2), 16, 1, 1, 0, true, false, Some(&r));
+        let yd = bl.conv1d("downs.1.3.conv", &xs, None, 16, 3, 2, 1, true, false, None);
+        let (xu, xut) = act(&s.ctx, &mut rng, b, 16, 8);
+        let yu = bl.conv1d("ups.1.3.conv", &xu, None, 16, 4, 2, 1, true, true, None);
+        let g = bl.graph;
+        run(&s, &g);
+        let cat = Tensor::cat(&[&xt, &x2t], 1).unwrap();
+        let rf = &s.reference;
+        check(&s, "conv1d k5 concat", &y5.buf, &rf.conv1d(&cat, "ups.1.0.block1.block.0", 2, 1, true).unwrap());
+        let want1 = (rf.conv1d(&cat, "ups.1.0.residual", 0, 1, true).unwrap() + &rt).unwrap();
+        check(&s, "conv1d k1 + res", &y1.buf, &want1);
+        check(&s, "conv1d k3 stride 2", &yd.buf, &rf.conv1d(&xst, "downs.1.3.conv", 1, 2, true).unwrap());
+        let wt = tensor(&s.weights.get("ups.1.3.conv.weight").data, &[16, 16, 4]);
+        let bt = tensor(&s.weights.get("ups.1.3.conv.bias").data, &[16, 1]);
+        let want_u = xut.conv_transpose1d(&wt, 1, 0, 2, 1, 1).unwrap().broadcast_add(&bt).unwrap();
+        check(&s, "conv_transpose1d k4 stride 2", &yu.buf, &want_u);
+    }
+
+    #[test]
+    fn norms_attention_and_blocks() {
+        let Some((s, mut rng)) = setup() else { return };
+        let (b, t) = (2, 8);
+        let (wb, offsets, rows) = upload_weights(&s.ctx, &s.weights).unwrap();
+        let cfg = s.weights.config.clone();
+        let td = cfg.time_dim;
+        let emb = randn(&mut rng, b * td);
+        let embt = tensor(&emb, &[b, td]);
+        // [emb, mish(emb)] as the network builds it
+        let mish: Vec<f32> =
+            flat(&diffippo_gpu::reference::unet::mish(&embt).unwrap()).into_iter().map(|v| v as f32).collect();
+        let mut emb2 = Vec::new();
+        for i in 0..b {
+            emb2.extend_from_slice(&emb[i * td..(i + 1) * td]);
+            emb2.extend_from_slice(&mish[i * td..(i + 1) * td]);
+        }
+        let emb2 = upload(&s.ctx, "emb2", &emb2);
+        let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, &cfg, b);
+        let cond = Cond { buf: diffippo_gpu::kernels::nn::scratch(&s.ctx, "cond", b * rows), stride: rows, offsets };
+        bl.linear("cond", &emb2, b, 1, [2 * td, 0, 1], 2 * td, rows, &cond.buf, [rows, 0, 1], 0, 1, None);
+        let (x, xt) = act(&s.ctx, &mut rng, b, 16, t);
+        let (x32, x32t) = act(&s.ctx, &mut rng, b, 32, t);
+        let gn = bl.group_norm("downs.1.0.block1.block.2", &x, true, None, None);
+        let ln = bl.layer_norm("downs.1.2.fn.norm", &x);
+        let rtb_res = bl.rtb("downs.2.0", &x, None, 32, &cond);
+        let rtb_id = bl.rtb("downs.2.1", &x32, None, 32, &cond);
+        let attn = bl.attn_block("downs.2.2", &x32);
+        let g = bl.graph;
+        run(&s, &g);
+        let rf = &s.reference;
+        let want_gn =
+            diffippo_gpu::reference::unet::mish(&rf.group_norm(&xt, "downs.1.0.block1.block.2").unwrap()).unwrap();
+        check(&s, "group norm + mish", &gn.buf, &want_gn);
+        check(&s, "channel layer norm", &ln.buf, &rf.channel_norm(&xt, "downs.1.2.fn.norm").unwrap());
+        check(
+            &s,
+            "residual temporal block (1x1 residual, FiLM)",
+            &rtb_res.buf,
+            &rf.rtb(&xt, &embt, "downs.2.0").unwrap(),
+        );
+        check(&s, "residual temporal block (identity)", &rtb_id.buf, &rf.rtb(&x32t, &embt, "downs.2.1").unwrap());
+        check(&s, "linear attention block", &attn.buf, &rf.attn_block(&x32t, "downs.2.2").unwrap());
+    }
+
+    #[test]
+    fn encoders_time_embedding_and_cross_attention() {
+        let Some((s, mut rng)) = setup() else { return };
+        let cfg = s.weights.config.clone();
+        let (h, w) = (37, 30); // odd sizes: conv2d padding and uneven adaptive pooling bins
+        let belief: Vec<f32> = (0..h * w).map(|_| rng.random_range(0.0f32..1.0)).collect();
+        let (wb, ..) = upload_weights(&s.ctx, &s.weights).unwrap();
+        let bt = tensor(&belief, &[1, 1, h, w]);
+        let rf = &s.reference;
+        // encoders through the network's own per-plan graph
+        let net = GpuUnet::new(&s.ctx, &s.kernels, &s.weights, 2, 16, h, w).unwrap();
+        net.set_belief(&s.ctx, &s.kernels, &belief).unwrap();
+        let _ = net;
+        // the same layers one by one, to name the failing one
+        let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, &cfg, 1);
+        let bbuf = upload(&s.ctx, "belief", &belief);
+        let (c1, h1, w1) = bl.conv2d_mish("belief_encoder.net.0", &bbuf, 1, h, w, cfg.belief_channels[0]);
+        let pooled = bl.pool("pool", &c1, cfg.belief_channels[0], h1, w1, 3, true);
+        let g = bl.graph;
+        run(&s, &g);
+        let want_c1 = rf.conv2d_mish(&bt, "belief_encoder.net.0").unwrap();
+        check(&s, "conv2d stride 2 + mish", &c1, &want_c1);
+        let want_pool = diffippo_gpu::reference::unet::adaptive_avg_pool2d(&want_c1, 3).unwrap();
+        let want_tok =
+            want_pool.reshape((1, cfg.belief_channels[0], 9)).unwrap().transpose(1, 2).unwrap().contiguous().unwrap();
+        check(&s, "adaptive average pool (tokens)", &pooled, &want_tok);
+
+        // time embedding -> context, and cross-attention over tokens
+        let b = 2;
+        let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, &cfg, b);
+        let tokens = rf.belief_tokens(&bt).unwrap();
+        let n_tok = tokens.dims()[1];
+        let inner = cfg.cross_heads * cfg.cross_dim_head;
+        let tok_buf = upload(&s.ctx, "tokens", &flat(&tokens).into_iter().map(|v| v as f32).collect::<Vec<_>>());
+        let kv = diffippo_gpu::kernels::nn::scratch(&s.ctx, "kv", n_tok * 2 * inner);
+        let mid = cfg.mid_dim();
+        bl.linear(
+            "mid_cross_attn.to_kv",
+            &tok_buf,
+            n_tok,
+            1,
+            [mid, 0, 1],
+            mid,
+            2 * inner,
+            &kv,
+            [2 * inner, 0, 1],
+            0,
+            0,
+            None,
+        );
+        let (x, xt) = act(&s.ctx, &mut rng, b, mid, 2);
+        let out = bl.cross_attention(&x, &kv, n_tok);
+        let g = bl.graph;
+        run(&s, &g);
+        let want = (&xt + rf.cross_attention(&xt, &tokens.repeat((b, 1, 1)).unwrap()).unwrap()).unwrap();
+        check(&s, "cross-attention over belief tokens", &out.buf, &want);
+    }
+}
+
+#[test]
+fn full_size_network_matches_candle() {
+    // the authors' configuration at the default plan shape (K = 5, horizon 144, 256 x 256)
+    whole_network(UnetConfig::default(), 5, 144, 256, 256);
+}
+
+#[test]
+fn reference_conv2d_matches_a_direct_loop() {
+    // candle's own conv2d is wrong for some of these shapes (see conv2d_3x3_s2)
+    let mut rng = ChaCha8Rng::seed_from_u64(seed());
+    for (cin, h, w) in [(1usize, 9usize, 7usize), (8, 8, 8), (4, 16, 16), (3, 5, 6)] {
+        let co = 5;
+        let inp = randn(&mut rng, cin * h * w);
+        let wt = randn(&mut rng, co * cin * 9);
+        let x = candle_core::Tensor::from_vec(inp.clone(), (1, cin, h, w), &candle_core::Device::Cpu).unwrap();
+        let k = candle_core::Tensor::from_vec(wt.clone(), (co, cin, 3, 3), &candle_core::Device::Cpu).unwrap();
+        let y: Vec<f32> =
+            diffippo_gpu::reference::unet::conv2d_3x3_s2(&x, &k).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let (ho, wo) = ((h - 1) / 2 + 1, (w - 1) / 2 + 1);
+        let mut want = vec![0f64; co * ho * wo];
+        for o in 0..co {
+            for oy in 0..ho {
+                for ox in 0..wo {
+                    let mut s = 0f64;
+                    for ci in 0..cin {
+                        for ky in 0..3 {
+                            for kx in 0..3 {
+                                let (iy, ix) = ((oy * 2 + ky) as i64 - 1, (ox * 2 + kx) as i64 - 1);
+                                if iy >= 0 && ix >= 0 && iy < h as i64 && ix < w as i64 {
+                                    s += inp[(ci * h + iy as usize) * w + ix as usize] as f64
+                                        * wt[((o * cin + ci) * 3 + ky) * 3 + kx] as f64;
+                                }
+                            }
+                        }
+                    }
+                    want[(o * ho + oy) * wo + ox] = s;
+                }
+            }
+        }
+        common::assert_close(&format!("conv2d {cin}x{h}x{w}"), &f64s(&y), &want, 1e-5, 1e-5);
+    }
+}
