@@ -5,13 +5,24 @@
 // the channel encoding and x0 = (x_t - s1m eps) / sab (eps held fixed); the clip passes the
 // gradient straight through. Inpainting imposes the start pose on t = 0.
 // src x_t, src2 eps, wt start channels (B, C), bias pose gradient (B T, 4), dst x_prev.
-// Words: 0 n, 1 C, 2 T, 3 seed, 4 stream, 5 flags (1 inpaint, 2 guidance, 4 noise),
-//        6 sab, 7 s1m, 8 a, 9 c, 10 d, 11 sigma, 12 scale, 13 W, 14 H (f32 from 6 on).
+// Smoothness guidance (flag 8) descends S = sum_s |x0_{s+1} - 2 x0_s + x0_{s-1}|^2 over the
+// position channels with weight word 15, through the same chain.
+// Words: 0 n, 1 C, 2 T, 3 seed, 4 stream, 5 flags (1 inpaint, 2 guidance, 4 noise, 8 smooth),
+//        6 sab, 7 s1m, 8 a, 9 c, 10 d, 11 sigma, 12 scale, 13 W, 14 H, 15 smooth (f32 from 6 on).
 #import nn_bindings
 #import rng
 
 fn x0_at(i: u32) -> f32 {
     return clamp((src[i] - pf(7u) * src2[i]) / pf(6u), -1.0, 1.0);
+}
+
+// Second difference of x0 at time s of the row starting at `row` (0 outside 1..T-2).
+fn accel(row: u32, s: i32, t_all: u32) -> f32 {
+    if s < 1 || s > i32(t_all) - 2 {
+        return 0.0;
+    }
+    let i = row + u32(s);
+    return x0_at(i + 1u) - 2.0 * x0_at(i) + x0_at(i - 1u);
 }
 
 @compute @workgroup_size(64)
@@ -52,6 +63,12 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             }
         }
         y += pf(12u) * dj / pf(6u);
+    }
+    if (f & 8u) != 0u && ch < 2u {
+        let row = i - t;
+        let ti = i32(t);
+        let ds = 2.0 * (accel(row, ti - 1, t_all) - 2.0 * accel(row, ti, t_all) + accel(row, ti + 1, t_all));
+        y -= pf(15u) * ds / pf(6u);
     }
     if (f & 1u) != 0u && t == 0u {
         y = wt[b * c_all + ch];

@@ -303,6 +303,28 @@ impl VisibilityPlan {
         self.bands.len()
     }
 
+    /// The pose buffer: prepared poses in the first P vec4, raw (x, y, theta, 0) poses in the
+    /// second P (what `set_poses` writes and GPU producers may write instead).
+    pub fn pose_buffer(&self) -> &wgpu::Buffer {
+        &self.poses
+    }
+
+    /// dJ/d(x, y, theta, 0) of every pose after a gradient run.
+    pub fn grad_buffer(&self) -> &wgpu::Buffer {
+        &self.grad
+    }
+
+    /// Records the whole forward + gradient of a single-band plan into `enc` (no readback),
+    /// for callers that keep poses and gradient on the GPU; `None` when the map needs bands
+    /// (then use [`VisibilityPlan::execute`]).
+    pub fn record_gradient(&self, kernels: &VisibilityKernels, enc: &mut wgpu::CommandEncoder) -> Option<()> {
+        if self.bands.len() != 1 {
+            return None;
+        }
+        self.record(kernels, enc, self.bands[0], true, true);
+        Some(())
+    }
+
     /// Uploads poses (all trajectories concatenated, in the order of `lengths`).
     pub fn set_poses(&self, ctx: &GpuContext, poses: &[Pose]) -> Result<()> {
         if poses.len() != self.n_poses {

@@ -22,6 +22,9 @@ pub struct StepCoefs {
     pub c: f64,
     pub d: f64,
     pub sigma: f64,
+    /// DDPM posterior variance beta_t (1 - abar_{t-1}) / (1 - abar_t) at t: the weight of the
+    /// guidance gradient (Diffuser's `scale_grad_by_std`), whatever the sampler.
+    pub var: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -78,6 +81,7 @@ impl Schedule {
                         c: (1.0 - abar_prev) * (1.0 - beta).sqrt() / (1.0 - ab[t]),
                         d: 0.0,
                         sigma: if t == 0 { 0.0 } else { var.max(1e-20).sqrt() },
+                        var,
                     }
                 })
                 .collect(),
@@ -91,6 +95,8 @@ impl Schedule {
                         let abar_prev = if i == 0 { 1.0 } else { ab[t - ratio] };
                         let var = (1.0 - abar_prev) / (1.0 - ab[t]) * (1.0 - ab[t] / abar_prev);
                         let sigma = eta * var.max(0.0).sqrt();
+                        let ab_prev1 = if t == 0 { 1.0 } else { ab[t - 1] };
+                        let post_var = self.betas[t] * (1.0 - ab_prev1) / (1.0 - ab[t]);
                         StepCoefs {
                             t,
                             sqrt_abar: ab[t].sqrt(),
@@ -99,6 +105,7 @@ impl Schedule {
                             c: 0.0,
                             d: (1.0 - abar_prev - sigma * sigma).max(0.0).sqrt(),
                             sigma,
+                            var: post_var,
                         }
                     })
                     .collect()
@@ -122,9 +129,8 @@ mod tests {
 
     #[test]
     fn ddpm_posterior_reproduces_x0_when_noise_free() {
-        // With x_t = sqrt(abar) x0 + sqrt(1 - abar) eps exactly, the posterior mean must
-        // equal sqrt(abar_prev) x0 + sqrt(1 - abar_prev - var) * eps' consistency: here we
-        // check the DDPM mean coefficients sum as q(x_{t-1} | x_t, x0) requires.
+        // q(x_{t-1} | x_t, x0) has mean a x0 + c x_t; for x_t = sqrt(abar_t) x0 (no noise)
+        // it must be the marginal mean sqrt(abar_{t-1}) x0.
         let s = Schedule::scaled_linear(150);
         for st in s.steps(Sampler::Ddpm) {
             let abar_prev = if st.t == 0 { 1.0 } else { s.alphas_cumprod[st.t - 1] };

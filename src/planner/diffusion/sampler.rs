@@ -1,0 +1,481 @@
+//! Sampling on the GPU: seeded noise, the network, DDPM or DDIM updates, start-pose
+//! inpainting, coverage guidance through the visibility gradient kernel and optional
+//! smoothness guidance, with one command encoder and one submit per step and no readback
+//! until the end. The CPU twins of the sampler kernels are here too.
+
+use super::schedule::{Sampler, Schedule, StepCoefs};
+use super::weights::Weights;
+use crate::belief::BeliefMap;
+use crate::error::{Error, Result};
+use crate::gpu::GpuContext;
+use crate::kernels::nn::{download, scratch, Graph, Kernel, NnKernels, Slots, Words};
+use crate::kernels::unet::GpuUnet;
+use crate::kernels::visibility::{VisRequest, VisibilityKernels, VisibilityPlan};
+use crate::sensor::Sensor;
+use crate::trajectory::{Pose, Trajectory, TrajectorySet};
+
+/// Sampling settings (the CLI's flags).
+#[derive(Debug, Clone)]
+pub struct SampleOpts {
+    pub horizon: usize,
+    pub sampler: Sampler,
+    /// Coverage guidance scale s (0 = off); each guided step adds s * var_t * dJ/dx_t.
+    pub guidance_scale: f64,
+    /// Guide every g-th step (counted from the first).
+    pub guidance_every: usize,
+    /// Smoothness guidance weight (0 = off).
+    pub smooth_scale: f64,
+    pub seed: u64,
+    pub sensor: Sensor,
+}
+
+impl Default for SampleOpts {
+    fn default() -> Self {
+        SampleOpts {
+            horizon: 144,
+            sampler: Sampler::Ddpm,
+            guidance_scale: 0.5,
+            guidance_every: 5,
+            smooth_scale: 0.0,
+            seed: 0,
+            sensor: Sensor::default(),
+        }
+    }
+}
+
+// ---- CPU twins of the sampler kernels (shaders/common/rng.wgsl, diff_*.wgsl) ----
+
+pub fn lowbias32(v: u32) -> u32 {
+    let mut x = v;
+    x ^= x >> 16;
+    x = x.wrapping_mul(0x7feb352d);
+    x ^= x >> 15;
+    x = x.wrapping_mul(0x846ca68b);
+    x ^= x >> 16;
+    x
+}
+
+fn uniform01(seed: u32, stream: u32, idx: u32, j: u32) -> f64 {
+    let h =
+        lowbias32(seed ^ lowbias32(stream.wrapping_mul(0x9e3779b9) ^ lowbias32(idx.wrapping_mul(2).wrapping_add(j))));
+    ((h >> 8) as f64 + 0.5) / 16777216.0
+}
+
+/// The N(0, 1) draw of (seed, stream, idx), as rng.wgsl computes it.
+pub fn gauss(seed: u32, stream: u32, idx: u32) -> f64 {
+    let (u1, u2) = (uniform01(seed, stream, idx, 0), uniform01(seed, stream, idx, 1));
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+/// The 32-bit seed the kernels use for a user seed.
+pub fn seed32(seed: u64) -> u32 {
+    (seed ^ (seed >> 32)) as u32
+}
+
+/// What one reverse step needs besides x_t and eps.
+#[derive(Debug, Clone, Copy)]
+pub struct StepInputs<'a> {
+    pub coefs: StepCoefs,
+    pub seed: u32,
+    pub stream: u32,
+    pub noise: bool,
+    /// Start channels (B, C) to impose on t = 0.
+    pub starts: Option<&'a [f32]>,
+    /// dJ/d(x, y, theta, 0) per pose (B T) and the effective scale (the user's scale times
+    /// the step's posterior variance, see [`StepCoefs::var`]).
+    pub guidance: Option<(&'a [f32], f64)>,
+    pub smooth: f64,
+    pub width: f64,
+    pub height: f64,
+}
+
+/// CPU twin of diff_step.wgsl on (B, C, T) channels-first.
+pub fn step_cpu(x: &[f32], eps: &[f32], b: usize, c: usize, t: usize, s: &StepInputs) -> Vec<f64> {
+    let k = &s.coefs;
+    let x0 = |i: usize| ((x[i] as f64 - k.sqrt_one_minus_abar * eps[i] as f64) / k.sqrt_abar).clamp(-1.0, 1.0);
+    let accel = |row: usize, si: i64| -> f64 {
+        if si < 1 || si > t as i64 - 2 {
+            return 0.0;
+        }
+        let i = row + si as usize;
+        x0(i + 1) - 2.0 * x0(i) + x0(i - 1)
+    };
+    let mut out = vec![0f64; x.len()];
+    for bi in 0..b {
+        for ch in 0..c {
+            for ti in 0..t {
+                let i = (bi * c + ch) * t + ti;
+                let xv = x[i] as f64;
+                let x0v = x0(i);
+                let eps_hat = (xv - k.sqrt_abar * x0v) / k.sqrt_one_minus_abar;
+                let mut y = k.a * x0v + k.c * xv + k.d * eps_hat;
+                if s.noise {
+                    y += k.sigma * gauss(s.seed, s.stream, i as u32);
+                }
+                if let Some((g, scale)) = s.guidance {
+                    let gi = (bi * t + ti) * 4;
+                    let dj = match ch {
+                        0 => g[gi] as f64 * s.width,
+                        1 => g[gi + 1] as f64 * s.height,
+                        _ => {
+                            let base = (bi * c + 2) * t + ti;
+                            let (sn, co) = (x0(base), x0(base + t));
+                            let r2 = (sn * sn + co * co).max(1e-6);
+                            if ch == 2 {
+                                g[gi + 2] as f64 * co / r2
+                            } else {
+                                -(g[gi + 2] as f64) * sn / r2
+                            }
+                        }
+                    };
+                    y += scale * dj / k.sqrt_abar;
+                }
+                if s.smooth != 0.0 && ch < 2 {
+                    let row = i - ti;
+                    let tt = ti as i64;
+                    let ds = 2.0 * (accel(row, tt - 1) - 2.0 * accel(row, tt) + accel(row, tt + 1));
+                    y -= s.smooth * ds / k.sqrt_abar;
+                }
+                if let Some(st) = s.starts {
+                    if ti == 0 {
+                        y = st[bi * c + ch] as f64;
+                    }
+                }
+                out[i] = y;
+            }
+        }
+    }
+    out
+}
+
+/// CPU twin of diff_poses.wgsl: the poses (x, y, theta) of clip(x0) for every (b, t).
+pub fn poses_cpu(
+    x: &[f32],
+    eps: &[f32],
+    b: usize,
+    c: usize,
+    t: usize,
+    coefs: &StepCoefs,
+    w: f64,
+    h: f64,
+) -> Vec<[f64; 3]> {
+    let x0 = |i: usize| ((x[i] as f64 - coefs.sqrt_one_minus_abar * eps[i] as f64) / coefs.sqrt_abar).clamp(-1.0, 1.0);
+    let mut out = Vec::with_capacity(b * t);
+    for bi in 0..b {
+        for ti in 0..t {
+            let base = bi * c * t + ti;
+            out.push([(x0(base) + 0.5) * w, (x0(base + t) + 0.5) * h, x0(base + 2 * t).atan2(x0(base + 3 * t))]);
+        }
+    }
+    out
+}
+
+/// Pose -> network channels (x/W - 0.5, y/H - 0.5, sin theta, cos theta).
+pub fn encode_pose(p: &Pose, w: usize, h: usize) -> [f32; 4] {
+    [(p.x / w as f64 - 0.5) as f32, (p.y / h as f64 - 0.5) as f32, p.theta.sin() as f32, p.theta.cos() as f32]
+}
+
+/// Network channels -> pose, clamped into the map.
+pub fn decode_pose(c: [f32; 4], w: usize, h: usize) -> Pose {
+    let x = ((c[0] as f64 + 0.5) * w as f64).clamp(0.0, (w - 1) as f64);
+    let y = ((c[1] as f64 + 0.5) * h as f64).clamp(0.0, (h - 1) as f64);
+    Pose::new(x, y, (c[2] as f64).atan2(c[3] as f64))
+}
+
+/// Words of diff_step for one step.
+fn step_words(n: usize, c: usize, t: usize, s: &StepInputs, inpaint: bool) -> Words {
+    let k = &s.coefs;
+    let flags = inpaint as usize
+        | (s.guidance.is_some() as usize) << 1
+        | (s.noise as usize) << 2
+        | ((s.smooth != 0.0) as usize) << 3;
+    Words::default()
+        .u(0, n)
+        .u(1, c)
+        .u(2, t)
+        .u(3, s.seed as usize)
+        .u(4, s.stream as usize)
+        .u(5, flags)
+        .f(6, k.sqrt_abar)
+        .f(7, k.sqrt_one_minus_abar)
+        .f(8, k.a)
+        .f(9, k.c)
+        .f(10, k.d)
+        .f(11, k.sigma)
+        .f(12, s.guidance.map_or(0.0, |g| g.1))
+        .f(13, s.width)
+        .f(14, s.height)
+        .f(15, s.smooth)
+}
+
+/// Everything one plan shape needs on the GPU, reusable across plans of that shape.
+pub struct GpuSampler {
+    pub net: GpuUnet,
+    kernels: NnKernels,
+    vis_kernels: VisibilityKernels,
+    vis: VisibilityPlan,
+    ops: Graph,
+    init_op: usize,
+    poses_op: usize,
+    step_op: usize,
+    x_next: wgpu::Buffer,
+    starts: wgpu::Buffer,
+    schedule: Schedule,
+}
+
+/// Time spent in the parts of one plan.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct PlanTiming {
+    pub encode_s: f64,
+    pub sample_s: f64,
+    pub steps: usize,
+    pub guided_steps: usize,
+}
+
+impl GpuSampler {
+    /// Builds the network for `k` trajectories of `horizon` poses over `belief`.
+    pub fn new(
+        ctx: &GpuContext,
+        weights: &Weights,
+        belief: &BeliefMap,
+        k: usize,
+        horizon: usize,
+        sensor: Sensor,
+    ) -> Result<Self> {
+        let kernels = NnKernels::new(ctx)?;
+        let (h, w) = (belief.height, belief.width);
+        let net = GpuUnet::new(ctx, &kernels, weights, k, horizon, h, w)?;
+        net.set_belief(ctx, &kernels, &belief.weights())?;
+        let vis_kernels = VisibilityKernels::new(ctx)?;
+        let vis = VisibilityPlan::new(ctx, &vis_kernels, belief, &vec![horizon; k], sensor, None)?;
+        let c = weights.config.transition_dim;
+        if c != 4 {
+            return Err(Error::invalid("network config", format!("transition_dim {c}: poses need 4 channels")));
+        }
+        let n = k * c * horizon;
+        let x_next = scratch(ctx, "x next", n);
+        let starts = scratch(ctx, "starts", k * c);
+        let mut ops = Graph::new(ctx);
+        let groups = [n.div_ceil(64) as u32, 1, 1];
+        let init_op = ops.push(
+            ctx,
+            &kernels,
+            Kernel::DiffInit,
+            "diff_init",
+            Words::default(),
+            Slots { wt: Some(&starts), ..Default::default() },
+            &net.x,
+            groups,
+        );
+        let poses_op = ops.push(
+            ctx,
+            &kernels,
+            Kernel::DiffPoses,
+            "diff_poses",
+            Words::default(),
+            Slots { src: Some(&net.x), src2: Some(&net.eps), ..Default::default() },
+            vis.pose_buffer(),
+            [(k * horizon).div_ceil(64) as u32, 1, 1],
+        );
+        let step_op = ops.push(
+            ctx,
+            &kernels,
+            Kernel::DiffStep,
+            "diff_step",
+            Words::default(),
+            Slots {
+                src: Some(&net.x),
+                src2: Some(&net.eps),
+                wt: Some(&starts),
+                bias: Some(vis.grad_buffer()),
+                ..Default::default()
+            },
+            &x_next,
+            groups,
+        );
+        ctx.check()?;
+        Ok(GpuSampler {
+            net,
+            kernels,
+            vis_kernels,
+            vis,
+            ops,
+            init_op,
+            poses_op,
+            step_op,
+            x_next,
+            starts,
+            schedule: Schedule::scaled_linear(weights.config.n_timesteps),
+        })
+    }
+
+    /// Samples K trajectories from `starts` (one per trajectory; None: free start).
+    pub fn sample(
+        &self,
+        ctx: &GpuContext,
+        starts: Option<&[Pose]>,
+        opts: &SampleOpts,
+        progress: Option<&indicatif::ProgressBar>,
+    ) -> Result<(TrajectorySet, PlanTiming)> {
+        let (k, t, c) = (self.net.batch, self.net.horizon, 4usize);
+        let (w, h) = (self.net.width, self.net.height);
+        let n = k * c * t;
+        if let Some(s) = starts {
+            if s.len() != k {
+                return Err(Error::invalid("--start", format!("{} start poses for {k} trajectories", s.len())));
+            }
+            let enc: Vec<f32> = s.iter().flat_map(|p| encode_pose(p, w, h)).collect();
+            ctx.queue.write_buffer(&self.starts, 0, bytemuck::cast_slice(&enc));
+        }
+        if opts.guidance_every == 0 {
+            return Err(Error::invalid("--guidance-every", "must be at least 1"));
+        }
+        let inpaint = starts.is_some();
+        let seed = seed32(opts.seed);
+        let steps = self.schedule.steps(opts.sampler);
+        let t0 = std::time::Instant::now();
+        self.ops.set_words(
+            ctx,
+            self.init_op,
+            Words::default().u(0, n).u(1, c).u(2, t).u(3, seed as usize).u(4, 0).u(5, inpaint as usize),
+        );
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        self.ops.record(&self.kernels, &mut enc, self.init_op..self.init_op + 1);
+        ctx.queue.submit([enc.finish()]);
+        let banded = self.vis.n_bands() > 1;
+        let mut guided_steps = 0;
+        let dummy_grad: [f32; 0] = [];
+        for (i, coefs) in steps.iter().enumerate() {
+            let guided = opts.guidance_scale != 0.0 && i % opts.guidance_every == 0;
+            guided_steps += guided as usize;
+            let inputs = StepInputs {
+                coefs: *coefs,
+                seed,
+                stream: i as u32 + 1,
+                noise: coefs.sigma > 0.0,
+                starts: None,
+                guidance: if guided { Some((&dummy_grad, opts.guidance_scale * coefs.var)) } else { None },
+                smooth: opts.smooth_scale,
+                width: w as f64,
+                height: h as f64,
+            };
+            self.net.set_step(ctx, coefs.t as f64);
+            self.ops.set_words(ctx, self.step_op, step_words(n, c, t, &inputs, inpaint));
+            if guided {
+                let pw = Words::default()
+                    .u(0, k * t)
+                    .u(1, c)
+                    .u(2, t)
+                    .f(6, coefs.sqrt_abar)
+                    .f(7, coefs.sqrt_one_minus_abar)
+                    .f(13, w as f64)
+                    .f(14, h as f64);
+                self.ops.set_words(ctx, self.poses_op, pw);
+            }
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            self.net.record(&self.kernels, &mut enc);
+            if guided {
+                self.ops.record(&self.kernels, &mut enc, self.poses_op..self.poses_op + 1);
+                if !banded {
+                    self.vis.record_gradient(&self.vis_kernels, &mut enc);
+                }
+            }
+            if guided && banded {
+                // maps beyond one binding: the banded visibility path reads back its sums
+                ctx.queue.submit([enc.finish()]);
+                self.vis.execute(
+                    ctx,
+                    &self.vis_kernels,
+                    VisRequest { gradient: true, union_map: false, traj_maps: false },
+                )?;
+                enc = ctx.device.create_command_encoder(&Default::default());
+            }
+            self.ops.record(&self.kernels, &mut enc, self.step_op..self.step_op + 1);
+            enc.copy_buffer_to_buffer(&self.x_next, 0, &self.net.x, 0, (n * 4) as u64);
+            ctx.queue.submit([enc.finish()]);
+            if let Some(p) = progress {
+                p.inc(1);
+            }
+        }
+        let x = download(ctx, &self.net.x, n)?;
+        ctx.check()?;
+        let sample_s = t0.elapsed().as_secs_f64();
+        let trajectories = (0..k)
+            .map(|b| {
+                let poses = (0..t)
+                    .map(|ti| {
+                        let ch = |cc: usize| x[(b * c + cc) * t + ti];
+                        decode_pose([ch(0), ch(1), ch(2), ch(3)], w, h)
+                    })
+                    .collect();
+                Trajectory { id: b as u32, poses }
+            })
+            .collect();
+        Ok((TrajectorySet { trajectories }, PlanTiming { encode_s: 0.0, sample_s, steps: steps.len(), guided_steps }))
+    }
+
+    /// Runs one sampler kernel on given inputs (tests of the GPU kernels against the twins).
+    pub fn test_step(
+        &self,
+        ctx: &GpuContext,
+        x: &[f32],
+        eps: &[f32],
+        s: &StepInputs,
+        inpaint: bool,
+    ) -> Result<Vec<f32>> {
+        let (k, t, c) = (self.net.batch, self.net.horizon, 4usize);
+        let n = k * c * t;
+        ctx.queue.write_buffer(&self.net.x, 0, bytemuck::cast_slice(x));
+        ctx.queue.write_buffer(&self.net.eps, 0, bytemuck::cast_slice(eps));
+        if let Some(st) = s.starts {
+            ctx.queue.write_buffer(&self.starts, 0, bytemuck::cast_slice(st));
+        }
+        if let Some((g, _)) = s.guidance {
+            ctx.queue.write_buffer(self.vis.grad_buffer(), 0, bytemuck::cast_slice(g));
+        }
+        self.ops.set_words(ctx, self.step_op, step_words(n, c, t, s, inpaint));
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        self.ops.record(&self.kernels, &mut enc, self.step_op..self.step_op + 1);
+        ctx.queue.submit([enc.finish()]);
+        download(ctx, &self.x_next, n)
+    }
+
+    /// Runs diff_poses on given inputs and reads the raw poses back.
+    pub fn test_poses(&self, ctx: &GpuContext, x: &[f32], eps: &[f32], coefs: &StepCoefs) -> Result<Vec<[f32; 4]>> {
+        let (k, t, c) = (self.net.batch, self.net.horizon, 4usize);
+        ctx.queue.write_buffer(&self.net.x, 0, bytemuck::cast_slice(x));
+        ctx.queue.write_buffer(&self.net.eps, 0, bytemuck::cast_slice(eps));
+        let pw = Words::default()
+            .u(0, k * t)
+            .u(1, c)
+            .u(2, t)
+            .f(6, coefs.sqrt_abar)
+            .f(7, coefs.sqrt_one_minus_abar)
+            .f(13, self.net.width as f64)
+            .f(14, self.net.height as f64);
+        self.ops.set_words(ctx, self.poses_op, pw);
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        self.ops.record(&self.kernels, &mut enc, self.poses_op..self.poses_op + 1);
+        ctx.queue.submit([enc.finish()]);
+        let raw = crate::gpu::read_buffer(ctx, self.vis.pose_buffer(), (k * t * 16) as u64, (k * t * 16) as u64)?;
+        Ok(bytemuck::cast_slice(&raw).to_vec())
+    }
+
+    /// Runs diff_init and reads the starting noise back.
+    pub fn test_init(&self, ctx: &GpuContext, seed: u32, starts: Option<&[f32]>) -> Result<Vec<f32>> {
+        let (k, t, c) = (self.net.batch, self.net.horizon, 4usize);
+        let n = k * c * t;
+        if let Some(st) = starts {
+            ctx.queue.write_buffer(&self.starts, 0, bytemuck::cast_slice(st));
+        }
+        self.ops.set_words(
+            ctx,
+            self.init_op,
+            Words::default().u(0, n).u(1, c).u(2, t).u(3, seed as usize).u(4, 0).u(5, starts.is_some() as usize),
+        );
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        self.ops.record(&self.kernels, &mut enc, self.init_op..self.init_op + 1);
+        ctx.queue.submit([enc.finish()]);
+        download(ctx, &self.net.x, n)
+    }
+}

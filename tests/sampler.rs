@@ -1,0 +1,159 @@
+//! The sampler kernels against their CPU twins, and whole plans: reproducible for a seed,
+//! start poses imposed, coverage guidance raising J.
+mod common;
+
+use diffippo_gpu::belief::synthetic;
+use diffippo_gpu::planner::diffusion::sampler::{gauss, poses_cpu, step_cpu, StepInputs};
+use diffippo_gpu::planner::diffusion::{GpuSampler, SampleOpts, Sampler, Schedule, UnetConfig, Weights};
+use diffippo_gpu::reference::visibility::objective;
+use diffippo_gpu::sensor::Sensor;
+use diffippo_gpu::trajectory::Pose;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn seed() -> u64 {
+    let s = std::env::var("DIFFIPPO_TEST_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or_else(|| {
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64
+    });
+    eprintln!("DIFFIPPO_TEST_SEED={s}");
+    s
+}
+
+fn f64s(v: &[f32]) -> Vec<f64> {
+    v.iter().map(|&x| x as f64).collect()
+}
+
+const K: usize = 3;
+const T: usize = 16;
+const SIZE: usize = 96;
+
+fn sampler(ctx: &diffippo_gpu::gpu::GpuContext, s: u64) -> GpuSampler {
+    let weights = Weights::random(&UnetConfig::tiny(), s).unwrap();
+    let belief = synthetic::gaussians(SIZE, SIZE, 3, s);
+    GpuSampler::new(ctx, &weights, &belief, K, T, Sensor::default()).unwrap()
+}
+
+#[test]
+fn sampler_kernels_match_their_twins() {
+    let Some(ctx) = common::gpu() else { return };
+    let s = seed();
+    let mut rng = ChaCha8Rng::seed_from_u64(s);
+    let smp = sampler(&ctx, s);
+    let n = K * 4 * T;
+    let seed32 = rng.random::<u32>();
+
+    let init = smp.test_init(&ctx, seed32, None).unwrap();
+    let want: Vec<f64> = (0..n).map(|i| gauss(seed32, 0, i as u32)).collect();
+    common::assert_close("diff_init noise", &f64s(&init), &want, 1e-5, 1e-4);
+    let starts: Vec<f32> = (0..K * 4).map(|_| rng.random_range(-0.5f32..0.5)).collect();
+    let init = smp.test_init(&ctx, seed32, Some(&starts)).unwrap();
+    for b in 0..K {
+        for c in 0..4 {
+            assert_eq!(init[(b * 4 + c) * T], starts[b * 4 + c], "inpainted start of trajectory {b}");
+        }
+    }
+
+    let schedule = Schedule::scaled_linear(150);
+    for sampler_kind in [Sampler::Ddpm, Sampler::Ddim { steps: 25, eta: 0.7 }] {
+        let steps = schedule.steps(sampler_kind);
+        let coefs = steps[rng.random_range(0..steps.len() - 1)];
+        let x: Vec<f32> = (0..n).map(|_| rng.random_range(-1.5f32..1.5)).collect();
+        let eps: Vec<f32> = (0..n).map(|_| rng.random_range(-1.5f32..1.5)).collect();
+        let grad: Vec<f32> = (0..K * T * 4).map(|_| rng.random_range(-1e-3f32..1e-3)).collect();
+        let inputs = StepInputs {
+            coefs,
+            seed: seed32,
+            stream: 7,
+            noise: coefs.sigma > 0.0,
+            starts: Some(&starts),
+            guidance: Some((&grad, 0.5)),
+            smooth: 0.01,
+            width: SIZE as f64,
+            height: SIZE as f64,
+        };
+        let got = smp.test_step(&ctx, &x, &eps, &inputs, true).unwrap();
+        let want = step_cpu(&x, &eps, K, 4, T, &inputs);
+        common::assert_close(&format!("diff_step {sampler_kind:?} t={}", coefs.t), &f64s(&got), &want, 1e-4, 1e-4);
+
+        let got = smp.test_poses(&ctx, &x, &eps, &coefs).unwrap();
+        let want = poses_cpu(&x, &eps, K, 4, T, &coefs, SIZE as f64, SIZE as f64);
+        for (p, (g, w)) in got.iter().zip(&want).enumerate() {
+            assert!((g[0] as f64 - w[0]).abs() < 1e-3 && (g[1] as f64 - w[1]).abs() < 1e-3, "pose {p}: {g:?} vs {w:?}");
+            let dth =
+                (g[2] as f64 - w[2] + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+            assert!(dth.abs() < 1e-4, "pose {p} heading: {g:?} vs {w:?}");
+            assert_eq!(g[3], 0.0);
+        }
+    }
+}
+
+fn opts(seed: u64, guidance: f64) -> SampleOpts {
+    SampleOpts {
+        horizon: T,
+        sampler: Sampler::Ddim { steps: 10, eta: 1.0 },
+        guidance_scale: guidance,
+        guidance_every: 1,
+        smooth_scale: 0.0,
+        seed,
+        sensor: Sensor::default(),
+    }
+}
+
+#[test]
+fn plans_are_reproducible_and_keep_their_starts() {
+    let Some(ctx) = common::gpu() else { return };
+    let s = seed();
+    let smp = sampler(&ctx, s);
+    let starts = vec![Pose::new(5.0, 6.0, 0.3), Pose::new(20.0, 10.0, -2.0), Pose::new(40.0, 30.0, 3.0)];
+    let (a, timing) = smp.sample(&ctx, Some(&starts), &opts(11, 0.5), None).unwrap();
+    assert_eq!(timing.steps, 10);
+    assert_eq!(timing.guided_steps, 10);
+    let (b, _) = smp.sample(&ctx, Some(&starts), &opts(11, 0.5), None).unwrap();
+    let (c, _) = smp.sample(&ctx, Some(&starts), &opts(12, 0.5), None).unwrap();
+    assert_eq!(a.trajectories, b.trajectories, "same seed, same adapter: same trajectories");
+    assert_ne!(a.trajectories, c.trajectories, "another seed gives other trajectories");
+    assert_eq!(a.trajectories.len(), K);
+    for (tr, st) in a.trajectories.iter().zip(&starts) {
+        assert_eq!(tr.poses.len(), T);
+        let p = tr.poses[0];
+        assert!((p.x - st.x).abs() < 1e-3 && (p.y - st.y).abs() < 1e-3, "start {p:?} vs {st:?}");
+        assert!((p.theta - st.theta).abs() < 1e-4, "start heading {p:?} vs {st:?}");
+        for q in &tr.poses {
+            assert!(q.x >= 0.0 && q.y >= 0.0 && q.x <= (SIZE - 1) as f64 && q.y <= (SIZE - 1) as f64);
+        }
+    }
+    // DDPM walks all 150 steps; guidance every 5 guides 30 of them
+    let o = SampleOpts { sampler: Sampler::Ddpm, guidance_every: 5, ..opts(3, 0.5) };
+    let (_, timing) = smp.sample(&ctx, None, &o, None).unwrap();
+    assert_eq!((timing.steps, timing.guided_steps), (150, 30));
+}
+
+#[test]
+fn coverage_guidance_raises_j() {
+    // A network whose last layer is zero predicts eps = 0, so deterministic DDIM keeps x0 fixed
+    // and guidance alone moves it: J must go up, for every seed.
+    let Some(ctx) = common::gpu() else { return };
+    let s = seed();
+    let mut weights = Weights::random(&UnetConfig::tiny(), s).unwrap();
+    for n in ["final.1.weight", "final.1.bias"] {
+        weights.tensors.get_mut(n).unwrap().data.iter_mut().for_each(|v| *v = 0.0);
+    }
+    let belief = synthetic::gaussians(SIZE, SIZE, 3, s);
+    let sensor = Sensor::default();
+    let smp = GpuSampler::new(&ctx, &weights, &belief, K, T, sensor).unwrap();
+    let mut gain = 0.0;
+    for k in 0..4 {
+        let j = |g: f64| {
+            let o = SampleOpts { sampler: Sampler::Ddim { steps: 25, eta: 0.0 }, ..opts(s + k, g) };
+            let (set, _) = smp.sample(&ctx, None, &o, None).unwrap();
+            let trajs: Vec<Vec<Pose>> = set.trajectories.iter().map(|t| t.poses.clone()).collect();
+            objective(&belief, &trajs, &sensor)
+        };
+        let (plain, guided) = (j(0.0), j(5.0));
+        eprintln!("seed {}: J unguided {plain:.4}, guided {guided:.4}", s + k);
+        // poses whose x0 is clipped outside the map see nothing and get no gradient
+        assert!(guided >= plain - 1e-3, "guidance must not lower J: {guided} vs {plain}");
+        gain += (guided - plain) / 4.0;
+    }
+    assert!(gain > 0.03, "guidance should raise J on average, by {gain}");
+}
