@@ -98,7 +98,7 @@ mod layers {
     fn conv1d_kernels() {
         let Some((s, mut rng)) = setup() else { return };
         let (b, t) = (3, 16);
-        let wb = upload_weights(&s.ctx, &s.weights).unwrap().0;
+        let wb = upload_weights(&s.ctx, &s.weights, s.kernels.gemm).unwrap().0;
         // k5 pad 2 (block conv), concat input, k1 residual, k3 stride 2 (downsample)
         let (x, xt) = act(&s.ctx, &mut rng, b, 32, t);
         let (x2, x2t) = act(&s.ctx, &mut rng, b, 32, t);
@@ -128,7 +128,7 @@ mod layers {
     fn norms_attention_and_blocks() {
         let Some((s, mut rng)) = setup() else { return };
         let (b, t) = (2, 8);
-        let (wb, offsets, rows) = upload_weights(&s.ctx, &s.weights).unwrap();
+        let (wb, offsets, rows) = upload_weights(&s.ctx, &s.weights, s.kernels.gemm).unwrap();
         let cfg = s.weights.config.clone();
         let td = cfg.time_dim;
         let emb = randn(&mut rng, b * td);
@@ -175,7 +175,7 @@ mod layers {
         let cfg = s.weights.config.clone();
         let (h, w) = (37, 30); // odd sizes: conv2d padding and uneven adaptive pooling bins
         let belief: Vec<f32> = (0..h * w).map(|_| rng.random_range(0.0f32..1.0)).collect();
-        let (wb, ..) = upload_weights(&s.ctx, &s.weights).unwrap();
+        let (wb, ..) = upload_weights(&s.ctx, &s.weights, s.kernels.gemm).unwrap();
         let bt = tensor(&belief, &[1, 1, h, w]);
         let rf = &s.reference;
         // encoders through the network's own per-plan graph

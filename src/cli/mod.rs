@@ -181,7 +181,7 @@ fn dataset(a: &DatasetArgs) -> Result<()> {
     }
     let expert = match a.expert {
         Some(name) => Some(Expert {
-            planner: a.opts.planner(name),
+            planner: a.opts.planner(name)?,
             poses: a.expert_poses,
             budget: a.budget,
             sensor: a.sensor.sensor()?,
@@ -383,7 +383,7 @@ pub fn run(cli: &Cli) -> Result<()> {
         Command::Render(a) => render(adapter, a),
         Command::Demo(a) => demo(adapter, a),
         Command::Dataset(a) => dataset(a),
-        Command::Plan(a) => plan(a),
+        Command::Plan(a) => plan(adapter, a),
         Command::Benchmark(a) => benchmark(adapter, a),
         Command::Bench(b) => bench::run(adapter, b),
     }
@@ -395,6 +395,114 @@ pub enum PlannerName {
     Tigris,
     Lawnmower,
     Greedy,
+    Diffusion,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SamplerName {
+    Ddpm,
+    Ddim,
+}
+
+/// Settings of the diffusion planner (`plan --planner diffusion`, `benchmark`, `bench plan`).
+#[derive(Args, Debug, Clone)]
+pub struct DiffusionArgs {
+    /// Network weights (safetensors, names = the PyTorch module paths; see tools/convert_checkpoint.py).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Use a network of the authors' size with seeded random weights (benchmarks before
+    /// trained weights exist); seeded by --weights-seed.
+    #[arg(long, conflicts_with = "weights")]
+    pub random_weights: bool,
+    #[arg(long, default_value_t = 0)]
+    pub weights_seed: u64,
+    /// Poses per trajectory (a multiple of 8).
+    #[arg(long, default_value_t = 144)]
+    pub horizon: usize,
+    #[arg(long, value_enum, default_value_t = SamplerName::Ddpm)]
+    pub sampler: SamplerName,
+    /// DDIM steps (DDPM always walks every training step).
+    #[arg(long, default_value_t = 25)]
+    pub steps: usize,
+    /// DDIM stochasticity (0 = deterministic).
+    #[arg(long, default_value_t = 0.0)]
+    pub eta: f64,
+    /// Coverage guidance scale s: a guided step adds s * var_t * dJ/dx_t (0 = off).
+    #[arg(long, default_value_t = 0.5)]
+    pub guidance_scale: f64,
+    /// Guide every g-th denoising step.
+    #[arg(long, default_value_t = 5)]
+    pub guidance_every: usize,
+    /// Smoothness guidance weight on the squared second differences of positions (0 = off).
+    #[arg(long, default_value_t = 0.0)]
+    pub smooth_scale: f64,
+}
+
+impl DiffusionArgs {
+    pub fn load_weights(&self) -> Result<crate::planner::diffusion::Weights> {
+        use crate::planner::diffusion::{UnetConfig, Weights};
+        match (&self.weights, self.random_weights) {
+            (Some(p), _) => Weights::load(p),
+            (None, true) => Weights::random(&UnetConfig::default(), self.weights_seed),
+            (None, false) => Err(Error::invalid(
+                "--weights",
+                "the diffusion planner needs --weights W.safetensors (or --random-weights for benchmarks)",
+            )),
+        }
+    }
+
+    pub fn sample_opts(&self, sensor: crate::sensor::Sensor, seed: u64) -> Result<crate::planner::diffusion::SampleOpts> {
+        use crate::planner::diffusion::{SampleOpts, Sampler};
+        if self.horizon == 0 || self.horizon % 8 != 0 {
+            return Err(Error::invalid("--horizon", format!("{} is not a positive multiple of 8", self.horizon)));
+        }
+        if self.guidance_every == 0 {
+            return Err(Error::invalid("--guidance-every", "must be at least 1"));
+        }
+        for (flag, v) in [("--guidance-scale", self.guidance_scale), ("--smooth-scale", self.smooth_scale), ("--eta", self.eta)] {
+            if !v.is_finite() || v < 0.0 {
+                return Err(Error::invalid(flag, format!("{v} is not a non-negative number")));
+            }
+        }
+        let sampler = match self.sampler {
+            SamplerName::Ddpm => Sampler::Ddpm,
+            SamplerName::Ddim => {
+                if self.steps == 0 {
+                    return Err(Error::invalid("--steps", "must be at least 1"));
+                }
+                Sampler::Ddim { steps: self.steps, eta: self.eta }
+            }
+        };
+        Ok(SampleOpts {
+            horizon: self.horizon,
+            sampler,
+            guidance_scale: self.guidance_scale,
+            guidance_every: self.guidance_every,
+            smooth_scale: self.smooth_scale,
+            seed,
+            sensor,
+        })
+    }
+}
+
+/// The team planner `name`: classical planners decoupled agent by agent, the diffusion
+/// planner as one batch.
+pub fn team_planner(
+    name: PlannerName,
+    opts: &PlannerOpts,
+    diffusion: &DiffusionArgs,
+    budget: f64,
+    sensor: crate::sensor::Sensor,
+    resample: Option<f64>,
+    adapter: Option<&str>,
+) -> Result<Box<dyn crate::planner::TeamPlanner>> {
+    if name == PlannerName::Diffusion {
+        let w = diffusion.load_weights()?;
+        let o = diffusion.sample_opts(sensor, 0)?;
+        return Ok(Box::new(crate::planner::diffusion::DiffusionPlanner::new(w, o, resample, adapter)));
+    }
+    Ok(Box::new(crate::planner::Decoupled { planner: opts.planner(name)?, budget, spacing: opts.spacing, sensor }))
 }
 
 /// Planner settings shared by `plan` and `benchmark`.
@@ -448,10 +556,14 @@ impl PlannerOpts {
         Ok(())
     }
 
-    /// The planner `name` with these settings.
-    pub fn planner(&self, name: PlannerName) -> Box<dyn crate::planner::Planner> {
+    /// The single-agent planner `name` with these settings (not the diffusion planner, which
+    /// plans teams: see [`team_planner`]).
+    pub fn planner(&self, name: PlannerName) -> Result<Box<dyn crate::planner::Planner>> {
         use crate::planner::{Greedy, Lawnmower, Tigris, TigrisParams};
-        match name {
+        Ok(match name {
+            PlannerName::Diffusion => {
+                return Err(Error::invalid("--planner", "diffusion plans whole teams; it has no single-agent form"))
+            }
             PlannerName::Lawnmower => Box::new(Lawnmower { bbox: self.bbox, spacing: self.spacing }),
             PlannerName::Greedy => Box::new(Greedy::default()),
             PlannerName::Tigris => Box::new(Tigris {
@@ -469,7 +581,7 @@ impl PlannerOpts {
                     ..TigrisParams::default()
                 },
             }),
-        }
+        })
     }
 }
 
@@ -488,6 +600,8 @@ pub struct PlanArgs {
     pub budget: f64,
     #[command(flatten)]
     pub opts: PlannerOpts,
+    #[command(flatten)]
+    pub diffusion: DiffusionArgs,
     /// Team size.
     #[arg(long, default_value_t = 1)]
     pub k: usize,
@@ -524,7 +638,7 @@ struct PlanReport {
     out: String,
 }
 
-pub fn plan(a: &PlanArgs) -> Result<()> {
+pub fn plan(adapter: Option<&str>, a: &PlanArgs) -> Result<()> {
     let sensor = a.sensor.sensor()?;
     let belief = BeliefMap::load(&a.belief)?;
     if a.k == 0 {
@@ -538,10 +652,9 @@ pub fn plan(a: &PlanArgs) -> Result<()> {
     } else {
         return Err(Error::invalid("--start", format!("{} start poses for --k {}", a.start.len(), a.k)));
     };
+    let planner = team_planner(a.planner, &a.opts, &a.diffusion, a.budget, sensor, None, adapter)?;
     let t0 = std::time::Instant::now();
-    let planner = a.opts.planner(a.planner);
-    let trajs =
-        crate::planner::plan_team(planner.as_ref(), &belief, &starts, a.budget, a.opts.spacing, sensor, a.seed)?;
+    let trajs = planner.plan(&belief, &starts, a.seed)?;
     let secs = t0.elapsed().as_secs_f64();
     trajs.write_csv(&a.out)?;
     let lengths: Vec<f64> = trajs.trajectories.iter().map(|t| t.path_length()).collect();
@@ -591,6 +704,8 @@ pub struct BenchmarkArgs {
     #[command(flatten)]
     pub opts: PlannerOpts,
     #[command(flatten)]
+    pub diffusion: DiffusionArgs,
+    #[command(flatten)]
     pub sensor: SensorArgs,
     /// Score with the f64 CPU twin instead of the GPU.
     #[arg(long)]
@@ -616,10 +731,12 @@ pub fn benchmark(adapter: Option<&str>, a: &BenchmarkArgs) -> Result<()> {
     }
     let spec = BenchmarkSpec {
         maps,
-        planners: a.planners.iter().map(|&p| a.opts.planner(p)).collect(),
+        planners: a
+            .planners
+            .iter()
+            .map(|&p| team_planner(p, &a.opts, &a.diffusion, a.budget, sensor, Some(a.opts.spacing), adapter))
+            .collect::<Result<_>>()?,
         ks: a.k.clone(),
-        budget: a.budget,
-        spacing: a.opts.spacing,
         sensor,
         seed: a.seed,
     };

@@ -14,7 +14,7 @@ use crate::error::{Error, Result};
 use crate::eval::Metrics;
 use crate::export::atomic_write;
 use crate::kernels::visibility::VisSums;
-use crate::planner::{plan_team, random_starts, Planner};
+use crate::planner::{random_starts, TeamPlanner};
 use crate::sensor::Sensor;
 use crate::trajectory::TrajectorySet;
 
@@ -82,10 +82,8 @@ pub struct Row {
 
 pub struct BenchmarkSpec<'a> {
     pub maps: Vec<MapRef>,
-    pub planners: Vec<Box<dyn Planner + 'a>>,
+    pub planners: Vec<Box<dyn TeamPlanner + 'a>>,
     pub ks: Vec<usize>,
-    pub budget: f64,
-    pub spacing: f64,
     pub sensor: Sensor,
     pub seed: u64,
 }
@@ -108,7 +106,7 @@ pub fn run(
                     let seed = crate::belief::dataset::map_seed(spec.seed, m.index);
                     let starts = random_starts(belief.height, belief.width, k, seed);
                     let t0 = Instant::now();
-                    let trajs = plan_team(p.as_ref(), &belief, &starts, spec.budget, spec.spacing, spec.sensor, seed)?;
+                    let trajs = p.plan(&belief, &starts, seed)?;
                     let planning_s = t0.elapsed().as_secs_f64();
                     let sums = score(&belief, &trajs)?;
                     let mt = Metrics::from_sums(&sums, &trajs, &spec.sensor, belief.height, belief.width);
@@ -117,7 +115,7 @@ pub fn run(
                     rows.push(Row {
                         map: m.name.clone(),
                         kind: m.kind.clone(),
-                        planner: p.name().to_string(),
+                        planner: p.name(),
                         k,
                         p_det: u.p_det,
                         path_length: u.path_length,

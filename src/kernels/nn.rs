@@ -17,12 +17,14 @@ pub enum Kernel {
     Conv2d,
     Pool,
     TimeEmb,
+    Gemm,
+    Im2col,
     DiffInit,
     DiffStep,
     DiffPoses,
 }
 
-const KERNELS: [(Kernel, &str); 12] = [
+const KERNELS: [(Kernel, &str); 14] = [
     (Kernel::Conv1d, "nn_conv1d"),
     (Kernel::Linear, "nn_linear"),
     (Kernel::GroupNorm, "nn_groupnorm"),
@@ -32,15 +34,40 @@ const KERNELS: [(Kernel, &str); 12] = [
     (Kernel::Conv2d, "nn_conv2d"),
     (Kernel::Pool, "nn_pool"),
     (Kernel::TimeEmb, "nn_timeemb"),
+    (Kernel::Gemm, "nn_gemm"),
+    (Kernel::Im2col, "nn_im2col"),
     (Kernel::DiffInit, "diff_init"),
     (Kernel::DiffStep, "diff_step"),
     (Kernel::DiffPoses, "diff_poses"),
 ];
 
+/// How convolutions and linear layers run: `Tiled` GEMM tiles in workgroup memory (GPUs), or
+/// `Direct`: an im2col pass then barrier-free 4 x 4 register blocks (CPU adapters such as
+/// llvmpipe, where barriers are expensive). `DIFFIPPO_GEMM=tiled|direct` overrides the choice.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GemmPath {
+    Tiled,
+    Direct,
+}
+
+pub const GEMM_ENV: &str = "DIFFIPPO_GEMM";
+
+impl GemmPath {
+    pub fn for_adapter(ctx: &GpuContext) -> Self {
+        match std::env::var(GEMM_ENV).ok().as_deref() {
+            Some("tiled") => GemmPath::Tiled,
+            Some("direct") => GemmPath::Direct,
+            _ if ctx.info.device_type == wgpu::DeviceType::Cpu => GemmPath::Direct,
+            _ => GemmPath::Tiled,
+        }
+    }
+}
+
 /// The compiled kernels and their shared layout.
 pub struct NnKernels {
     pub layout: wgpu::BindGroupLayout,
     pipelines: Vec<wgpu::ComputePipeline>,
+    pub gemm: GemmPath,
 }
 
 impl NnKernels {
@@ -71,7 +98,13 @@ impl NnKernels {
             .device
             .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some("nn"), entries: &entries });
         let pipelines = KERNELS.iter().map(|(_, n)| ctx.pipeline(n, &layout)).collect::<Result<Vec<_>>>()?;
-        Ok(NnKernels { layout, pipelines })
+        Ok(NnKernels { layout, pipelines, gemm: GemmPath::for_adapter(ctx) })
+    }
+
+    /// The same kernels with the GEMM path forced (tests run both).
+    pub fn with_gemm(mut self, gemm: GemmPath) -> Self {
+        self.gemm = gemm;
+        self
     }
 
     pub fn pipeline(&self, k: Kernel) -> &wgpu::ComputePipeline {
@@ -187,6 +220,24 @@ impl Graph {
             let [x, y, z] = op.groups;
             pass.dispatch_workgroups(x, y, z);
         }
+    }
+}
+
+impl Graph {
+    /// Runs every op alone (one submit each, waiting after each) and returns its wall time in
+    /// ms, for `bench unet --profile`.
+    pub fn profile(&self, ctx: &GpuContext, kernels: &NnKernels) -> Result<Vec<(String, Kernel, f64)>> {
+        let mut out = Vec::new();
+        ctx.wait()?;
+        for i in 0..self.ops.len() {
+            let t0 = std::time::Instant::now();
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            self.record(kernels, &mut enc, i..i + 1);
+            ctx.queue.submit([enc.finish()]);
+            ctx.wait()?;
+            out.push((self.ops[i].label.clone(), self.ops[i].kernel, t0.elapsed().as_secs_f64() * 1e3));
+        }
+        Ok(out)
     }
 }
 

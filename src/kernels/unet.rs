@@ -4,7 +4,7 @@
 
 use std::collections::HashMap;
 
-use super::nn::{download, gemm_groups, scratch, upload, Graph, Kernel, NnKernels, Slots, Words};
+use super::nn::{download, gemm_groups, scratch, upload, GemmPath, Graph, Kernel, NnKernels, Slots, Words};
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
 use crate::planner::diffusion::{UnetConfig, Weights};
@@ -25,6 +25,8 @@ pub struct Builder<'a> {
     pub config: &'a UnetConfig,
     pub graph: Graph,
     pub batch: usize,
+    /// im2col scratch of the direct GEMM path, shared by the ops (grown on demand).
+    col: Option<(wgpu::Buffer, usize)>,
 }
 
 /// Where the block epilogues of one ResidualTemporalBlock find their conditioning in the
@@ -44,7 +46,46 @@ impl<'a> Builder<'a> {
         config: &'a UnetConfig,
         batch: usize,
     ) -> Self {
-        Builder { ctx, kernels, w, config, graph: Graph::new(ctx), batch }
+        Builder { ctx, kernels, w, config, graph: Graph::new(ctx), batch, col: None }
+    }
+
+    fn col(&mut self, n: usize) -> wgpu::Buffer {
+        match &self.col {
+            Some((b, len)) if *len >= n => b.clone(),
+            _ => {
+                let b = scratch(self.ctx, "im2col", n);
+                self.col = Some((b.clone(), n));
+                b
+            }
+        }
+    }
+
+    /// Direct path: gathers the B operand with nn_im2col (`words` from word 3 on, mode in
+    /// word 0), then nn_gemm with A = the transposed weight `a`, writing
+    /// dst[y_off + (n / t) ys[0] + (n % t) ys[1] + m ys[2]].
+    #[allow(clippy::too_many_arguments)]
+    fn direct(&mut self, label: &str, gather: Words, src: &wgpu::Buffer, src2: Option<&wgpu::Buffer>, a: &str, m: usize, n: usize, kd: usize, t: usize, ys: [usize; 3], y_off: usize, flags: usize, bias: Option<&wgpu::Buffer>, res: Option<&wgpu::Buffer>, dst: &wgpu::Buffer) {
+        let n4 = n.div_ceil(4) * 4;
+        let m4 = m.div_ceil(4) * 4;
+        let col = self.col(kd * n4);
+        let gw = gather.u(1, n4).u(2, kd).u(3, n);
+        let slots = Slots { src: Some(src), src2, ..Default::default() };
+        self.graph.push(self.ctx, self.kernels, Kernel::Im2col, label, gw, slots, &col, [n4.div_ceil(64) as u32, kd as u32, 1]);
+        let words = Words::default()
+            .u(0, m)
+            .u(1, n)
+            .u(2, kd)
+            .u(3, m4 / 4)
+            .u(4, n4 / 4)
+            .u(5, t)
+            .u(6, ys[0])
+            .u(7, ys[1])
+            .u(8, ys[2])
+            .u(9, y_off)
+            .u(10, flags | (bias.is_some() as usize) | (res.is_some() as usize) << 3);
+        let slots = Slots { src: Some(&col), wt: Some(self.wb(a)), bias, res, ..Default::default() };
+        let groups = [(n4 / 4).div_ceil(8) as u32, (m4 / 4).div_ceil(8) as u32, 1];
+        self.graph.push(self.ctx, self.kernels, Kernel::Gemm, label, words, slots, dst, groups);
     }
 
     fn wb(&self, name: &str) -> &'a wgpu::Buffer {
@@ -89,6 +130,14 @@ impl<'a> Builder<'a> {
             .u(9, flags);
         let wname = format!("{p}.weight");
         let bname = format!("{p}.bias");
+        if self.kernels.gemm == GemmPath::Direct {
+            let g = Words::default().u(4, x.c).u(5, c2).u(6, x.t).u(7, tout).u(8, k).u(9, stride).u(10, pad).u(11, transposed as usize);
+            let b = if bias { Some(self.wb(&bname)) } else { None };
+            let kd = (x.c + c2) * k;
+            let n = self.batch * tout;
+            self.direct(p, g, &x.buf, x2.map(|a| &a.buf), &wname, cout, n, kd, tout, [cout * tout, 1, tout], 0, 0, b, res.map(|a| &a.buf), &out.buf);
+            return out;
+        }
         let slots = Slots {
             src: Some(&x.buf),
             src2: x2.map(|a| &a.buf),
@@ -228,6 +277,12 @@ impl<'a> Builder<'a> {
         flags: usize,
         res: Option<&wgpu::Buffer>,
     ) {
+        if self.kernels.gemm == GemmPath::Direct {
+            let g = Words::default().u(0, 1).u(4, t).u(5, xs[0]).u(6, xs[1]).u(7, xs[2]).u(8, (flags & 2 != 0) as usize);
+            let b = if flags & 1 != 0 { Some(self.wb(&format!("{p}.bias"))) } else { None };
+            self.direct(p, g, x, None, &format!("{p}.weight"), o, rows, i, t, ys, y_off, flags & 4, b, res, y);
+            return;
+        }
         let words = Words::default()
             .u(0, rows)
             .u(1, i)
@@ -263,6 +318,13 @@ impl<'a> Builder<'a> {
     ) -> (wgpu::Buffer, usize, usize) {
         let (ho, wo) = ((h - 1) / 2 + 1, (w - 1) / 2 + 1);
         let out = scratch(self.ctx, p, cout * ho * wo);
+        if self.kernels.gemm == GemmPath::Direct {
+            let n = ho * wo;
+            let g = Words::default().u(0, 2).u(4, h).u(5, w).u(6, wo);
+            let b = Some(self.wb(&format!("{p}.bias")));
+            self.direct(p, g, x, None, &format!("{p}.weight"), cout, n, cin * 9, n, [0, 1, n], 0, 4, b, None, &out);
+            return (out, ho, wo);
+        }
         let words = Words::default().u(0, 1).u(1, cin).u(2, h).u(3, w).u(4, cout).u(5, ho).u(6, wo);
         let slots = Slots {
             src: Some(x),
@@ -367,6 +429,7 @@ impl<'a> Builder<'a> {
 pub fn upload_weights(
     ctx: &GpuContext,
     w: &Weights,
+    gemm: GemmPath,
 ) -> Result<(HashMap<String, wgpu::Buffer>, HashMap<String, usize>, usize)> {
     let cfg = &w.config;
     let mut bufs = HashMap::new();
@@ -379,7 +442,13 @@ pub fn upload_weights(
     }
     ctx.scoped("uploading network weights", || {
         for (n, t) in &w.tensors {
-            bufs.insert(n.clone(), upload(ctx, n, &t.data));
+            let data = if gemm == GemmPath::Direct && is_matrix(n, &t.shape) {
+                let transposed = n.starts_with("ups.") && n.ends_with(".3.conv.weight");
+                transpose_a(&t.data, &t.shape, transposed)
+            } else {
+                t.data.clone()
+            };
+            bufs.insert(n.clone(), upload(ctx, n, &data));
         }
     })?;
     // Every block's time bias (Linear on emb) and FiLM (Linear on Mish(emb)) as one matrix over
@@ -413,9 +482,36 @@ pub fn upload_weights(
         }
         r += 3 * o;
     }
+    let m = if gemm == GemmPath::Direct { transpose_a(&m, &[rows, 2 * td], false) } else { m };
     bufs.insert("cond.weight".into(), upload(ctx, "cond.weight", &m));
     bufs.insert("cond.bias".into(), upload(ctx, "cond.bias", &b));
     Ok((bufs, offsets, rows))
+}
+
+/// Weights that are the A operand of a GEMM (conv and linear weights, not norm vectors).
+fn is_matrix(name: &str, shape: &[usize]) -> bool {
+    name.ends_with(".weight") && shape.len() >= 2
+}
+
+/// A operand of nn_gemm: A^T as (Kd, M4) with M padded to a multiple of 4, A[m][kk] =
+/// W[m][kk] (Conv1d (Cout, Cin, K), Linear (O, I), Conv2d (Cout, Cin, 3, 3)), or for a
+/// ConvTranspose1d weight (Cin, Cout, K): A[m][ci K + j] = W[ci][m][j].
+pub fn transpose_a(w: &[f32], shape: &[usize], conv_transposed: bool) -> Vec<f32> {
+    let (m, kd) = if conv_transposed { (shape[1], shape[0] * shape[2]) } else { (shape[0], w.len() / shape[0]) };
+    let m4 = m.div_ceil(4) * 4;
+    let mut out = vec![0f32; kd * m4];
+    for mi in 0..m {
+        for kk in 0..kd {
+            let v = if conv_transposed {
+                let (ci, j) = (kk / shape[2], kk % shape[2]);
+                w[(ci * shape[1] + mi) * shape[2] + j]
+            } else {
+                w[mi * kd + kk]
+            };
+            out[kk * m4 + mi] = v;
+        }
+    }
+    out
 }
 
 /// The network for a batch of `batch` samples of `horizon` poses over an H x W belief.
@@ -471,7 +567,7 @@ impl GpuUnet {
         if tokens > 2048 {
             return Err(Error::invalid("network config", format!("{tokens} belief tokens; at most 2048")));
         }
-        let (wbufs, offsets, cond_rows) = upload_weights(ctx, w)?;
+        let (wbufs, offsets, cond_rows) = upload_weights(ctx, w, kernels.gemm)?;
         let td = cfg.time_dim;
         let bd = cfg.belief_dim;
         let (b, t) = (batch, horizon);

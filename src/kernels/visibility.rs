@@ -303,6 +303,21 @@ impl VisibilityPlan {
         self.bands.len()
     }
 
+    /// Replaces the belief map by another of the same size (reusing every buffer).
+    pub fn set_belief(&mut self, ctx: &GpuContext, belief: &BeliefMap) -> Result<()> {
+        if (belief.height, belief.width) != (self.height, self.width) {
+            return Err(Error::invalid(
+                "belief",
+                format!("{} x {} map for a plan built for {} x {}", belief.height, belief.width, self.height, self.width),
+            ));
+        }
+        self.weights = belief.weights();
+        if self.bands.len() == 1 {
+            self.write_band(ctx, self.bands[0], false);
+        }
+        Ok(())
+    }
+
     /// The pose buffer: prepared poses in the first P vec4, raw (x, y, theta, 0) poses in the
     /// second P (what `set_poses` writes and GPU producers may write instead).
     pub fn pose_buffer(&self) -> &wgpu::Buffer {

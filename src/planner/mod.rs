@@ -39,6 +39,31 @@ pub trait Planner: Sync {
     fn plan(&self, input: &PlanInput, rng: &mut ChaCha8Rng) -> Vec<Pose>;
 }
 
+/// A planner of whole teams: K trajectories from K start poses on one belief. Classical
+/// planners become team planners through [`Decoupled`]; the diffusion planner plans the
+/// team jointly as one batch.
+pub trait TeamPlanner: Sync {
+    fn name(&self) -> String;
+    fn plan(&self, belief: &BeliefMap, starts: &[Pose], seed: u64) -> Result<TrajectorySet>;
+}
+
+/// A single-agent planner run agent after agent (see [`plan_team`]).
+pub struct Decoupled {
+    pub planner: Box<dyn Planner>,
+    pub budget: f64,
+    pub spacing: f64,
+    pub sensor: Sensor,
+}
+
+impl TeamPlanner for Decoupled {
+    fn name(&self) -> String {
+        self.planner.name().to_string()
+    }
+    fn plan(&self, belief: &BeliefMap, starts: &[Pose], seed: u64) -> Result<TrajectorySet> {
+        plan_team(self.planner.as_ref(), belief, starts, self.budget, self.spacing, self.sensor, seed)
+    }
+}
+
 /// `k` seeded start poses in the upper-left quarter of the map (as the authors' baseline draws
 /// them), headings uniform.
 pub fn random_starts(height: usize, width: usize, k: usize, seed: u64) -> Vec<Pose> {

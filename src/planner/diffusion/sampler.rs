@@ -309,6 +309,12 @@ impl GpuSampler {
         })
     }
 
+    /// Replaces the belief (same size): uploads it and reruns the encoders.
+    pub fn set_belief(&mut self, ctx: &GpuContext, belief: &BeliefMap) -> Result<()> {
+        self.vis.set_belief(ctx, belief)?;
+        self.net.set_belief(ctx, &self.kernels, &belief.weights())
+    }
+
     /// Samples K trajectories from `starts` (one per trajectory; None: free start).
     pub fn sample(
         &self,

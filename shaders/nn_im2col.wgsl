@@ -1,0 +1,83 @@
+// The B operand of nn_gemm, Kd x N4 (n contiguous, zero past N), from
+//   mode 0: Conv1d / ConvTranspose1d input concat(src (C1), src2 (C2)) of (B, C, Tin):
+//           row kk = ci K + j, column n = b Tout + t;
+//   mode 1: a strided matrix x[(n / T) sb + (n % T) st + i si] (Linear), optionally Mish'ed;
+//   mode 2: Conv2d 3 x 3 stride 2 pad 1 of src (1, C, H, W): row kk = (ci 3 + ky) 3 + kx,
+//           column n = oy Wo + ox.
+// One invocation per element. Words:
+//   mode 0: 0 mode, 1 N4, 2 Kd, 3 N, 4 C1, 5 C2, 6 Tin, 7 Tout, 8 K, 9 stride, 10 pad, 11 transposed
+//   mode 1: 0 mode, 1 N4, 2 Kd, 3 N, 4 T, 5 sb, 6 st, 7 si, 8 mish
+//   mode 2: 0 mode, 1 N4, 2 Kd, 3 N, 4 H, 5 W, 6 Wo
+#import nn_bindings
+
+fn conv1d_at(kk: u32, n: u32) -> f32 {
+    let c1 = pu(4u);
+    let c2 = pu(5u);
+    let tin = pu(6u);
+    let tout = pu(7u);
+    let k = pu(8u);
+    let stride = pu(9u);
+    let pad = pu(10u);
+    let ci = kk / k;
+    let j = kk % k;
+    let b = n / tout;
+    let t = n % tout;
+    var tt: i32;
+    if pu(11u) != 0u {
+        let num = i32(t) + i32(pad) - i32(j);
+        if num < 0 || (num % i32(stride)) != 0 {
+            return 0.0;
+        }
+        tt = num / i32(stride);
+    } else {
+        tt = i32(t * stride + j) - i32(pad);
+    }
+    if tt < 0 || tt >= i32(tin) {
+        return 0.0;
+    }
+    if ci < c1 {
+        return src[(b * c1 + ci) * tin + u32(tt)];
+    }
+    return src2[(b * c2 + ci - c1) * tin + u32(tt)];
+}
+
+fn conv2d_at(kk: u32, n: u32) -> f32 {
+    let h = pu(4u);
+    let w = pu(5u);
+    let wo = pu(6u);
+    let ci = kk / 9u;
+    let ky = (kk / 3u) % 3u;
+    let kx = kk % 3u;
+    let iy = i32((n / wo) * 2u + ky) - 1;
+    let ix = i32((n % wo) * 2u + kx) - 1;
+    if iy < 0 || ix < 0 || iy >= i32(h) || ix >= i32(w) {
+        return 0.0;
+    }
+    return src[(ci * h + u32(iy)) * w + u32(ix)];
+}
+
+@compute @workgroup_size(64)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n4 = pu(1u);
+    let kk = gid.y;
+    let n = gid.x;
+    if n >= n4 || kk >= pu(2u) {
+        return;
+    }
+    var v = 0.0;
+    if n < pu(3u) {
+        let mode = pu(0u);
+        if mode == 0u {
+            v = conv1d_at(kk, n);
+        } else if mode == 1u {
+            let t = pu(4u);
+            v = src[(n / t) * pu(5u) + (n % t) * pu(6u) + kk * pu(7u)];
+            if pu(8u) != 0u {
+                v = mish(v);
+            }
+        } else {
+            v = conv2d_at(kk, n);
+        }
+    }
+    dst[kk * n4 + n] = v;
+}
