@@ -27,9 +27,15 @@ fn main() {
         let e = by.entry(format!("{kk:?}")).or_default();
         e.0 += ms;
         e.1 += 1;
-        if *ms > 20.0 { eprintln!("  {l} {kk:?} {ms:.1}"); }
+        if *ms > 20.0 {
+            eprintln!("  {l} {kk:?} {ms:.1}");
+        }
     }
-    for (kk, (ms, n)) in by { eprintln!("{kk}: {ms:.1} ms over {n} ops"); }
+    for (kk, (ms, n)) in by {
+        eprintln!("{kk}: {ms:.1} ms over {n} ops");
+    }
     let p = net.encode.profile(&ctx, &k).unwrap();
-    for (l, kk, ms) in &p { eprintln!("enc {l} {kk:?} {ms:.1}"); }
+    for (l, kk, ms) in &p {
+        eprintln!("enc {l} {kk:?} {ms:.1}");
+    }
 }

@@ -4,24 +4,18 @@
 //   mode 1: a strided matrix x[(n / T) sb + (n % T) st + i si] (Linear), optionally Mish'ed;
 //   mode 2: Conv2d 3 x 3 stride 2 pad 1 of src (1, C, H, W): row kk = (ci 3 + ky) 3 + kx,
 //           column n = oy Wo + ox.
-// One invocation per element. Words:
+// Mode 0: one invocation per column (x = n); else one per element (x = n, y = kk). Words:
 //   mode 0: 0 mode, 1 N4, 2 Kd, 3 N, 4 C1, 5 C2, 6 Tin, 7 Tout, 8 K, 9 stride, 10 pad, 11 transposed
 //   mode 1: 0 mode, 1 N4, 2 Kd, 3 N, 4 T, 5 sb, 6 st, 7 si, 8 mish
 //   mode 2: 0 mode, 1 N4, 2 Kd, 3 N, 4 H, 5 W, 6 Wo
 #import nn_bindings
 
-fn conv1d_at(kk: u32, n: u32) -> f32 {
+fn conv1d_at(ci: u32, j: u32, b: u32, t: u32) -> f32 {
     let c1 = pu(4u);
     let c2 = pu(5u);
     let tin = pu(6u);
-    let tout = pu(7u);
-    let k = pu(8u);
     let stride = pu(9u);
     let pad = pu(10u);
-    let ci = kk / k;
-    let j = kk % k;
-    let b = n / tout;
-    let t = n % tout;
     var tt: i32;
     if pu(11u) != 0u {
         let num = i32(t) + i32(pad) - i32(j);
@@ -60,16 +54,36 @@ fn conv2d_at(kk: u32, n: u32) -> f32 {
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let n4 = pu(1u);
     let kk = gid.y;
+    let mode = pu(0u);
+    if mode == 0u {
+        // one invocation per column n = b Tout + t walks its whole column (kk = ci K + j
+        // counted up, no division per element); the padding columns N..N4 are left as they
+        // are (nn_gemm drops their outputs)
+        let n = gid.x;
+        let tout = pu(7u);
+        if n >= pu(3u) {
+            return;
+        }
+        let b = n / tout;
+        let t = n % tout;
+        let k = pu(8u);
+        let cin = pu(4u) + pu(5u);
+        var kk = 0u;
+        for (var ci = 0u; ci < cin; ci++) {
+            for (var j = 0u; j < k; j++) {
+                dst[kk * n4 + n] = conv1d_at(ci, j, b, t);
+                kk++;
+            }
+        }
+        return;
+    }
     let n = gid.x;
     if n >= n4 || kk >= pu(2u) {
         return;
     }
     var v = 0.0;
     if n < pu(3u) {
-        let mode = pu(0u);
-        if mode == 0u {
-            v = conv1d_at(kk, n);
-        } else if mode == 1u {
+        if mode == 1u {
             let t = pu(4u);
             v = src[(n / t) * pu(5u) + (n % t) * pu(6u) + kk * pu(7u)];
             if pu(8u) != 0u {

@@ -452,7 +452,11 @@ impl DiffusionArgs {
         }
     }
 
-    pub fn sample_opts(&self, sensor: crate::sensor::Sensor, seed: u64) -> Result<crate::planner::diffusion::SampleOpts> {
+    pub fn sample_opts(
+        &self,
+        sensor: crate::sensor::Sensor,
+        seed: u64,
+    ) -> Result<crate::planner::diffusion::SampleOpts> {
         use crate::planner::diffusion::{SampleOpts, Sampler};
         if self.horizon == 0 || self.horizon % 8 != 0 {
             return Err(Error::invalid("--horizon", format!("{} is not a positive multiple of 8", self.horizon)));
@@ -460,7 +464,9 @@ impl DiffusionArgs {
         if self.guidance_every == 0 {
             return Err(Error::invalid("--guidance-every", "must be at least 1"));
         }
-        for (flag, v) in [("--guidance-scale", self.guidance_scale), ("--smooth-scale", self.smooth_scale), ("--eta", self.eta)] {
+        for (flag, v) in
+            [("--guidance-scale", self.guidance_scale), ("--smooth-scale", self.smooth_scale), ("--eta", self.eta)]
+        {
             if !v.is_finite() || v < 0.0 {
                 return Err(Error::invalid(flag, format!("{v} is not a non-negative number")));
             }

@@ -18,13 +18,14 @@ pub enum Kernel {
     Pool,
     TimeEmb,
     Gemm,
+    GemmSg,
     Im2col,
     DiffInit,
     DiffStep,
     DiffPoses,
 }
 
-const KERNELS: [(Kernel, &str); 14] = [
+const KERNELS: [(Kernel, &str); 15] = [
     (Kernel::Conv1d, "nn_conv1d"),
     (Kernel::Linear, "nn_linear"),
     (Kernel::GroupNorm, "nn_groupnorm"),
@@ -35,6 +36,7 @@ const KERNELS: [(Kernel, &str); 14] = [
     (Kernel::Pool, "nn_pool"),
     (Kernel::TimeEmb, "nn_timeemb"),
     (Kernel::Gemm, "nn_gemm"),
+    (Kernel::GemmSg, "nn_gemm_sg"),
     (Kernel::Im2col, "nn_im2col"),
     (Kernel::DiffInit, "diff_init"),
     (Kernel::DiffStep, "diff_step"),
@@ -68,6 +70,8 @@ pub struct NnKernels {
     pub layout: wgpu::BindGroupLayout,
     pipelines: Vec<wgpu::ComputePipeline>,
     pub gemm: GemmPath,
+    /// The direct path uses nn_gemm_sg (subgroups of at least 8 lanes).
+    pub subgroups: bool,
 }
 
 impl NnKernels {
@@ -97,8 +101,16 @@ impl NnKernels {
         let layout = ctx
             .device
             .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some("nn"), entries: &entries });
-        let pipelines = KERNELS.iter().map(|(_, n)| ctx.pipeline(n, &layout)).collect::<Result<Vec<_>>>()?;
-        Ok(NnKernels { layout, pipelines, gemm: GemmPath::for_adapter(ctx) })
+        let sg = ctx.device.features().contains(wgpu::Features::SUBGROUP) && ctx.info.subgroup_min_size >= 8;
+        let pipelines = KERNELS
+            .iter()
+            .map(|(k, n)| {
+                // without subgroups the plain kernel stands in for the subgroup one
+                let n = if *k == Kernel::GemmSg && !sg { "nn_gemm" } else { n };
+                ctx.pipeline(n, &layout)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(NnKernels { layout, pipelines, gemm: GemmPath::for_adapter(ctx), subgroups: sg })
     }
 
     /// The same kernels with the GEMM path forced (tests run both).

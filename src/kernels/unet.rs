@@ -64,13 +64,36 @@ impl<'a> Builder<'a> {
     /// word 0), then nn_gemm with A = the transposed weight `a`, writing
     /// dst[y_off + (n / t) ys[0] + (n % t) ys[1] + m ys[2]].
     #[allow(clippy::too_many_arguments)]
-    fn direct(&mut self, label: &str, gather: Words, src: &wgpu::Buffer, src2: Option<&wgpu::Buffer>, a: &str, m: usize, n: usize, kd: usize, t: usize, ys: [usize; 3], y_off: usize, flags: usize, bias: Option<&wgpu::Buffer>, res: Option<&wgpu::Buffer>, dst: &wgpu::Buffer) {
+    fn direct(
+        &mut self,
+        label: &str,
+        gather: Words,
+        src: &wgpu::Buffer,
+        src2: Option<&wgpu::Buffer>,
+        a: &str,
+        m: usize,
+        n: usize,
+        kd: usize,
+        t: usize,
+        ys: [usize; 3],
+        y_off: usize,
+        flags: usize,
+        bias: Option<&wgpu::Buffer>,
+        res: Option<&wgpu::Buffer>,
+        dst: &wgpu::Buffer,
+    ) {
         let n4 = n.div_ceil(4) * 4;
         let m4 = m.div_ceil(4) * 4;
         let col = self.col(kd * n4);
         let gw = gather.u(1, n4).u(2, kd).u(3, n);
         let slots = Slots { src: Some(src), src2, ..Default::default() };
-        self.graph.push(self.ctx, self.kernels, Kernel::Im2col, label, gw, slots, &col, [n4.div_ceil(64) as u32, kd as u32, 1]);
+        let groups = if gather.0[0] == 0 {
+            // conv1d gather: one invocation per column
+            [n.div_ceil(64) as u32, 1, 1]
+        } else {
+            [n4.div_ceil(64) as u32, kd as u32, 1]
+        };
+        self.graph.push(self.ctx, self.kernels, Kernel::Im2col, label, gw, slots, &col, groups);
         let words = Words::default()
             .u(0, m)
             .u(1, n)
@@ -84,8 +107,11 @@ impl<'a> Builder<'a> {
             .u(9, y_off)
             .u(10, flags | (bias.is_some() as usize) | (res.is_some() as usize) << 3);
         let slots = Slots { src: Some(&col), wt: Some(self.wb(a)), bias, res, ..Default::default() };
-        let groups = [(n4 / 4).div_ceil(8) as u32, (m4 / 4).div_ceil(8) as u32, 1];
-        self.graph.push(self.ctx, self.kernels, Kernel::Gemm, label, words, slots, dst, groups);
+        let kernel = if self.kernels.subgroups { Kernel::GemmSg } else { Kernel::Gemm };
+        // nn_gemm_sg covers 8 rows per invocation, nn_gemm 4
+        let rows_per = if self.kernels.subgroups { 16 } else { 4 };
+        let groups = [(n4 / 4).div_ceil(8) as u32, m4.div_ceil(rows_per).div_ceil(8) as u32, 1];
+        self.graph.push(self.ctx, self.kernels, kernel, label, words, slots, dst, groups);
     }
 
     fn wb(&self, name: &str) -> &'a wgpu::Buffer {
@@ -131,11 +157,35 @@ impl<'a> Builder<'a> {
         let wname = format!("{p}.weight");
         let bname = format!("{p}.bias");
         if self.kernels.gemm == GemmPath::Direct {
-            let g = Words::default().u(4, x.c).u(5, c2).u(6, x.t).u(7, tout).u(8, k).u(9, stride).u(10, pad).u(11, transposed as usize);
+            let g = Words::default()
+                .u(4, x.c)
+                .u(5, c2)
+                .u(6, x.t)
+                .u(7, tout)
+                .u(8, k)
+                .u(9, stride)
+                .u(10, pad)
+                .u(11, transposed as usize);
             let b = if bias { Some(self.wb(&bname)) } else { None };
             let kd = (x.c + c2) * k;
             let n = self.batch * tout;
-            self.direct(p, g, &x.buf, x2.map(|a| &a.buf), &wname, cout, n, kd, tout, [cout * tout, 1, tout], 0, 0, b, res.map(|a| &a.buf), &out.buf);
+            self.direct(
+                p,
+                g,
+                &x.buf,
+                x2.map(|a| &a.buf),
+                &wname,
+                cout,
+                n,
+                kd,
+                tout,
+                [cout * tout, 1, tout],
+                0,
+                0,
+                b,
+                res.map(|a| &a.buf),
+                &out.buf,
+            );
             return out;
         }
         let slots = Slots {
@@ -278,7 +328,8 @@ impl<'a> Builder<'a> {
         res: Option<&wgpu::Buffer>,
     ) {
         if self.kernels.gemm == GemmPath::Direct {
-            let g = Words::default().u(0, 1).u(4, t).u(5, xs[0]).u(6, xs[1]).u(7, xs[2]).u(8, (flags & 2 != 0) as usize);
+            let g =
+                Words::default().u(0, 1).u(4, t).u(5, xs[0]).u(6, xs[1]).u(7, xs[2]).u(8, (flags & 2 != 0) as usize);
             let b = if flags & 1 != 0 { Some(self.wb(&format!("{p}.bias"))) } else { None };
             self.direct(p, g, x, None, &format!("{p}.weight"), o, rows, i, t, ys, y_off, flags & 4, b, res, y);
             return;

@@ -308,7 +308,10 @@ impl VisibilityPlan {
         if (belief.height, belief.width) != (self.height, self.width) {
             return Err(Error::invalid(
                 "belief",
-                format!("{} x {} map for a plan built for {} x {}", belief.height, belief.width, self.height, self.width),
+                format!(
+                    "{} x {} map for a plan built for {} x {}",
+                    belief.height, belief.width, self.height, self.width
+                ),
             ));
         }
         self.weights = belief.weights();
