@@ -56,46 +56,11 @@ impl BeliefMap {
     }
 
     fn load_npy(path: &Path) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-        let npy = npyz::NpyFile::new(&bytes[..]).map_err(|e| Error::format(path, format!("not a .npy file: {e}")))?;
-        let shape = npy.shape().to_vec();
+        let (shape, data) = read_npy(path, "belief")?;
         if shape.len() != 2 {
             return Err(Error::format(path, format!("belief must be a 2-D array, found shape {shape:?}")));
         }
-        let (h, w) = (shape[0] as usize, shape[1] as usize);
-        let fortran = npy.order() == npyz::Order::Fortran;
-        let size = match npy.dtype() {
-            npyz::DType::Plain(ts) if ts.type_char() == npyz::TypeChar::Float => ts.size_field(),
-            other => {
-                return Err(Error::format(
-                    path,
-                    format!("belief dtype must be float32 or float64, found {}", other.descr()),
-                ))
-            }
-        };
-        let data: Vec<f32> = match size {
-            4 => npy.into_vec::<f32>(),
-            8 => npy.into_vec::<f64>().map(|v| v.into_iter().map(|x| x as f32).collect()),
-            s => {
-                return Err(Error::format(
-                    path,
-                    format!("belief dtype must be float32 or float64, found float{}", s * 8),
-                ))
-            }
-        }
-        .map_err(|e| Error::format(path, format!("reading array data: {e}")))?;
-        let data = if fortran && h > 0 && w > 0 && data.len() == h * w {
-            let mut c = vec![0.0; h * w];
-            for i in 0..h {
-                for j in 0..w {
-                    c[i * w + j] = data[j * h + i];
-                }
-            }
-            c
-        } else {
-            data
-        };
-        Self::new(h, w, data, path)
+        Self::new(shape[0], shape[1], data, path)
     }
 
     fn load_png(path: &Path) -> Result<Self> {
@@ -166,6 +131,52 @@ fn format_of(path: &Path) -> Result<Format> {
         "png" => Ok(Format::Png),
         _ => Err(Error::format(path, "unknown belief format: expected a .npy or .png file")),
     }
+}
+
+/// Reads a float32/float64 `.npy` of any shape as f32 in C order (Fortran-order files are
+/// transposed). `what` names the array in errors.
+pub fn read_npy(path: &Path, what: &str) -> Result<(Vec<usize>, Vec<f32>)> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let npy = npyz::NpyFile::new(&bytes[..]).map_err(|e| Error::format(path, format!("not a .npy file: {e}")))?;
+    let shape: Vec<usize> = npy.shape().iter().map(|&d| d as usize).collect();
+    let fortran = npy.order() == npyz::Order::Fortran;
+    let size = match npy.dtype() {
+        npyz::DType::Plain(ts) if ts.type_char() == npyz::TypeChar::Float => ts.size_field(),
+        other => {
+            return Err(Error::format(
+                path,
+                format!("{what} dtype must be float32 or float64, found {}", other.descr()),
+            ))
+        }
+    };
+    let data: Vec<f32> = match size {
+        4 => npy.into_vec::<f32>(),
+        8 => npy.into_vec::<f64>().map(|v| v.into_iter().map(|x| x as f32).collect()),
+        s => return Err(Error::format(path, format!("{what} dtype must be float32 or float64, found float{}", s * 8))),
+    }
+    .map_err(|e| Error::format(path, format!("reading array data: {e}")))?;
+    let n: usize = shape.iter().product();
+    if !fortran || shape.len() < 2 || data.len() != n {
+        return Ok((shape, data));
+    }
+    // Fortran order: the first index varies fastest
+    let mut c = vec![0.0; n];
+    let mut idx = vec![0usize; shape.len()];
+    for v in data {
+        let mut off = 0;
+        for (d, &i) in idx.iter().enumerate() {
+            off = off * shape[d] + i;
+        }
+        c[off] = v;
+        for d in 0..shape.len() {
+            idx[d] += 1;
+            if idx[d] < shape[d] {
+                break;
+            }
+            idx[d] = 0;
+        }
+    }
+    Ok((shape, c))
 }
 
 /// Writes a C-order float32 `.npy` atomically.

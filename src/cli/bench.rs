@@ -19,6 +19,262 @@ use crate::trajectory::Pose;
 pub enum BenchCommand {
     /// Visibility forward and forward+gradient: GPU vs the f64 CPU twin.
     Visibility(VisBenchArgs),
+    /// One network evaluation of the diffusion UNet (authors' size, random weights): GPU vs
+    /// the candle CPU reference.
+    Unet(UnetBenchArgs),
+    /// Whole diffusion plans (encoders, sampling, guidance): GPU vs the candle CPU reference.
+    Plan(PlanBenchArgs),
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct UnetBenchArgs {
+    /// Batch sizes (trajectories per plan).
+    #[arg(long, value_delimiter = ',', default_values_t = vec![1, 5, 16])]
+    pub k: Vec<usize>,
+    #[arg(long, default_value_t = 144)]
+    pub horizon: usize,
+    /// Belief map size (square).
+    #[arg(long, default_value_t = 256)]
+    pub size: usize,
+    #[arg(long, default_value_t = 5)]
+    pub repeats: usize,
+    #[arg(long, default_value_t = 2)]
+    pub cpu_repeats: usize,
+    #[arg(long)]
+    pub json: bool,
+    /// Also time every kernel of one evaluation on its own (stderr).
+    #[arg(long)]
+    pub profile: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct UnetBenchRow {
+    pub k: usize,
+    pub horizon: usize,
+    pub gflop_per_step: f64,
+    pub gpu_step_ms: f64,
+    pub gpu_encode_ms: f64,
+    pub gpu_gflops: f64,
+    pub cpu_step_ms: f64,
+    pub cpu_encode_ms: f64,
+    pub cpu_gflops: f64,
+    /// CPU step time / GPU step time.
+    pub speedup_step: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct UnetBenchReport {
+    pub adapter: String,
+    pub gemm_path: String,
+    pub cpu_threads: usize,
+    pub size: usize,
+    pub n_params: usize,
+    pub rows: Vec<UnetBenchRow>,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct PlanBenchArgs {
+    #[arg(long, value_delimiter = ',', default_values_t = vec![1, 3, 5, 16])]
+    pub k: Vec<usize>,
+    #[arg(long, value_delimiter = ',', default_values_t = vec![64, 144])]
+    pub horizon: Vec<usize>,
+    #[arg(long, default_value_t = 256)]
+    pub size: usize,
+    /// Coverage guidance scale and period of every plan.
+    #[arg(long, default_value_t = 0.5)]
+    pub guidance_scale: f64,
+    #[arg(long, default_value_t = 5)]
+    pub guidance_every: usize,
+    /// Steps of the CPU reference actually run per plan; its plan time is extrapolated to the
+    /// full step count when smaller (all: run every step).
+    #[arg(long, default_value_t = 10)]
+    pub cpu_steps: usize,
+    /// Skip the CPU reference.
+    #[arg(long)]
+    pub no_cpu: bool,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct PlanBenchRow {
+    pub k: usize,
+    pub horizon: usize,
+    pub sampler: String,
+    pub steps: usize,
+    pub guided_steps: usize,
+    /// Encoders + sampling + readback of one plan, s (network built beforehand).
+    pub gpu_plan_s: f64,
+    pub gpu_encode_s: f64,
+    pub gpu_gflops: f64,
+    pub cpu_plan_s: Option<f64>,
+    /// The CPU time is the measured per-step time times the step count.
+    pub cpu_extrapolated: bool,
+    pub speedup: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct PlanBenchReport {
+    pub adapter: String,
+    pub gemm_path: String,
+    pub cpu_threads: usize,
+    pub size: usize,
+    pub guidance_scale: f64,
+    pub guidance_every: usize,
+    pub rows: Vec<PlanBenchRow>,
+}
+
+pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchReport> {
+    use crate::kernels::{nn::NnKernels, unet::GpuUnet};
+    use crate::planner::diffusion::{UnetConfig, Weights};
+    use crate::reference::unet::CandleUnet;
+    if a.size < 8 || a.k.iter().any(|&k| k == 0) || a.horizon == 0 || a.horizon % 8 != 0 {
+        return Err(Error::invalid("bench unet", "need --size >= 8, every --k >= 1 and --horizon a multiple of 8"));
+    }
+    let ctx = GpuContext::new(adapter)?;
+    let kernels = NnKernels::new(&ctx)?;
+    let weights = Weights::random(&UnetConfig::default(), 0)?;
+    let reference = CandleUnet::new(&weights)?;
+    let belief = synthetic::gaussians(a.size, a.size, 4, 1);
+    let bw = belief.weights();
+    let mut rows = Vec::new();
+    for &k in &a.k {
+        let net = GpuUnet::new(&ctx, &kernels, &weights, k, a.horizon, a.size, a.size)?;
+        net.set_belief(&ctx, &kernels, &bw)?;
+        ctx.wait()?;
+        let gpu_encode_ms = median_ms(
+            || {
+                net.set_belief(&ctx, &kernels, &bw)?;
+                ctx.wait()
+            },
+            a.repeats.min(3),
+        )?;
+        net.set_step(&ctx, 75.0);
+        let step = || -> Result<()> {
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            net.record(&kernels, &mut enc);
+            ctx.queue.submit([enc.finish()]);
+            ctx.wait()
+        };
+        step()?; // warm-up
+        let gpu_step_ms = median_ms(step, a.repeats)?;
+        if a.profile {
+            let mut by: std::collections::BTreeMap<String, (f64, usize)> = Default::default();
+            for (_, kk, ms) in net.step.profile(&ctx, &kernels)? {
+                let e = by.entry(format!("{kk:?}")).or_default();
+                e.0 += ms;
+                e.1 += 1;
+            }
+            for (kk, (ms, n)) in by {
+                eprintln!("K = {k}: {kk:<10} {ms:8.1} ms over {n} dispatches");
+            }
+        }
+        let enc = reference.encode(&bw, a.size, a.size)?;
+        let cpu_encode_ms = median_ms(|| reference.encode(&bw, a.size, a.size).map(|_| ()), a.cpu_repeats.min(2))?;
+        let x: Vec<f32> = {
+            let mut rng = ChaCha8Rng::seed_from_u64(k as u64);
+            (0..k * a.horizon * 4).map(|_| rng.random_range(-1.0f32..1.0)).collect()
+        };
+        let cpu_step_ms = median_ms(|| reference.step(&x, k, a.horizon, 75.0, &enc).map(|_| ()), a.cpu_repeats)?;
+        let flops = net.flops_per_step();
+        rows.push(UnetBenchRow {
+            k,
+            horizon: a.horizon,
+            gflop_per_step: flops / 1e9,
+            gpu_step_ms,
+            gpu_encode_ms,
+            gpu_gflops: flops / gpu_step_ms / 1e6,
+            cpu_step_ms,
+            cpu_encode_ms,
+            cpu_gflops: flops / cpu_step_ms / 1e6,
+            speedup_step: cpu_step_ms / gpu_step_ms,
+        });
+    }
+    Ok(UnetBenchReport {
+        adapter: ctx.adapter_label(),
+        gemm_path: format!("{:?}{}", kernels.gemm, if kernels.subgroups { " (subgroups)" } else { "" }),
+        cpu_threads: rayon::current_num_threads(),
+        size: a.size,
+        n_params: weights.n_params(),
+        rows,
+    })
+}
+
+pub fn plan_bench(adapter: Option<&str>, a: &PlanBenchArgs) -> Result<PlanBenchReport> {
+    use crate::planner::diffusion::sampler::sample_cpu;
+    use crate::planner::diffusion::{GpuSampler, SampleOpts, Sampler, UnetConfig, Weights};
+    use crate::reference::unet::CandleUnet;
+    if a.size < 8 || a.k.iter().any(|&k| k == 0) || a.horizon.iter().any(|&t| t == 0 || t % 8 != 0) {
+        return Err(Error::invalid(
+            "bench plan",
+            "need --size >= 8, every --k >= 1 and every --horizon a multiple of 8",
+        ));
+    }
+    if a.guidance_every == 0 || a.cpu_steps == 0 {
+        return Err(Error::invalid("--guidance-every/--cpu-steps", "must be at least 1"));
+    }
+    let ctx = GpuContext::new(adapter)?;
+    let weights = Weights::random(&UnetConfig::default(), 0)?;
+    let reference = if a.no_cpu { None } else { Some(CandleUnet::new(&weights)?) };
+    let belief = synthetic::gaussians(a.size, a.size, 4, 1);
+    let sensor = Sensor::default();
+    let mut rows = Vec::new();
+    let mut gemm_path = String::new();
+    for &t in &a.horizon {
+        for &k in &a.k {
+            let mut sampler = GpuSampler::new(&ctx, &weights, &belief, k, t, sensor)?;
+            gemm_path = sampler.gemm_label();
+            let starts = crate::planner::random_starts(a.size, a.size, k, a.seed);
+            let flops = sampler.net.flops_per_step();
+            for (name, kind) in [("DDPM 150", Sampler::Ddpm), ("DDIM 25", Sampler::Ddim { steps: 25, eta: 0.0 })] {
+                let opts = SampleOpts {
+                    horizon: t,
+                    sampler: kind,
+                    guidance_scale: a.guidance_scale,
+                    guidance_every: a.guidance_every,
+                    smooth_scale: 0.0,
+                    seed: a.seed,
+                    sensor,
+                };
+                let t0 = Instant::now();
+                let (_, timing) = sampler.plan(&ctx, &belief, &starts, &opts)?;
+                let gpu_plan_s = t0.elapsed().as_secs_f64();
+                let (cpu_plan_s, extrapolated) = match &reference {
+                    None => (None, false),
+                    Some(r) => {
+                        let (secs, done) = sample_cpu(r, &belief, &starts, &opts, Some(a.cpu_steps))?;
+                        let full = timing.steps;
+                        (Some(secs * full as f64 / done as f64), done < full)
+                    }
+                };
+                rows.push(PlanBenchRow {
+                    k,
+                    horizon: t,
+                    sampler: name.into(),
+                    steps: timing.steps,
+                    guided_steps: timing.guided_steps,
+                    gpu_plan_s,
+                    gpu_encode_s: timing.encode_s,
+                    gpu_gflops: flops * timing.steps as f64 / gpu_plan_s / 1e9,
+                    cpu_plan_s,
+                    cpu_extrapolated: extrapolated,
+                    speedup: cpu_plan_s.map(|c| c / gpu_plan_s),
+                });
+                tracing::info!(k, t, name, gpu_plan_s, "plan timed");
+            }
+        }
+    }
+    Ok(PlanBenchReport {
+        adapter: ctx.adapter_label(),
+        gemm_path,
+        cpu_threads: rayon::current_num_threads(),
+        size: a.size,
+        guidance_scale: a.guidance_scale,
+        guidance_every: a.guidance_every,
+        rows,
+    })
 }
 
 #[derive(Args, Debug, Clone)]
@@ -202,8 +458,68 @@ pub fn print_report(r: &VisBenchReport) {
     }
 }
 
+fn json_out<T: Serialize>(v: &T) -> Result<()> {
+    let s = serde_json::to_string_pretty(v).map_err(|e| Error::invalid("json", e.to_string()))?;
+    println!("{s}");
+    Ok(())
+}
+
 pub fn run(adapter: Option<&str>, cmd: &BenchCommand) -> Result<()> {
     match cmd {
+        BenchCommand::Unet(a) => {
+            let r = unet_bench(adapter, a)?;
+            if a.json {
+                return json_out(&r);
+            }
+            println!(
+                "adapter {} ({} GEMM), {} CPU threads, {} parameters, belief {}^2",
+                r.adapter, r.gemm_path, r.cpu_threads, r.n_params, r.size
+            );
+            println!("| K | T | GFLOP/step | GPU step | GPU GFLOP/s | GPU encoders | candle step | candle GFLOP/s | candle encoders | candle/GPU |");
+            println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+            for w in &r.rows {
+                println!(
+                    "| {} | {} | {:.2} | {:.1} ms | {:.1} | {:.1} ms | {:.1} ms | {:.1} | {:.1} ms | {:.2}x |",
+                    w.k,
+                    w.horizon,
+                    w.gflop_per_step,
+                    w.gpu_step_ms,
+                    w.gpu_gflops,
+                    w.gpu_encode_ms,
+                    w.cpu_step_ms,
+                    w.cpu_gflops,
+                    w.cpu_encode_ms,
+                    w.speedup_step
+                );
+            }
+            Ok(())
+        }
+        BenchCommand::Plan(a) => {
+            let r = plan_bench(adapter, a)?;
+            if a.json {
+                return json_out(&r);
+            }
+            println!(
+                "adapter {} ({} GEMM), {} CPU threads, belief {}^2, guidance scale {} every {} steps",
+                r.adapter, r.gemm_path, r.cpu_threads, r.size, r.guidance_scale, r.guidance_every
+            );
+            println!("| K | T | sampler | steps (guided) | GPU plan | GPU GFLOP/s | candle plan | candle/GPU |");
+            println!("|---:|---:|---|---:|---:|---:|---:|---:|");
+            for w in &r.rows {
+                let cpu = w
+                    .cpu_plan_s
+                    .map_or("-".into(), |c| format!("{c:.1} s{}", if w.cpu_extrapolated { "*" } else { "" }));
+                let sp = w.speedup.map_or("-".into(), |s| format!("{s:.2}x"));
+                println!(
+                    "| {} | {} | {} | {} ({}) | {:.2} s | {:.1} | {cpu} | {sp} |",
+                    w.k, w.horizon, w.sampler, w.steps, w.guided_steps, w.gpu_plan_s, w.gpu_gflops
+                );
+            }
+            if r.rows.iter().any(|w| w.cpu_extrapolated) {
+                println!("* measured over the first --cpu-steps steps, scaled to the full step count");
+            }
+            Ok(())
+        }
         BenchCommand::Visibility(a) => {
             let r = visibility_bench(adapter, a)?;
             if a.json {

@@ -44,8 +44,11 @@ pub enum Command {
     /// Synthetic belief map + lawnmower team, evaluated and rendered (the main job until the
     /// full pipeline lands).
     Demo(DemoArgs),
-    /// Plan trajectories with a classical planner (TIGRIS, lawnmower, greedy).
+    /// Plan trajectories: the diffusion planner or a classical one (TIGRIS, lawnmower, greedy).
     Plan(PlanArgs),
+    /// One network evaluation (predicted noise) on a given sample, to check a converted
+    /// checkpoint against its PyTorch source.
+    Denoise(DenoiseArgs),
     /// Every planner on every map of a dataset: per-map CSV, Table I/II report, plots.
     Benchmark(BenchmarkArgs),
     /// Synthetic belief datasets (blobs, scattered Gaussians, mixed) with previews and a manifest.
@@ -384,6 +387,7 @@ pub fn run(cli: &Cli) -> Result<()> {
         Command::Demo(a) => demo(adapter, a),
         Command::Dataset(a) => dataset(a),
         Command::Plan(a) => plan(adapter, a),
+        Command::Denoise(a) => denoise(adapter, a),
         Command::Benchmark(a) => benchmark(adapter, a),
         Command::Bench(b) => bench::run(adapter, b),
     }
@@ -687,6 +691,60 @@ pub fn plan(adapter: Option<&str>, a: &PlanArgs) -> Result<()> {
         );
         Ok(())
     }
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct DenoiseArgs {
+    /// Network weights (safetensors).
+    #[arg(long)]
+    pub weights: PathBuf,
+    /// Belief map (H, W), shared by the batch (.npy or .png).
+    #[arg(long)]
+    pub belief: PathBuf,
+    /// Noisy sample (B, T, 4) as .npy (float32/float64), channels (x/W - 0.5, y/H - 0.5, sin, cos).
+    #[arg(long)]
+    pub sample: PathBuf,
+    /// Diffusion step k (0 = least noisy).
+    #[arg(long)]
+    pub step: usize,
+    /// Predicted noise (B, T, 4), float32 .npy.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+pub fn denoise(adapter: Option<&str>, a: &DenoiseArgs) -> Result<()> {
+    use crate::kernels::{nn::NnKernels, unet::GpuUnet};
+    let weights = crate::planner::diffusion::Weights::load(&a.weights)?;
+    let belief = BeliefMap::load(&a.belief)?;
+    let (shape, sample) = crate::belief::read_npy(&a.sample, "sample")?;
+    let c = weights.config.transition_dim;
+    let file = a.sample.display().to_string();
+    if shape.len() != 3 || shape[2] != c || shape[0] == 0 || shape[1] == 0 {
+        return Err(Error::format(&a.sample, format!("sample must have shape (B, T, {c}), found {shape:?}")));
+    }
+    if let Some(i) = sample.iter().position(|v| !v.is_finite()) {
+        return Err(Error::format(&a.sample, format!("non-finite value at flat index {i}")));
+    }
+    let div = 1usize << weights.config.n_down();
+    if shape[1] % div != 0 {
+        return Err(Error::format(&a.sample, format!("T = {} is not a multiple of {div}", shape[1])));
+    }
+    if a.step >= weights.config.n_timesteps {
+        return Err(Error::invalid(
+            "--step",
+            format!("{} is beyond the {} training steps", a.step, weights.config.n_timesteps),
+        ));
+    }
+    let ctx = GpuContext::new(adapter)?;
+    let kernels = NnKernels::new(&ctx)?;
+    let net = GpuUnet::new(&ctx, &kernels, &weights, shape[0], shape[1], belief.height, belief.width)
+        .map_err(|e| Error::format(&file, e.to_string()))?;
+    net.set_belief(&ctx, &kernels, &belief.weights())?;
+    let eps = net.denoise(&ctx, &kernels, &sample, a.step as f64)?;
+    let dims: Vec<u64> = shape.iter().map(|&d| d as u64).collect();
+    crate::belief::write_npy_f32(&a.out, &dims, &eps)?;
+    eprintln!("predicted noise {:?} -> {}", shape, a.out.display());
+    Ok(())
 }
 
 #[derive(Args, Debug, Clone)]

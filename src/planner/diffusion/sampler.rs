@@ -309,6 +309,29 @@ impl GpuSampler {
         })
     }
 
+    /// Which GEMM path the network runs on.
+    pub fn gemm_label(&self) -> String {
+        format!("{:?}{}", self.kernels.gemm, if self.kernels.subgroups { " (subgroups)" } else { "" })
+    }
+
+    /// One whole plan on `belief` (same size as built for): encoders, then sampling; the
+    /// timing's `encode_s` is the encoder part.
+    pub fn plan(
+        &mut self,
+        ctx: &GpuContext,
+        belief: &BeliefMap,
+        starts: &[Pose],
+        opts: &SampleOpts,
+    ) -> Result<(TrajectorySet, PlanTiming)> {
+        let t0 = std::time::Instant::now();
+        self.set_belief(ctx, belief)?;
+        ctx.wait()?;
+        let encode_s = t0.elapsed().as_secs_f64();
+        let (set, mut timing) = self.sample(ctx, Some(starts), opts, None)?;
+        timing.encode_s = encode_s;
+        Ok((set, timing))
+    }
+
     /// Replaces the belief (same size): uploads it and reruns the encoders.
     pub fn set_belief(&mut self, ctx: &GpuContext, belief: &BeliefMap) -> Result<()> {
         self.vis.set_belief(ctx, belief)?;
@@ -484,4 +507,65 @@ impl GpuSampler {
         ctx.queue.submit([enc.finish()]);
         download(ctx, &self.net.x, n)
     }
+}
+
+/// The same sampling loop on the CPU: candle network, the f64 twins of the sampler kernels
+/// and of the visibility gradient. Runs at most `max_steps` steps (all when None) and returns
+/// the wall time and the number of steps done; the CPU baseline of `bench plan`.
+pub fn sample_cpu(
+    reference: &crate::reference::unet::CandleUnet,
+    belief: &BeliefMap,
+    starts: &[Pose],
+    opts: &SampleOpts,
+    max_steps: Option<usize>,
+) -> Result<(f64, usize)> {
+    let (k, t, c) = (starts.len(), opts.horizon, 4usize);
+    let (h, w) = (belief.height, belief.width);
+    let t0 = std::time::Instant::now();
+    let enc = reference.encode(&belief.weights(), h, w)?;
+    let schedule = Schedule::scaled_linear(reference.config.n_timesteps);
+    let steps = schedule.steps(opts.sampler);
+    let seed = seed32(opts.seed);
+    let st: Vec<f32> = starts.iter().flat_map(|p| encode_pose(p, w, h)).collect();
+    let n = k * c * t;
+    let mut x: Vec<f32> = (0..n)
+        .map(|i| if i % t == 0 { st[(i / (c * t)) * c + (i / t) % c] } else { gauss(seed, 0, i as u32) as f32 })
+        .collect();
+    let limit = max_steps.unwrap_or(steps.len()).min(steps.len());
+    for (i, coefs) in steps.iter().take(limit).enumerate() {
+        let eps_tm = reference.step(&crate::kernels::unet::to_time_major(&x, k, t, c), k, t, coefs.t as f32, &enc)?;
+        let eps = crate::kernels::unet::to_channels_first(&eps_tm, k, t, c);
+        let guided = opts.guidance_scale != 0.0 && i % opts.guidance_every == 0;
+        let grad: Vec<f32> = if guided {
+            let poses = poses_cpu(&x, &eps, k, c, t, coefs, w as f64, h as f64);
+            let trajs: Vec<Vec<Pose>> = (0..k)
+                .map(|b| {
+                    (0..t)
+                        .map(|ti| {
+                            let p = poses[b * t + ti];
+                            Pose::new(p[0], p[1], p[2])
+                        })
+                        .collect()
+                })
+                .collect();
+            let fwd = crate::reference::visibility::forward(belief, &trajs, &opts.sensor);
+            let g = crate::reference::visibility::gradient(belief, &trajs, &opts.sensor, &fwd);
+            g.iter().flat_map(|v| [v[0] as f32, v[1] as f32, v[2] as f32, 0.0]).collect()
+        } else {
+            Vec::new()
+        };
+        let inputs = StepInputs {
+            coefs: *coefs,
+            seed,
+            stream: i as u32 + 1,
+            noise: coefs.sigma > 0.0,
+            starts: Some(&st),
+            guidance: if guided { Some((&grad, opts.guidance_scale * coefs.var)) } else { None },
+            smooth: opts.smooth_scale,
+            width: w as f64,
+            height: h as f64,
+        };
+        x = step_cpu(&x, &eps, k, c, t, &inputs).into_iter().map(|v| v as f32).collect();
+    }
+    Ok((t0.elapsed().as_secs_f64(), limit))
 }
