@@ -28,6 +28,9 @@ pub enum BenchCommand {
 
 #[derive(Args, Debug, Clone)]
 pub struct UnetBenchArgs {
+    /// Use the small test configuration instead of the authors' network (smoke runs).
+    #[arg(long)]
+    pub tiny: bool,
     /// Batch sizes (trajectories per plan).
     #[arg(long, value_delimiter = ',', default_values_t = vec![1, 5, 16])]
     pub k: Vec<usize>,
@@ -74,6 +77,9 @@ pub struct UnetBenchReport {
 
 #[derive(Args, Debug, Clone)]
 pub struct PlanBenchArgs {
+    /// Use the small test configuration instead of the authors' network (smoke runs).
+    #[arg(long)]
+    pub tiny: bool,
     #[arg(long, value_delimiter = ',', default_values_t = vec![1, 3, 5, 16])]
     pub k: Vec<usize>,
     #[arg(long, value_delimiter = ',', default_values_t = vec![64, 144])]
@@ -135,7 +141,7 @@ pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchR
     }
     let ctx = GpuContext::new(adapter)?;
     let kernels = NnKernels::new(&ctx)?;
-    let weights = Weights::random(&UnetConfig::default(), 0)?;
+    let weights = Weights::random(&if a.tiny { UnetConfig::tiny() } else { UnetConfig::default() }, 0)?;
     let reference = CandleUnet::new(&weights)?;
     let belief = synthetic::gaussians(a.size, a.size, 4, 1);
     let bw = belief.weights();
@@ -216,7 +222,7 @@ pub fn plan_bench(adapter: Option<&str>, a: &PlanBenchArgs) -> Result<PlanBenchR
         return Err(Error::invalid("--guidance-every/--cpu-steps", "must be at least 1"));
     }
     let ctx = GpuContext::new(adapter)?;
-    let weights = Weights::random(&UnetConfig::default(), 0)?;
+    let weights = Weights::random(&if a.tiny { UnetConfig::tiny() } else { UnetConfig::default() }, 0)?;
     let reference = if a.no_cpu { None } else { Some(CandleUnet::new(&weights)?) };
     let belief = synthetic::gaussians(a.size, a.size, 4, 1);
     let sensor = Sensor::default();

@@ -1,0 +1,257 @@
+//! The diffusion planner's commands end to end: plan, denoise, benchmark and bench smoke
+//! runs, weight-file errors naming the tensor, reproducible output.
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use diffippo_gpu::planner::diffusion::{UnetConfig, Weights};
+
+fn run(args: &[&str]) -> Output {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_diffippo-gpu"));
+    c.env_remove("DIFFIPPO_ADAPTER");
+    c.args(args).output().expect("binary runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn tiny_weights(dir: &Path, f16: bool) -> (PathBuf, Weights) {
+    let w = Weights::random(&UnetConfig::tiny(), 5).unwrap();
+    let p = dir.join(if f16 { "tiny16.safetensors" } else { "tiny.safetensors" });
+    std::fs::write(&p, w.to_bytes(f16).unwrap()).unwrap();
+    (p, w)
+}
+
+fn belief(dir: &Path) -> PathBuf {
+    let b = diffippo_gpu::belief::synthetic::gaussians(40, 40, 3, 2);
+    let p = dir.join("belief.npy");
+    b.save(&p).unwrap();
+    p
+}
+
+#[test]
+fn plan_with_the_diffusion_planner_is_reproducible() {
+    if common::gpu().is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let (w, _) = tiny_weights(dir.path(), false);
+    let b = belief(dir.path());
+    let out = |name: &str| dir.path().join(name);
+    let args = |o: &Path| {
+        vec![
+            "plan".to_string(),
+            "--planner".into(),
+            "diffusion".into(),
+            "--weights".into(),
+            s(&w).into(),
+            "--belief".into(),
+            s(&b).into(),
+            "--k".into(),
+            "2".into(),
+            "--horizon".into(),
+            "16".into(),
+            "--sampler".into(),
+            "ddim".into(),
+            "--steps".into(),
+            "5".into(),
+            "--seed".into(),
+            "3".into(),
+            "--out".into(),
+            s(o).into(),
+            "--json".into(),
+        ]
+    };
+    let a1 = args(&out("a.csv"));
+    let o = run(&a1.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(j["planner"], "diffusion");
+    assert_eq!(j["lengths"].as_array().unwrap().len(), 2);
+    let a2 = args(&out("b.csv"));
+    let o = run(&a2.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (ta, tb) = (std::fs::read(out("a.csv")).unwrap(), std::fs::read(out("b.csv")).unwrap());
+    assert_eq!(ta, tb, "same seed, same adapter: same bytes");
+    let set = diffippo_gpu::trajectory::TrajectorySet::read_csv(&out("a.csv")).unwrap();
+    assert_eq!(set.trajectories.len(), 2);
+    assert!(set.trajectories.iter().all(|t| t.poses.len() == 16));
+    // the starts are the seeded random starts of the classical planners (upper-left quarter)
+    let starts = diffippo_gpu::planner::random_starts(40, 40, 2, 3);
+    for (t, st) in set.trajectories.iter().zip(&starts) {
+        assert!((t.poses[0].x - st.x).abs() < 1e-3 && (t.poses[0].y - st.y).abs() < 1e-3);
+    }
+}
+
+#[test]
+fn bad_weights_are_refused_naming_the_tensor() {
+    let dir = tempfile::tempdir().unwrap();
+    let b = belief(dir.path());
+    let out = dir.path().join("t.csv");
+    let plan = |w: &Path| {
+        run(&["plan", "--planner", "diffusion", "--weights", s(w), "--belief", s(&b), "--k", "1", "--out", s(&out)])
+    };
+    let o = run(&["plan", "--planner", "diffusion", "--belief", s(&b), "--k", "1", "--out", s(&out)]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--weights"), "{}", stderr(&o));
+    let base = Weights::random(&UnetConfig::tiny(), 1).unwrap();
+    let cases: Vec<(&str, Box<dyn Fn(&mut Weights)>)> = vec![
+        (
+            "mid_attn.fn.fn.to_out.bias",
+            Box::new(|w: &mut Weights| {
+                w.tensors.remove("mid_attn.fn.fn.to_out.bias");
+            }),
+        ),
+        (
+            "downs.9.extra.weight",
+            Box::new(|w: &mut Weights| {
+                let t = w.tensors["final.1.bias"].clone();
+                w.tensors.insert("downs.9.extra.weight".into(), t);
+            }),
+        ),
+        (
+            "ups.0.3.conv.weight",
+            Box::new(|w: &mut Weights| {
+                let t = w.tensors.get_mut("ups.0.3.conv.weight").unwrap();
+                t.shape = vec![t.shape[0], t.shape[1] * t.shape[2]];
+            }),
+        ),
+    ];
+    for (name, edit) in cases {
+        let mut w = base.clone();
+        edit(&mut w);
+        let p = dir.path().join("bad.safetensors");
+        std::fs::write(&p, w.to_bytes(false).unwrap()).unwrap();
+        let o = plan(&p);
+        assert_eq!(o.status.code(), Some(2), "{name}: {}", stderr(&o));
+        assert!(stderr(&o).contains(name), "error should name {name}: {}", stderr(&o));
+        assert!(stderr(&o).contains("bad.safetensors"), "error should name the file: {}", stderr(&o));
+        assert!(!out.exists(), "no partial output");
+    }
+    let junk = dir.path().join("junk.safetensors");
+    std::fs::write(&junk, b"not a safetensors file").unwrap();
+    let o = plan(&junk);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+}
+
+#[test]
+fn denoise_matches_the_candle_reference_for_f32_and_f16_weights() {
+    if common::gpu().is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let b = belief(dir.path());
+    let (bt, t) = (2usize, 16usize);
+    let x: Vec<f32> = (0..bt * t * 4).map(|i| ((i * 37 % 29) as f32 / 14.0) - 1.0).collect();
+    let sample = dir.path().join("x.npy");
+    diffippo_gpu::belief::write_npy_f32(&sample, &[bt as u64, t as u64, 4], &x).unwrap();
+    for f16 in [false, true] {
+        let (wp, _) = tiny_weights(dir.path(), f16);
+        let eps = dir.path().join("eps.npy");
+        let o = run(&[
+            "denoise",
+            "--weights",
+            s(&wp),
+            "--belief",
+            s(&b),
+            "--sample",
+            s(&sample),
+            "--step",
+            "40",
+            "--out",
+            s(&eps),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let (shape, got) = diffippo_gpu::belief::read_npy(&eps, "eps").unwrap();
+        assert_eq!(shape, vec![bt, t, 4]);
+        // the reference loads the same file (f16 rounded the same way)
+        let w = Weights::load(&wp).unwrap();
+        let r = diffippo_gpu::reference::unet::CandleUnet::new(&w).unwrap();
+        let bm = diffippo_gpu::belief::BeliefMap::load(&b).unwrap();
+        let want = r.forward(&x, bt, t, 40.0, &bm.weights(), 40, 40).unwrap();
+        let g: Vec<f64> = got.iter().map(|&v| v as f64).collect();
+        let wv: Vec<f64> = want.iter().map(|&v| v as f64).collect();
+        common::assert_close(if f16 { "denoise f16" } else { "denoise f32" }, &g, &wv, 1e-4, 1e-4);
+    }
+    // a sample of the wrong shape names the file
+    let bad = dir.path().join("bad.npy");
+    diffippo_gpu::belief::write_npy_f32(&bad, &[2, 16, 3], &vec![0.0; 96]).unwrap();
+    let (wp, _) = tiny_weights(dir.path(), false);
+    let eps = dir.path().join("eps2.npy");
+    let o =
+        run(&["denoise", "--weights", s(&wp), "--belief", s(&b), "--sample", s(&bad), "--step", "1", "--out", s(&eps)]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("bad.npy"), "{}", stderr(&o));
+    assert!(!eps.exists());
+}
+
+#[test]
+fn benchmark_runs_the_diffusion_planner_and_benches_smoke() {
+    if common::gpu().is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let (w, _) = tiny_weights(dir.path(), false);
+    let ds = dir.path().join("ds");
+    let o = run(&["dataset", "--kind", "gaussians", "--count", "2", "--size", "32", "--seed", "4", "--out", s(&ds)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rep = dir.path().join("rep");
+    let o = run(&[
+        "benchmark",
+        "--dataset",
+        s(&ds),
+        "--planners",
+        "diffusion,lawnmower",
+        "--k",
+        "1,2",
+        "--weights",
+        s(&w),
+        "--horizon",
+        "16",
+        "--sampler",
+        "ddim",
+        "--steps",
+        "4",
+        "--out",
+        s(&rep),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let csv = std::fs::read_to_string(rep.join("per_map.csv")).unwrap();
+    assert_eq!(csv.lines().filter(|l| l.contains(",diffusion,")).count(), 4, "{csv}");
+    let o = run(&[
+        "bench",
+        "unet",
+        "--tiny",
+        "--k",
+        "2",
+        "--horizon",
+        "16",
+        "--size",
+        "32",
+        "--repeats",
+        "1",
+        "--cpu-repeats",
+        "1",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(j["rows"][0]["gpu_step_ms"].as_f64().unwrap() > 0.0);
+    assert!(j["rows"][0]["cpu_step_ms"].as_f64().unwrap() > 0.0);
+    let o =
+        run(&["bench", "plan", "--tiny", "--k", "2", "--horizon", "16", "--size", "32", "--cpu-steps", "2", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let rows = j["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    assert_eq!(rows[0]["steps"], 150);
+    assert_eq!(rows[0]["guided_steps"], 30);
+    assert_eq!(rows[1]["steps"], 25);
+    assert_eq!(rows[0]["cpu_extrapolated"], true);
+}
