@@ -2,7 +2,7 @@
 //! on random weights and inputs (seed printed; DIFFIPPO_TEST_SEED replays).
 mod common;
 
-use diffippo_gpu::kernels::nn::NnKernels;
+use diffippo_gpu::kernels::nn::{GemmPath, NnKernels};
 use diffippo_gpu::kernels::unet::GpuUnet;
 use diffippo_gpu::planner::diffusion::{UnetConfig, Weights};
 use diffippo_gpu::reference::unet::CandleUnet;
@@ -26,11 +26,19 @@ fn f64s(v: &[f32]) -> Vec<f64> {
 }
 
 fn whole_network(cfg: UnetConfig, b: usize, t: usize, h: usize, w: usize) {
+    whole_network_on(cfg, b, t, h, w, None)
+}
+
+fn whole_network_on(cfg: UnetConfig, b: usize, t: usize, h: usize, w: usize, gemm: Option<GemmPath>) {
     let Some(ctx) = common::gpu() else { return };
     let s = seed();
     let mut rng = ChaCha8Rng::seed_from_u64(s);
     let weights = Weights::random(&cfg, s ^ 1).unwrap();
-    let kernels = NnKernels::new(&ctx).unwrap();
+    let mut kernels = NnKernels::new(&ctx).unwrap();
+    if let Some(g) = gemm {
+        kernels = kernels.with_gemm(g);
+    }
+    eprintln!("GEMM path {:?}", kernels.gemm);
     let net = GpuUnet::new(&ctx, &kernels, &weights, b, t, h, w).unwrap();
     let belief: Vec<f32> = (0..h * w).map(|_| rng.random_range(0.0f32..1.0)).collect();
     let x = randn(&mut rng, b * t * cfg.transition_dim);
@@ -45,6 +53,13 @@ fn whole_network(cfg: UnetConfig, b: usize, t: usize, h: usize, w: usize) {
 #[test]
 fn tiny_network_matches_candle() {
     whole_network(UnetConfig::tiny(), 3, 16, 32, 32);
+}
+
+#[test]
+fn both_gemm_paths_match_candle() {
+    // whichever path the adapter picks by default, the other one is checked here too
+    whole_network_on(UnetConfig::tiny(), 2, 24, 30, 34, Some(GemmPath::Tiled));
+    whole_network_on(UnetConfig::tiny(), 2, 24, 30, 34, Some(GemmPath::Direct));
 }
 
 mod layers {
