@@ -5,7 +5,7 @@
 // Output row n = (nb, t) with nb = n / T, t = n % T goes to
 // dst[y_off + nb y_sb + t y_st + m y_so] (+ bias[m], Mish, + res at the same index).
 // Words: 0 M, 1 N, 2 Kd, 3 M4 / 4, 4 N4 / 4, 5 T, 6 y_sb, 7 y_st, 8 y_so, 9 y_off,
-//        10 flags (1 bias, 4 mish, 8 res).
+//        10 flags (1 bias, 4 mish / 16 quick_gelu / 32 gelu, 8 res).
 struct NnParams {
     w: array<vec4<u32>, 4>,
 }
@@ -21,11 +21,7 @@ fn pu(i: u32) -> u32 {
     return prm.w[i / 4u][i % 4u];
 }
 
-fn mish(x: f32) -> f32 {
-    let sp = max(x, 0.0) + log(1.0 + exp(-abs(x)));
-    let e = exp(-2.0 * sp);
-    return x * (1.0 - e) / (1.0 + e);
-}
+#import activations
 
 fn put(m: u32, n: u32, v: f32) {
     if m >= pu(0u) || n >= pu(1u) {
@@ -38,9 +34,7 @@ fn put(m: u32, n: u32, v: f32) {
     if (f & 1u) != 0u {
         y += bias[m];
     }
-    if (f & 4u) != 0u {
-        y = mish(y);
-    }
+    y = activate(y, f);
     if (f & 8u) != 0u {
         y += res[i];
     }

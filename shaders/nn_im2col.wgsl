@@ -3,11 +3,14 @@
 //           row kk = ci K + j, column n = b Tout + t;
 //   mode 1: a strided matrix x[(n / T) sb + (n % T) st + i si] (Linear), optionally Mish'ed;
 //   mode 2: Conv2d 3 x 3 stride 2 pad 1 of src (1, C, H, W): row kk = (ci 3 + ky) 3 + kx,
-//           column n = oy Wo + ox.
+//           column n = oy Wo + ox;
+//   mode 3: non-overlapping P x P patches of images src (B, C, S, S) (CLIP's patch embedding):
+//           row kk = (c P + ky) P + kx, column n = (b G + py) G + px, G = S / P.
 // Mode 0: one invocation per column (x = n); else one per element (x = n, y = kk). Words:
 //   mode 0: 0 mode, 1 N4, 2 Kd, 3 N, 4 C1, 5 C2, 6 Tin, 7 Tout, 8 K, 9 stride, 10 pad, 11 transposed
 //   mode 1: 0 mode, 1 N4, 2 Kd, 3 N, 4 T, 5 sb, 6 st, 7 si, 8 mish
 //   mode 2: 0 mode, 1 N4, 2 Kd, 3 N, 4 H, 5 W, 6 Wo
+//   mode 3: 0 mode, 1 N4, 2 Kd, 3 N, 4 C, 5 S, 6 P
 #import nn_bindings
 
 fn conv1d_at(ci: u32, j: u32, b: u32, t: u32) -> f32 {
@@ -89,8 +92,20 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             if pu(8u) != 0u {
                 v = mish(v);
             }
-        } else {
+        } else if mode == 2u {
             v = conv2d_at(kk, n);
+        } else {
+            let c_all = pu(4u);
+            let sz = pu(5u);
+            let pp = pu(6u);
+            let g = sz / pp;
+            let c = kk / (pp * pp);
+            let ky = (kk / pp) % pp;
+            let kx = kk % pp;
+            let b = n / (g * g);
+            let py = (n / g) % g;
+            let px = n % g;
+            v = src[((b * c_all + c) * sz + py * pp + ky) * sz + px * pp + kx];
         }
     }
     dst[kk * n4 + n] = v;

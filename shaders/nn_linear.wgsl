@@ -2,7 +2,7 @@
 // and writes both row-major (N, I) and channels-first (B, I, T) tensors: row n = (nb, t)
 // with nb = n / T, t = n % T. M = O, N = rows, Kd = I.
 // Words: 0 N, 1 I, 2 O, 3 T, 4 x_sb, 5 x_st, 6 x_si, 7 y_sb, 8 y_st, 9 y_so,
-//        10 flags (1 bias, 2 mish on x, 4 mish on y, 8 add res indexed like y), 11 y_off.
+//        10 flags (1 bias, 2 mish on x, 4 mish / 16 quick_gelu / 32 gelu on y, 8 add res indexed like y), 11 y_off.
 #import nn_bindings
 #import gemm_tile
 
@@ -33,9 +33,7 @@ fn store(m: u32, n: u32, v: f32) {
     if (f & 1u) != 0u {
         y += bias[m];
     }
-    if (f & 4u) != 0u {
-        y = mish(y);
-    }
+    y = activate(y, f);
     if (f & 8u) != 0u {
         y += res[i];
     }

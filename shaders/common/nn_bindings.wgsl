@@ -23,10 +23,4 @@ fn pf(i: u32) -> f32 {
     return bitcast<f32>(prm.w[i / 4u][i % 4u]);
 }
 
-// mish(x) = x tanh(softplus(x)); softplus >= 0, so tanh(s) = (1 - e^-2s) / (1 + e^-2s) never
-// overflows.
-fn mish(x: f32) -> f32 {
-    let sp = max(x, 0.0) + log(1.0 + exp(-abs(x)));
-    let e = exp(-2.0 * sp);
-    return x * (1.0 - e) / (1.0 + e);
-}
+#import activations

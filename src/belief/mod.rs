@@ -2,6 +2,7 @@
 //! cells removed by thresholding (they weigh 0). Read from `.npy` (2-D float32/float64) or
 //! grayscale PNG (8/16 bit, scaled to [0, 1]); written as `.npy` (float32) or 8-bit PNG.
 
+pub mod clip;
 pub mod dataset;
 pub mod synthetic;
 

@@ -20,12 +20,15 @@ pub enum Kernel {
     Gemm,
     GemmSg,
     Im2col,
+    Embed,
+    Mha,
+    Gather,
     DiffInit,
     DiffStep,
     DiffPoses,
 }
 
-const KERNELS: [(Kernel, &str); 15] = [
+const KERNELS: [(Kernel, &str); 18] = [
     (Kernel::Conv1d, "nn_conv1d"),
     (Kernel::Linear, "nn_linear"),
     (Kernel::GroupNorm, "nn_groupnorm"),
@@ -38,6 +41,9 @@ const KERNELS: [(Kernel, &str); 15] = [
     (Kernel::Gemm, "nn_gemm"),
     (Kernel::GemmSg, "nn_gemm_sg"),
     (Kernel::Im2col, "nn_im2col"),
+    (Kernel::Embed, "nn_embed"),
+    (Kernel::Mha, "nn_mha"),
+    (Kernel::Gather, "nn_gather"),
     (Kernel::DiffInit, "diff_init"),
     (Kernel::DiffStep, "diff_step"),
     (Kernel::DiffPoses, "diff_poses"),

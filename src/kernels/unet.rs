@@ -82,6 +82,30 @@ impl<'a> Builder<'a> {
         res: Option<&wgpu::Buffer>,
         dst: &wgpu::Buffer,
     ) {
+        let a = self.wb(a);
+        self.direct_with(label, gather, src, src2, a, m, n, kd, t, ys, y_off, flags, bias, res, dst)
+    }
+
+    /// [`Builder::direct`] with the A operand given as a buffer (transposed, see [`transpose_a`]).
+    #[allow(clippy::too_many_arguments)]
+    pub fn direct_with(
+        &mut self,
+        label: &str,
+        gather: Words,
+        src: &wgpu::Buffer,
+        src2: Option<&wgpu::Buffer>,
+        a: &wgpu::Buffer,
+        m: usize,
+        n: usize,
+        kd: usize,
+        t: usize,
+        ys: [usize; 3],
+        y_off: usize,
+        flags: usize,
+        bias: Option<&wgpu::Buffer>,
+        res: Option<&wgpu::Buffer>,
+        dst: &wgpu::Buffer,
+    ) {
         let n4 = n.div_ceil(4) * 4;
         let m4 = m.div_ceil(4) * 4;
         let col = self.col(kd * n4);
@@ -106,7 +130,7 @@ impl<'a> Builder<'a> {
             .u(8, ys[2])
             .u(9, y_off)
             .u(10, flags | (bias.is_some() as usize) | (res.is_some() as usize) << 3);
-        let slots = Slots { src: Some(&col), wt: Some(self.wb(a)), bias, res, ..Default::default() };
+        let slots = Slots { src: Some(&col), wt: Some(a), bias, res, ..Default::default() };
         let kernel = if self.kernels.subgroups { Kernel::GemmSg } else { Kernel::Gemm };
         // nn_gemm_sg covers 8 rows per invocation, nn_gemm 4
         let rows_per = if self.kernels.subgroups { 16 } else { 4 };
@@ -259,6 +283,30 @@ impl<'a> Builder<'a> {
         self.conv_block(&format!("{p}.block2"), &h, None, cout, None, Some(&res))
     }
 
+    /// LayerNorm over the last dimension of a row-major (rows, d) matrix with `p.weight`,
+    /// `p.bias` (nn_layernorm with T = 1).
+    pub fn layer_norm_rows(&mut self, p: &str, x: &wgpu::Buffer, rows: usize, d: usize, eps: f64) -> wgpu::Buffer {
+        let out = scratch(self.ctx, p, rows * d);
+        let words = Words::default().u(0, rows).u(1, d).u(2, 1).f(3, eps);
+        let slots = Slots {
+            src: Some(x),
+            wt: Some(self.wb(&format!("{p}.weight"))),
+            bias: Some(self.wb(&format!("{p}.bias"))),
+            ..Default::default()
+        };
+        self.graph.push(
+            self.ctx,
+            self.kernels,
+            Kernel::LayerNorm,
+            p,
+            words,
+            slots,
+            &out,
+            [rows.div_ceil(64) as u32, 1, 1],
+        );
+        out
+    }
+
     /// LayerNorm over channels with `p.g`, `p.b`.
     pub fn layer_norm(&mut self, p: &str, x: &Act) -> Act {
         let out = self.act(p, x.c, x.t);
@@ -331,7 +379,23 @@ impl<'a> Builder<'a> {
             let g =
                 Words::default().u(0, 1).u(4, t).u(5, xs[0]).u(6, xs[1]).u(7, xs[2]).u(8, (flags & 2 != 0) as usize);
             let b = if flags & 1 != 0 { Some(self.wb(&format!("{p}.bias"))) } else { None };
-            self.direct(p, g, x, None, &format!("{p}.weight"), o, rows, i, t, ys, y_off, flags & 4, b, res, y);
+            self.direct(
+                p,
+                g,
+                x,
+                None,
+                &format!("{p}.weight"),
+                o,
+                rows,
+                i,
+                t,
+                ys,
+                y_off,
+                flags & (4 | 16 | 32),
+                b,
+                res,
+                y,
+            );
             return;
         }
         let words = Words::default()

@@ -4,7 +4,7 @@
 mod config;
 pub mod sampler;
 pub mod schedule;
-mod weights;
+pub mod weights;
 
 pub use config::{TensorSpec, UnetConfig};
 pub use sampler::{GpuSampler, PlanTiming, SampleOpts};

@@ -26,6 +26,24 @@ pub struct Weights {
     pub tensors: BTreeMap<String, Tensor>,
 }
 
+/// Every tensor of a safetensors file as f32 (from f32, f16 or bf16), by name.
+pub fn read_tensors(bytes: &[u8], file: &str) -> Result<BTreeMap<String, Tensor>> {
+    let st =
+        SafeTensors::deserialize(bytes).map_err(|e| Error::format(file, format!("not a safetensors file: {e}")))?;
+    let mut tensors = BTreeMap::new();
+    for (name, view) in st.tensors() {
+        let raw = view.data();
+        let data: Vec<f32> = match view.dtype() {
+            Dtype::F32 => raw.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
+            Dtype::F16 => raw.chunks_exact(2).map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
+            Dtype::BF16 => raw.chunks_exact(2).map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
+            d => return Err(Error::format(file, format!("tensor {name} has dtype {d:?}; f32, f16 or bf16 expected"))),
+        };
+        tensors.insert(name, Tensor { shape: view.shape().to_vec(), data });
+    }
+    Ok(tensors)
+}
+
 impl Weights {
     /// The tensor `name`; every name of `config.tensors()` exists once `check` passed.
     pub fn get(&self, name: &str) -> &Tensor {
@@ -85,24 +103,7 @@ impl Weights {
         let (_, meta) = SafeTensors::read_metadata(bytes)
             .map_err(|e| Error::format(file, format!("not a safetensors file: {e}")))?;
         let config = UnetConfig::from_metadata(&meta.metadata().clone().unwrap_or_default(), file)?;
-        let st =
-            SafeTensors::deserialize(bytes).map_err(|e| Error::format(file, format!("not a safetensors file: {e}")))?;
-        let mut tensors = BTreeMap::new();
-        for (name, view) in st.tensors() {
-            let raw = view.data();
-            let data: Vec<f32> = match view.dtype() {
-                Dtype::F32 => raw.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
-                Dtype::F16 => raw.chunks_exact(2).map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
-                Dtype::BF16 => raw.chunks_exact(2).map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
-                d => {
-                    return Err(Error::format(
-                        file,
-                        format!("tensor {name} has dtype {d:?}; f32, f16 or bf16 expected"),
-                    ))
-                }
-            };
-            tensors.insert(name, Tensor { shape: view.shape().to_vec(), data });
-        }
+        let tensors = read_tensors(bytes, file)?;
         let w = Weights { config, tensors };
         w.check(file)?;
         Ok(w)

@@ -1,0 +1,41 @@
+// Activations of the network kernels.
+
+// mish(x) = x tanh(softplus(x)); softplus >= 0, so tanh(s) = (1 - e^-2s) / (1 + e^-2s) never
+// overflows.
+fn mish(x: f32) -> f32 {
+    let sp = max(x, 0.0) + log(1.0 + exp(-abs(x)));
+    let e = exp(-2.0 * sp);
+    return x * (1.0 - e) / (1.0 + e);
+}
+
+// CLIP's quick_gelu: x sigmoid(1.702 x).
+fn quick_gelu(x: f32) -> f32 {
+    return x / (1.0 + exp(-1.702 * x));
+}
+
+// erf by Abramowitz & Stegun 7.1.26 (|error| < 1.5e-7).
+fn erf_approx(x: f32) -> f32 {
+    let a = abs(x);
+    let t = 1.0 / (1.0 + 0.3275911 * a);
+    let p = t * (0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027 + t * 1.061405429))));
+    return sign(x) * (1.0 - p * exp(-a * a));
+}
+
+// The exact (erf) GELU of PyTorch's default.
+fn gelu(x: f32) -> f32 {
+    return 0.5 * x * (1.0 + erf_approx(x * 0.70710678118654752));
+}
+
+// Epilogue activation by flag bits: 4 mish, 16 quick_gelu, 32 gelu.
+fn activate(y: f32, flags: u32) -> f32 {
+    if (flags & 4u) != 0u {
+        return mish(y);
+    }
+    if (flags & 16u) != 0u {
+        return quick_gelu(y);
+    }
+    if (flags & 32u) != 0u {
+        return gelu(y);
+    }
+    return y;
+}

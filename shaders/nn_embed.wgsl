@@ -1,0 +1,32 @@
+// Token embeddings of the CLIP towers, row-major (B L, D):
+//   mode 0 (vision): row (b, 0) = class embedding (wt) + pos[0]; row (b, l) = patch row
+//          src[(b (L - 1) + l - 1)] + pos[l], pos = bias (L, D);
+//   mode 1 (text): row (b, l) = token_embedding (wt) [ids (src, as f32) [b L + l]] + pos[l].
+// One invocation per element. Words: 0 B, 1 L, 2 D, 3 mode.
+#import nn_bindings
+
+@compute @workgroup_size(64)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let l_all = pu(1u);
+    let d_all = pu(2u);
+    let i = gid.x;
+    if i >= pu(0u) * l_all * d_all {
+        return;
+    }
+    let d = i % d_all;
+    let row = i / d_all;
+    let l = row % l_all;
+    let b = row / l_all;
+    var v: f32;
+    if pu(3u) == 0u {
+        if l == 0u {
+            v = wt[d];
+        } else {
+            v = src[(b * (l_all - 1u) + l - 1u) * d_all + d];
+        }
+    } else {
+        let id = u32(src[row]);
+        v = wt[id * d_all + d];
+    }
+    dst[i] = v + bias[l * d_all + d];
+}

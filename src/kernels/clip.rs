@@ -1,0 +1,344 @@
+//! CLIP's vision and text towers on the GPU, recorded once per batch shape with the network
+//! layer kernels (GEMMs, row LayerNorm, fused multi-head attention, embeddings, pooling).
+
+use std::collections::HashMap;
+
+use super::nn::{download, scratch, upload, GemmPath, Graph, Kernel, NnKernels, Slots, Words};
+use super::unet::{transpose_a, Builder};
+use crate::belief::clip::{Act, ClipWeights};
+use crate::error::{Error, Result};
+use crate::gpu::GpuContext;
+use crate::planner::diffusion::UnetConfig;
+
+/// Uploads the CLIP tensors: GEMM weights transposed for the direct path, the patch embedding
+/// always as a GEMM operand (it runs through im2col on every path).
+fn upload_clip(ctx: &GpuContext, w: &ClipWeights, gemm: GemmPath) -> Result<HashMap<String, wgpu::Buffer>> {
+    let mut bufs = HashMap::new();
+    if let Some((n, _)) = w.tensors.iter().find(|(_, t)| (t.data.len() * 4) as u64 > ctx.max_binding()) {
+        return Err(Error::invalid("--clip", format!("tensor {n} is larger than one GPU binding")));
+    }
+    ctx.scoped("uploading CLIP weights", || {
+        for (n, t) in &w.tensors {
+            let linear = t.shape.len() == 2 && !n.contains("embedding");
+            let data = if n.ends_with("patch_embedding.weight") || (linear && gemm == GemmPath::Direct) {
+                transpose_a(&t.data, &t.shape, false)
+            } else {
+                t.data.clone()
+            };
+            bufs.insert(n.clone(), upload(ctx, n, &data));
+        }
+    })?;
+    Ok(bufs)
+}
+
+/// One tower's recorded graph for a fixed batch.
+pub struct Tower {
+    pub graph: Graph,
+    /// Input: pixels (B, C, S, S) or token ids (B, L) as f32.
+    pub input: wgpu::Buffer,
+    /// Rows to pool (as f32 indices into the B L token rows), written per batch for text.
+    pub pool_idx: wgpu::Buffer,
+    /// Output (B, projection_dim), not normalised.
+    pub out: wgpu::Buffer,
+    pub batch: usize,
+    pub seq: usize,
+}
+
+pub struct GpuClip {
+    pub weights: ClipWeights,
+    bufs: HashMap<String, wgpu::Buffer>,
+    kernels: NnKernels,
+}
+
+fn act_flag(a: Act) -> usize {
+    match a {
+        Act::QuickGelu => 16,
+        Act::Gelu => 32,
+    }
+}
+
+impl GpuClip {
+    pub fn new(ctx: &GpuContext, weights: ClipWeights) -> Result<Self> {
+        let kernels = NnKernels::new(ctx)?;
+        let bufs = upload_clip(ctx, &weights, kernels.gemm)?;
+        Ok(GpuClip { weights, bufs, kernels })
+    }
+
+    /// The encoder layers of `tower` on x (rows = B L, D) in place of a new buffer.
+    #[allow(clippy::too_many_arguments)]
+    fn encoder(
+        &self,
+        bl: &mut Builder,
+        tower: &str,
+        x: wgpu::Buffer,
+        batch: usize,
+        seq: usize,
+        d: usize,
+        ff: usize,
+        layers: usize,
+        heads: usize,
+        act: Act,
+        eps: f64,
+        causal: bool,
+    ) -> wgpu::Buffer {
+        let rows = batch * seq;
+        let ctx = bl.ctx;
+        let mut h = x;
+        let dh = d / heads;
+        for l in 0..layers {
+            let p = format!("{tower}.encoder.layers.{l}");
+            let n1 = bl.layer_norm_rows(&format!("{p}.layer_norm1"), &h, rows, d, eps);
+            let qkv = scratch(ctx, "qkv", rows * 3 * d);
+            for (i, proj) in ["q_proj", "k_proj", "v_proj"].iter().enumerate() {
+                let name = format!("{p}.self_attn.{proj}");
+                bl.linear(&name, &n1, rows, 1, [d, 0, 1], d, d, &qkv, [3 * d, 0, 1], i * d, 1, None);
+            }
+            let a = scratch(ctx, "attn", rows * d);
+            let words = Words::default()
+                .u(0, rows)
+                .u(1, seq)
+                .u(2, heads)
+                .u(3, dh)
+                .f(4, (dh as f64).powf(-0.5))
+                .u(5, causal as usize);
+            let slots = Slots { src: Some(&qkv), ..Default::default() };
+            bl.graph.push(ctx, &self.kernels, Kernel::Mha, &p, words, slots, &a, [rows as u32, heads as u32, 1]);
+            let h2 = scratch(ctx, "h2", rows * d);
+            bl.linear(&format!("{p}.self_attn.out_proj"), &a, rows, 1, [d, 0, 1], d, d, &h2, [d, 0, 1], 0, 1, Some(&h));
+            let n2 = bl.layer_norm_rows(&format!("{p}.layer_norm2"), &h2, rows, d, eps);
+            let f = scratch(ctx, "mlp", rows * ff);
+            bl.linear(
+                &format!("{p}.mlp.fc1"),
+                &n2,
+                rows,
+                1,
+                [d, 0, 1],
+                d,
+                ff,
+                &f,
+                [ff, 0, 1],
+                0,
+                1 | act_flag(act),
+                None,
+            );
+            let h3 = scratch(ctx, "h3", rows * d);
+            bl.linear(&format!("{p}.mlp.fc2"), &f, rows, 1, [ff, 0, 1], ff, d, &h3, [d, 0, 1], 0, 1, Some(&h2));
+            h = h3;
+        }
+        h
+    }
+
+    /// The vision tower for `batch` images of (C, S, S), CLIP-normalised pixels.
+    pub fn vision(&self, ctx: &GpuContext, batch: usize) -> Result<Tower> {
+        let cfg = &self.weights.config;
+        let v = &cfg.vision_config;
+        let dummy = UnetConfig::default();
+        let mut bl = Builder::new(ctx, &self.kernels, &self.bufs, &dummy, batch);
+        let (d, s, p, c) = (v.hidden_size, v.image_size, v.patch_size, v.num_channels);
+        let np = cfg.num_patches();
+        let seq = np + 1;
+        let pixels = scratch(ctx, "pixels", batch * c * s * s);
+        let patches = scratch(ctx, "patches", batch * np * d);
+        let g = Words::default().u(0, 3).u(4, c).u(5, s).u(6, p);
+        let pw = self.bufs.get("vision_model.embeddings.patch_embedding.weight").expect("checked at load");
+        bl.direct_with(
+            "patch_embedding",
+            g,
+            &pixels,
+            None,
+            pw,
+            d,
+            batch * np,
+            c * p * p,
+            1,
+            [d, 0, 1],
+            0,
+            0,
+            None,
+            None,
+            &patches,
+        );
+        let x = scratch(ctx, "embeddings", batch * seq * d);
+        let words = Words::default().u(0, batch).u(1, seq).u(2, d).u(3, 0);
+        let slots = Slots {
+            src: Some(&patches),
+            wt: Some(&self.bufs["vision_model.embeddings.class_embedding"]),
+            bias: Some(&self.bufs["vision_model.embeddings.position_embedding.weight"]),
+            ..Default::default()
+        };
+        let n = batch * seq * d;
+        bl.graph.push(
+            ctx,
+            &self.kernels,
+            Kernel::Embed,
+            "vision embeddings",
+            words,
+            slots,
+            &x,
+            [n.div_ceil(64) as u32, 1, 1],
+        );
+        let eps = v.layer_norm_eps;
+        let h = bl.layer_norm_rows("vision_model.pre_layrnorm", &x, batch * seq, d, eps);
+        let h = self.encoder(
+            &mut bl,
+            "vision_model",
+            h,
+            batch,
+            seq,
+            d,
+            v.intermediate_size,
+            v.num_hidden_layers,
+            v.num_attention_heads,
+            v.hidden_act,
+            eps,
+            false,
+        );
+        let idx: Vec<f32> = (0..batch).map(|b| (b * seq) as f32).collect();
+        let pool_idx = upload(ctx, "pool idx", &idx);
+        let out = self.pool_project(
+            &mut bl,
+            &h,
+            &pool_idx,
+            batch,
+            d,
+            "vision_model.post_layernorm",
+            "visual_projection",
+            eps,
+        );
+        Ok(Tower { graph: bl.graph, input: pixels, pool_idx, out, batch, seq })
+    }
+
+    /// The text tower for `batch` token sequences of length `seq` (<= max positions).
+    pub fn text(&self, ctx: &GpuContext, batch: usize, seq: usize) -> Result<Tower> {
+        let cfg = &self.weights.config;
+        let t = &cfg.text_config;
+        if seq == 0 || seq > t.max_position_embeddings {
+            return Err(Error::invalid(
+                "text",
+                format!("{seq} tokens; the model takes 1 to {}", t.max_position_embeddings),
+            ));
+        }
+        let dummy = UnetConfig::default();
+        let mut bl = Builder::new(ctx, &self.kernels, &self.bufs, &dummy, batch);
+        let d = t.hidden_size;
+        let ids = scratch(ctx, "token ids", batch * seq);
+        let x = scratch(ctx, "embeddings", batch * seq * d);
+        let words = Words::default().u(0, batch).u(1, seq).u(2, d).u(3, 1);
+        let slots = Slots {
+            src: Some(&ids),
+            wt: Some(&self.bufs["text_model.embeddings.token_embedding.weight"]),
+            bias: Some(&self.bufs["text_model.embeddings.position_embedding.weight"]),
+            ..Default::default()
+        };
+        let n = batch * seq * d;
+        bl.graph.push(
+            ctx,
+            &self.kernels,
+            Kernel::Embed,
+            "text embeddings",
+            words,
+            slots,
+            &x,
+            [n.div_ceil(64) as u32, 1, 1],
+        );
+        let eps = t.layer_norm_eps;
+        let h = self.encoder(
+            &mut bl,
+            "text_model",
+            x,
+            batch,
+            seq,
+            d,
+            t.intermediate_size,
+            t.num_hidden_layers,
+            t.num_attention_heads,
+            t.hidden_act,
+            eps,
+            true,
+        );
+        let pool_idx = scratch(ctx, "pool idx", batch);
+        let out =
+            self.pool_project(&mut bl, &h, &pool_idx, batch, d, "text_model.final_layer_norm", "text_projection", eps);
+        Ok(Tower { graph: bl.graph, input: ids, pool_idx, out, batch, seq })
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn pool_project(
+        &self,
+        bl: &mut Builder,
+        h: &wgpu::Buffer,
+        idx: &wgpu::Buffer,
+        batch: usize,
+        d: usize,
+        norm: &str,
+        proj: &str,
+        eps: f64,
+    ) -> wgpu::Buffer {
+        let ctx = bl.ctx;
+        let pooled = scratch(ctx, "pooled", batch * d);
+        let words = Words::default().u(0, batch).u(1, d);
+        let slots = Slots { src: Some(h), wt: Some(idx), ..Default::default() };
+        bl.graph.push(
+            ctx,
+            &self.kernels,
+            Kernel::Gather,
+            "pool",
+            words,
+            slots,
+            &pooled,
+            [(batch * d).div_ceil(64) as u32, 1, 1],
+        );
+        let normed = bl.layer_norm_rows(norm, &pooled, batch, d, eps);
+        let pd = self.weights.config.projection_dim;
+        let out = scratch(ctx, "embedding", batch * pd);
+        bl.linear(proj, &normed, batch, 1, [d, 0, 1], d, pd, &out, [pd, 0, 1], 0, 0, None);
+        out
+    }
+
+    fn run(&self, ctx: &GpuContext, tower: &Tower) -> Result<Vec<f32>> {
+        ctx.scoped("CLIP tower", || {
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            tower.graph.record(&self.kernels, &mut enc, 0..tower.graph.ops.len());
+            ctx.queue.submit([enc.finish()]);
+        })?;
+        download(ctx, &tower.out, tower.batch * self.weights.config.projection_dim)
+    }
+
+    /// Image embeddings (B, projection_dim) of CLIP-normalised pixels (B, C, S, S).
+    pub fn embed_images(&self, ctx: &GpuContext, tower: &Tower, pixels: &[f32]) -> Result<Vec<f32>> {
+        let v = &self.weights.config.vision_config;
+        let n = tower.batch * v.num_channels * v.image_size * v.image_size;
+        if pixels.len() != n {
+            return Err(Error::invalid("images", format!("{} pixel values for a batch needing {n}", pixels.len())));
+        }
+        ctx.queue.write_buffer(&tower.input, 0, bytemuck::cast_slice(pixels));
+        self.run(ctx, tower)
+    }
+
+    /// Text embeddings (B, projection_dim) of token ids (B, seq); pooled at the end token, the
+    /// position of the largest id as the reference does.
+    pub fn embed_texts(&self, ctx: &GpuContext, tower: &Tower, ids: &[u32]) -> Result<Vec<f32>> {
+        if ids.len() != tower.batch * tower.seq {
+            return Err(Error::invalid(
+                "text",
+                format!("{} token ids for a batch needing {}", ids.len(), tower.batch * tower.seq),
+            ));
+        }
+        let vocab = self.weights.config.text_config.vocab_size as u32;
+        if let Some(bad) = ids.iter().find(|&&i| i >= vocab) {
+            return Err(Error::invalid("text", format!("token id {bad} is outside the vocabulary of {vocab}")));
+        }
+        let f: Vec<f32> = ids.iter().map(|&i| i as f32).collect();
+        ctx.queue.write_buffer(&tower.input, 0, bytemuck::cast_slice(&f));
+        let idx: Vec<f32> = ids
+            .chunks(tower.seq)
+            .enumerate()
+            .map(|(b, row)| {
+                let pos = row.iter().enumerate().max_by_key(|(i, &v)| (v, std::cmp::Reverse(*i))).map_or(0, |(i, _)| i);
+                (b * tower.seq + pos) as f32
+            })
+            .collect();
+        ctx.queue.write_buffer(&tower.pool_idx, 0, bytemuck::cast_slice(&idx));
+        self.run(ctx, tower)
+    }
+}
