@@ -80,3 +80,44 @@ fn bad_checkpoints_name_the_file_and_tensor() {
     let e = ClipWeights::load(empty.path()).unwrap_err().to_string();
     assert!(e.contains("config.json") && e.contains("openai/clip-vit-base-patch32"), "{e}");
 }
+
+#[test]
+fn tokenizer_wraps_the_tokenizers_crate_with_clip_rules() {
+    use diffippo_gpu::belief::clip::ClipTokenizer;
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/tokenizer/tiny_clip_tokenizer.json");
+    let tok = ClipTokenizer::load(&path, 77).unwrap();
+    let long = "a burning building ".repeat(40);
+    let awkward = [
+        "a satellite photo of a burning building.",
+        "",
+        "   Burning   BUILDING!!! ",
+        "smoke, fire & ash: 100% (really?)",
+        "café naïve façade",
+        "火事の建物 🔥🏠",
+        "it's the house's roof, isn't it?",
+        "tab\tand\nnewline",
+        long.as_str(),
+    ];
+    for text in awkward {
+        let ids = tok.encode(text).unwrap();
+        assert_eq!(ids.len(), 77, "{text:?}");
+        assert_eq!(ids[0], tok.start, "{text:?}");
+        let direct: Vec<u32> = tok.inner().encode(text, true).unwrap().get_ids().to_vec();
+        assert_eq!(direct.first(), Some(&tok.start), "the post-processor adds the start token");
+        assert_eq!(direct.last(), Some(&tok.end), "the post-processor adds the end token");
+        if direct.len() <= 77 {
+            assert_eq!(&ids[..direct.len()], &direct[..], "{text:?}");
+            assert!(ids[direct.len()..].iter().all(|&i| i == tok.end), "padded with the end token");
+        } else {
+            assert_eq!(&ids[..76], &direct[..76], "{text:?}");
+            assert_eq!(ids[76], tok.end, "truncation keeps the end token last");
+        }
+        // pooling position (first largest id) is the end of the real text
+        let pos = ids.iter().position(|&i| i == tok.end).unwrap();
+        assert_eq!(pos, direct.len().min(77) - 1, "{text:?}");
+    }
+    // normalisation: case and runs of whitespace do not change the ids
+    assert_eq!(tok.encode("Burning  Building").unwrap(), tok.encode("burning building").unwrap());
+    assert_ne!(tok.encode("burning building").unwrap(), tok.encode("burning bridge").unwrap());
+    assert!(ClipTokenizer::load(std::path::Path::new("/nonexistent/tokenizer.json"), 77).is_err());
+}
