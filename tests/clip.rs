@@ -121,3 +121,121 @@ fn tokenizer_wraps_the_tokenizers_crate_with_clip_rules() {
     assert_ne!(tok.encode("burning building").unwrap(), tok.encode("burning bridge").unwrap());
     assert!(ClipTokenizer::load(std::path::Path::new("/nonexistent/tokenizer.json"), 77).is_err());
 }
+
+mod generator {
+    use super::*;
+    use diffippo_gpu::belief::clip::ClipTokenizer;
+    use diffippo_gpu::belief::openvocab::{self, BeliefParams, Threshold};
+
+    fn tokenizer() -> ClipTokenizer {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/tokenizer/tiny_clip_tokenizer.json");
+        ClipTokenizer::load(&path, 16).unwrap()
+    }
+
+    /// The small CLIP with a vocabulary as large as the test tokenizer's.
+    fn clip_dir() -> tempfile::TempDir {
+        let mut j = small_json();
+        j["text_config"]["vocab_size"] = serde_json::json!(634);
+        let cfg: ClipConfig = serde_json::from_value(j.clone()).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        ClipWeights::random(cfg, 3).unwrap().save(dir.path(), &j).unwrap();
+        dir
+    }
+
+    #[test]
+    fn crop_kernel_matches_its_twin() {
+        let Some(ctx) = common::gpu() else { return };
+        let s = seed();
+        let mut rng = ChaCha8Rng::seed_from_u64(s);
+        let dir = clip_dir();
+        let gpu = GpuClip::new(&ctx, ClipWeights::load(dir.path()).unwrap()).unwrap();
+        let (h, w) = (70, 90);
+        let rgb: Vec<f32> = (0..h * w * 3).map(|_| rng.random_range(0.0f32..255.0)).collect();
+        // windows larger, equal and smaller than the model's 32 px input
+        for win in [64usize, 32, 20] {
+            let origins =
+                [(0usize, 0usize), (w - win, h - win), (rng.random_range(0..w - win), rng.random_range(0..h - win))];
+            let tower = gpu.vision(&ctx, origins.len()).unwrap();
+            let image = diffippo_gpu::kernels::nn::upload(&ctx, "image", &rgb);
+            let o: Vec<f32> = origins.iter().flat_map(|&(x, y)| [x as f32, y as f32]).collect();
+            let obuf = diffippo_gpu::kernels::nn::upload(&ctx, "origins", &o);
+            let crops = gpu.crops(&ctx, &image, h, w, win, &obuf, &tower);
+            gpu.embed_crops(&ctx, &crops, &tower).unwrap();
+            let got = gpu.read_input(&ctx, &tower).unwrap();
+            let want: Vec<f64> =
+                origins.iter().flat_map(|&(x, y)| openvocab::crop_cpu(&rgb, w, x, y, win, 32)).collect();
+            common::assert_close(&format!("crops win {win}"), &f64s(&got), &want, 1e-4, 1e-4);
+        }
+    }
+
+    #[test]
+    fn post_processing_steps() {
+        // windows cover the image, the last flush with the border
+        let o = openvocab::windows(300, 500, 224, 112);
+        assert_eq!(o, vec![(0, 0), (112, 0), (224, 0), (276, 0), (0, 76), (112, 76), (224, 76), (276, 76)]);
+        // aggregation: the mean over covering windows, by hand on a 4 x 4 grid
+        let a = openvocab::aggregate(&[1.0, 3.0], &[(0, 0), (2, 0)], 2, 4, 4, 4);
+        assert_eq!(&a[0..4], &[1.0, 1.0, 3.0, 3.0]);
+        assert!(a[8].is_nan(), "uncovered cells have no score");
+        let o = openvocab::aggregate(&[1.0, 3.0], &[(0, 0), (1, 0)], 3, 3, 4, 4);
+        assert_eq!(o[1], 2.0, "a cell under both windows averages them");
+        // Otsu splits a bimodal sample between its modes
+        let v: Vec<f64> = (0..200)
+            .map(|i| if i % 2 == 0 { 0.2 + (i % 7) as f64 * 0.01 } else { 0.8 - (i % 5) as f64 * 0.01 })
+            .collect();
+        let t = openvocab::otsu(&v);
+        assert!(v.iter().all(|&x| (x < t) == (x < 0.5)), "otsu {t} must separate the two modes");
+        let pct = openvocab::threshold_level(
+            &(0..101).map(|i| i as f64 / 100.0).collect::<Vec<_>>(),
+            Threshold::Percentile(30.0),
+        )
+        .unwrap();
+        assert!((pct - 0.3).abs() < 1e-12);
+        assert_eq!("fixed:0.4".parse::<Threshold>().unwrap(), Threshold::Fixed(0.4));
+        assert!(
+            "fixed:2".parse::<Threshold>().is_err()
+                && "percentile:101".parse::<Threshold>().is_err()
+                && "median".parse::<Threshold>().is_err()
+        );
+        // smoothing keeps a constant map and spreads a spike symmetrically
+        let mut spike = vec![0.0; 81];
+        spike[40] = 1.0;
+        let sm = openvocab::gaussian_smooth(&spike, 9, 1.0);
+        assert!((sm.iter().sum::<f64>() - 1.0).abs() < 1e-9);
+        assert!((sm[39] - sm[41]).abs() < 1e-12 && (sm[31] - sm[49]).abs() < 1e-12 && sm[40] > sm[39]);
+    }
+
+    #[test]
+    fn belief_from_an_image_has_the_requested_shape_and_thresholds() {
+        let Some(ctx) = common::gpu() else { return };
+        let dir = clip_dir();
+        let gpu = GpuClip::new(&ctx, ClipWeights::load(dir.path()).unwrap()).unwrap();
+        let tok = tokenizer();
+        let (h, w) = (96, 128);
+        let rgb: Vec<f32> = (0..h * w * 3).map(|i| ((i * 7919) % 256) as f32).collect();
+        let p = BeliefParams {
+            window: 32,
+            stride: 16,
+            size: 24,
+            batch: 8,
+            threshold: Threshold::Percentile(25.0),
+            ..Default::default()
+        };
+        let (b, scores, t) = openvocab::generate(&ctx, &gpu, &tok, &rgb, h, w, "burning building", &p).unwrap();
+        assert_eq!((b.height, b.width), (24, 24));
+        assert_eq!(t.windows, openvocab::windows(h, w, 32, 16).len());
+        assert_eq!(scores.len(), t.windows);
+        assert!(scores.iter().all(|s| s.abs() <= 1.0 + 1e-6), "cosine similarities");
+        let removed = b.data.iter().filter(|v| v.is_nan()).count();
+        assert!((100..=190).contains(&removed), "about a quarter of 576 cells removed, got {removed}");
+        assert!(b.data.iter().filter(|v| !v.is_nan()).all(|&v| (0.0..=1.0).contains(&v)));
+        // the same inputs give the same map; another query another one
+        let (b2, ..) = openvocab::generate(&ctx, &gpu, &tok, &rgb, h, w, "burning building", &p).unwrap();
+        assert_eq!(format!("{:?}", b.data), format!("{:?}", b2.data));
+        let p2 =
+            BeliefParams { negatives: vec!["road".into(), "tree".into()], threshold: Threshold::None, ..p.clone() };
+        let (b3, s3, _) = openvocab::generate(&ctx, &gpu, &tok, &rgb, h, w, "burning building", &p2).unwrap();
+        assert!(s3.iter().all(|s| (0.0..=1.0).contains(s)), "with negatives scores are probabilities");
+        assert!(b3.data.iter().all(|v| !v.is_nan()));
+    }
+}

@@ -4,6 +4,7 @@
 
 pub mod clip;
 pub mod dataset;
+pub mod openvocab;
 pub mod synthetic;
 
 use std::path::Path;

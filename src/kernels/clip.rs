@@ -295,6 +295,51 @@ impl GpuClip {
         out
     }
 
+    /// A graph that crops `tower.batch` windows of side `win` at the origins in `origins`
+    /// (2 f32 each) out of `image` (H x W x 3, 0..255) into the vision tower's input.
+    pub fn crops(
+        &self,
+        ctx: &GpuContext,
+        image: &wgpu::Buffer,
+        h: usize,
+        w: usize,
+        win: usize,
+        origins: &wgpu::Buffer,
+        tower: &Tower,
+    ) -> Graph {
+        let s = self.weights.config.vision_config.image_size;
+        let mut g = Graph::new(ctx);
+        let words = Words::default().u(0, tower.batch).u(1, h).u(2, w).u(3, win).u(4, s);
+        let slots = Slots { src: Some(image), wt: Some(origins), ..Default::default() };
+        g.push(
+            ctx,
+            &self.kernels,
+            Kernel::Crops,
+            "crops",
+            words,
+            slots,
+            &tower.input,
+            [(s * s).div_ceil(64) as u32, 3, tower.batch as u32],
+        );
+        g
+    }
+
+    /// Crops (already recorded in `crops`) then the vision tower, one submit; embeddings back.
+    pub fn embed_crops(&self, ctx: &GpuContext, crops: &Graph, tower: &Tower) -> Result<Vec<f32>> {
+        ctx.scoped("CLIP crops", || {
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            crops.record(&self.kernels, &mut enc, 0..crops.ops.len());
+            ctx.queue.submit([enc.finish()]);
+        })?;
+        self.run(ctx, tower)
+    }
+
+    /// Reads the vision tower's input back (tests of the crop kernel).
+    pub fn read_input(&self, ctx: &GpuContext, tower: &Tower) -> Result<Vec<f32>> {
+        let v = &self.weights.config.vision_config;
+        download(ctx, &tower.input, tower.batch * v.num_channels * v.image_size * v.image_size)
+    }
+
     fn run(&self, ctx: &GpuContext, tower: &Tower) -> Result<Vec<f32>> {
         ctx.scoped("CLIP tower", || {
             let mut enc = ctx.device.create_command_encoder(&Default::default());

@@ -23,12 +23,13 @@ pub enum Kernel {
     Embed,
     Mha,
     Gather,
+    Crops,
     DiffInit,
     DiffStep,
     DiffPoses,
 }
 
-const KERNELS: [(Kernel, &str); 18] = [
+const KERNELS: [(Kernel, &str); 19] = [
     (Kernel::Conv1d, "nn_conv1d"),
     (Kernel::Linear, "nn_linear"),
     (Kernel::GroupNorm, "nn_groupnorm"),
@@ -44,6 +45,7 @@ const KERNELS: [(Kernel, &str); 18] = [
     (Kernel::Embed, "nn_embed"),
     (Kernel::Mha, "nn_mha"),
     (Kernel::Gather, "nn_gather"),
+    (Kernel::Crops, "nn_crops"),
     (Kernel::DiffInit, "diff_init"),
     (Kernel::DiffStep, "diff_step"),
     (Kernel::DiffPoses, "diff_poses"),

@@ -1,0 +1,63 @@
+// CLIP preprocessing of sliding windows on the GPU: window c of side `win` at origin
+// (wt[2c], wt[2c + 1]) of an RGB image (src: H x W x 3, values 0..255, row-major) is resampled to
+// S x S with PIL's antialiased bicubic (a = -0.5, support 2 max(scale, 1), taps clipped to the
+// window and the weights renormalised), then normalised with CLIP's mean and std, into
+// dst (B, 3, S, S). One invocation per output pixel and channel.
+// Words: 0 B, 1 H, 2 W, 3 win, 4 S.
+#import nn_bindings
+
+fn cubic(x: f32) -> f32 {
+    let a = -0.5;
+    let t = abs(x);
+    if t < 1.0 {
+        return ((a + 2.0) * t - (a + 3.0)) * t * t + 1.0;
+    }
+    if t < 2.0 {
+        return (((t - 5.0) * t + 8.0) * t - 4.0) * a;
+    }
+    return 0.0;
+}
+
+@compute @workgroup_size(64)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let w_img = pu(2u);
+    let win = pu(3u);
+    let s = pu(4u);
+    if gid.x >= s * s {
+        return;
+    }
+    let ch = gid.y;
+    let c = gid.z;
+    let oy = gid.x / s;
+    let ox = gid.x % s;
+    let x0 = wt[2u * c];
+    let y0 = wt[2u * c + 1u];
+    let scale = f32(win) / f32(s);
+    let fs = max(scale, 1.0);
+    let support = 2.0 * fs;
+    let cx = (f32(ox) + 0.5) * scale;
+    let cy = (f32(oy) + 0.5) * scale;
+    let xa = u32(max(floor(cx - support + 0.5), 0.0));
+    let xb = u32(min(floor(cx + support + 0.5), f32(win)));
+    let ya = u32(max(floor(cy - support + 0.5), 0.0));
+    let yb = u32(min(floor(cy + support + 0.5), f32(win)));
+    var acc = 0.0;
+    var wsum_y = 0.0;
+    for (var y = ya; y < yb; y++) {
+        let wy = cubic((f32(y) + 0.5 - cy) / fs);
+        var row = 0.0;
+        var wsum_x = 0.0;
+        for (var x = xa; x < xb; x++) {
+            let wx = cubic((f32(x) + 0.5 - cx) / fs);
+            let p = ((u32(y0) + y) * w_img + u32(x0) + x) * 3u + ch;
+            row += wx * src[p];
+            wsum_x += wx;
+        }
+        acc += wy * row / wsum_x;
+        wsum_y += wy;
+    }
+    var mu = array<f32, 3>(0.48145466, 0.4578275, 0.40821073);
+    var sd = array<f32, 3>(0.26862954, 0.26130258, 0.27577711);
+    let v = acc / wsum_y / 255.0;
+    dst[((c * 3u + ch) * s + oy) * s + ox] = (v - mu[ch]) / sd[ch];
+}
