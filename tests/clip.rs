@@ -239,3 +239,110 @@ mod generator {
         assert!(b3.data.iter().all(|v| !v.is_nan()));
     }
 }
+
+mod cli {
+    use super::*;
+    use std::process::Command;
+
+    fn run(args: &[&str]) -> std::process::Output {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_diffippo-gpu"));
+        c.env_remove("DIFFIPPO_ADAPTER");
+        c.args(args).output().expect("binary runs")
+    }
+
+    fn checkpoint() -> tempfile::TempDir {
+        let mut j = small_json();
+        j["text_config"]["vocab_size"] = serde_json::json!(634);
+        let cfg: ClipConfig = serde_json::from_value(j.clone()).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        ClipWeights::random(cfg, 4).unwrap().save(dir.path(), &j).unwrap();
+        let tok = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/tokenizer/tiny_clip_tokenizer.json");
+        std::fs::copy(tok, dir.path().join("tokenizer.json")).unwrap();
+        dir
+    }
+
+    #[test]
+    fn belief_without_a_checkpoint_says_where_to_get_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("out");
+        let img = dir.path().join("x.png");
+        image::RgbImage::new(64, 64).save(&img).unwrap();
+        let o = run(&["belief", "--image", img.to_str().unwrap(), "--query", "fire", "--out", out.to_str().unwrap()]);
+        assert_eq!(o.status.code(), Some(2));
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            e.contains("--clip") && e.contains("openai/clip-vit-base-patch32") && e.contains("tokenizer.json"),
+            "{e}"
+        );
+        assert!(!out.exists(), "no output without a model");
+    }
+
+    #[test]
+    fn belief_and_clip_embed_write_their_outputs() {
+        if common::gpu().is_none() {
+            return;
+        }
+        let ck = checkpoint();
+        let dir = tempfile::tempdir().unwrap();
+        let img = dir.path().join("scene.png");
+        image::RgbImage::from_fn(120, 80, |x, y| image::Rgb([(x * 2) as u8, (y * 3) as u8, ((x + y) % 256) as u8]))
+            .save(&img)
+            .unwrap();
+        let out = dir.path().join("b");
+        let o = run(&[
+            "belief",
+            "--image",
+            img.to_str().unwrap(),
+            "--query",
+            "burning building",
+            "--clip",
+            ck.path().to_str().unwrap(),
+            "--window",
+            "40",
+            "--stride",
+            "20",
+            "--size",
+            "32",
+            "--threshold",
+            "otsu",
+            "--out",
+            out.to_str().unwrap(),
+            "--json",
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        for f in ["belief.npy", "belief.png", "overlay.png", "mask.png", "belief.json"] {
+            assert!(out.join(f).exists(), "{f} missing");
+        }
+        let b = diffippo_gpu::belief::BeliefMap::load(&out.join("belief.npy")).unwrap();
+        assert_eq!((b.height, b.width), (32, 32));
+        let j: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("belief.json")).unwrap()).unwrap();
+        assert_eq!(j["params"]["window"], 40);
+        assert_eq!(j["params"]["threshold"]["kind"], "otsu");
+        assert_eq!(j["removed_cells"].as_u64().unwrap() as usize, b.data.iter().filter(|v| v.is_nan()).count());
+        let ov = image::open(out.join("overlay.png")).unwrap();
+        assert_eq!((ov.width(), ov.height()), (120, 80));
+
+        let o = run(&[
+            "clip-embed",
+            "--clip",
+            ck.path().to_str().unwrap(),
+            "--image",
+            img.to_str().unwrap(),
+            "--text",
+            "fire",
+            "--text",
+            "a road",
+            "--json",
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        let e: Vec<f64> = j["images"][0]["embedding"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        assert_eq!(e.len(), 32);
+        assert!((e.iter().map(|v| v * v).sum::<f64>() - 1.0).abs() < 1e-4, "unit-normalised");
+        let cos = j["cosine"][0].as_array().unwrap();
+        assert_eq!(cos.len(), 2);
+        let t: Vec<f64> = j["texts"][0]["embedding"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let dot: f64 = e.iter().zip(&t).map(|(a, b)| a * b).sum();
+        assert!((dot - cos[0].as_f64().unwrap()).abs() < 1e-4);
+    }
+}

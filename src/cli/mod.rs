@@ -49,6 +49,10 @@ pub enum Command {
     /// One network evaluation (predicted noise) on a given sample, to check a converted
     /// checkpoint against its PyTorch source.
     Denoise(DenoiseArgs),
+    /// Open-vocabulary belief map of a text query over an RGB image (CLIP, sliding windows).
+    Belief(BeliefArgs),
+    /// Unit-normalised CLIP embeddings of images and texts, and their cosine similarities.
+    ClipEmbed(ClipEmbedArgs),
     /// Every planner on every map of a dataset: per-map CSV, Table I/II report, plots.
     Benchmark(BenchmarkArgs),
     /// Synthetic belief datasets (blobs, scattered Gaussians, mixed) with previews and a manifest.
@@ -388,6 +392,8 @@ pub fn run(cli: &Cli) -> Result<()> {
         Command::Dataset(a) => dataset(a),
         Command::Plan(a) => plan(adapter, a),
         Command::Denoise(a) => denoise(adapter, a),
+        Command::Belief(a) => belief_cmd(adapter, a),
+        Command::ClipEmbed(a) => clip_embed(adapter, a),
         Command::Benchmark(a) => benchmark(adapter, a),
         Command::Bench(b) => bench::run(adapter, b),
     }
@@ -691,6 +697,213 @@ pub fn plan(adapter: Option<&str>, a: &PlanArgs) -> Result<()> {
         );
         Ok(())
     }
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct BeliefArgs {
+    /// RGB image (PNG or JPEG).
+    #[arg(long)]
+    pub image: PathBuf,
+    /// What to look for, e.g. "burning building".
+    #[arg(long)]
+    pub query: String,
+    /// CLIP checkpoint directory (config.json, model.safetensors, tokenizer.json).
+    #[arg(long)]
+    pub clip: Option<PathBuf>,
+    /// Window side and stride in image pixels.
+    #[arg(long, default_value_t = 224)]
+    pub window: usize,
+    #[arg(long, default_value_t = 112)]
+    pub stride: usize,
+    /// Gaussian smoothing in cells (0 = none).
+    #[arg(long, default_value_t = 1.0)]
+    pub sigma: f64,
+    /// Cell removal: none, fixed:K, percentile:P or otsu (removed cells are NaN).
+    #[arg(long, default_value = "none")]
+    pub threshold: crate::belief::openvocab::Threshold,
+    /// Side of the belief map in cells.
+    #[arg(long, default_value_t = 256)]
+    pub size: usize,
+    /// Level of the binary mask (mask.png: belief >= tau).
+    #[arg(long, default_value_t = 0.5)]
+    pub tau: f64,
+    /// Overlay blending (overlay.png).
+    #[arg(long, default_value_t = 0.5)]
+    pub rho: f64,
+    /// Prompt template with {} for the query (repeat to average several).
+    #[arg(long)]
+    pub template: Vec<String>,
+    /// Negative query (repeat); scores become the query's softmax probability against them.
+    #[arg(long)]
+    pub negative: Vec<String>,
+    /// Windows per GPU batch.
+    #[arg(long, default_value_t = 16)]
+    pub batch: usize,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn load_clip(dir: &Option<PathBuf>) -> Result<(crate::belief::clip::ClipWeights, crate::belief::clip::ClipTokenizer)> {
+    use crate::belief::clip::{ClipTokenizer, ClipWeights, CHECKPOINT_HELP};
+    let Some(dir) = dir else {
+        return Err(Error::invalid(
+            "--clip",
+            format!("no CLIP checkpoint given (the project ships none yet); {CHECKPOINT_HELP}"),
+        ));
+    };
+    let w = ClipWeights::load(dir)?;
+    let tok = ClipTokenizer::load(&dir.join("tokenizer.json"), w.config.text_config.max_position_embeddings)?;
+    Ok((w, tok))
+}
+
+fn read_rgb(path: &std::path::Path) -> Result<image::RgbImage> {
+    Ok(image::ImageReader::open(path)
+        .map_err(|e| Error::io(path, e))?
+        .with_guessed_format()
+        .map_err(|e| Error::io(path, e))?
+        .decode()
+        .map_err(|e| Error::format(path, format!("cannot decode image: {e}")))?
+        .to_rgb8())
+}
+
+pub fn belief_cmd(adapter: Option<&str>, a: &BeliefArgs) -> Result<()> {
+    use crate::belief::openvocab::{generate, BeliefParams};
+    if !(0.0..=1.0).contains(&a.tau) || !(0.0..=1.0).contains(&a.rho) {
+        return Err(Error::invalid("--tau/--rho", "must be in [0, 1]"));
+    }
+    if a.query.trim().is_empty() {
+        return Err(Error::invalid("--query", "empty query"));
+    }
+    let (w, tok) = load_clip(&a.clip)?;
+    let img = read_rgb(&a.image)?;
+    let (iw, ih) = (img.width() as usize, img.height() as usize);
+    let rgb: Vec<f32> = img.as_raw().iter().map(|&v| v as f32).collect();
+    let templates = if a.template.is_empty() { BeliefParams::default().templates } else { a.template.clone() };
+    let p = BeliefParams {
+        window: a.window,
+        stride: a.stride,
+        sigma: a.sigma,
+        threshold: a.threshold,
+        size: a.size,
+        templates,
+        negatives: a.negative.clone(),
+        batch: a.batch,
+    };
+    let ctx = GpuContext::new(adapter)?;
+    let clip = crate::kernels::clip::GpuClip::new(&ctx, w)?;
+    let t0 = std::time::Instant::now();
+    let (belief, _scores, timings) = generate(&ctx, &clip, &tok, &rgb, ih, iw, &a.query, &p)?;
+    let total_s = t0.elapsed().as_secs_f64();
+    std::fs::create_dir_all(&a.out).map_err(|e| Error::io(&a.out, e))?;
+    belief.save_npy(&a.out.join("belief.npy"))?;
+    let n = belief.height;
+    let gray = image::GrayImage::from_fn(n as u32, n as u32, |x, y| {
+        let v = belief.data[y as usize * n + x as usize];
+        image::Luma([if v.is_nan() { 0 } else { (v.clamp(0.0, 1.0) * 255.0).round() as u8 }])
+    });
+    crate::render::save_png(&image::DynamicImage::ImageLuma8(gray), &a.out.join("belief.png"))?;
+    let mask = image::GrayImage::from_fn(n as u32, n as u32, |x, y| {
+        let v = belief.data[y as usize * n + x as usize];
+        image::Luma([if v as f64 >= a.tau { 255 } else { 0 }])
+    });
+    crate::render::save_png(&image::DynamicImage::ImageLuma8(mask), &a.out.join("mask.png"))?;
+    let ov = crate::render::overlay_image(&img, &belief.data, n, n, a.rho);
+    crate::render::save_png(&image::DynamicImage::ImageRgb8(ov), &a.out.join("overlay.png"))?;
+    let report = serde_json::json!({
+        "image": a.image.display().to_string(),
+        "image_size": [iw, ih],
+        "query": a.query,
+        "clip": a.clip.as_ref().map(|c| c.display().to_string()),
+        "params": p,
+        "tau": a.tau,
+        "rho": a.rho,
+        "removed_cells": belief.data.iter().filter(|v| v.is_nan()).count(),
+        "timings": timings,
+        "total_s": total_s,
+        "adapter": ctx.adapter_label(),
+    });
+    let text = serde_json::to_string_pretty(&report).map_err(|e| Error::invalid("json", e.to_string()))?;
+    crate::export::atomic_write(&a.out.join("belief.json"), |w| w.write_all(text.as_bytes()))?;
+    if a.json {
+        println!("{text}");
+    } else {
+        println!(
+            "{n} x {n} belief of {:?} from {} windows in {total_s:.2} s -> {}",
+            a.query,
+            timings.windows,
+            a.out.display()
+        );
+    }
+    Ok(())
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct ClipEmbedArgs {
+    #[arg(long)]
+    pub clip: Option<PathBuf>,
+    /// Image to embed (repeat); the centred square is resized to the model's input.
+    #[arg(long)]
+    pub image: Vec<PathBuf>,
+    /// Text to embed (repeat).
+    #[arg(long)]
+    pub text: Vec<String>,
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn clip_embed(adapter: Option<&str>, a: &ClipEmbedArgs) -> Result<()> {
+    if a.image.is_empty() && a.text.is_empty() {
+        return Err(Error::invalid("--image/--text", "nothing to embed"));
+    }
+    let (w, tok) = load_clip(&a.clip)?;
+    let ctx = GpuContext::new(adapter)?;
+    let clip = crate::kernels::clip::GpuClip::new(&ctx, w)?;
+    let mut images = Vec::new();
+    for p in &a.image {
+        let img = read_rgb(p)?;
+        let (iw, ih) = (img.width() as usize, img.height() as usize);
+        let side = iw.min(ih);
+        let rgb: Vec<f32> = img.as_raw().iter().map(|&v| v as f32).collect();
+        let buf = crate::kernels::nn::upload(&ctx, "image", &rgb);
+        let origin = [((iw - side) / 2) as f32, ((ih - side) / 2) as f32];
+        let obuf = crate::kernels::nn::upload(&ctx, "origin", &origin);
+        let tower = clip.vision(&ctx, 1)?;
+        let crops = clip.crops(&ctx, &buf, ih, iw, side, &obuf, &tower);
+        let mut e = clip.embed_crops(&ctx, &crops, &tower)?;
+        let n = e.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
+        e.iter_mut().for_each(|v| *v /= n);
+        images.push(e);
+    }
+    let texts = if a.text.is_empty() {
+        Vec::new()
+    } else {
+        crate::belief::openvocab::text_embeddings(&ctx, &clip, &tok, &a.text, &[])?
+    };
+    let sims: Vec<Vec<f64>> = images
+        .iter()
+        .map(|i| texts.iter().map(|t| i.iter().zip(t).map(|(a, b)| (*a as f64) * (*b as f64)).sum()).collect())
+        .collect();
+    let report = serde_json::json!({
+        "images": a.image.iter().zip(&images).map(|(p, e)| serde_json::json!({"file": p.display().to_string(), "embedding": e})).collect::<Vec<_>>(),
+        "texts": a.text.iter().zip(&texts).map(|(t, e)| serde_json::json!({"text": t, "embedding": e})).collect::<Vec<_>>(),
+        "cosine": sims,
+    });
+    if a.json {
+        let s = serde_json::to_string_pretty(&report).map_err(|e| Error::invalid("json", e.to_string()))?;
+        println!("{s}");
+    } else {
+        for (p, row) in a.image.iter().zip(&sims) {
+            for (t, s) in a.text.iter().zip(row) {
+                println!("{:.4}  {}  {:?}", s, p.display(), t);
+            }
+        }
+        if sims.is_empty() || texts.is_empty() {
+            println!("{} image and {} text embeddings (use --json to print them)", images.len(), texts.len());
+        }
+    }
+    Ok(())
 }
 
 #[derive(Args, Debug, Clone)]

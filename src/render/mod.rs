@@ -62,6 +62,28 @@ fn panel_scale(h: usize, w: usize) -> f64 {
     }
 }
 
+/// The paper's overlay of one pixel: (1 - rho) I / 255 + rho phi(B); removed cells show the
+/// image.
+pub fn overlay_pixel(px: [u8; 3], b: f32, norm: f64, rho: f64) -> [u8; 3] {
+    if b.is_nan() {
+        return px;
+    }
+    let i = px.map(|c| c as f64 / 255.0);
+    let phi = colormap(b as f64 / norm);
+    to_u8([0, 1, 2].map(|c| (1.0 - rho) * i[c] + rho * phi[c]))
+}
+
+/// The belief (h x w) overlaid on `img` at the image's resolution (belief cells sampled
+/// nearest), the paper's overlay equation with blending `rho`.
+pub fn overlay_image(img: &RgbImage, belief: &[f32], h: usize, w: usize, rho: f64) -> RgbImage {
+    let (iw, ih) = (img.width() as usize, img.height() as usize);
+    RgbImage::from_fn(iw as u32, ih as u32, |x, y| {
+        let i = ((y as usize * h) / ih).min(h - 1);
+        let j = ((x as usize * w) / iw).min(w - 1);
+        Rgb(overlay_pixel(img.get_pixel(x, y).0, belief[i * w + j], 1.0, rho))
+    })
+}
+
 fn to_u8(c: [f64; 3]) -> [u8; 3] {
     c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
 }
@@ -87,15 +109,7 @@ pub fn render_panels(inp: &RenderInput) -> Result<RgbImage> {
             Box::new(|k: usize| {
                 let b = inp.belief[k];
                 match inp.overlay {
-                    Some((img, rho)) => {
-                        let px = img.get_pixel((k % w) as u32, (k / w) as u32).0;
-                        let i = px.map(|c| c as f64 / 255.0);
-                        if b.is_nan() {
-                            return px;
-                        }
-                        let phi = colormap(b as f64 / norm);
-                        to_u8([0, 1, 2].map(|c| (1.0 - rho) * i[c] + rho * phi[c]))
-                    }
+                    Some((img, rho)) => overlay_pixel(img.get_pixel((k % w) as u32, (k / w) as u32).0, b, norm, rho),
                     None if b.is_nan() => REMOVED,
                     None => to_u8(colormap(b as f64 / norm)),
                 }
