@@ -1,7 +1,8 @@
 // CLIP preprocessing of sliding windows on the GPU: window c of side `win` at origin
 // (wt[2c], wt[2c + 1]) of an RGB image (src: H x W x 3, values 0..255, row-major) is resampled to
 // S x S with PIL's antialiased bicubic (a = -0.5, support 2 max(scale, 1), taps clipped to the
-// window and the weights renormalised), then normalised with CLIP's mean and std, into
+// window and the weights renormalised; horizontal then vertical, each rounded to 8 bits as
+// PIL does), then normalised with CLIP's mean and std, into
 // dst (B, 3, S, S). One invocation per output pixel and channel.
 // Words: 0 B, 1 H, 2 W, 3 win, 4 S.
 #import nn_bindings
@@ -53,11 +54,12 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             row += wx * src[p];
             wsum_x += wx;
         }
-        acc += wy * row / wsum_x;
+        // PIL resamples 8-bit images one axis at a time, rounding and clamping in between
+        acc += wy * clamp(floor(row / wsum_x + 0.5), 0.0, 255.0);
         wsum_y += wy;
     }
     var mu = array<f32, 3>(0.48145466, 0.4578275, 0.40821073);
     var sd = array<f32, 3>(0.26862954, 0.26130258, 0.27577711);
-    let v = acc / wsum_y / 255.0;
+    let v = clamp(floor(acc / wsum_y + 0.5), 0.0, 255.0) / 255.0;
     dst[((c * 3u + ch) * s + oy) * s + ox] = (v - mu[ch]) / sd[ch];
 }

@@ -164,7 +164,19 @@ mod generator {
             let got = gpu.read_input(&ctx, &tower).unwrap();
             let want: Vec<f64> =
                 origins.iter().flat_map(|&(x, y)| openvocab::crop_cpu(&rgb, w, x, y, win, 32)).collect();
-            common::assert_close(&format!("crops win {win}"), &f64s(&got), &want, 1e-4, 1e-4);
+            // both round to 8 bits like PIL, so a value at a rounding boundary may land one
+            // level (1 / 255 / std) apart between f32 and f64; nothing else may differ
+            let level = 1.0 / 255.0 / 0.26130258;
+            let mut flips = 0;
+            for (k, (g, w)) in got.iter().zip(&want).enumerate() {
+                let d = (*g as f64 - w).abs();
+                if d > 1e-4 + 1e-4 * w.abs() {
+                    assert!(d < 1.1 * level, "crops win {win}: value {k} differs by {d}");
+                    flips += 1;
+                }
+            }
+            eprintln!("crops win {win}: {flips} of {} values one 8-bit level apart", got.len());
+            assert!(flips * 200 < got.len(), "too many rounding flips: {flips}");
         }
     }
 
@@ -345,4 +357,42 @@ mod cli {
         let dot: f64 = e.iter().zip(&t).map(|(a, b)| a * b).sum();
         assert!((dot - cos[0].as_f64().unwrap()).abs() < 1e-4);
     }
+}
+
+#[test]
+fn crop_resampling_matches_pil_bicubic() {
+    // tests/golden/make_crop_golden.py: PIL's Image.resize(BICUBIC) of windows of a fixed image
+    use diffippo_gpu::belief::openvocab::crop_cpu;
+    let g: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/golden/crops_pil.json")).unwrap(),
+    )
+    .unwrap();
+    let (w, h) = (g["width"].as_u64().unwrap() as usize, g["height"].as_u64().unwrap() as usize);
+    let rgb: Vec<f32> = (0..h * w * 3)
+        .map(|i| ((i / 3 % w) * 37 + (i / 3 / w) * 91 + (i % 3) * 53 + ((i / 3 % w) * (i / 3 / w)) % 29) % 256)
+        .map(|v| v as f32)
+        .collect();
+    let mean = [0.48145466, 0.4578275, 0.40821073];
+    let std = [0.26862954, 0.26130258, 0.27577711];
+    let mut worst = 0.0f64;
+    let mut off = 0usize;
+    let mut n = 0usize;
+    for c in g["cases"].as_array().unwrap() {
+        let u = |k: &str| c[k].as_u64().unwrap() as usize;
+        let (x0, y0, win, s) = (u("x0"), u("y0"), u("win"), u("size"));
+        let ours = crop_cpu(&rgb, w, x0, y0, win, s);
+        for ch in 0..3 {
+            let pil = c["rgb"][ch].as_array().unwrap();
+            for (k, p) in pil.iter().enumerate() {
+                let v = (ours[ch * s * s + k] * std[ch] + mean[ch]) * 255.0;
+                let d = (v - p.as_f64().unwrap()).abs();
+                worst = worst.max(d);
+                off += (d > 0.5) as usize;
+                n += 1;
+            }
+        }
+    }
+    eprintln!("crop resampling vs PIL: {off} of {n} values differ, by at most {worst:.2} levels");
+    assert!(worst <= 1.01, "within one 8-bit level of PIL, worst {worst}");
+    assert!(off * 20 < n, "at most 5 % of values off by one level ({off} of {n})");
 }

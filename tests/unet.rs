@@ -285,3 +285,49 @@ fn reference_conv2d_matches_a_direct_loop() {
         common::assert_close(&format!("conv2d {cin}x{h}x{w}"), &f64s(&y), &want, 1e-5, 1e-5);
     }
 }
+
+#[test]
+fn gemm_epilogue_activations_match_candle() {
+    // quick_gelu and exact (erf) GELU of the CLIP MLPs, on both GEMM paths
+    let Some(ctx) = common::gpu() else { return };
+    let s = seed();
+    let mut rng = ChaCha8Rng::seed_from_u64(s);
+    let (rows, i, o) = (7, 24, 20);
+    let x = randn(&mut rng, rows * i);
+    let w: Vec<f32> = randn(&mut rng, o * i);
+    let b: Vec<f32> = randn(&mut rng, o);
+    let dev = candle_core::Device::Cpu;
+    let xt = candle_core::Tensor::from_vec(x.clone(), (rows, i), &dev).unwrap();
+    let wt = candle_core::Tensor::from_vec(w.clone(), (o, i), &dev).unwrap();
+    let bt = candle_core::Tensor::from_vec(b.clone(), o, &dev).unwrap();
+    let lin = xt.matmul(&wt.t().unwrap()).unwrap().broadcast_add(&bt).unwrap();
+    for gemm in [GemmPath::Tiled, GemmPath::Direct] {
+        let kernels = NnKernels::new(&ctx).unwrap().with_gemm(gemm);
+        let mut bufs = std::collections::HashMap::new();
+        let wdata = if gemm == GemmPath::Direct {
+            diffippo_gpu::kernels::unet::transpose_a(&w, &[o, i], false)
+        } else {
+            w.clone()
+        };
+        bufs.insert("l.weight".to_string(), diffippo_gpu::kernels::nn::upload(&ctx, "w", &wdata));
+        bufs.insert("l.bias".to_string(), diffippo_gpu::kernels::nn::upload(&ctx, "b", &b));
+        for (flag, name) in [(16usize, "quick_gelu"), (32, "gelu")] {
+            let cfg = UnetConfig::default();
+            let mut bl = diffippo_gpu::kernels::unet::Builder::new(&ctx, &kernels, &bufs, &cfg, 1);
+            let xb = diffippo_gpu::kernels::nn::upload(&ctx, "x", &x);
+            let y = diffippo_gpu::kernels::nn::scratch(&ctx, "y", rows * o);
+            bl.linear("l", &xb, rows, 1, [i, 0, 1], i, o, &y, [o, 0, 1], 0, 1 | flag, None);
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            bl.graph.record(&kernels, &mut enc, 0..bl.graph.ops.len());
+            ctx.queue.submit([enc.finish()]);
+            let got = diffippo_gpu::kernels::nn::download(&ctx, &y, rows * o).unwrap();
+            let want = if flag == 16 {
+                (&lin * candle_nn::ops::sigmoid(&(&lin * 1.702).unwrap()).unwrap()).unwrap()
+            } else {
+                lin.gelu_erf().unwrap()
+            };
+            let want: Vec<f32> = want.flatten_all().unwrap().to_vec1().unwrap();
+            common::assert_close(&format!("{name} ({gemm:?})"), &f64s(&got), &f64s(&want), 1e-5, 1e-4);
+        }
+    }
+}

@@ -243,10 +243,11 @@ pub fn crop_cpu(image: &[f32], w_img: usize, x0: usize, y0: usize, win: usize, s
                         row += wx * image[((y0 + y) * w_img + x0 + x) * 3 + ch] as f64;
                         wx_sum += wx;
                     }
-                    acc += wy * row / wx_sum;
+                    acc += wy * (row / wx_sum + 0.5).floor().clamp(0.0, 255.0);
                     wy_sum += wy;
                 }
-                out[(ch * s + oy) * s + ox] = (acc / wy_sum / 255.0 - mean[ch]) / std[ch];
+                let v = (acc / wy_sum + 0.5).floor().clamp(0.0, 255.0);
+                out[(ch * s + oy) * s + ox] = (v / 255.0 - mean[ch]) / std[ch];
             }
         }
     }
