@@ -6,7 +6,7 @@
 //           column n = oy Wo + ox;
 //   mode 3: non-overlapping P x P patches of images src (B, C, S, S) (CLIP's patch embedding):
 //           row kk = (c P + ky) P + kx, column n = (b G + py) G + px, G = S / P.
-// Mode 0: one invocation per column (x = n); else one per element (x = n, y = kk). Words:
+// One invocation per column (x = n). Words:
 //   mode 0: 0 mode, 1 N4, 2 Kd, 3 N, 4 C1, 5 C2, 6 Tin, 7 Tout, 8 K, 9 stride, 10 pad, 11 transposed
 //   mode 1: 0 mode, 1 N4, 2 Kd, 3 N, 4 T, 5 sb, 6 st, 7 si, 8 mish
 //   mode 2: 0 mode, 1 N4, 2 Kd, 3 N, 4 H, 5 W, 6 Wo
@@ -38,75 +38,80 @@ fn conv1d_at(ci: u32, j: u32, b: u32, t: u32) -> f32 {
     return src2[(b * c2 + ci - c1) * tin + u32(tt)];
 }
 
-fn conv2d_at(kk: u32, n: u32) -> f32 {
-    let h = pu(4u);
-    let w = pu(5u);
-    let wo = pu(6u);
-    let ci = kk / 9u;
-    let ky = (kk / 3u) % 3u;
-    let kx = kk % 3u;
-    let iy = i32((n / wo) * 2u + ky) - 1;
-    let ix = i32((n % wo) * 2u + kx) - 1;
-    if iy < 0 || ix < 0 || iy >= i32(h) || ix >= i32(w) {
-        return 0.0;
-    }
-    return src[(ci * h + u32(iy)) * w + u32(ix)];
-}
-
 @compute @workgroup_size(64)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    // one invocation per column n walks its whole column (kk counted up through nested loops,
+    // no per-element division); the padding columns N..N4 are left as they are (nn_gemm drops
+    // their outputs)
     let n4 = pu(1u);
-    let kk = gid.y;
+    let n = gid.x;
+    if n >= pu(3u) {
+        return;
+    }
     let mode = pu(0u);
+    var kk = 0u;
     if mode == 0u {
-        // one invocation per column n = b Tout + t walks its whole column (kk = ci K + j
-        // counted up, no division per element); the padding columns N..N4 are left as they
-        // are (nn_gemm drops their outputs)
-        let n = gid.x;
         let tout = pu(7u);
-        if n >= pu(3u) {
-            return;
-        }
         let b = n / tout;
         let t = n % tout;
         let k = pu(8u);
         let cin = pu(4u) + pu(5u);
-        var kk = 0u;
         for (var ci = 0u; ci < cin; ci++) {
             for (var j = 0u; j < k; j++) {
                 dst[kk * n4 + n] = conv1d_at(ci, j, b, t);
                 kk++;
             }
         }
-        return;
-    }
-    let n = gid.x;
-    if n >= n4 || kk >= pu(2u) {
-        return;
-    }
-    var v = 0.0;
-    if n < pu(3u) {
-        if mode == 1u {
-            let t = pu(4u);
-            v = src[(n / t) * pu(5u) + (n % t) * pu(6u) + kk * pu(7u)];
-            if pu(8u) != 0u {
+    } else if mode == 1u {
+        let t = pu(4u);
+        let si = pu(7u);
+        let mish_in = pu(8u) != 0u;
+        var at = (n / t) * pu(5u) + (n % t) * pu(6u);
+        for (kk = 0u; kk < pu(2u); kk++) {
+            var v = src[at];
+            if mish_in {
                 v = mish(v);
             }
-        } else if mode == 2u {
-            v = conv2d_at(kk, n);
-        } else {
-            let c_all = pu(4u);
-            let sz = pu(5u);
-            let pp = pu(6u);
-            let g = sz / pp;
-            let c = kk / (pp * pp);
-            let ky = (kk / pp) % pp;
-            let kx = kk % pp;
-            let b = n / (g * g);
-            let py = (n / g) % g;
-            let px = n % g;
-            v = src[((b * c_all + c) * sz + py * pp + ky) * sz + px * pp + kx];
+            dst[kk * n4 + n] = v;
+            at += si;
+        }
+    } else if mode == 2u {
+        let h = pu(4u);
+        let w = pu(5u);
+        let wo = pu(6u);
+        let cin = pu(2u) / 9u;
+        let iy0 = i32((n / wo) * 2u) - 1;
+        let ix0 = i32((n % wo) * 2u) - 1;
+        for (var ci = 0u; ci < cin; ci++) {
+            for (var ky = 0; ky < 3; ky++) {
+                for (var kx = 0; kx < 3; kx++) {
+                    let iy = iy0 + ky;
+                    let ix = ix0 + kx;
+                    var v = 0.0;
+                    if iy >= 0 && ix >= 0 && iy < i32(h) && ix < i32(w) {
+                        v = src[(ci * h + u32(iy)) * w + u32(ix)];
+                    }
+                    dst[kk * n4 + n] = v;
+                    kk++;
+                }
+            }
+        }
+    } else {
+        let c_all = pu(4u);
+        let sz = pu(5u);
+        let pp = pu(6u);
+        let g = sz / pp;
+        let b = n / (g * g);
+        let py = (n / g) % g;
+        let px = n % g;
+        for (var c = 0u; c < c_all; c++) {
+            for (var ky = 0u; ky < pp; ky++) {
+                let row = ((b * c_all + c) * sz + py * pp + ky) * sz + px * pp;
+                for (var kx = 0u; kx < pp; kx++) {
+                    dst[kk * n4 + n] = src[row + kx];
+                    kk++;
+                }
+            }
         }
     }
-    dst[kk * n4 + n] = v;
 }

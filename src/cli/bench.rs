@@ -24,6 +24,99 @@ pub enum BenchCommand {
     Unet(UnetBenchArgs),
     /// Whole diffusion plans (encoders, sampling, guidance): GPU vs the candle CPU reference.
     Plan(PlanBenchArgs),
+    /// CLIP towers (ViT-B/32 size, random weights) and a whole belief map: GPU vs
+    /// candle-transformers on the CPU.
+    Clip(ClipBenchArgs),
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct ClipBenchArgs {
+    /// Windows per vision batch.
+    #[arg(long, default_value_t = 16)]
+    pub batch: usize,
+    /// Side of the synthetic image of the whole-belief timing (0 = skip it).
+    #[arg(long, default_value_t = 1000)]
+    pub image: usize,
+    #[arg(long, default_value_t = 3)]
+    pub repeats: usize,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ClipBenchReport {
+    pub adapter: String,
+    pub gemm_path: String,
+    pub cpu_threads: usize,
+    pub n_params: usize,
+    pub batch: usize,
+    pub gpu_vision_ms: f64,
+    pub cpu_vision_ms: f64,
+    pub gpu_crops_per_s: f64,
+    pub cpu_crops_per_s: f64,
+    pub gpu_text_ms: f64,
+    pub cpu_text_ms: f64,
+    pub belief_image: usize,
+    pub belief_windows: usize,
+    pub gpu_belief_s: Option<f64>,
+}
+
+pub fn clip_bench(adapter: Option<&str>, a: &ClipBenchArgs) -> Result<ClipBenchReport> {
+    use crate::belief::clip::{ClipConfig, ClipWeights};
+    use crate::kernels::clip::GpuClip;
+    use crate::reference::clip::CandleClip;
+    if a.batch == 0 || (a.image != 0 && a.image < 224) {
+        return Err(Error::invalid("bench clip", "--batch must be positive and --image 0 or at least 224"));
+    }
+    let ctx = GpuContext::new(adapter)?;
+    let w = ClipWeights::random(ClipConfig::default(), 0)?;
+    let n_params = w.tensors.values().map(|t| t.data.len()).sum();
+    let reference = CandleClip::new(&w)?;
+    let clip = GpuClip::new(&ctx, w)?;
+    let s = 224;
+    let b = a.batch;
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let pixels: Vec<f32> = (0..b * 3 * s * s).map(|_| rng.random_range(-1.5f32..1.5)).collect();
+    let tower = clip.vision(&ctx, b)?;
+    clip.embed_images(&ctx, &tower, &pixels)?;
+    let gpu_vision_ms = median_ms(|| clip.embed_images(&ctx, &tower, &pixels).map(|_| ()), a.repeats)?;
+    let cpu_vision_ms = median_ms(|| reference.image_features(&pixels, b, 3, s).map(|_| ()), a.repeats.min(2))?;
+    let nt = 4;
+    let ids: Vec<u32> = (0..nt * 77).map(|i| if i % 77 == 10 { 49407 } else { (i as u32 * 7919) % 49000 }).collect();
+    let ttower = clip.text(&ctx, nt, 77)?;
+    clip.embed_texts(&ctx, &ttower, &ids)?;
+    let gpu_text_ms = median_ms(|| clip.embed_texts(&ctx, &ttower, &ids).map(|_| ()), a.repeats)?;
+    let cpu_text_ms = median_ms(|| reference.text_features(&ids, nt, 77).map(|_| ()), a.repeats.min(2))?;
+    let (mut windows, mut gpu_belief_s) = (0, None);
+    if a.image > 0 {
+        use crate::belief::openvocab::{generate, windows as wins, BeliefParams};
+        let n = a.image;
+        let rgb: Vec<f32> = (0..n * n * 3).map(|i| ((i * 2654435761usize) >> 13 & 255) as f32).collect();
+        let tok_json =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/tokenizer/tiny_clip_tokenizer.json");
+        let tok = crate::belief::clip::ClipTokenizer::load(&tok_json, 77)?;
+        let p = BeliefParams { batch: b, ..Default::default() };
+        windows = wins(n, n, p.window, p.stride).len();
+        let t0 = Instant::now();
+        generate(&ctx, &clip, &tok, &rgb, n, n, "burning building", &p)?;
+        gpu_belief_s = Some(t0.elapsed().as_secs_f64());
+    }
+    Ok(ClipBenchReport {
+        adapter: ctx.adapter_label(),
+        gemm_path: format!("{:?}", crate::kernels::nn::GemmPath::for_adapter(&ctx)),
+        cpu_threads: rayon::current_num_threads(),
+        n_params,
+        batch: b,
+        gpu_vision_ms,
+        cpu_vision_ms,
+        gpu_crops_per_s: b as f64 / gpu_vision_ms * 1e3,
+        cpu_crops_per_s: b as f64 / cpu_vision_ms * 1e3,
+        gpu_text_ms,
+        cpu_text_ms,
+        belief_image: a.image,
+        belief_windows: windows,
+        gpu_belief_s,
+    })
 }
 
 #[derive(Args, Debug, Clone)]
@@ -472,6 +565,37 @@ fn json_out<T: Serialize>(v: &T) -> Result<()> {
 
 pub fn run(adapter: Option<&str>, cmd: &BenchCommand) -> Result<()> {
     match cmd {
+        BenchCommand::Clip(a) => {
+            let r = clip_bench(adapter, a)?;
+            if a.json {
+                return json_out(&r);
+            }
+            println!(
+                "adapter {} ({} GEMM), {} CPU threads, ViT-B/32-size CLIP ({} parameters, random)",
+                r.adapter, r.gemm_path, r.cpu_threads, r.n_params
+            );
+            println!("| part | GPU | candle | candle/GPU |");
+            println!("|---|---:|---:|---:|");
+            println!(
+                "| vision tower, {} crops of 224 | {:.0} ms ({:.1} crops/s) | {:.0} ms ({:.1} crops/s) | {:.2}x |",
+                r.batch,
+                r.gpu_vision_ms,
+                r.gpu_crops_per_s,
+                r.cpu_vision_ms,
+                r.cpu_crops_per_s,
+                r.cpu_vision_ms / r.gpu_vision_ms
+            );
+            println!(
+                "| text tower, 4 x 77 tokens | {:.0} ms | {:.0} ms | {:.2}x |",
+                r.gpu_text_ms,
+                r.cpu_text_ms,
+                r.cpu_text_ms / r.gpu_text_ms
+            );
+            if let Some(s) = r.gpu_belief_s {
+                println!("| belief map of a {0} x {0} image, {1} windows (crops, towers, post-processing) | {s:.1} s | - | - |", r.belief_image, r.belief_windows);
+            }
+            Ok(())
+        }
         BenchCommand::Unet(a) => {
             let r = unet_bench(adapter, a)?;
             if a.json {

@@ -111,12 +111,8 @@ impl<'a> Builder<'a> {
         let col = self.col(kd * n4);
         let gw = gather.u(1, n4).u(2, kd).u(3, n);
         let slots = Slots { src: Some(src), src2, ..Default::default() };
-        let groups = if gather.0[0] == 0 {
-            // conv1d gather: one invocation per column
-            [n.div_ceil(64) as u32, 1, 1]
-        } else {
-            [n4.div_ceil(64) as u32, kd as u32, 1]
-        };
+        // one invocation per column
+        let groups = [n.div_ceil(64) as u32, 1, 1];
         self.graph.push(self.ctx, self.kernels, Kernel::Im2col, label, gw, slots, &col, groups);
         let words = Words::default()
             .u(0, m)
