@@ -1,6 +1,7 @@
 // Multi-head self-attention of the CLIP towers on qkv (B L, 3 D) row-major (q | k | v, head h
 // at columns h dh..), optionally causal (key j <= query l): out (B L, D) =
-// softmax(q k^T scale) v per head. One workgroup per (row, head); L <= 2048, dh <= 128.
+// softmax(q k^T scale) v per head. One workgroup per 8 consecutive rows and a head (fewer,
+// larger workgroups: llvmpipe pays a fixed cost per workgroup); L <= 2048, dh <= 128.
 // Words: 0 rows (B L), 1 L, 2 heads, 3 dh, 4 scale (f32), 5 causal.
 #import nn_bindings
 
@@ -31,8 +32,12 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     let heads = pu(2u);
     let dh = pu(3u);
     let d_all = heads * dh;
-    let row = wg.x;
     let h = wg.y;
+    for (var r = 0u; r < 8u; r++) {
+    let row = wg.x * 8u + r;
+    if row >= pu(0u) {
+        break;
+    }
     let b = row / l_all;
     let l = row % l_all;
     var n_keys = l_all;
@@ -66,5 +71,8 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
             acc += score[j] * src[(b * l_all + j) * 3u * d_all + 2u * d_all + h * dh + d];
         }
         dst[row * d_all + h * dh + d] = acc / total;
+    }
+    // the next row overwrites the scores
+    workgroupBarrier();
     }
 }

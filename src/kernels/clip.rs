@@ -64,6 +64,10 @@ impl GpuClip {
         Ok(GpuClip { weights, bufs, kernels })
     }
 
+    pub fn kernels(&self) -> &NnKernels {
+        &self.kernels
+    }
+
     /// The encoder layers of `tower` on x (rows = B L, D) in place of a new buffer.
     #[allow(clippy::too_many_arguments)]
     fn encoder(
@@ -102,7 +106,16 @@ impl GpuClip {
                 .f(4, (dh as f64).powf(-0.5))
                 .u(5, causal as usize);
             let slots = Slots { src: Some(&qkv), ..Default::default() };
-            bl.graph.push(ctx, &self.kernels, Kernel::Mha, &p, words, slots, &a, [rows as u32, heads as u32, 1]);
+            bl.graph.push(
+                ctx,
+                &self.kernels,
+                Kernel::Mha,
+                &p,
+                words,
+                slots,
+                &a,
+                [rows.div_ceil(8) as u32, heads as u32, 1],
+            );
             let h2 = scratch(ctx, "h2", rows * d);
             bl.linear(&format!("{p}.self_attn.out_proj"), &a, rows, 1, [d, 0, 1], d, d, &h2, [d, 0, 1], 0, 1, Some(&h));
             let n2 = bl.layer_norm_rows(&format!("{p}.layer_norm2"), &h2, rows, d, eps);
