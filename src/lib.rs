@@ -1,6 +1,10 @@
 //! diffippo-gpu: the DIFF-IPPO drone search pipeline on wgpu with hand-written WGSL
 //! compute shaders. See README.md for the commands and ../DESIGN.md for conventions.
 
+// Kernel-recording and benchmark functions take many plain parameters, and a few GPU
+// pipelines have long types; both read better as they are than wrapped in one-off structs.
+#![allow(clippy::too_many_arguments, clippy::type_complexity)]
+
 pub mod belief;
 pub mod cli;
 pub mod error;

@@ -101,7 +101,8 @@ fn bad_weights_are_refused_naming_the_tensor() {
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("--weights"), "{}", stderr(&o));
     let base = Weights::random(&UnetConfig::tiny(), 1).unwrap();
-    let cases: Vec<(&str, Box<dyn Fn(&mut Weights)>)> = vec![
+    type Edit = Box<dyn Fn(&mut Weights)>;
+    let cases: Vec<(&str, Edit)> = vec![
         (
             "mid_attn.fn.fn.to_out.bias",
             Box::new(|w: &mut Weights| {

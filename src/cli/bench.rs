@@ -229,7 +229,7 @@ pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchR
     use crate::kernels::{nn::NnKernels, unet::GpuUnet};
     use crate::planner::diffusion::{UnetConfig, Weights};
     use crate::reference::unet::CandleUnet;
-    if a.size < 8 || a.k.iter().any(|&k| k == 0) || a.horizon == 0 || a.horizon % 8 != 0 {
+    if a.size < 8 || a.k.contains(&0) || a.horizon == 0 || a.horizon % 8 != 0 {
         return Err(Error::invalid("bench unet", "need --size >= 8, every --k >= 1 and --horizon a multiple of 8"));
     }
     let ctx = GpuContext::new(adapter)?;
@@ -305,7 +305,7 @@ pub fn plan_bench(adapter: Option<&str>, a: &PlanBenchArgs) -> Result<PlanBenchR
     use crate::planner::diffusion::sampler::sample_cpu;
     use crate::planner::diffusion::{GpuSampler, SampleOpts, Sampler, UnetConfig, Weights};
     use crate::reference::unet::CandleUnet;
-    if a.size < 8 || a.k.iter().any(|&k| k == 0) || a.horizon.iter().any(|&t| t == 0 || t % 8 != 0) {
+    if a.size < 8 || a.k.contains(&0) || a.horizon.iter().any(|&t| t == 0 || t % 8 != 0) {
         return Err(Error::invalid(
             "bench plan",
             "need --size >= 8, every --k >= 1 and every --horizon a multiple of 8",
@@ -437,7 +437,7 @@ pub fn random_walks(size: usize, k: usize, t: usize, seed: u64) -> Vec<Vec<Pose>
         .map(|_| {
             let mut x = rng.random_range(0.0..m);
             let mut y = rng.random_range(0.0..m);
-            let mut th: f64 = rng.random_range(-3.14..3.14);
+            let mut th: f64 = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
             (0..t)
                 .map(|_| {
                     let p = Pose::new(x, y, th);
@@ -467,7 +467,7 @@ fn median_ms(mut f: impl FnMut() -> Result<()>, n: usize) -> Result<f64> {
 }
 
 pub fn visibility_bench(adapter: Option<&str>, a: &VisBenchArgs) -> Result<VisBenchReport> {
-    if a.size < 16 || a.t == 0 || a.k.iter().any(|&k| k == 0) {
+    if a.size < 16 || a.t == 0 || a.k.contains(&0) {
         return Err(Error::invalid("bench visibility", "need --size >= 16, --t >= 1 and every --k >= 1"));
     }
     let ctx = GpuContext::new(adapter)?;

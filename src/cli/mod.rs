@@ -996,7 +996,7 @@ pub fn benchmark(adapter: Option<&str>, a: &BenchmarkArgs) -> Result<()> {
     use crate::eval::benchmark::{read_manifests, run, write_outputs, BenchmarkSpec};
     let sensor = a.sensor.sensor()?;
     a.opts.validate()?;
-    if a.k.iter().any(|&k| k == 0) || a.k.is_empty() {
+    if a.k.contains(&0) || a.k.is_empty() {
         return Err(Error::invalid("--k", "team sizes must be at least 1"));
     }
     let mut maps = read_manifests(&a.dataset)?;

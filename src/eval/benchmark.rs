@@ -145,11 +145,11 @@ fn mean(v: impl Iterator<Item = f64>) -> f64 {
 }
 
 /// Means per group key of the rows that `keep`.
-fn groups<'r>(
-    rows: &'r [Row],
+fn groups(
+    rows: &[Row],
     keep: impl Fn(&Row) -> bool,
     key: impl Fn(&Row) -> (String, String),
-) -> BTreeMap<(String, String), Vec<&'r Row>> {
+) -> BTreeMap<(String, String), Vec<&Row>> {
     let mut g: BTreeMap<(String, String), Vec<&Row>> = BTreeMap::new();
     for r in rows.iter().filter(|r| keep(r)) {
         g.entry(key(r)).or_default().push(r);

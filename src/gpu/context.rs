@@ -93,9 +93,9 @@ pub fn adapter_report(wanted: Option<&str>) -> Vec<AdapterReport> {
                 device_type: format!("{:?}", info.device_type),
                 driver: info.driver.clone(),
                 driver_info: info.driver_info.clone(),
-                max_storage_buffer_binding_size: l.max_storage_buffer_binding_size as u64,
+                max_storage_buffer_binding_size: l.max_storage_buffer_binding_size,
                 max_buffer_size: l.max_buffer_size,
-                max_uniform_buffer_binding_size: l.max_uniform_buffer_binding_size as u64,
+                max_uniform_buffer_binding_size: l.max_uniform_buffer_binding_size,
                 max_storage_buffers_per_shader_stage: l.max_storage_buffers_per_shader_stage,
                 max_compute_workgroup_size_x: l.max_compute_workgroup_size_x,
                 max_compute_invocations_per_workgroup: l.max_compute_invocations_per_workgroup,
@@ -183,7 +183,7 @@ impl GpuContext {
 
     /// Largest storage buffer binding, in bytes.
     pub fn max_binding(&self) -> u64 {
-        (self.limits.max_storage_buffer_binding_size as u64).min(self.limits.max_buffer_size)
+        self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size)
     }
 
     /// Runs `f` inside validation and out-of-memory error scopes and turns what they

@@ -188,7 +188,7 @@ fn band_rows(h: usize, w: usize, k: usize, p: usize, limit: u64, max_groups: u64
     // Largest multiple of the tile height that fits; binary search over tile rows.
     let (mut lo, mut hi) = (0usize, h.div_ceil(TILE));
     while lo < hi {
-        let mid = (lo + hi + 1) / 2;
+        let mid = (lo + hi).div_ceil(2);
         if fits(mid * TILE) {
             lo = mid;
         } else {

@@ -26,6 +26,7 @@ pub fn assert_close(what: &str, got: &[f64], want: &[f64], atol: f64, rtol: f64)
     for (i, (&g, &w)) in got.iter().zip(want).enumerate() {
         let err = (g - w).abs();
         let tol = atol + rtol * w.abs();
+        #[allow(clippy::neg_cmp_op_on_partial_ord)] // NaN must fail too
         if !(err <= tol) {
             bad.push((i, g, w, err));
         }
