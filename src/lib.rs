@@ -16,6 +16,7 @@ pub mod planner;
 pub mod reference;
 pub mod render;
 pub mod sensor;
+pub mod sim;
 pub mod trajectory;
 
 pub use error::{Error, Result};

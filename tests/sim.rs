@@ -1,0 +1,140 @@
+//! The quadrotor model and geometric controller (f64): hover, a 10 m step, a circle, motor
+//! saturation, the allocation, RK4's order, and bad airframes refused.
+use diffippo_gpu::sim::{control, fly, rk4, Airframe, Setpoint, State, GRAVITY};
+
+fn at(p: [f64; 3]) -> impl Fn(f64) -> Setpoint {
+    move |_| Setpoint { p, ..Default::default() }
+}
+
+#[test]
+fn hover_holds_position() {
+    let af = Airframe::default();
+    let s0 = State { p: [1.0, -2.0, 30.0], ..Default::default() };
+    let log = fly(&af, s0, 20.0, 0.002, 500, at([1.0, -2.0, 30.0]));
+    let last = log.last().unwrap().1;
+    let drift = (0..3).map(|i| (last.p[i] - s0.p[i]).abs()).fold(0.0, f64::max);
+    assert!(drift < 1e-6, "hover drifted {drift} m");
+    let f = log.last().unwrap().2;
+    for m in f {
+        assert!((m - af.mass * GRAVITY / 4.0).abs() < 1e-6, "hover thrust per motor {m}");
+    }
+}
+
+#[test]
+fn a_ten_metre_step_settles() {
+    // stated: within 0.1 m after 6 s, overshoot below 5 % (0.5 m), altitude within 0.3 m
+    let af = Airframe::default();
+    let s0 = State { p: [0.0, 0.0, 30.0], ..Default::default() };
+    let log = fly(&af, s0, 10.0, 0.002, 5, at([10.0, 0.0, 30.0]));
+    let max_x = log.iter().map(|(_, s, _)| s.p[0]).fold(f64::MIN, f64::max);
+    let overshoot = max_x - 10.0;
+    let settle = log.iter().rev().find(|(_, s, _)| (s.p[0] - 10.0).abs() > 0.1).map_or(0.0, |(t, ..)| *t);
+    let alt = log.iter().map(|(_, s, _)| (s.p[2] - 30.0).abs()).fold(0.0, f64::max);
+    eprintln!("step: overshoot {overshoot:.3} m, settled (0.1 m) at {settle:.2} s, altitude error {alt:.3} m");
+    assert!(overshoot < 0.5, "overshoot {overshoot}");
+    assert!(settle < 6.0, "settling time {settle}");
+    assert!(alt < 0.3, "altitude excursion {alt}");
+}
+
+#[test]
+fn a_circle_is_tracked() {
+    // radius 5 m at 2 m/s with the feed-forward acceleration; stated: error below 0.1 m after 5 s
+    let af = Airframe::default();
+    let (r, w) = (5.0, 2.0 / 5.0);
+    let sp = move |t: f64| Setpoint {
+        p: [r * (w * t).cos(), r * (w * t).sin(), 20.0],
+        v: [-r * w * (w * t).sin(), r * w * (w * t).cos(), 0.0],
+        a: [-r * w * w * (w * t).cos(), -r * w * w * (w * t).sin(), 0.0],
+        yaw: w * t + std::f64::consts::FRAC_PI_2,
+    };
+    let s0 = State {
+        p: [5.0, 0.0, 20.0],
+        v: [0.0, 2.0, 0.0],
+        euler: [0.0, 0.0, std::f64::consts::FRAC_PI_2],
+        ..Default::default()
+    };
+    let log = fly(&af, s0, 20.0, 0.002, 10, sp);
+    let worst = log
+        .iter()
+        .filter(|(t, ..)| *t > 5.0)
+        .map(|(t, s, _)| {
+            let d = sp(*t);
+            ((s.p[0] - d.p[0]).powi(2) + (s.p[1] - d.p[1]).powi(2) + (s.p[2] - d.p[2]).powi(2)).sqrt()
+        })
+        .fold(0.0, f64::max);
+    eprintln!("circle: worst tracking error after 5 s {worst:.4} m");
+    assert!(worst < 0.1, "tracking error {worst}");
+}
+
+#[test]
+fn saturated_motors_stay_at_their_limits() {
+    let af = Airframe::default();
+    let s = State { p: [0.0, 0.0, 0.0], ..Default::default() };
+    // far below the setpoint: full climb
+    let f = control(&af, &s, &Setpoint { p: [0.0, 0.0, 1000.0], ..Default::default() });
+    let climb = af.mass * (GRAVITY + af.max_accel) / 4.0;
+    assert!(f.iter().all(|&m| (m - climb).abs() < 1e-9), "a 1000 m climb asks the acceleration limit: {f:?}");
+    // far above: motors at the floor
+    let f = control(&af, &s, &Setpoint { p: [0.0, 0.0, -1000.0], ..Default::default() });
+    assert!(f.iter().all(|&m| m >= af.min_thrust && m <= af.max_thrust), "{f:?}");
+    // spinning fast: torques saturate but commands stay inside the limits
+    let s = State { w: [40.0, -30.0, 20.0], ..Default::default() };
+    let f = control(&af, &s, &Setpoint::default());
+    assert!(f.iter().all(|&m| (af.min_thrust..=af.max_thrust).contains(&m)), "{f:?}");
+    assert!(f.contains(&af.max_thrust) && f.contains(&af.min_thrust), "both limits reached: {f:?}");
+    // flown while saturated, the commands never leave the limits
+    let log = fly(&af, s, 2.0, 0.002, 1, |_| Setpoint::default());
+    assert!(log.iter().all(|(_, _, f)| f.iter().all(|&m| (af.min_thrust..=af.max_thrust).contains(&m))));
+    assert!(log.iter().any(|(_, _, f)| f.contains(&af.max_thrust)));
+}
+
+#[test]
+fn allocation_inverts_and_rk4_is_fourth_order() {
+    let af = Airframe::default();
+    let a = af.allocation();
+    let f = af.motor_thrusts(12.0, [0.3, -0.2, 0.05]);
+    let back: Vec<f64> = (0..4).map(|i| (0..4).map(|k| a[i][k] * f[k]).sum()).collect();
+    for (g, w) in back.iter().zip([12.0, 0.3, -0.2, 0.05]) {
+        assert!((g - w).abs() < 1e-12, "{back:?}");
+    }
+    // an uncontrolled tumble: halving dt must shrink the error about 16x
+    let s0 = State { p: [0.0; 3], v: [1.0, 0.0, 0.0], euler: [0.1, -0.2, 0.3], w: [0.5, 0.3, -0.4], motors: [0.0; 4] };
+    let cmd = [3.7, 3.6, 3.8, 3.65];
+    let run = |dt: f64| {
+        let mut s = s0;
+        for _ in 0..(0.5 / dt).round() as usize {
+            s = rk4(&af, &s, &cmd, dt);
+        }
+        s
+    };
+    let fine = run(0.0005);
+    let e = |s: State| (0..3).map(|i| (s.p[i] - fine.p[i]).abs() + (s.euler[i] - fine.euler[i]).abs()).sum::<f64>();
+    let (e1, e2) = (e(run(0.01)), e(run(0.005)));
+    eprintln!("rk4 errors {e1:e} {e2:e}, ratio {:.1}", e1 / e2);
+    assert!(e1 / e2 > 12.0 && e1 / e2 < 20.0, "ratio {}", e1 / e2);
+}
+
+#[test]
+fn bad_airframes_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let cases = [
+        ("mass = -1.0", "mass"),
+        ("mass = 0.0", "mass"),
+        ("inertia = [0.0, 0.03, 0.05]", "inertia"),
+        ("inertia = [0.01, 0.01, 0.5]", "triangle"),
+        ("max_thrust = 1.0", "cannot lift"),
+        ("min_thrust = 5.0\nmax_thrust = 4.0", "thrust limits"),
+        ("arm = nan", "finite"),
+        ("wings = 2", "unknown field"),
+    ];
+    for (text, want) in cases {
+        let p = dir.path().join("af.toml");
+        std::fs::write(&p, text).unwrap();
+        let e = Airframe::load(&p).unwrap_err().to_string();
+        assert!(e.contains(want) && e.contains("af.toml"), "{text:?}: {e}");
+    }
+    let p = dir.path().join("ok.toml");
+    std::fs::write(&p, "mass = 2.0\nmax_thrust = 10.0").unwrap();
+    let a = Airframe::load(&p).unwrap();
+    assert_eq!((a.mass, a.max_thrust, a.arm), (2.0, 10.0, Airframe::default().arm));
+}
