@@ -138,3 +138,66 @@ fn bad_airframes_are_refused() {
     let a = Airframe::load(&p).unwrap();
     assert_eq!((a.mass, a.max_thrust, a.arm), (2.0, 10.0, Airframe::default().arm));
 }
+
+#[test]
+fn gpu_flight_matches_the_f64_twin_over_20_s() {
+    // 64 drones from random states to random setpoints (steps up to 10 m, yaw turns), 20 s at
+    // 2 ms; stated tolerance: positions within 5 mm, attitudes within 1e-3 rad, all along
+    use diffippo_gpu::sim::gpu::{unpack, GpuSim, STATE_LEN};
+    use rand::{Rng, SeedableRng};
+    let Some(ctx) = diffippo_gpu::gpu::GpuContext::new(None).ok().or_else(|| {
+        assert!(std::env::var("CI").is_err(), "CI=true but no GPU adapter");
+        None
+    }) else {
+        return;
+    };
+    let seed = std::env::var("DIFFIPPO_TEST_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or_else(|| {
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64
+    });
+    eprintln!("DIFFIPPO_TEST_SEED={seed}");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let af = Airframe { motor_tau: 0.02, ..Airframe::default() };
+    let n = 64;
+    let mut states = Vec::new();
+    let mut sps = Vec::new();
+    for _ in 0..n {
+        let p = [rng.random_range(-50.0..50.0), rng.random_range(-50.0..50.0), rng.random_range(10.0..40.0)];
+        let hover = af.mass * GRAVITY / 4.0;
+        states.push(State {
+            p,
+            v: [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), 0.0],
+            euler: [rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1), rng.random_range(-3.0..3.0)],
+            motors: [hover; 4],
+            ..Default::default()
+        });
+        sps.push(Setpoint {
+            p: [
+                p[0] + rng.random_range(-10.0..10.0),
+                p[1] + rng.random_range(-10.0..10.0),
+                p[2] + rng.random_range(-5.0..5.0),
+            ],
+            yaw: rng.random_range(-3.0..3.0),
+            ..Default::default()
+        });
+    }
+    let (dt, sub, frames) = (0.002, 250, 40); // a frame every 0.5 s
+    let sim = GpuSim::new(&ctx, &af, &states, &sps, dt, sub).unwrap();
+    let log = sim.run(&ctx, frames, true).unwrap();
+    assert_eq!(log.len(), frames);
+    let mut worst_p = 0.0f64;
+    let mut worst_e = 0.0f64;
+    for d in 0..n {
+        let sp = sps[d];
+        let cpu = fly(&af, states[d], frames as f64 * sub as f64 * dt, dt, sub, move |_| sp);
+        for f in 0..frames {
+            let (g, _) = unpack(&log[f][d * STATE_LEN..(d + 1) * STATE_LEN]);
+            let c = cpu[f + 1].1;
+            for i in 0..3 {
+                worst_p = worst_p.max((g.p[i] - c.p[i]).abs());
+                worst_e = worst_e.max((g.euler[i] - c.euler[i]).abs());
+            }
+        }
+    }
+    eprintln!("GPU vs CPU over 20 s: worst position {worst_p:.2e} m, worst angle {worst_e:.2e} rad");
+    assert!(worst_p < 5e-3 && worst_e < 1e-3, "position {worst_p} m, angle {worst_e} rad");
+}

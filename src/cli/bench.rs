@@ -24,9 +24,108 @@ pub enum BenchCommand {
     Unet(UnetBenchArgs),
     /// Whole diffusion plans (encoders, sampling, guidance): GPU vs the candle CPU reference.
     Plan(PlanBenchArgs),
+    /// N quadrotors flying to setpoints: GPU drone-steps per second and real-time factor,
+    /// against the f64 CPU model on one thread and on all cores.
+    Sim(SimBenchArgs),
     /// CLIP towers (ViT-B/32 size, random weights) and a whole belief map: GPU vs
     /// candle-transformers on the CPU.
     Clip(ClipBenchArgs),
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct SimBenchArgs {
+    #[arg(long, value_delimiter = ',', default_values_t = vec![1, 64, 1024, 16384])]
+    pub drones: Vec<usize>,
+    /// Simulated seconds per run.
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+    #[arg(long, default_value_t = 0.002)]
+    pub dt: f64,
+    /// RK4 steps per dispatch (the log interval).
+    #[arg(long, default_value_t = 250)]
+    pub substeps: usize,
+    /// CPU runs simulate this many seconds and are scaled (they are slow for many drones).
+    #[arg(long, default_value_t = 1.0)]
+    pub cpu_seconds: f64,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SimBenchRow {
+    pub drones: usize,
+    pub gpu_s: f64,
+    pub gpu_drone_steps_per_s: f64,
+    pub gpu_realtime_factor: f64,
+    pub cpu1_drone_steps_per_s: f64,
+    pub cpun_drone_steps_per_s: f64,
+    /// GPU against the CPU on all cores.
+    pub speedup: f64,
+}
+
+pub fn sim_bench(adapter: Option<&str>, a: &SimBenchArgs) -> Result<(String, Vec<SimBenchRow>)> {
+    use crate::sim::{fly, gpu::GpuSim, Airframe, Setpoint, State};
+    use rayon::prelude::*;
+    if a.drones.is_empty()
+        || a.drones.contains(&0)
+        || !(a.seconds > 0.0)
+        || !(a.dt > 0.0)
+        || a.substeps == 0
+        || !(a.cpu_seconds > 0.0)
+    {
+        return Err(Error::invalid("bench sim", "drones, seconds, dt, substeps and cpu-seconds must be positive"));
+    }
+    let ctx = GpuContext::new(adapter)?;
+    let af = Airframe::default();
+    let mut rows = Vec::new();
+    for &n in &a.drones {
+        let mut rng = ChaCha8Rng::seed_from_u64(n as u64);
+        let states: Vec<State> = (0..n)
+            .map(|_| State {
+                p: [rng.random_range(-100.0..100.0), rng.random_range(-100.0..100.0), 30.0],
+                ..Default::default()
+            })
+            .collect();
+        let sps: Vec<Setpoint> = states
+            .iter()
+            .map(|s| Setpoint {
+                p: [s.p[0] + rng.random_range(-10.0..10.0), s.p[1] + rng.random_range(-10.0..10.0), 30.0],
+                ..Default::default()
+            })
+            .collect();
+        let frames = ((a.seconds / a.dt) / a.substeps as f64).ceil() as usize;
+        let sim = GpuSim::new(&ctx, &af, &states, &sps, a.dt, a.substeps)?;
+        sim.run(&ctx, 1, false)?; // warm-up
+        let t0 = Instant::now();
+        sim.run(&ctx, frames, false)?;
+        let gpu_s = t0.elapsed().as_secs_f64();
+        let steps = (frames * a.substeps) as f64;
+        let sim_s = steps * a.dt;
+        let cpu_n = n.min(1024);
+        let cpu_steps = (a.cpu_seconds / a.dt).round();
+        let one = |d: usize| {
+            let sp = sps[d];
+            fly(&af, states[d], a.cpu_seconds, a.dt, usize::MAX, move |_| sp);
+        };
+        let t1 = Instant::now();
+        (0..cpu_n.min(64)).for_each(one);
+        let cpu1 = cpu_n.min(64) as f64 * cpu_steps / t1.elapsed().as_secs_f64();
+        let t2 = Instant::now();
+        (0..cpu_n).into_par_iter().for_each(one);
+        let cpun = cpu_n as f64 * cpu_steps / t2.elapsed().as_secs_f64();
+        let gpu_rate = n as f64 * steps / gpu_s;
+        rows.push(SimBenchRow {
+            drones: n,
+            gpu_s,
+            gpu_drone_steps_per_s: gpu_rate,
+            gpu_realtime_factor: sim_s / gpu_s,
+            cpu1_drone_steps_per_s: cpu1,
+            cpun_drone_steps_per_s: cpun,
+            speedup: gpu_rate / cpun,
+        });
+        tracing::info!(n, gpu_s, "sim timed");
+    }
+    Ok((ctx.adapter_label(), rows))
 }
 
 #[derive(Args, Debug, Clone)]
@@ -565,6 +664,37 @@ fn json_out<T: Serialize>(v: &T) -> Result<()> {
 
 pub fn run(adapter: Option<&str>, cmd: &BenchCommand) -> Result<()> {
     match cmd {
+        BenchCommand::Sim(a) => {
+            let (adapter_label, rows) = sim_bench(adapter, a)?;
+            if a.json {
+                return json_out(
+                    &serde_json::json!({"adapter": adapter_label, "seconds": a.seconds, "dt": a.dt, "rows": rows}),
+                );
+            }
+            println!(
+                "adapter {adapter_label}, {} CPU threads, {} s at dt {} ({} Hz), {} RK4 steps a dispatch",
+                rayon::current_num_threads(),
+                a.seconds,
+                a.dt,
+                (1.0 / a.dt).round(),
+                a.substeps
+            );
+            println!("| drones | GPU wall | GPU drone-steps/s | real-time factor | CPU 1 thread | CPU all threads | GPU / CPU all |");
+            println!("|---:|---:|---:|---:|---:|---:|---:|");
+            for r in &rows {
+                println!(
+                    "| {} | {:.2} s | {:.3e} | {:.1}x | {:.3e} | {:.3e} | {:.2}x |",
+                    r.drones,
+                    r.gpu_s,
+                    r.gpu_drone_steps_per_s,
+                    r.gpu_realtime_factor,
+                    r.cpu1_drone_steps_per_s,
+                    r.cpun_drone_steps_per_s,
+                    r.speedup
+                );
+            }
+            Ok(())
+        }
         BenchCommand::Clip(a) => {
             let r = clip_bench(adapter, a)?;
             if a.json {

@@ -24,12 +24,13 @@ pub enum Kernel {
     Mha,
     Gather,
     Crops,
+    SimStep,
     DiffInit,
     DiffStep,
     DiffPoses,
 }
 
-const KERNELS: [(Kernel, &str); 19] = [
+const KERNELS: [(Kernel, &str); 20] = [
     (Kernel::Conv1d, "nn_conv1d"),
     (Kernel::Linear, "nn_linear"),
     (Kernel::GroupNorm, "nn_groupnorm"),
@@ -46,6 +47,7 @@ const KERNELS: [(Kernel, &str); 19] = [
     (Kernel::Mha, "nn_mha"),
     (Kernel::Gather, "nn_gather"),
     (Kernel::Crops, "nn_crops"),
+    (Kernel::SimStep, "sim_step"),
     (Kernel::DiffInit, "diff_init"),
     (Kernel::DiffStep, "diff_step"),
     (Kernel::DiffPoses, "diff_poses"),

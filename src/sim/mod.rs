@@ -3,6 +3,8 @@
 //! fixed step. This is the f64 CPU model; units are SI, world frame ENU (z up), body frame
 //! x forward, y left, z up; Euler angles ZYX (yaw psi, pitch theta, roll phi).
 
+pub mod gpu;
+
 use serde::Deserialize;
 
 use crate::error::{Error, Result};

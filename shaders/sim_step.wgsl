@@ -1,0 +1,160 @@
+// Quadrotor flight, one invocation per drone: `substeps` RK4 steps of dt, the geometric
+// controller evaluated at the start of each step and held over it (as src/sim/mod.rs, the
+// f64 CPU twin). State per drone in dst, 20 f32: p(3) v(3) euler(3) body rates(3) motor
+// thrusts(4) last commands(4). Setpoints in wt, 4 f32 per drone: x, y, z, yaw (velocity and
+// acceleration setpoints zero). Airframe in bias: mass, arm, Jx, Jy, Jz, c = torque/thrust
+// coefficient, min, max thrust, motor tau, kp(3), kv(3), kr(3), kw(3), max_accel, max_speed.
+// Words: 0 N, 1 substeps, 2 dt (f32).
+#import nn_bindings
+
+const G: f32 = 9.81;
+
+struct St {
+    p: vec3<f32>,
+    v: vec3<f32>,
+    e: vec3<f32>,
+    w: vec3<f32>,
+    m: vec4<f32>,
+}
+
+fn af(i: u32) -> f32 {
+    return bias[i];
+}
+
+fn af3(i: u32) -> vec3<f32> {
+    return vec3<f32>(bias[i], bias[i + 1u], bias[i + 2u]);
+}
+
+// Rotation body -> world of ZYX Euler angles (roll e.x, pitch e.y, yaw e.z); columns.
+fn rot(e: vec3<f32>) -> mat3x3<f32> {
+    let sf = sin(e.x);
+    let cf = cos(e.x);
+    let st = sin(e.y);
+    let ct = cos(e.y);
+    let sp = sin(e.z);
+    let cp = cos(e.z);
+    return mat3x3<f32>(
+        vec3<f32>(cp * ct, sp * ct, -st),
+        vec3<f32>(cp * st * sf - sp * cf, sp * st * sf + cp * cf, ct * sf),
+        vec3<f32>(cp * st * cf + sp * sf, sp * st * cf - cp * sf, ct * cf),
+    );
+}
+
+fn thrusts(t: f32, tau: vec3<f32>) -> vec4<f32> {
+    let d = af(1u) * 0.70710678118654752;
+    let c = af(5u);
+    let a = t / 4.0;
+    let bx = tau.x / (4.0 * d);
+    let by = tau.y / (4.0 * d);
+    var bz = 0.0;
+    if c > 0.0 {
+        bz = tau.z / (4.0 * c);
+    }
+    return vec4<f32>(a + bx - by + bz, a + bx + by - bz, a - bx + by + bz, a - bx - by - bz);
+}
+
+fn control(s: St, sp: vec4<f32>) -> vec4<f32> {
+    let m = af(0u);
+    let kp = af3(9u);
+    let kv = af3(12u);
+    let kr = af3(15u);
+    let kw = af3(18u);
+    let max_accel = af(21u);
+    let max_speed = af(22u);
+    let ep = s.p - sp.xyz;
+    var dv = -kp / kv * ep;
+    let n = length(dv);
+    if n > max_speed {
+        dv = dv * (max_speed / n);
+    }
+    var acc = kv * (dv - s.v);
+    let h = length(acc.xy);
+    if h > max_accel {
+        acc = vec3<f32>(acc.xy * (max_accel / h), acc.z);
+    }
+    acc.z = clamp(acc.z, -0.8 * G, max_accel);
+    let f_des = m * vec3<f32>(acc.x, acc.y, acc.z + G);
+    let r = rot(s.e);
+    let thrust = max(dot(f_des, r[2]), 0.0);
+    let b3d = f_des / max(length(f_des), 1e-9);
+    let b1c = vec3<f32>(cos(sp.w), sin(sp.w), 0.0);
+    let c = cross(b3d, b1c);
+    let b2d = c / max(length(c), 1e-9);
+    let b1d = cross(b2d, b3d);
+    let rd = mat3x3<f32>(b1d, b2d, b3d);
+    let m_err = transpose(rd) * r;
+    let er = 0.5 * vec3<f32>(m_err[1][2] - m_err[2][1], m_err[2][0] - m_err[0][2], m_err[0][1] - m_err[1][0]);
+    let j = af3(2u);
+    let gyro = cross(s.w, j * s.w);
+    let tau = -kr * er - kw * s.w + gyro;
+    return clamp(thrusts(thrust, tau), vec4<f32>(af(6u)), vec4<f32>(af(7u)));
+}
+
+fn deriv(s: St, cmd: vec4<f32>) -> St {
+    let m = af(0u);
+    let tau_m = af(8u);
+    var f = cmd;
+    if tau_m > 0.0 {
+        f = s.m;
+    }
+    let d = af(1u) * 0.70710678118654752;
+    let c = af(5u);
+    let t = f.x + f.y + f.z + f.w;
+    let tq = vec3<f32>(d * (f.x + f.y - f.z - f.w), d * (-f.x + f.y + f.z - f.w), c * (f.x - f.y + f.z - f.w));
+    let r = rot(s.e);
+    let acc = r[2] * (t / m) - vec3<f32>(0.0, 0.0, G);
+    let sf = sin(s.e.x);
+    let cf = cos(s.e.x);
+    let ct = cos(s.e.y);
+    let tt = tan(s.e.y);
+    let ed = vec3<f32>(s.w.x + sf * tt * s.w.y + cf * tt * s.w.z, cf * s.w.y - sf * s.w.z, (sf * s.w.y + cf * s.w.z) / ct);
+    let j = af3(2u);
+    let wd = (tq - cross(s.w, j * s.w)) / j;
+    var md = vec4<f32>(0.0);
+    if tau_m > 0.0 {
+        md = (cmd - s.m) / tau_m;
+    }
+    return St(s.v, acc, ed, wd, md);
+}
+
+fn axpy(s: St, k: St, h: f32) -> St {
+    return St(s.p + h * k.p, s.v + h * k.v, s.e + h * k.e, s.w + h * k.w, s.m + h * k.m);
+}
+
+@compute @workgroup_size(64)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x;
+    if i >= pu(0u) {
+        return;
+    }
+    let o = i * 20u;
+    var s = St(
+        vec3<f32>(dst[o], dst[o + 1u], dst[o + 2u]),
+        vec3<f32>(dst[o + 3u], dst[o + 4u], dst[o + 5u]),
+        vec3<f32>(dst[o + 6u], dst[o + 7u], dst[o + 8u]),
+        vec3<f32>(dst[o + 9u], dst[o + 10u], dst[o + 11u]),
+        vec4<f32>(dst[o + 12u], dst[o + 13u], dst[o + 14u], dst[o + 15u]),
+    );
+    let sp = vec4<f32>(wt[i * 4u], wt[i * 4u + 1u], wt[i * 4u + 2u], wt[i * 4u + 3u]);
+    let dt = pf(2u);
+    var cmd = vec4<f32>(0.0);
+    for (var k = 0u; k < pu(1u); k++) {
+        cmd = control(s, sp);
+        let k1 = deriv(s, cmd);
+        let k2 = deriv(axpy(s, k1, 0.5 * dt), cmd);
+        let k3 = deriv(axpy(s, k2, 0.5 * dt), cmd);
+        let k4 = deriv(axpy(s, k3, dt), cmd);
+        s = St(
+            s.p + dt / 6.0 * (k1.p + 2.0 * k2.p + 2.0 * k3.p + k4.p),
+            s.v + dt / 6.0 * (k1.v + 2.0 * k2.v + 2.0 * k3.v + k4.v),
+            s.e + dt / 6.0 * (k1.e + 2.0 * k2.e + 2.0 * k3.e + k4.e),
+            s.w + dt / 6.0 * (k1.w + 2.0 * k2.w + 2.0 * k3.w + k4.w),
+            s.m + dt / 6.0 * (k1.m + 2.0 * k2.m + 2.0 * k3.m + k4.m),
+        );
+    }
+    let vals = array<f32, 20>(s.p.x, s.p.y, s.p.z, s.v.x, s.v.y, s.v.z, s.e.x, s.e.y, s.e.z, s.w.x, s.w.y, s.w.z,
+        s.m.x, s.m.y, s.m.z, s.m.w, cmd.x, cmd.y, cmd.z, cmd.w);
+    for (var k = 0u; k < 20u; k++) {
+        dst[o + k] = vals[k];
+    }
+}

@@ -1,0 +1,118 @@
+//! N drones on the GPU (shaders/sim_step.wgsl): every dispatch runs `substeps` RK4 steps of
+//! every drone, and the states are copied to a log after each dispatch; a whole flight is one
+//! command encoder and one submit.
+
+use super::{Airframe, Setpoint, State};
+use crate::error::{Error, Result};
+use crate::gpu::{read_buffer, GpuContext};
+use crate::kernels::nn::{scratch, upload, Graph, Kernel, NnKernels, Slots, Words};
+
+/// f32 values per drone in the state buffer (and in every log frame).
+pub const STATE_LEN: usize = 20;
+
+pub fn pack(s: &State) -> [f32; STATE_LEN] {
+    let mut o = [0f32; STATE_LEN];
+    for i in 0..3 {
+        o[i] = s.p[i] as f32;
+        o[3 + i] = s.v[i] as f32;
+        o[6 + i] = s.euler[i] as f32;
+        o[9 + i] = s.w[i] as f32;
+    }
+    for i in 0..4 {
+        o[12 + i] = s.motors[i] as f32;
+    }
+    o
+}
+
+pub fn unpack(v: &[f32]) -> (State, [f64; 4]) {
+    let f = |i: usize| v[i] as f64;
+    (
+        State {
+            p: [f(0), f(1), f(2)],
+            v: [f(3), f(4), f(5)],
+            euler: [f(6), f(7), f(8)],
+            w: [f(9), f(10), f(11)],
+            motors: [f(12), f(13), f(14), f(15)],
+        },
+        [f(16), f(17), f(18), f(19)],
+    )
+}
+
+fn airframe_words(af: &Airframe) -> Vec<f32> {
+    let mut v = vec![af.mass, af.arm];
+    v.extend(af.inertia);
+    v.extend([af.torque_coeff / af.thrust_coeff, af.min_thrust, af.max_thrust, af.motor_tau]);
+    for g in [af.kp, af.kv, af.kr, af.kw] {
+        v.extend(g);
+    }
+    v.extend([af.max_accel, af.max_speed]);
+    v.into_iter().map(|x| x as f32).collect()
+}
+
+pub struct GpuSim {
+    kernels: NnKernels,
+    graph: Graph,
+    state: wgpu::Buffer,
+    pub n: usize,
+    pub substeps: usize,
+    pub dt: f64,
+}
+
+impl GpuSim {
+    /// Drones starting at `states`, each holding its setpoint (position and yaw).
+    pub fn new(
+        ctx: &GpuContext,
+        af: &Airframe,
+        states: &[State],
+        setpoints: &[Setpoint],
+        dt: f64,
+        substeps: usize,
+    ) -> Result<Self> {
+        af.validate()?;
+        if states.is_empty() || states.len() != setpoints.len() {
+            return Err(Error::invalid("drones", "one setpoint per drone, at least one drone"));
+        }
+        if !(dt > 0.0 && dt.is_finite()) || substeps == 0 {
+            return Err(Error::invalid("--dt", "the step must be positive and substeps at least 1"));
+        }
+        let n = states.len();
+        if (n * STATE_LEN * 4) as u64 > ctx.max_binding() {
+            return Err(Error::invalid("drones", format!("{n} drones exceed one GPU binding")));
+        }
+        let kernels = NnKernels::new(ctx)?;
+        let packed: Vec<f32> = states.iter().flat_map(pack).collect();
+        let state = upload(ctx, "drone states", &packed);
+        let sp: Vec<f32> =
+            setpoints.iter().flat_map(|s| [s.p[0] as f32, s.p[1] as f32, s.p[2] as f32, s.yaw as f32]).collect();
+        let spb = upload(ctx, "setpoints", &sp);
+        let afb = upload(ctx, "airframe", &airframe_words(af));
+        let mut graph = Graph::new(ctx);
+        let words = Words::default().u(0, n).u(1, substeps).f(2, dt);
+        let slots = Slots { wt: Some(&spb), bias: Some(&afb), ..Default::default() };
+        graph.push(ctx, &kernels, Kernel::SimStep, "sim_step", words, slots, &state, [n.div_ceil(64) as u32, 1, 1]);
+        ctx.check()?;
+        Ok(GpuSim { kernels, graph, state, n, substeps, dt })
+    }
+
+    /// Runs `frames` dispatches (frames x substeps steps) in one submit; returns every frame's
+    /// states when `log`, else only the last.
+    pub fn run(&self, ctx: &GpuContext, frames: usize, log: bool) -> Result<Vec<Vec<f32>>> {
+        let frame_bytes = (self.n * STATE_LEN * 4) as u64;
+        let kept = if log { frames } else { 1 };
+        let logbuf = scratch(ctx, "flight log", self.n * STATE_LEN * kept);
+        ctx.scoped("simulation", || {
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            for f in 0..frames {
+                self.graph.record(&self.kernels, &mut enc, 0..1);
+                if log || f + 1 == frames {
+                    let at = if log { f as u64 * frame_bytes } else { 0 };
+                    enc.copy_buffer_to_buffer(&self.state, 0, &logbuf, at, frame_bytes);
+                }
+            }
+            ctx.queue.submit([enc.finish()]);
+        })?;
+        let raw = read_buffer(ctx, &logbuf, 0, frame_bytes * kept as u64)?;
+        let all: &[f32] = bytemuck::cast_slice(&raw);
+        Ok(all.chunks(self.n * STATE_LEN).map(|c| c.to_vec()).collect())
+    }
+}
