@@ -201,3 +201,9 @@ fn gpu_flight_matches_the_f64_twin_over_20_s() {
     eprintln!("GPU vs CPU over 20 s: worst position {worst_p:.2e} m, worst angle {worst_e:.2e} rad");
     assert!(worst_p < 5e-3 && worst_e < 1e-3, "position {worst_p} m, angle {worst_e} rad");
 }
+
+#[test]
+fn the_shipped_airframe_file_is_the_default() {
+    let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/airframe.toml");
+    assert_eq!(Airframe::load(&p).unwrap(), Airframe::default());
+}
