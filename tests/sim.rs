@@ -163,10 +163,11 @@ fn gpu_flight_matches_the_f64_twin_over_20_s() {
     for _ in 0..n {
         let p = [rng.random_range(-50.0..50.0), rng.random_range(-50.0..50.0), rng.random_range(10.0..40.0)];
         let hover = af.mass * GRAVITY / 4.0;
+        let yaw0: f64 = rng.random_range(-3.0..3.0);
         states.push(State {
             p,
             v: [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), 0.0],
-            euler: [rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1), rng.random_range(-3.0..3.0)],
+            euler: [rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1), yaw0],
             motors: [hover; 4],
             ..Default::default()
         });
@@ -176,7 +177,9 @@ fn gpu_flight_matches_the_f64_twin_over_20_s() {
                 p[1] + rng.random_range(-10.0..10.0),
                 p[2] + rng.random_range(-5.0..5.0),
             ],
-            yaw: rng.random_range(-3.0..3.0),
+            // yaw turns stay clear of 180 degrees, where the SO(3) error picks a turning
+            // direction that rounding can flip (a real bifurcation, not a kernel error)
+            yaw: yaw0 + rng.random_range(-2.5..2.5),
             ..Default::default()
         });
     }
