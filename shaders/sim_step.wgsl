@@ -1,10 +1,13 @@
 // Quadrotor flight, one invocation per drone: `substeps` RK4 steps of dt, the geometric
 // controller evaluated at the start of each step and held over it (as src/sim/mod.rs, the
-// f64 CPU twin). State per drone in dst, 20 f32: p(3) v(3) euler(3) body rates(3) motor
-// thrusts(4) last commands(4). Setpoints in wt, 4 f32 per drone: x, y, z, yaw (velocity and
-// acceleration setpoints zero). Airframe in bias: mass, arm, Jx, Jy, Jz, c = torque/thrust
+// f64 CPU twin). State per drone in dst, 24 f32: p(3) v(3) euler(3) body rates(3) motor
+// thrusts(4) last commands(4) step count (time = steps dt, exact in f32), path segment, 2 spare.
+// Mode 0: setpoints in wt, 4 f32 per drone: x, y, z, yaw (velocity and acceleration zero).
+// Mode 1: waypoint following as src/sim/path.rs: vertices in src, 8 f32 each (x, y, z, yaw,
+// cumulative length, 3 spare), per-drone path in src2, 8 f32 (first vertex, vertex count,
+// length, cruise speed, acceleration, acceleration time, cruise time, spare). Airframe in bias: mass, arm, Jx, Jy, Jz, c = torque/thrust
 // coefficient, min, max thrust, motor tau, kp(3), kv(3), kr(3), kw(3), max_accel, max_speed.
-// Words: 0 N, 1 substeps, 2 dt (f32).
+// Words: 0 N, 1 substeps, 2 dt (f32), 3 mode.
 #import nn_bindings
 
 const G: f32 = 9.81;
@@ -53,7 +56,70 @@ fn thrusts(t: f32, tau: vec3<f32>) -> vec4<f32> {
     return vec4<f32>(a + bx - by + bz, a + bx + by - bz, a - bx + by + bz, a - bx - by - bz);
 }
 
-fn control(s: St, sp: vec4<f32>) -> vec4<f32> {
+struct Sp {
+    p: vec3<f32>,
+    v: vec3<f32>,
+    a: vec3<f32>,
+    yaw: f32,
+}
+
+// The trapezoidal reference of drone i at time t (twin: PathRef::setpoint); seg is the cached
+// segment, moved forward.
+fn path_setpoint(i: u32, t: f32, seg: ptr<function, u32>) -> Sp {
+    let info = i * 8u;
+    let off = u32(src2[info]);
+    let count = u32(src2[info + 1u]);
+    let len = src2[info + 2u];
+    let vmax = src2[info + 3u];
+    let amax = src2[info + 4u];
+    let ta = src2[info + 5u];
+    let tc = src2[info + 6u];
+    var s = 0.0;
+    var v = 0.0;
+    var a = 0.0;
+    if t <= 0.0 {
+    } else if t < ta {
+        s = 0.5 * amax * t * t;
+        v = amax * t;
+        a = amax;
+    } else if t < ta + tc {
+        s = 0.5 * amax * ta * ta + vmax * (t - ta);
+        v = vmax;
+    } else if t < 2.0 * ta + tc {
+        let u = 2.0 * ta + tc - t;
+        s = len - 0.5 * amax * u * u;
+        v = amax * u;
+        a = -amax;
+    } else {
+        s = len;
+    }
+    let last = count - 1u;
+    if last == 0u {
+        let q = off * 8u;
+        return Sp(vec3<f32>(src[q], src[q + 1u], src[q + 2u]), vec3<f32>(0.0), vec3<f32>(0.0), src[q + 3u]);
+    }
+    while *seg + 1u < last && src[(off + *seg + 1u) * 8u + 4u] <= s {
+        *seg += 1u;
+    }
+    let q0 = (off + *seg) * 8u;
+    let q1 = q0 + 8u;
+    let p0 = vec3<f32>(src[q0], src[q0 + 1u], src[q0 + 2u]);
+    let p1 = vec3<f32>(src[q1], src[q1 + 1u], src[q1 + 2u]);
+    let l = src[q1 + 4u] - src[q0 + 4u];
+    var u = 0.0;
+    var dir = vec3<f32>(0.0);
+    if l > 0.0 {
+        u = clamp((s - src[q0 + 4u]) / l, 0.0, 1.0);
+        dir = (p1 - p0) / l;
+    }
+    var yaw = src[q1 + 3u];
+    if *seg == 0u {
+        yaw = src[q0 + 3u];
+    }
+    return Sp(p0 + u * (p1 - p0), dir * v, dir * a, yaw);
+}
+
+fn control(s: St, sp: Sp) -> vec4<f32> {
     let m = af(0u);
     let kp = af3(9u);
     let kv = af3(12u);
@@ -61,13 +127,13 @@ fn control(s: St, sp: vec4<f32>) -> vec4<f32> {
     let kw = af3(18u);
     let max_accel = af(21u);
     let max_speed = af(22u);
-    let ep = s.p - sp.xyz;
+    let ep = s.p - sp.p;
     var dv = -kp / kv * ep;
     let n = length(dv);
     if n > max_speed {
         dv = dv * (max_speed / n);
     }
-    var acc = kv * (dv - s.v);
+    var acc = kv * (sp.v + dv - s.v) + sp.a;
     let h = length(acc.xy);
     if h > max_accel {
         acc = vec3<f32>(acc.xy * (max_accel / h), acc.z);
@@ -77,7 +143,7 @@ fn control(s: St, sp: vec4<f32>) -> vec4<f32> {
     let r = rot(s.e);
     let thrust = max(dot(f_des, r[2]), 0.0);
     let b3d = f_des / max(length(f_des), 1e-9);
-    let b1c = vec3<f32>(cos(sp.w), sin(sp.w), 0.0);
+    let b1c = vec3<f32>(cos(sp.yaw), sin(sp.yaw), 0.0);
     let c = cross(b3d, b1c);
     let b2d = c / max(length(c), 1e-9);
     let b1d = cross(b2d, b3d);
@@ -127,7 +193,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if i >= pu(0u) {
         return;
     }
-    let o = i * 20u;
+    let o = i * 24u;
     var s = St(
         vec3<f32>(dst[o], dst[o + 1u], dst[o + 2u]),
         vec3<f32>(dst[o + 3u], dst[o + 4u], dst[o + 5u]),
@@ -135,10 +201,17 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         vec3<f32>(dst[o + 9u], dst[o + 10u], dst[o + 11u]),
         vec4<f32>(dst[o + 12u], dst[o + 13u], dst[o + 14u], dst[o + 15u]),
     );
-    let sp = vec4<f32>(wt[i * 4u], wt[i * 4u + 1u], wt[i * 4u + 2u], wt[i * 4u + 3u]);
+    let fixed = Sp(vec3<f32>(wt[i * 4u], wt[i * 4u + 1u], wt[i * 4u + 2u]), vec3<f32>(0.0), vec3<f32>(0.0), wt[i * 4u + 3u]);
     let dt = pf(2u);
+    let mode = pu(3u);
+    var steps = u32(dst[o + 20u]);
+    var seg = u32(dst[o + 21u]);
     var cmd = vec4<f32>(0.0);
     for (var k = 0u; k < pu(1u); k++) {
+        var sp = fixed;
+        if mode == 1u {
+            sp = path_setpoint(i, f32(steps) * dt, &seg);
+        }
         cmd = control(s, sp);
         let k1 = deriv(s, cmd);
         let k2 = deriv(axpy(s, k1, 0.5 * dt), cmd);
@@ -151,10 +224,11 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             s.w + dt / 6.0 * (k1.w + 2.0 * k2.w + 2.0 * k3.w + k4.w),
             s.m + dt / 6.0 * (k1.m + 2.0 * k2.m + 2.0 * k3.m + k4.m),
         );
+        steps += 1u;
     }
-    let vals = array<f32, 20>(s.p.x, s.p.y, s.p.z, s.v.x, s.v.y, s.v.z, s.e.x, s.e.y, s.e.z, s.w.x, s.w.y, s.w.z,
-        s.m.x, s.m.y, s.m.z, s.m.w, cmd.x, cmd.y, cmd.z, cmd.w);
-    for (var k = 0u; k < 20u; k++) {
+    let vals = array<f32, 24>(s.p.x, s.p.y, s.p.z, s.v.x, s.v.y, s.v.z, s.e.x, s.e.y, s.e.z, s.w.x, s.w.y, s.w.z,
+        s.m.x, s.m.y, s.m.z, s.m.w, cmd.x, cmd.y, cmd.z, cmd.w, f32(steps), f32(seg), 0.0, 0.0);
+    for (var k = 0u; k < 24u; k++) {
         dst[o + k] = vals[k];
     }
 }

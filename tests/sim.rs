@@ -210,3 +210,144 @@ fn the_shipped_airframe_file_is_the_default() {
     let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/airframe.toml");
     assert_eq!(Airframe::load(&p).unwrap(), Airframe::default());
 }
+
+#[test]
+fn lifted_plans_are_flown_on_the_gpu_as_on_the_cpu() {
+    // planar plans (grid px) lifted at 2 m/px to 30 m after a take-off; cruise 5 m/s, 2 m/s^2.
+    // Stated: GPU within 1 cm of the f64 twin all along; the drone ends within 0.2 m of the
+    // last waypoint. The reference keeps its speed through corners (one speed profile over
+    // the whole path, take-off leg included), so sharp corners are cut: the square's corners
+    // and the top of the climb dominate its tracking error, reported, not bounded here.
+    use diffippo_gpu::sim::gpu::{start_state, unpack, GpuSim, STATE_LEN};
+    use diffippo_gpu::sim::path::{lift, Lift, PathRef};
+    use diffippo_gpu::trajectory::{Pose, Trajectory};
+    let Some(ctx) = diffippo_gpu::gpu::GpuContext::new(None).ok().or_else(|| {
+        assert!(std::env::var("CI").is_err(), "CI=true but no GPU adapter");
+        None
+    }) else {
+        return;
+    };
+    let af = Airframe::default();
+    let l = Lift { metres_per_px: 2.0, origin: [100.0, 200.0], altitude: 30.0 };
+    let square = Trajectory {
+        id: 0,
+        poses: vec![
+            Pose::new(10.0, 10.0, 0.0),
+            Pose::new(40.0, 10.0, 0.0),
+            Pose::new(40.0, 40.0, 1.5708),
+            Pose::new(10.0, 40.0, 3.1416),
+        ],
+    };
+    let arc = Trajectory {
+        id: 1,
+        poses: (0..30)
+            .map(|k| {
+                let a = k as f64 * 0.1;
+                Pose::new(60.0 + 20.0 * a.cos(), 60.0 + 20.0 * a.sin(), a + 1.5708)
+            })
+            .collect(),
+    };
+    let paths: Vec<PathRef> = [&square, &arc].iter().map(|t| PathRef::new(lift(t, &l), 5.0, 2.0)).collect();
+    let v0 = paths[0].verts[1];
+    assert_eq!((v0[0], v0[1], v0[2]), (120.0, 180.0, 30.0), "px -> metres, north up the image");
+    assert_eq!(paths[0].verts[0][2], 0.0, "take-off from the ground");
+    let (dt, sub) = (0.002, 250);
+    let secs = paths.iter().map(|p| p.profile.duration()).fold(0.0, f64::max) + 5.0;
+    let frames = (secs / (dt * sub as f64)).ceil() as usize;
+    let sim = GpuSim::with_paths(&ctx, &af, &paths, dt, sub).unwrap();
+    let log = sim.run(&ctx, frames, true).unwrap();
+    for (d, p) in paths.iter().enumerate() {
+        let cpu = fly(&af, start_state(&af, p), frames as f64 * sub as f64 * dt, dt, sub, |t| p.setpoint_at(t));
+        let (mut worst_gc, mut worst_track) = (0.0f64, 0.0f64);
+        for f in 0..frames {
+            let (g, _) = unpack(&log[f][d * STATE_LEN..(d + 1) * STATE_LEN]);
+            let c = cpu[f + 1].1;
+            let t = cpu[f + 1].0;
+            let sp = p.setpoint_at(t);
+            for i in 0..3 {
+                worst_gc = worst_gc.max((g.p[i] - c.p[i]).abs());
+            }
+            worst_track = worst_track
+                .max(((c.p[0] - sp.p[0]).powi(2) + (c.p[1] - sp.p[1]).powi(2) + (c.p[2] - sp.p[2]).powi(2)).sqrt());
+        }
+        let end = cpu.last().unwrap().1.p;
+        let goal = p.verts.last().unwrap();
+        let miss = ((end[0] - goal[0]).powi(2) + (end[1] - goal[1]).powi(2) + (end[2] - goal[2]).powi(2)).sqrt();
+        eprintln!(
+            "path {d}: GPU vs CPU {worst_gc:.2e} m, tracking {worst_track:.3} m, end miss {miss:.3} m, {:.1} s",
+            p.profile.duration()
+        );
+        assert!(worst_gc < 1e-2, "GPU vs CPU {worst_gc}");
+        assert!(worst_track < 15.0, "tracking {worst_track}");
+        assert!(miss < 0.2, "end {miss}");
+    }
+}
+
+#[test]
+fn simulate_flies_a_planned_csv() {
+    let Some(_) = diffippo_gpu::gpu::GpuContext::new(None).ok().or_else(|| {
+        assert!(std::env::var("CI").is_err(), "CI=true but no GPU adapter");
+        None
+    }) else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let plan = dir.path().join("plan.csv");
+    std::fs::write(
+        &plan,
+        "traj,t,x,y,theta\n0,0,10,10,0\n0,1,20,10,0\n0,2,30,12,0.2\n1,0,5,40,-1.57\n1,1,5,30,-1.57\n",
+    )
+    .unwrap();
+    let out = dir.path().join("flown.csv");
+    let bin = env!("CARGO_BIN_EXE_diffippo-gpu");
+    let o = std::process::Command::new(bin)
+        .args([
+            "simulate",
+            "--trajectories",
+            plan.to_str().unwrap(),
+            "--metres-per-px",
+            "1.0",
+            "--altitude",
+            "10",
+            "--out",
+            out.to_str().unwrap(),
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let per = j["per_drone"].as_array().unwrap();
+    assert_eq!(per.len(), 2);
+    for d in per {
+        assert_eq!(d["completed"], true);
+        let flown = d["path_length_flown_m"].as_f64().unwrap();
+        let planned = d["path_length_planned_m"].as_f64().unwrap();
+        assert!(flown > 0.8 * planned && flown < 1.5 * planned, "{d}");
+    }
+    let text = std::fs::read_to_string(&out).unwrap();
+    assert!(text.starts_with("traj,time,x,y,z,vx,vy,vz,roll,pitch,yaw,f1,f2,f3,f4\n"));
+    let last0 = text.lines().filter(|l| l.starts_with("0,")).last().unwrap();
+    let v: Vec<f64> = last0.split(',').map(|x| x.parse().unwrap()).collect();
+    assert!(
+        (v[2] - 30.0).abs() < 0.3 && (v[3] + 12.0).abs() < 0.3 && (v[4] - 10.0).abs() < 0.3,
+        "ends at the last waypoint: {last0}"
+    );
+    // bad flags: exit 2, nothing written
+    let out2 = dir.path().join("bad.csv");
+    let o = std::process::Command::new(bin)
+        .args([
+            "simulate",
+            "--trajectories",
+            plan.to_str().unwrap(),
+            "--metres-per-px",
+            "0",
+            "--out",
+            out2.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--metres-per-px"));
+    assert!(!out2.exists());
+}

@@ -49,6 +49,9 @@ pub enum Command {
     /// One network evaluation (predicted noise) on a given sample, to check a converted
     /// checkpoint against its PyTorch source.
     Denoise(DenoiseArgs),
+    /// Fly planned trajectories with simulated quadrotors on the GPU (take-off, waypoint
+    /// following under the geometric controller) and log the flown states.
+    Simulate(SimulateArgs),
     /// Open-vocabulary belief map of a text query over an RGB image (CLIP, sliding windows).
     Belief(BeliefArgs),
     /// Unit-normalised CLIP embeddings of images and texts, and their cosine similarities.
@@ -393,6 +396,7 @@ pub fn run(cli: &Cli) -> Result<()> {
         Command::Plan(a) => plan(adapter, a),
         Command::Denoise(a) => denoise(adapter, a),
         Command::Belief(a) => belief_cmd(adapter, a),
+        Command::Simulate(a) => simulate(adapter, a),
         Command::ClipEmbed(a) => clip_embed(adapter, a),
         Command::Benchmark(a) => benchmark(adapter, a),
         Command::Bench(b) => bench::run(adapter, b),
@@ -697,6 +701,158 @@ pub fn plan(adapter: Option<&str>, a: &PlanArgs) -> Result<()> {
         );
         Ok(())
     }
+}
+
+fn parse_xy(s: &str) -> std::result::Result<[f64; 2], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|t| t.trim().parse::<f64>().map_err(|_| format!("{t:?} is not a number")))
+        .collect::<std::result::Result<_, _>>()?;
+    match v[..] {
+        [x, y] if x.is_finite() && y.is_finite() => Ok([x, y]),
+        _ => Err(format!("{s:?} is not x,y")),
+    }
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct SimulateArgs {
+    /// Planned trajectories (CSV traj,t,x,y,theta in the grid frame).
+    #[arg(long)]
+    pub trajectories: PathBuf,
+    /// Metres per pixel of the grid.
+    #[arg(long)]
+    pub metres_per_px: f64,
+    /// World position (east, north) of grid cell (0, 0), metres.
+    #[arg(long, value_parser = parse_xy, default_value = "0,0")]
+    pub origin: [f64; 2],
+    /// Flight altitude, m.
+    #[arg(long, default_value_t = 30.0)]
+    pub altitude: f64,
+    /// Cruise speed and acceleration of the reference, m/s and m/s^2.
+    #[arg(long, default_value_t = 5.0)]
+    pub speed: f64,
+    #[arg(long, default_value_t = 2.0)]
+    pub accel: f64,
+    /// Integration step, s.
+    #[arg(long, default_value_t = 0.002)]
+    pub dt: f64,
+    /// Airframe TOML (assets/airframe.toml documents the default).
+    #[arg(long)]
+    pub airframe: Option<PathBuf>,
+    /// Logged states per second.
+    #[arg(long, default_value_t = 10.0)]
+    pub log_hz: f64,
+    /// Time limit, s (default: the longest reference plus 5 s).
+    #[arg(long)]
+    pub max_time: Option<f64>,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn simulate(adapter: Option<&str>, a: &SimulateArgs) -> Result<()> {
+    use crate::sim::gpu::{unpack, GpuSim, STATE_LEN};
+    use crate::sim::path::{lift, Lift, PathRef};
+    let pos = |flag: &str, v: f64| -> Result<()> {
+        if v.is_finite() && v > 0.0 {
+            Ok(())
+        } else {
+            Err(Error::invalid(flag, format!("{v} is not a positive number")))
+        }
+    };
+    pos("--metres-per-px", a.metres_per_px)?;
+    pos("--altitude", a.altitude)?;
+    pos("--speed", a.speed)?;
+    pos("--accel", a.accel)?;
+    pos("--dt", a.dt)?;
+    pos("--log-hz", a.log_hz)?;
+    if let Some(t) = a.max_time {
+        pos("--max-time", t)?;
+    }
+    let af = match &a.airframe {
+        Some(p) => crate::sim::Airframe::load(p)?,
+        None => crate::sim::Airframe::default(),
+    };
+    let set = crate::trajectory::TrajectorySet::read_csv(&a.trajectories)?;
+    let l = Lift { metres_per_px: a.metres_per_px, origin: a.origin, altitude: a.altitude };
+    let paths: Vec<PathRef> = set.trajectories.iter().map(|t| PathRef::new(lift(t, &l), a.speed, a.accel)).collect();
+    let sub = ((1.0 / (a.log_hz * a.dt)).round() as usize).max(1);
+    let longest = paths.iter().map(|p| p.profile.duration()).fold(0.0, f64::max);
+    let limit = a.max_time.unwrap_or(longest + 5.0);
+    let frames = ((limit / (sub as f64 * a.dt)).ceil() as usize).max(1);
+    let ctx = GpuContext::new(adapter)?;
+    let t0 = std::time::Instant::now();
+    let sim = GpuSim::with_paths(&ctx, &af, &paths, a.dt, sub)?;
+    let log = sim.run(&ctx, frames, true)?;
+    let wall_s = t0.elapsed().as_secs_f64();
+    let mut csv = String::from("traj,time,x,y,z,vx,vy,vz,roll,pitch,yaw,f1,f2,f3,f4\n");
+    let mut summary = Vec::new();
+    for (d, (t, p)) in set.trajectories.iter().zip(&paths).enumerate() {
+        let (mut len, mut worst, mut prev) = (0.0, 0.0f64, None::<[f64; 3]>);
+        for (f, frame) in log.iter().enumerate() {
+            let (s, cmd) = unpack(&frame[d * STATE_LEN..(d + 1) * STATE_LEN]);
+            let time = (f + 1) as f64 * sub as f64 * a.dt;
+            csv.push_str(&format!(
+                "{},{:.3},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4}\n",
+                t.id,
+                time,
+                s.p[0],
+                s.p[1],
+                s.p[2],
+                s.v[0],
+                s.v[1],
+                s.v[2],
+                s.euler[0],
+                s.euler[1],
+                s.euler[2],
+                cmd[0],
+                cmd[1],
+                cmd[2],
+                cmd[3]
+            ));
+            if let Some(q) = prev {
+                len += ((s.p[0] - q[0]).powi(2) + (s.p[1] - q[1]).powi(2) + (s.p[2] - q[2]).powi(2)).sqrt();
+            }
+            prev = Some(s.p);
+            let sp = p.setpoint_at(time);
+            worst = worst
+                .max(((s.p[0] - sp.p[0]).powi(2) + (s.p[1] - sp.p[1]).powi(2) + (s.p[2] - sp.p[2]).powi(2)).sqrt());
+        }
+        summary.push(serde_json::json!({
+            "traj": t.id,
+            "flight_time_s": p.profile.duration().min(limit),
+            "path_length_flown_m": len,
+            "path_length_planned_m": p.profile.len,
+            "max_tracking_error_m": worst,
+            "completed": p.profile.duration() <= limit,
+        }));
+    }
+    crate::export::atomic_write(&a.out, |w| w.write_all(csv.as_bytes()))?;
+    let report = serde_json::json!({
+        "drones": paths.len(),
+        "dt": a.dt,
+        "log_hz": a.log_hz,
+        "simulated_s": frames as f64 * sub as f64 * a.dt,
+        "wall_s": wall_s,
+        "metres_per_px": a.metres_per_px,
+        "origin": a.origin,
+        "altitude": a.altitude,
+        "speed": a.speed,
+        "per_drone": summary,
+        "out": a.out.display().to_string(),
+    });
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report).map_err(|e| Error::invalid("json", e.to_string()))?);
+    } else {
+        println!(
+            "{} drones flown for {:.1} s in {wall_s:.2} s -> {}",
+            paths.len(),
+            frames as f64 * sub as f64 * a.dt,
+            a.out.display()
+        );
+    }
+    Ok(())
 }
 
 #[derive(Args, Debug, Clone)]

@@ -2,13 +2,19 @@
 //! every drone, and the states are copied to a log after each dispatch; a whole flight is one
 //! command encoder and one submit.
 
+use super::path::PathRef;
 use super::{Airframe, Setpoint, State};
+
+enum Goal<'a> {
+    Fixed(&'a [Setpoint]),
+    Paths(&'a [PathRef]),
+}
 use crate::error::{Error, Result};
 use crate::gpu::{read_buffer, GpuContext};
 use crate::kernels::nn::{scratch, upload, Graph, Kernel, NnKernels, Slots, Words};
 
 /// f32 values per drone in the state buffer (and in every log frame).
-pub const STATE_LEN: usize = 20;
+pub const STATE_LEN: usize = 24;
 
 pub fn pack(s: &State) -> [f32; STATE_LEN] {
     let mut o = [0f32; STATE_LEN];
@@ -36,6 +42,17 @@ pub fn unpack(v: &[f32]) -> (State, [f64; 4]) {
         },
         [f(16), f(17), f(18), f(19)],
     )
+}
+
+/// At rest at the path's first vertex, yawed as it, motors at hover thrust.
+pub fn start_state(af: &Airframe, p: &PathRef) -> State {
+    let v = p.verts[0];
+    State {
+        p: [v[0], v[1], v[2]],
+        euler: [0.0, 0.0, v[3]],
+        motors: [af.mass * super::GRAVITY / 4.0; 4],
+        ..Default::default()
+    }
 }
 
 fn airframe_words(af: &Airframe) -> Vec<f32> {
@@ -68,9 +85,22 @@ impl GpuSim {
         dt: f64,
         substeps: usize,
     ) -> Result<Self> {
+        if states.len() != setpoints.len() {
+            return Err(Error::invalid("drones", "one setpoint per drone"));
+        }
+        Self::build(ctx, af, states, Goal::Fixed(setpoints), dt, substeps)
+    }
+
+    /// Drones following their paths, from rest at each path's first vertex.
+    pub fn with_paths(ctx: &GpuContext, af: &Airframe, paths: &[PathRef], dt: f64, substeps: usize) -> Result<Self> {
+        let states: Vec<State> = paths.iter().map(|p| start_state(af, p)).collect();
+        Self::build(ctx, af, &states, Goal::Paths(paths), dt, substeps)
+    }
+
+    fn build(ctx: &GpuContext, af: &Airframe, states: &[State], goal: Goal, dt: f64, substeps: usize) -> Result<Self> {
         af.validate()?;
-        if states.is_empty() || states.len() != setpoints.len() {
-            return Err(Error::invalid("drones", "one setpoint per drone, at least one drone"));
+        if states.is_empty() {
+            return Err(Error::invalid("drones", "at least one drone"));
         }
         if !(dt > 0.0 && dt.is_finite()) || substeps == 0 {
             return Err(Error::invalid("--dt", "the step must be positive and substeps at least 1"));
@@ -82,13 +112,40 @@ impl GpuSim {
         let kernels = NnKernels::new(ctx)?;
         let packed: Vec<f32> = states.iter().flat_map(pack).collect();
         let state = upload(ctx, "drone states", &packed);
-        let sp: Vec<f32> =
-            setpoints.iter().flat_map(|s| [s.p[0] as f32, s.p[1] as f32, s.p[2] as f32, s.yaw as f32]).collect();
+        let (sp, verts, info, mode) = match goal {
+            Goal::Fixed(sps) => {
+                let sp = sps.iter().flat_map(|s| [s.p[0] as f32, s.p[1] as f32, s.p[2] as f32, s.yaw as f32]).collect();
+                (sp, vec![], vec![], 0)
+            }
+            Goal::Paths(paths) => {
+                let (mut verts, mut info) = (Vec::new(), Vec::new());
+                for p in paths {
+                    let pr = &p.profile;
+                    let first = (verts.len() / 8) as f32;
+                    info.extend([
+                        first,
+                        p.verts.len() as f32,
+                        pr.len as f32,
+                        pr.vmax as f32,
+                        pr.amax as f32,
+                        pr.ta as f32,
+                        pr.tc as f32,
+                        0.0,
+                    ]);
+                    for (v, c) in p.verts.iter().zip(&p.cum) {
+                        verts.extend([v[0] as f32, v[1] as f32, v[2] as f32, v[3] as f32, *c as f32, 0.0, 0.0, 0.0]);
+                    }
+                }
+                (vec![], verts, info, 1)
+            }
+        };
         let spb = upload(ctx, "setpoints", &sp);
+        let vb = upload(ctx, "path vertices", &verts);
+        let ib = upload(ctx, "paths", &info);
         let afb = upload(ctx, "airframe", &airframe_words(af));
         let mut graph = Graph::new(ctx);
-        let words = Words::default().u(0, n).u(1, substeps).f(2, dt);
-        let slots = Slots { wt: Some(&spb), bias: Some(&afb), ..Default::default() };
+        let words = Words::default().u(0, n).u(1, substeps).f(2, dt).u(3, mode);
+        let slots = Slots { src: Some(&vb), src2: Some(&ib), wt: Some(&spb), bias: Some(&afb), ..Default::default() };
         graph.push(ctx, &kernels, Kernel::SimStep, "sim_step", words, slots, &state, [n.div_ceil(64) as u32, 1, 1]);
         ctx.check()?;
         Ok(GpuSim { kernels, graph, state, n, substeps, dt })

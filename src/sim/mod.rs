@@ -4,6 +4,7 @@
 //! x forward, y left, z up; Euler angles ZYX (yaw psi, pitch theta, roll phi).
 
 pub mod gpu;
+pub mod path;
 
 use serde::Deserialize;
 
