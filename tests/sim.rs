@@ -234,8 +234,8 @@ fn lifted_plans_are_flown_on_the_gpu_as_on_the_cpu() {
         poses: vec![
             Pose::new(10.0, 10.0, 0.0),
             Pose::new(40.0, 10.0, 0.0),
-            Pose::new(40.0, 40.0, 1.5708),
-            Pose::new(10.0, 40.0, 3.1416),
+            Pose::new(40.0, 40.0, std::f64::consts::FRAC_PI_2),
+            Pose::new(10.0, 40.0, std::f64::consts::PI),
         ],
     };
     let arc = Trajectory {
@@ -243,7 +243,7 @@ fn lifted_plans_are_flown_on_the_gpu_as_on_the_cpu() {
         poses: (0..30)
             .map(|k| {
                 let a = k as f64 * 0.1;
-                Pose::new(60.0 + 20.0 * a.cos(), 60.0 + 20.0 * a.sin(), a + 1.5708)
+                Pose::new(60.0 + 20.0 * a.cos(), 60.0 + 20.0 * a.sin(), a + std::f64::consts::FRAC_PI_2)
             })
             .collect(),
     };
