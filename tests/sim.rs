@@ -327,7 +327,7 @@ fn simulate_flies_a_planned_csv() {
     }
     let text = std::fs::read_to_string(&out).unwrap();
     assert!(text.starts_with("traj,time,x,y,z,vx,vy,vz,roll,pitch,yaw,f1,f2,f3,f4\n"));
-    let last0 = text.lines().filter(|l| l.starts_with("0,")).last().unwrap();
+    let last0 = text.lines().rfind(|l| l.starts_with("0,")).unwrap();
     let v: Vec<f64> = last0.split(',').map(|x| x.parse().unwrap()).collect();
     assert!(
         (v[2] - 30.0).abs() < 0.3 && (v[3] + 12.0).abs() < 0.3 && (v[4] - 10.0).abs() < 0.3,
