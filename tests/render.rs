@@ -50,6 +50,7 @@ fn render(with_image: bool) -> image::RgbImage {
         twin::forward(&belief, &t, &Sensor::default()).union_map().into_iter().map(|v| v as f32).collect();
     let rgb = image::RgbImage::from_fn(96, 72, |x, y| image::Rgb([(x * 2) as u8, (y * 3) as u8, 90]));
     render_panels(&RenderInput {
+        flown: None,
         height: belief.height,
         width: belief.width,
         belief: &belief.data,

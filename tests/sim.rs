@@ -333,6 +333,43 @@ fn simulate_flies_a_planned_csv() {
         (v[2] - 30.0).abs() < 0.3 && (v[3] + 12.0).abs() < 0.3 && (v[4] - 10.0).abs() < 0.3,
         "ends at the last waypoint: {last0}"
     );
+    // render draws the flown paths over the planned ones
+    let belief = dir.path().join("b.npy");
+    diffippo_gpu::belief::synthetic::gaussians(48, 48, 2, 1).save(&belief).unwrap();
+    let render = |extra: &[&str], png: &std::path::Path| {
+        let mut args = vec![
+            "render",
+            "--belief",
+            belief.to_str().unwrap(),
+            "--trajectories",
+            plan.to_str().unwrap(),
+            "--out",
+            png.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let o = std::process::Command::new(bin).args(&args).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        image::open(png).unwrap().to_rgb8()
+    };
+    let plain = render(&[], &dir.path().join("plain.png"));
+    let with = render(&["--flown", out.to_str().unwrap(), "--metres-per-px", "1.0"], &dir.path().join("flown.png"));
+    let changed = plain.pixels().zip(with.pixels()).filter(|(a, b)| a != b).count();
+    assert!(changed > 20, "flown paths drawn ({changed} pixels changed)");
+    let o = std::process::Command::new(bin)
+        .args([
+            "render",
+            "--belief",
+            belief.to_str().unwrap(),
+            "--trajectories",
+            plan.to_str().unwrap(),
+            "--flown",
+            out.to_str().unwrap(),
+            "--out",
+            dir.path().join("x.png").to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2), "--flown without --metres-per-px is refused");
     // bad flags: exit 2, nothing written
     let out2 = dir.path().join("bad.csv");
     let o = std::process::Command::new(bin)

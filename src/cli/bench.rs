@@ -68,10 +68,13 @@ pub fn sim_bench(adapter: Option<&str>, a: &SimBenchArgs) -> Result<(String, Vec
     use rayon::prelude::*;
     if a.drones.is_empty()
         || a.drones.contains(&0)
-        || !a.seconds.is_finite() || a.seconds <= 0.0
-        || !a.dt.is_finite() || a.dt <= 0.0
+        || !a.seconds.is_finite()
+        || a.seconds <= 0.0
+        || !a.dt.is_finite()
+        || a.dt <= 0.0
         || a.substeps == 0
-        || !a.cpu_seconds.is_finite() || a.cpu_seconds <= 0.0
+        || !a.cpu_seconds.is_finite()
+        || a.cpu_seconds <= 0.0
     {
         return Err(Error::invalid("bench sim", "drones, seconds, dt, substeps and cpu-seconds must be positive"));
     }

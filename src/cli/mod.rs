@@ -122,10 +122,40 @@ pub struct RenderArgs {
     /// Blending strength of the belief over --image, in [0, 1].
     #[arg(long, default_value_t = 0.5)]
     pub rho: f64,
+    /// Flown states from `simulate` (FLOWN.csv), drawn over the planned paths; needs the
+    /// --metres-per-px and --origin the flight used.
+    #[arg(long)]
+    pub flown: Option<PathBuf>,
+    #[arg(long)]
+    pub metres_per_px: Option<f64>,
+    #[arg(long, value_parser = parse_xy, default_value = "0,0")]
+    pub origin: [f64; 2],
     #[command(flatten)]
     pub sensor: SensorArgs,
     #[arg(long)]
     pub cpu: bool,
+}
+
+/// Flown positions of a `simulate` CSV back in grid px, one path per trajectory id (in id
+/// order).
+pub fn read_flown(path: &Path, metres_per_px: f64, origin: [f64; 2]) -> Result<Vec<Vec<(f64, f64)>>> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let mut lines = text.lines();
+    let header = lines.next().unwrap_or("");
+    if !header.starts_with("traj,time,x,y,z") {
+        return Err(Error::format(path, "not a flown-states CSV from `simulate` (header traj,time,x,y,z,...)"));
+    }
+    let mut by: std::collections::BTreeMap<u64, Vec<(f64, f64)>> = Default::default();
+    for (n, l) in lines.enumerate() {
+        let f: Vec<&str> = l.split(',').collect();
+        let parse = |i: usize| f.get(i).and_then(|v| v.trim().parse::<f64>().ok()).filter(|v| v.is_finite());
+        let (Some(id), Some(x), Some(y)) = (f.first().and_then(|v| v.trim().parse::<u64>().ok()), parse(2), parse(3))
+        else {
+            return Err(Error::format(path, format!("line {}: expected traj,time,x,y,...", n + 2)));
+        };
+        by.entry(id).or_default().push(((x - origin[0]) / metres_per_px, (origin[1] - y) / metres_per_px));
+    }
+    Ok(by.into_values().collect())
 }
 
 #[derive(Args, Debug)]
@@ -291,6 +321,21 @@ pub fn render_to(
     sensor: Sensor,
     out: &Path,
 ) -> Result<VisSums> {
+    render_flown(adapter, cpu, belief, image, rho, trajs, None, sensor, out)
+}
+
+/// [`render_to`] with flown paths (grid px) drawn over the planned ones.
+pub fn render_flown(
+    adapter: Option<&str>,
+    cpu: bool,
+    belief: &BeliefMap,
+    image: Option<&Path>,
+    rho: f64,
+    trajs: &TrajectorySet,
+    flown: Option<&[Vec<(f64, f64)>]>,
+    sensor: Sensor,
+    out: &Path,
+) -> Result<VisSums> {
     if !(0.0..=1.0).contains(&rho) {
         return Err(Error::invalid("--rho", format!("{rho} is not in [0, 1]")));
     }
@@ -303,6 +348,7 @@ pub fn render_to(
         visibility: &vis,
         trajectories: trajs,
         overlay: rgb.as_ref().map(|i| (i, rho)),
+        flown,
     })?;
     save_png(&image::DynamicImage::ImageRgb8(img), out)?;
     Ok(sums)
@@ -312,7 +358,14 @@ fn render(adapter: Option<&str>, a: &RenderArgs) -> Result<()> {
     let sensor = a.sensor.sensor()?;
     let belief = BeliefMap::load(&a.belief)?;
     let trajs = TrajectorySet::read_csv(&a.trajectories)?;
-    render_to(adapter, a.cpu, &belief, a.image.as_deref(), a.rho, &trajs, sensor, &a.out)?;
+    let flown = match (&a.flown, a.metres_per_px) {
+        (None, _) => None,
+        (Some(f), Some(m)) if m.is_finite() && m > 0.0 => Some(read_flown(f, m, a.origin)?),
+        (Some(_), _) => {
+            return Err(Error::invalid("--metres-per-px", "--flown needs the positive metres per pixel of the flight"))
+        }
+    };
+    render_flown(adapter, a.cpu, &belief, a.image.as_deref(), a.rho, &trajs, flown.as_deref(), sensor, &a.out)?;
     tracing::info!(out = %a.out.display(), "rendered");
     Ok(())
 }

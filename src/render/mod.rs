@@ -48,6 +48,9 @@ pub struct RenderInput<'a> {
     pub trajectories: &'a TrajectorySet,
     /// RGB image already resized to width x height, and the blending rho.
     pub overlay: Option<(&'a RgbImage, f64)>,
+    /// Flown paths in grid px (col, row), one per trajectory in the same order, drawn thin
+    /// and darker over the planned ones.
+    pub flown: Option<&'a [Vec<(f64, f64)>]>,
 }
 
 /// Size of one panel in output pixels: maps are scaled to between 256 and 768 px.
@@ -142,6 +145,15 @@ pub fn render_panels(inp: &RenderInput) -> Result<RgbImage> {
         let to_px = |x: f64, y: f64| (x0 as f64 + (x + 0.5) * scale, y0 as f64 + (y + 0.5) * scale);
         canvas.set_clip(x0, y0, x0 + pw, y0 + ph);
         draw_trajectories(&mut canvas, inp.trajectories, &to_px, scale);
+        if let Some(flown) = inp.flown {
+            for (n, path) in flown.iter().enumerate() {
+                let col = traj_colour(n).map(|c| c / 2);
+                let pts: Vec<(f64, f64)> = path.iter().map(|&(x, y)| to_px(x, y)).collect();
+                for s in pts.windows(2) {
+                    canvas.line(s[0], s[1], 1.0, col);
+                }
+            }
+        }
         canvas.clear_clip();
     }
     // colour bar: value 1 (or the map maximum) at the top
