@@ -2,44 +2,7 @@
 // block from vec4 loads of A^T (Kd x M4, m contiguous) and B (Kd x N4, n contiguous, written by
 // nn_im2col). This is the fast form on CPU adapters (llvmpipe runs a workgroup as coroutines
 // and pays for every barrier); GPUs use the tiled nn_conv1d / nn_linear.
-// Output row n = (nb, t) with nb = n / T, t = n % T goes to
-// dst[y_off + nb y_sb + t y_st + m y_so] (+ bias[m], Mish, + res at the same index).
-// Words: 0 M, 1 N, 2 Kd, 3 M4 / 4, 4 N4 / 4, 5 T, 6 y_sb, 7 y_st, 8 y_so, 9 y_off,
-//        10 flags (1 bias, 4 mish / 16 quick_gelu / 32 gelu, 8 res).
-struct NnParams {
-    w: array<vec4<u32>, 4>,
-}
-
-@group(0) @binding(0) var<uniform> prm: NnParams;
-@group(0) @binding(1) var<storage, read> bmat: array<vec4<f32>>;
-@group(0) @binding(3) var<storage, read> amat: array<vec4<f32>>;
-@group(0) @binding(4) var<storage, read> bias: array<f32>;
-@group(0) @binding(5) var<storage, read> res: array<f32>;
-@group(0) @binding(7) var<storage, read_write> dst: array<f32>;
-
-fn pu(i: u32) -> u32 {
-    return prm.w[i / 4u][i % 4u];
-}
-
-#import activations
-
-fn put(m: u32, n: u32, v: f32) {
-    if m >= pu(0u) || n >= pu(1u) {
-        return;
-    }
-    let t = pu(5u);
-    let i = pu(9u) + (n / t) * pu(6u) + (n % t) * pu(7u) + m * pu(8u);
-    let f = pu(10u);
-    var y = v;
-    if (f & 1u) != 0u {
-        y += bias[m];
-    }
-    y = activate(y, f);
-    if (f & 8u) != 0u {
-        y += res[i];
-    }
-    dst[i] = y;
-}
+#import gemm_direct
 
 @compute @workgroup_size(8, 8)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {

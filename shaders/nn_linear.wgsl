@@ -5,6 +5,7 @@
 //        10 flags (1 bias, 2 mish on x, 4 mish / 16 quick_gelu / 32 gelu on y, 8 add res indexed like y), 11 y_off.
 #import nn_bindings
 #import gemm_tile
+#import epilogue
 
 fn load_a(m: u32, kk: u32) -> f32 {
     if m >= pu(2u) || kk >= pu(1u) {
@@ -27,17 +28,7 @@ fn load_b(kk: u32, n: u32) -> f32 {
 
 fn store(m: u32, n: u32, v: f32) {
     let t = pu(3u);
-    let i = pu(11u) + (n / t) * pu(7u) + (n % t) * pu(8u) + m * pu(9u);
-    let f = pu(10u);
-    var y = v;
-    if (f & 1u) != 0u {
-        y += bias[m];
-    }
-    y = activate(y, f);
-    if (f & 8u) != 0u {
-        y += res[i];
-    }
-    dst[i] = y;
+    epilogue(v, m, pu(11u) + (n / t) * pu(7u) + (n % t) * pu(8u) + m * pu(9u), pu(10u));
 }
 
 @compute @workgroup_size(64)

@@ -1,5 +1,7 @@
 //! The quadrotor model and geometric controller (f64): hover, a 10 m step, a circle, motor
 //! saturation, the allocation, RK4's order, and bad airframes refused.
+mod common;
+
 use diffippo_gpu::sim::{control, fly, rk4, Airframe, Setpoint, State, GRAVITY};
 
 fn at(p: [f64; 3]) -> impl Fn(f64) -> Setpoint {
@@ -145,12 +147,7 @@ fn gpu_flight_matches_the_f64_twin_over_20_s() {
     // 2 ms; stated tolerance: positions within 5 mm, attitudes within 1e-3 rad, all along
     use diffippo_gpu::sim::gpu::{unpack, GpuSim, STATE_LEN};
     use rand::{Rng, SeedableRng};
-    let Some(ctx) = diffippo_gpu::gpu::GpuContext::new(None).ok().or_else(|| {
-        assert!(std::env::var("CI").is_err(), "CI=true but no GPU adapter");
-        None
-    }) else {
-        return;
-    };
+    let Some(ctx) = common::gpu() else { return };
     let seed = std::env::var("DIFFIPPO_TEST_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or_else(|| {
         std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64
     });
@@ -221,12 +218,7 @@ fn lifted_plans_are_flown_on_the_gpu_as_on_the_cpu() {
     use diffippo_gpu::sim::gpu::{start_state, unpack, GpuSim, STATE_LEN};
     use diffippo_gpu::sim::path::{lift, Lift, PathRef};
     use diffippo_gpu::trajectory::{Pose, Trajectory};
-    let Some(ctx) = diffippo_gpu::gpu::GpuContext::new(None).ok().or_else(|| {
-        assert!(std::env::var("CI").is_err(), "CI=true but no GPU adapter");
-        None
-    }) else {
-        return;
-    };
+    let Some(ctx) = common::gpu() else { return };
     let af = Airframe::default();
     let l = Lift { metres_per_px: 2.0, origin: [100.0, 200.0], altitude: 30.0 };
     let square = Trajectory {
@@ -285,12 +277,9 @@ fn lifted_plans_are_flown_on_the_gpu_as_on_the_cpu() {
 
 #[test]
 fn simulate_flies_a_planned_csv() {
-    let Some(_) = diffippo_gpu::gpu::GpuContext::new(None).ok().or_else(|| {
-        assert!(std::env::var("CI").is_err(), "CI=true but no GPU adapter");
-        None
-    }) else {
+    if common::gpu().is_none() {
         return;
-    };
+    }
     let dir = tempfile::tempdir().unwrap();
     let plan = dir.path().join("plan.csv");
     std::fs::write(

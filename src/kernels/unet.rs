@@ -60,33 +60,9 @@ impl<'a> Builder<'a> {
         }
     }
 
-    /// Direct path: gathers the B operand with nn_im2col (`words` from word 3 on, mode in
-    /// word 0), then nn_gemm with A = the transposed weight `a`, writing
-    /// dst[y_off + (n / t) ys[0] + (n % t) ys[1] + m ys[2]].
-    #[allow(clippy::too_many_arguments)]
-    fn direct(
-        &mut self,
-        label: &str,
-        gather: Words,
-        src: &wgpu::Buffer,
-        src2: Option<&wgpu::Buffer>,
-        a: &str,
-        m: usize,
-        n: usize,
-        kd: usize,
-        t: usize,
-        ys: [usize; 3],
-        y_off: usize,
-        flags: usize,
-        bias: Option<&wgpu::Buffer>,
-        res: Option<&wgpu::Buffer>,
-        dst: &wgpu::Buffer,
-    ) {
-        let a = self.wb(a);
-        self.direct_with(label, gather, src, src2, a, m, n, kd, t, ys, y_off, flags, bias, res, dst)
-    }
-
-    /// [`Builder::direct`] with the A operand given as a buffer (transposed, see [`transpose_a`]).
+    /// Direct path: gathers the B operand with nn_im2col (`gather`: mode in word 0, its words
+    /// from 4 on), then nn_gemm with A = the transposed weight `a` (see [`transpose_a`]),
+    /// writing dst[y_off + (n / t) ys[0] + (n % t) ys[1] + m ys[2]].
     #[allow(clippy::too_many_arguments)]
     pub fn direct_with(
         &mut self,
@@ -189,12 +165,13 @@ impl<'a> Builder<'a> {
             let b = if bias { Some(self.wb(&bname)) } else { None };
             let kd = (x.c + c2) * k;
             let n = self.batch * tout;
-            self.direct(
+            let a = self.wb(&wname);
+            self.direct_with(
                 p,
                 g,
                 &x.buf,
                 x2.map(|a| &a.buf),
-                &wname,
+                a,
                 cout,
                 n,
                 kd,
@@ -375,23 +352,8 @@ impl<'a> Builder<'a> {
             let g =
                 Words::default().u(0, 1).u(4, t).u(5, xs[0]).u(6, xs[1]).u(7, xs[2]).u(8, (flags & 2 != 0) as usize);
             let b = if flags & 1 != 0 { Some(self.wb(&format!("{p}.bias"))) } else { None };
-            self.direct(
-                p,
-                g,
-                x,
-                None,
-                &format!("{p}.weight"),
-                o,
-                rows,
-                i,
-                t,
-                ys,
-                y_off,
-                flags & (4 | 16 | 32),
-                b,
-                res,
-                y,
-            );
+            let a = self.wb(&format!("{p}.weight"));
+            self.direct_with(p, g, x, None, a, o, rows, i, t, ys, y_off, flags & (4 | 16 | 32), b, res, y);
             return;
         }
         let words = Words::default()
@@ -433,7 +395,23 @@ impl<'a> Builder<'a> {
             let n = ho * wo;
             let g = Words::default().u(0, 2).u(4, h).u(5, w).u(6, wo);
             let b = Some(self.wb(&format!("{p}.bias")));
-            self.direct(p, g, x, None, &format!("{p}.weight"), cout, n, cin * 9, n, [0, 1, n], 0, 4, b, None, &out);
+            self.direct_with(
+                p,
+                g,
+                x,
+                None,
+                self.wb(&format!("{p}.weight")),
+                cout,
+                n,
+                cin * 9,
+                n,
+                [0, 1, n],
+                0,
+                4,
+                b,
+                None,
+                &out,
+            );
             return (out, ho, wo);
         }
         let words = Words::default().u(0, 1).u(1, cin).u(2, h).u(3, w).u(4, cout).u(5, ho).u(6, wo);
