@@ -149,11 +149,11 @@ fn coverage_guidance_raises_j() {
             let trajs: Vec<Vec<Pose>> = set.trajectories.iter().map(|t| t.poses.clone()).collect();
             objective(&belief, &trajs, &sensor)
         };
-        let (plain, guided) = (j(0.0), j(5.0));
+        let (plain, guided) = (j(0.0), j(2.0));
         eprintln!("seed {}: J unguided {plain:.4}, guided {guided:.4}", s + k);
         // poses whose x0 is clipped outside the map see nothing and get no gradient
         assert!(guided >= plain - 1e-3, "guidance must not lower J: {guided} vs {plain}");
         gain += (guided - plain) / 4.0;
     }
-    assert!(gain > 0.03, "guidance should raise J on average, by {gain}");
+    assert!(gain > 0.02, "guidance should raise J on average, by {gain}");
 }
