@@ -18,5 +18,6 @@ pub mod render;
 pub mod sensor;
 pub mod sim;
 pub mod trajectory;
+pub mod world;
 
 pub use error::{Error, Result};

@@ -60,6 +60,9 @@ pub enum Command {
     Benchmark(BenchmarkArgs),
     /// Synthetic belief datasets (blobs, scattered Gaussians, mixed) with previews and a manifest.
     Dataset(DatasetArgs),
+    /// Procedural satellite view of a town with burning buildings, and its ground truth
+    /// (class map, building instances, world.json).
+    World(WorldArgs),
     /// Throughput benchmarks.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -208,6 +211,79 @@ pub struct DatasetArgs {
     pub opts: PlannerOpts,
     #[command(flatten)]
     pub sensor: SensorArgs,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct WorldArgs {
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Side of the square world, metres.
+    #[arg(long, default_value_t = 1000.0, allow_negative_numbers = true)]
+    pub size_m: f64,
+    /// Ground sampling distance, metres per pixel.
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
+    pub gsd: f64,
+    /// Town style: 1 dense centre, 2 suburb, 3 industrial.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=3))]
+    pub style: u8,
+    /// Burning buildings.
+    #[arg(long, default_value_t = 1)]
+    pub fires: usize,
+    /// Output directory (rgb.png, classes.png, instances.png, world.json).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write gallery.png: crops of each class, labelled.
+    #[arg(long)]
+    pub gallery: bool,
+    /// Print a summary as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl WorldArgs {
+    pub fn spec(&self) -> Result<crate::world::WorldSpec> {
+        let style = crate::world::Style::from_number(self.style)
+            .ok_or_else(|| Error::invalid("--style", format!("{} is not 1, 2 or 3", self.style)))?;
+        Ok(crate::world::WorldSpec { seed: self.seed, size_m: self.size_m, gsd: self.gsd, style, fires: self.fires })
+    }
+}
+
+fn world_cmd(a: &WorldArgs) -> Result<()> {
+    let spec = a.spec()?;
+    spec.validate()?;
+    let t0 = std::time::Instant::now();
+    let world = crate::world::generate(&spec)?;
+    let gen_s = t0.elapsed().as_secs_f64();
+    world.write(&a.out)?;
+    if a.gallery {
+        let g = crate::world::gallery(&world, spec.seed);
+        save_png(&image::DynamicImage::ImageRgb8(g), &a.out.join("gallery.png"))?;
+    }
+    let m = &world.meta;
+    tracing::info!(
+        seconds = gen_s,
+        buildings = m.buildings.len(),
+        burning = ?m.burning,
+        out = %a.out.display(),
+        "world written"
+    );
+    if a.json {
+        print_json(&serde_json::json!({
+            "out": a.out,
+            "seed": m.seed,
+            "style": m.style,
+            "style_name": m.style_name,
+            "width": m.width,
+            "height": m.height,
+            "metres_per_px": m.metres_per_px,
+            "origin": m.origin,
+            "buildings": m.buildings.len(),
+            "burning": m.burning,
+            "class_fractions": m.class_fractions,
+            "generate_s": gen_s,
+        }))?;
+    }
+    Ok(())
 }
 
 fn dataset(a: &DatasetArgs) -> Result<()> {
@@ -446,6 +522,7 @@ pub fn run(cli: &Cli) -> Result<()> {
         Command::Render(a) => render(adapter, a),
         Command::Demo(a) => demo(adapter, a),
         Command::Dataset(a) => dataset(a),
+        Command::World(a) => world_cmd(a),
         Command::Plan(a) => plan(adapter, a),
         Command::Denoise(a) => denoise(adapter, a),
         Command::Belief(a) => belief_cmd(adapter, a),
