@@ -92,8 +92,9 @@ fn enu(w: &World, row: usize, col: usize) -> [f64; 2] {
 
 #[test]
 fn burning_buildings_are_inside_footprints_and_visible() {
+    let extra = std::env::var("DIFFIPPO_TEST_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(2);
     for style in STYLES {
-        for seed in [1u64, 2] {
+        for seed in [1u64, extra] {
             let w = generate(&spec(seed, style, 1000.0, 1.0, 3)).unwrap();
             let m = &w.meta;
             assert_eq!(m.burning.len(), 3, "{style:?} seed {seed}");
@@ -237,7 +238,8 @@ fn class_proportions_are_in_the_stated_ranges() {
 #[test]
 fn image_statistics_differ_between_classes() {
     for style in STYLES {
-        let w = generate(&spec(4, style, 1000.0, 1.0, 2)).unwrap();
+        let seed = std::env::var("DIFFIPPO_TEST_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(4);
+        let w = generate(&spec(seed, style, 1000.0, 1.0, 2)).unwrap();
         let n = CLASSES.len();
         let mut sum = vec![[0f64; 3]; n];
         let mut sq = vec![[0f64; 3]; n];

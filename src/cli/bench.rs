@@ -30,6 +30,74 @@ pub enum BenchCommand {
     /// CLIP towers (ViT-B/32 size, random weights) and a whole belief map: GPU vs
     /// candle-transformers on the CPU.
     Clip(ClipBenchArgs),
+    /// Procedural worlds (`world`): generation and file encoding on all cores and on one
+    /// thread, per style, checking the bytes agree.
+    World(WorldBenchArgs),
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct WorldBenchArgs {
+    #[arg(long, default_value_t = 1000.0)]
+    pub size_m: f64,
+    #[arg(long, default_value_t = 1.0)]
+    pub gsd: f64,
+    #[arg(long, value_delimiter = ',', default_values_t = vec![1u8, 2, 3])]
+    pub styles: Vec<u8>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Runs per measurement (the median is reported).
+    #[arg(long, default_value_t = 5)]
+    pub repeat: usize,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct WorldBenchRow {
+    pub style: u8,
+    pub pixels: usize,
+    pub buildings: usize,
+    pub generate_ms: f64,
+    pub encode_ms: f64,
+    pub generate_1thread_ms: f64,
+    pub threads: usize,
+    /// One thread over all cores, generation only.
+    pub speedup: f64,
+    pub mpx_per_s: f64,
+    /// Same bytes from one thread and from all cores.
+    pub identical: bool,
+}
+
+fn world_bench(a: &WorldBenchArgs) -> Result<Vec<WorldBenchRow>> {
+    use crate::world::{generate, Style, WorldSpec};
+    let one =
+        rayon::ThreadPoolBuilder::new().num_threads(1).build().map_err(|e| Error::invalid("rayon", e.to_string()))?;
+    let mut rows = Vec::new();
+    for &n in &a.styles {
+        let style = Style::from_number(n).ok_or_else(|| Error::invalid("--styles", format!("{n} is not 1, 2 or 3")))?;
+        let spec = WorldSpec { seed: a.seed, size_m: a.size_m, gsd: a.gsd, style, fires: 1 };
+        spec.validate()?;
+        let w = generate(&spec)?;
+        let files = w.encode()?;
+        let generate_ms = median_ms(|| generate(&spec).map(|_| ()), a.repeat)?;
+        let encode_ms = median_ms(|| w.encode().map(|_| ()), a.repeat)?;
+        let generate_1thread_ms = one.install(|| median_ms(|| generate(&spec).map(|_| ()), a.repeat))?;
+        let files1 = one.install(|| generate(&spec).and_then(|w| w.encode()))?;
+        let px = w.width * w.height;
+        rows.push(WorldBenchRow {
+            style: n,
+            pixels: px,
+            buildings: w.meta.buildings.len(),
+            generate_ms,
+            encode_ms,
+            generate_1thread_ms,
+            threads: rayon::current_num_threads(),
+            speedup: generate_1thread_ms / generate_ms,
+            mpx_per_s: px as f64 / (generate_ms * 1e3),
+            identical: files == files1,
+        });
+    }
+    Ok(rows)
 }
 
 #[derive(Args, Debug, Clone)]
@@ -667,6 +735,34 @@ fn json_out<T: Serialize>(v: &T) -> Result<()> {
 
 pub fn run(adapter: Option<&str>, cmd: &BenchCommand) -> Result<()> {
     match cmd {
+        BenchCommand::World(a) => {
+            let rows = world_bench(a)?;
+            if a.json {
+                return json_out(&serde_json::json!({"size_m": a.size_m, "gsd": a.gsd, "seed": a.seed, "rows": rows}));
+            }
+            println!(
+                "world {} m at {} m/px, seed {}, median of {} runs, CPU (no GPU used)",
+                a.size_m, a.gsd, a.seed, a.repeat
+            );
+            println!("| style | pixels | buildings | generate, {} threads | generate, 1 thread | 1 thread / all | encode PNG+JSON | total | Mpx/s | same bytes |", rows.first().map_or(0, |r| r.threads));
+            println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|");
+            for r in &rows {
+                println!(
+                    "| {} | {} | {} | {:.0} ms | {:.0} ms | {:.2}x | {:.0} ms | {:.0} ms | {:.1} | {} |",
+                    r.style,
+                    r.pixels,
+                    r.buildings,
+                    r.generate_ms,
+                    r.generate_1thread_ms,
+                    r.speedup,
+                    r.encode_ms,
+                    r.generate_ms + r.encode_ms,
+                    r.mpx_per_s,
+                    r.identical
+                );
+            }
+            Ok(())
+        }
         BenchCommand::Sim(a) => {
             let (adapter_label, rows) = sim_bench(adapter, a)?;
             if a.json {

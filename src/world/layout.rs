@@ -259,8 +259,8 @@ impl Ground {
         if w > 0.0 {
             let depth = (w / 7.0).min(1.0);
             let ripple = noise::value(x / 2.5, y / 4.0, s ^ 0x22) - 0.5;
-            let c = mix([92.0, 96.0, 74.0], [36.0, 60.0, 72.0], depth);
-            return (mix(c, [70.0, 96.0, 110.0], 0.15 + 0.2 * ripple), class::WATER);
+            let c = mix([80.0, 94.0, 70.0], [26.0, 54.0, 74.0], depth);
+            return (mix(c, [58.0, 92.0, 112.0], 0.15 + 0.2 * ripple), class::WATER);
         }
         let f = noise::fbm(x / 260.0, y / 260.0, 4, s ^ 0x01);
         if f > self.forest_thr {
@@ -272,7 +272,8 @@ impl Ground {
         let soil = noise::fbm(x / 140.0, y / 140.0, 3, s ^ 0x03);
         if soil > self.soil_thr {
             let c = mix([158.0, 134.0, 104.0], [128.0, 108.0, 84.0], noise::fbm(x / 25.0, y / 25.0, 2, s ^ 0x04));
-            return (mul(c, 0.9 + 0.2 * grain), class::BARE_SOIL);
+            let clods = noise::fbm(x / 1.6, y / 1.6, 2, s ^ 0x07);
+            return (mul(c, 0.84 + 0.2 * grain + 0.14 * clods), class::BARE_SOIL);
         }
         // Field parcels on a rotated brick grid, some split in two.
         let q = [dot(p, self.parcel_ax), dot(p, perp(self.parcel_ax))];
@@ -450,6 +451,13 @@ impl Gen {
                 let l = [self.rng.random_range(-mx..mx), self.rng.random_range(-my..my)];
                 details.push(Rect { c: r.at(l), ax: r.ax, half: sz });
             }
+        }
+        if matches!(roof, Roof::Gable | Roof::Hip) && self.rng.random::<f32>() < 0.18 {
+            // Solar panels on the facet that faces the sun.
+            let r = parts[0];
+            let side = if dot(perp(r.ax), self.s.sun_dir) >= 0.0 { 1.0 } else { -1.0 };
+            let hx = if roof == Roof::Hip { (r.half[0] - r.half[1]).max(r.half[0] * 0.4) } else { r.half[0] * 0.75 };
+            details.push(Rect { c: r.at([0.0, side * r.half[1] * 0.5]), ax: r.ax, half: [hx, r.half[1] * 0.3] });
         }
         let shadow: Vec<Convex> = parts
             .iter()

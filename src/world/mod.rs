@@ -352,6 +352,7 @@ pub fn gallery(world: &World, seed: u64) -> image::RgbImage {
         // Small things (vehicles, fire) dominate small windows only.
         let (win, need) = match info.id {
             class::VEHICLE | class::FIRE => (8, 0.35),
+            class::ROAD | class::PAVEMENT | class::BUILDING => (8, 0.9),
             class::SMOKE | class::WATER => (32, 0.6),
             _ => (32, 0.8),
         };

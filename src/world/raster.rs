@@ -367,19 +367,24 @@ fn buildings(s: &Scene, b: &mut Band) {
                         }
                     }
                 }
-                Roof::Gable => {
-                    let dir = scale(perp(r.ax), l[1].signum());
-                    c = mul(c, facet(dir, s));
-                    if l[1].abs() < 0.35 {
-                        c = mul(c, 1.08);
-                    }
-                }
-                Roof::Hip => {
+                Roof::Gable | Roof::Hip => {
                     let end = l[0].abs() - (hx - hy);
-                    let dir =
-                        if end > l[1].abs() { scale(r.ax, l[0].signum()) } else { scale(perp(r.ax), l[1].signum()) };
+                    let hip_end = bl.roof == Roof::Hip && end > l[1].abs();
+                    let dir = if hip_end { scale(r.ax, l[0].signum()) } else { scale(perp(r.ax), l[1].signum()) };
+                    // Solar panels lie on the facet and take its light.
+                    for u in &bl.details {
+                        let ul = u.local(p);
+                        if ul[0].abs() < u.half[0] && ul[1].abs() < u.half[1] {
+                            c = mul([40.0, 50.0, 82.0], g);
+                        }
+                    }
                     c = mul(c, facet(dir, s));
-                    if (end - l[1].abs()).abs() < 0.3 || (end < 0.0 && l[1].abs() < 0.3) {
+                    let ridge = if bl.roof == Roof::Hip {
+                        (end - l[1].abs()).abs() < 0.3 || (end < 0.0 && l[1].abs() < 0.3)
+                    } else {
+                        l[1].abs() < 0.35
+                    };
+                    if ridge {
                         c = mul(c, 1.08);
                     }
                 }
