@@ -333,6 +333,7 @@ fn cli_writes_the_files_and_refuses_bad_flags() {
     assert_eq!(rgb.color(), image::ColorType::Rgb8);
     let inst = image::open(out.join("instances.png")).unwrap();
     assert_eq!(inst.color(), image::ColorType::L16);
+    assert!(rgb.width() == 400 && inst.width() == 400);
     // classes.png is indexed: raw pixel values are class ids, with the documented palette.
     let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(out.join("classes.png")).unwrap()));
     let mut r = dec.read_info().unwrap();
@@ -347,6 +348,16 @@ fn cli_writes_the_files_and_refuses_bad_flags() {
     assert_eq!(meta["metres_per_px"], 1.0);
     assert_eq!(meta["origin"], serde_json::json!([0.5, 399.5]));
     assert!(out.join("gallery.png").exists());
+    // The truth belief for "building": the footprint share per cell, 256 x 256 by default.
+    let b = diffippo_gpu::belief::BeliefMap::load(&out.join("belief_buildings.npy")).unwrap();
+    assert_eq!((b.height, b.width), (256, 256));
+    assert_eq!(meta["belief_buildings"]["size"], 256);
+    assert_eq!(meta["belief_buildings"]["metres_per_px"], 400.0 / 256.0);
+    let inst = inst.to_luma16();
+    let covered = inst.pixels().filter(|p| p.0[0] != 0).count() as f64 / (400.0 * 400.0);
+    let mean = b.total() / (256.0 * 256.0);
+    assert!((mean - covered).abs() < 5e-3, "belief mean {mean} vs footprint share {covered}");
+    assert!(b.data.iter().all(|v| (0.0..=1.0).contains(v)));
     assert!(meta["buildings"].as_array().unwrap().len() > 3);
 
     let cases: &[(&[&str], &str)] = &[

@@ -235,6 +235,10 @@ pub struct WorldArgs {
     /// Also write gallery.png: crops of each class, labelled.
     #[arg(long)]
     pub gallery: bool,
+    /// Cells per side of belief_buildings.npy, the ground-truth belief for "building"
+    /// (share of each cell covered by footprints); 0 writes none.
+    #[arg(long, default_value_t = 256)]
+    pub belief_size: usize,
     /// Print a summary as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -252,7 +256,7 @@ fn world_cmd(a: &WorldArgs) -> Result<()> {
     let spec = a.spec()?;
     spec.validate()?;
     let t0 = std::time::Instant::now();
-    let world = crate::world::generate(&spec)?;
+    let world = crate::world::generate(&spec)?.with_truth_belief(a.belief_size);
     let gen_s = t0.elapsed().as_secs_f64();
     world.write(&a.out)?;
     if a.gallery {

@@ -165,6 +165,17 @@ pub struct Files {
     pub instances: &'static str,
 }
 
+/// The ground-truth belief for the query "building": the share of each cell covered by
+/// building footprints, on a coarser grid (the planners' 256 x 256 by default).
+#[derive(Debug, Clone, Serialize)]
+pub struct TruthBelief {
+    pub file: &'static str,
+    pub size: usize,
+    pub metres_per_px: f64,
+    /// ENU metres of the centre of cell (0, 0).
+    pub origin: [f64; 2],
+}
+
 /// world.json.
 #[derive(Debug, Clone, Serialize)]
 pub struct WorldMeta {
@@ -184,6 +195,9 @@ pub struct WorldMeta {
     /// Direction the smoke drifts towards, degrees clockwise from north.
     pub wind_towards_deg: f64,
     pub files: Files,
+    /// Present when a truth belief was asked for (`--belief-size`, default 256).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub belief_buildings: Option<TruthBelief>,
     pub classes: Vec<ClassInfo>,
     /// Share of pixels per class name.
     pub class_fractions: std::collections::BTreeMap<&'static str, f64>,
@@ -272,6 +286,7 @@ pub fn generate(spec: &WorldSpec) -> Result<World> {
         sun_elevation_deg: r3(scene.sun_elev.to_degrees()),
         wind_towards_deg: r3(scene.wind_towards_deg),
         files: Files { image: "rgb.png", classes: "classes.png", instances: "instances.png" },
+        belief_buildings: None,
         classes: CLASSES.to_vec(),
         class_fractions,
         burning: scene.fires.iter().map(|f| f.building as u32 + 1).collect(),
@@ -327,6 +342,10 @@ impl World {
     pub fn write(&self, dir: &Path) -> Result<()> {
         let files = self.encode()?;
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        if let Some(t) = &self.meta.belief_buildings {
+            let b = self.building_belief(t.size);
+            crate::belief::write_npy_f32(&dir.join(t.file), &[t.size as u64, t.size as u64], &b)?;
+        }
         for (name, bytes) in files {
             atomic_write(&dir.join(name), |w| w.write_all(&bytes))?;
         }
@@ -335,6 +354,49 @@ impl World {
 
     pub fn class_at(&self, row: usize, col: usize) -> u8 {
         self.classes[row * self.width + col]
+    }
+
+    /// The share of each of `cells` x `cells` cells covered by buildings (instance map),
+    /// row-major; pixel (r, c) falls in cell (r cells / H, c cells / W).
+    pub fn building_belief(&self, cells: usize) -> Vec<f32> {
+        let (w, h) = (self.width, self.height);
+        let mut hit = vec![0u32; cells * cells];
+        let mut all = vec![0u32; cells * cells];
+        for r in 0..h {
+            let cr = r * cells / h;
+            for c in 0..w {
+                let k = cr * cells + c * cells / w;
+                all[k] += 1;
+                hit[k] += (self.instances[r * w + c] != 0) as u32;
+            }
+        }
+        hit.iter().zip(&all).map(|(&a, &n)| if n == 0 { 0.0 } else { a as f32 / n as f32 }).collect()
+    }
+
+    /// Asks for `belief_buildings.npy` at `cells` x `cells` (0 = none); call before `write`.
+    pub fn with_truth_belief(mut self, cells: usize) -> World {
+        if cells == 0 {
+            self.meta.belief_buildings = None;
+            return self;
+        }
+        let cells = if cells > self.width {
+            tracing::warn!(
+                cells,
+                width = self.width,
+                "--belief-size is finer than the image; using one cell per pixel"
+            );
+            self.width
+        } else {
+            cells
+        };
+        let mpp = self.meta.size_m / cells as f64;
+        self.meta.belief_buildings = Some(TruthBelief {
+            file: "belief_buildings.npy",
+            size: cells,
+            metres_per_px: mpp,
+            origin: [0.5 * mpp, self.meta.size_m - 0.5 * mpp],
+        });
+        self
     }
 }
 
