@@ -119,10 +119,17 @@ fn burning_buildings_are_inside_footprints_and_visible() {
                 assert_eq!(b.id, id);
                 assert!(b.burning);
                 assert!(pip(f.source, &b.footprint), "{style:?} seed {seed}: fire source outside building {id}");
+                let roof = w.instances.iter().filter(|&&v| v as u32 == id).count();
                 let n = fire_px.get(&id).copied().unwrap_or(0);
-                assert!(n >= 10, "{style:?} seed {seed}: building {id} shows only {n} fire pixels");
+                assert!(
+                    n >= 10 && n * 100 >= 3 * roof,
+                    "{style:?} seed {seed}: building {id} shows only {n} fire pixels of {roof}"
+                );
                 let s = smoke_on_roof.get(&id).copied().unwrap_or(0);
-                assert!(s >= 1, "{style:?} seed {seed}: no smoke over the roof of building {id}");
+                assert!(
+                    s * 100 >= 3 * roof,
+                    "{style:?} seed {seed}: smoke hides only {s} of {roof} roof pixels of building {id}"
+                );
             }
             let burning_flags = m.buildings.iter().filter(|b| b.burning).count();
             assert_eq!(burning_flags, 3);

@@ -403,33 +403,16 @@ fn fires(s: &Scene, b: &mut Band) {
     for f in &s.fires {
         let bl = &s.buildings[f.building];
         let rr = f.radius;
-        // Charred roof and flames, inside the footprint only.
+        // Charred roof (under the smoke; the flames come last).
         let bb = grow(bbox_of(&bl.outline), gsd);
         if b.overlaps(bb) {
             b.each(bb, |b, p, k| {
-                let (d, _) = bl.sdf(p);
-                let a = b.cov(d);
-                if a <= 0.0 {
-                    return;
-                }
-                let q = len(sub(p, f.src)) / rr;
-                let char_ = (1.5 - 0.55 * q).clamp(0.0, 1.0);
-                let n = noise::fbm(p[0] / 2.2, p[1] / 2.2, 3, f.seed);
-                let mut c = mix(b.col[k], mul([40.0, 33.0, 28.0], 0.8 + 0.4 * n), 0.85 * char_ * a);
-                let i = 1.15 - q + 0.8 * (n - 0.5);
-                let fa = ((i - 0.25) / 0.12).clamp(0.0, 1.0) * a;
-                if fa > 0.0 {
-                    let t = ((i - 0.25) / 0.6).clamp(0.0, 1.0);
-                    let flame = if t < 0.5 {
-                        mix([196.0, 48.0, 14.0], [255.0, 150.0, 32.0], t * 2.0)
-                    } else {
-                        mix([255.0, 150.0, 32.0], [255.0, 242.0, 176.0], (t - 0.5) * 2.0)
-                    };
-                    c = mix(c, flame, fa);
-                }
-                b.col[k] = c;
-                if fa >= 0.5 {
-                    b.class[k] = class::FIRE;
+                let a = b.cov(bl.sdf(p).0);
+                if a > 0.0 {
+                    let q = len(sub(p, f.src)) / rr;
+                    let char_ = (1.5 - 0.55 * q).clamp(0.0, 1.0);
+                    let n = noise::fbm(p[0] / 2.2, p[1] / 2.2, 3, f.seed);
+                    b.col[k] = mix(b.col[k], mul([40.0, 33.0, 28.0], 0.8 + 0.4 * n), 0.85 * char_ * a);
                 }
             });
         }
@@ -485,6 +468,38 @@ fn fires(s: &Scene, b: &mut Band) {
             b.over(k, c, op);
             if op >= 0.5 {
                 b.class[k] = class::SMOKE;
+            }
+        });
+    }
+    // Flames over everything, inside the footprint only: a fire under another fire's
+    // plume still shows (a search for it relies on that), and its own plume starts thin.
+    for f in &s.fires {
+        let bl = &s.buildings[f.building];
+        let rr = f.radius;
+        let bb = grow(bbox_of(&bl.outline), gsd);
+        if !b.overlaps(bb) {
+            continue;
+        }
+        b.each(bb, |b, p, k| {
+            let a = b.cov(bl.sdf(p).0);
+            if a <= 0.0 {
+                return;
+            }
+            let q = len(sub(p, f.src)) / rr;
+            let n = noise::fbm(p[0] / 2.2, p[1] / 2.2, 3, f.seed);
+            let i = 1.15 - q + 0.8 * (n - 0.5);
+            let fa = ((i - 0.25) / 0.12).clamp(0.0, 1.0) * a;
+            if fa > 0.0 {
+                let t = ((i - 0.25) / 0.6).clamp(0.0, 1.0);
+                let flame = if t < 0.5 {
+                    mix([196.0, 48.0, 14.0], [255.0, 150.0, 32.0], t * 2.0)
+                } else {
+                    mix([255.0, 150.0, 32.0], [255.0, 242.0, 176.0], (t - 0.5) * 2.0)
+                };
+                b.over(k, flame, fa);
+            }
+            if fa >= 0.5 {
+                b.class[k] = class::FIRE;
             }
         });
     }
