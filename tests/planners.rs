@@ -106,6 +106,8 @@ fn tigris_switches_change_the_search() {
         ("prune", TigrisParams { prune: false, ..base }),
         ("closed", TigrisParams { closed: false, ..base }),
         ("smooth", TigrisParams { smooth: false, ..base }),
+        ("detection reward", TigrisParams { reward: tigris::TigrisReward::Detection, ..base }),
+        ("prior scale 0.5", TigrisParams { prior_scale: 0.5, ..base }),
     ] {
         assert_ne!(run(v), all, "switching off {name} must change the result");
     }
@@ -130,6 +132,11 @@ fn bayes_update_matches_the_formula() {
     let want = (h(q) - h(tpr * q / pos)).max(h(q) - h((1.0 - tpr) * q / (1.0 - pos))).max(0.0);
     assert!((tigris::optimistic_reward(q, tpr, tnr) - want).abs() < 1e-12);
     assert_eq!(tigris::optimistic_reward(0.0, tpr, tnr), 0.0);
+    // detection reward: the gains of n looks add up to the mass detected, p (1 - (1 - TPR)^n)
+    let (p, tpr, n) = (0.6, 0.7, 5);
+    let total: f64 = (0..n).map(|k| tigris::detection_gain(p, k, tpr)).sum();
+    assert!((total - p * (1.0 - 0.3f64.powi(n as i32))).abs() < 1e-12);
+    assert!((tigris::undetected(p, n, tpr) - (p - total)).abs() < 1e-12);
 }
 
 #[test]

@@ -688,6 +688,12 @@ pub struct PlannerOpts {
     /// TIGRIS: take the shortest branch reaching this fraction of the best branch's reward.
     #[arg(long, default_value_t = 1.0)]
     pub reward_fraction: f64,
+    /// TIGRIS: prior probability of presence = belief x this scale (clamped below 1).
+    #[arg(long, default_value_t = 1.0)]
+    pub prior_scale: f64,
+    /// TIGRIS reward: entropy reduction (TIGRIS) or expected first detections.
+    #[arg(long, value_enum, default_value_t = crate::planner::TigrisReward::Entropy)]
+    pub reward: crate::planner::TigrisReward,
     /// Lawnmower over the bounding box of the belief mass instead of the whole map.
     #[arg(long)]
     pub bbox: bool,
@@ -703,6 +709,9 @@ impl PlannerOpts {
         }
         if !(self.near_radius >= 0.0 && self.prune_radius >= 0.0) {
             return Err(Error::invalid("--near-radius/--prune-radius", "must be non-negative"));
+        }
+        if !(self.prior_scale > 0.0 && self.prior_scale <= 1.0) {
+            return Err(Error::invalid("--prior-scale", format!("{} is not in (0, 1]", self.prior_scale)));
         }
         if !(self.reward_fraction > 0.0 && self.reward_fraction <= 1.0) {
             return Err(Error::invalid("--reward-fraction", format!("{} is not in (0, 1]", self.reward_fraction)));
@@ -732,6 +741,8 @@ impl PlannerOpts {
                     near_radius: self.near_radius,
                     near_max: self.near_max,
                     prune_radius: self.prune_radius,
+                    prior_scale: self.prior_scale,
+                    reward: self.reward,
                     ..TigrisParams::default()
                 },
             }),

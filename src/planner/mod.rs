@@ -8,7 +8,7 @@ pub mod tigris;
 
 pub use greedy::Greedy;
 pub use lawnmower::{lawnmower, Lawnmower};
-pub use tigris::{Tigris, TigrisParams};
+pub use tigris::{Tigris, TigrisParams, TigrisReward};
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

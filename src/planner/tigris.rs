@@ -48,6 +48,22 @@ pub struct TigrisParams {
     /// Take the shortest branch whose reward reaches this fraction of the best (1 = the best
     /// branch, as TIGRIS does).
     pub reward_fraction: f64,
+    /// The prior probability of presence is belief x prior_scale.
+    pub prior_scale: f64,
+    pub reward: TigrisReward,
+}
+
+/// What a branch collects.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum TigrisReward {
+    /// TIGRIS's optimistic entropy reduction; samples drawn in proportion to entropy.
+    Entropy,
+    /// Expected first detections: an observation of a cell seen k times before gains
+    /// p TPR (1 - TPR)^k, the share of the cell's mass still undetected that it detects;
+    /// samples drawn in proportion to the undetected mass. The objective the detection
+    /// metric scores.
+    Detection,
 }
 
 impl Default for TigrisParams {
@@ -68,6 +84,8 @@ impl Default for TigrisParams {
             closed: true,
             smooth: true,
             reward_fraction: 1.0,
+            prior_scale: 1.0,
+            reward: TigrisReward::Entropy,
         }
     }
 }
@@ -109,6 +127,16 @@ pub fn optimistic_reward(p: f64, tpr: f64, tnr: f64) -> f64 {
     (h - after_pos).max(h - after_neg).max(0.0)
 }
 
+/// Mass of a cell of prior `p` still undetected after `k` looks that each detect with TPR.
+pub fn undetected(p: f64, k: u32, tpr: f64) -> f64 {
+    p * (1.0 - tpr).powi(k as i32)
+}
+
+/// Expected first detections of one more look at a cell of prior `p` seen `k` times.
+pub fn detection_gain(p: f64, k: u32, tpr: f64) -> f64 {
+    undetected(p, k, tpr) * tpr
+}
+
 struct Node {
     pose: Pose,
     parent: Option<usize>,
@@ -133,8 +161,27 @@ impl Round<'_> {
         negative_posterior(p, k, self.prm.tpr, self.prm.tnr)
     }
 
-    fn reward(&self, p: f64) -> f64 {
-        optimistic_reward(p, self.prm.tpr, self.prm.tnr)
+    /// The reward of observing a cell of round prior `p0` once more after `k` times.
+    fn reward(&self, p0: f64, k: u32) -> f64 {
+        match self.prm.reward {
+            TigrisReward::Entropy => optimistic_reward(self.posterior(p0, k), self.prm.tpr, self.prm.tnr),
+            TigrisReward::Detection => detection_gain(p0, k, self.prm.tpr),
+        }
+    }
+
+    /// What a cell of round prior `p0` seen `k` times carries into the next round.
+    fn carry(&self, p0: f64, k: u32) -> f64 {
+        match self.prm.reward {
+            TigrisReward::Entropy => self.posterior(p0, k),
+            TigrisReward::Detection => undetected(p0, k, self.prm.tpr),
+        }
+    }
+
+    fn sample_weight(&self, p: f64) -> f64 {
+        match self.prm.reward {
+            TigrisReward::Entropy => entropy(p),
+            TigrisReward::Detection => p,
+        }
     }
 
     /// Cells inside the sector of `pose`.
@@ -191,7 +238,7 @@ impl Round<'_> {
             };
             let p0 = self.prior[cell as usize];
             while b < cells.len() && cells[b] == cell {
-                reward += self.reward(self.posterior(p0, k));
+                reward += self.reward(p0, k);
                 k += 1;
                 b += 1;
             }
@@ -202,11 +249,11 @@ impl Round<'_> {
 
     fn grow(&self, start: Pose, budget: f64, rng: &mut ChaCha8Rng) -> Vec<Pose> {
         let prm = self.prm;
-        // entropy-proportional sampling of cells
+        // informed sampling of cells (entropy- or mass-proportional)
         let mut cdf = Vec::with_capacity(self.prior.len());
         let mut acc = 0.0;
         for &p in self.prior {
-            acc += entropy(p);
+            acc += self.sample_weight(p);
             cdf.push(acc);
         }
         let uniform = acc <= 0.0;
@@ -318,7 +365,7 @@ impl Tigris {
     /// Plans `replans` rounds, each from the end of the last round's best branch.
     pub fn plan_rounds(&self, inp: &PlanInput, rng: &mut ChaCha8Rng) -> Vec<Pose> {
         let prm = &self.params;
-        let mut prior: Vec<f64> = inp.belief.iter().map(|&b| b.clamp(0.0, 1.0 - 1e-9)).collect();
+        let mut prior: Vec<f64> = inp.belief.iter().map(|&b| (b * prm.prior_scale).clamp(0.0, 1.0 - 1e-9)).collect();
         let mut path = vec![inp.start];
         let mut start = inp.start;
         for _ in 0..prm.replans.max(1) {
@@ -344,7 +391,7 @@ impl Tigris {
             let next: Vec<f64> = {
                 let mut p = prior.clone();
                 for &(c, k) in &leaf.seen {
-                    p[c as usize] = round.posterior(prior[c as usize], k);
+                    p[c as usize] = round.carry(prior[c as usize], k);
                 }
                 p
             };
