@@ -579,15 +579,13 @@ impl Gen {
             self.box_building(r, ht, Roof::Flat, 0.3);
             return;
         }
-        // Façades along the four sides, leaving a courtyard.
-        let sides = [(x0, y0, x1, y0 + d, true), (x0, y1 - d, x1, y1, true)];
-        for (ax0, ay0, ax1, ay1, _) in sides {
-            self.row(ax0, ay0, ax1, ay1, true, hmax);
-        }
+        // Façades along the four sides, leaving a courtyard; each row faces its street.
+        self.row(x0, y0, x1, y0 + d, true, true, hmax);
+        self.row(x0, y1 - d, x1, y1, true, false, hmax);
         let (iy0, iy1) = (y0 + d + 1.0, y1 - d - 1.0);
         if iy1 - iy0 > 8.0 {
-            self.row(x0, iy0, x0 + d, iy1, false, hmax);
-            self.row(x1 - d, iy0, x1, iy1, false, hmax);
+            self.row(x0, iy0, x0 + d, iy1, false, true, hmax);
+            self.row(x1 - d, iy0, x1, iy1, false, false, hmax);
         }
         let (cx0, cy0, cx1, cy1) = (x0 + d + 2.0, y0 + d + 2.0, x1 - d - 2.0, y1 - d - 2.0);
         if cx1 - cx0 > 14.0 && cy1 - cy0 > 12.0 && self.rng.random::<f32>() < 0.35 {
@@ -605,8 +603,10 @@ impl Gen {
         }
     }
 
-    /// Buildings side by side from (x0, y0) to (x1, y1), along x when `along_x`.
-    fn row(&mut self, x0: f32, y0: f32, x1: f32, y1: f32, along_x: bool, hmax: f32) {
+    /// Buildings side by side from (x0, y0) to (x1, y1), along x when `along_x`, their
+    /// fronts on the street at the low edge across the row when `street_low` (else the high
+    /// edge); the backs are trimmed by up to 2.5 m so the courtyard side is ragged.
+    fn row(&mut self, x0: f32, y0: f32, x1: f32, y1: f32, along_x: bool, street_low: bool, hmax: f32) {
         let (a0, a1) = if along_x { (x0, x1) } else { (y0, y1) };
         let mut a = a0;
         while a1 - a > 8.0 {
@@ -615,13 +615,10 @@ impl Gen {
                 w = a1 - a;
             }
             let gap = self.rng.random_range(0.6..1.6);
-            let depth_trim = self.rng.random_range(0.0..2.5);
-            let r = if along_x {
-                let (t0, t1) = if y0 < 0.5 * (y0 + y1) && depth_trim > 0.0 { (y0, y1 - depth_trim) } else { (y0, y1) };
-                self.rect(a, t0, a + w - gap, t1)
-            } else {
-                self.rect(x0, a, x1 - depth_trim, a + w - gap)
-            };
+            let trim = self.rng.random_range(0.0..2.5);
+            let (b0, b1) = if along_x { (y0, y1) } else { (x0, x1) };
+            let (b0, b1) = if street_low { (b0, b1 - trim) } else { (b0 + trim, b1) };
+            let r = if along_x { self.rect(a, b0, a + w - gap, b1) } else { self.rect(b0, a, b1, a + w - gap) };
             let u: f32 = self.rng.random();
             let roof = if u < 0.6 {
                 Roof::Flat
