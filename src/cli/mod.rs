@@ -256,7 +256,12 @@ fn world_cmd(a: &WorldArgs) -> Result<()> {
     let spec = a.spec()?;
     spec.validate()?;
     let t0 = std::time::Instant::now();
-    let world = crate::world::generate(&spec)?.with_truth_belief(a.belief_size);
+    // A bar only for worlds that take a while (4 Mpx and up: a second or more here).
+    let bands = crate::world::progress_len(&spec)?;
+    let bar =
+        if bands * bands >= 128 * 128 { progress_bar(bands as u64, "bands") } else { indicatif::ProgressBar::hidden() };
+    let world = crate::world::generate_with(&spec, &|| bar.inc(1))?.with_truth_belief(a.belief_size);
+    bar.finish_and_clear();
     let gen_s = t0.elapsed().as_secs_f64();
     world.write(&a.out)?;
     if a.gallery {

@@ -225,11 +225,21 @@ fn r3(x: f32) -> f64 {
 
 /// Generates a world. Errors name the flag at fault.
 pub fn generate(spec: &WorldSpec) -> Result<World> {
+    generate_with(spec, &|| {})
+}
+
+/// How many times [`generate_with`] calls its `tick` for this spec (one per band of rows).
+pub fn progress_len(spec: &WorldSpec) -> Result<usize> {
+    Ok(raster::bands(spec.validate()?))
+}
+
+/// [`generate`], calling `tick` as each band of rows is rendered (for a progress bar).
+pub fn generate_with(spec: &WorldSpec, tick: &(dyn Fn() + Sync)) -> Result<World> {
     let px = spec.validate()?;
     let size = (px as f64 * spec.gsd) as f32;
     let scene = layout::build(spec.seed, spec.style, size, spec.fires).map_err(|m| Error::invalid("--fires", m))?;
     let gsd = spec.gsd as f32;
-    let r = raster::render(&scene, px, gsd);
+    let r = raster::render(&scene, px, gsd, tick);
     let enu = |p: geom::P2| [r3(p[0]), r3(size - p[1])];
     let buildings: Vec<BuildingInfo> = scene
         .buildings

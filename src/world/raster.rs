@@ -76,7 +76,12 @@ fn grain(p: P2, gsd: f32, seed: u32) -> f32 {
     noise::white((p[0] / gsd).floor() as i32, (p[1] / gsd).floor() as i32, seed)
 }
 
-pub fn render(scene: &Scene, w: usize, gsd: f32) -> Raster {
+/// Bands of rows the image is cut into (progress reports one tick per band).
+pub fn bands(w: usize) -> usize {
+    w.div_ceil(BAND)
+}
+
+pub fn render(scene: &Scene, w: usize, gsd: f32, tick: &(dyn Fn() + Sync)) -> Raster {
     let h = w;
     let mut col = vec![[0f32; 3]; w * h];
     let mut cls = vec![0u8; w * h];
@@ -89,6 +94,7 @@ pub fn render(scene: &Scene, w: usize, gsd: f32) -> Raster {
             let len = c.len();
             let mut band = Band { i0: bi * BAND, w, gsd, col: c, class: k, inst: n, shade: vec![0.0; len] };
             draw_band(scene, &mut band);
+            tick();
         });
     let rgb = post(&col, w, h, scene.ground.seed);
     Raster { rgb, class: cls, instance: inst }
