@@ -306,6 +306,34 @@ fn image_statistics_differ_between_classes() {
     }
 }
 
+/// Many small worlds of every style, size and pixel size generate without error, keep
+/// every footprint's ids consistent and give every pixel a class; a fire is refused, naming
+/// --fires, only where there is no building to burn.
+#[test]
+fn many_seeds_and_sizes_generate() {
+    let base = std::env::var("DIFFIPPO_TEST_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(100u64);
+    for k in 0..36u64 {
+        let style = STYLES[(k % 3) as usize];
+        let size = [100.0, 180.0, 333.0, 640.0][(k / 3 % 4) as usize];
+        let gsd = [1.0, 2.5, 0.8][(k / 12) as usize];
+        let what = format!("seed {} {style:?} {size} m at {gsd}", base + k);
+        let w = generate(&spec(base + k, style, size, gsd, 0)).unwrap_or_else(|e| panic!("{what}: {e}"));
+        assert!(!w.classes.contains(&0), "{what}");
+        let n = w.meta.buildings.len() as u16;
+        assert!(w.instances.iter().all(|&v| v <= n), "{what}");
+        match generate(&spec(base + k, style, size, gsd, 1)) {
+            Ok(f) => {
+                assert!(n >= 1, "{what}");
+                assert_eq!(f.meta.burning.len(), 1, "{what}");
+            }
+            Err(e) => {
+                assert_eq!(n, 0, "{what}: {e}");
+                assert!(e.to_string().contains("--fires"), "{what}: {e}");
+            }
+        }
+    }
+}
+
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_diffippo-gpu"))
 }

@@ -713,7 +713,9 @@ impl Gen {
 
     fn industrial_block(&mut self, x0: f32, y0: f32, x1: f32, y1: f32) {
         let w = x1 - x0;
-        let k = if w > 150.0 { self.rng.random_range(1..4) } else { self.rng.random_range(1..3) };
+        // Parcels at least 30 m wide (narrow blocks get one).
+        let k_max = ((w / 30.0).floor() as usize).clamp(1, if w > 150.0 { 3 } else { 2 });
+        let k = self.rng.random_range(1..=k_max);
         let pw = w / k as f32;
         for i in 0..k {
             let (px0, px1) = (x0 + i as f32 * pw + 3.0, x0 + (i + 1) as f32 * pw - 3.0);
@@ -744,6 +746,9 @@ impl Gen {
                     self.patch(&rr, Surface::Pavement);
                     // A few trucks in a loading yard.
                     for _ in 0..self.rng.random_range(0..4) {
+                        if px1 - px0 < 14.0 {
+                            break;
+                        }
                         let l = [self.rng.random_range(px0 + 6.0..px1 - 6.0), 0.5 * (ry0 + ry1)];
                         let c = self.world(l);
                         let colour = car_colour(&mut self.rng);
