@@ -377,3 +377,28 @@ fn simulate_flies_a_planned_csv() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("--metres-per-px"));
     assert!(!out2.exists());
 }
+
+/// A frame longer than llvmpipe lets one invocation loop (65535 iterations) is cut into
+/// several dispatches: one frame of 70000 steps ends where ten frames of 7000 do.
+#[test]
+fn long_frames_are_split_into_dispatches() {
+    use diffippo_gpu::sim::gpu::{dispatch_chunks, unpack, GpuSim, MAX_STEPS_PER_DISPATCH};
+    assert_eq!(dispatch_chunks(10), vec![10]);
+    let c = dispatch_chunks(70_000);
+    assert_eq!(c.iter().sum::<usize>(), 70_000);
+    assert!(c.iter().all(|&s| s <= MAX_STEPS_PER_DISPATCH) && c.len() == 5);
+    let Some(ctx) = common::gpu() else { return };
+    let af = Airframe::default();
+    let s0 = State { p: [0.0, 0.0, 10.0], ..Default::default() };
+    // a drone that keeps flying: a far setpoint, reached at max_speed long after 140 s
+    let sp = Setpoint { p: [900.0, -400.0, 30.0], yaw: 0.5, ..Default::default() };
+    let long = GpuSim::new(&ctx, &af, &[s0], &[sp], 0.002, 70_000).unwrap().run(&ctx, 1, false).unwrap();
+    let short = GpuSim::new(&ctx, &af, &[s0], &[sp], 0.002, 7_000).unwrap().run(&ctx, 10, false).unwrap();
+    let (a, _) = unpack(&long[0]);
+    let (b, _) = unpack(&short[0]);
+    let moved = (a.p[0] - s0.p[0]).hypot(a.p[1] - s0.p[1]);
+    assert!(moved > 300.0, "the drone should have flown far in 140 s, moved {moved} m");
+    for i in 0..3 {
+        assert!((a.p[i] - b.p[i]).abs() < 1e-3, "position {i}: {} vs {}", a.p[i], b.p[i]);
+    }
+}

@@ -66,6 +66,17 @@ fn airframe_words(af: &Airframe) -> Vec<f32> {
     v.into_iter().map(|x| x as f32).collect()
 }
 
+/// RK4 steps one dispatch takes at most. The step loop plus the path's segment search must
+/// stay well under llvmpipe's 65535 loop iterations per invocation, past which it quietly
+/// stops looping (a 100000-step dispatch flew drones hundreds of metres off course).
+pub const MAX_STEPS_PER_DISPATCH: usize = 16384;
+
+/// `substeps` cut into near-equal dispatches of at most [`MAX_STEPS_PER_DISPATCH`].
+pub fn dispatch_chunks(substeps: usize) -> Vec<usize> {
+    let d = substeps.div_ceil(MAX_STEPS_PER_DISPATCH).max(1);
+    (0..d).map(|i| substeps / d + usize::from(i < substeps % d)).collect()
+}
+
 pub struct GpuSim {
     kernels: NnKernels,
     graph: Graph,
@@ -144,9 +155,14 @@ impl GpuSim {
         let ib = upload(ctx, "paths", &info);
         let afb = upload(ctx, "airframe", &airframe_words(af));
         let mut graph = Graph::new(ctx);
-        let words = Words::default().u(0, n).u(1, substeps).f(2, dt).u(3, mode);
-        let slots = Slots { src: Some(&vb), src2: Some(&ib), wt: Some(&spb), bias: Some(&afb), ..Default::default() };
-        graph.push(ctx, &kernels, Kernel::SimStep, "sim_step", words, slots, &state, [n.div_ceil(64) as u32, 1, 1]);
+        // A frame of `substeps` steps is cut into dispatches of at most MAX_STEPS_PER_DISPATCH:
+        // llvmpipe stops any invocation's loops after 65535 iterations in all, silently.
+        for steps in dispatch_chunks(substeps) {
+            let words = Words::default().u(0, n).u(1, steps).f(2, dt).u(3, mode);
+            let slots =
+                Slots { src: Some(&vb), src2: Some(&ib), wt: Some(&spb), bias: Some(&afb), ..Default::default() };
+            graph.push(ctx, &kernels, Kernel::SimStep, "sim_step", words, slots, &state, [n.div_ceil(64) as u32, 1, 1]);
+        }
         ctx.check()?;
         Ok(GpuSim { kernels, graph, state, n, substeps, dt })
     }
@@ -160,7 +176,7 @@ impl GpuSim {
         ctx.scoped("simulation", || {
             let mut enc = ctx.device.create_command_encoder(&Default::default());
             for f in 0..frames {
-                self.graph.record(&self.kernels, &mut enc, 0..1);
+                self.graph.record(&self.kernels, &mut enc, 0..self.graph.ops.len());
                 if log || f + 1 == frames {
                     let at = if log { f as u64 * frame_bytes } else { 0 };
                     enc.copy_buffer_to_buffer(&self.state, 0, &logbuf, at, frame_bytes);
