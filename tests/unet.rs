@@ -241,6 +241,46 @@ mod layers {
         let want = (&xt + rf.cross_attention(&xt, &tokens.repeat((b, 1, 1)).unwrap()).unwrap()).unwrap();
         check(&s, "cross-attention over belief tokens", &out.buf, &want);
     }
+
+    /// Cross-attention over as many tokens as a 256 x 256 belief gives (1024), where a
+    /// long softmax shows summation errors that 9 tokens hide.
+    #[test]
+    fn cross_attention_over_1024_tokens() {
+        let Some((s, mut rng)) = setup() else { return };
+        // the authors' sizes: 6 heads of 32
+        let weights = Weights::random(&UnetConfig::default(), seed()).unwrap();
+        let cfg = weights.config.clone();
+        let (wb, ..) = upload_weights(&s.ctx, &weights, s.kernels.gemm).unwrap();
+        let reference = CandleUnet::new(&weights).unwrap();
+        let rf = &reference;
+        let (b, n_tok, mid) = (2, 1024, cfg.mid_dim());
+        let inner = cfg.cross_heads * cfg.cross_dim_head;
+        let tok = randn(&mut rng, n_tok * mid);
+        let tokens = tensor(&tok, &[1, n_tok, mid]);
+        let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, &cfg, b);
+        let tok_buf = upload(&s.ctx, "tokens", &tok);
+        let kv = diffippo_gpu::kernels::nn::scratch(&s.ctx, "kv", n_tok * 2 * inner);
+        bl.linear(
+            "mid_cross_attn.to_kv",
+            &tok_buf,
+            n_tok,
+            1,
+            [mid, 0, 1],
+            mid,
+            2 * inner,
+            &kv,
+            [2 * inner, 0, 1],
+            0,
+            0,
+            None,
+        );
+        let (x, xt) = act(&s.ctx, &mut rng, b, mid, 3);
+        let out = bl.cross_attention(&x, &kv, n_tok);
+        let g = bl.graph;
+        run(&s, &g);
+        let want = (&xt + rf.cross_attention(&xt, &tokens.repeat((b, 1, 1)).unwrap()).unwrap()).unwrap();
+        check(&s, "cross-attention over 1024 tokens", &out.buf, &want);
+    }
 }
 
 #[test]

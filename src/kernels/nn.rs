@@ -14,6 +14,7 @@ pub enum Kernel {
     LayerNorm,
     LinAttn,
     CrossAttn,
+    CrossAttnRows,
     Conv2d,
     Pool,
     TimeEmb,
@@ -30,13 +31,14 @@ pub enum Kernel {
     DiffPoses,
 }
 
-const KERNELS: [(Kernel, &str); 20] = [
+const KERNELS: [(Kernel, &str); 21] = [
     (Kernel::Conv1d, "nn_conv1d"),
     (Kernel::Linear, "nn_linear"),
     (Kernel::GroupNorm, "nn_groupnorm"),
     (Kernel::LayerNorm, "nn_layernorm"),
     (Kernel::LinAttn, "nn_linattn"),
     (Kernel::CrossAttn, "nn_xattn"),
+    (Kernel::CrossAttnRows, "nn_xattn_rows"),
     (Kernel::Conv2d, "nn_conv2d"),
     (Kernel::Pool, "nn_pool"),
     (Kernel::TimeEmb, "nn_timeemb"),

@@ -484,16 +484,16 @@ impl<'a> Builder<'a> {
         let o = scratch(self.ctx, "xattn o", b * t * inner);
         let words = Words::default().u(0, b * t).u(1, n_tok).u(2, heads).u(3, dh).f(4, (dh as f64).powf(-0.5));
         let slots = Slots { src: Some(&q), src2: Some(kv), ..Default::default() };
-        self.graph.push(
-            self.ctx,
-            self.kernels,
-            Kernel::CrossAttn,
-            "mid_cross_attn",
-            words,
-            slots,
-            &o,
-            [(b * t) as u32, heads as u32, 1],
-        );
+        // CPU adapters take the barrier-free variant (an invocation per row and head) where
+        // its loops stay under llvmpipe's 65535 iterations per invocation; GPUs and the rest
+        // the workgroup-per-row one.
+        let rows_fits = dh % 4 == 0 && dh <= 64 && n_tok * (3 * dh / 4 + 2) + dh < 60_000;
+        let (kernel, grid) = if self.kernels.gemm == GemmPath::Direct && rows_fits {
+            (Kernel::CrossAttnRows, [((b * t).div_ceil(4) * heads).div_ceil(16) as u32, 1, 1])
+        } else {
+            (Kernel::CrossAttn, [(b * t) as u32, heads as u32, 1])
+        };
+        self.graph.push(self.ctx, self.kernels, kernel, "mid_cross_attn", words, slots, &o, grid);
         let out = self.act("xattn out", c, t);
         self.linear(
             "mid_cross_attn.to_out",
