@@ -329,3 +329,25 @@ fn bad_plans_are_refused() {
     let plan = VisibilityPlan::new(&g.ctx, &g.kernels, &belief, &[3], Sensor::default(), None).unwrap();
     assert!(plan.set_poses(&g.ctx, &[Pose::default()]).is_err());
 }
+
+/// Nearly 50000 poses around every cell (the most a CPU adapter takes) still match the
+/// twin: llvmpipe ends an invocation's loops after 65535 iterations, and a cell walks every
+/// pose near it. One more pose is refused on a CPU adapter, naming the limit.
+#[test]
+fn many_poses_around_every_cell() {
+    use diffippo_gpu::kernels::visibility::MAX_POSES_CPU_ADAPTER;
+    let Some(g) = setup() else { return };
+    let seed = fresh_seed();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (h, w) = (36, 36);
+    let belief = random_belief(&mut rng, h, w, 0.0);
+    let trajs = random_trajs(&mut rng, h, w, 40, 1230, 2.0);
+    assert!(trajs.iter().map(|t| t.len()).sum::<usize>() <= MAX_POSES_CPU_ADAPTER);
+    compare(&g, &belief, &trajs, Sensor::default(), None);
+    if g.ctx.info.device_type == wgpu::DeviceType::Cpu {
+        let e = VisibilityPlan::new(&g.ctx, &g.kernels, &belief, &[MAX_POSES_CPU_ADAPTER + 1], Sensor::default(), None)
+            .err()
+            .expect("refused");
+        assert!(e.to_string().contains("65535"), "{e}");
+    }
+}

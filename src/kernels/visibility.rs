@@ -210,6 +210,11 @@ fn band_rows(h: usize, w: usize, k: usize, p: usize, limit: u64, max_groups: u64
     })
 }
 
+/// Most poses (all trajectories together) a plan takes on a CPU adapter: the per-cell pose
+/// loops (with the subgroup walk's chunk loop) must stay under llvmpipe's 65535 loop
+/// iterations per invocation.
+pub const MAX_POSES_CPU_ADAPTER: usize = 50_000;
+
 impl VisibilityPlan {
     /// Allocates buffers for `belief` and trajectories of the given lengths. `binding_limit`
     /// overrides the adapter's binding size (tests use it to force banding).
@@ -233,6 +238,18 @@ impl VisibilityPlan {
         let max_groups = ctx.limits.max_compute_workgroups_per_dimension as u64;
         if p.div_ceil(64) as u64 > max_groups || k as u64 > max_groups || n_values(k) as u64 > max_groups {
             return Err(Error::invalid("trajectories", format!("{k} trajectories / {p} poses exceed one dispatch")));
+        }
+        // llvmpipe quietly ends an invocation's loops after 65535 iterations in all, and a
+        // cell walks every pose near it: past this many poses a cell could be cut short.
+        if ctx.info.device_type == wgpu::DeviceType::Cpu && p > MAX_POSES_CPU_ADAPTER {
+            return Err(Error::invalid(
+                "trajectories",
+                format!(
+                    "{p} poses exceed the {MAX_POSES_CPU_ADAPTER} a software adapter ({}) can evaluate per cell \
+                     (its loops stop after 65535 iterations); use --cpu or a GPU",
+                    ctx.info.name
+                ),
+            ));
         }
         let limit = binding_limit.unwrap_or(ctx.max_binding()).min(ctx.max_binding());
         if (p as u64) * 32 > limit {
