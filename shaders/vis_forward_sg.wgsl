@@ -20,8 +20,16 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     let cells = params.width * params.band_rows;
     let cx = tc.centre.x;
     let cy = tc.centre.y;
+    // Grouped (many poses on a CPU adapter): this workgroup takes trajectory group wid.z,
+    // and vis_union combines the groups into logq.
+    var b0 = 0u;
+    var b1 = params.n_traj;
+    if params.grouped != 0u {
+        b0 = wid.z * params.traj_group;
+        b1 = min(b0 + params.traj_group, params.n_traj);
+    }
     var lq = 0.0;
-    for (var b = 0u; b < params.n_traj; b++) {
+    for (var b = b0; b < b1; b++) {
         let n = bins[tile * params.n_traj + b];
         let base = bin_base(tile, b);
         var lb = 0.0;
@@ -41,7 +49,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
             vb[b * cells + cell] = 1.0 - exp(lb);
         }
     }
-    if inside {
+    if inside && params.grouped == 0u {
         logq[cell] = vec2<f32>(lq, belief[cell] * exp(lq));
     }
 }

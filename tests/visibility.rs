@@ -330,22 +330,27 @@ fn bad_plans_are_refused() {
     assert!(plan.set_poses(&g.ctx, &[Pose::default()]).is_err());
 }
 
-/// Nearly 50000 poses around every cell (the most a CPU adapter takes) still match the
-/// twin: llvmpipe ends an invocation's loops after 65535 iterations, and a cell walks every
-/// pose near it. One more pose is refused on a CPU adapter, naming the limit.
+/// 72000 poses around every cell: on CPU adapters vis_forward takes them in trajectory
+/// groups (llvmpipe ends an invocation's loops after 65535 iterations, and a cell walks every
+/// pose near it; without the groups the later trajectories came out as V = 0) and must still
+/// match the twin. A single trajectory longer than a group is refused there, naming the cap.
 #[test]
 fn many_poses_around_every_cell() {
-    use diffippo_gpu::kernels::visibility::MAX_POSES_CPU_ADAPTER;
+    use diffippo_gpu::kernels::visibility::GROUP_POSES;
     let Some(g) = setup() else { return };
     let seed = fresh_seed();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let (h, w) = (36, 36);
     let belief = random_belief(&mut rng, h, w, 0.0);
-    let trajs = random_trajs(&mut rng, h, w, 40, 1230, 2.0);
-    assert!(trajs.iter().map(|t| t.len()).sum::<usize>() <= MAX_POSES_CPU_ADAPTER);
+    let trajs = random_trajs(&mut rng, h, w, 40, 1800, 2.0);
+    assert!(trajs.iter().map(|t| t.len()).sum::<usize>() > 65535);
     compare(&g, &belief, &trajs, Sensor::default(), None);
+    // and the portable forward kernel (no subgroups)
+    let portable = Gpu { kernels: VisibilityKernels::with_subgroups(&g.ctx, false).unwrap(), ctx: g.ctx };
+    compare(&portable, &belief, &trajs, Sensor::default(), None);
+    let g = portable;
     if g.ctx.info.device_type == wgpu::DeviceType::Cpu {
-        let e = VisibilityPlan::new(&g.ctx, &g.kernels, &belief, &[MAX_POSES_CPU_ADAPTER + 1], Sensor::default(), None)
+        let e = VisibilityPlan::new(&g.ctx, &g.kernels, &belief, &[GROUP_POSES], Sensor::default(), None)
             .err()
             .expect("refused");
         assert!(e.to_string().contains("65535"), "{e}");

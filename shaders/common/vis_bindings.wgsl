@@ -20,9 +20,9 @@ struct VisParams {
     n_values: u32,    // 2K + 3 sums per tile
     win: u32,         // half width of the gradient window, ceil(r_cut)
     n_chunks: u32,    // ceil(cells of the band / 16384): partial sums of vis_sum
+    traj_group: u32,  // grouped: trajectories per vis_forward group (workgroup z)
+    grouped: u32,     // 1: vis_forward runs groups and vis_union writes logq
     _pad0: u32,
-    _pad1: u32,
-    _pad2: u32,
 }
 
 @group(0) @binding(0) var<uniform> params: VisParams;

@@ -39,7 +39,9 @@ pub struct VisParams {
     pub n_values: u32,
     pub win: u32,
     pub n_chunks: u32,
-    pub _pad: [u32; 3],
+    pub traj_group: u32,
+    pub grouped: u32,
+    pub _pad0: u32,
 }
 
 /// Belief-weighted and plain sums of one forward pass.
@@ -87,6 +89,7 @@ pub struct VisibilityKernels {
     sum: wgpu::ComputePipeline,
     reduce: wgpu::ComputePipeline,
     grad: wgpu::ComputePipeline,
+    union: wgpu::ComputePipeline,
 }
 
 fn layout_entry(binding: u32, ty: wgpu::BufferBindingType) -> wgpu::BindGroupLayoutEntry {
@@ -134,6 +137,7 @@ impl VisibilityKernels {
             sum: ctx.pipeline("vis_sum", &layout)?,
             reduce: ctx.pipeline("vis_reduce", &layout)?,
             grad: ctx.pipeline("vis_grad", &layout)?,
+            union: ctx.pipeline("vis_union", &layout)?,
             layout,
         })
     }
@@ -162,6 +166,9 @@ pub struct VisibilityPlan {
     sums: wgpu::Buffer,
     grad: wgpu::Buffer,
     bind: wgpu::BindGroup,
+    /// vis_forward's trajectory groups (1 = all at once) and trajectories per group.
+    groups: usize,
+    traj_group: usize,
 }
 
 fn n_values(k: usize) -> usize {
@@ -210,10 +217,10 @@ fn band_rows(h: usize, w: usize, k: usize, p: usize, limit: u64, max_groups: u64
     })
 }
 
-/// Most poses (all trajectories together) a plan takes on a CPU adapter: the per-cell pose
-/// loops (with the subgroup walk's chunk loop) must stay under llvmpipe's 65535 loop
-/// iterations per invocation.
-pub const MAX_POSES_CPU_ADAPTER: usize = 50_000;
+/// Pose budget of one vis_forward group on CPU adapters: a cell's loops over the poses
+/// near it (with the subgroup walk's chunk loop and a few iterations per trajectory) must
+/// stay under llvmpipe's 65535 loop iterations per invocation.
+pub const GROUP_POSES: usize = 40_000;
 
 impl VisibilityPlan {
     /// Allocates buffers for `belief` and trajectories of the given lengths. `binding_limit`
@@ -240,16 +247,28 @@ impl VisibilityPlan {
             return Err(Error::invalid("trajectories", format!("{k} trajectories / {p} poses exceed one dispatch")));
         }
         // llvmpipe quietly ends an invocation's loops after 65535 iterations in all, and a
-        // cell walks every pose near it: past this many poses a cell could be cut short.
-        if ctx.info.device_type == wgpu::DeviceType::Cpu && p > MAX_POSES_CPU_ADAPTER {
-            return Err(Error::invalid(
-                "trajectories",
-                format!(
-                    "{p} poses exceed the {MAX_POSES_CPU_ADAPTER} a software adapter ({}) can evaluate per cell \
-                     (its loops stop after 65535 iterations); use --cpu or a GPU",
-                    ctx.info.name
-                ),
-            ));
+        // cell walks every pose near it: on CPU adapters vis_forward takes the trajectories
+        // in groups of at most GROUP_POSES poses (one trajectory may not exceed that).
+        let max_len = lengths.iter().copied().max().unwrap_or(1);
+        let (traj_group, groups) = if ctx.info.device_type == wgpu::DeviceType::Cpu {
+            if max_len + 3 > GROUP_POSES {
+                return Err(Error::invalid(
+                    "trajectories",
+                    format!(
+                        "a trajectory of {max_len} poses exceeds the {} a software adapter ({}) can evaluate per \
+                         cell (its loops stop after 65535 iterations); use --cpu or a GPU",
+                        GROUP_POSES - 3,
+                        ctx.info.name
+                    ),
+                ));
+            }
+            let g = (GROUP_POSES / (max_len + 3)).max(1);
+            (g, k.div_ceil(g))
+        } else {
+            (k, 1)
+        };
+        if groups as u64 > max_groups {
+            return Err(Error::invalid("trajectories", format!("{k} trajectories need too many groups")));
         }
         let limit = binding_limit.unwrap_or(ctx.max_binding()).min(ctx.max_binding());
         if (p as u64) * 32 > limit {
@@ -295,6 +314,8 @@ impl VisibilityPlan {
                 width: w,
                 n_traj: k,
                 n_poses: p,
+                groups,
+                traj_group,
                 sensor,
                 weights: belief.weights(),
                 bands,
@@ -394,7 +415,9 @@ impl VisibilityPlan {
             n_values: n_values(self.n_traj) as u32,
             win: s.r_cut().ceil() as u32,
             n_chunks: (band.rows * self.width).div_ceil(SUM_CHUNK) as u32,
-            _pad: [0; 3],
+            traj_group: self.traj_group as u32,
+            grouped: (self.groups > 1) as u32,
+            _pad0: 0,
         }
     }
 
@@ -412,8 +435,13 @@ impl VisibilityPlan {
         let mut d = vec![
             ("vis_poses", &kernels.poses, [p.div_ceil(64), 1, 1]),
             ("vis_bin", &kernels.bin, [(tiles_x * tiles_y).div_ceil(64), k, 1]),
-            ("vis_forward", &kernels.forward, [tiles_x, tiles_y, 1]),
+            ("vis_forward", &kernels.forward, [tiles_x, tiles_y, self.groups as u32]),
         ];
+        if self.groups > 1 {
+            let wg = (band.rows * self.width).div_ceil(64) as u32;
+            let gx = wg.min(65535);
+            d.push(("vis_union", &kernels.union, [gx, wg.div_ceil(gx), 1]));
+        }
         if reduce {
             let chunks = (band.rows * self.width).div_ceil(SUM_CHUNK) as u32;
             d.push(("vis_sum", &kernels.sum, [chunks, k + 1, 1]));
