@@ -1,8 +1,9 @@
 //! Rasterises a [`Scene`] into the orthophoto (RGB), the class map and the building
 //! instance map. The image is cut into bands of rows that render in parallel; each band
 //! paints every primitive that touches it in the same fixed order (terrain, surfaces,
-//! roads, shadows, roofs, vehicles, trees, fire, smoke), and every pixel depends only on
-//! its own position, so the result is the same for any number of threads.
+//! roads, shadows, roofs, vehicles, trees, charred roofs and glow, smoke, flames), and every
+//! pixel depends only on its own position, so the result is the same for any number of
+//! threads.
 
 use rayon::prelude::*;
 
