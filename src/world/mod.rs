@@ -454,10 +454,24 @@ pub fn gallery(world: &World, seed: u64) -> image::RgbImage {
         if cands.is_empty() {
             continue;
         }
-        // Evenly spaced picks through the candidate list, offset by the seed.
-        let n = cands.len().min(PER_ROW);
-        let off = (seed as usize) % cands.len().max(1);
-        let picks = (0..n).map(|k| cands[(off + k * cands.len() / n) % cands.len()]).collect();
+        // Seeded picks in random order, each at least a crop away from the ones before (then
+        // closer ones if the class is rare), so a row shows the class in several places.
+        use rand::seq::SliceRandom;
+        use rand::SeedableRng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ ((info.id as u64) << 32));
+        cands.shuffle(&mut rng);
+        let mut picks: Vec<(usize, usize)> = Vec::new();
+        for min_d in [CROP, CROP / 4, 0] {
+            for &c in &cands {
+                if picks.len() == PER_ROW {
+                    break;
+                }
+                let far = picks.iter().all(|p| p.0.abs_diff(c.0).max(p.1.abs_diff(c.1)) >= min_d.max(1));
+                if far {
+                    picks.push(c);
+                }
+            }
+        }
         rows.push((info, picks));
     }
     let gap = 4;
