@@ -16,6 +16,17 @@ fn kv4(o: u32) -> vec4<f32> {
     return vec4<f32>(src2[o], src2[o + 1u], src2[o + 2u], src2[o + 3u]);
 }
 
+// The four rows' scores against the key at ko (q already scaled; chunk c of row r at
+// q[r * 16 + c]).
+fn scores(q: ptr<function, array<vec4<f32>, 64>>, ko: u32, chunks: u32) -> vec4<f32> {
+    var s = vec4<f32>(0.0);
+    for (var c = 0u; c < chunks; c++) {
+        let k = kv4(ko + 4u * c);
+        s += vec4<f32>(dot((*q)[c], k), dot((*q)[16u + c], k), dot((*q)[32u + c], k), dot((*q)[48u + c], k));
+    }
+    return s;
+}
+
 // Small workgroups: there are only about (B Tq / 4) heads invocations, and they should
 // spread over every core.
 @compute @workgroup_size(16)
@@ -45,24 +56,13 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     var m = vec4<f32>(-3.4e38);
     for (var j = 0u; j < n_tok; j++) {
-        let ko = j * 2u * inner + h * dh;
-        var s = vec4<f32>(0.0);
-        for (var c = 0u; c < chunks; c++) {
-            let k = kv4(ko + 4u * c);
-            s += vec4<f32>(dot(q[c], k), dot(q[16u + c], k), dot(q[32u + c], k), dot(q[48u + c], k));
-        }
-        m = max(m, s);
+        m = max(m, scores(&q, j * 2u * inner + h * dh, chunks));
     }
     var acc: array<vec4<f32>, 64>;
     var z = vec4<f32>(0.0);
     for (var j = 0u; j < n_tok; j++) {
         let ko = j * 2u * inner + h * dh;
-        var s = vec4<f32>(0.0);
-        for (var c = 0u; c < chunks; c++) {
-            let k = kv4(ko + 4u * c);
-            s += vec4<f32>(dot(q[c], k), dot(q[16u + c], k), dot(q[32u + c], k), dot(q[48u + c], k));
-        }
-        let e = exp(s - m);
+        let e = exp(scores(&q, ko, chunks) - m);
         z += e;
         let vo = ko + inner;
         for (var c = 0u; c < chunks; c++) {

@@ -212,14 +212,31 @@ mod layers {
         check(&s, "adaptive average pool (tokens)", &pooled, &want_tok);
 
         // time embedding -> context, and cross-attention over tokens
-        let b = 2;
-        let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, &cfg, b);
         let tokens = rf.belief_tokens(&bt).unwrap();
-        let n_tok = tokens.dims()[1];
+        let tok: Vec<f32> = flat(&tokens).into_iter().map(|v| v as f32).collect();
+        cross_attention_matches(&s, &s.weights, rf, &mut rng, &tok, 2, "cross-attention over belief tokens");
+    }
+
+    /// The mid-block cross-attention (to_kv on `tok`, (N, mid) row-major, then attention of
+    /// a random (b = 2, mid, t) input over it) against the reference.
+    fn cross_attention_matches(
+        s: &Setup,
+        weights: &Weights,
+        rf: &CandleUnet,
+        rng: &mut ChaCha8Rng,
+        tok: &[f32],
+        t: usize,
+        what: &str,
+    ) {
+        let cfg = &weights.config;
+        let (wb, ..) = upload_weights(&s.ctx, weights, s.kernels.gemm).unwrap();
+        let (b, mid) = (2, cfg.mid_dim());
+        let n_tok = tok.len() / mid;
         let inner = cfg.cross_heads * cfg.cross_dim_head;
-        let tok_buf = upload(&s.ctx, "tokens", &flat(&tokens).into_iter().map(|v| v as f32).collect::<Vec<_>>());
+        let tokens = tensor(tok, &[1, n_tok, mid]);
+        let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, cfg, b);
+        let tok_buf = upload(&s.ctx, "tokens", tok);
         let kv = diffippo_gpu::kernels::nn::scratch(&s.ctx, "kv", n_tok * 2 * inner);
-        let mid = cfg.mid_dim();
         bl.linear(
             "mid_cross_attn.to_kv",
             &tok_buf,
@@ -234,12 +251,12 @@ mod layers {
             0,
             None,
         );
-        let (x, xt) = act(&s.ctx, &mut rng, b, mid, 2);
+        let (x, xt) = act(&s.ctx, rng, b, mid, t);
         let out = bl.cross_attention(&x, &kv, n_tok);
         let g = bl.graph;
-        run(&s, &g);
+        run(s, &g);
         let want = (&xt + rf.cross_attention(&xt, &tokens.repeat((b, 1, 1)).unwrap()).unwrap()).unwrap();
-        check(&s, "cross-attention over belief tokens", &out.buf, &want);
+        check(s, what, &out.buf, &want);
     }
 
     /// Cross-attention over as many tokens as a 256 x 256 belief gives (1024), where a
@@ -249,37 +266,9 @@ mod layers {
         let Some((s, mut rng)) = setup() else { return };
         // the authors' sizes: 6 heads of 32
         let weights = Weights::random(&UnetConfig::default(), seed()).unwrap();
-        let cfg = weights.config.clone();
-        let (wb, ..) = upload_weights(&s.ctx, &weights, s.kernels.gemm).unwrap();
         let reference = CandleUnet::new(&weights).unwrap();
-        let rf = &reference;
-        let (b, n_tok, mid) = (2, 1024, cfg.mid_dim());
-        let inner = cfg.cross_heads * cfg.cross_dim_head;
-        let tok = randn(&mut rng, n_tok * mid);
-        let tokens = tensor(&tok, &[1, n_tok, mid]);
-        let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, &cfg, b);
-        let tok_buf = upload(&s.ctx, "tokens", &tok);
-        let kv = diffippo_gpu::kernels::nn::scratch(&s.ctx, "kv", n_tok * 2 * inner);
-        bl.linear(
-            "mid_cross_attn.to_kv",
-            &tok_buf,
-            n_tok,
-            1,
-            [mid, 0, 1],
-            mid,
-            2 * inner,
-            &kv,
-            [2 * inner, 0, 1],
-            0,
-            0,
-            None,
-        );
-        let (x, xt) = act(&s.ctx, &mut rng, b, mid, 3);
-        let out = bl.cross_attention(&x, &kv, n_tok);
-        let g = bl.graph;
-        run(&s, &g);
-        let want = (&xt + rf.cross_attention(&xt, &tokens.repeat((b, 1, 1)).unwrap()).unwrap()).unwrap();
-        check(&s, "cross-attention over 1024 tokens", &out.buf, &want);
+        let tok = randn(&mut rng, 1024 * weights.config.mid_dim());
+        cross_attention_matches(&s, &weights, &reference, &mut rng, &tok, 3, "cross-attention over 1024 tokens");
     }
 }
 

@@ -254,7 +254,6 @@ impl WorldArgs {
 
 fn world_cmd(a: &WorldArgs) -> Result<()> {
     let spec = a.spec()?;
-    spec.validate()?;
     let t0 = std::time::Instant::now();
     // A bar only for worlds that take a while (4 Mpx and up: a second or more here).
     let bands = crate::world::progress_len(&spec)?;

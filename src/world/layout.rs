@@ -335,6 +335,9 @@ pub struct Scene {
     /// Unit vector towards the sun in the u-v plane, and its elevation (radians).
     pub sun_dir: P2,
     pub sun_elev: f32,
+    /// sin and cos of the elevation, for roof shading on every roof pixel.
+    pub sun_sin_elev: f32,
+    pub sun_cos_elev: f32,
     pub sun_azimuth_deg: f32,
     pub wind_towards_deg: f32,
     pub ground: Ground,
@@ -825,6 +828,8 @@ pub fn build(seed: u64, style: Style, size: f32, fires: usize) -> Result<Scene, 
         style,
         sun_dir,
         sun_elev,
+        sun_sin_elev: libm::sinf(sun_elev),
+        sun_cos_elev: libm::cosf(sun_elev),
         sun_azimuth_deg: sun_az,
         wind_towards_deg: wind_deg,
         ground,

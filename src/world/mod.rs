@@ -362,10 +362,6 @@ impl World {
         Ok(())
     }
 
-    pub fn class_at(&self, row: usize, col: usize) -> u8 {
-        self.classes[row * self.width + col]
-    }
-
     /// The share of each of `cells` x `cells` cells covered by buildings (instance map),
     /// row-major; pixel (r, c) falls in cell (r cells / H, c cells / W).
     pub fn building_belief(&self, cells: usize) -> Vec<f32> {

@@ -69,6 +69,26 @@ impl Band<'_> {
     fn over(&mut self, k: usize, c: [f32; 3], a: f32) {
         self.col[k] = mix(self.col[k], c, a);
     }
+    /// Paints a convex shape with antialiased edges: `shade(p, d)` gives the colour and
+    /// class at p (d = its signed distance); the class is written where the shape covers
+    /// at least half the pixel.
+    fn fill(&mut self, poly: &Convex, mut shade: impl FnMut(P2, f32) -> ([f32; 3], u8)) {
+        if !self.overlaps(poly.bb) {
+            return;
+        }
+        self.each(grow(poly.bb, self.gsd), |b, p, k| {
+            let d = poly.sdf(p);
+            let a = b.cov(d);
+            if a <= 0.0 {
+                return;
+            }
+            let (c, cl) = shade(p, d);
+            b.over(k, c, a);
+            if a >= 0.5 {
+                b.class[k] = cl;
+            }
+        });
+    }
 }
 
 /// Pixel-sized hash noise at p (so textures stay the same when the band layout changes).
@@ -112,37 +132,19 @@ fn draw_band(s: &Scene, b: &mut Band) {
     });
     // Block grounds, yards, driveways.
     for patch in &s.patches {
-        if !b.overlaps(patch.poly.bb) {
-            continue;
-        }
-        b.each(grow(patch.poly.bb, gsd), |b, p, k| {
-            let a = b.cov(patch.poly.sdf(p));
-            if a <= 0.0 {
-                return;
-            }
+        b.fill(&patch.poly, |p, _| {
             let n = noise::fbm(p[0] / 5.0, p[1] / 5.0, 2, seed ^ 0x31);
-            let (c, cl) = match patch.surface {
+            match patch.surface {
                 Surface::Lawn => (mul([98.0, 132.0, 66.0], 0.85 + 0.3 * n), class::GRASS),
                 Surface::Soil => (mul([152.0, 132.0, 104.0], 0.86 + 0.28 * n), class::BARE_SOIL),
                 Surface::Pavement => (mul([156.0, 153.0, 146.0], 0.9 + 0.2 * n), class::PAVEMENT),
-            };
-            b.over(k, c, a);
-            if a >= 0.5 {
-                b.class[k] = cl;
             }
         });
     }
     // Parking lots with painted stalls.
     let line_a = (0.3 / gsd).min(1.0);
     for lot in &s.lots {
-        if !b.overlaps(lot.poly.bb) {
-            continue;
-        }
-        b.each(grow(lot.poly.bb, gsd), |b, p, k| {
-            let a = b.cov(lot.poly.sdf(p));
-            if a <= 0.0 {
-                return;
-            }
+        b.fill(&lot.poly, |p, _| {
             let n = noise::fbm(p[0] / 4.0, p[1] / 4.0, 2, seed ^ 0x32);
             let mut c = mul([112.0, 112.0, 110.0], 0.9 + 0.2 * n);
             let l = lot.rect.local(p);
@@ -154,10 +156,7 @@ fn draw_band(s: &Scene, b: &mut Band) {
                     c = mix(c, [226.0, 226.0, 220.0], t);
                 }
             }
-            b.over(k, c, a);
-            if a >= 0.5 {
-                b.class[k] = class::PAVEMENT;
-            }
+            (c, class::PAVEMENT)
         });
     }
     // Roads: all sidewalks, then all carriageways, then markings, so crossings stay clean.
@@ -205,45 +204,21 @@ fn draw_band(s: &Scene, b: &mut Band) {
             });
         }
     }
-    // Pools.
+    // Pools, with a pale coping.
     for r in &s.pools {
-        let poly = r.convex();
-        if !b.overlaps(poly.bb) {
-            continue;
-        }
-        b.each(grow(poly.bb, gsd), |b, p, k| {
-            let d = poly.sdf(p);
-            let a = b.cov(d);
-            if a > 0.0 {
-                let c = if d > -0.6 { [206.0, 204.0, 198.0] } else { [84.0, 172.0, 204.0] };
-                b.over(k, c, a);
-                if a >= 0.5 {
-                    b.class[k] = class::WATER;
-                }
-            }
-        });
+        b.fill(&r.convex(), |_, d| (if d > -0.6 { [206.0, 204.0, 198.0] } else { [84.0, 172.0, 204.0] }, class::WATER));
     }
     shadows(s, b);
     buildings(s, b);
     // Vehicles: body colour with darker glass front and back.
     for car in &s.cars {
-        if !b.overlaps(car.poly.bb) {
-            continue;
-        }
-        b.each(grow(car.poly.bb, gsd), |b, p, k| {
-            let a = b.cov(car.poly.sdf(p));
-            if a <= 0.0 {
-                return;
-            }
+        b.fill(&car.poly, |p, _| {
             let l = car.rect.local(p);
             let hx = car.rect.half[0];
             let glass = (l[0] > 0.2 * hx && l[0] < 0.55 * hx) || (l[0] < -0.6 * hx && l[0] > -0.85 * hx);
             let c = if glass { mix(car.colour, [36.0, 40.0, 48.0], 0.75) } else { car.colour };
             let sun = 1.0 + 0.08 * dot(perp(car.rect.ax), s.sun_dir) * l[1].signum();
-            b.over(k, mul(c, sun), a);
-            if a >= 0.5 {
-                b.class[k] = class::VEHICLE;
-            }
+            (mul(c, sun), class::VEHICLE)
         });
     }
     // Trees: irregular crowns lit from the sun's side.
@@ -324,7 +299,7 @@ fn shadows(s: &Scene, b: &mut Band) {
 #[inline]
 fn facet(dir: P2, s: &Scene) -> f32 {
     let (sin_t, cos_t) = (0.5f32, 0.866_025_4f32);
-    let (sin_e, cos_e) = (libm::sinf(s.sun_elev), libm::cosf(s.sun_elev));
+    let (sin_e, cos_e) = (s.sun_sin_elev, s.sun_cos_elev);
     let ndl = sin_t * cos_e * dot(dir, s.sun_dir) + cos_t * sin_e;
     (0.35 + 0.65 * ndl.max(0.0)) / (0.35 + 0.65 * sin_e)
 }
