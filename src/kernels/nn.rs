@@ -82,7 +82,7 @@ pub struct NnKernels {
     pub layout: wgpu::BindGroupLayout,
     pipelines: Vec<wgpu::ComputePipeline>,
     pub gemm: GemmPath,
-    /// The direct path uses nn_gemm_sg (subgroups of at least 8 lanes).
+    /// The direct path uses nn_gemm_sg (subgroups of exactly 8 lanes).
     pub subgroups: bool,
 }
 
@@ -113,7 +113,11 @@ impl NnKernels {
         let layout = ctx
             .device
             .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some("nn"), entries: &entries });
-        let sg = ctx.device.features().contains(wgpu::Features::SUBGROUP) && ctx.info.subgroup_min_size >= 8;
+        // nn_gemm_sg broadcasts from constant lanes 0..7 to the lanes of one m block, so it
+        // needs subgroups of exactly 8 lanes (llvmpipe on AVX2).
+        let sg = ctx.device.features().contains(wgpu::Features::SUBGROUP)
+            && ctx.info.subgroup_min_size == 8
+            && ctx.info.subgroup_max_size == 8;
         let pipelines = KERNELS
             .iter()
             .map(|(k, n)| {
