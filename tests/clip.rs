@@ -3,7 +3,9 @@
 mod common;
 
 use diffippo_gpu::belief::clip::{ClipConfig, ClipWeights};
+use diffippo_gpu::gpu::GpuContext;
 use diffippo_gpu::kernels::clip::GpuClip;
+use diffippo_gpu::kernels::nn::GemmPath;
 use diffippo_gpu::reference::clip::CandleClip;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -44,12 +46,19 @@ fn towers_match_candle_transformers() {
     ClipWeights::random(small(), s).unwrap().save(dir.path(), &small_json()).unwrap();
     let w = ClipWeights::load(dir.path()).unwrap();
     let reference = CandleClip::new(&w).unwrap();
-    let gpu = GpuClip::new(&ctx, w.clone()).unwrap();
+    // both paths: tiled GEMMs + workgroup attention (GPUs), direct GEMMs + barrier-free
+    // attention rows (CPU adapters)
+    for gemm in [GemmPath::Tiled, GemmPath::Direct] {
+        eprintln!("{gemm:?} path");
+        towers_match_on(&ctx, &reference, GpuClip::with_gemm(&ctx, w.clone(), gemm).unwrap(), &mut rng);
+    }
+}
 
+fn towers_match_on(ctx: &GpuContext, reference: &CandleClip, gpu: GpuClip, rng: &mut ChaCha8Rng) {
     let b = 3;
     let pixels: Vec<f32> = (0..b * 3 * 32 * 32).map(|_| rng.random_range(-2.0f32..2.0)).collect();
-    let tower = gpu.vision(&ctx, b).unwrap();
-    let got = gpu.embed_images(&ctx, &tower, &pixels).unwrap();
+    let tower = gpu.vision(ctx, b).unwrap();
+    let got = gpu.embed_images(ctx, &tower, &pixels).unwrap();
     let want = reference.image_features(&pixels, b, 3, 32).unwrap();
     common::assert_close("image embeddings", &f64s(&got), &f64s(&want), 1e-4, 1e-4);
 
@@ -57,8 +66,8 @@ fn towers_match_candle_transformers() {
     let mut ids: Vec<u32> = (0..bt * l).map(|_| rng.random_range(1..98)).collect();
     ids[5] = 99; // the end token (largest id) of the first text mid-sequence
     ids[l + 11] = 99;
-    let tower = gpu.text(&ctx, bt, l).unwrap();
-    let got = gpu.embed_texts(&ctx, &tower, &ids).unwrap();
+    let tower = gpu.text(ctx, bt, l).unwrap();
+    let got = gpu.embed_texts(ctx, &tower, &ids).unwrap();
     let want = reference.text_features(&ids, bt, l).unwrap();
     common::assert_close("text embeddings", &f64s(&got), &f64s(&want), 1e-4, 1e-4);
 }

@@ -10,6 +10,7 @@ use serde::Serialize;
 use crate::belief::{synthetic, BeliefMap};
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
+use crate::kernels::nn::{Graph, NnKernels};
 use crate::kernels::visibility::{VisRequest, VisibilityKernels, VisibilityPlan};
 use crate::reference;
 use crate::sensor::Sensor;
@@ -211,6 +212,9 @@ pub struct ClipBenchArgs {
     pub repeats: usize,
     #[arg(long)]
     pub json: bool,
+    /// Also time every kernel of one vision-tower run on its own (stderr).
+    #[arg(long)]
+    pub profile: bool,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -229,6 +233,21 @@ pub struct ClipBenchReport {
     pub belief_image: usize,
     pub belief_windows: usize,
     pub gpu_belief_s: Option<f64>,
+}
+
+/// Times every dispatch of `graph` on its own (one submit each) and prints the sums per
+/// kernel kind to stderr, each line starting with `what`.
+fn print_profile(what: &str, graph: &Graph, ctx: &GpuContext, kernels: &NnKernels) -> Result<()> {
+    let mut by: std::collections::BTreeMap<String, (f64, usize)> = Default::default();
+    for (_, kk, ms) in graph.profile(ctx, kernels)? {
+        let e = by.entry(format!("{kk:?}")).or_default();
+        e.0 += ms;
+        e.1 += 1;
+    }
+    for (kk, (ms, n)) in by {
+        eprintln!("{what}: {kk:<13} {ms:8.1} ms over {n} dispatches");
+    }
+    Ok(())
 }
 
 pub fn clip_bench(adapter: Option<&str>, a: &ClipBenchArgs) -> Result<ClipBenchReport> {
@@ -250,6 +269,9 @@ pub fn clip_bench(adapter: Option<&str>, a: &ClipBenchArgs) -> Result<ClipBenchR
     let tower = clip.vision(&ctx, b)?;
     clip.embed_images(&ctx, &tower, &pixels)?;
     let gpu_vision_ms = median_ms(|| clip.embed_images(&ctx, &tower, &pixels).map(|_| ()), a.repeats)?;
+    if a.profile {
+        print_profile(&format!("vision tower, {b} crops"), &tower.graph, &ctx, clip.kernels())?;
+    }
     let cpu_vision_ms = median_ms(|| reference.image_features(&pixels, b, 3, s).map(|_| ()), a.repeats.min(2))?;
     let nt = 4;
     let ids: Vec<u32> = (0..nt * 77).map(|i| if i % 77 == 10 { 49407 } else { (i as u32 * 7919) % 49000 }).collect();
@@ -430,15 +452,7 @@ pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchR
         step()?; // warm-up
         let gpu_step_ms = median_ms(step, a.repeats)?;
         if a.profile {
-            let mut by: std::collections::BTreeMap<String, (f64, usize)> = Default::default();
-            for (_, kk, ms) in net.step.profile(&ctx, &kernels)? {
-                let e = by.entry(format!("{kk:?}")).or_default();
-                e.0 += ms;
-                e.1 += 1;
-            }
-            for (kk, (ms, n)) in by {
-                eprintln!("K = {k}: {kk:<10} {ms:8.1} ms over {n} dispatches");
-            }
+            print_profile(&format!("K = {k}"), &net.step, &ctx, &kernels)?;
         }
         let enc = reference.encode(&bw, a.size, a.size)?;
         let cpu_encode_ms = median_ms(|| reference.encode(&bw, a.size, a.size).map(|_| ()), a.cpu_repeats.min(2))?;

@@ -4,11 +4,11 @@
 use std::collections::HashMap;
 
 use super::nn::{download, scratch, upload, GemmPath, Graph, Kernel, NnKernels, Slots, Words};
-use super::unet::{transpose_a, Builder};
+use super::unet::{transpose_a, AttnRows, Builder};
 use crate::belief::clip::{Act, ClipWeights};
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
-use crate::planner::diffusion::UnetConfig;
+use crate::planner::diffusion::{Tensor, UnetConfig};
 
 /// Uploads the CLIP tensors: GEMM weights transposed for the direct path, the patch embedding
 /// always as a GEMM operand (it runs through im2col on every path).
@@ -18,7 +18,11 @@ fn upload_clip(ctx: &GpuContext, w: &ClipWeights, gemm: GemmPath) -> Result<Hash
         return Err(Error::invalid("--clip", format!("tensor {n} is larger than one GPU binding")));
     }
     ctx.scoped("uploading CLIP weights", || {
-        for (n, t) in &w.tensors {
+        let fused = fuse_qkv(w);
+        for (n, t) in fused.iter().map(|(n, t)| (n, t)).chain(&w.tensors) {
+            if QKV.iter().any(|p| n.contains(&format!("self_attn.{p}."))) {
+                continue; // uploaded as part of qkv_proj
+            }
             let linear = t.shape.len() == 2 && !n.contains("embedding");
             let data = if n.ends_with("patch_embedding.weight") || (linear && gemm == GemmPath::Direct) {
                 transpose_a(&t.data, &t.shape, false)
@@ -29,6 +33,29 @@ fn upload_clip(ctx: &GpuContext, w: &ClipWeights, gemm: GemmPath) -> Result<Hash
         }
     })?;
     Ok(bufs)
+}
+
+const QKV: [&str; 3] = ["q_proj", "k_proj", "v_proj"];
+
+/// Each attention layer's q, k and v projections stacked into one `self_attn.qkv_proj`
+/// (weight (3 D, D), bias (3 D)), so that one GEMM (and one im2col) makes the q | k | v rows.
+fn fuse_qkv(w: &ClipWeights) -> Vec<(String, Tensor)> {
+    let mut out = Vec::new();
+    for n in w.tensors.keys().filter(|n| n.ends_with("self_attn.q_proj.weight")) {
+        let layer = &n[..n.len() - "q_proj.weight".len()];
+        for part in ["weight", "bias"] {
+            let mut shape = Vec::new();
+            let mut data = Vec::new();
+            for p in QKV {
+                let t = &w.tensors[&format!("{layer}{p}.{part}")];
+                shape = t.shape.clone();
+                data.extend_from_slice(&t.data);
+            }
+            shape[0] *= 3;
+            out.push((format!("{layer}qkv_proj.{part}"), Tensor { shape, data }));
+        }
+    }
+    out
 }
 
 /// One tower's recorded graph for a fixed batch.
@@ -59,7 +86,13 @@ fn act_flag(a: Act) -> usize {
 
 impl GpuClip {
     pub fn new(ctx: &GpuContext, weights: ClipWeights) -> Result<Self> {
-        let kernels = NnKernels::new(ctx)?;
+        let gemm = GemmPath::for_adapter(ctx);
+        Self::with_gemm(ctx, weights, gemm)
+    }
+
+    /// The towers with the GEMM path (and with it the attention kernel) forced; tests run both.
+    pub fn with_gemm(ctx: &GpuContext, weights: ClipWeights, gemm: GemmPath) -> Result<Self> {
+        let kernels = NnKernels::new(ctx)?.with_gemm(gemm);
         let bufs = upload_clip(ctx, &weights, kernels.gemm)?;
         Ok(GpuClip { weights, bufs, kernels })
     }
@@ -93,29 +126,42 @@ impl GpuClip {
             let p = format!("{tower}.encoder.layers.{l}");
             let n1 = bl.layer_norm_rows(&format!("{p}.layer_norm1"), &h, rows, d, eps);
             let qkv = scratch(ctx, "qkv", rows * 3 * d);
-            for (i, proj) in ["q_proj", "k_proj", "v_proj"].iter().enumerate() {
-                let name = format!("{p}.self_attn.{proj}");
-                bl.linear(&name, &n1, rows, 1, [d, 0, 1], d, d, &qkv, [3 * d, 0, 1], i * d, 1, None);
-            }
+            let name = format!("{p}.self_attn.qkv_proj");
+            bl.linear(&name, &n1, rows, 1, [d, 0, 1], d, 3 * d, &qkv, [3 * d, 0, 1], 0, 1, None);
             let a = scratch(ctx, "attn", rows * d);
-            let words = Words::default()
-                .u(0, rows)
-                .u(1, seq)
-                .u(2, heads)
-                .u(3, dh)
-                .f(4, (dh as f64).powf(-0.5))
-                .u(5, causal as usize);
-            let slots = Slots { src: Some(&qkv), ..Default::default() };
-            bl.graph.push(
-                ctx,
-                &self.kernels,
-                Kernel::Mha,
-                &p,
-                words,
-                slots,
-                &a,
-                [rows.div_ceil(8) as u32, heads as u32, 1],
-            );
+            let shape = AttnRows {
+                rows,
+                keys: seq,
+                heads,
+                dh,
+                q_stride: 3 * d,
+                kv_stride: 3 * d,
+                k_off: d,
+                v_off: 2 * d,
+                seq,
+                kv_per_batch: seq,
+                causal,
+            };
+            if !bl.attention_rows(&p, &shape, &qkv, &qkv, &a) {
+                let words = Words::default()
+                    .u(0, rows)
+                    .u(1, seq)
+                    .u(2, heads)
+                    .u(3, dh)
+                    .f(4, (dh as f64).powf(-0.5))
+                    .u(5, causal as usize);
+                let slots = Slots { src: Some(&qkv), ..Default::default() };
+                bl.graph.push(
+                    ctx,
+                    &self.kernels,
+                    Kernel::Mha,
+                    &p,
+                    words,
+                    slots,
+                    &a,
+                    [rows.div_ceil(8) as u32, heads as u32, 1],
+                );
+            }
             let h2 = scratch(ctx, "h2", rows * d);
             bl.linear(&format!("{p}.self_attn.out_proj"), &a, rows, 1, [d, 0, 1], d, d, &h2, [d, 0, 1], 0, 1, Some(&h));
             let n2 = bl.layer_norm_rows(&format!("{p}.layer_norm2"), &h2, rows, d, eps);

@@ -461,6 +461,42 @@ impl<'a> Builder<'a> {
         out
     }
 
+    /// Records the barrier-free attention kernel (nn_attn_rows) for `a`, q rows in `q` and keys
+    /// and values in `kv`, and returns true, where it is the right kernel: on the direct path
+    /// (CPU adapters), and where its loops stay under llvmpipe's 65535 iterations per
+    /// invocation. Otherwise records nothing and returns false.
+    pub fn attention_rows(
+        &mut self,
+        label: &str,
+        a: &AttnRows,
+        q: &wgpu::Buffer,
+        kv: &wgpu::Buffer,
+        out: &wgpu::Buffer,
+    ) -> bool {
+        let fits = a.dh % 4 == 0 && a.dh <= 64 && a.keys * (3 * a.dh / 4 + 2) + a.dh < 60_000;
+        if self.kernels.gemm != GemmPath::Direct || !fits || a.seq == 0 {
+            return false;
+        }
+        let words = Words::default()
+            .u(0, a.rows)
+            .u(1, a.keys)
+            .u(2, a.heads)
+            .u(3, a.dh)
+            .f(4, (a.dh as f64).powf(-0.5))
+            .u(5, a.q_stride)
+            .u(6, a.kv_stride)
+            .u(7, a.k_off)
+            .u(8, a.v_off)
+            .u(9, a.seq)
+            .u(10, a.kv_per_batch)
+            .u(11, a.causal as usize);
+        let slots = Slots { src: Some(q), src2: Some(kv), ..Default::default() };
+        let invocations = a.rows.div_ceil(a.seq) * a.seq.div_ceil(4) * a.heads;
+        let grid = [invocations.div_ceil(16) as u32, 1, 1];
+        self.graph.push(self.ctx, self.kernels, Kernel::AttnRows, label, words, slots, out, grid);
+        true
+    }
+
     /// Cross-attention of x (B, mid, T) over kv (N, 2 inner); returns x + attention.
     pub fn cross_attention(&mut self, x: &Act, kv: &wgpu::Buffer, n_tok: usize) -> Act {
         let (heads, dh) = (self.config.cross_heads, self.config.cross_dim_head);
@@ -482,18 +518,26 @@ impl<'a> Builder<'a> {
             None,
         );
         let o = scratch(self.ctx, "xattn o", b * t * inner);
-        let words = Words::default().u(0, b * t).u(1, n_tok).u(2, heads).u(3, dh).f(4, (dh as f64).powf(-0.5));
-        let slots = Slots { src: Some(&q), src2: Some(kv), ..Default::default() };
-        // CPU adapters take the barrier-free variant (an invocation per row and head) where
-        // its loops stay under llvmpipe's 65535 iterations per invocation; GPUs and the rest
-        // the workgroup-per-row one.
-        let rows_fits = dh % 4 == 0 && dh <= 64 && n_tok * (3 * dh / 4 + 2) + dh < 60_000;
-        let (kernel, grid) = if self.kernels.gemm == GemmPath::Direct && rows_fits {
-            (Kernel::CrossAttnRows, [((b * t).div_ceil(4) * heads).div_ceil(16) as u32, 1, 1])
-        } else {
-            (Kernel::CrossAttn, [(b * t) as u32, heads as u32, 1])
+        let rows = AttnRows {
+            rows: b * t,
+            keys: n_tok,
+            heads,
+            dh,
+            q_stride: inner,
+            kv_stride: 2 * inner,
+            k_off: 0,
+            v_off: inner,
+            seq: b * t,
+            kv_per_batch: 0,
+            causal: false,
         };
-        self.graph.push(self.ctx, self.kernels, kernel, "mid_cross_attn", words, slots, &o, grid);
+        if !self.attention_rows("mid_cross_attn", &rows, &q, kv, &o) {
+            // GPUs: the workgroup-per-row kernel
+            let words = Words::default().u(0, b * t).u(1, n_tok).u(2, heads).u(3, dh).f(4, (dh as f64).powf(-0.5));
+            let slots = Slots { src: Some(&q), src2: Some(kv), ..Default::default() };
+            let grid = [(b * t) as u32, heads as u32, 1];
+            self.graph.push(self.ctx, self.kernels, Kernel::CrossAttn, "mid_cross_attn", words, slots, &o, grid);
+        }
         let out = self.act("xattn out", c, t);
         self.linear(
             "mid_cross_attn.to_out",
@@ -511,6 +555,23 @@ impl<'a> Builder<'a> {
         );
         out
     }
+}
+
+/// Shape of one nn_attn_rows dispatch (see shaders/nn_attn_rows.wgsl): `rows` query rows of
+/// `heads` x `dh`, row strides and the key / value offsets within a kv row, `seq` rows per
+/// batch element, `kv_per_batch` kv rows per batch element (0: all share the same `keys`).
+pub struct AttnRows {
+    pub rows: usize,
+    pub keys: usize,
+    pub heads: usize,
+    pub dh: usize,
+    pub q_stride: usize,
+    pub kv_stride: usize,
+    pub k_off: usize,
+    pub v_off: usize,
+    pub seq: usize,
+    pub kv_per_batch: usize,
+    pub causal: bool,
 }
 
 /// Uploads every tensor (f32) and the fused conditioning matrix `cond.weight`/`cond.bias`:

@@ -1,0 +1,120 @@
+// Attention for CPU adapters (the direct path), barrier-free: out = softmax(q k^T scale) v per
+// head, one invocation per head and four query rows, walking the keys with no workgroup
+// memory and no barriers (barriers switch every invocation of a workgroup on llvmpipe); each
+// key chunk is loaded once for the four rows. Pass 1 finds each row's largest score, pass 2
+// sums exp(score - max) and exp(score - max) v. Serves
+//   - the UNet's cross-attention (the result of nn_xattn.wgsl): q (rows, heads dh) in src, all
+//     rows share the N keys of kv (N, 2 heads dh) in src2;
+//   - CLIP's self-attention (the result of nn_mha.wgsl): q, k and v are column blocks of the
+//     rows of qkv (B L, 3 D), bound as both src and src2; each row sees the L keys of its own
+//     batch element, or with `causal` only keys j <= its position.
+// dh is a multiple of 4, at most 64; the head is walked in vec4 chunks because llvmpipe caps
+// the loop iterations of an invocation at 65535 in all (the caller keeps N (3 dh / 4 + 2) + dh
+// below it).
+// Words: 0 rows, 1 N keys per row, 2 heads, 3 dh, 4 scale (f32), 5 q row stride, 6 kv row
+// stride, 7 k offset in a kv row, 8 v offset, 9 rows per batch element L (the rows of one
+// batch element share their keys), 10 kv rows per batch element (0: every batch element
+// reads the same N keys), 11 causal. The output row stride is heads dh.
+// Invocation i: head i / (batches groups), batch element and four rows from the rest, with
+// groups = ceil(L / 4) per batch element.
+#import nn_bindings
+
+const R: u32 = 4u;
+
+fn kv4(o: u32) -> vec4<f32> {
+    return vec4<f32>(src2[o], src2[o + 1u], src2[o + 2u], src2[o + 3u]);
+}
+
+// The four rows' scores against the key at ko (q already scaled; chunk c of row r at
+// q[r * 16 + c]).
+fn scores(q: ptr<function, array<vec4<f32>, 64>>, ko: u32, chunks: u32) -> vec4<f32> {
+    var s = vec4<f32>(0.0);
+    for (var c = 0u; c < chunks; c++) {
+        let k = kv4(ko + 4u * c);
+        s += vec4<f32>(dot((*q)[c], k), dot((*q)[16u + c], k), dot((*q)[32u + c], k), dot((*q)[48u + c], k));
+    }
+    return s;
+}
+
+// Small workgroups: there are only about (rows / 4) heads invocations, and they should
+// spread over every core.
+@compute @workgroup_size(16)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let rows = pu(0u);
+    let heads = pu(2u);
+    let dh = pu(3u);
+    let seq = pu(9u);
+    let batches = (rows + seq - 1u) / seq;
+    let groups = (seq + R - 1u) / R;
+    let i = gid.x;
+    if i >= groups * batches * heads {
+        return;
+    }
+    let h = i / (groups * batches);
+    let bg = i % (groups * batches);
+    let b = bg / groups;
+    // position in the batch element of this invocation's first row, and that row
+    let l0 = (bg % groups) * R;
+    let r0 = b * seq + l0;
+    // rows of this invocation that exist (past the batch element or the end: repeats)
+    let last = min(min(seq, l0 + R), rows - b * seq) - 1u;
+    let scale = pf(4u);
+    let chunks = dh / 4u;
+    let q_stride = pu(5u);
+    let kv_stride = pu(6u);
+    let causal = pu(11u) != 0u;
+    var n_tok = pu(1u);
+    if causal {
+        n_tok = min(n_tok, last + 1u);
+    }
+    let kv0 = b * pu(10u) * kv_stride + h * dh;
+    let k_off = pu(7u);
+    let v_off = pu(8u);
+    // positions of the four rows (the causal limit of each)
+    let pos = vec4<u32>(l0, min(l0 + 1u, last), min(l0 + 2u, last), min(l0 + 3u, last));
+    // q[r * 16 + c]: chunk c of row r0 + r (rows past the last repeat it)
+    var q: array<vec4<f32>, 64>;
+    for (var r = 0u; r < R; r++) {
+        let qo = (b * seq + pos[r]) * q_stride + h * dh;
+        for (var c = 0u; c < chunks; c++) {
+            let o = qo + 4u * c;
+            q[r * 16u + c] = vec4<f32>(src[o], src[o + 1u], src[o + 2u], src[o + 3u]) * scale;
+        }
+    }
+    var m = vec4<f32>(-3.4e38);
+    for (var j = 0u; j < n_tok; j++) {
+        let s = scores(&q, kv0 + j * kv_stride + k_off, chunks);
+        // a row past its causal limit ignores the key
+        m = max(m, select(s, vec4<f32>(-3.4e38), (vec4<u32>(j) > pos) & vec4<bool>(causal)));
+    }
+    var acc: array<vec4<f32>, 64>;
+    var z = vec4<f32>(0.0);
+    for (var j = 0u; j < n_tok; j++) {
+        let ko = kv0 + j * kv_stride;
+        var e = exp(scores(&q, ko + k_off, chunks) - m);
+        e = select(e, vec4<f32>(0.0), (vec4<u32>(j) > pos) & vec4<bool>(causal));
+        z += e;
+        let vo = ko + v_off;
+        for (var c = 0u; c < chunks; c++) {
+            let v = kv4(vo + 4u * c);
+            acc[c] += e.x * v;
+            acc[16u + c] += e.y * v;
+            acc[32u + c] += e.z * v;
+            acc[48u + c] += e.w * v;
+        }
+    }
+    let out_stride = heads * dh;
+    for (var r = 0u; r < R; r++) {
+        if l0 + r <= last {
+            let qo = (r0 + r) * out_stride + h * dh;
+            for (var c = 0u; c < chunks; c++) {
+                let o = qo + 4u * c;
+                let v = acc[r * 16u + c] / z[r];
+                dst[o] = v.x;
+                dst[o + 1u] = v.y;
+                dst[o + 2u] = v.z;
+                dst[o + 3u] = v.w;
+            }
+        }
+    }
+}
