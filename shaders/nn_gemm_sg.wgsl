@@ -43,6 +43,11 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     let l8 = sg_lane % 8u;
     let nbc = min(nb, n4 - 1u);
     let kd = pu(2u);
+    // a subgroup whose rows all lie past M has nothing to do (mb is the same on all its
+    // lanes, so the broadcasts below still see every lane of the subgroups that stay)
+    if mb >= m4 {
+        return;
+    }
     var c: array<vec4<f32>, 16>;
     for (var k0 = 0u; k0 < kd; k0 += 8u) {
         var mine0 = vec4<f32>(0.0);

@@ -35,7 +35,12 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
 out.append(f"    let mb = (wg.y * 8u + li / 8u) * {R}u;")
 out.append("""    let l8 = sg_lane % 8u;
     let nbc = min(nb, n4 - 1u);
-    let kd = pu(2u);""")
+    let kd = pu(2u);
+    // a subgroup whose rows all lie past M has nothing to do (mb is the same on all its
+    // lanes, so the broadcasts below still see every lane of the subgroups that stay)
+    if mb >= m4 {
+        return;
+    }""")
 out.append(f"    var c: array<vec4<f32>, {4*R}>;")
 out.append("    for (var k0 = 0u; k0 < kd; k0 += 8u) {")
 for r in range(R):
