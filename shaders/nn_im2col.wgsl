@@ -113,17 +113,13 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         let si = pu(7u);
         let mish_in = pu(8u) != 0u;
         var at = (n / t) * pu(5u) + (n % t) * pu(6u);
-        // the Mish test outside the copy loops
-        if mish_in {
-            for (kk = 0u; kk < pu(2u); kk++) {
-                dst[kk * n4 + n] = mish(src[at]);
-                at += si;
+        for (kk = 0u; kk < pu(2u); kk++) {
+            var v = src[at];
+            if mish_in {
+                v = mish(v);
             }
-        } else {
-            for (kk = 0u; kk < pu(2u); kk++) {
-                dst[kk * n4 + n] = src[at];
-                at += si;
-            }
+            dst[kk * n4 + n] = v;
+            at += si;
         }
     } else if mode == 2u {
         let h = pu(4u);
