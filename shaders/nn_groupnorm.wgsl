@@ -5,6 +5,7 @@
 //        6 tb_off, 7 tb_sb, 8 film_off, 9 film_sb.
 #import nn_bindings
 #import wg_reduce
+#import groupnorm_out
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
@@ -26,23 +27,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         q += d * d;
     }
     let rstd = inverseSqrt(wg_sum(q, lid) / f32(n) + pf(4u));
-    let f = pu(5u);
-    for (var i = lid; i < n; i += 64u) {
-        let c = g * cg + i / t;
-        var y = (src[base + i] - mean) * rstd * wt[c] + bias[c];
-        if (f & 1u) != 0u {
-            y = mish(y);
-        }
-        if (f & 2u) != 0u {
-            y += src2[pu(6u) + b * pu(7u) + c];
-        }
-        if (f & 4u) != 0u {
-            let fo = pu(8u) + b * pu(9u);
-            y = y * (1.0 + extra[fo + c]) + extra[fo + c_all + c];
-        }
-        if (f & 8u) != 0u {
-            y += res[base + i];
-        }
-        dst[base + i] = y;
+    for (var cl = 0u; cl < cg; cl++) {
+        groupnorm_channel(b, g * cg + cl, base + cl * t, lid, 64u, mean, rstd);
     }
 }

@@ -11,6 +11,7 @@ pub enum Kernel {
     Conv1d,
     Linear,
     GroupNorm,
+    GroupNormRows,
     LayerNorm,
     LinAttn,
     CrossAttn,
@@ -31,10 +32,11 @@ pub enum Kernel {
     DiffPoses,
 }
 
-const KERNELS: [(Kernel, &str); 21] = [
+const KERNELS: [(Kernel, &str); 22] = [
     (Kernel::Conv1d, "nn_conv1d"),
     (Kernel::Linear, "nn_linear"),
     (Kernel::GroupNorm, "nn_groupnorm"),
+    (Kernel::GroupNormRows, "nn_groupnorm_rows"),
     (Kernel::LayerNorm, "nn_layernorm"),
     (Kernel::LinAttn, "nn_linattn"),
     (Kernel::CrossAttn, "nn_xattn"),

@@ -225,8 +225,15 @@ impl<'a> Builder<'a> {
             res: res.map(|a| &a.buf),
             extra: cond.map(|c| &c.0.buf),
         };
-        let groups = [self.config.groups as u32, self.batch as u32, 1];
-        self.graph.push(self.ctx, self.kernels, Kernel::GroupNorm, p, words, slots, &out.buf, groups);
+        // CPU adapters: the barrier-free kernel, where its loops stay under llvmpipe's cap
+        let n = x.c / self.config.groups * x.t;
+        if self.kernels.gemm == GemmPath::Direct && 3 * n + x.c < 60_000 {
+            let grid = [(self.batch * self.config.groups).div_ceil(8) as u32, 1, 1];
+            self.graph.push(self.ctx, self.kernels, Kernel::GroupNormRows, p, words, slots, &out.buf, grid);
+        } else {
+            let groups = [self.config.groups as u32, self.batch as u32, 1];
+            self.graph.push(self.ctx, self.kernels, Kernel::GroupNorm, p, words, slots, &out.buf, groups);
+        }
         out
     }
 

@@ -1,0 +1,30 @@
+// The output pass of both GroupNorm kernels (nn_groupnorm, nn_groupnorm_rows) for channel c
+// of batch element b, whose T values start at `row`: the affine, Mish, + time bias, FiLM and
+// + residual of the words' flags, for t = t0, t0 + dt, ... (per-channel terms loaded once).
+fn groupnorm_channel(b: u32, c: u32, row: u32, t0: u32, dt: u32, mean: f32, rstd: f32) {
+    let f = pu(5u);
+    let scale = rstd * wt[c];
+    let shift = bias[c] - mean * scale;
+    var add = 0.0;
+    if (f & 2u) != 0u {
+        add = src2[pu(6u) + b * pu(7u) + c];
+    }
+    var film_g = 1.0;
+    var film_b = 0.0;
+    if (f & 4u) != 0u {
+        let fo = pu(8u) + b * pu(9u);
+        film_g = 1.0 + extra[fo + c];
+        film_b = extra[fo + pu(1u) + c];
+    }
+    for (var tt = t0; tt < pu(2u); tt += dt) {
+        var y = src[row + tt] * scale + shift;
+        if (f & 1u) != 0u {
+            y = mish(y);
+        }
+        y = (y + add) * film_g + film_b;
+        if (f & 8u) != 0u {
+            y += res[row + tt];
+        }
+        dst[row + tt] = y;
+    }
+}

@@ -1,0 +1,36 @@
+// GroupNorm for CPU adapters (the direct path): the result of nn_groupnorm.wgsl, but one
+// invocation per (b, group) walking the group's C / groups x T values three times, with no
+// workgroup memory and no barriers (llvmpipe switches every invocation of a workgroup at a
+// barrier). The caller keeps 3 (C / groups) T below llvmpipe's 65535 loop iterations per
+// invocation. Words as nn_groupnorm.wgsl.
+#import nn_bindings
+#import groupnorm_out
+
+@compute @workgroup_size(8)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let c_all = pu(1u);
+    let t = pu(2u);
+    let n_groups = pu(3u);
+    let cg = c_all / n_groups;
+    if gid.x >= pu(0u) * n_groups {
+        return;
+    }
+    let b = gid.x / n_groups;
+    let g = gid.x % n_groups;
+    let n = cg * t;
+    let base = (b * c_all + g * cg) * t;
+    var s = 0.0;
+    for (var i = 0u; i < n; i++) {
+        s += src[base + i];
+    }
+    let mean = s / f32(n);
+    var q = 0.0;
+    for (var i = 0u; i < n; i++) {
+        let d = src[base + i] - mean;
+        q += d * d;
+    }
+    let rstd = inverseSqrt(q / f32(n) + pf(4u));
+    for (var cl = 0u; cl < cg; cl++) {
+        groupnorm_channel(b, g * cg + cl, base + cl * t, 0u, 1u, mean, rstd);
+    }
+}
