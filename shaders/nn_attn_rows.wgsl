@@ -56,7 +56,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     // position in the batch element of this invocation's first row, and that row
     let l0 = (bg % groups) * R;
     let r0 = b * seq + l0;
-    // rows of this invocation that exist (past the batch element or the end: repeats)
+    // position of the last of this invocation's rows that exists (rows past the batch element
+    // or the end repeat it)
     let last = min(min(seq, l0 + R), rows - b * seq) - 1u;
     let scale = pf(4u);
     let chunks = dh / 4u;

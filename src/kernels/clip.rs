@@ -11,18 +11,19 @@ use crate::gpu::GpuContext;
 use crate::planner::diffusion::{Tensor, UnetConfig};
 
 /// Uploads the CLIP tensors: GEMM weights transposed for the direct path, the patch embedding
-/// always as a GEMM operand (it runs through im2col on every path).
+/// always as a GEMM operand (it runs through im2col on every path), and each layer's q, k and
+/// v projections as one stacked `qkv_proj` (see [`fuse_qkv`]) instead of three.
 fn upload_clip(ctx: &GpuContext, w: &ClipWeights, gemm: GemmPath) -> Result<HashMap<String, wgpu::Buffer>> {
-    let mut bufs = HashMap::new();
-    if let Some((n, _)) = w.tensors.iter().find(|(_, t)| (t.data.len() * 4) as u64 > ctx.max_binding()) {
+    let fused = fuse_qkv(w);
+    let tensors: Vec<(&String, &Tensor)> =
+        fused.iter().map(|(n, t)| (n, t)).chain(w.tensors.iter().filter(|(n, _)| !is_qkv_part(n))).collect();
+    // checked on what is uploaded: a stacked qkv_proj is three times a projection
+    if let Some((n, _)) = tensors.iter().find(|(_, t)| (t.data.len() * 4) as u64 > ctx.max_binding()) {
         return Err(Error::invalid("--clip", format!("tensor {n} is larger than one GPU binding")));
     }
+    let mut bufs = HashMap::new();
     ctx.scoped("uploading CLIP weights", || {
-        let fused = fuse_qkv(w);
-        for (n, t) in fused.iter().map(|(n, t)| (n, t)).chain(&w.tensors) {
-            if QKV.iter().any(|p| n.contains(&format!("self_attn.{p}."))) {
-                continue; // uploaded as part of qkv_proj
-            }
+        for (n, t) in tensors {
             let linear = t.shape.len() == 2 && !n.contains("embedding");
             let data = if n.ends_with("patch_embedding.weight") || (linear && gemm == GemmPath::Direct) {
                 transpose_a(&t.data, &t.shape, false)
@@ -33,6 +34,11 @@ fn upload_clip(ctx: &GpuContext, w: &ClipWeights, gemm: GemmPath) -> Result<Hash
         }
     })?;
     Ok(bufs)
+}
+
+/// Whether `name` is a separate q, k or v projection tensor (uploaded stacked instead).
+fn is_qkv_part(name: &str) -> bool {
+    QKV.iter().any(|p| name.contains(&format!("self_attn.{p}.")))
 }
 
 const QKV: [&str; 3] = ["q_proj", "k_proj", "v_proj"];
