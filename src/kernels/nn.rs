@@ -57,6 +57,11 @@ const KERNELS: [(Kernel, &str); 22] = [
     (Kernel::DiffPoses, "diff_poses"),
 ];
 
+/// Most loop iterations one invocation of a barrier-free CPU-adapter kernel (nn_attn_rows,
+/// nn_groupnorm_rows) may run: llvmpipe silently ends an invocation's loops after 65535 in all,
+/// so the callers pick the workgroup kernels beyond this.
+pub const LOOP_BUDGET: usize = 60_000;
+
 /// How convolutions and linear layers run: `Tiled` GEMM tiles in workgroup memory (GPUs), or
 /// `Direct`: an im2col pass then barrier-free 4 x 4 register blocks (CPU adapters such as
 /// llvmpipe, where barriers are expensive). `DIFFIPPO_GEMM=tiled|direct` overrides the choice.

@@ -4,7 +4,9 @@
 
 use std::collections::HashMap;
 
-use super::nn::{download, gemm_groups, scratch, upload, GemmPath, Graph, Kernel, NnKernels, Slots, Words};
+use super::nn::{
+    download, gemm_groups, scratch, upload, GemmPath, Graph, Kernel, NnKernels, Slots, Words, LOOP_BUDGET,
+};
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
 use crate::planner::diffusion::{UnetConfig, Weights};
@@ -227,7 +229,7 @@ impl<'a> Builder<'a> {
         };
         // CPU adapters: the barrier-free kernel, where its loops stay under llvmpipe's cap
         let n = x.c / self.config.groups * x.t;
-        if self.kernels.gemm == GemmPath::Direct && 3 * n + x.c < 60_000 {
+        if self.kernels.gemm == GemmPath::Direct && 3 * n + x.c < LOOP_BUDGET {
             let grid = [(self.batch * self.config.groups).div_ceil(8) as u32, 1, 1];
             self.graph.push(self.ctx, self.kernels, Kernel::GroupNormRows, p, words, slots, &out.buf, grid);
         } else {
@@ -480,7 +482,7 @@ impl<'a> Builder<'a> {
         kv: &wgpu::Buffer,
         out: &wgpu::Buffer,
     ) -> bool {
-        let fits = a.dh % 4 == 0 && a.dh <= 64 && a.keys * (3 * a.dh / 4 + 2) + a.dh < 60_000;
+        let fits = a.dh % 4 == 0 && a.dh <= 64 && a.keys * (3 * a.dh / 4 + 2) + a.dh < LOOP_BUDGET;
         if self.kernels.gemm != GemmPath::Direct || !fits || a.seq == 0 {
             return false;
         }
