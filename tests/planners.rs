@@ -248,6 +248,8 @@ fn plan_command_reports_lengths_and_refuses_bad_starts() {
         (vec!["--planner", "lawnmower", "--k", "2", "--start", "5,5,0"], "--start"),
         (vec!["--planner", "greedy", "--budget=-4"], "--budget"),
         (vec!["--planner", "tigris", "--reward-fraction", "0"], "--reward-fraction"),
+        (vec!["--planner", "tigris", "--total-budget=-5"], "--total-budget"),
+        (vec!["--planner", "greedy", "--refine", "3", "--refine-step", "0"], "--refine-step"),
     ] {
         let o = run(&args);
         assert_eq!(o.status.code(), Some(2), "{args:?}");

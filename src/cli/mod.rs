@@ -660,7 +660,20 @@ pub fn team_planner(
         let o = diffusion.sample_opts(sensor, 0)?;
         return Ok(Box::new(crate::planner::diffusion::DiffusionPlanner::new(w, o, resample, adapter)));
     }
-    Ok(Box::new(crate::planner::Decoupled { planner: opts.planner(name)?, budget, spacing: opts.spacing, sensor }))
+    Ok(Box::new(crate::planner::Decoupled {
+        planner: opts.planner(name)?,
+        budget,
+        spacing: opts.spacing,
+        sensor,
+        team: crate::planner::TeamOpts {
+            total_budget: opts.total_budget.unwrap_or(f64::INFINITY),
+            refine: crate::planner::Refine {
+                iterations: opts.refine,
+                step: opts.refine_step,
+                free_heading: opts.refine_heading,
+            },
+        },
+    }))
 }
 
 /// Planner settings shared by `plan` and `benchmark`.
@@ -695,6 +708,10 @@ pub struct PlannerOpts {
     /// TIGRIS: prior probability of presence = belief x this scale (clamped below 1).
     #[arg(long, default_value_t = 1.0)]
     pub prior_scale: f64,
+    /// Cap on each agent's whole path, px (every classical planner; TIGRIS plans rounds until
+    /// it is spent, at most --replans). Default: none, only --budget per round.
+    #[arg(long)]
+    pub total_budget: Option<f64>,
     /// TIGRIS reward: entropy reduction (TIGRIS) or expected first detections.
     #[arg(long, value_enum, default_value_t = crate::planner::TigrisReward::Entropy)]
     pub reward: crate::planner::TigrisReward,
@@ -704,6 +721,15 @@ pub struct PlannerOpts {
     /// Pose spacing of every output trajectory, px.
     #[arg(long, default_value_t = 6.0)]
     pub spacing: f64,
+    /// Coverage-gradient refinement of every classical plan: Adam iterations (0 = off).
+    #[arg(long, default_value_t = 0)]
+    pub refine: usize,
+    /// Adam step of the refinement, px.
+    #[arg(long, default_value_t = 0.5)]
+    pub refine_step: f64,
+    /// Refinement: headings are optimised too instead of following the path.
+    #[arg(long)]
+    pub refine_heading: bool,
 }
 
 impl PlannerOpts {
@@ -716,6 +742,14 @@ impl PlannerOpts {
         }
         if !(self.prior_scale > 0.0 && self.prior_scale <= 1.0) {
             return Err(Error::invalid("--prior-scale", format!("{} is not in (0, 1]", self.prior_scale)));
+        }
+        if let Some(t) = self.total_budget {
+            if !(t.is_finite() && t > 0.0) {
+                return Err(Error::invalid("--total-budget", format!("{t} is not a positive length")));
+            }
+        }
+        if !(self.refine_step.is_finite() && self.refine_step > 0.0) {
+            return Err(Error::invalid("--refine-step", format!("{} is not a positive length", self.refine_step)));
         }
         if !(self.reward_fraction > 0.0 && self.reward_fraction <= 1.0) {
             return Err(Error::invalid("--reward-fraction", format!("{} is not in (0, 1]", self.reward_fraction)));

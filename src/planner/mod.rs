@@ -4,10 +4,13 @@
 pub mod diffusion;
 mod greedy;
 mod lawnmower;
+pub mod refine;
 pub mod tigris;
 
 pub use greedy::Greedy;
 pub use lawnmower::{lawnmower, Lawnmower};
+pub use refine::Refine;
+
 pub use tigris::{Tigris, TigrisParams, TigrisReward};
 
 use rand::{Rng, SeedableRng};
@@ -29,6 +32,8 @@ pub struct PlanInput<'a> {
     pub start: Pose,
     /// Path-length budget of one planning round, px.
     pub budget: f64,
+    /// Cap on the whole path's length, px (infinite: none); plan_team cuts to it.
+    pub total_budget: f64,
     pub sensor: Sensor,
 }
 
@@ -53,6 +58,21 @@ pub struct Decoupled {
     pub budget: f64,
     pub spacing: f64,
     pub sensor: Sensor,
+    pub team: TeamOpts,
+}
+
+/// What [`plan_team_with`] does to each agent's plan beyond resampling.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TeamOpts {
+    /// Cap on each agent's whole path, px (infinite: none): the resampled path is cut to it.
+    pub total_budget: f64,
+    pub refine: Refine,
+}
+
+impl Default for TeamOpts {
+    fn default() -> Self {
+        TeamOpts { total_budget: f64::INFINITY, refine: Refine::default() }
+    }
 }
 
 impl TeamPlanner for Decoupled {
@@ -60,7 +80,7 @@ impl TeamPlanner for Decoupled {
         self.planner.name().to_string()
     }
     fn plan(&self, belief: &BeliefMap, starts: &[Pose], seed: u64) -> Result<TrajectorySet> {
-        plan_team(self.planner.as_ref(), belief, starts, self.budget, self.spacing, self.sensor, seed)
+        plan_team_with(self.planner.as_ref(), belief, starts, self.budget, self.spacing, self.sensor, seed, &self.team)
     }
 }
 
@@ -92,6 +112,25 @@ pub fn plan_team(
     sensor: Sensor,
     seed: u64,
 ) -> Result<TrajectorySet> {
+    plan_team_with(planner, belief, starts, budget, spacing, sensor, seed, &TeamOpts::default())
+}
+
+/// As [`plan_team`], each agent's resampled path then cut to the total budget and refined by
+/// [`refine::refine`] on the belief it plans on.
+#[allow(clippy::too_many_arguments)]
+pub fn plan_team_with(
+    planner: &dyn Planner,
+    belief: &BeliefMap,
+    starts: &[Pose],
+    budget: f64,
+    spacing: f64,
+    sensor: Sensor,
+    seed: u64,
+    team: &TeamOpts,
+) -> Result<TrajectorySet> {
+    if !(team.total_budget > 0.0) {
+        return Err(Error::invalid("--total-budget", format!("{} is not a positive length", team.total_budget)));
+    }
     if !(spacing.is_finite() && spacing > 0.0) {
         return Err(Error::invalid("--spacing", format!("{spacing} is not a positive length")));
     }
@@ -112,13 +151,51 @@ pub fn plan_team(
     let mut out = Vec::with_capacity(starts.len());
     for (n, &start) in starts.iter().enumerate() {
         let mut rng = ChaCha8Rng::seed_from_u64(crate::belief::dataset::map_seed(seed, n));
-        let input = PlanInput { height: h, width: w, belief: &remaining, start, budget, sensor };
-        let mut poses = resample_spacing(&planner.plan(&input, &mut rng), spacing);
+        let input = PlanInput {
+            height: h,
+            width: w,
+            belief: &remaining,
+            start,
+            budget,
+            total_budget: team.total_budget,
+            sensor,
+        };
+        let raw = planner.plan(&input, &mut rng);
+        let mut poses = if team.total_budget.is_finite() {
+            fit_length(&raw, team.total_budget, spacing)
+        } else {
+            resample_spacing(&raw, spacing)
+        };
         poses[0].theta = start.theta;
+        let poses = refine::refine(&poses, &remaining, h, w, &sensor, &team.refine);
         observe(&mut remaining, h, w, &poses, &sensor);
         out.push(Trajectory { id: n as u32, poses });
     }
     Ok(TrajectorySet::new(out))
+}
+
+/// `poses` cut and resampled every `spacing` px so that the result is as long as `cap` (or as
+/// `poses`, if shorter), never longer: resampling cuts corners, so the cut is lengthened until
+/// the resampled path reaches the cap.
+pub fn fit_length(poses: &[Pose], cap: f64, spacing: f64) -> Vec<Pose> {
+    let full = path_length(poses);
+    if cap >= full {
+        return resample_spacing(poses, spacing);
+    }
+    let mut c = cap;
+    let mut out = resample_spacing(&cut_at(poses, c), spacing);
+    for _ in 0..6 {
+        let l = path_length(&out);
+        if l <= cap && (l >= 0.999 * cap || c >= full) || l <= 0.0 {
+            break;
+        }
+        c = (c * cap / l).min(full);
+        out = resample_spacing(&cut_at(poses, c), spacing);
+    }
+    if path_length(&out) > cap {
+        out = cut_at(&out, cap);
+    }
+    out
 }
 
 /// Poses every `spacing` px of arc length along the polyline through `poses` (the last pose

@@ -16,7 +16,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use super::{resample_spacing, savitzky_golay, PlanInput, Planner};
+use super::{path_length, resample_spacing, savitzky_golay, PlanInput, Planner};
 use crate::trajectory::Pose;
 
 #[derive(Debug, Clone, Copy, serde::Serialize)]
@@ -368,7 +368,15 @@ impl Tigris {
         let mut prior: Vec<f64> = inp.belief.iter().map(|&b| (b * prm.prior_scale).clamp(0.0, 1.0 - 1e-9)).collect();
         let mut path = vec![inp.start];
         let mut start = inp.start;
+        // with a total budget the rounds may run 10 % past it, since smoothing and resampling
+        // shorten the path; plan_team cuts the result to it
+        let cap = inp.total_budget * 1.1;
+        let mut used = 0.0;
         for _ in 0..prm.replans.max(1) {
+            let budget = inp.budget.min(cap - used);
+            if budget < prm.step {
+                break;
+            }
             let round = Round {
                 h: inp.height,
                 w: inp.width,
@@ -377,7 +385,7 @@ impl Tigris {
                 range: inp.sensor.r_max,
                 half_fov: inp.sensor.half_fov(),
             };
-            let branch = round.grow(start, inp.budget, rng);
+            let branch = round.grow(start, budget, rng);
             if branch.len() < 2 {
                 break;
             }
@@ -397,14 +405,14 @@ impl Tigris {
             };
             prior = next;
             start = *branch.last().unwrap_or(&start);
+            used += path_length(&branch);
             path.extend_from_slice(&branch[1..]);
         }
         if prm.smooth && path.len() > 2 {
             let mut fine = resample_spacing(&path, 2.0);
             fine[0].theta = inp.start.theta;
-            let mut s = savitzky_golay(&fine);
-            s[0] = inp.start;
-            return s;
+            path = savitzky_golay(&fine);
+            path[0] = inp.start;
         }
         path
     }

@@ -211,8 +211,9 @@ pub fn objective_uncut(belief: &BeliefMap, trajs: &[Vec<Pose>], sensor: &Sensor)
     num / (den + EPS_J)
 }
 
-/// Calls `f(cell, V_t)` for every cell of an `h` x `w` map within r_cut of `pose`.
-fn for_disc(h: usize, w: usize, pose: &Pose, sensor: &Sensor, mut f: impl FnMut(usize, f64)) {
+/// Calls `f(cell, [V_t, dV/dx, dV/dy, dV/dtheta])` for every cell of an `h` x `w` map within
+/// r_cut of `pose` where V_t > 0.
+fn for_disc_grad(h: usize, w: usize, pose: &Pose, sensor: &Sensor, mut f: impl FnMut(usize, [f64; 4])) {
     let s = S::from(sensor);
     let q = prep(pose);
     let r = s.r_cut;
@@ -223,12 +224,79 @@ fn for_disc(h: usize, w: usize, pose: &Pose, sensor: &Sensor, mut f: impl FnMut(
     }
     for i in i0 as usize..=i1 as usize {
         for j in j0 as usize..=j1 as usize {
-            let v = pose_visibility(&s, j as f64, i as f64, &q);
-            if v > 0.0 {
-                f(i * w + j, v);
+            let pc = pose_visibility_grad(&s, j as f64, i as f64, &q);
+            if pc[0] > 0.0 {
+                f(i * w + j, pc);
             }
         }
     }
+}
+
+/// Calls `f(cell, V_t)` for every cell of an `h` x `w` map within r_cut of `pose`.
+fn for_disc(h: usize, w: usize, pose: &Pose, sensor: &Sensor, mut f: impl FnMut(usize, f64)) {
+    for_disc_grad(h, w, pose, sensor, |c, pc| f(c, pc[0]));
+}
+
+/// Scratch of [`objective_grad`], kept between calls of a refinement loop.
+#[derive(Default)]
+pub struct LocalScratch {
+    /// Per pose: (cell, [log(1 - V_t), dV/dx, dV/dy, dV/dtheta, all / (1 - V_t)]).
+    pairs: Vec<Vec<(u32, [f64; 4])>>,
+    /// B (1 - V_union) per cell.
+    bq: Vec<f64>,
+}
+
+/// J of one trajectory on a plain belief (row-major `h` x `w`, removed cells 0) and dJ/d(x, y,
+/// theta) of each of its poses: the pose-cell pairs of [`forward`] and [`gradient`], each
+/// evaluated once (pose by pose over its disc) and kept for the gradient, without the maps;
+/// for refinement loops.
+pub fn objective_grad(
+    belief: &[f64],
+    h: usize,
+    w: usize,
+    poses: &[Pose],
+    sensor: &Sensor,
+    scratch: &mut LocalScratch,
+) -> (f64, Vec<[f64; 3]>) {
+    let LocalScratch { pairs, bq } = scratch;
+    pairs.resize_with(poses.len(), Vec::new);
+    pairs.par_iter_mut().zip(poses).for_each(|(list, p)| {
+        list.clear();
+        for_disc_grad(h, w, p, sensor, |c, pc| {
+            let inv = 1.0 / (1.0 - pc[0]);
+            list.push((c as u32, [(-pc[0]).ln_1p(), pc[1] * inv, pc[2] * inv, pc[3] * inv]));
+        });
+    });
+    // bq first holds log(1 - V_union)
+    bq.clear();
+    bq.resize(h * w, 0.0);
+    for list in pairs.iter() {
+        for (c, pc) in list {
+            bq[*c as usize] += pc[0];
+        }
+    }
+    let total: f64 = belief.iter().sum();
+    let scale = 1.0 / (total + EPS_J);
+    let mut seen = 0.0;
+    for (q, b) in bq.iter_mut().zip(belief) {
+        seen += b * -q.exp_m1();
+        *q = b * q.exp();
+    }
+    let bq = &*bq;
+    let grad = pairs
+        .par_iter()
+        .map(|list| {
+            let mut g = [0.0f64; 3];
+            for (c, pc) in list {
+                let wgt = bq[*c as usize];
+                g[0] += wgt * pc[1];
+                g[1] += wgt * pc[2];
+                g[2] += wgt * pc[3];
+            }
+            g.map(|v| v * scale)
+        })
+        .collect();
+    (seen * scale, grad)
 }
 
 /// Expected detection gain of one pose on the remaining belief: sum over cells of B V_t.
