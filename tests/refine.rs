@@ -67,8 +67,8 @@ fn path_gradient_matches_finite_differences_of_headings_along_the_path() {
     let g = path_gradient(&poses, &g3);
     let h = 1e-5;
     let (mut got, mut want) = (Vec::new(), Vec::new());
-    for i in 0..poses.len() {
-        for c in 0..2 {
+    for (i, gi) in g.iter().enumerate() {
+        for (c, gc) in gi.iter().enumerate() {
             let mut a = poses.clone();
             let mut z = poses.clone();
             if c == 0 {
@@ -79,7 +79,7 @@ fn path_gradient_matches_finite_differences_of_headings_along_the_path() {
                 z[i].y -= h;
             }
             want.push((j_of(&a) - j_of(&z)) / (2.0 * h));
-            got.push(g[i][c]);
+            got.push(*gc);
         }
     }
     let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));

@@ -128,7 +128,7 @@ pub fn plan_team_with(
     seed: u64,
     team: &TeamOpts,
 ) -> Result<TrajectorySet> {
-    if !(team.total_budget > 0.0) {
+    if team.total_budget.is_nan() || team.total_budget <= 0.0 {
         return Err(Error::invalid("--total-budget", format!("{} is not a positive length", team.total_budget)));
     }
     if !(spacing.is_finite() && spacing > 0.0) {

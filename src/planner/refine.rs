@@ -50,7 +50,7 @@ fn project(p: &mut [Pose], len: &[f64], h: usize, w: usize) {
 pub fn path_gradient(p: &[Pose], g: &[[f64; 3]]) -> Vec<[f64; 2]> {
     let n = p.len();
     let mut out: Vec<[f64; 2]> = g.iter().map(|v| [v[0], v[1]]).collect();
-    for k in 0..n {
+    for (k, gk) in g.iter().enumerate() {
         let (a, b) = (k.saturating_sub(1), (k + 1).min(n - 1));
         let (dx, dy) = (p[b].x - p[a].x, p[b].y - p[a].y);
         let d2 = dx * dx + dy * dy;
@@ -58,7 +58,7 @@ pub fn path_gradient(p: &[Pose], g: &[[f64; 3]]) -> Vec<[f64; 2]> {
             continue;
         }
         // d theta / d(dx, dy) = (-dy, dx) / d2; dx = x_b - x_a
-        let (tx, ty) = (-dy / d2 * g[k][2], dx / d2 * g[k][2]);
+        let (tx, ty) = (-dy / d2 * gk[2], dx / d2 * gk[2]);
         out[b][0] += tx;
         out[b][1] += ty;
         out[a][0] -= tx;
