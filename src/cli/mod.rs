@@ -709,7 +709,7 @@ pub struct PlannerOpts {
     #[arg(long, default_value_t = 1.0)]
     pub prior_scale: f64,
     /// Cap on each agent's whole path, px (every classical planner; TIGRIS plans rounds until
-    /// it is spent, at most --replans). Default: none, only --budget per round.
+    /// it is spent, at most --replans; the diffusion planner ignores it). Default: none.
     #[arg(long)]
     pub total_budget: Option<f64>,
     /// TIGRIS reward: entropy reduction (TIGRIS) or expected first detections.
@@ -721,7 +721,8 @@ pub struct PlannerOpts {
     /// Pose spacing of every output trajectory, px.
     #[arg(long, default_value_t = 6.0)]
     pub spacing: f64,
-    /// Coverage-gradient refinement of every classical plan: Adam iterations (0 = off).
+    /// Coverage-gradient refinement of every classical plan: Adam iterations (0 = off; the
+    /// diffusion planner has its own guidance and ignores it).
     #[arg(long, default_value_t = 0)]
     pub refine: usize,
     /// Adam step of the refinement, px.
