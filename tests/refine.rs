@@ -107,7 +107,8 @@ fn refinement_raises_detection_and_keeps_start_length_and_map() {
         assert!(path_length(&out) <= path_length(&line) + 1e-9, "no longer than before");
         assert!(path_length(&out) > 0.95 * path_length(&line), "{} vs {}", path_length(&out), path_length(&line));
         for q in &out {
-            assert!(q.x >= 0.0 && q.y >= 0.0 && q.x <= 95.0 && q.y <= 95.0 && q.theta.is_finite(), "{q:?}");
+            assert!(q.x >= 0.0 && q.y >= 0.0 && q.x <= 95.0 && q.y <= 95.0, "{q:?}");
+            assert!(q.theta.abs() <= std::f64::consts::PI, "headings in (-pi, pi]: {q:?}");
         }
         if !free_heading {
             let mut h = out.clone();

@@ -1,10 +1,9 @@
 //! Coverage-gradient refinement of a planned path: projected gradient ascent (Adam) of the
-//! detection objective J (the metric the benchmark scores) over the positions of the poses,
-//! with the start fixed, every segment kept at its length (so the path keeps its length, less
-//! where the edge of the map cuts it)
-//! and headings along the path. Any single-agent planner's output can be refined; the
-//! gradient is the f64 twin's ([`crate::reference::visibility::gradient`]), with the
-//! headings' dependence on the positions chained in.
+//! detection objective J (the metric the benchmark scores) over the poses, with the start
+//! fixed, every segment kept at its length (so the path keeps its length, less where the edge
+//! of the map cuts it), and headings either along the path (their dependence on the positions
+//! chained in) or free. Any single-agent planner's output can be refined; J and its gradient
+//! come from the f64 twin ([`crate::reference::visibility::objective_grad`]).
 
 use crate::reference::visibility::{objective_grad, LocalScratch};
 use crate::sensor::Sensor;
@@ -116,5 +115,9 @@ pub fn refine(poses: &[Pose], belief: &[f64], h: usize, w: usize, sensor: &Senso
         }
         cur[0] = poses[0];
     }
-    best.1
+    let mut out = best.1;
+    for p in &mut out {
+        p.theta = p.theta.sin().atan2(p.theta.cos());
+    }
+    out
 }
