@@ -31,7 +31,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
         var lb = 0.0;
         for (var i = 0u; i < n; i++) {
             let q = poses[bins[base + i]];
-            lb += log1p_(-pose_visibility(cx, cy, q.x, q.y, q.z, q.w));
+            lb += pose_log_miss(cx, cy, q.x, q.y, q.z, q.w);
         }
         lq += lb;
         vb[b * cells + cell] = 1.0 - exp(lb);

@@ -41,7 +41,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
             let m = min(sg_size, n - c0);
             for (var j = 0u; j < m; j++) {
                 let q = subgroupShuffle(mine, j);
-                lb += log1p_(-pose_visibility(cx, cy, q.x, q.y, q.z, q.w));
+                lb += pose_log_miss(cx, cy, q.x, q.y, q.z, q.w);
             }
         }
         lq += lb;

@@ -23,10 +23,11 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         if c1 >= c0 && r1 >= r0 {
             let ww = u32(c1 - c0 + 1);
             let n = ww * u32(r1 - r0 + 1);
-            let fww = f32(ww);
+            let inv_ww = 1.0 / f32(ww);
             for (var k = li; k < n; k += 256u) {
-                // k / ww in float: exact for windows below 2^22 cells, and vectorises
-                let dr = u32(floor((f32(k) + 0.5) / fww));
+                // k / ww in float, and vectorised: (k + 0.5) / ww lies at least 0.5 / ww from an
+                // integer, more than the rounding of the reciprocal for windows below 2^22 cells
+                let dr = u32(floor((f32(k) + 0.5) * inv_ww));
                 let col = u32(c0) + k - dr * ww;
                 let row = u32(r0) + dr;
                 let cell = (row - params.row0) * params.width + col;
