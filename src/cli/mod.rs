@@ -725,8 +725,8 @@ pub struct PlannerOpts {
     /// diffusion planner has its own guidance and ignores it).
     #[arg(long, default_value_t = 0)]
     pub refine: usize,
-    /// Adam step of the refinement, px.
-    #[arg(long, default_value_t = 0.5)]
+    /// Adam step of the refinement, px (1 measured better than 0.5 and as good as 1.5).
+    #[arg(long, default_value_t = 1.0)]
     pub refine_step: f64,
     /// Refinement: headings are optimised too instead of following the path.
     #[arg(long)]

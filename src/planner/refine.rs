@@ -23,7 +23,7 @@ pub struct Refine {
 
 impl Default for Refine {
     fn default() -> Self {
-        Refine { iterations: 0, step: 0.5, free_heading: false }
+        Refine { iterations: 0, step: 1.0, free_heading: false }
     }
 }
 
