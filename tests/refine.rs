@@ -152,7 +152,7 @@ fn total_budget_caps_every_agent_and_refinement_helps_the_team() {
     for t in &a.trajectories {
         assert!(t.path_length() <= 220.0 + 1e-9 && t.path_length() > 150.0, "{}", t.path_length());
     }
-    let refined = TeamOpts { refine: Refine { iterations: 15, step: 1.0, free_heading: false }, ..plain };
+    let refined = TeamOpts { refine: Refine { iterations: 15, step: 1.0, free_heading: false }, ..plain.clone() };
     let r = plan_team_with(&tig, &belief, &starts, 150.0, 6.0, s, 5, &refined).unwrap();
     let score = |t: &diffippo_gpu::trajectory::TrajectorySet| {
         let trajs: Vec<Vec<Pose>> = t.trajectories.iter().map(|x| x.poses.clone()).collect();
@@ -165,4 +165,29 @@ fn total_budget_caps_every_agent_and_refinement_helps_the_team() {
     assert!(
         plan_team_with(&tig, &belief, &starts, 150.0, 6.0, s, 5, &TeamOpts { total_budget: -1.0, ..plain }).is_err()
     );
+}
+
+#[test]
+fn gpu_refinement_matches_the_twin_objective_and_raises_detection() {
+    let Some(ctx) = common::gpu() else { return };
+    let gpu = diffippo_gpu::planner::refine::GpuObjective::new(ctx).unwrap();
+    let (belief, _) = generate(Kind::Mixed, 80, 31);
+    let b = weights(&belief);
+    let s = Sensor::default();
+    let mut line: Vec<Pose> = (0..30).map(|i| Pose::new(10.0 + 2.0 * i as f64, 15.0 + 1.5 * i as f64, 0.0)).collect();
+    set_headings(&mut line, 0.6);
+    let before = objective_grad(&b, 80, 80, &line, &s, &mut LocalScratch::default()).0;
+    // zero steps: nothing moves; a few: J rises, and the GPU and twin runs agree closely
+    let zero = diffippo_gpu::planner::refine::refine_gpu(&line, &b, 80, 80, &s, &Refine::default(), &gpu).unwrap();
+    assert_eq!(zero, line);
+    let r = Refine { iterations: 10, step: 1.0, free_heading: false };
+    let g = diffippo_gpu::planner::refine::refine_gpu(&line, &b, 80, 80, &s, &r, &gpu).unwrap();
+    assert_eq!(g, diffippo_gpu::planner::refine::refine_gpu(&line, &b, 80, 80, &s, &r, &gpu).unwrap(), "reproducible");
+    let c = refine(&line, &b, 80, 80, &s, &r);
+    let jg = objective_grad(&b, 80, 80, &g, &s, &mut LocalScratch::default()).0;
+    let jc = objective_grad(&b, 80, 80, &c, &s, &mut LocalScratch::default()).0;
+    assert!(jg > before * 1.02, "GPU refinement: J {before} -> {jg}");
+    assert!((jg - jc).abs() < 0.02 * jc, "GPU {jg} vs twin {jc} after the same steps");
+    assert_eq!(g[0], line[0]);
+    assert!((path_length(&g) - path_length(&line)).abs() < 1e-6 * path_length(&line));
 }

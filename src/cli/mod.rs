@@ -654,6 +654,7 @@ pub fn team_planner(
     sensor: crate::sensor::Sensor,
     resample: Option<f64>,
     adapter: Option<&str>,
+    refine_gpu: Option<std::sync::Arc<crate::planner::refine::GpuObjective>>,
 ) -> Result<Box<dyn crate::planner::TeamPlanner>> {
     if name == PlannerName::Diffusion {
         let w = diffusion.load_weights()?;
@@ -672,6 +673,7 @@ pub fn team_planner(
                 step: opts.refine_step,
                 free_heading: opts.refine_heading,
             },
+            gpu: refine_gpu,
         },
     }))
 }
@@ -731,6 +733,9 @@ pub struct PlannerOpts {
     /// Refinement: headings are optimised too instead of following the path.
     #[arg(long)]
     pub refine_heading: bool,
+    /// Refinement on the CPU (the f64 twin) instead of the GPU's visibility kernels.
+    #[arg(long)]
+    pub refine_cpu: bool,
 }
 
 impl PlannerOpts {
@@ -756,6 +761,30 @@ impl PlannerOpts {
             return Err(Error::invalid("--reward-fraction", format!("{} is not in (0, 1]", self.reward_fraction)));
         }
         Ok(())
+    }
+
+    /// Where `--refine` takes its gradient from: the GPU unless `--refine-cpu` (or refinement is
+    /// off). Without any adapter it falls back to the CPU twin with a warning, unless an
+    /// adapter was asked for by name.
+    pub fn refine_objective(
+        &self,
+        adapter: Option<&str>,
+    ) -> Result<Option<std::sync::Arc<crate::planner::refine::GpuObjective>>> {
+        if self.refine == 0 || self.refine_cpu {
+            return Ok(None);
+        }
+        match GpuContext::new(adapter) {
+            Ok(ctx) => {
+                let g = crate::planner::refine::GpuObjective::new(ctx)?;
+                tracing::info!(adapter = %g.adapter_label(), "refinement on the GPU");
+                Ok(Some(std::sync::Arc::new(g)))
+            }
+            Err(Error::NoAdapter) if adapter.is_none() => {
+                tracing::warn!("no GPU adapter: refinement runs on the CPU twin (--refine-cpu)");
+                Ok(None)
+            }
+            Err(e) => Err(e),
+        }
     }
 
     /// The single-agent planner `name` with these settings (not the diffusion planner, which
@@ -856,7 +885,8 @@ pub fn plan(adapter: Option<&str>, a: &PlanArgs) -> Result<()> {
     } else {
         return Err(Error::invalid("--start", format!("{} start poses for --k {}", a.start.len(), a.k)));
     };
-    let planner = team_planner(a.planner, &a.opts, &a.diffusion, a.budget, sensor, None, adapter)?;
+    let refine_gpu = a.opts.refine_objective(adapter)?;
+    let planner = team_planner(a.planner, &a.opts, &a.diffusion, a.budget, sensor, None, adapter, refine_gpu)?;
     let t0 = std::time::Instant::now();
     let trajs = planner.plan(&belief, &starts, a.seed)?;
     let secs = t0.elapsed().as_secs_f64();
@@ -1346,12 +1376,24 @@ pub fn benchmark(adapter: Option<&str>, a: &BenchmarkArgs) -> Result<()> {
     if maps.is_empty() {
         return Err(Error::invalid("--limit", "no maps to run"));
     }
+    let refine_gpu = if a.cpu { None } else { a.opts.refine_objective(adapter)? };
     let spec = BenchmarkSpec {
         maps,
         planners: a
             .planners
             .iter()
-            .map(|&p| team_planner(p, &a.opts, &a.diffusion, a.budget, sensor, Some(a.opts.spacing), adapter))
+            .map(|&p| {
+                team_planner(
+                    p,
+                    &a.opts,
+                    &a.diffusion,
+                    a.budget,
+                    sensor,
+                    Some(a.opts.spacing),
+                    adapter,
+                    refine_gpu.clone(),
+                )
+            })
             .collect::<Result<_>>()?,
         ks: a.k.clone(),
         sensor,

@@ -62,16 +62,18 @@ pub struct Decoupled {
 }
 
 /// What [`plan_team_with`] does to each agent's plan beyond resampling.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Clone)]
 pub struct TeamOpts {
     /// Cap on each agent's whole path, px (infinite: none): the resampled path is cut to it.
     pub total_budget: f64,
     pub refine: Refine,
+    /// Where the refinement takes J and its gradient from: the GPU, or (None) the f64 twin.
+    pub gpu: Option<std::sync::Arc<refine::GpuObjective>>,
 }
 
 impl Default for TeamOpts {
     fn default() -> Self {
-        TeamOpts { total_budget: f64::INFINITY, refine: Refine::default() }
+        TeamOpts { total_budget: f64::INFINITY, refine: Refine::default(), gpu: None }
     }
 }
 
@@ -167,7 +169,10 @@ pub fn plan_team_with(
             resample_spacing(&raw, spacing)
         };
         poses[0].theta = start.theta;
-        let poses = refine::refine(&poses, &remaining, h, w, &sensor, &team.refine);
+        let poses = match &team.gpu {
+            Some(g) => refine::refine_gpu(&poses, &remaining, h, w, &sensor, &team.refine, g)?,
+            None => refine::refine(&poses, &remaining, h, w, &sensor, &team.refine),
+        };
         observe(&mut remaining, h, w, &poses, &sensor);
         out.push(Trajectory { id: n as u32, poses });
     }

@@ -5,6 +5,13 @@
 //! chained in) or free. Any single-agent planner's output can be refined; J and its gradient
 //! come from the f64 twin ([`crate::reference::visibility::objective_grad`]).
 
+use std::path::Path;
+use std::sync::Mutex;
+
+use crate::belief::BeliefMap;
+use crate::error::{Error, Result};
+use crate::gpu::GpuContext;
+use crate::kernels::visibility::{VisRequest, VisibilityKernels, VisibilityPlan};
 use crate::reference::visibility::{objective_grad, LocalScratch};
 use crate::sensor::Sensor;
 use crate::trajectory::Pose;
@@ -66,12 +73,74 @@ pub fn path_gradient(p: &[Pose], g: &[[f64; 3]]) -> Vec<[f64; 2]> {
     out
 }
 
-/// The refined path (the best J seen; `poses` itself if nothing beat it). `belief` is the
-/// remaining belief, row-major `h` x `w`.
+/// J and its gradient on the GPU: the visibility kernels' forward and gradient (f32), one
+/// plan at a time on the device (planners run in parallel on the CPU).
+pub struct GpuObjective {
+    ctx: GpuContext,
+    kernels: VisibilityKernels,
+    lock: Mutex<()>,
+}
+
+impl GpuObjective {
+    pub fn new(ctx: GpuContext) -> Result<Self> {
+        let kernels = VisibilityKernels::new(&ctx)?;
+        Ok(GpuObjective { ctx, kernels, lock: Mutex::new(()) })
+    }
+
+    pub fn adapter_label(&self) -> String {
+        self.ctx.adapter_label()
+    }
+}
+
+/// The refined path with J and its gradient from the f64 twin (see [`refine_with`]).
 pub fn refine(poses: &[Pose], belief: &[f64], h: usize, w: usize, sensor: &Sensor, r: &Refine) -> Vec<Pose> {
+    let mut scratch = LocalScratch::default();
+    let mut eval = |p: &[Pose]| Ok(objective_grad(belief, h, w, p, sensor, &mut scratch));
+    refine_with(poses, h, w, r, &mut eval).unwrap_or_else(|_| poses.to_vec())
+}
+
+/// The refined path with J and its gradient from the GPU's visibility kernels.
+pub fn refine_gpu(
+    poses: &[Pose],
+    belief: &[f64],
+    h: usize,
+    w: usize,
+    sensor: &Sensor,
+    r: &Refine,
+    gpu: &GpuObjective,
+) -> Result<Vec<Pose>> {
+    if r.iterations == 0 || poses.len() < 3 {
+        return Ok(poses.to_vec());
+    }
+    let map = BeliefMap::new(h, w, belief.iter().map(|&b| b as f32).collect(), Path::new("remaining belief"))?;
+    let plan = {
+        let _one = gpu.lock.lock().map_err(|_| Error::Gpu("GPU lock poisoned".into()))?;
+        VisibilityPlan::new(&gpu.ctx, &gpu.kernels, &map, &[poses.len()], *sensor, None)?
+    };
+    let req = VisRequest { gradient: true, ..Default::default() };
+    let mut eval = |p: &[Pose]| -> Result<(f64, Vec<[f64; 3]>)> {
+        let _one = gpu.lock.lock().map_err(|_| Error::Gpu("GPU lock poisoned".into()))?;
+        plan.set_poses(&gpu.ctx, p)?;
+        let out = plan.execute(&gpu.ctx, &gpu.kernels, req)?;
+        let j = out.sums.map(|s| s.objective()).ok_or_else(|| Error::Gpu("no visibility sums".into()))?;
+        Ok((j, out.grad.iter().map(|g| g.map(f64::from)).collect()))
+    };
+    refine_with(poses, h, w, r, &mut eval)
+}
+
+/// The refined path (the best J seen; `poses` itself if nothing beat it), with `eval` giving
+/// J and dJ/d(x, y, theta) per pose on the remaining belief (`h` x `w`).
+#[allow(clippy::type_complexity)]
+pub fn refine_with(
+    poses: &[Pose],
+    h: usize,
+    w: usize,
+    r: &Refine,
+    eval: &mut dyn FnMut(&[Pose]) -> Result<(f64, Vec<[f64; 3]>)>,
+) -> Result<Vec<Pose>> {
     let n = poses.len();
     if r.iterations == 0 || n < 3 {
-        return poses.to_vec();
+        return Ok(poses.to_vec());
     }
     let len: Vec<f64> = (0..n)
         .map(|i| if i == 0 { 0.0 } else { (poses[i].x - poses[i - 1].x).hypot(poses[i].y - poses[i - 1].y) })
@@ -82,9 +151,8 @@ pub fn refine(poses: &[Pose], belief: &[f64], h: usize, w: usize, sensor: &Senso
     let (b1, b2, eps) = (0.9, 0.999, 1e-12);
     let mut m = vec![[0.0f64; 3]; n];
     let mut v = vec![[0.0f64; 3]; n];
-    let mut scratch = LocalScratch::default();
     for it in 0..=r.iterations {
-        let (j, g3) = objective_grad(belief, h, w, &cur, sensor, &mut scratch);
+        let (j, g3) = eval(&cur)?;
         if j > best.0 {
             best = (j, cur.clone());
         }
@@ -119,5 +187,5 @@ pub fn refine(poses: &[Pose], belief: &[f64], h: usize, w: usize, sensor: &Senso
     for p in &mut out {
         p.theta = p.theta.sin().atan2(p.theta.cos());
     }
-    out
+    Ok(out)
 }
