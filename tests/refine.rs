@@ -191,3 +191,36 @@ fn gpu_refinement_matches_the_twin_objective_and_raises_detection() {
     assert_eq!(g[0], line[0]);
     assert!((path_length(&g) - path_length(&line)).abs() < 1e-6 * path_length(&line));
 }
+
+#[test]
+fn plan_command_refines_on_the_gpu_or_the_twin_within_the_total_budget() {
+    if common::gpu().is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let bin = env!("CARGO_BIN_EXE_diffippo-gpu");
+    let (b, _) = generate(Kind::Mixed, 64, 6);
+    let bp = dir.path().join("b.npy");
+    b.save(&bp).unwrap();
+    let mut got = Vec::new();
+    for extra in [&[][..], &["--refine-cpu"][..]] {
+        let out = dir.path().join(format!("t{}.csv", got.len()));
+        let o = std::process::Command::new(bin)
+            .args(["plan", "--planner", "greedy", "--belief", bp.to_str().unwrap(), "--out", out.to_str().unwrap()])
+            .args(["--k", "2", "--budget", "200", "--total-budget", "120", "--refine", "5", "--seed", "2", "--json"])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{extra:?}: {}", String::from_utf8_lossy(&o.stderr));
+        let t = diffippo_gpu::trajectory::TrajectorySet::read_csv(&out).unwrap();
+        for tr in &t.trajectories {
+            assert!(tr.path_length() <= 120.0 + 1e-6, "{extra:?}: {}", tr.path_length());
+        }
+        got.push(t);
+    }
+    // the same steps from two gradients (f32 GPU, f64 twin): close, not necessarily equal
+    for (g, c) in got[0].trajectories.iter().zip(&got[1].trajectories) {
+        let d = g.poses.iter().zip(&c.poses).map(|(a, z)| (a.x - z.x).hypot(a.y - z.y)).fold(0.0, f64::max);
+        assert!(d < 2.0, "GPU and twin refinements drift apart by {d} px");
+    }
+}
