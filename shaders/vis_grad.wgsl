@@ -5,7 +5,7 @@
 #import sensor
 #import reduce
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
         @builtin(local_invocation_index) li: u32) {
     let p = wid.y * nwg.x + wid.x;
@@ -24,7 +24,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             let ww = u32(c1 - c0 + 1);
             let n = ww * u32(r1 - r0 + 1);
             let inv_ww = 1.0 / f32(ww);
-            for (var k = li; k < n; k += 256u) {
+            for (var k = li; k < n; k += 64u) {
                 // k / ww in float, and vectorised: (k + 0.5) / ww lies at least 0.5 / ww from an
                 // integer, more than the rounding of the reciprocal for windows below 2^22 cells
                 let dr = u32(floor((f32(k) + 0.5) * inv_ww));
@@ -37,7 +37,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             }
         }
     }
-    let s = reduce256(li, g);
+    let s = reduce_n(li, g, 64u);
     if li == 0u && p < params.n_poses {
         let total_b = sums[2u * params.n_traj + 2u];
         var prev = vec4<f32>(0.0);
