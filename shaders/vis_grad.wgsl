@@ -1,6 +1,6 @@
 // Gradient of J = sum(B V_union) / (sum B + eps) with respect to every pose (x, y, theta):
 // dJ/dpose_p = sum_cells B Q / (1 - V_p) * dV_p/dpose / (S + eps), with B Q = logq[cell].y.
-// Workgroup = pose; invocations stride over the cells of the pose's window in this band.
+// Workgroup = pose; its invocations walk the cells of the pose's disc in this band.
 #import vis_bindings
 #import sensor
 #import reduce
@@ -21,19 +21,25 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         let r0 = max(fy - w, i32(params.row0));
         let r1 = min(fy + w + 1, i32(params.row0 + params.band_rows) - 1);
         if c1 >= c0 && r1 >= r0 {
-            let ww = u32(c1 - c0 + 1);
-            let n = ww * u32(r1 - r0 + 1);
-            let inv_ww = 1.0 / f32(ww);
-            for (var k = li; k < n; k += 64u) {
-                // k / ww in float, and vectorised: (k + 0.5) / ww lies at least 0.5 / ww from an
-                // integer, more than the rounding of the reciprocal for windows below 2^22 cells
-                let dr = u32(floor((f32(k) + 0.5) * inv_ww));
-                let col = u32(c0) + k - dr * ww;
-                let row = u32(r0) + dr;
-                let cell = (row - params.row0) * params.width + col;
-                let pc = pose_visibility_grad(f32(col), f32(row), q.x, q.y, q.z, q.w);
-                let wgt = logq[cell].y / (1.0 - pc.v);
-                g += wgt * vec4<f32>(pc.dv_dx, pc.dv_dy, pc.dv_dtheta, 0.0);
+            // Only the cells of the disc of radius r_cut around the pose can contribute: the
+            // 8 invocations of a group take one row at a time (rows 8 apart), and stride 8 over
+            // its span, widened by a cell each side against rounding (pose_visibility_grad
+            // cuts at r_cut exactly). Against the whole square window this skips about a
+            // quarter of the pairs, and a SIMD group of 8 lanes never straddles two rows.
+            let rc2 = params.r_cut * params.r_cut;
+            let qx = clamp(q.x, -1e7, 1e7);
+            let lane = i32(li % 8u);
+            for (var row = r0 + i32(li / 8u); row <= r1; row += 8) {
+                let dy = f32(row) - q.y;
+                let h = sqrt(max(rc2 - dy * dy, 0.0));
+                let cs = max(c0, i32(floor(qx - h)) - 1);
+                let ce = min(c1, i32(ceil(qx + h)) + 1);
+                let base = (u32(row) - params.row0) * params.width;
+                for (var col = cs + lane; col <= ce; col += 8) {
+                    let pc = pose_visibility_grad(f32(col), f32(row), q.x, q.y, q.z, q.w);
+                    let wgt = logq[base + u32(col)].y / (1.0 - pc.v);
+                    g += wgt * vec4<f32>(pc.dv_dx, pc.dv_dy, pc.dv_dtheta, 0.0);
+                }
             }
         }
     }
