@@ -367,7 +367,8 @@ fn gemm_epilogue_activations_match_candle() {
 #[test]
 fn generated_gemm_kernel_matches_its_generator() {
     let root = env!("CARGO_MANIFEST_DIR");
-    let out = match std::process::Command::new("python3").arg(format!("{root}/tools/gen_gemm_sg.py")).arg("4").output() {
+    let out = match std::process::Command::new("python3").arg(format!("{root}/tools/gen_gemm_sg.py")).arg("4").output()
+    {
         Ok(o) => o,
         Err(e) => {
             assert!(std::env::var("CI").is_err(), "python3 is needed to check tools/gen_gemm_sg.py: {e}");
