@@ -367,7 +367,7 @@ fn gemm_epilogue_activations_match_candle() {
 #[test]
 fn generated_gemm_kernel_matches_its_generator() {
     let root = env!("CARGO_MANIFEST_DIR");
-    let out = match std::process::Command::new("python3").arg(format!("{root}/tools/gen_gemm_sg.py")).arg("4").output()
+    let out = match std::process::Command::new("python3").arg(format!("{root}/tools/gen_gemm_sg.py")).arg("8").output()
     {
         Ok(o) => o,
         Err(e) => {
@@ -380,6 +380,6 @@ fn generated_gemm_kernel_matches_its_generator() {
     let committed = std::fs::read_to_string(format!("{root}/shaders/nn_gemm_sg.wgsl")).unwrap();
     assert!(
         String::from_utf8_lossy(&out.stdout) == committed,
-        "shaders/nn_gemm_sg.wgsl differs from `python3 tools/gen_gemm_sg.py 4`: regenerate it"
+        "shaders/nn_gemm_sg.wgsl differs from `python3 tools/gen_gemm_sg.py 8`: regenerate it"
     );
 }
