@@ -25,19 +25,22 @@ if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
 export DEBIAN_FRONTEND=noninteractive
 codename=""
 if [ -r /etc/os-release ]; then
-    codename="$(. /etc/os-release && [ "${ID:-}" = debian ] && echo "${VERSION_CODENAME:-}")"
+    codename="$(. /etc/os-release && [ "${ID:-}" = debian ] && echo "${VERSION_CODENAME:-}" || true)"
 fi
 if [ "$codename" = bookworm ] && [ -z "${DIFFIPPO_STABLE_MESA:-}" ]; then
     echo "no Vulkan driver found: installing mesa-vulkan-drivers (lavapipe) from bookworm-backports" >&2
+    added=""
     if ! grep -rqs "bookworm-backports" /etc/apt/sources.list /etc/apt/sources.list.d/; then
-        echo "deb http://deb.debian.org/debian bookworm-backports main" |
-            $SUDO tee /etc/apt/sources.list.d/bookworm-backports.list >/dev/null
+        added=/etc/apt/sources.list.d/bookworm-backports.list
+        echo "deb http://deb.debian.org/debian bookworm-backports main" | $SUDO tee "$added" >/dev/null
     fi
-    $SUDO apt-get update -qq
-    if $SUDO apt-get install -y -qq -t bookworm-backports mesa-vulkan-drivers >/dev/null; then
+    if $SUDO apt-get update -qq &&
+        $SUDO apt-get install -y -qq -t bookworm-backports mesa-vulkan-drivers >/dev/null; then
         exit 0
     fi
     echo "bookworm-backports failed: installing bookworm's mesa-vulkan-drivers" >&2
+    if [ -n "$added" ]; then $SUDO rm -f "$added"; fi
+    $SUDO apt-get update -qq
 else
     echo "no Vulkan driver found: installing mesa-vulkan-drivers (lavapipe)" >&2
     $SUDO apt-get update -qq
