@@ -256,3 +256,29 @@ fn benchmark_runs_the_diffusion_planner_and_benches_smoke() {
     assert_eq!(rows[1]["steps"], 25);
     assert_eq!(rows[0]["cpu_extrapolated"], true);
 }
+
+#[test]
+fn bench_gemm_matches_candle_and_refuses_bad_shapes() {
+    if common::gpu().is_none() {
+        return;
+    }
+    // shapes that are not multiples of the GEMM's 4 x 4 blocks or of its 32-row subgroups
+    let o = run(&["bench", "gemm", "--shapes", "37x19x45,5x64x3", "--repeats", "1", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let rows = j["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    assert_eq!(
+        (rows[0]["rows"].as_u64(), rows[0]["inputs"].as_u64(), rows[0]["outputs"].as_u64()),
+        (Some(37), Some(19), Some(45))
+    );
+    for r in rows {
+        assert!(r["gpu_ms"].as_f64().unwrap() > 0.0 && r["cpu_ms"].as_f64().unwrap() > 0.0, "{r}");
+        assert!(r["max_rel_diff"].as_f64().unwrap() < 1e-5, "GPU and candle disagree: {r}");
+    }
+    for bad in ["3x4", "0x4x4", "8xax8"] {
+        let o = run(&["bench", "gemm", "--shapes", bad]);
+        assert_eq!(o.status.code(), Some(2), "{bad}: {}", stderr(&o));
+        assert!(stderr(&o).contains("--shapes"), "{bad}: {}", stderr(&o));
+    }
+}

@@ -1,4 +1,4 @@
-//! `diffippo-gpu bench visibility`: GPU kernels against the CPU twin on all cores, in one run.
+//! `diffippo-gpu bench ...`: GPU kernels against their CPU twins or references on all cores, in one run.
 
 use std::time::Instant;
 
@@ -34,6 +34,110 @@ pub enum BenchCommand {
     /// Procedural worlds (`world`): generation and file encoding on all cores and on one
     /// thread, per style, checking the bytes agree.
     World(WorldBenchArgs),
+    /// One linear layer (the network kernels' GEMM path on this adapter) against candle's CPU
+    /// matmul of the same shape, best of --repeats each, with the largest difference.
+    Gemm(GemmBenchArgs),
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct GemmBenchArgs {
+    /// Shapes as ROWSxINxOUT (y = x W^T, x rows x in, W out x in), comma-separated.
+    #[arg(long, value_delimiter = ',', default_values_t = vec!["800x768x3072".to_string(), "720x1280x256".to_string(), "720x768x128".to_string()])]
+    pub shapes: Vec<String>,
+    /// Timed runs per shape and side (the best is reported).
+    #[arg(long, default_value_t = 9)]
+    pub repeats: usize,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct GemmBenchRow {
+    pub rows: usize,
+    pub inputs: usize,
+    pub outputs: usize,
+    pub gflop: f64,
+    pub gpu_ms: f64,
+    pub gpu_gflops: f64,
+    pub cpu_ms: f64,
+    pub cpu_gflops: f64,
+    /// candle time over GPU time.
+    pub ratio: f64,
+    /// Largest |GPU - candle| over the largest |candle|.
+    pub max_rel_diff: f64,
+}
+
+fn parse_shape(s: &str) -> Result<(usize, usize, usize)> {
+    let bad = || Error::invalid("--shapes", format!("{s:?} is not ROWSxINxOUT with three positive integers"));
+    let v: Vec<usize> = s.split('x').map(|p| p.trim().parse::<usize>().map_err(|_| bad())).collect::<Result<_>>()?;
+    match v[..] {
+        [r, i, o] if r > 0 && i > 0 && o > 0 => Ok((r, i, o)),
+        _ => Err(bad()),
+    }
+}
+
+fn gemm_bench(adapter: Option<&str>, a: &GemmBenchArgs) -> Result<(String, String, Vec<GemmBenchRow>)> {
+    use crate::kernels::nn::{download, scratch, upload, GemmPath};
+    use crate::kernels::unet::{transpose_a, Builder};
+    if a.repeats == 0 {
+        return Err(Error::invalid("--repeats", "must be at least 1"));
+    }
+    let shapes = a.shapes.iter().map(|s| parse_shape(s)).collect::<Result<Vec<_>>>()?;
+    let ctx = GpuContext::new(adapter)?;
+    let kernels = NnKernels::new(&ctx)?;
+    let path = format!("{:?}{}", kernels.gemm, if kernels.subgroups { " (subgroups)" } else { "" });
+    let dev = candle_core::Device::Cpu;
+    let ce = |e: candle_core::Error| Error::invalid("candle", e.to_string());
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let mut out = Vec::new();
+    for (rows, i, o) in shapes {
+        let x: Vec<f32> = (0..rows * i).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+        let w: Vec<f32> = (0..o * i).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+        let wdata = if kernels.gemm == GemmPath::Direct { transpose_a(&w, &[o, i], false) } else { w.clone() };
+        let mut bufs = std::collections::HashMap::new();
+        bufs.insert("l.weight".to_string(), upload(&ctx, "gemm weight", &wdata));
+        let cfg = crate::planner::diffusion::UnetConfig::default();
+        let mut bl = Builder::new(&ctx, &kernels, &bufs, &cfg, 1);
+        let xb = upload(&ctx, "gemm x", &x);
+        let y = scratch(&ctx, "gemm y", rows * o);
+        bl.linear("l", &xb, rows, 1, [i, 0, 1], i, o, &y, [o, 0, 1], 0, 0, None);
+        let mut gpu = f64::MAX;
+        for _ in 0..a.repeats + 1 {
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            bl.graph.record(&kernels, &mut enc, 0..bl.graph.ops.len());
+            let t = Instant::now();
+            ctx.queue.submit([enc.finish()]);
+            ctx.wait()?;
+            gpu = gpu.min(t.elapsed().as_secs_f64());
+        }
+        let got = download(&ctx, &y, rows * o)?;
+        let xt = candle_core::Tensor::from_vec(x, (rows, i), &dev).map_err(ce)?;
+        let wt = candle_core::Tensor::from_vec(w, (o, i), &dev).map_err(ce)?.t().map_err(ce)?;
+        let mut cpu = f64::MAX;
+        let mut want = Vec::new();
+        for _ in 0..a.repeats + 1 {
+            let t = Instant::now();
+            let r = xt.matmul(&wt).map_err(ce)?;
+            cpu = cpu.min(t.elapsed().as_secs_f64());
+            want = r.flatten_all().map_err(ce)?.to_vec1::<f32>().map_err(ce)?;
+        }
+        let scale = want.iter().fold(0f64, |m, &v| m.max((v as f64).abs())).max(1e-30);
+        let diff = got.iter().zip(&want).fold(0f64, |m, (&g, &c)| m.max((g as f64 - c as f64).abs()));
+        let gflop = 2.0 * (rows * i * o) as f64 / 1e9;
+        out.push(GemmBenchRow {
+            rows,
+            inputs: i,
+            outputs: o,
+            gflop,
+            gpu_ms: gpu * 1e3,
+            gpu_gflops: gflop / gpu,
+            cpu_ms: cpu * 1e3,
+            cpu_gflops: gflop / cpu,
+            ratio: cpu / gpu,
+            max_rel_diff: diff / scale,
+        });
+    }
+    Ok((ctx.adapter_label(), path, out))
 }
 
 #[derive(Args, Debug, Clone)]
@@ -749,6 +853,37 @@ fn json_out<T: Serialize>(v: &T) -> Result<()> {
 
 pub fn run(adapter: Option<&str>, cmd: &BenchCommand) -> Result<()> {
     match cmd {
+        BenchCommand::Gemm(a) => {
+            let (adapter_label, path, rows) = gemm_bench(adapter, a)?;
+            if a.json {
+                return json_out(
+                    &serde_json::json!({"adapter": adapter_label, "gemm_path": path, "cpu_threads": rayon::current_num_threads(), "repeats": a.repeats, "rows": rows}),
+                );
+            }
+            println!(
+                "adapter {adapter_label} ({path} GEMM), candle on {} CPU threads, best of {} runs each",
+                rayon::current_num_threads(),
+                a.repeats
+            );
+            println!("| rows x in x out | GFLOP | GPU | GPU GFLOP/s | candle | candle GFLOP/s | candle/GPU | max rel. diff |");
+            println!("|---|---:|---:|---:|---:|---:|---:|---:|");
+            for r in &rows {
+                println!(
+                    "| {} x {} x {} | {:.3} | {:.2} ms | {:.1} | {:.2} ms | {:.1} | {:.2}x | {:.1e} |",
+                    r.rows,
+                    r.inputs,
+                    r.outputs,
+                    r.gflop,
+                    r.gpu_ms,
+                    r.gpu_gflops,
+                    r.cpu_ms,
+                    r.cpu_gflops,
+                    r.ratio,
+                    r.max_rel_diff
+                );
+            }
+            Ok(())
+        }
         BenchCommand::World(a) => {
             let rows = world_bench(a)?;
             if a.json {
