@@ -30,11 +30,16 @@ fn pose_log_miss(cx: f32, cy: f32, px: f32, py: f32, c: f32, s: f32) -> f32 {
     let dx = cx - px;
     let dy = cy - py;
     let d2 = dx * dx + dy * dy;
-    let z = sensor_args(dx, dy, sqrt(d2), d2 < D2_MIN, c, s);
-    let e_r = exp(-clamp(z.x, -40.0, 40.0));
-    let e_a = exp(-clamp(z.y, -40.0, 40.0));
-    let miss = max((e_r + e_a + e_r * e_a) / ((1.0 + e_r) * (1.0 + e_a)), 1.0 - V_MAX);
-    return select(log(miss), 0.0, d2 > params.r_cut * params.r_cut);
+    // a branch, not a select: Mesa 25's llvmpipe skips it where no lane of the SIMD group is
+    // in range
+    var lm = 0.0;
+    if d2 <= params.r_cut * params.r_cut {
+        let z = sensor_args(dx, dy, sqrt(d2), d2 < D2_MIN, c, s);
+        let e_r = exp(-clamp(z.x, -40.0, 40.0));
+        let e_a = exp(-clamp(z.y, -40.0, 40.0));
+        lm = log(max((e_r + e_a + e_r * e_a) / ((1.0 + e_r) * (1.0 + e_a)), 1.0 - V_MAX));
+    }
+    return lm;
 }
 
 struct PoseCell {
