@@ -101,24 +101,29 @@ fn gemm_bench(adapter: Option<&str>, a: &GemmBenchArgs) -> Result<(String, Strin
         let xb = upload(&ctx, "gemm x", &x);
         let y = scratch(&ctx, "gemm y", rows * o);
         bl.linear("l", &xb, rows, 1, [i, 0, 1], i, o, &y, [o, 0, 1], 0, 0, None);
+        // one untimed warm-up run on each side, then the best of --repeats
         let mut gpu = f64::MAX;
-        for _ in 0..a.repeats + 1 {
+        for k in 0..=a.repeats {
             let mut enc = ctx.device.create_command_encoder(&Default::default());
             bl.graph.record(&kernels, &mut enc, 0..bl.graph.ops.len());
             let t = Instant::now();
             ctx.queue.submit([enc.finish()]);
             ctx.wait()?;
-            gpu = gpu.min(t.elapsed().as_secs_f64());
+            if k > 0 {
+                gpu = gpu.min(t.elapsed().as_secs_f64());
+            }
         }
         let got = download(&ctx, &y, rows * o)?;
         let xt = candle_core::Tensor::from_vec(x, (rows, i), &dev).map_err(ce)?;
         let wt = candle_core::Tensor::from_vec(w, (o, i), &dev).map_err(ce)?.t().map_err(ce)?;
         let mut cpu = f64::MAX;
         let mut want = Vec::new();
-        for _ in 0..a.repeats + 1 {
+        for k in 0..=a.repeats {
             let t = Instant::now();
             let r = xt.matmul(&wt).map_err(ce)?;
-            cpu = cpu.min(t.elapsed().as_secs_f64());
+            if k > 0 {
+                cpu = cpu.min(t.elapsed().as_secs_f64());
+            }
             want = r.flatten_all().map_err(ce)?.to_vec1::<f32>().map_err(ce)?;
         }
         let scale = want.iter().fold(0f64, |m, &v| m.max((v as f64).abs())).max(1e-30);

@@ -3,7 +3,8 @@
 //! fixed, every segment kept at its length (so the path keeps its length, less where the edge
 //! of the map cuts it), and headings either along the path (their dependence on the positions
 //! chained in) or free. Any single-agent planner's output can be refined; J and its gradient
-//! come from the f64 twin ([`crate::reference::visibility::objective_grad`]).
+//! come from the GPU's visibility kernels ([`refine_gpu`]) or the f64 twin
+//! ([`crate::reference::visibility::objective_grad`], [`refine`]).
 
 use std::path::Path;
 use std::sync::Mutex;
@@ -90,6 +91,11 @@ impl GpuObjective {
     pub fn adapter_label(&self) -> String {
         self.ctx.adapter_label()
     }
+
+    /// The device, for one plan at a time.
+    fn one(&self) -> Result<std::sync::MutexGuard<'_, ()>> {
+        self.lock.lock().map_err(|_| Error::Gpu("GPU lock poisoned".into()))
+    }
 }
 
 /// The refined path with J and its gradient from the f64 twin (see [`refine_with`]).
@@ -114,12 +120,12 @@ pub fn refine_gpu(
     }
     let map = BeliefMap::new(h, w, belief.iter().map(|&b| b as f32).collect(), Path::new("remaining belief"))?;
     let plan = {
-        let _one = gpu.lock.lock().map_err(|_| Error::Gpu("GPU lock poisoned".into()))?;
+        let _one = gpu.one()?;
         VisibilityPlan::new(&gpu.ctx, &gpu.kernels, &map, &[poses.len()], *sensor, None)?
     };
     let req = VisRequest { gradient: true, ..Default::default() };
     let mut eval = |p: &[Pose]| -> Result<(f64, Vec<[f64; 3]>)> {
-        let _one = gpu.lock.lock().map_err(|_| Error::Gpu("GPU lock poisoned".into()))?;
+        let _one = gpu.one()?;
         plan.set_poses(&gpu.ctx, p)?;
         let out = plan.execute(&gpu.ctx, &gpu.kernels, req)?;
         let j = out.sums.map(|s| s.objective()).ok_or_else(|| Error::Gpu("no visibility sums".into()))?;

@@ -211,9 +211,16 @@ pub fn objective_uncut(belief: &BeliefMap, trajs: &[Vec<Pose>], sensor: &Sensor)
     num / (den + EPS_J)
 }
 
-/// Calls `f(cell, [V_t, dV/dx, dV/dy, dV/dtheta])` for every cell of an `h` x `w` map within
-/// r_cut of `pose` where V_t > 0.
-fn for_disc_grad(h: usize, w: usize, pose: &Pose, sensor: &Sensor, mut f: impl FnMut(usize, [f64; 4])) {
+/// Calls `f(cell, value)` for every cell of an `h` x `w` map within r_cut of `pose` where
+/// `eval(sensor, x, y, pose)` gives a value.
+fn walk_disc<T>(
+    h: usize,
+    w: usize,
+    pose: &Pose,
+    sensor: &Sensor,
+    eval: impl Fn(&S, f64, f64, &P4) -> Option<T>,
+    mut f: impl FnMut(usize, T),
+) {
     let s = S::from(sensor);
     let q = prep(pose);
     let r = s.r_cut;
@@ -224,23 +231,29 @@ fn for_disc_grad(h: usize, w: usize, pose: &Pose, sensor: &Sensor, mut f: impl F
     }
     for i in i0 as usize..=i1 as usize {
         for j in j0 as usize..=j1 as usize {
-            let pc = pose_visibility_grad(&s, j as f64, i as f64, &q);
-            if pc[0] > 0.0 {
-                f(i * w + j, pc);
+            if let Some(v) = eval(&s, j as f64, i as f64, &q) {
+                f(i * w + j, v);
             }
         }
     }
 }
 
-/// Calls `f(cell, V_t)` for every cell of an `h` x `w` map within r_cut of `pose`.
-fn for_disc(h: usize, w: usize, pose: &Pose, sensor: &Sensor, mut f: impl FnMut(usize, f64)) {
-    for_disc_grad(h, w, pose, sensor, |c, pc| f(c, pc[0]));
+/// Calls `f(cell, V_t)` for every cell of an `h` x `w` map within r_cut of `pose` where V_t > 0.
+fn for_disc(h: usize, w: usize, pose: &Pose, sensor: &Sensor, f: impl FnMut(usize, f64)) {
+    let eval = |s: &S, x, y, q: &P4| Some(pose_visibility(s, x, y, q)).filter(|&v| v > 0.0);
+    walk_disc(h, w, pose, sensor, eval, f);
+}
+
+/// As [`for_disc`] with `f(cell, [V_t, dV/dx, dV/dy, dV/dtheta])`.
+fn for_disc_grad(h: usize, w: usize, pose: &Pose, sensor: &Sensor, f: impl FnMut(usize, [f64; 4])) {
+    let eval = |s: &S, x, y, q: &P4| Some(pose_visibility_grad(s, x, y, q)).filter(|pc| pc[0] > 0.0);
+    walk_disc(h, w, pose, sensor, eval, f);
 }
 
 /// Scratch of [`objective_grad`], kept between calls of a refinement loop.
 #[derive(Default)]
 pub struct LocalScratch {
-    /// Per pose: (cell, [log(1 - V_t), dV/dx, dV/dy, dV/dtheta, all / (1 - V_t)]).
+    /// Per pose: (cell, [log(1 - V_t), dV/dx, dV/dy, dV/dtheta, the last three / (1 - V_t)]).
     pairs: Vec<Vec<(u32, [f64; 4])>>,
     /// B (1 - V_union) per cell.
     bq: Vec<f64>,
