@@ -28,11 +28,12 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     for (var b = b0; b < b1; b++) {
         let n = bins[tile * params.n_traj + b];
         let base = bin_base(tile, b);
-        var lb = 0.0;
+        var prod = 1.0;
         for (var i = 0u; i < n; i++) {
             let q = poses[bins[base + i]];
-            lb += pose_log_miss(cx, cy, q.x, q.y, q.z, q.w);
+            prod *= pose_miss(cx, cy, q.x, q.y, q.z, q.w);
         }
+        let lb = miss_log(prod);
         lq += lb;
         vb[b * cells + cell] = 1.0 - exp(lb);
     }

@@ -32,7 +32,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     for (var b = b0; b < b1; b++) {
         let n = bins[tile * params.n_traj + b];
         let base = bin_base(tile, b);
-        var lb = 0.0;
+        var prod = 1.0;
         for (var c0 = 0u; c0 < n; c0 += sg_size) {
             var mine = vec4<f32>(0.0);
             if c0 + sg_lane < n {
@@ -41,9 +41,10 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
             let m = min(sg_size, n - c0);
             for (var j = 0u; j < m; j++) {
                 let q = subgroupShuffle(mine, j);
-                lb += pose_log_miss(cx, cy, q.x, q.y, q.z, q.w);
+                prod *= pose_miss(cx, cy, q.x, q.y, q.z, q.w);
             }
         }
+        let lb = miss_log(prod);
         lq += lb;
         if inside {
             vb[b * cells + cell] = 1.0 - exp(lb);

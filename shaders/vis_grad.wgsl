@@ -23,7 +23,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         if c1 >= c0 && r1 >= r0 {
             // Only the cells of the disc of radius r_cut around the pose can contribute: the
             // 8 invocations of a group take one row at a time (rows 8 apart), and stride 8 over
-            // its span, widened by a cell each side against rounding (pose_visibility_grad
+            // its span, widened by a cell each side against rounding (pose_grad_weighted
             // cuts at r_cut exactly). Against the whole square window this skips about a
             // quarter of the pairs, and a SIMD group of 8 lanes never straddles two rows.
             let rc2 = params.r_cut * params.r_cut;
@@ -36,9 +36,8 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
                 let ce = min(c1, i32(ceil(qx + h)) + 1);
                 let base = (u32(row) - params.row0) * params.width;
                 for (var col = cs + lane; col <= ce; col += 8) {
-                    let pc = pose_visibility_grad(f32(col), f32(row), q.x, q.y, q.z, q.w);
-                    let wgt = logq[base + u32(col)].y / (1.0 - pc.v);
-                    g += wgt * vec4<f32>(pc.dv_dx, pc.dv_dy, pc.dv_dtheta, 0.0);
+                    let wq = logq[base + u32(col)].y;
+                    g += vec4<f32>(pose_grad_weighted(f32(col), f32(row), q.x, q.y, q.z, q.w, wq), 0.0);
                 }
             }
         }

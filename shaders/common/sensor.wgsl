@@ -7,80 +7,93 @@ const V_MAX: f32 = 0.999999;
 // Below this squared distance the bearing is undefined: dtheta = 0, no angle gradient.
 const D2_MIN: f32 = 1e-12;
 
-fn sigmoid(z: f32) -> f32 {
-    return 1.0 / (1.0 + exp(-clamp(z, -80.0, 80.0)));
+// |atan2(y, x)| in [0, pi]: t = min / max of |x|, |y| in [0, 1], atan(t) by an odd polynomial
+// of degree 13 (least-maximum fit made for this kernel, error below 4e-7 rad in f32), then
+// the octant fix-ups. One division, against the two of the built-in atan2 on llvmpipe.
+fn abs_atan2(y: f32, x: f32) -> f32 {
+    let ax = abs(x);
+    let ay = abs(y);
+    let t = min(ax, ay) / max(max(ax, ay), 1e-30);
+    let t2 = t * t;
+    var p = 0.0068117669;
+    p = p * t2 - 0.033604141;
+    p = p * t2 + 0.079623587;
+    p = p * t2 - 0.13233337;
+    p = p * t2 + 0.19807814;
+    p = p * t2 - 0.33317369;
+    p = p * t2 + 0.99999613;
+    p *= t;
+    let a = select(p, 1.5707963 - p, ay > ax);
+    return select(a, 3.1415927 - a, x < 0.0);
 }
 
-// The arguments of the two sigmoids for the cell at offset (dx, dy) at distance d from a pose
-// with heading (c, s): (k_r (r_max - d), k_theta (half_fov - |dtheta|), dtheta).
-fn sensor_args(dx: f32, dy: f32, d: f32, tiny: bool, c: f32, s: f32) -> vec3<f32> {
-    let cr = c * dy - s * dx;
-    let dt = c * dx + s * dy;
-    let ang = select(atan2(cr, dt), 0.0, tiny);
-    return vec3<f32>(params.k_r * (params.r_max - d), params.k_theta * (params.half_fov - abs(ang)), ang);
-}
-
-// log(1 - V_t) of the cell centred at (cx, cy) seen from pose (px, py) with heading (c, s),
-// V_t capped at V_MAX and 0 beyond r_cut. The two sigmoids share one division: with
-// e_r = exp(-z_r) and e_a = exp(-z_a), V = 1 / p with p = (1 + e_r)(1 + e_a), so
-// 1 - V = pm1 / p with pm1 = e_r + e_a + e_r e_a (no cancellation near V = 1, and no log1p
-// needed near V = 0, where f32 loses only terms below 1e-7). The exponents are clamped to
-// +-40 so that p stays finite in f32.
-fn pose_log_miss(cx: f32, cy: f32, px: f32, py: f32, c: f32, s: f32) -> f32 {
+// 1 - V_t of the cell centred at (cx, cy) seen from pose (px, py) with heading (c, s): V_t
+// capped at V_MAX, and 1 beyond r_cut. With e_r = exp(-z_r) and e_a = exp(-z_a), V = 1 / p
+// with p = (1 + e_r)(1 + e_a), so 1 - V = pm1 / p with pm1 = e_r + e_a + e_r e_a (no
+// cancellation near V = 1). vis_forward multiplies these factors and takes one log per cell
+// and trajectory (miss_log) instead of a log per pair. The exponents are clamped to +-40 so
+// that p stays finite in f32.
+fn pose_miss(cx: f32, cy: f32, px: f32, py: f32, c: f32, s: f32) -> f32 {
     let dx = cx - px;
     let dy = cy - py;
     let d2 = dx * dx + dy * dy;
     // a branch, not a select: Mesa 25's llvmpipe skips it where no lane of the SIMD group is
     // in range
-    var lm = 0.0;
+    var m = 1.0;
     if d2 <= params.r_cut * params.r_cut {
-        let z = sensor_args(dx, dy, sqrt(d2), d2 < D2_MIN, c, s);
-        let e_r = exp(-clamp(z.x, -40.0, 40.0));
-        let e_a = exp(-clamp(z.y, -40.0, 40.0));
-        lm = log(max((e_r + e_a + e_r * e_a) / ((1.0 + e_r) * (1.0 + e_a)), 1.0 - V_MAX));
+        let ang = select(abs_atan2(c * dy - s * dx, c * dx + s * dy), 0.0, d2 < D2_MIN);
+        let e_r = exp(clamp(params.k_r * (sqrt(d2) - params.r_max), -40.0, 40.0));
+        let e_a = exp(clamp(params.k_theta * (ang - params.half_fov), -40.0, 40.0));
+        m = max((e_r + e_a + e_r * e_a) / ((1.0 + e_r) * (1.0 + e_a)), 1.0 - V_MAX);
     }
-    return lm;
+    return m;
 }
 
-struct PoseCell {
-    v: f32,
-    dv_dx: f32,
-    dv_dy: f32,
-    dv_dtheta: f32,
+// log of a product of pose_miss factors. Where it underflows (1 - V_b below 1e-37 in f32,
+// that is V_b = 1 to f32 either way) the log stays at log(1e-37), as vis_union does with 1e-30.
+fn miss_log(prod: f32) -> f32 {
+    return log(max(prod, 1e-37));
 }
 
 fn sign0(x: f32) -> f32 {
     return select(select(0.0, -1.0, x < 0.0), 1.0, x > 0.0);
 }
 
-// V_t and its derivatives with respect to the pose (x, y, theta). (The shared-division form of
-// pose_log_miss measured no faster here.)
-fn pose_visibility_grad(cx: f32, cy: f32, px: f32, py: f32, c: f32, s: f32) -> PoseCell {
+// wq / (1 - V_t) times the derivative of V_t with respect to the pose (x, y, theta), for the
+// cell centred at (cx, cy) seen from pose (px, py) with heading (c, s); 0 where V_t is cut
+// (beyond r_cut) or capped (V_t >= V_MAX). With e_r, e_a, p and pm1 as in pose_miss,
+// R = 1 / (1 + e_r), A = 1 / (1 + e_a) and 1 - V = pm1 / p, so
+//   wq / (1 - V) dV/dd   = -k_r     e_r (1 + e_a) u,
+//   wq / (1 - V) dV/dang = -k_theta e_a (1 + e_r) u sign(ang),  u = wq / ((1 + e_r)(1 + e_a) pm1):
+// one division for the two sigmoids and the weight. The exponents are clamped to +-20 so that
+// the denominator stays finite (V_t changes by less than 3e-9 where that binds).
+fn pose_grad_weighted(cx: f32, cy: f32, px: f32, py: f32, c: f32, s: f32, wq: f32) -> vec3<f32> {
     let dx = cx - px;
     let dy = cy - py;
     let d2 = dx * dx + dy * dy;
-    var out = PoseCell(0.0, 0.0, 0.0, 0.0);
     if d2 > params.r_cut * params.r_cut {
-        return out;
+        return vec3<f32>(0.0);
     }
-    let d = sqrt(d2);
     let tiny = d2 < D2_MIN;
-    let z = sensor_args(dx, dy, d, tiny, c, s);
-    let r = sigmoid(z.x);
-    let a = sigmoid(z.y);
-    let v = r * a;
-    if v >= V_MAX {
-        out.v = V_MAX;
-        return out;
+    let inv_d = select(inverseSqrt(d2), 0.0, tiny);
+    let inv_d2 = inv_d * inv_d;
+    let cr = c * dy - s * dx;
+    let dt = c * dx + s * dy;
+    let ang = select(abs_atan2(cr, dt), 0.0, tiny);
+    // the sign of dtheta; on the heading ray behind the pose (a corner of |dtheta|, where the
+    // twin takes a one-sided derivative) it is 0
+    let sgn = sign0(cr);
+    let e_r = exp(clamp(params.k_r * (d2 * inv_d - params.r_max), -20.0, 20.0));
+    let e_a = exp(clamp(params.k_theta * (ang - params.half_fov), -20.0, 20.0));
+    let opr = 1.0 + e_r;
+    let opa = 1.0 + e_a;
+    let pm1 = e_r + e_a + e_r * e_a;
+    let den = opr * opa;
+    if pm1 <= (1.0 - V_MAX) * den {
+        return vec3<f32>(0.0);
     }
-    out.v = v;
-    // dV/dd and dV/dang, then the chain rule to the pose
-    let dv_dd = -a * params.k_r * r * (1.0 - r);
-    let dv_dang = -r * params.k_theta * a * (1.0 - a) * sign0(z.z);
-    let inv_d = select(1.0 / d, 0.0, tiny);
-    let inv_d2 = select(1.0 / d2, 0.0, tiny);
-    out.dv_dx = dv_dd * (-dx * inv_d) + dv_dang * (dy * inv_d2);
-    out.dv_dy = dv_dd * (-dy * inv_d) + dv_dang * (-dx * inv_d2);
-    out.dv_dtheta = -dv_dang;
-    return out;
+    let u = wq / (den * pm1);
+    let gd = -params.k_r * e_r * opa * u;
+    let ga = -params.k_theta * e_a * opr * u * sgn;
+    return vec3<f32>(gd * (-dx * inv_d) + ga * (dy * inv_d2), gd * (-dy * inv_d) + ga * (-dx * inv_d2), -ga);
 }
