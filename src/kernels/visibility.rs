@@ -15,6 +15,8 @@ use crate::trajectory::{Pose, TrajectorySet};
 
 /// Tile edge of vis_bin / vis_forward; keep in sync with the shaders.
 const TILE: usize = 8;
+/// Poses per workgroup of vis_grad; keep in sync with GRAD_POSES in vis_grad.wgsl.
+const GRAD_POSES: u32 = 4;
 /// Cells per workgroup of vis_sum; keep in sync with SUM_CHUNK in vis_sum.wgsl.
 const SUM_CHUNK: usize = 16384;
 
@@ -448,8 +450,9 @@ impl VisibilityPlan {
             d.push(("vis_reduce", &kernels.reduce, [n_values(self.n_traj) as u32, 1, 1]));
         }
         if grad {
-            let gx = p.min(65535);
-            d.push(("vis_grad", &kernels.grad, [gx, p.div_ceil(gx), 1]));
+            let groups = p.div_ceil(GRAD_POSES);
+            let gx = groups.min(65535);
+            d.push(("vis_grad", &kernels.grad, [gx, groups.div_ceil(gx), 1]));
         }
         d
     }
