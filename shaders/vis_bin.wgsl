@@ -1,4 +1,4 @@
-// Bins poses by 8 x 8 cell tile: for tile t and trajectory b, the ordered list of the
+// Bins poses by 8 x 16 cell tile: for tile t and trajectory b, the ordered list of the
 // poses of b within r_cut of the tile's bounding box. Invocation (t, b); lists in `bins`.
 #import vis_bindings
 

@@ -1,21 +1,20 @@
-// Per-trajectory soft-union visibility V_b = 1 - prod_t (1 - V_t) for each cell of a 8 x 8
+// Per-trajectory soft-union visibility V_b = 1 - prod_t (1 - V_t) for each cell of a 8 x 16
 // tile, and logq = (log(1 - V_union), B (1 - V_union)), V_union over all K trajectories.
-// Workgroup = tile of 8 x 8 cells, invocation = cell (tile_cell); the poses of each trajectory near
-// the tile come from vis_bin's list.
+// Workgroup = tile, invocation = two cells 8 rows apart (tile_cell); the poses of each
+// trajectory near the tile come from vis_bin's list.
 #import vis_bindings
 #import sensor
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) li: u32) {
-    let tc = tile_cell(wid, li);
-    if !tc.inside {
+    let t0 = tile_cell(wid, li, 0u);
+    let t1 = tile_cell(wid, li, 1u);
+    // the lower cell is inside only if the upper one is
+    if !t0.inside {
         return;
     }
-    let tile = tc.tile;
-    let cell = tc.cell;
+    let tile = t0.tile;
     let cells = params.width * params.band_rows;
-    let cx = tc.centre.x;
-    let cy = tc.centre.y;
     // Grouped (many poses on a CPU adapter): this workgroup takes trajectory group wid.z,
     // and vis_union combines the groups into logq.
     var b0 = 0u;
@@ -24,20 +23,27 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
         b0 = wid.z * params.traj_group;
         b1 = min(b0 + params.traj_group, params.n_traj);
     }
-    var lq = 0.0;
+    var lq = vec2<f32>(0.0);
     for (var b = b0; b < b1; b++) {
         let n = bins[tile * params.n_traj + b];
         let base = bin_base(tile, b);
-        var prod = 1.0;
+        var prod = vec2<f32>(1.0);
         for (var i = 0u; i < n; i++) {
             let q = poses[bins[base + i]];
-            prod *= pose_miss(cx, cy, q.x, q.y, q.z, q.w);
+            prod.x *= pose_miss(t0.centre.x, t0.centre.y, q.x, q.y, q.z, q.w);
+            prod.y *= pose_miss(t1.centre.x, t1.centre.y, q.x, q.y, q.z, q.w);
         }
-        let lb = miss_log(prod);
+        let lb = vec2<f32>(miss_log(prod.x), miss_log(prod.y));
         lq += lb;
-        vb[b * cells + cell] = 1.0 - exp(lb);
+        vb[b * cells + t0.cell] = 1.0 - exp(lb.x);
+        if t1.inside {
+            vb[b * cells + t1.cell] = 1.0 - exp(lb.y);
+        }
     }
     if params.grouped == 0u {
-        logq[cell] = vec2<f32>(lq, belief[cell] * exp(lq));
+        logq[t0.cell] = vec2<f32>(lq.x, belief[t0.cell] * exp(lq.x));
+        if t1.inside {
+            logq[t1.cell] = vec2<f32>(lq.y, belief[t1.cell] * exp(lq.y));
+        }
     }
 }

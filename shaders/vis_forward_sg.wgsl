@@ -1,25 +1,23 @@
 // vis_forward for adapters with subgroups: the same per-cell sums, but each lane of a
 // subgroup loads one binned pose and the subgroup walks them with subgroupShuffle, so a
 // pose costs one memory load per subgroup instead of one per invocation. Layout and
-// results as vis_forward.wgsl (8 x 8 tile per workgroup, invocation = cell).
+// results as vis_forward.wgsl (8 x 16 tile per workgroup, two cells per invocation).
 
 
 #import vis_bindings
 #import sensor
 
-// One-dimensional workgroup (subgroup builtins require it): invocation li is cell
-// (li % 8, li / 8) of the tile.
+// One-dimensional workgroup (subgroup builtins require it): invocation li takes cells
+// (li % 8, li / 8) and (li % 8, 8 + li / 8) of the 8 x 16 tile, so each pose shuffled in
+// serves two cells.
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) li: u32,
         @builtin(subgroup_size) sg_size: u32, @builtin(subgroup_invocation_id) sg_lane: u32) {
-    let tc = tile_cell(wid, li);
+    let t0 = tile_cell(wid, li, 0u);
+    let t1 = tile_cell(wid, li, 1u);
     // No early return: every lane must take part in the shuffles.
-    let inside = tc.inside;
-    let tile = tc.tile;
-    let cell = tc.cell;
+    let tile = t0.tile;
     let cells = params.width * params.band_rows;
-    let cx = tc.centre.x;
-    let cy = tc.centre.y;
     // Grouped (many poses on a CPU adapter): this workgroup takes trajectory group wid.z,
     // and vis_union combines the groups into logq.
     var b0 = 0u;
@@ -28,11 +26,11 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
         b0 = wid.z * params.traj_group;
         b1 = min(b0 + params.traj_group, params.n_traj);
     }
-    var lq = 0.0;
+    var lq = vec2<f32>(0.0);
     for (var b = b0; b < b1; b++) {
         let n = bins[tile * params.n_traj + b];
         let base = bin_base(tile, b);
-        var prod = 1.0;
+        var prod = vec2<f32>(1.0);
         for (var c0 = 0u; c0 < n; c0 += sg_size) {
             var mine = vec4<f32>(0.0);
             if c0 + sg_lane < n {
@@ -41,16 +39,25 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
             let m = min(sg_size, n - c0);
             for (var j = 0u; j < m; j++) {
                 let q = subgroupShuffle(mine, j);
-                prod *= pose_miss(cx, cy, q.x, q.y, q.z, q.w);
+                prod.x *= pose_miss(t0.centre.x, t0.centre.y, q.x, q.y, q.z, q.w);
+                prod.y *= pose_miss(t1.centre.x, t1.centre.y, q.x, q.y, q.z, q.w);
             }
         }
-        let lb = miss_log(prod);
+        let lb = vec2<f32>(miss_log(prod.x), miss_log(prod.y));
         lq += lb;
-        if inside {
-            vb[b * cells + cell] = 1.0 - exp(lb);
+        if t0.inside {
+            vb[b * cells + t0.cell] = 1.0 - exp(lb.x);
+        }
+        if t1.inside {
+            vb[b * cells + t1.cell] = 1.0 - exp(lb.y);
         }
     }
-    if inside && params.grouped == 0u {
-        logq[cell] = vec2<f32>(lq, belief[cell] * exp(lq));
+    if params.grouped == 0u {
+        if t0.inside {
+            logq[t0.cell] = vec2<f32>(lq.x, belief[t0.cell] * exp(lq.x));
+        }
+        if t1.inside {
+            logq[t1.cell] = vec2<f32>(lq.y, belief[t1.cell] * exp(lq.y));
+        }
     }
 }

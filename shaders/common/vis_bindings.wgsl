@@ -45,16 +45,23 @@ struct VisParams {
 // grad[p] = (dJ/dx, dJ/dy, dJ/dtheta, 0)
 @group(0) @binding(8) var<storage, read_write> grad: array<vec4<f32>>;
 
-// Whether tile (tx, ty) of this band lists pose position q: its 8 x 8 cell box lies within
+// Tiles are 8 cells wide and 16 tall; keep in sync with TILE_W / TILE_H in
+// src/kernels/visibility.rs.
+const TILE_W: u32 = 8u;
+const TILE_H: u32 = 16u;
+
+// Whether tile (tx, ty) of this band lists pose position q: its 8 x 16 cell box lies within
 // r_cut.
 fn tile_sees(tx: u32, ty: u32, q: vec2<f32>) -> bool {
-    let lo = vec2<f32>(f32(tx * 8u), f32(params.row0 + ty * 8u));
-    let hi = lo + vec2<f32>(7.0, 7.0);
+    let lo = vec2<f32>(f32(tx * TILE_W), f32(params.row0 + ty * TILE_H));
+    let hi = lo + vec2<f32>(f32(TILE_W - 1u), f32(TILE_H - 1u));
     let e = q - clamp(q, lo, hi);
     return dot(e, e) <= params.r_cut * params.r_cut;
 }
 
-// Cell `li` (row-major, 8 x 8) of tile `wid` in this band: indices and centre.
+// Cell `li` (row-major, 8 x 8) of the upper (half 0) or lower (half 1) 8 x 8 half of tile
+// `wid` in this band: indices and centre. vis_forward's 64 invocations take two cells each,
+// 8 rows apart, so that each pose loaded serves two cells.
 struct TileCell {
     inside: bool,  // within the band (edge tiles overhang the map)
     tile: u32,
@@ -62,9 +69,9 @@ struct TileCell {
     centre: vec2<f32>,
 }
 
-fn tile_cell(wid: vec3<u32>, li: u32) -> TileCell {
-    let col = wid.x * 8u + li % 8u;
-    let row = wid.y * 8u + li / 8u;
+fn tile_cell(wid: vec3<u32>, li: u32, half: u32) -> TileCell {
+    let col = wid.x * TILE_W + li % 8u;
+    let row = wid.y * TILE_H + half * 8u + li / 8u;
     return TileCell(
         col < params.width && row < params.band_rows,
         wid.y * params.tiles_x + wid.x,

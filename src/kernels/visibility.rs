@@ -13,8 +13,9 @@ use crate::gpu::{read_buffer, storage_buffer, uniform_buffer, GpuContext};
 use crate::sensor::{Sensor, EPS_J};
 use crate::trajectory::{Pose, TrajectorySet};
 
-/// Tile edge of vis_bin / vis_forward; keep in sync with the shaders.
-const TILE: usize = 8;
+/// Tile width and height of vis_bin / vis_forward; keep in sync with vis_bindings.wgsl.
+const TILE_W: usize = 8;
+const TILE_H: usize = 16;
 /// Poses per workgroup of vis_grad; keep in sync with GRAD_POSES in vis_grad.wgsl.
 const GRAD_POSES: u32 = 4;
 /// Cells per workgroup of vis_sum; keep in sync with SUM_CHUNK in vis_sum.wgsl.
@@ -177,37 +178,39 @@ fn n_values(k: usize) -> usize {
     2 * k + 3
 }
 
-/// Largest band height whose buffers each fit `limit` bytes (a multiple of TILE unless the
+/// Largest band height whose buffers each fit `limit` bytes (a multiple of TILE_H unless the
 /// whole map fits), or an error when not even one row fits.
 fn band_rows(h: usize, w: usize, k: usize, p: usize, limit: u64, max_groups: u64) -> Result<usize> {
-    let tiles_x = w.div_ceil(TILE) as u64;
+    let tiles_x = w.div_ceil(TILE_W) as u64;
     let nv = n_values(k) as u64;
     let fits = |rows: usize| -> bool {
         let r = rows as u64;
-        let tiles = tiles_x * r.div_ceil(TILE as u64);
+        let tiles = tiles_x * r.div_ceil(TILE_H as u64);
         let cells = r * w as u64;
         let chunks = cells.div_ceil(SUM_CHUNK as u64);
         // vb (K maps), logq (two floats a cell), bins, sums
         let biggest = [cells * 4 * k.max(2) as u64, tiles * (k + p) as u64 * 4, (1 + chunks) * nv * 4];
-        biggest.iter().all(|&b| b <= limit) && tiles.div_ceil(64) <= max_groups && r.div_ceil(TILE as u64) <= max_groups
+        biggest.iter().all(|&b| b <= limit)
+            && tiles.div_ceil(64) <= max_groups
+            && r.div_ceil(TILE_H as u64) <= max_groups
     };
     if fits(h) {
         return Ok(h);
     }
     // Largest multiple of the tile height that fits; binary search over tile rows.
-    let (mut lo, mut hi) = (0usize, h.div_ceil(TILE));
+    let (mut lo, mut hi) = (0usize, h.div_ceil(TILE_H));
     while lo < hi {
         let mid = (lo + hi).div_ceil(2);
-        if fits(mid * TILE) {
+        if fits(mid * TILE_H) {
             lo = mid;
         } else {
             hi = mid - 1;
         }
     }
     if lo > 0 {
-        return Ok(lo * TILE);
+        return Ok(lo * TILE_H);
     }
-    let one = (1..TILE.min(h)).rev().find(|&r| fits(r));
+    let one = (1..TILE_H.min(h)).rev().find(|&r| fits(r));
     one.ok_or_else(|| {
         Error::invalid(
             "visibility",
@@ -278,7 +281,7 @@ impl VisibilityPlan {
         }
         let rows = band_rows(h, w, k, p, limit, max_groups)?;
         let bands: Vec<Band> = (0..h).step_by(rows).map(|row0| Band { row0, rows: rows.min(h - row0) }).collect();
-        let tiles = w.div_ceil(TILE) * rows.div_ceil(TILE);
+        let tiles = w.div_ceil(TILE_W) * rows.div_ceil(TILE_H);
         let cells = (rows * w) as u64;
         let nv = n_values(k) as u64;
         tracing::debug!(bands = bands.len(), rows, "visibility plan");
@@ -405,8 +408,8 @@ impl VisibilityPlan {
             row0: band.row0 as u32,
             n_traj: self.n_traj as u32,
             n_poses: self.n_poses as u32,
-            tiles_x: self.width.div_ceil(TILE) as u32,
-            tiles_y: band.rows.div_ceil(TILE) as u32,
+            tiles_x: self.width.div_ceil(TILE_W) as u32,
+            tiles_y: band.rows.div_ceil(TILE_H) as u32,
             accumulate: accumulate as u32,
             r_max: s.r_max as f32,
             half_fov: s.half_fov() as f32,
@@ -431,8 +434,8 @@ impl VisibilityPlan {
         reduce: bool,
         grad: bool,
     ) -> Vec<(&'static str, &'k wgpu::ComputePipeline, [u32; 3])> {
-        let tiles_x = self.width.div_ceil(TILE) as u32;
-        let tiles_y = band.rows.div_ceil(TILE) as u32;
+        let tiles_x = self.width.div_ceil(TILE_W) as u32;
+        let tiles_y = band.rows.div_ceil(TILE_H) as u32;
         let (k, p) = (self.n_traj as u32, self.n_poses as u32);
         let mut d = vec![
             ("vis_poses", &kernels.poses, [p.div_ceil(64), 1, 1]),
@@ -613,9 +616,9 @@ mod tests {
     #[test]
     fn bands_fit_the_limit() {
         // 256 x 256, K = 5, P = 720 under a 256 KiB limit: vb allows 51 rows, the bins of
-        // 32 tiles x 725 entries per tile row allow two tile rows, so 16 rows.
+        // 32 tiles x 725 entries per tile row allow two tile rows, so 32 rows.
         let rows = band_rows(256, 256, 5, 720, 256 * 1024, 65535).unwrap();
-        assert_eq!(rows, 2 * TILE);
+        assert_eq!(rows, 2 * TILE_H);
         assert!(rows * 256 * 4 * 5 <= 256 * 1024);
         assert_eq!(band_rows(256, 256, 5, 720, 1 << 30, 65535).unwrap(), 256);
         assert!(band_rows(256, 100_000, 64, 10, 1024, 65535).is_err());
