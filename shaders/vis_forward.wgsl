@@ -41,9 +41,9 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
         }
     }
     if params.grouped == 0u {
-        logq[t0.cell] = vec2<f32>(lq.x, belief[t0.cell] * exp(lq.x));
+        logq[t0.cell] = logq_entry(lq.x, belief[t0.cell]);
         if t1.inside {
-            logq[t1.cell] = vec2<f32>(lq.y, belief[t1.cell] * exp(lq.y));
+            logq[t1.cell] = logq_entry(lq.y, belief[t1.cell]);
         }
     }
 }

@@ -58,8 +58,12 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             let base = (u32(row) - params.row0) * params.width;
             for (var col = cs + lane; col <= ce; col += 8) {
                 let wq = logq[base + u32(col)].y;
-                for (var i = 0u; i < GRAD_POSES; i++) {
-                    g[i] += pose_grad_weighted(f32(col), f32(row), q[i].x, q[i].y, q[i].z, q[i].w, wq);
+                // cells without weight (no belief, or seen almost surely) add nothing;
+                // llvmpipe skips the body where all 8 lanes have none
+                if wq != 0.0 {
+                    for (var i = 0u; i < GRAD_POSES; i++) {
+                        g[i] += pose_grad_weighted(f32(col), f32(row), q[i].x, q[i].y, q[i].z, q[i].w, wq);
+                    }
                 }
             }
         }

@@ -16,5 +16,5 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         // log finite (exp(lq) is then 0 to f32 either way).
         lq += log(max(1.0 - vb[b * cells + cell], 1e-30));
     }
-    logq[cell] = vec2<f32>(lq, belief[cell] * exp(lq));
+    logq[cell] = logq_entry(lq, belief[cell]);
 }

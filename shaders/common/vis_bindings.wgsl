@@ -80,6 +80,14 @@ fn tile_cell(wid: vec3<u32>, li: u32, half: u32) -> TileCell {
     );
 }
 
+// logq's entry for a cell with log(1 - V_union) = lq and belief b. B (1 - V_union) is taken as 0
+// below 1e-30, where it cannot move J's gradient in f32: vis_grad then skips the cell, and
+// its arithmetic stays clear of denormal numbers (which CPUs run many times slower).
+fn logq_entry(lq: f32, b: f32) -> vec2<f32> {
+    let w = b * exp(lq);
+    return vec2<f32>(lq, select(w, 0.0, w < 1e-30));
+}
+
 // Start of trajectory b's pose list of `tile` in `bins` (its count is bins[tile * K + b]).
 fn bin_base(tile: u32, b: u32) -> u32 {
     return params.tiles_x * params.tiles_y * params.n_traj + tile * params.n_poses + traj_off[b];
