@@ -37,7 +37,8 @@ struct VisParams {
 @group(0) @binding(4) var<storage, read_write> bins: array<u32>;
 // vb[b * cells + cell] = V_b of trajectory b
 @group(0) @binding(5) var<storage, read_write> vb: array<f32>;
-// logq[cell] = (sum over all poses of log(1 - V_t) = log(1 - V_union), B * (1 - V_union))
+// logq[cell] = (sum over all poses of log(1 - V_t) = log(1 - V_union), B * (1 - V_union)),
+// the second taken as 0 below 1e-30 (logq_entry)
 @group(0) @binding(6) var<storage, read_write> logq: array<vec2<f32>>;
 // sums[0 .. n_values] = totals; sums[n_values * (1 + chunk) + v] = per-chunk partials
 // value v: 2b -> sum B V_b, 2b + 1 -> sum V_b, 2K -> sum B V_u, 2K + 1 -> sum V_u, 2K + 2 -> sum B

@@ -53,12 +53,14 @@ impl From<&Sensor> for S {
     }
 }
 
-/// V_t of the cell centred at (cx, cy) seen from `q` (twin of `pose_visibility`).
+/// V_t of the cell centred at (cx, cy) seen from `q` (twin of `pose_miss` in
+/// shaders/common/sensor.wgsl, which gives 1 - V_t).
 fn pose_visibility(s: &S, cx: f64, cy: f64, q: &P4) -> f64 {
     pose_visibility_grad(s, cx, cy, q)[0]
 }
 
-/// [V, dV/dx, dV/dy, dV/dtheta] (twin of `pose_visibility_grad`).
+/// [V, dV/dx, dV/dy, dV/dtheta] (twin of `pose_grad_weighted`, which gives the derivatives
+/// times B Q / (1 - V_t)).
 fn pose_visibility_grad(s: &S, cx: f64, cy: f64, q: &P4) -> [f64; 4] {
     let dx = cx - q.x;
     let dy = cy - q.y;
