@@ -17,7 +17,6 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     let t1 = tile_cell(wid, li, 1u);
     // No early return: every lane must take part in the shuffles.
     let tile = t0.tile;
-    let cells = params.width * params.band_rows;
     // Grouped (many poses on a CPU adapter): this workgroup takes trajectory group wid.z,
     // and vis_union combines the groups into logq.
     var b0 = 0u;
@@ -45,19 +44,11 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
         }
         let lb = vec2<f32>(miss_log(prod.x), miss_log(prod.y));
         lq += lb;
-        if t0.inside {
-            vb[b * cells + t0.cell] = 1.0 - exp(lb.x);
-        }
-        if t1.inside {
-            vb[b * cells + t1.cell] = 1.0 - exp(lb.y);
-        }
+        put_vb(t0, b, lb.x);
+        put_vb(t1, b, lb.y);
     }
     if params.grouped == 0u {
-        if t0.inside {
-            logq[t0.cell] = logq_entry(lq.x, belief[t0.cell]);
-        }
-        if t1.inside {
-            logq[t1.cell] = logq_entry(lq.y, belief[t1.cell]);
-        }
+        put_logq(t0, lq.x);
+        put_logq(t1, lq.y);
     }
 }

@@ -89,6 +89,20 @@ fn logq_entry(lq: f32, b: f32) -> vec2<f32> {
     return vec2<f32>(lq, select(w, 0.0, w < 1e-30));
 }
 
+// vis_forward's stores for cell t (nothing where t overhangs the band): V_b of trajectory b
+// from lb = log(1 - V_b), and logq from lq = log(1 - V_union).
+fn put_vb(t: TileCell, b: u32, lb: f32) {
+    if t.inside {
+        vb[b * params.width * params.band_rows + t.cell] = 1.0 - exp(lb);
+    }
+}
+
+fn put_logq(t: TileCell, lq: f32) {
+    if t.inside {
+        logq[t.cell] = logq_entry(lq, belief[t.cell]);
+    }
+}
+
 // Start of trajectory b's pose list of `tile` in `bins` (its count is bins[tile * K + b]).
 fn bin_base(tile: u32, b: u32) -> u32 {
     return params.tiles_x * params.tiles_y * params.n_traj + tile * params.n_poses + traj_off[b];

@@ -89,6 +89,7 @@ fn gemm_bench(adapter: Option<&str>, a: &GemmBenchArgs) -> Result<(String, Strin
     let dev = candle_core::Device::Cpu;
     let ce = |e: candle_core::Error| Error::invalid("candle", e.to_string());
     let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let cfg = crate::planner::diffusion::UnetConfig::default();
     let mut out = Vec::new();
     for (rows, i, o) in shapes {
         let x: Vec<f32> = (0..rows * i).map(|_| rng.random_range(-1.0f32..1.0)).collect();
@@ -96,7 +97,6 @@ fn gemm_bench(adapter: Option<&str>, a: &GemmBenchArgs) -> Result<(String, Strin
         let wdata = if kernels.gemm == GemmPath::Direct { transpose_a(&w, &[o, i], false) } else { w.clone() };
         let mut bufs = std::collections::HashMap::new();
         bufs.insert("l.weight".to_string(), upload(&ctx, "gemm weight", &wdata));
-        let cfg = crate::planner::diffusion::UnetConfig::default();
         let mut bl = Builder::new(&ctx, &kernels, &bufs, &cfg, 1);
         let xb = upload(&ctx, "gemm x", &x);
         let y = scratch(&ctx, "gemm y", rows * o);
@@ -117,15 +117,16 @@ fn gemm_bench(adapter: Option<&str>, a: &GemmBenchArgs) -> Result<(String, Strin
         let xt = candle_core::Tensor::from_vec(x, (rows, i), &dev).map_err(ce)?;
         let wt = candle_core::Tensor::from_vec(w, (o, i), &dev).map_err(ce)?.t().map_err(ce)?;
         let mut cpu = f64::MAX;
-        let mut want = Vec::new();
+        let mut r = None;
         for k in 0..=a.repeats {
             let t = Instant::now();
-            let r = xt.matmul(&wt).map_err(ce)?;
+            r = Some(xt.matmul(&wt).map_err(ce)?);
             if k > 0 {
                 cpu = cpu.min(t.elapsed().as_secs_f64());
             }
-            want = r.flatten_all().map_err(ce)?.to_vec1::<f32>().map_err(ce)?;
         }
+        let r = r.ok_or_else(|| Error::invalid("--repeats", "no candle run"))?;
+        let want = r.flatten_all().map_err(ce)?.to_vec1::<f32>().map_err(ce)?;
         let scale = want.iter().fold(0f64, |m, &v| m.max((v as f64).abs())).max(1e-30);
         let diff = got.iter().zip(&want).fold(0f64, |m, (&g, &c)| m.max((g as f64 - c as f64).abs()));
         let gflop = 2.0 * (rows * i * o) as f64 / 1e9;
