@@ -25,6 +25,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
         b0 = wid.z * params.traj_group;
         b1 = min(b0 + params.traj_group, params.n_traj);
     }
+    let sk = sensor_k();
     var lq = vec2<f32>(0.0);
     for (var b = b0; b < b1; b++) {
         let n = bins[tile * params.n_traj + b];
@@ -38,8 +39,8 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
             let m = min(sg_size, n - c0);
             for (var j = 0u; j < m; j++) {
                 let q = subgroupShuffle(mine, j);
-                prod.x *= pose_miss(t0.centre.x, t0.centre.y, q.x, q.y, q.z, q.w);
-                prod.y *= pose_miss(t1.centre.x, t1.centre.y, q.x, q.y, q.z, q.w);
+                prod.x *= pose_miss(sk, t0.centre.x, t0.centre.y, q.x, q.y, q.z, q.w);
+                prod.y *= pose_miss(sk, t1.centre.x, t1.centre.y, q.x, q.y, q.z, q.w);
             }
         }
         let lb = vec2<f32>(miss_log(prod.x), miss_log(prod.y));

@@ -33,7 +33,8 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     }
     let r0 = max(lo, i32(params.row0));
     let r1 = min(hi, i32(params.row0 + params.band_rows) - 1);
-    let rc2 = params.r_cut * params.r_cut;
+    let sk = sensor_k();
+    let rc2 = sk.r_cut2;
     let lane = i32(li % 8u);
     if n > 0u {
         // Only the cells of the discs of radius r_cut can contribute: the 8 invocations of a
@@ -62,7 +63,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
                 // llvmpipe skips the body where all 8 lanes have none
                 if wq != 0.0 {
                     for (var i = 0u; i < GRAD_POSES; i++) {
-                        g[i] += pose_grad_weighted(f32(col), f32(row), q[i].x, q[i].y, q[i].z, q[i].w, wq);
+                        g[i] += pose_grad_weighted(sk, f32(col), f32(row), q[i].x, q[i].y, q[i].z, q[i].w, wq);
                     }
                 }
             }

@@ -7,24 +7,56 @@ const V_MAX: f32 = 0.999999;
 // Below this squared distance the bearing is undefined: dtheta = 0, no angle gradient.
 const D2_MIN: f32 = 1e-12;
 
-// |atan2(y, x)| in [0, pi]: t = min / max of |x|, |y| in [0, 1], atan(t) by an odd polynomial
-// of degree 13 (least-maximum fit made for this kernel, error below 4e-7 rad in f32), then
-// the octant fix-ups. One division, against the two of the built-in atan2 on llvmpipe.
-fn abs_atan2(y: f32, x: f32) -> f32 {
+// The sensor constants, read from params once per invocation (sensor_k) and passed to the
+// pair functions (on llvmpipe every read of the uniform buffer is a bounds-checked scalar
+// load, which the compiler cannot hoist out of a loop). The exponents are taken in base 2:
+// exp(z) is exp2(z log2 e), so the log2 e is folded into the constants once.
+struct SensorK {
+    k_r: f32,
+    k_theta: f32,
+    r_cut2: f32,   // r_cut squared
+    kr2: f32,      // k_r log2 e
+    kr2_rmax: f32, // k_r log2 e r_max
+    kt2: f32,      // k_theta log2 e
+    kt2_hf: f32,   // k_theta log2 e half_fov
+}
+
+const LOG2E: f32 = 1.4426950;
+// Clamps of the exponents: +-40 and +-20 in natural units, times log2 e.
+const LIM40: f32 = 57.707802;
+const LIM20: f32 = 28.853901;
+
+fn sensor_k() -> SensorK {
+    return SensorK(params.k_r, params.k_theta, params.r_cut * params.r_cut, params.k_r * LOG2E,
+                   params.k_r * LOG2E * params.r_max, params.k_theta * LOG2E,
+                   params.k_theta * LOG2E * params.half_fov);
+}
+
+// k.kt2 (|atan2(y, x)| - half_fov), the field-of-view logit in base 2 (with its sign
+// flipped: A = 1 / (1 + exp2(this))). |atan2| in [0, pi] is off + sg atan(t) with
+// t = min / max of |x|, |y| in [0, 1] and off, sg from the octant; atan(t) = t P(t^2) with
+// P of degree 6 (a least-maximum fit made for this kernel: error below 4e-7 rad in f32),
+// evaluated in Estrin's form and with the octant and the scale folded into its last
+// product, so that the chain from the division to the exponent is short: on llvmpipe the
+// pair is bound by the latency of this chain more than by its operation count. One
+// division, against the two of the built-in atan2 on llvmpipe.
+fn fov_logit2(k: SensorK, y: f32, x: f32) -> f32 {
     let ax = abs(x);
     let ay = abs(y);
     let t = min(ax, ay) / max(max(ax, ay), 1e-30);
+    let swap = ay > ax;
+    let neg = x < 0.0;
+    let off = select(select(0.0, 3.1415927, neg), 1.5707963, swap);
+    let ksg = select(k.kt2, -k.kt2, swap != neg);
+    let base = k.kt2 * off - k.kt2_hf;
     let t2 = t * t;
-    var p = 0.0068117669;
-    p = p * t2 - 0.033604141;
-    p = p * t2 + 0.079623587;
-    p = p * t2 - 0.13233337;
-    p = p * t2 + 0.19807814;
-    p = p * t2 - 0.33317369;
-    p = p * t2 + 0.99999613;
-    p *= t;
-    let a = select(p, 1.5707963 - p, ay > ax);
-    return select(a, 3.1415927 - a, x < 0.0);
+    let t4 = t2 * t2;
+    let q0 = 0.99999613 - 0.33317369 * t2;
+    let q1 = 0.19807814 - 0.13233337 * t2;
+    let q2 = 0.079623587 - 0.033604141 * t2;
+    let r1 = q2 + 0.0068117669 * t4;
+    let pl = (q0 + q1 * t4) + r1 * (t4 * t4);
+    return base + (ksg * t) * pl;
 }
 
 // 1 - V_t of the cell centred at (cx, cy) seen from pose (px, py) with heading (c, s): V_t
@@ -33,17 +65,18 @@ fn abs_atan2(y: f32, x: f32) -> f32 {
 // cancellation near V = 1). vis_forward multiplies these factors and takes one log per cell
 // and trajectory (miss_log) instead of a log per pair. The exponents are clamped to +-40 so
 // that p stays finite in f32.
-fn pose_miss(cx: f32, cy: f32, px: f32, py: f32, c: f32, s: f32) -> f32 {
+fn pose_miss(k: SensorK, cx: f32, cy: f32, px: f32, py: f32, c: f32, s: f32) -> f32 {
     let dx = cx - px;
     let dy = cy - py;
     let d2 = dx * dx + dy * dy;
     // a branch, not a select: Mesa 25's llvmpipe skips it where no lane of the SIMD group is
     // in range
     var m = 1.0;
-    if d2 <= params.r_cut * params.r_cut {
-        let ang = select(abs_atan2(c * dy - s * dx, c * dx + s * dy), 0.0, d2 < D2_MIN);
-        let e_r = exp(clamp(params.k_r * (sqrt(d2) - params.r_max), -40.0, 40.0));
-        let e_a = exp(clamp(params.k_theta * (ang - params.half_fov), -40.0, 40.0));
+    if d2 <= k.r_cut2 {
+        // dtheta = 0 where the bearing is undefined
+        let za = select(fov_logit2(k, c * dy - s * dx, c * dx + s * dy), -k.kt2_hf, d2 < D2_MIN);
+        let e_r = exp2(clamp(k.kr2 * sqrt(d2) - k.kr2_rmax, -LIM40, LIM40));
+        let e_a = exp2(clamp(za, -LIM40, LIM40));
         m = max((e_r + e_a + e_r * e_a) / ((1.0 + e_r) * (1.0 + e_a)), 1.0 - V_MAX);
     }
     return m;
@@ -61,39 +94,33 @@ fn sign0(x: f32) -> f32 {
 
 // wq / (1 - V_t) times the derivative of V_t with respect to the pose (x, y, theta), for the
 // cell centred at (cx, cy) seen from pose (px, py) with heading (c, s); 0 where V_t is cut
-// (beyond r_cut) or capped (V_t >= V_MAX). With e_r, e_a, p and pm1 as in pose_miss,
-// R = 1 / (1 + e_r), A = 1 / (1 + e_a) and 1 - V = pm1 / p, so
+// (beyond r_cut), capped (V_t >= V_MAX) or the bearing undefined (d2 < D2_MIN, where the
+// twin's gradient is 0 too). With e_r, e_a, p and pm1 as in pose_miss, R = 1 / (1 + e_r),
+// A = 1 / (1 + e_a) and 1 - V = pm1 / p, so with u = wq / ((1 + e_r)(1 + e_a) pm1)
 //   wq / (1 - V) dV/dd   = -k_r     e_r (1 + e_a) u,
-//   wq / (1 - V) dV/dang = -k_theta e_a (1 + e_r) u sign(ang),  u = wq / ((1 + e_r)(1 + e_a) pm1):
-// one division for the two sigmoids and the weight. The exponents are clamped to +-20 so that
-// the denominator stays finite (V_t changes by less than 3e-9 where that binds).
-fn pose_grad_weighted(cx: f32, cy: f32, px: f32, py: f32, c: f32, s: f32, wq: f32) -> vec3<f32> {
+//   wq / (1 - V) dV/dang = -k_theta e_a (1 + e_r) u sign(ang),
+// and with dd/d(x, y) = -(dx, dy) / d, dang/d(x, y) = (dy, -dx) / d2 and dang/dtheta = -1
+// every term is r = u / d2 times a product: one division for the two sigmoids, the weight
+// and the chain rule. The exponents are clamped to +-20 so that the denominator stays
+// finite (V_t changes by less than 3e-9 where that binds). Branch-free past the cut, since
+// on a SIMD CPU a branch that some lane takes saves nothing.
+fn pose_grad_weighted(k: SensorK, cx: f32, cy: f32, px: f32, py: f32, c: f32, s: f32, wq: f32) -> vec3<f32> {
     let dx = cx - px;
     let dy = cy - py;
     let d2 = dx * dx + dy * dy;
-    if d2 > params.r_cut * params.r_cut {
-        return vec3<f32>(0.0);
-    }
-    let tiny = d2 < D2_MIN;
-    let inv_d = select(inverseSqrt(d2), 0.0, tiny);
-    let inv_d2 = inv_d * inv_d;
+    let d = sqrt(d2);
     let cr = c * dy - s * dx;
-    let dt = c * dx + s * dy;
-    let ang = select(abs_atan2(cr, dt), 0.0, tiny);
-    // the sign of dtheta; on the heading ray behind the pose (a corner of |dtheta|, where the
-    // twin takes a one-sided derivative) it is 0
-    let sgn = sign0(cr);
-    let e_r = exp(clamp(params.k_r * (d2 * inv_d - params.r_max), -20.0, 20.0));
-    let e_a = exp(clamp(params.k_theta * (ang - params.half_fov), -20.0, 20.0));
+    let e_r = exp2(clamp(k.kr2 * d - k.kr2_rmax, -LIM20, LIM20));
+    let e_a = exp2(clamp(fov_logit2(k, cr, c * dx + s * dy), -LIM20, LIM20));
     let opr = 1.0 + e_r;
     let opa = 1.0 + e_a;
-    let pm1 = e_r + e_a + e_r * e_a;
-    let den = opr * opa;
-    if pm1 <= (1.0 - V_MAX) * den {
-        return vec3<f32>(0.0);
-    }
-    let u = wq / (den * pm1);
-    let gd = -params.k_r * e_r * opa * u;
-    let ga = -params.k_theta * e_a * opr * u * sgn;
-    return vec3<f32>(gd * (-dx * inv_d) + ga * (dy * inv_d2), gd * (-dy * inv_d) + ga * (-dx * inv_d2), -ga);
+    let pm1 = e_a * opr + e_r;
+    let live = pm1 > (1.0 - V_MAX) * (opr * opa) && d2 >= D2_MIN && d2 <= k.r_cut2;
+    // (the products ordered so that those of e_r, the earlier exponent, come first)
+    let r = select(0.0, wq / (opa * (opr * d2) * pm1), live);
+    // a = -dJ/dd / d; b = dJ/dang / d2, signed as dtheta (0 on the heading ray behind
+    // the pose, a corner of |dtheta| where the twin takes a one-sided derivative)
+    let a = k.k_r * e_r * opa * d * r;
+    let b = -k.k_theta * e_a * opr * sign0(cr) * r;
+    return vec3<f32>(a * dx + b * dy, a * dy - b * dx, -b * d2);
 }

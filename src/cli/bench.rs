@@ -681,11 +681,12 @@ pub struct VisBenchArgs {
     /// Team sizes to measure.
     #[arg(long, value_delimiter = ',', default_values_t = vec![1, 5, 64])]
     pub k: Vec<usize>,
-    /// Timed GPU repetitions (median reported).
+    /// Timed GPU repetitions (median reported), spread over the twin's rounds.
     #[arg(long, default_value_t = 10)]
     pub repeats: usize,
-    /// Timed CPU repetitions (median reported).
-    #[arg(long, default_value_t = 3)]
+    /// Timed CPU twin repetitions (median reported): GPU and twin alternate in this many
+    /// rounds, and each speedup is the median of the rounds' ratios.
+    #[arg(long, default_value_t = 5)]
     pub cpu_repeats: usize,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -711,7 +712,7 @@ pub struct VisBenchRow {
     pub cpu_forward_pose_cells_per_s: f64,
     pub gpu_forward_grad_pose_cells_per_s: f64,
     pub cpu_forward_grad_pose_cells_per_s: f64,
-    /// CPU time / GPU time.
+    /// CPU time / GPU time: the median over the alternating rounds of each round's ratio.
     pub speedup_forward: f64,
     pub speedup_forward_grad: f64,
 }
@@ -749,15 +750,26 @@ pub fn random_walks(size: usize, k: usize, t: usize, seed: u64) -> Vec<Vec<Pose>
         .collect()
 }
 
-fn median_ms(mut f: impl FnMut() -> Result<()>, n: usize) -> Result<f64> {
+fn median_ms(f: impl FnMut() -> Result<()>, n: usize) -> Result<f64> {
+    Ok(median(&times_ms(f, n)?))
+}
+
+/// Wall time of each of `n` (at least 1) runs of `f`, in ms.
+fn times_ms(mut f: impl FnMut() -> Result<()>, n: usize) -> Result<Vec<f64>> {
     let mut v = Vec::with_capacity(n);
     for _ in 0..n.max(1) {
         let t0 = Instant::now();
         f()?;
         v.push(t0.elapsed().as_secs_f64() * 1e3);
     }
+    Ok(v)
+}
+
+/// The median (the upper one of an even count) of a non-empty list.
+fn median(v: &[f64]) -> f64 {
+    let mut v = v.to_vec();
     v.sort_by(|a, b| a.total_cmp(b));
-    Ok(v[v.len() / 2])
+    v[v.len() / 2]
 }
 
 pub fn visibility_bench(adapter: Option<&str>, a: &VisBenchArgs) -> Result<VisBenchReport> {
@@ -788,23 +800,41 @@ pub fn visibility_bench(adapter: Option<&str>, a: &VisBenchArgs) -> Result<VisBe
                 eprintln!("K = {k}: {}", line.join(", "));
             }
         }
-        let g_f = median_ms(|| plan.execute(&ctx, &kernels, fwd).map(|_| ()), a.repeats)?;
-        let g_g = median_ms(|| plan.execute(&ctx, &kernels, grad).map(|_| ()), a.repeats)?;
-        let c_f = median_ms(
-            || {
-                std::hint::black_box(reference::visibility::forward(&belief, &trajs, &sensor));
-                Ok(())
-            },
-            a.cpu_repeats,
-        )?;
-        let c_g = median_ms(
-            || {
-                let f = reference::visibility::forward(&belief, &trajs, &sensor);
-                std::hint::black_box(reference::visibility::gradient(&belief, &trajs, &sensor, &f));
-                Ok(())
-            },
-            a.cpu_repeats,
-        )?;
+        // GPU and twin are timed in alternating rounds (GPU runs, then one twin run of each
+        // kind), so that a slow phase of a shared machine slows both alike; each speedup is
+        // the median over the rounds of the round's twin time over its median GPU time.
+        let rounds = a.cpu_repeats.max(1);
+        let per_round = a.repeats.max(1).div_ceil(rounds);
+        let (mut gf, mut gg, mut cf, mut cg) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut rf, mut rg) = (Vec::new(), Vec::new());
+        for _ in 0..rounds {
+            // one untimed GPU run first: the twin's run before it has filled the caches
+            plan.execute(&ctx, &kernels, grad)?;
+            let f = times_ms(|| plan.execute(&ctx, &kernels, fwd).map(|_| ()), per_round)?;
+            let g = times_ms(|| plan.execute(&ctx, &kernels, grad).map(|_| ()), per_round)?;
+            let c_f = times_ms(
+                || {
+                    std::hint::black_box(reference::visibility::forward(&belief, &trajs, &sensor));
+                    Ok(())
+                },
+                1,
+            )?[0];
+            let c_g = times_ms(
+                || {
+                    let f = reference::visibility::forward(&belief, &trajs, &sensor);
+                    std::hint::black_box(reference::visibility::gradient(&belief, &trajs, &sensor, &f));
+                    Ok(())
+                },
+                1,
+            )?[0];
+            rf.push(c_f / median(&f));
+            rg.push(c_g / median(&g));
+            gf.extend(f);
+            gg.extend(g);
+            cf.push(c_f);
+            cg.push(c_g);
+        }
+        let (g_f, g_g, c_f, c_g) = (median(&gf), median(&gg), median(&cf), median(&cg));
         let pc = (k * a.t * a.size * a.size) as u64;
         rows.push(VisBenchRow {
             k,
@@ -819,8 +849,8 @@ pub fn visibility_bench(adapter: Option<&str>, a: &VisBenchArgs) -> Result<VisBe
             cpu_forward_pose_cells_per_s: pc as f64 / (c_f * 1e-3),
             gpu_forward_grad_pose_cells_per_s: pc as f64 / (g_g * 1e-3),
             cpu_forward_grad_pose_cells_per_s: pc as f64 / (c_g * 1e-3),
-            speedup_forward: c_f / g_f,
-            speedup_forward_grad: c_g / g_g,
+            speedup_forward: median(&rf),
+            speedup_forward_grad: median(&rg),
         });
         bar.inc(1);
     }
