@@ -30,8 +30,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
         var prod = vec2<f32>(1.0);
         for (var i = 0u; i < n; i++) {
             let q = poses[bins[base + i]];
-            prod.x *= pose_miss(sk, t0.centre.x, t0.centre.y, q.x, q.y, q.z, q.w);
-            prod.y *= pose_miss(sk, t1.centre.x, t1.centre.y, q.x, q.y, q.z, q.w);
+            prod *= pose_miss_pair(sk, t0.centre.x, t0.centre.y, t1.centre.y, q.x, q.y, q.z, q.w);
         }
         let lb = vec2<f32>(miss_log(prod.x), miss_log(prod.y));
         lq += lb;

@@ -39,8 +39,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
             let m = min(sg_size, n - c0);
             for (var j = 0u; j < m; j++) {
                 let q = subgroupShuffle(mine, j);
-                prod.x *= pose_miss(sk, t0.centre.x, t0.centre.y, q.x, q.y, q.z, q.w);
-                prod.y *= pose_miss(sk, t1.centre.x, t1.centre.y, q.x, q.y, q.z, q.w);
+                prod *= pose_miss_pair(sk, t0.centre.x, t0.centre.y, t1.centre.y, q.x, q.y, q.z, q.w);
             }
         }
         let lb = vec2<f32>(miss_log(prod.x), miss_log(prod.y));

@@ -59,30 +59,39 @@ fn fov_logit2(k: SensorK, y: f32, x: f32) -> f32 {
     return base + (ksg * t) * pl;
 }
 
-// 1 - V_t of the cell centred at (cx, cy) seen from pose (px, py) with heading (c, s): V_t
-// capped at V_MAX, and 1 beyond r_cut. With e_r = exp(-z_r) and e_a = exp(-z_a), V = 1 / p
-// with p = (1 + e_r)(1 + e_a), so 1 - V = pm1 / p with pm1 = e_r + e_a + e_r e_a (no
-// cancellation near V = 1). vis_forward multiplies these factors and takes one log per cell
-// and trajectory (miss_log) instead of a log per pair. The exponents are clamped to +-40 so
-// that p stays finite in f32.
-fn pose_miss(k: SensorK, cx: f32, cy: f32, px: f32, py: f32, c: f32, s: f32) -> f32 {
+// 1 - V_t of the cell centred at (cx, cy) seen from pose (px, py) with heading (c, s), given
+// dx = cx - px, dy = cy - py and d2 = dx^2 + dy^2: V_t capped at V_MAX (no cut here). With
+// e_r = exp(-z_r) and e_a = exp(-z_a), V = 1 / p with p = (1 + e_r)(1 + e_a), so 1 - V =
+// pm1 / p with pm1 = e_r + e_a + e_r e_a (no cancellation near V = 1). The exponents are
+// clamped to +-40 so that p stays finite in f32.
+fn miss_factor(k: SensorK, dx: f32, dy: f32, d2: f32, c: f32, s: f32) -> f32 {
+    // dtheta = 0 where the bearing is undefined
+    let za = select(fov_logit2(k, c * dy - s * dx, c * dx + s * dy), -k.kt2_hf, d2 < D2_MIN);
+    let e_r = exp2(clamp(k.kr2 * sqrt(d2) - k.kr2_rmax, -LIM40, LIM40));
+    let e_a = exp2(clamp(za, -LIM40, LIM40));
+    return max((e_a * (1.0 + e_r) + e_r) / ((1.0 + e_r) * (1.0 + e_a)), 1.0 - V_MAX);
+}
+
+// pose_miss's factors 1 - V_t (1 beyond r_cut) of the two cells (cx, cy0) and (cx, cy1) of a
+// column, seen from pose (px, py) with heading (c, s). vis_forward multiplies these factors
+// and takes one log per cell and trajectory (miss_log) instead of a log per pair. One branch
+// for both cells (Mesa 25's llvmpipe skips it where no lane of the SIMD group has either
+// cell in range), and none inside it: the two cells' chains are then one block, which the
+// compiler interleaves.
+fn pose_miss_pair(k: SensorK, cx: f32, cy0: f32, cy1: f32, px: f32, py: f32, c: f32, s: f32) -> vec2<f32> {
     let dx = cx - px;
-    let dy = cy - py;
+    let dy = vec2<f32>(cy0, cy1) - py;
     let d2 = dx * dx + dy * dy;
-    // a branch, not a select: Mesa 25's llvmpipe skips it where no lane of the SIMD group is
-    // in range
-    var m = 1.0;
-    if d2 <= k.r_cut2 {
-        // dtheta = 0 where the bearing is undefined
-        let za = select(fov_logit2(k, c * dy - s * dx, c * dx + s * dy), -k.kt2_hf, d2 < D2_MIN);
-        let e_r = exp2(clamp(k.kr2 * sqrt(d2) - k.kr2_rmax, -LIM40, LIM40));
-        let e_a = exp2(clamp(za, -LIM40, LIM40));
-        m = max((e_r + e_a + e_r * e_a) / ((1.0 + e_r) * (1.0 + e_a)), 1.0 - V_MAX);
+    let near = d2 <= vec2<f32>(k.r_cut2);
+    var m = vec2<f32>(1.0);
+    if near.x | near.y {
+        let f = vec2<f32>(miss_factor(k, dx, dy.x, d2.x, c, s), miss_factor(k, dx, dy.y, d2.y, c, s));
+        m = select(vec2<f32>(1.0), f, near);
     }
     return m;
 }
 
-// log of a product of pose_miss factors. Where it underflows (1 - V_b below 1e-37 in f32,
+// log of a product of pose_miss_pair factors. Where it underflows (1 - V_b below 1e-37 in f32,
 // that is V_b = 1 to f32 either way) the log stays at log(1e-37), as vis_union does with 1e-30.
 fn miss_log(prod: f32) -> f32 {
     return log(max(prod, 1e-37));
