@@ -16,7 +16,7 @@ use crate::trajectory::{Pose, TrajectorySet};
 /// Tile width and height of vis_bin / vis_forward; keep in sync with vis_bindings.wgsl.
 const TILE_W: usize = 8;
 const TILE_H: usize = 16;
-/// Poses per workgroup of vis_grad; keep in sync with GRAD_POSES in vis_grad.wgsl.
+/// Poses per workgroup of vis_grad; keep in sync with GRAD_POSES in vis_grad_walk.wgsl.
 const GRAD_POSES: u32 = 4;
 /// Cells per workgroup of vis_sum; keep in sync with SUM_CHUNK in vis_sum.wgsl.
 const SUM_CHUNK: usize = 16384;
@@ -105,13 +105,13 @@ fn layout_entry(binding: u32, ty: wgpu::BufferBindingType) -> wgpu::BindGroupLay
 }
 
 impl VisibilityKernels {
-    /// Builds the pipelines, with the subgroup variant of vis_forward where the device has
-    /// subgroups.
+    /// Builds the pipelines, with the subgroup variants of vis_forward and vis_grad where the
+    /// device has subgroups.
     pub fn new(ctx: &GpuContext) -> Result<Self> {
         Self::with_subgroups(ctx, ctx.device.features().contains(wgpu::Features::SUBGROUP))
     }
 
-    /// As [`Self::new`] with the forward kernel chosen explicitly (tests run both).
+    /// As [`Self::new`] with the kernel variants chosen explicitly (tests run both).
     pub fn with_subgroups(ctx: &GpuContext, subgroups: bool) -> Result<Self> {
         use wgpu::BufferBindingType as T;
         if subgroups && !ctx.device.features().contains(wgpu::Features::SUBGROUP) {
@@ -139,7 +139,7 @@ impl VisibilityKernels {
             forward: ctx.pipeline(if subgroups { "vis_forward_sg" } else { "vis_forward" }, &layout)?,
             sum: ctx.pipeline("vis_sum", &layout)?,
             reduce: ctx.pipeline("vis_reduce", &layout)?,
-            grad: ctx.pipeline("vis_grad", &layout)?,
+            grad: ctx.pipeline(if subgroups { "vis_grad_sg" } else { "vis_grad" }, &layout)?,
             union: ctx.pipeline("vis_union", &layout)?,
             layout,
         })
