@@ -19,6 +19,8 @@ struct SensorK {
     kr2_rmax: f32, // k_r log2 e r_max
     kt2: f32,      // k_theta log2 e
     kt2_hf: f32,   // k_theta log2 e half_fov
+    kt2_pi_hf: f32,  // k_theta log2 e (pi - half_fov)
+    kt2_hpi_hf: f32, // k_theta log2 e (pi / 2 - half_fov)
 }
 
 const LOG2E: f32 = 1.4426950;
@@ -29,7 +31,9 @@ const LIM20: f32 = 28.853901;
 fn sensor_k() -> SensorK {
     return SensorK(params.k_r, params.k_theta, params.r_cut * params.r_cut, params.k_r * LOG2E,
                    params.k_r * LOG2E * params.r_max, params.k_theta * LOG2E,
-                   params.k_theta * LOG2E * params.half_fov);
+                   params.k_theta * LOG2E * params.half_fov,
+                   params.k_theta * LOG2E * (3.1415927 - params.half_fov),
+                   params.k_theta * LOG2E * (1.5707963 - params.half_fov));
 }
 
 // k.kt2 (|atan2(y, x)| - half_fov), the field-of-view logit in base 2 (with its sign
@@ -43,12 +47,13 @@ fn sensor_k() -> SensorK {
 fn fov_logit2(k: SensorK, y: f32, x: f32) -> f32 {
     let ax = abs(x);
     let ay = abs(y);
-    let t = min(ax, ay) / max(max(ax, ay), 1e-30);
     let swap = ay > ax;
     let neg = x < 0.0;
-    let off = select(select(0.0, 3.1415927, neg), 1.5707963, swap);
+    // min / max by selects (llvmpipe's min and max of two variables add a NaN fix-up each),
+    // and + 1e-30 against 0 / 0 at the pose itself
+    let t = select(ay, ax, swap) / (select(ax, ay, swap) + 1e-30);
+    let base = select(select(-k.kt2_hf, k.kt2_pi_hf, neg), k.kt2_hpi_hf, swap);
     let ksg = select(k.kt2, -k.kt2, swap != neg);
-    let base = k.kt2 * off - k.kt2_hf;
     let t2 = t * t;
     let t4 = t2 * t2;
     let q0 = 0.99999613 - 0.33317369 * t2;
