@@ -45,6 +45,10 @@ struct VisParams {
 @group(0) @binding(7) var<storage, read_write> sums: array<f32>;
 // grad[p] = (dJ/dx, dJ/dy, dJ/dtheta, 0)
 @group(0) @binding(8) var<storage, read_write> grad: array<vec4<f32>>;
+// partial[tile * P + p] = (S + eps) dJ/dpose_p from the cells of tile `tile` of this band,
+// for the tiles that list pose p (vis_grad_tiles writes, vis_grad_gather adds up); a
+// placeholder of one entry for plans that run the walk kernels
+@group(0) @binding(9) var<storage, read_write> partial: array<vec4<f32>>;
 
 // Tiles are 8 cells wide and 16 tall; keep in sync with TILE_W / TILE_H in
 // src/kernels/visibility.rs.
@@ -106,4 +110,14 @@ fn put_logq(t: TileCell, lq: f32) {
 // Start of trajectory b's pose list of `tile` in `bins` (its count is bins[tile * K + b]).
 fn bin_base(tile: u32, b: u32) -> u32 {
     return params.tiles_x * params.tiles_y * params.n_traj + tile * params.n_poses + traj_off[b];
+}
+
+// Adds s / (sum B + eps) into pose p's gradient (onto the previous band's where this is not
+// the first band).
+fn add_grad(p: u32, s: vec3<f32>) {
+    var prev = vec4<f32>(0.0);
+    if params.accumulate != 0u {
+        prev = grad[p];
+    }
+    grad[p] = prev + vec4<f32>(s, 0.0) / (sums[2u * params.n_traj + 2u] + params.eps_j);
 }

@@ -76,14 +76,9 @@ fn grad_walk(wid: vec3<u32>, nwg: vec3<u32>, li: u32) -> GradWalk {
     return GradWalk(p0, n, g);
 }
 
-// Stores the group's sum s for its pose i (nothing for a pose past the last): added to the
-// previous band's where this is not the first band.
+// Stores the group's sum s for its pose i (nothing for a pose past the last).
 fn grad_store(w: GradWalk, i: u32, s: vec3<f32>) {
     if i < w.n {
-        var prev = vec4<f32>(0.0);
-        if params.accumulate != 0u {
-            prev = grad[w.p0 + i];
-        }
-        grad[w.p0 + i] = prev + vec4<f32>(s, 0.0) / (sums[2u * params.n_traj + 2u] + params.eps_j);
+        add_grad(w.p0 + i, s);
     }
 }

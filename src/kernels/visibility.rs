@@ -93,6 +93,9 @@ pub struct VisibilityKernels {
     reduce: wgpu::ComputePipeline,
     grad: wgpu::ComputePipeline,
     union: wgpu::ComputePipeline,
+    /// vis_grad_tiles and vis_grad_gather (subgroups of exactly 8 lanes), which plans use
+    /// instead of `grad` where their partial sums fit a binding.
+    tiles: Option<(wgpu::ComputePipeline, wgpu::ComputePipeline)>,
 }
 
 fn layout_entry(binding: u32, ty: wgpu::BufferBindingType) -> wgpu::BindGroupLayoutEntry {
@@ -106,16 +109,34 @@ fn layout_entry(binding: u32, ty: wgpu::BufferBindingType) -> wgpu::BindGroupLay
 
 impl VisibilityKernels {
     /// Builds the pipelines, with the subgroup variants of vis_forward and vis_grad where the
-    /// device has subgroups.
+    /// device has subgroups, and the tile-major gradient (vis_grad_tiles) where they have
+    /// exactly 8 lanes.
     pub fn new(ctx: &GpuContext) -> Result<Self> {
         Self::with_subgroups(ctx, ctx.device.features().contains(wgpu::Features::SUBGROUP))
     }
 
-    /// As [`Self::new`] with the kernel variants chosen explicitly (tests run both).
+    /// As [`Self::new`] with subgroups on or off (tests run both).
     pub fn with_subgroups(ctx: &GpuContext, subgroups: bool) -> Result<Self> {
+        Self::with_variants(ctx, subgroups, subgroups && Self::eight_lanes(ctx))
+    }
+
+    /// Whether the adapter's subgroups have exactly 8 lanes, which vis_grad_tiles needs (its
+    /// workgroup of 8 must be one subgroup).
+    pub fn eight_lanes(ctx: &GpuContext) -> bool {
+        ctx.device.features().contains(wgpu::Features::SUBGROUP)
+            && ctx.info.subgroup_min_size == 8
+            && ctx.info.subgroup_max_size == 8
+    }
+
+    /// As [`Self::new`] with each variant chosen explicitly: `subgroups` for vis_forward_sg and
+    /// vis_grad_sg, `tile_grad` for vis_grad_tiles + vis_grad_gather instead of the walk.
+    pub fn with_variants(ctx: &GpuContext, subgroups: bool, tile_grad: bool) -> Result<Self> {
         use wgpu::BufferBindingType as T;
         if subgroups && !ctx.device.features().contains(wgpu::Features::SUBGROUP) {
             return Err(Error::Gpu(format!("{} has no subgroup support", ctx.info.name)));
+        }
+        if tile_grad && !Self::eight_lanes(ctx) {
+            return Err(Error::Gpu(format!("{} has no subgroups of exactly 8 lanes", ctx.info.name)));
         }
         let ro = T::Storage { read_only: true };
         let rw = T::Storage { read_only: false };
@@ -131,6 +152,7 @@ impl VisibilityKernels {
                 layout_entry(6, rw),
                 layout_entry(7, rw),
                 layout_entry(8, rw),
+                layout_entry(9, rw),
             ],
         });
         Ok(VisibilityKernels {
@@ -141,6 +163,11 @@ impl VisibilityKernels {
             reduce: ctx.pipeline("vis_reduce", &layout)?,
             grad: ctx.pipeline(if subgroups { "vis_grad_sg" } else { "vis_grad" }, &layout)?,
             union: ctx.pipeline("vis_union", &layout)?,
+            tiles: if tile_grad {
+                Some((ctx.pipeline("vis_grad_tiles", &layout)?, ctx.pipeline("vis_grad_gather", &layout)?))
+            } else {
+                None
+            },
             layout,
         })
     }
@@ -172,6 +199,8 @@ pub struct VisibilityPlan {
     /// vis_forward's trajectory groups (1 = all at once) and trajectories per group.
     groups: usize,
     traj_group: usize,
+    /// The gradient runs vis_grad_tiles + vis_grad_gather (else the walk, vis_grad[_sg]).
+    tile_grad: bool,
 }
 
 fn n_values(k: usize) -> usize {
@@ -180,7 +209,8 @@ fn n_values(k: usize) -> usize {
 
 /// Largest band height whose buffers each fit `limit` bytes (a multiple of TILE_H unless the
 /// whole map fits), or an error when not even one row fits.
-fn band_rows(h: usize, w: usize, k: usize, p: usize, limit: u64, max_groups: u64) -> Result<usize> {
+/// `tile_grad`: the plan also holds vis_grad_tiles' partial sums (16 bytes per tile and pose).
+fn band_rows(h: usize, w: usize, k: usize, p: usize, tile_grad: bool, limit: u64, max_groups: u64) -> Result<usize> {
     let tiles_x = w.div_ceil(TILE_W) as u64;
     let nv = n_values(k) as u64;
     let fits = |rows: usize| -> bool {
@@ -188,8 +218,9 @@ fn band_rows(h: usize, w: usize, k: usize, p: usize, limit: u64, max_groups: u64
         let tiles = tiles_x * r.div_ceil(TILE_H as u64);
         let cells = r * w as u64;
         let chunks = cells.div_ceil(SUM_CHUNK as u64);
-        // vb (K maps), logq (two floats a cell), bins, sums
-        let biggest = [cells * 4 * k.max(2) as u64, tiles * (k + p) as u64 * 4, (1 + chunks) * nv * 4];
+        // vb (K maps), logq (two floats a cell), bins, sums, partial
+        let partial = if tile_grad { tiles * p as u64 * 16 } else { 0 };
+        let biggest = [cells * 4 * k.max(2) as u64, tiles * (k + p) as u64 * 4, (1 + chunks) * nv * 4, partial];
         biggest.iter().all(|&b| b <= limit)
             && tiles.div_ceil(64) <= max_groups
             && r.div_ceil(TILE_H as u64) <= max_groups
@@ -279,7 +310,14 @@ impl VisibilityPlan {
         if (p as u64) * 32 > limit {
             return Err(Error::invalid("trajectories", format!("{p} poses do not fit one GPU binding")));
         }
-        let rows = band_rows(h, w, k, p, limit, max_groups)?;
+        // the tile-major gradient where the kernels have it and its partial sums fit a binding
+        // with at least one tile row, else the walk
+        let tiled = kernels.tiles.is_some().then(|| band_rows(h, w, k, p, true, limit, max_groups).ok()).flatten();
+        let tile_grad = tiled.is_some_and(|r| r >= TILE_H.min(h));
+        let rows = match tiled {
+            Some(r) if tile_grad => r,
+            _ => band_rows(h, w, k, p, false, limit, max_groups)?,
+        };
         let bands: Vec<Band> = (0..h).step_by(rows).map(|row0| Band { row0, rows: rows.min(h - row0) }).collect();
         let tiles = w.div_ceil(TILE_W) * rows.div_ceil(TILE_H);
         let cells = (rows * w) as u64;
@@ -303,7 +341,8 @@ impl VisibilityPlan {
             let logq = storage_buffer(ctx, "vis logq", cells * 8);
             let sums = storage_buffer(ctx, "vis sums", (1 + cells.div_ceil(SUM_CHUNK as u64)) * nv * 4);
             let grad = storage_buffer(ctx, "vis grad", p as u64 * 16);
-            let bufs = [&params, &poses, &off, &belief_buf, &bins, &vb, &logq, &sums, &grad];
+            let partial = storage_buffer(ctx, "vis partial", if tile_grad { tiles as u64 * p as u64 * 16 } else { 16 });
+            let bufs = [&params, &poses, &off, &belief_buf, &bins, &vb, &logq, &sums, &grad, &partial];
             let entries: Vec<_> = bufs
                 .iter()
                 .enumerate()
@@ -321,6 +360,7 @@ impl VisibilityPlan {
                 n_poses: p,
                 groups,
                 traj_group,
+                tile_grad,
                 sensor,
                 weights: belief.weights(),
                 bands,
@@ -453,9 +493,16 @@ impl VisibilityPlan {
             d.push(("vis_reduce", &kernels.reduce, [n_values(self.n_traj) as u32, 1, 1]));
         }
         if grad {
-            let groups = p.div_ceil(GRAD_POSES);
-            let gx = groups.min(65535);
-            d.push(("vis_grad", &kernels.grad, [gx, groups.div_ceil(gx), 1]));
+            if let (true, Some((tiles, gather))) = (self.tile_grad, &kernels.tiles) {
+                d.push(("vis_grad", tiles, [tiles_x, tiles_y, self.groups as u32]));
+                let wg = p.div_ceil(64);
+                let gx = wg.min(65535);
+                d.push(("vis_grad_gather", gather, [gx, wg.div_ceil(gx), 1]));
+            } else {
+                let groups = p.div_ceil(GRAD_POSES);
+                let gx = groups.min(65535);
+                d.push(("vis_grad", &kernels.grad, [gx, groups.div_ceil(gx), 1]));
+            }
         }
         d
     }
@@ -617,10 +664,10 @@ mod tests {
     fn bands_fit_the_limit() {
         // 256 x 256, K = 5, P = 720 under a 256 KiB limit: vb allows 51 rows, the bins of
         // 32 tiles x 725 entries per tile row allow two tile rows, so 32 rows.
-        let rows = band_rows(256, 256, 5, 720, 256 * 1024, 65535).unwrap();
+        let rows = band_rows(256, 256, 5, 720, false, 256 * 1024, 65535).unwrap();
         assert_eq!(rows, 2 * TILE_H);
         assert!(rows * 256 * 4 * 5 <= 256 * 1024);
-        assert_eq!(band_rows(256, 256, 5, 720, 1 << 30, 65535).unwrap(), 256);
-        assert!(band_rows(256, 100_000, 64, 10, 1024, 65535).is_err());
+        assert_eq!(band_rows(256, 256, 5, 720, false, 1 << 30, 65535).unwrap(), 256);
+        assert!(band_rows(256, 100_000, 64, 10, false, 1024, 65535).is_err());
     }
 }
