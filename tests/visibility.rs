@@ -124,15 +124,44 @@ fn gpu_matches_twin_on_random_inputs() {
 }
 
 #[test]
-fn portable_kernels_match_twin_too() {
-    // The adapter may offer subgroups; the portable vis_forward must stay correct as well.
-    let Some(ctx) = gpu() else { return };
-    let kernels = VisibilityKernels::with_subgroups(&ctx, false).unwrap();
-    let g = Gpu { ctx, kernels };
+fn every_kernel_variant_matches_twin() {
+    // The adapter may offer subgroups; the portable kernels, the subgroup walk (vis_grad_sg)
+    // and the tile-major gradient (vis_grad_tiles, 8-lane subgroups) must each stay correct,
+    // unbanded and in bands.
+    let Some(mut ctx) = gpu() else { return };
+    let sg = ctx.device.features().contains(wgpu::Features::SUBGROUP);
+    let eight = VisibilityKernels::eight_lanes(&ctx);
+    let mut variants = vec![(false, false)];
+    if sg {
+        variants.push((true, false));
+    }
+    if eight {
+        variants.push((true, true));
+    }
     let mut rng = ChaCha8Rng::seed_from_u64(fresh_seed());
     let belief = random_belief(&mut rng, 70, 45, 0.05);
     let trajs = random_trajs(&mut rng, 70, 45, 4, 17, 5.0);
-    compare(&g, &belief, &trajs, Sensor::default(), None);
+    let lengths: Vec<usize> = trajs.iter().map(|t| t.len()).collect();
+    for (subgroups, tiles) in variants {
+        let kernels = VisibilityKernels::with_variants(&ctx, subgroups, tiles).unwrap();
+        let plan = VisibilityPlan::new(&ctx, &kernels, &belief, &lengths, Sensor::default(), None).unwrap();
+        assert_eq!(plan.tile_grad(), tiles, "variant ({subgroups}, {tiles})");
+        let g = Gpu { ctx, kernels };
+        compare(&g, &belief, &trajs, Sensor::default(), None);
+        // 48 KiB: a few bands, with room for the tile kernel's partial sums
+        let bands = compare(&g, &belief, &trajs, Sensor::default(), Some(48 * 1024));
+        assert!(bands > 1, "variant ({subgroups}, {tiles}): {bands} band");
+        ctx = g.ctx;
+    }
+    // the default kernels take the tile-major gradient wherever it can run
+    let kernels = VisibilityKernels::new(&ctx).unwrap();
+    let plan = VisibilityPlan::new(&ctx, &kernels, &belief, &lengths, Sensor::default(), None).unwrap();
+    assert_eq!(plan.tile_grad(), eight);
+    // and fall back to the walk where its partial sums do not fit: 6 tiles x 68 poses x 16
+    // bytes of one tile row exceed 4 KiB
+    let plan = VisibilityPlan::new(&ctx, &kernels, &belief, &lengths, Sensor::default(), Some(4 * 1024)).unwrap();
+    assert!(!plan.tile_grad());
+    assert!(plan.n_bands() > 1);
 }
 
 #[test]

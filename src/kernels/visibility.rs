@@ -386,6 +386,11 @@ impl VisibilityPlan {
         self.bands.len()
     }
 
+    /// Whether the gradient runs the tile-major kernels (vis_grad_tiles + vis_grad_gather).
+    pub fn tile_grad(&self) -> bool {
+        self.tile_grad
+    }
+
     /// Replaces the belief map by another of the same size (reusing every buffer).
     pub fn set_belief(&mut self, ctx: &GpuContext, belief: &BeliefMap) -> Result<()> {
         if (belief.height, belief.width) != (self.height, self.width) {
@@ -669,5 +674,9 @@ mod tests {
         assert!(rows * 256 * 4 * 5 <= 256 * 1024);
         assert_eq!(band_rows(256, 256, 5, 720, false, 1 << 30, 65535).unwrap(), 256);
         assert!(band_rows(256, 100_000, 64, 10, false, 1024, 65535).is_err());
+        // Under 1 MiB the walk's bins allow 11 tile rows; the tile kernel's partial sums,
+        // 32 tiles x 720 poses x 16 bytes per tile row, only two.
+        assert_eq!(band_rows(256, 256, 5, 720, false, 1 << 20, 65535).unwrap(), 11 * TILE_H);
+        assert_eq!(band_rows(256, 256, 5, 720, true, 1 << 20, 65535).unwrap(), 2 * TILE_H);
     }
 }
