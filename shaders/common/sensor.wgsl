@@ -77,7 +77,13 @@ fn miss_factor(k: SensorK, dx: f32, dy: f32, d2: f32, c: f32, s: f32) -> f32 {
     return max((e_a * (1.0 + e_r) + e_r) / ((1.0 + e_r) * (1.0 + e_a)), 1.0 - V_MAX);
 }
 
-// pose_miss's factors 1 - V_t (1 beyond r_cut) of the two cells (cx, cy0) and (cx, cy1) of a
+// 1 - V_t of a cell at (dx, dy) from a pose with heading (c, s), 1 beyond r_cut: no branch.
+fn pose_miss(k: SensorK, dx: f32, dy: f32, c: f32, s: f32) -> f32 {
+    let d2 = dx * dx + dy * dy;
+    return select(1.0, miss_factor(k, dx, dy, d2, c, s), d2 <= k.r_cut2);
+}
+
+// pose_miss of the two cells (cx, cy0) and (cx, cy1) of a
 // column, seen from pose (px, py) with heading (c, s). vis_forward multiplies these factors
 // and takes one log per cell and trajectory (miss_log) instead of a log per pair. One branch
 // for both cells (Mesa 25's llvmpipe skips it where no lane of the SIMD group has either

@@ -158,7 +158,14 @@ impl VisibilityKernels {
         Ok(VisibilityKernels {
             poses: ctx.pipeline("vis_poses", &layout)?,
             bin: ctx.pipeline("vis_bin", &layout)?,
-            forward: ctx.pipeline(if subgroups { "vis_forward_sg" } else { "vis_forward" }, &layout)?,
+            forward: ctx.pipeline(
+                match (tile_grad, subgroups) {
+                    (true, _) => "vis_forward_tiles",
+                    (false, true) => "vis_forward_sg",
+                    (false, false) => "vis_forward",
+                },
+                &layout,
+            )?,
             sum: ctx.pipeline("vis_sum", &layout)?,
             reduce: ctx.pipeline("vis_reduce", &layout)?,
             grad: ctx.pipeline(if subgroups { "vis_grad_sg" } else { "vis_grad" }, &layout)?,
