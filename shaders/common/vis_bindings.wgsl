@@ -19,10 +19,11 @@ struct VisParams {
     eps_j: f32,       // epsilon of J = sum(B V) / (sum B + eps)
     n_values: u32,    // 2K + 3 sums per tile
     win: u32,         // half width of the gradient window, ceil(r_cut)
-    n_chunks: u32,    // ceil(cells of the band / 16384): partial sums of vis_sum
+    n_chunks: u32,    // partial sums for vis_reduce: ceil(cells of the band / 16384) of vis_sum, or
+                      // the tiles of the band where vis_forward_tiles writes them (fwd_sums)
     traj_group: u32,  // grouped: trajectories per vis_forward group (workgroup z)
     grouped: u32,     // 1: vis_forward runs groups and vis_union writes logq
-    _pad0: u32,
+    fwd_sums: u32,    // 1: vis_forward_tiles writes per-tile partial sums (vis_sum does not run)
 }
 
 @group(0) @binding(0) var<uniform> params: VisParams;

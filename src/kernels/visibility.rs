@@ -44,7 +44,8 @@ pub struct VisParams {
     pub n_chunks: u32,
     pub traj_group: u32,
     pub grouped: u32,
-    pub _pad0: u32,
+    /// 1: vis_forward_tiles writes per-tile partial sums and vis_sum does not run.
+    pub fwd_sums: u32,
 }
 
 /// Belief-weighted and plain sums of one forward pass.
@@ -208,6 +209,8 @@ pub struct VisibilityPlan {
     traj_group: usize,
     /// The gradient runs vis_grad_tiles + vis_grad_gather (else the walk, vis_grad[_sg]).
     tile_grad: bool,
+    /// vis_forward_tiles writes the partial sums (tile kernels, no trajectory groups).
+    fwd_sums: bool,
 }
 
 fn n_values(k: usize) -> usize {
@@ -224,7 +227,8 @@ fn band_rows(h: usize, w: usize, k: usize, p: usize, tile_grad: bool, limit: u64
         let r = rows as u64;
         let tiles = tiles_x * r.div_ceil(TILE_H as u64);
         let cells = r * w as u64;
-        let chunks = cells.div_ceil(SUM_CHUNK as u64);
+        // partial sums: vis_sum's chunks, or one per tile (vis_forward_tiles)
+        let chunks = cells.div_ceil(SUM_CHUNK as u64).max(tiles);
         // vb (K maps), logq (two floats a cell), bins, sums, partial
         let partial = if tile_grad { tiles * p as u64 * 16 } else { 0 };
         let biggest = [cells * 4 * k.max(2) as u64, tiles * (k + p) as u64 * 4, (1 + chunks) * nv * 4, partial];
@@ -346,7 +350,8 @@ impl VisibilityPlan {
             let bins = storage_buffer(ctx, "vis bins", tiles as u64 * (k + p) as u64 * 4);
             let vb = storage_buffer(ctx, "vis vb", cells * 4 * k as u64);
             let logq = storage_buffer(ctx, "vis logq", cells * 8);
-            let sums = storage_buffer(ctx, "vis sums", (1 + cells.div_ceil(SUM_CHUNK as u64)) * nv * 4);
+            let chunks = cells.div_ceil(SUM_CHUNK as u64).max(tiles as u64);
+            let sums = storage_buffer(ctx, "vis sums", (1 + chunks) * nv * 4);
             let grad = storage_buffer(ctx, "vis grad", p as u64 * 16);
             let partial = storage_buffer(ctx, "vis partial", if tile_grad { tiles as u64 * p as u64 * 16 } else { 16 });
             let bufs = [&params, &poses, &off, &belief_buf, &bins, &vb, &logq, &sums, &grad, &partial];
@@ -368,6 +373,7 @@ impl VisibilityPlan {
                 groups,
                 traj_group,
                 tile_grad,
+                fwd_sums: kernels.tiles.is_some() && groups == 1,
                 sensor,
                 weights: belief.weights(),
                 bands,
@@ -471,10 +477,14 @@ impl VisibilityPlan {
             eps_j: EPS_J as f32,
             n_values: n_values(self.n_traj) as u32,
             win: s.r_cut().ceil() as u32,
-            n_chunks: (band.rows * self.width).div_ceil(SUM_CHUNK) as u32,
+            n_chunks: if self.fwd_sums {
+                (self.width.div_ceil(TILE_W) * band.rows.div_ceil(TILE_H)) as u32
+            } else {
+                (band.rows * self.width).div_ceil(SUM_CHUNK) as u32
+            },
             traj_group: self.traj_group as u32,
             grouped: (self.groups > 1) as u32,
-            _pad0: 0,
+            fwd_sums: self.fwd_sums as u32,
         }
     }
 
@@ -500,8 +510,10 @@ impl VisibilityPlan {
             d.push(("vis_union", &kernels.union, [gx, wg.div_ceil(gx), 1]));
         }
         if reduce {
-            let chunks = (band.rows * self.width).div_ceil(SUM_CHUNK) as u32;
-            d.push(("vis_sum", &kernels.sum, [chunks, k + 1, 1]));
+            if !self.fwd_sums {
+                let chunks = (band.rows * self.width).div_ceil(SUM_CHUNK) as u32;
+                d.push(("vis_sum", &kernels.sum, [chunks, k + 1, 1]));
+            }
             d.push(("vis_reduce", &kernels.reduce, [n_values(self.n_traj) as u32, 1, 1]));
         }
         if grad {
