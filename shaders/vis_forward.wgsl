@@ -16,15 +16,10 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     let tile = t0.tile;
     // Grouped (many poses on a CPU adapter): this workgroup takes trajectory group wid.z,
     // and vis_union combines the groups into logq.
-    var b0 = 0u;
-    var b1 = params.n_traj;
-    if params.grouped != 0u {
-        b0 = wid.z * params.traj_group;
-        b1 = min(b0 + params.traj_group, params.n_traj);
-    }
+    let bs = traj_span(wid.z);
     let sk = sensor_k();
     var lq = vec2<f32>(0.0);
-    for (var b = b0; b < b1; b++) {
+    for (var b = bs.x; b < bs.y; b++) {
         let n = bins[tile * params.n_traj + b];
         let base = bin_base(tile, b);
         var prod = vec2<f32>(1.0);

@@ -47,14 +47,9 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
         bel[r / 4u][r % 4u] = v;
     }
     let part = params.n_values * (1u + tile);
-    var b0 = 0u;
-    var b1 = params.n_traj;
-    if params.grouped != 0u {
-        b0 = wid.z * params.traj_group;
-        b1 = min(b0 + params.traj_group, params.n_traj);
-    }
+    let bs = traj_span(wid.z);
     var lq = array<vec4<f32>, 4>();
-    for (var b = b0; b < b1; b++) {
+    for (var b = bs.x; b < bs.y; b++) {
         let n = bins[tile * params.n_traj + b];
         let base = bin_base(tile, b);
         var pr = array<vec4<f32>, 4>(vec4<f32>(1.0), vec4<f32>(1.0), vec4<f32>(1.0), vec4<f32>(1.0));

@@ -30,13 +30,8 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
         }
         w[r / 4u][r % 4u] = v;
     }
-    var b0 = 0u;
-    var b1 = params.n_traj;
-    if params.grouped != 0u {
-        b0 = wid.z * params.traj_group;
-        b1 = min(b0 + params.traj_group, params.n_traj);
-    }
-    for (var b = b0; b < b1; b++) {
+    let bs = traj_span(wid.z);
+    for (var b = bs.x; b < bs.y; b++) {
         let n = bins[tile * params.n_traj + b];
         let base = bin_base(tile, b);
         for (var c0 = 0u; c0 < n; c0 += 8u) {

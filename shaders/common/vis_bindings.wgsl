@@ -108,6 +108,17 @@ fn put_logq(t: TileCell, lq: f32) {
     }
 }
 
+// The trajectories [x, y) of workgroup layer z of vis_forward and vis_grad_tiles: all of them,
+// or group z where the plan runs in trajectory groups (many poses on a CPU adapter, whose
+// loops stop after 65535 iterations per invocation).
+fn traj_span(z: u32) -> vec2<u32> {
+    if params.grouped != 0u {
+        let b0 = z * params.traj_group;
+        return vec2<u32>(b0, min(b0 + params.traj_group, params.n_traj));
+    }
+    return vec2<u32>(0u, params.n_traj);
+}
+
 // Start of trajectory b's pose list of `tile` in `bins` (its count is bins[tile * K + b]).
 fn bin_base(tile: u32, b: u32) -> u32 {
     return params.tiles_x * params.tiles_y * params.n_traj + tile * params.n_poses + traj_off[b];

@@ -1,5 +1,8 @@
-//! Host side of the visibility kernels: vis_poses, vis_bin, vis_forward, vis_sum, vis_reduce
-//! and vis_grad (shaders/), which share one bind group layout (shaders/common/vis_bindings.wgsl).
+//! Host side of the visibility kernels: vis_poses, vis_bin, vis_forward (or its subgroup and
+//! tile variants), vis_sum, vis_reduce and vis_grad (or vis_grad_sg, or vis_grad_tiles with
+//! vis_grad_gather) in shaders/, which share one bind group layout
+//! (shaders/common/vis_bindings.wgsl). The tile variants run on adapters whose subgroups have
+//! exactly 8 lanes (llvmpipe); the others everywhere.
 //!
 //! The map is processed in row bands small enough that every buffer fits the adapter's
 //! `max_storage_buffer_binding_size`; results of all bands are accumulated on the GPU.
@@ -13,7 +16,8 @@ use crate::gpu::{read_buffer, storage_buffer, uniform_buffer, GpuContext};
 use crate::sensor::{Sensor, EPS_J};
 use crate::trajectory::{Pose, TrajectorySet};
 
-/// Tile width and height of vis_bin / vis_forward; keep in sync with vis_bindings.wgsl.
+/// Tile width and height of vis_bin / vis_forward / the tile kernels (whose 8 lanes are the 8
+/// columns and whose 16 written-out rows are the rows); keep in sync with vis_bindings.wgsl.
 const TILE_W: usize = 8;
 const TILE_H: usize = 16;
 /// Poses per workgroup of vis_grad; keep in sync with GRAD_POSES in vis_grad_walk.wgsl.
