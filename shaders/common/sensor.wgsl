@@ -83,8 +83,8 @@ fn pose_miss(k: SensorK, dx: f32, dy: f32, c: f32, s: f32) -> f32 {
     return select(1.0, miss_factor(k, dx, dy, d2, c, s), d2 <= k.r_cut2);
 }
 
-// pose_miss of the two cells (cx, cy0) and (cx, cy1) of a
-// column, seen from pose (px, py) with heading (c, s). vis_forward multiplies these factors
+// pose_miss of the two cells (cx, cy0) and (cx, cy1) of a column, seen from pose (px, py)
+// with heading (c, s). vis_forward and vis_forward_sg multiply these factors
 // and takes one log per cell and trajectory (miss_log) instead of a log per pair. One branch
 // for both cells (Mesa 25's llvmpipe skips it where no lane of the SIMD group has either
 // cell in range), and none inside it: the two cells' chains are then one block, which the
@@ -115,15 +115,15 @@ fn sign0(x: f32) -> f32 {
 // wq / (1 - V_t) times the derivative of V_t with respect to the pose (x, y, theta), for the
 // cell centred at (cx, cy) seen from pose (px, py) with heading (c, s); 0 where V_t is cut
 // (beyond r_cut), capped (V_t >= V_MAX) or the bearing undefined (d2 < D2_MIN, where the
-// twin's gradient is 0 too). With e_r, e_a, p and pm1 as in pose_miss, R = 1 / (1 + e_r),
+// twin's gradient is 0 too). With e_r, e_a, p and pm1 as in miss_factor, R = 1 / (1 + e_r),
 // A = 1 / (1 + e_a) and 1 - V = pm1 / p, so with u = wq / ((1 + e_r)(1 + e_a) pm1)
 //   wq / (1 - V) dV/dd   = -k_r     e_r (1 + e_a) u,
 //   wq / (1 - V) dV/dang = -k_theta e_a (1 + e_r) u sign(ang),
 // and with dd/d(x, y) = -(dx, dy) / d, dang/d(x, y) = (dy, -dx) / d2 and dang/dtheta = -1
 // every term is r = u / d2 times a product: one division for the two sigmoids, the weight
 // and the chain rule. The exponents are clamped to +-20 so that the denominator stays
-// finite (V_t changes by less than 3e-9 where that binds). Branch-free past the cut, since
-// on a SIMD CPU a branch that some lane takes saves nothing.
+// finite (V_t changes by less than 3e-9 where that binds). No branch (the cut is a select):
+// the pairs of a loop body then form one block whose chains the compiler interleaves.
 fn pose_grad_weighted(k: SensorK, cx: f32, cy: f32, px: f32, py: f32, c: f32, s: f32, wq: f32) -> vec3<f32> {
     let dx = cx - px;
     let dy = cy - py;

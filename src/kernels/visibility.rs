@@ -94,6 +94,9 @@ pub struct VisibilityKernels {
     poses: wgpu::ComputePipeline,
     bin: wgpu::ComputePipeline,
     forward: wgpu::ComputePipeline,
+    /// Which variants `forward` and `grad` are (for --profile).
+    forward_name: &'static str,
+    grad_name: &'static str,
     sum: wgpu::ComputePipeline,
     reduce: wgpu::ComputePipeline,
     grad: wgpu::ComputePipeline,
@@ -114,8 +117,8 @@ fn layout_entry(binding: u32, ty: wgpu::BufferBindingType) -> wgpu::BindGroupLay
 
 impl VisibilityKernels {
     /// Builds the pipelines, with the subgroup variants of vis_forward and vis_grad where the
-    /// device has subgroups, and the tile-major gradient (vis_grad_tiles) where they have
-    /// exactly 8 lanes.
+    /// device has subgroups, and the tile-major forward and gradient (vis_forward_tiles,
+    /// vis_grad_tiles) where they have exactly 8 lanes.
     pub fn new(ctx: &GpuContext) -> Result<Self> {
         Self::with_subgroups(ctx, ctx.device.features().contains(wgpu::Features::SUBGROUP))
     }
@@ -125,7 +128,7 @@ impl VisibilityKernels {
         Self::with_variants(ctx, subgroups, subgroups && Self::eight_lanes(ctx))
     }
 
-    /// Whether the adapter's subgroups have exactly 8 lanes, which vis_grad_tiles needs (its
+    /// Whether the adapter's subgroups have exactly 8 lanes, which the tile kernels need (their
     /// workgroup of 8 must be one subgroup).
     pub fn eight_lanes(ctx: &GpuContext) -> bool {
         ctx.device.features().contains(wgpu::Features::SUBGROUP)
@@ -134,13 +137,14 @@ impl VisibilityKernels {
     }
 
     /// As [`Self::new`] with each variant chosen explicitly: `subgroups` for vis_forward_sg and
-    /// vis_grad_sg, `tile_grad` for vis_grad_tiles + vis_grad_gather instead of the walk.
-    pub fn with_variants(ctx: &GpuContext, subgroups: bool, tile_grad: bool) -> Result<Self> {
+    /// vis_grad_sg, `tiles` for vis_forward_tiles and vis_grad_tiles + vis_grad_gather (plans
+    /// keep vis_grad_sg for a gradient whose partial sums do not fit a binding).
+    pub fn with_variants(ctx: &GpuContext, subgroups: bool, tiles: bool) -> Result<Self> {
         use wgpu::BufferBindingType as T;
         if subgroups && !ctx.device.features().contains(wgpu::Features::SUBGROUP) {
             return Err(Error::Gpu(format!("{} has no subgroup support", ctx.info.name)));
         }
-        if tile_grad && !Self::eight_lanes(ctx) {
+        if tiles && !Self::eight_lanes(ctx) {
             return Err(Error::Gpu(format!("{} has no subgroups of exactly 8 lanes", ctx.info.name)));
         }
         let ro = T::Storage { read_only: true };
@@ -160,22 +164,23 @@ impl VisibilityKernels {
                 layout_entry(9, rw),
             ],
         });
+        let forward_name = match (tiles, subgroups) {
+            (true, _) => "vis_forward_tiles",
+            (false, true) => "vis_forward_sg",
+            (false, false) => "vis_forward",
+        };
+        let grad_name = if subgroups { "vis_grad_sg" } else { "vis_grad" };
         Ok(VisibilityKernels {
             poses: ctx.pipeline("vis_poses", &layout)?,
             bin: ctx.pipeline("vis_bin", &layout)?,
-            forward: ctx.pipeline(
-                match (tile_grad, subgroups) {
-                    (true, _) => "vis_forward_tiles",
-                    (false, true) => "vis_forward_sg",
-                    (false, false) => "vis_forward",
-                },
-                &layout,
-            )?,
+            forward: ctx.pipeline(forward_name, &layout)?,
+            forward_name,
             sum: ctx.pipeline("vis_sum", &layout)?,
             reduce: ctx.pipeline("vis_reduce", &layout)?,
-            grad: ctx.pipeline(if subgroups { "vis_grad_sg" } else { "vis_grad" }, &layout)?,
+            grad: ctx.pipeline(grad_name, &layout)?,
+            grad_name,
             union: ctx.pipeline("vis_union", &layout)?,
-            tiles: if tile_grad {
+            tiles: if tiles {
                 Some((ctx.pipeline("vis_grad_tiles", &layout)?, ctx.pipeline("vis_grad_gather", &layout)?))
             } else {
                 None
@@ -506,7 +511,7 @@ impl VisibilityPlan {
         let mut d = vec![
             ("vis_poses", &kernels.poses, [p.div_ceil(64), 1, 1]),
             ("vis_bin", &kernels.bin, [(tiles_x * tiles_y).div_ceil(64), k, 1]),
-            ("vis_forward", &kernels.forward, [tiles_x, tiles_y, self.groups as u32]),
+            (kernels.forward_name, &kernels.forward, [tiles_x, tiles_y, self.groups as u32]),
         ];
         if self.groups > 1 {
             let wg = (band.rows * self.width).div_ceil(64) as u32;
@@ -522,14 +527,14 @@ impl VisibilityPlan {
         }
         if grad {
             if let (true, Some((tiles, gather))) = (self.tile_grad, &kernels.tiles) {
-                d.push(("vis_grad", tiles, [tiles_x, tiles_y, self.groups as u32]));
+                d.push(("vis_grad_tiles", tiles, [tiles_x, tiles_y, self.groups as u32]));
                 let wg = p.div_ceil(64);
                 let gx = wg.min(65535);
                 d.push(("vis_grad_gather", gather, [gx, wg.div_ceil(gx), 1]));
             } else {
                 let groups = p.div_ceil(GRAD_POSES);
                 let gx = groups.min(65535);
-                d.push(("vis_grad", &kernels.grad, [gx, groups.div_ceil(gx), 1]));
+                d.push((kernels.grad_name, &kernels.grad, [gx, groups.div_ceil(gx), 1]));
             }
         }
         d
