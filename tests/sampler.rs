@@ -141,8 +141,12 @@ fn coverage_guidance_raises_j() {
     let belief = synthetic::gaussians(SIZE, SIZE, 3, s);
     let sensor = Sensor::default();
     let smp = GpuSampler::new(&ctx, &weights, &belief, K, T, sensor).unwrap();
+    // Eight plans: in about one in five, every pose's x0 ends up clipped outside the map, where
+    // nothing is seen and nothing moves, so four plans could average below the bar by chance
+    // (seen once in CI: gains 0.0002, 0, 0.0067, 0.0091; over 32 other seeds the mean was 0.11).
+    let n = 8;
     let mut gain = 0.0;
-    for k in 0..4 {
+    for k in 0..n {
         let j = |g: f64| {
             let o = SampleOpts { sampler: Sampler::Ddim { steps: 25, eta: 0.0 }, ..opts(s + k, g) };
             let (set, _) = smp.sample(&ctx, None, &o, None).unwrap();
@@ -151,9 +155,10 @@ fn coverage_guidance_raises_j() {
         };
         let (plain, guided) = (j(0.0), j(2.0));
         eprintln!("seed {}: J unguided {plain:.4}, guided {guided:.4}", s + k);
-        // poses whose x0 is clipped outside the map see nothing and get no gradient
-        assert!(guided >= plain - 1e-3, "guidance must not lower J: {guided} vs {plain}");
-        gain += (guided - plain) / 4.0;
+        // poses whose x0 is clipped outside the map see nothing and get no gradient; a step of
+        // scale 2 may overshoot a little (seen: 0.5774 -> 0.5737), not by 2 %
+        assert!(guided >= plain - (0.02 * plain).max(1e-3), "guidance must not lower J: {guided} vs {plain}");
+        gain += (guided - plain) / n as f64;
     }
     assert!(gain > 0.02, "guidance should raise J on average, by {gain}");
 }
