@@ -104,8 +104,14 @@ fn pose_miss_pair(k: SensorK, cx: f32, cy0: f32, cy1: f32, px: f32, py: f32, c: 
 
 // log of a product of pose_miss_pair factors. Where it underflows (1 - V_b below 1e-37 in f32,
 // that is V_b = 1 to f32 either way) the log stays at log(1e-37), as vis_union does with 1e-30.
+const MISS_FLOOR: f32 = 1e-37;
+
 fn miss_log(prod: f32) -> f32 {
-    return log(max(prod, 1e-37));
+    return log(max(prod, MISS_FLOOR));
+}
+
+fn miss_log4(prod: vec4<f32>) -> vec4<f32> {
+    return log(max(prod, vec4<f32>(MISS_FLOOR)));
 }
 
 fn sign0(x: f32) -> f32 {

@@ -98,7 +98,7 @@ fn logq_entry(lq: f32, b: f32) -> vec2<f32> {
 // from lb = log(1 - V_b), and logq from lq = log(1 - V_union).
 fn put_vb(t: TileCell, b: u32, lb: f32) {
     if t.inside {
-        vb[b * params.width * params.band_rows + t.cell] = 1.0 - exp(lb);
+        store_vb(t.cell, b, 1.0 - exp(lb));
     }
 }
 
@@ -106,6 +106,34 @@ fn put_logq(t: TileCell, lq: f32) {
     if t.inside {
         logq[t.cell] = logq_entry(lq, belief[t.cell]);
     }
+}
+
+// V_b of trajectory b at `cell` (row * W + col within the band).
+fn store_vb(cell: u32, b: u32, v: f32) {
+    vb[b * params.width * params.band_rows + cell] = v;
+}
+
+// The column of an 8 x 16 tile that lane li takes in the tile kernels (vis_forward_tiles,
+// vis_grad_tiles: workgroup wid = one 8-lane subgroup = one tile), all 16 rows of it.
+struct TileColumn {
+    tile: u32,
+    col: u32,
+    row0: u32,  // the tile's first row within the band
+    cx: f32,    // centre of the column
+    cy0: f32,   // centre of the tile's first row (map rows)
+}
+
+fn tile_column(wid: vec3<u32>, li: u32) -> TileColumn {
+    let row0 = wid.y * TILE_H;
+    let col = wid.x * TILE_W + li;
+    return TileColumn(wid.y * params.tiles_x + wid.x, col, row0, f32(col), f32(params.row0 + row0));
+}
+
+// Cell (row * W + col within the band) of row r of the column, or -1 where it overhangs the
+// band or the map.
+fn column_cell(t: TileColumn, r: u32) -> i32 {
+    let row = t.row0 + r;
+    return select(-1, i32(row * params.width + t.col), t.col < params.width && row < params.band_rows);
 }
 
 // The trajectories [x, y) of workgroup layer z of vis_forward and vis_grad_tiles: all of them,

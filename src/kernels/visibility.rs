@@ -332,11 +332,15 @@ impl VisibilityPlan {
         }
         // the tile-major gradient where the kernels have it and its partial sums fit a binding
         // with at least one tile row, else the walk
-        let tiled = kernels.tiles.is_some().then(|| band_rows(h, w, k, p, true, limit, max_groups).ok()).flatten();
-        let tile_grad = tiled.is_some_and(|r| r >= TILE_H.min(h));
+        let tiled = kernels
+            .tiles
+            .as_ref()
+            .and_then(|_| band_rows(h, w, k, p, true, limit, max_groups).ok())
+            .filter(|&r| r >= TILE_H.min(h));
+        let tile_grad = tiled.is_some();
         let rows = match tiled {
-            Some(r) if tile_grad => r,
-            _ => band_rows(h, w, k, p, false, limit, max_groups)?,
+            Some(r) => r,
+            None => band_rows(h, w, k, p, false, limit, max_groups)?,
         };
         let bands: Vec<Band> = (0..h).step_by(rows).map(|row0| Band { row0, rows: rows.min(h - row0) }).collect();
         let tiles = w.div_ceil(TILE_W) * rows.div_ceil(TILE_H);
