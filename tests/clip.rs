@@ -61,6 +61,12 @@ fn towers_match_on(ctx: &GpuContext, reference: &CandleClip, gpu: GpuClip, rng: 
     let got = gpu.embed_images(ctx, &tower, &pixels).unwrap();
     let want = reference.image_features(&pixels, b, 3, 32).unwrap();
     common::assert_close("image embeddings", &f64s(&got), &f64s(&want), 1e-4, 1e-4);
+    // the layers share their buffers: a second batch through the same tower owes nothing to
+    // the first
+    let pixels: Vec<f32> = (0..b * 3 * 32 * 32).map(|_| rng.random_range(-2.0f32..2.0)).collect();
+    let got = gpu.embed_images(ctx, &tower, &pixels).unwrap();
+    let want = reference.image_features(&pixels, b, 3, 32).unwrap();
+    common::assert_close("image embeddings, second batch", &f64s(&got), &f64s(&want), 1e-4, 1e-4);
 
     let (bt, l) = (2, 12);
     let mut ids: Vec<u32> = (0..bt * l).map(|_| rng.random_range(1..98)).collect();
@@ -70,6 +76,23 @@ fn towers_match_on(ctx: &GpuContext, reference: &CandleClip, gpu: GpuClip, rng: 
     let got = gpu.embed_texts(ctx, &tower, &ids).unwrap();
     let want = reference.text_features(&ids, bt, l).unwrap();
     common::assert_close("text embeddings", &f64s(&got), &f64s(&want), 1e-4, 1e-4);
+}
+
+#[test]
+fn tower_memory_does_not_grow_with_depth() {
+    let Some(ctx) = common::gpu() else { return };
+    let bytes = |layers: usize| {
+        let mut j = small_json();
+        j["vision_config"]["num_hidden_layers"] = layers.into();
+        j["text_config"]["num_hidden_layers"] = layers.into();
+        let w = ClipWeights::random(serde_json::from_value(j).unwrap(), 3).unwrap();
+        let gpu = GpuClip::new(&ctx, w).unwrap();
+        (gpu.vision(&ctx, 4).unwrap().scratch_bytes, gpu.text(&ctx, 2, 12).unwrap().scratch_bytes)
+    };
+    let (v2, t2) = bytes(2);
+    let (v6, t6) = bytes(6);
+    assert_eq!(v2, v6, "vision tower scratch bytes, 2 against 6 layers");
+    assert_eq!(t2, t6, "text tower scratch bytes, 2 against 6 layers");
 }
 
 #[test]

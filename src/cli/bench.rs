@@ -340,6 +340,8 @@ pub struct ClipBenchReport {
     pub cpu_crops_per_s: f64,
     pub gpu_text_ms: f64,
     pub cpu_text_ms: f64,
+    /// Activation and scratch bytes of the vision tower's graph at this batch (weights not counted).
+    pub vision_scratch_bytes: u64,
     pub belief_image: usize,
     pub belief_windows: usize,
     pub gpu_belief_s: Option<f64>,
@@ -415,6 +417,7 @@ pub fn clip_bench(adapter: Option<&str>, a: &ClipBenchArgs) -> Result<ClipBenchR
         cpu_crops_per_s: b as f64 / cpu_vision_ms * 1e3,
         gpu_text_ms,
         cpu_text_ms,
+        vision_scratch_bytes: tower.scratch_bytes,
         belief_image: a.image,
         belief_windows: windows,
         gpu_belief_s,
@@ -1004,6 +1007,11 @@ pub fn run(adapter: Option<&str>, cmd: &BenchCommand) -> Result<()> {
                 r.gpu_text_ms,
                 r.cpu_text_ms,
                 r.cpu_text_ms / r.gpu_text_ms
+            );
+            println!(
+                "| vision tower activations and scratch, {} crops | {:.1} MiB | - | - |",
+                r.batch,
+                r.vision_scratch_bytes as f64 / (1 << 20) as f64
             );
             if let Some(s) = r.gpu_belief_s {
                 println!("| belief map of a {0} x {0} image, {1} windows (crops, towers, post-processing) | {s:.1} s | - | - |", r.belief_image, r.belief_windows);

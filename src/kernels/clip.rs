@@ -3,7 +3,7 @@
 
 use std::collections::HashMap;
 
-use super::nn::{download, scratch, upload, GemmPath, Graph, Kernel, NnKernels, Slots, Words};
+use super::nn::{download, upload, GemmPath, Graph, Kernel, NnKernels, Slots, Words};
 use super::unet::{transpose_a, AttnRows, Builder};
 use crate::belief::clip::{Act, ClipWeights};
 use crate::error::{Error, Result};
@@ -75,6 +75,8 @@ pub struct Tower {
     pub out: wgpu::Buffer,
     pub batch: usize,
     pub seq: usize,
+    /// Bytes of the tower's activation and scratch buffers (weights not counted).
+    pub scratch_bytes: u64,
 }
 
 pub struct GpuClip {
@@ -126,15 +128,20 @@ impl GpuClip {
     ) -> wgpu::Buffer {
         let rows = batch * seq;
         let ctx = bl.ctx;
-        let mut h = x;
+        let h = x;
         let dh = d / heads;
+        // One set of buffers serves every layer (the graph runs its dispatches in order): the
+        // layer's input and output share `h`, the residual after attention lives in `mid`.
+        let normed = bl.scratch("layer norm", rows * d);
+        let qkv = bl.scratch("qkv", rows * 3 * d);
+        let a = bl.scratch("attn", rows * d);
+        let mid = bl.scratch("residual", rows * d);
+        let f = bl.scratch("mlp", rows * ff);
         for l in 0..layers {
             let p = format!("{tower}.encoder.layers.{l}");
-            let n1 = bl.layer_norm_rows(&format!("{p}.layer_norm1"), &h, rows, d, eps);
-            let qkv = scratch(ctx, "qkv", rows * 3 * d);
+            bl.layer_norm_rows_into(&format!("{p}.layer_norm1"), &h, rows, d, eps, &normed);
             let name = format!("{p}.self_attn.qkv_proj");
-            bl.linear(&name, &n1, rows, 1, [d, 0, 1], d, 3 * d, &qkv, [3 * d, 0, 1], 0, 1, None);
-            let a = scratch(ctx, "attn", rows * d);
+            bl.linear(&name, &normed, rows, 1, [d, 0, 1], d, 3 * d, &qkv, [3 * d, 0, 1], 0, 1, None);
             let shape = AttnRows {
                 rows,
                 keys: seq,
@@ -168,13 +175,24 @@ impl GpuClip {
                     [rows.div_ceil(8) as u32, heads as u32, 1],
                 );
             }
-            let h2 = scratch(ctx, "h2", rows * d);
-            bl.linear(&format!("{p}.self_attn.out_proj"), &a, rows, 1, [d, 0, 1], d, d, &h2, [d, 0, 1], 0, 1, Some(&h));
-            let n2 = bl.layer_norm_rows(&format!("{p}.layer_norm2"), &h2, rows, d, eps);
-            let f = scratch(ctx, "mlp", rows * ff);
+            bl.linear(
+                &format!("{p}.self_attn.out_proj"),
+                &a,
+                rows,
+                1,
+                [d, 0, 1],
+                d,
+                d,
+                &mid,
+                [d, 0, 1],
+                0,
+                1,
+                Some(&h),
+            );
+            bl.layer_norm_rows_into(&format!("{p}.layer_norm2"), &mid, rows, d, eps, &normed);
             bl.linear(
                 &format!("{p}.mlp.fc1"),
-                &n2,
+                &normed,
                 rows,
                 1,
                 [d, 0, 1],
@@ -186,9 +204,7 @@ impl GpuClip {
                 1 | act_flag(act),
                 None,
             );
-            let h3 = scratch(ctx, "h3", rows * d);
-            bl.linear(&format!("{p}.mlp.fc2"), &f, rows, 1, [ff, 0, 1], ff, d, &h3, [d, 0, 1], 0, 1, Some(&h2));
-            h = h3;
+            bl.linear(&format!("{p}.mlp.fc2"), &f, rows, 1, [ff, 0, 1], ff, d, &h, [d, 0, 1], 0, 1, Some(&mid));
         }
         h
     }
@@ -202,8 +218,8 @@ impl GpuClip {
         let (d, s, p, c) = (v.hidden_size, v.image_size, v.patch_size, v.num_channels);
         let np = cfg.num_patches();
         let seq = np + 1;
-        let pixels = scratch(ctx, "pixels", batch * c * s * s);
-        let patches = scratch(ctx, "patches", batch * np * d);
+        let pixels = bl.scratch("pixels", batch * c * s * s);
+        let patches = bl.scratch("patches", batch * np * d);
         let g = Words::default().u(0, 3).u(4, c).u(5, s).u(6, p);
         let pw = self.bufs.get("vision_model.embeddings.patch_embedding.weight").expect("checked at load");
         bl.direct_with(
@@ -223,7 +239,7 @@ impl GpuClip {
             None,
             &patches,
         );
-        let x = scratch(ctx, "embeddings", batch * seq * d);
+        let x = bl.scratch("embeddings", batch * seq * d);
         let words = Words::default().u(0, batch).u(1, seq).u(2, d).u(3, 0);
         let slots = Slots {
             src: Some(&patches),
@@ -270,7 +286,8 @@ impl GpuClip {
             "visual_projection",
             eps,
         );
-        Ok(Tower { graph: bl.graph, input: pixels, pool_idx, out, batch, seq })
+        let scratch_bytes = bl.scratch_bytes();
+        Ok(Tower { graph: bl.graph, input: pixels, pool_idx, out, batch, seq, scratch_bytes })
     }
 
     /// The text tower for `batch` token sequences of length `seq` (<= max positions).
@@ -286,8 +303,8 @@ impl GpuClip {
         let dummy = UnetConfig::default();
         let mut bl = Builder::new(ctx, &self.kernels, &self.bufs, &dummy, batch);
         let d = t.hidden_size;
-        let ids = scratch(ctx, "token ids", batch * seq);
-        let x = scratch(ctx, "embeddings", batch * seq * d);
+        let ids = bl.scratch("token ids", batch * seq);
+        let x = bl.scratch("embeddings", batch * seq * d);
         let words = Words::default().u(0, batch).u(1, seq).u(2, d).u(3, 1);
         let slots = Slots {
             src: Some(&ids),
@@ -321,10 +338,11 @@ impl GpuClip {
             eps,
             true,
         );
-        let pool_idx = scratch(ctx, "pool idx", batch);
+        let pool_idx = bl.scratch("pool idx", batch);
         let out =
             self.pool_project(&mut bl, &h, &pool_idx, batch, d, "text_model.final_layer_norm", "text_projection", eps);
-        Ok(Tower { graph: bl.graph, input: ids, pool_idx, out, batch, seq })
+        let scratch_bytes = bl.scratch_bytes();
+        Ok(Tower { graph: bl.graph, input: ids, pool_idx, out, batch, seq, scratch_bytes })
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -340,7 +358,7 @@ impl GpuClip {
         eps: f64,
     ) -> wgpu::Buffer {
         let ctx = bl.ctx;
-        let pooled = scratch(ctx, "pooled", batch * d);
+        let pooled = bl.scratch("pooled", batch * d);
         let words = Words::default().u(0, batch).u(1, d);
         let slots = Slots { src: Some(h), wt: Some(idx), ..Default::default() };
         bl.graph.push(
@@ -355,7 +373,7 @@ impl GpuClip {
         );
         let normed = bl.layer_norm_rows(norm, &pooled, batch, d, eps);
         let pd = self.weights.config.projection_dim;
-        let out = scratch(ctx, "embedding", batch * pd);
+        let out = bl.scratch("embedding", batch * pd);
         bl.linear(proj, &normed, batch, 1, [d, 0, 1], d, pd, &out, [pd, 0, 1], 0, 0, None);
         out
     }

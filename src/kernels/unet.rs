@@ -29,6 +29,8 @@ pub struct Builder<'a> {
     pub batch: usize,
     /// im2col scratch of the direct GEMM path, shared by the ops (grown on demand).
     col: Option<(wgpu::Buffer, usize)>,
+    /// Bytes of the scratch buffers (activations, im2col) allocated through [`Builder::scratch`].
+    scratch_bytes: std::cell::Cell<u64>,
 }
 
 /// Where the block epilogues of one ResidualTemporalBlock find their conditioning in the
@@ -48,14 +50,26 @@ impl<'a> Builder<'a> {
         config: &'a UnetConfig,
         batch: usize,
     ) -> Self {
-        Builder { ctx, kernels, w, config, graph: Graph::new(ctx), batch, col: None }
+        Builder { ctx, kernels, w, config, graph: Graph::new(ctx), batch, col: None, scratch_bytes: Default::default() }
+    }
+
+    /// A scratch buffer of `n` f32, counted in [`Builder::scratch_bytes`].
+    pub fn scratch(&self, label: &str, n: usize) -> wgpu::Buffer {
+        self.scratch_bytes.set(self.scratch_bytes.get() + (n * 4) as u64);
+        scratch(self.ctx, label, n)
+    }
+
+    /// Bytes of every scratch buffer this builder has allocated. The graph's bind groups
+    /// keep each one alive, including an im2col buffer that was later outgrown.
+    pub fn scratch_bytes(&self) -> u64 {
+        self.scratch_bytes.get()
     }
 
     fn col(&mut self, n: usize) -> wgpu::Buffer {
         match &self.col {
             Some((b, len)) if *len >= n => b.clone(),
             _ => {
-                let b = scratch(self.ctx, "im2col", n);
+                let b = self.scratch("im2col", n);
                 self.col = Some((b.clone(), n));
                 b
             }
@@ -118,7 +132,7 @@ impl<'a> Builder<'a> {
     }
 
     fn act(&self, label: &str, c: usize, t: usize) -> Act {
-        Act { buf: scratch(self.ctx, label, self.batch * c * t), c, t }
+        Act { buf: self.scratch(label, self.batch * c * t), c, t }
     }
 
     /// Conv1d (`transposed`: ConvTranspose1d) of concat(x, x2) with weights `p.weight`
@@ -268,7 +282,21 @@ impl<'a> Builder<'a> {
     /// LayerNorm over the last dimension of a row-major (rows, d) matrix with `p.weight`,
     /// `p.bias` (nn_layernorm with T = 1).
     pub fn layer_norm_rows(&mut self, p: &str, x: &wgpu::Buffer, rows: usize, d: usize, eps: f64) -> wgpu::Buffer {
-        let out = scratch(self.ctx, p, rows * d);
+        let out = self.scratch(p, rows * d);
+        self.layer_norm_rows_into(p, x, rows, d, eps, &out);
+        out
+    }
+
+    /// LayerNorm over the last dimension of (rows, d) with `p.weight`, `p.bias`, into `out`.
+    pub fn layer_norm_rows_into(
+        &mut self,
+        p: &str,
+        x: &wgpu::Buffer,
+        rows: usize,
+        d: usize,
+        eps: f64,
+        out: &wgpu::Buffer,
+    ) {
         let words = Words::default().u(0, rows).u(1, d).u(2, 1).f(3, eps);
         let slots = Slots {
             src: Some(x),
@@ -283,10 +311,9 @@ impl<'a> Builder<'a> {
             p,
             words,
             slots,
-            &out,
+            out,
             [rows.div_ceil(64) as u32, 1, 1],
         );
-        out
     }
 
     /// LayerNorm over channels with `p.g`, `p.b`.
@@ -399,7 +426,7 @@ impl<'a> Builder<'a> {
         cout: usize,
     ) -> (wgpu::Buffer, usize, usize) {
         let (ho, wo) = ((h - 1) / 2 + 1, (w - 1) / 2 + 1);
-        let out = scratch(self.ctx, p, cout * ho * wo);
+        let out = self.scratch(p, cout * ho * wo);
         if self.kernels.gemm == GemmPath::Direct {
             let n = ho * wo;
             let g = Words::default().u(0, 2).u(4, h).u(5, w).u(6, wo);
@@ -454,7 +481,7 @@ impl<'a> Builder<'a> {
         g: usize,
         tokens: bool,
     ) -> wgpu::Buffer {
-        let out = scratch(self.ctx, label, c * g * g);
+        let out = self.scratch(label, c * g * g);
         let words = Words::default().u(0, 1).u(1, c).u(2, h).u(3, w).u(4, g).u(5, tokens as usize);
         let slots = Slots { src: Some(x), ..Default::default() };
         self.graph.push(
@@ -511,7 +538,7 @@ impl<'a> Builder<'a> {
         let (heads, dh) = (self.config.cross_heads, self.config.cross_dim_head);
         let inner = heads * dh;
         let (c, t, b) = (x.c, x.t, self.batch);
-        let q = scratch(self.ctx, "xattn q", b * t * inner);
+        let q = self.scratch("xattn q", b * t * inner);
         self.linear(
             "mid_cross_attn.to_q",
             &x.buf,
@@ -526,7 +553,7 @@ impl<'a> Builder<'a> {
             0,
             None,
         );
-        let o = scratch(self.ctx, "xattn o", b * t * inner);
+        let o = self.scratch("xattn o", b * t * inner);
         let rows = AttnRows {
             rows: b * t,
             keys: n_tok,
