@@ -51,8 +51,8 @@ struct VisParams {
 // placeholder of one entry for plans that run the walk kernels
 @group(0) @binding(9) var<storage, read_write> partial: array<vec4<f32>>;
 
-// Tiles are 8 cells wide and 16 tall; keep in sync with TILE_W / TILE_H in
-// src/kernels/visibility.rs.
+// Tiles are 8 cells wide and 16 tall (the host reads these through build.rs's shader
+// constants; the tile kernels' written-out rows assume 8 x 16).
 const TILE_W: u32 = 8u;
 const TILE_H: u32 = 16u;
 

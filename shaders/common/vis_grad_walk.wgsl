@@ -8,7 +8,7 @@
 // grad_walk gives one invocation's partial sums; the two kernels differ in how they add
 // the 64 of them up.
 
-// Keep in sync with GRAD_POSES in src/kernels/visibility.rs.
+// Poses per workgroup (the host sizes its dispatch from this through build.rs).
 const GRAD_POSES: u32 = 4u;
 
 struct GradWalk {

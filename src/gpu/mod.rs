@@ -10,6 +10,12 @@ pub use context::{adapter_report, AdapterReport, GpuContext, ADAPTER_ENV};
 pub mod shaders {
     include!(concat!(env!("OUT_DIR"), "/shaders.rs"));
 
+    /// The shaders' top-level `u32` constants, one module per shader file (build.rs output):
+    /// the host sizes its dispatches from these rather than from copies.
+    pub mod consts {
+        include!(concat!(env!("OUT_DIR"), "/shader_consts.rs"));
+    }
+
     /// The composed source of kernel `name`; panics only on a programming error
     /// (a name that has no file in shaders/), which tests cover.
     pub fn source(name: &str) -> &'static str {

@@ -276,9 +276,10 @@ impl Graph {
     }
 }
 
-/// Workgroups of a GEMM-tiled kernel (32 x 32 outputs each) for M x N outputs.
+/// Workgroups of a GEMM-tiled kernel (TM x TN outputs each, gemm_tile.wgsl) for M x N outputs.
 pub fn gemm_groups(m: usize, n: usize) -> [u32; 3] {
-    [n.div_ceil(32) as u32, m.div_ceil(32) as u32, 1]
+    use crate::gpu::shaders::consts::gemm_tile::{TM, TN};
+    [n.div_ceil(TN as usize) as u32, m.div_ceil(TM as usize) as u32, 1]
 }
 
 /// A storage buffer holding `data`.

@@ -527,7 +527,9 @@ impl<'a> Builder<'a> {
             .u(10, a.kv_per_batch)
             .u(11, a.causal as usize);
         let slots = Slots { src: Some(q), src2: Some(kv), ..Default::default() };
-        let invocations = a.rows.div_ceil(a.seq) * a.seq.div_ceil(4) * a.heads;
+        // R rows of one batch element and head an invocation (nn_attn_rows.wgsl)
+        let r = crate::gpu::shaders::consts::nn_attn_rows::R as usize;
+        let invocations = a.rows.div_ceil(a.seq) * a.seq.div_ceil(r) * a.heads;
         let grid = [invocations.div_ceil(16) as u32, 1, 1];
         self.graph.push(self.ctx, self.kernels, Kernel::AttnRows, label, words, slots, out, grid);
         true

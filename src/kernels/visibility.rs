@@ -12,18 +12,19 @@ use bytemuck::{Pod, Zeroable};
 
 use crate::belief::BeliefMap;
 use crate::error::{Error, Result};
+use crate::gpu::shaders::consts;
 use crate::gpu::{read_buffer, storage_buffer, uniform_buffer, GpuContext};
 use crate::sensor::{Sensor, EPS_J};
 use crate::trajectory::{Pose, TrajectorySet};
 
 /// Tile width and height of vis_bin / vis_forward / the tile kernels (whose 8 lanes are the 8
-/// columns and whose 16 written-out rows are the rows); keep in sync with vis_bindings.wgsl.
-const TILE_W: usize = 8;
-const TILE_H: usize = 16;
-/// Poses per workgroup of vis_grad; keep in sync with GRAD_POSES in vis_grad_walk.wgsl.
-const GRAD_POSES: u32 = 4;
-/// Cells per workgroup of vis_sum; keep in sync with SUM_CHUNK in vis_sum.wgsl.
-const SUM_CHUNK: usize = 16384;
+/// columns and whose 16 written-out rows are the rows), from vis_bindings.wgsl.
+const TILE_W: usize = consts::vis_bindings::TILE_W as usize;
+const TILE_H: usize = consts::vis_bindings::TILE_H as usize;
+/// Poses per workgroup of vis_grad (vis_grad_walk.wgsl).
+const GRAD_POSES: u32 = consts::vis_grad_walk::GRAD_POSES;
+/// Cells per workgroup of vis_sum (vis_sum.wgsl).
+const SUM_CHUNK: usize = consts::vis_sum::SUM_CHUNK as usize;
 
 /// Keep in sync with `VisParams` in shaders/common/vis_bindings.wgsl.
 #[repr(C)]
