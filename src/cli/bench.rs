@@ -810,26 +810,22 @@ pub fn visibility_bench(adapter: Option<&str>, a: &VisBenchArgs) -> Result<VisBe
         let per_round = a.repeats.max(1).div_ceil(rounds);
         let (mut gf, mut gg, mut cf, mut cg) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let (mut rf, mut rg) = (Vec::new(), Vec::new());
+        let mut twin_f = || {
+            std::hint::black_box(reference::visibility::forward(&belief, &trajs, &sensor));
+            Ok(())
+        };
+        let mut twin_g = || {
+            let f = reference::visibility::forward(&belief, &trajs, &sensor);
+            std::hint::black_box(reference::visibility::gradient(&belief, &trajs, &sensor, &f));
+            Ok(())
+        };
         for _ in 0..rounds {
             // one untimed GPU run first: the twin's run before it has filled the caches
             plan.execute(&ctx, &kernels, grad)?;
             let f = times_ms(|| plan.execute(&ctx, &kernels, fwd).map(|_| ()), per_round)?;
             let g = times_ms(|| plan.execute(&ctx, &kernels, grad).map(|_| ()), per_round)?;
-            let c_f = times_ms(
-                || {
-                    std::hint::black_box(reference::visibility::forward(&belief, &trajs, &sensor));
-                    Ok(())
-                },
-                1,
-            )?[0];
-            let c_g = times_ms(
-                || {
-                    let f = reference::visibility::forward(&belief, &trajs, &sensor);
-                    std::hint::black_box(reference::visibility::gradient(&belief, &trajs, &sensor, &f));
-                    Ok(())
-                },
-                1,
-            )?[0];
+            let c_f = times_ms(&mut twin_f, 1)?[0];
+            let c_g = times_ms(&mut twin_g, 1)?[0];
             rf.push(c_f / median(&f));
             rg.push(c_g / median(&g));
             gf.extend(f);

@@ -223,6 +223,18 @@ pub struct VisibilityPlan {
     fwd_sums: bool,
 }
 
+/// Rows of partial sums in the sums buffer of a band of `cells` cells in `tiles` tiles: vis_sum's
+/// chunks, or one per tile where vis_forward_tiles writes them; the larger of the two.
+fn partial_rows(cells: u64, tiles: u64) -> u64 {
+    cells.div_ceil(SUM_CHUNK as u64).max(tiles)
+}
+
+/// Workgroups for `n` in a 1-D dispatch, split into y where x would pass 65535.
+fn grid_1d(n: u32) -> [u32; 3] {
+    let gx = n.min(65535);
+    [gx, n.div_ceil(gx.max(1)), 1]
+}
+
 fn n_values(k: usize) -> usize {
     2 * k + 3
 }
@@ -237,8 +249,7 @@ fn band_rows(h: usize, w: usize, k: usize, p: usize, tile_grad: bool, limit: u64
         let r = rows as u64;
         let tiles = tiles_x * r.div_ceil(TILE_H as u64);
         let cells = r * w as u64;
-        // partial sums: vis_sum's chunks, or one per tile (vis_forward_tiles)
-        let chunks = cells.div_ceil(SUM_CHUNK as u64).max(tiles);
+        let chunks = partial_rows(cells, tiles);
         // vb (K maps), logq (two floats a cell), bins, sums, partial
         let partial = if tile_grad { tiles * p as u64 * 16 } else { 0 };
         let biggest = [cells * 4 * k.max(2) as u64, tiles * (k + p) as u64 * 4, (1 + chunks) * nv * 4, partial];
@@ -364,7 +375,7 @@ impl VisibilityPlan {
             let bins = storage_buffer(ctx, "vis bins", tiles as u64 * (k + p) as u64 * 4);
             let vb = storage_buffer(ctx, "vis vb", cells * 4 * k as u64);
             let logq = storage_buffer(ctx, "vis logq", cells * 8);
-            let chunks = cells.div_ceil(SUM_CHUNK as u64).max(tiles as u64);
+            let chunks = partial_rows(cells, tiles as u64);
             let sums = storage_buffer(ctx, "vis sums", (1 + chunks) * nv * 4);
             let grad = storage_buffer(ctx, "vis grad", p as u64 * 16);
             let partial = storage_buffer(ctx, "vis partial", if tile_grad { tiles as u64 * p as u64 * 16 } else { 16 });
@@ -472,16 +483,27 @@ impl VisibilityPlan {
         Ok(())
     }
 
+    /// Tiles across and down one band.
+    fn tile_grid(&self, band: Band) -> (u32, u32) {
+        (self.width.div_ceil(TILE_W) as u32, band.rows.div_ceil(TILE_H) as u32)
+    }
+
+    /// vis_sum's chunks of one band.
+    fn sum_chunks(&self, band: Band) -> u32 {
+        (band.rows * self.width).div_ceil(SUM_CHUNK) as u32
+    }
+
     fn params(&self, band: Band, accumulate: bool) -> VisParams {
         let s = &self.sensor;
+        let (tiles_x, tiles_y) = self.tile_grid(band);
         VisParams {
             width: self.width as u32,
             band_rows: band.rows as u32,
             row0: band.row0 as u32,
             n_traj: self.n_traj as u32,
             n_poses: self.n_poses as u32,
-            tiles_x: self.width.div_ceil(TILE_W) as u32,
-            tiles_y: band.rows.div_ceil(TILE_H) as u32,
+            tiles_x,
+            tiles_y,
             accumulate: accumulate as u32,
             r_max: s.r_max as f32,
             half_fov: s.half_fov() as f32,
@@ -491,11 +513,7 @@ impl VisibilityPlan {
             eps_j: EPS_J as f32,
             n_values: n_values(self.n_traj) as u32,
             win: s.r_cut().ceil() as u32,
-            n_chunks: if self.fwd_sums {
-                (self.width.div_ceil(TILE_W) * band.rows.div_ceil(TILE_H)) as u32
-            } else {
-                (band.rows * self.width).div_ceil(SUM_CHUNK) as u32
-            },
+            n_chunks: if self.fwd_sums { tiles_x * tiles_y } else { self.sum_chunks(band) },
             traj_group: self.traj_group as u32,
             grouped: (self.groups > 1) as u32,
             fwd_sums: self.fwd_sums as u32,
@@ -510,8 +528,7 @@ impl VisibilityPlan {
         reduce: bool,
         grad: bool,
     ) -> Vec<(&'static str, &'k wgpu::ComputePipeline, [u32; 3])> {
-        let tiles_x = self.width.div_ceil(TILE_W) as u32;
-        let tiles_y = band.rows.div_ceil(TILE_H) as u32;
+        let (tiles_x, tiles_y) = self.tile_grid(band);
         let (k, p) = (self.n_traj as u32, self.n_poses as u32);
         let mut d = vec![
             ("vis_poses", &kernels.poses, [p.div_ceil(64), 1, 1]),
@@ -519,27 +536,20 @@ impl VisibilityPlan {
             (kernels.forward_name, &kernels.forward, [tiles_x, tiles_y, self.groups as u32]),
         ];
         if self.groups > 1 {
-            let wg = (band.rows * self.width).div_ceil(64) as u32;
-            let gx = wg.min(65535);
-            d.push(("vis_union", &kernels.union, [gx, wg.div_ceil(gx), 1]));
+            d.push(("vis_union", &kernels.union, grid_1d((band.rows * self.width).div_ceil(64) as u32)));
         }
         if reduce {
             if !self.fwd_sums {
-                let chunks = (band.rows * self.width).div_ceil(SUM_CHUNK) as u32;
-                d.push(("vis_sum", &kernels.sum, [chunks, k + 1, 1]));
+                d.push(("vis_sum", &kernels.sum, [self.sum_chunks(band), k + 1, 1]));
             }
             d.push(("vis_reduce", &kernels.reduce, [n_values(self.n_traj) as u32, 1, 1]));
         }
         if grad {
             if let (true, Some((tiles, gather))) = (self.tile_grad, &kernels.tiles) {
                 d.push(("vis_grad_tiles", tiles, [tiles_x, tiles_y, self.groups as u32]));
-                let wg = p.div_ceil(64);
-                let gx = wg.min(65535);
-                d.push(("vis_grad_gather", gather, [gx, wg.div_ceil(gx), 1]));
+                d.push(("vis_grad_gather", gather, grid_1d(p.div_ceil(64))));
             } else {
-                let groups = p.div_ceil(GRAD_POSES);
-                let gx = groups.min(65535);
-                d.push((kernels.grad_name, &kernels.grad, [gx, groups.div_ceil(gx), 1]));
+                d.push((kernels.grad_name, &kernels.grad, grid_1d(p.div_ceil(GRAD_POSES))));
             }
         }
         d
