@@ -5,7 +5,7 @@ mod common;
 use diffippo_gpu::belief::clip::{ClipConfig, ClipWeights};
 use diffippo_gpu::gpu::GpuContext;
 use diffippo_gpu::kernels::clip::GpuClip;
-use diffippo_gpu::kernels::nn::GemmPath;
+use diffippo_gpu::kernels::nn::{GemmPath, NnKernels};
 use diffippo_gpu::reference::clip::CandleClip;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -52,6 +52,12 @@ fn towers_match_candle_transformers() {
         eprintln!("{gemm:?} path");
         towers_match_on(&ctx, &reference, GpuClip::with_gemm(&ctx, w.clone(), gemm).unwrap(), &mut rng);
     }
+    // and the plain twins of the 8-lane subgroup kernels (nn_gemm, nn_attn_rows), which
+    // adapters without such subgroups run on the direct path
+    eprintln!("Direct path without subgroups");
+    let plain = NnKernels::with_subgroups(&ctx, false).unwrap().with_gemm(GemmPath::Direct);
+    assert!(!plain.subgroups);
+    towers_match_on(&ctx, &reference, GpuClip::with_kernels(&ctx, w.clone(), plain).unwrap(), &mut rng);
 }
 
 fn towers_match_on(ctx: &GpuContext, reference: &CandleClip, gpu: GpuClip, rng: &mut ChaCha8Rng) {

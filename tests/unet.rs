@@ -26,19 +26,28 @@ fn f64s(v: &[f32]) -> Vec<f64> {
 }
 
 fn whole_network(cfg: UnetConfig, b: usize, t: usize, h: usize, w: usize) {
-    whole_network_on(cfg, b, t, h, w, None)
+    whole_network_on(cfg, b, t, h, w, None, true)
 }
 
-fn whole_network_on(cfg: UnetConfig, b: usize, t: usize, h: usize, w: usize, gemm: Option<GemmPath>) {
+/// `subgroups` false: the plain twins of the 8-lane subgroup kernels.
+fn whole_network_on(
+    cfg: UnetConfig,
+    b: usize,
+    t: usize,
+    h: usize,
+    w: usize,
+    gemm: Option<GemmPath>,
+    subgroups: bool,
+) {
     let Some(ctx) = common::gpu() else { return };
     let s = seed();
     let mut rng = ChaCha8Rng::seed_from_u64(s);
     let weights = Weights::random(&cfg, s ^ 1).unwrap();
-    let mut kernels = NnKernels::new(&ctx).unwrap();
+    let mut kernels = NnKernels::with_subgroups(&ctx, subgroups).unwrap();
     if let Some(g) = gemm {
         kernels = kernels.with_gemm(g);
     }
-    eprintln!("GEMM path {:?}", kernels.gemm);
+    eprintln!("GEMM path {:?}, subgroups {}", kernels.gemm, kernels.subgroups);
     let net = GpuUnet::new(&ctx, &kernels, &weights, b, t, h, w).unwrap();
     let belief: Vec<f32> = (0..h * w).map(|_| rng.random_range(0.0f32..1.0)).collect();
     let x = randn(&mut rng, b * t * cfg.transition_dim);
@@ -58,8 +67,10 @@ fn tiny_network_matches_candle() {
 #[test]
 fn both_gemm_paths_match_candle() {
     // whichever path the adapter picks by default, the other one is checked here too
-    whole_network_on(UnetConfig::tiny(), 2, 24, 30, 34, Some(GemmPath::Tiled));
-    whole_network_on(UnetConfig::tiny(), 2, 24, 30, 34, Some(GemmPath::Direct));
+    whole_network_on(UnetConfig::tiny(), 2, 24, 30, 34, Some(GemmPath::Tiled), true);
+    whole_network_on(UnetConfig::tiny(), 2, 24, 30, 34, Some(GemmPath::Direct), true);
+    // the direct path's plain kernels, which stand in for the 8-lane subgroup ones elsewhere
+    whole_network_on(UnetConfig::tiny(), 2, 24, 30, 34, Some(GemmPath::Direct), false);
 }
 
 mod layers {
@@ -269,6 +280,10 @@ mod layers {
         let reference = CandleUnet::new(&weights).unwrap();
         let tok = randn(&mut rng, 1024 * weights.config.mid_dim());
         cross_attention_matches(&s, &weights, &reference, &mut rng, &tok, 3, "cross-attention over 1024 tokens");
+        // the plain attention rows, which stand in for the 8-lane subgroup kernel elsewhere
+        let plain = Setup { kernels: NnKernels::with_subgroups(&s.ctx, false).unwrap(), ..s };
+        let what = "cross-attention over 1024 tokens, no subgroups";
+        cross_attention_matches(&plain, &weights, &reference, &mut rng, &tok, 3, what);
     }
 }
 

@@ -351,7 +351,8 @@ pub struct ClipBenchReport {
 /// kernel kind to stderr, each line starting with `what`.
 fn print_profile(what: &str, graph: &Graph, ctx: &GpuContext, kernels: &NnKernels) -> Result<()> {
     let mut by: std::collections::BTreeMap<String, (f64, usize)> = Default::default();
-    for (_, kk, ms) in graph.profile(ctx, kernels)? {
+    for (label, kk, ms) in graph.profile(ctx, kernels)? {
+        if std::env::var_os("PROF_ALL").is_some() { eprintln!("OP {kk:?} {label} {ms:.3}"); }
         let e = by.entry(format!("{kk:?}")).or_default();
         e.0 += ms;
         e.1 += 1;

@@ -100,7 +100,11 @@ impl GpuClip {
 
     /// The towers with the GEMM path (and with it the attention kernel) forced; tests run both.
     pub fn with_gemm(ctx: &GpuContext, weights: ClipWeights, gemm: GemmPath) -> Result<Self> {
-        let kernels = NnKernels::new(ctx)?.with_gemm(gemm);
+        Self::with_kernels(ctx, weights, NnKernels::new(ctx)?.with_gemm(gemm))
+    }
+
+    /// The towers on given kernels (tests: the plain twins of the subgroup kernels).
+    pub fn with_kernels(ctx: &GpuContext, weights: ClipWeights, kernels: NnKernels) -> Result<Self> {
         let bufs = upload_clip(ctx, &weights, kernels.gemm)?;
         Ok(GpuClip { weights, bufs, kernels })
     }

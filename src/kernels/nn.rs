@@ -16,6 +16,7 @@ pub enum Kernel {
     LinAttn,
     CrossAttn,
     AttnRows,
+    AttnRowsSg,
     Conv2d,
     Pool,
     TimeEmb,
@@ -32,7 +33,7 @@ pub enum Kernel {
     DiffPoses,
 }
 
-const KERNELS: [(Kernel, &str); 22] = [
+const KERNELS: [(Kernel, &str); 23] = [
     (Kernel::Conv1d, "nn_conv1d"),
     (Kernel::Linear, "nn_linear"),
     (Kernel::GroupNorm, "nn_groupnorm"),
@@ -41,6 +42,7 @@ const KERNELS: [(Kernel, &str); 22] = [
     (Kernel::LinAttn, "nn_linattn"),
     (Kernel::CrossAttn, "nn_xattn"),
     (Kernel::AttnRows, "nn_attn_rows"),
+    (Kernel::AttnRowsSg, "nn_attn_rows_sg"),
     (Kernel::Conv2d, "nn_conv2d"),
     (Kernel::Pool, "nn_pool"),
     (Kernel::TimeEmb, "nn_timeemb"),
@@ -89,12 +91,18 @@ pub struct NnKernels {
     pub layout: wgpu::BindGroupLayout,
     pipelines: Vec<wgpu::ComputePipeline>,
     pub gemm: GemmPath,
-    /// The direct path uses nn_gemm_sg (subgroups of exactly 8 lanes).
+    /// The direct path uses nn_gemm_sg and nn_attn_rows_sg (subgroups of exactly 8 lanes).
     pub subgroups: bool,
 }
 
 impl NnKernels {
     pub fn new(ctx: &GpuContext) -> Result<Self> {
+        Self::with_subgroups(ctx, true)
+    }
+
+    /// The kernels, with the 8-lane subgroup variants (nn_gemm_sg, nn_attn_rows_sg) where
+    /// `allow` and the adapter has them, else their plain twins (tests run both).
+    pub fn with_subgroups(ctx: &GpuContext, allow: bool) -> Result<Self> {
         let storage = |binding: u32, read_only: bool| wgpu::BindGroupLayoutEntry {
             binding,
             visibility: wgpu::ShaderStages::COMPUTE,
@@ -120,16 +128,21 @@ impl NnKernels {
         let layout = ctx
             .device
             .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some("nn"), entries: &entries });
-        // nn_gemm_sg broadcasts from constant lanes 0..7 to the lanes of one m block, so it
-        // needs subgroups of exactly 8 lanes (llvmpipe on AVX2).
-        let sg = ctx.device.features().contains(wgpu::Features::SUBGROUP)
+        // nn_gemm_sg and nn_attn_rows_sg broadcast from constant lanes 0..7 to the lanes of
+        // one block, so they need subgroups of exactly 8 lanes (llvmpipe on AVX2).
+        let sg = allow
+            && ctx.device.features().contains(wgpu::Features::SUBGROUP)
             && ctx.info.subgroup_min_size == 8
             && ctx.info.subgroup_max_size == 8;
         let pipelines = KERNELS
             .iter()
             .map(|(k, n)| {
-                // without subgroups the plain kernel stands in for the subgroup one
-                let n = if *k == Kernel::GemmSg && !sg { "nn_gemm" } else { n };
+                // without subgroups the plain kernels stand in for the subgroup ones
+                let n = match k {
+                    Kernel::GemmSg if !sg => "nn_gemm",
+                    Kernel::AttnRowsSg if !sg => "nn_attn_rows",
+                    _ => n,
+                };
                 ctx.pipeline(n, &layout)
             })
             .collect::<Result<Vec<_>>>()?;

@@ -527,11 +527,17 @@ impl<'a> Builder<'a> {
             .u(10, a.kv_per_batch)
             .u(11, a.causal as usize);
         let slots = Slots { src: Some(q), src2: Some(kv), ..Default::default() };
-        // R rows of one batch element and head an invocation (nn_attn_rows.wgsl)
-        let r = crate::gpu::shaders::consts::nn_attn_rows::R as usize;
-        let invocations = a.rows.div_ceil(a.seq) * a.seq.div_ceil(r) * a.heads;
+        // R rows of one batch element and head an invocation (nn_attn_rows.wgsl); the
+        // subgroup variant pads each batch element and head to whole 8-lane subgroups
+        use crate::gpu::shaders::consts::{nn_attn_rows, nn_attn_rows_sg};
+        let (kernel, groups) = if self.kernels.subgroups {
+            (Kernel::AttnRowsSg, a.seq.div_ceil(nn_attn_rows_sg::R as usize).next_multiple_of(8))
+        } else {
+            (Kernel::AttnRows, a.seq.div_ceil(nn_attn_rows::R as usize))
+        };
+        let invocations = a.rows.div_ceil(a.seq) * groups * a.heads;
         let grid = [invocations.div_ceil(16) as u32, 1, 1];
-        self.graph.push(self.ctx, self.kernels, Kernel::AttnRows, label, words, slots, out, grid);
+        self.graph.push(self.ctx, self.kernels, kernel, label, words, slots, out, grid);
         true
     }
 
