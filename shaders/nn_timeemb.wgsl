@@ -1,6 +1,7 @@
-// Sinusoidal embedding of the diffusion step k for every batch row: (B, dim) with
-// [sin(k f_n), cos(k f_n)], f_n = exp(-ln(10000) n / (dim / 2 - 1)).
-// Words: 0 B, 1 dim, 2 k (f32).
+// Sinusoidal embedding of the diffusion step k_r of every row r: (B, dim) with
+// [sin(k_r f_n), cos(k_r f_n)], f_n = exp(-ln(10000) n / (dim / 2 - 1)), k_r = k0 + r dk
+// (dk = 0: one step for the whole batch; k0 = 0, dk = 1: the table of every step).
+// Words: 0 B, 1 dim, 2 k0 (f32), 3 dk (f32).
 #import nn_bindings
 
 @compute @workgroup_size(64)
@@ -13,7 +14,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x % dim;
     let n = i % half;
     let f = exp(-log(10000.0) * f32(n) / f32(half - 1u));
-    let a = pf(2u) * f;
+    let a = (pf(2u) + f32(gid.x / dim) * pf(3u)) * f;
     if i < half {
         dst[gid.x] = sin(a);
     } else {

@@ -51,12 +51,19 @@ fn whole_network_on(
     let net = GpuUnet::new(&ctx, &kernels, &weights, b, t, h, w).unwrap();
     let belief: Vec<f32> = (0..h * w).map(|_| rng.random_range(0.0f32..1.0)).collect();
     let x = randn(&mut rng, b * t * cfg.transition_dim);
-    let k = rng.random_range(0..cfg.n_timesteps) as f32;
     net.set_belief(&ctx, &kernels, &belief).unwrap();
-    let got = net.denoise(&ctx, &kernels, &x, k as f64).unwrap();
     let reference = CandleUnet::new(&weights).unwrap();
-    let want = reference.forward(&x, b, t, k, &belief, h, w).unwrap();
-    common::assert_close("unet eps", &f64s(&got), &f64s(&want), 1e-4, 1e-4);
+    // two steps on the same encoders: each evaluation takes its own row of the per-plan
+    // conditioning table
+    let k1 = rng.random_range(0..cfg.n_timesteps);
+    let k2 = (k1 + 1 + rng.random_range(0..cfg.n_timesteps - 1)) % cfg.n_timesteps;
+    for k in [k1, k2] {
+        let got = net.denoise(&ctx, &kernels, &x, k).unwrap();
+        let want = reference.forward(&x, b, t, k as f32, &belief, h, w).unwrap();
+        common::assert_close(&format!("unet eps, step {k}"), &f64s(&got), &f64s(&want), 1e-4, 1e-4);
+    }
+    let err = net.denoise(&ctx, &kernels, &x, cfg.n_timesteps).unwrap_err().to_string();
+    assert!(err.contains("step") && err.contains(&cfg.n_timesteps.to_string()), "{err}");
 }
 
 #[test]
@@ -169,7 +176,7 @@ mod layers {
         }
         let emb2 = upload(&s.ctx, "emb2", &emb2);
         let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, &cfg, b);
-        let cond = Cond { buf: diffippo_gpu::kernels::nn::scratch(&s.ctx, "cond", b * rows), stride: rows, offsets };
+        let cond = Cond { buf: diffippo_gpu::kernels::nn::scratch(&s.ctx, "cond", b * rows), row_stride: rows, offsets };
         bl.linear("cond", &emb2, b, 1, [2 * td, 0, 1], 2 * td, rows, &cond.buf, [rows, 0, 1], 0, 1, None);
         let (x, xt) = act(&s.ctx, &mut rng, b, 16, t);
         let (x32, x32t) = act(&s.ctx, &mut rng, b, 32, t);

@@ -348,11 +348,11 @@ pub struct ClipBenchReport {
 }
 
 /// Times every dispatch of `graph` on its own (one submit each) and prints the sums per
-/// kernel kind to stderr, each line starting with `what`.
+/// kernel kind to stderr, each line starting with `what`; `-v` also logs every dispatch.
 fn print_profile(what: &str, graph: &Graph, ctx: &GpuContext, kernels: &NnKernels) -> Result<()> {
     let mut by: std::collections::BTreeMap<String, (f64, usize)> = Default::default();
     for (label, kk, ms) in graph.profile(ctx, kernels)? {
-        if std::env::var_os("PROF_ALL").is_some() { eprintln!("OP {kk:?} {label} {ms:.3}"); }
+        tracing::debug!(kernel = ?kk, label, ms, "dispatch timed");
         let e = by.entry(format!("{kk:?}")).or_default();
         e.0 += ms;
         e.1 += 1;
@@ -556,7 +556,7 @@ pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchR
             },
             a.repeats.min(3),
         )?;
-        net.set_step(&ctx, 75.0);
+        net.set_step(75)?;
         let step = || -> Result<()> {
             let mut enc = ctx.device.create_command_encoder(&Default::default());
             net.record(&kernels, &mut enc);

@@ -1323,7 +1323,7 @@ pub fn denoise(adapter: Option<&str>, a: &DenoiseArgs) -> Result<()> {
     let net = GpuUnet::new(&ctx, &kernels, &weights, shape[0], shape[1], belief.height, belief.width)
         .map_err(|e| Error::format(&file, e.to_string()))?;
     net.set_belief(&ctx, &kernels, &belief.weights())?;
-    let eps = net.denoise(&ctx, &kernels, &sample, a.step as f64)?;
+    let eps = net.denoise(&ctx, &kernels, &sample, a.step)?;
     let dims: Vec<u64> = shape.iter().map(|&d| d as u64).collect();
     crate::belief::write_npy_f32(&a.out, &dims, &eps)?;
     eprintln!("predicted noise {:?} -> {}", shape, a.out.display());

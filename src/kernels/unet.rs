@@ -34,11 +34,12 @@ pub struct Builder<'a> {
 }
 
 /// Where the block epilogues of one ResidualTemporalBlock find their conditioning in the
-/// `cond` buffer (rows of `stride` values per batch row).
+/// `cond` buffer: batch row b at b `row_stride` (0: one row for the whole batch), the block's
+/// values from its offset in the row.
 #[derive(Clone)]
 pub struct Cond {
     pub buf: wgpu::Buffer,
-    pub stride: usize,
+    pub row_stride: usize,
     pub offsets: HashMap<String, usize>,
 }
 
@@ -230,7 +231,7 @@ impl<'a> Builder<'a> {
         if let Some((c, rtb)) = cond {
             let off = c.offsets[rtb];
             flags |= 2 | 4;
-            words = words.u(6, off).u(7, c.stride).u(8, off + x.c).u(9, c.stride);
+            words = words.u(6, off).u(7, c.row_stride).u(8, off + x.c).u(9, c.row_stride);
         }
         let words = words.u(5, flags);
         let slots = Slots {
@@ -715,11 +716,18 @@ pub struct GpuUnet {
     pub horizon: usize,
     pub height: usize,
     pub width: usize,
-    /// Per plan: belief -> belief embedding (into `ctxin`) and token keys/values.
+    /// Per plan: belief -> belief embedding and token keys/values, then `cond_table`.
     pub encode: Graph,
-    /// Per step: x (+ k) -> eps.
+    /// Per step: x (+ the step's row of `cond_table`) -> eps.
     pub step: Graph,
-    time_op: usize,
+    /// Per plan (after the encoders, in `encode`): the conditioning rows of every diffusion
+    /// step (n_timesteps x `cond_rows`), as they depend only on the step and the belief.
+    cond_table: wgpu::Buffer,
+    /// The conditioning of the next evaluation: one row, shared by the batch.
+    cond: wgpu::Buffer,
+    cond_rows: usize,
+    /// Diffusion step of the next evaluation (its row of `cond_table`).
+    step_k: std::cell::Cell<usize>,
     pub belief: wgpu::Buffer,
     /// Input sample (B, C, T) channels-first.
     pub x: wgpu::Buffer,
@@ -765,8 +773,11 @@ impl GpuUnet {
         let td = cfg.time_dim;
         let bd = cfg.belief_dim;
         let (b, t) = (batch, horizon);
+        // one conditioning row per diffusion step: the time embedding of the step and the
+        // belief embedding, through time_mlp, context_proj and every block's time_mlp / FiLM
+        let steps = cfg.n_timesteps;
         let belief = scratch(ctx, "belief", height * width);
-        let ctxin = scratch(ctx, "ctxin", b * (td + bd));
+        let ctxin = scratch(ctx, "ctxin", steps * (td + bd));
         let kv = scratch(ctx, "kv", tokens * 2 * cfg.cross_heads * cfg.cross_dim_head);
 
         // ---- per-plan encoders ----
@@ -777,8 +788,8 @@ impl GpuUnet {
             (h, hh, ww, c) = (o, a, bb, co);
         }
         let pooled = eb.pool("belief pool", &h, c, hh, ww, 1, false);
-        // the same embedding for every batch row (x row stride 0), into ctxin[:, td..]
-        eb.linear("belief_encoder.net.8", &pooled, b, 1, [0, 0, 1], c, bd, &ctxin, [td + bd, 0, 1], td, 1, None);
+        // the same embedding for every step's row (x row stride 0), into ctxin[:, td..]
+        eb.linear("belief_encoder.net.8", &pooled, steps, 1, [0, 0, 1], c, bd, &ctxin, [td + bd, 0, 1], td, 1, None);
         let (mut h, mut hh, mut ww, mut c) = (belief.clone(), height, width, 1);
         let chans: Vec<usize> = cfg.token_channels.iter().copied().chain(std::iter::once(cfg.mid_dim())).collect();
         for (i, &co) in chans.iter().enumerate() {
@@ -802,29 +813,33 @@ impl GpuUnet {
             0,
             None,
         );
-        let encode = eb.graph;
-
-        // ---- per-step network ----
-        let mut sb = Builder::new(ctx, kernels, &wbufs, &cfg, b);
-        let te = scratch(ctx, "time emb", b * td);
-        let time_op = sb.graph.push(
+        // the conditioning table: row k for diffusion step k
+        let te = scratch(ctx, "time emb", steps * td);
+        eb.graph.push(
             ctx,
             kernels,
             Kernel::TimeEmb,
             "time emb",
-            Words::default().u(0, b).u(1, td).f(2, 0.0),
+            Words::default().u(0, steps).u(1, td).f(2, 0.0).f(3, 1.0),
             Slots::default(),
             &te,
-            [(b * td).div_ceil(64) as u32, 1, 1],
+            [(steps * td).div_ceil(64) as u32, 1, 1],
         );
-        let h1 = scratch(ctx, "time hidden", b * 4 * td);
-        sb.linear("time_mlp.1", &te, b, 1, [td, 0, 1], td, 4 * td, &h1, [4 * td, 0, 1], 0, 1 | 4, None);
-        sb.linear("time_mlp.3", &h1, b, 1, [4 * td, 0, 1], 4 * td, td, &ctxin, [td + bd, 0, 1], 0, 1, None);
-        let emb2 = scratch(ctx, "emb, mish(emb)", b * 2 * td);
-        sb.linear("context_proj", &ctxin, b, 1, [td + bd, 0, 1], td + bd, td, &emb2, [2 * td, 0, 1], 0, 1, None);
-        sb.linear("context_proj", &ctxin, b, 1, [td + bd, 0, 1], td + bd, td, &emb2, [2 * td, 0, 1], td, 1 | 4, None);
-        let cond = Cond { buf: scratch(ctx, "cond", b * cond_rows), stride: cond_rows, offsets };
-        sb.linear("cond", &emb2, b, 1, [2 * td, 0, 1], 2 * td, cond_rows, &cond.buf, [cond_rows, 0, 1], 0, 1, None);
+        let h1 = scratch(ctx, "time hidden", steps * 4 * td);
+        let s = steps;
+        eb.linear("time_mlp.1", &te, s, 1, [td, 0, 1], td, 4 * td, &h1, [4 * td, 0, 1], 0, 1 | 4, None);
+        eb.linear("time_mlp.3", &h1, s, 1, [4 * td, 0, 1], 4 * td, td, &ctxin, [td + bd, 0, 1], 0, 1, None);
+        let emb2 = scratch(ctx, "emb, mish(emb)", steps * 2 * td);
+        eb.linear("context_proj", &ctxin, s, 1, [td + bd, 0, 1], td + bd, td, &emb2, [2 * td, 0, 1], 0, 1, None);
+        eb.linear("context_proj", &ctxin, s, 1, [td + bd, 0, 1], td + bd, td, &emb2, [2 * td, 0, 1], td, 1 | 4, None);
+        let cond_table = scratch(ctx, "cond table", steps * cond_rows);
+        eb.linear("cond", &emb2, s, 1, [2 * td, 0, 1], 2 * td, cond_rows, &cond_table, [cond_rows, 0, 1], 0, 1, None);
+        let encode = eb.graph;
+
+        // ---- per-step network ----
+        let mut sb = Builder::new(ctx, kernels, &wbufs, &cfg, b);
+        // the step's row of the table, copied in by `record`, serves every batch row
+        let cond = Cond { buf: scratch(ctx, "cond", cond_rows), row_stride: 0, offsets };
 
         let x = Act { buf: scratch(ctx, "x", b * cfg.transition_dim * t), c: cfg.transition_dim, t };
         let dims = cfg.dims();
@@ -865,7 +880,10 @@ impl GpuUnet {
             width,
             encode,
             step: sb.graph,
-            time_op,
+            cond_table,
+            cond: cond.buf,
+            cond_rows,
+            step_k: Default::default(),
             belief,
             x: x.buf,
             eps: eps.buf,
@@ -890,26 +908,35 @@ impl GpuUnet {
         })
     }
 
-    /// Sets the diffusion step of the next evaluation.
-    pub fn set_step(&self, ctx: &GpuContext, k: f64) {
-        let w = Words::default().u(0, self.batch).u(1, self.config.time_dim).f(2, k);
-        self.step.set_words(ctx, self.time_op, w);
+    /// Sets the diffusion step of the next evaluation (0 = least noisy, below n_timesteps).
+    pub fn set_step(&self, k: usize) -> Result<()> {
+        if k >= self.config.n_timesteps {
+            return Err(Error::invalid(
+                "step",
+                format!("{k} is beyond the network's {} diffusion steps", self.config.n_timesteps),
+            ));
+        }
+        self.step_k.set(k);
+        Ok(())
     }
 
-    /// Records one network evaluation (x -> eps) into `enc`.
+    /// Records one network evaluation (x -> eps) into `enc`: the step's conditioning row, then
+    /// the network.
     pub fn record(&self, kernels: &NnKernels, enc: &mut wgpu::CommandEncoder) {
+        let row = (self.cond_rows * 4) as u64;
+        enc.copy_buffer_to_buffer(&self.cond_table, self.step_k.get() as u64 * row, &self.cond, 0, row);
         self.step.record(kernels, enc, 0..self.step.ops.len());
     }
 
     /// One evaluation on a (B, T, C) sample at step k (tests, `denoise`): uploads, runs, reads back
     /// (B, T, C).
-    pub fn denoise(&self, ctx: &GpuContext, kernels: &NnKernels, sample: &[f32], k: f64) -> Result<Vec<f32>> {
+    pub fn denoise(&self, ctx: &GpuContext, kernels: &NnKernels, sample: &[f32], k: usize) -> Result<Vec<f32>> {
         let (b, t, c) = (self.batch, self.horizon, self.config.transition_dim);
         if sample.len() != b * t * c {
             return Err(Error::invalid("sample", format!("{} values given, ({b}, {t}, {c}) expected", sample.len())));
         }
         ctx.queue.write_buffer(&self.x, 0, bytemuck::cast_slice(&to_channels_first(sample, b, t, c)));
-        self.set_step(ctx, k);
+        self.set_step(k)?;
         ctx.scoped("network evaluation", || {
             let mut enc = ctx.device.create_command_encoder(&Default::default());
             self.record(kernels, &mut enc);

@@ -388,7 +388,7 @@ impl GpuSampler {
                 width: w as f64,
                 height: h as f64,
             };
-            self.net.set_step(ctx, coefs.t as f64);
+            self.net.set_step(coefs.t)?;
             self.ops.set_words(ctx, self.step_op, step_words(n, c, t, &inputs, inpaint));
             if guided {
                 let pw = Words::default()
