@@ -1,6 +1,7 @@
 // The B operand of nn_gemm, Kd x N4 (n contiguous, zero past N), from
 //   mode 0: Conv1d / ConvTranspose1d input concat(src (C1), src2 (C2)) of (B, C, Tin):
-//           row kk = ci K + j, column n = b Tout + t;
+//           row kk = ci K + j, column n = b Tout + t (nn_im2col_conv writes the same for
+//           the Conv1ds with K <= 5 and stride 1 or 2, four columns an invocation);
 //   mode 1: a strided matrix x[(n / T) sb + (n % T) st + i si] (Linear), optionally Mish'ed;
 //   mode 2: Conv2d 3 x 3 stride 2 pad 1 of src (1, C, H, W): row kk = (ci 3 + ky) 3 + kx,
 //           column n = oy Wo + ox;
@@ -38,20 +39,6 @@ fn conv1d_at(ci: u32, j: u32, b: u32, t: u32) -> f32 {
     return src2[(b * c2 + ci - c1) * tin + u32(tt)];
 }
 
-// One tap of the unrolled Conv1d: input position tt of the row at `row` (in src, or src2 when
-// `first` is false), 0 outside the input, to dst[at].
-fn tap(first: bool, row: u32, tt: i32, tin: u32, at: u32) {
-    var v = 0.0;
-    if tt >= 0 && tt < i32(tin) {
-        if first {
-            v = src[row + u32(tt)];
-        } else {
-            v = src2[row + u32(tt)];
-        }
-    }
-    dst[at] = v;
-}
-
 @compute @workgroup_size(64)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     // one invocation per column n walks its whole column (kk counted up through nested loops,
@@ -64,39 +51,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let mode = pu(0u);
     var kk = 0u;
-    if mode == 0u && pu(11u) == 0u && pu(8u) <= 5u {
-        // Conv1d with K <= 5 (all of the UNet's): the taps of one input channel unrolled, as
-        // llvmpipe pays about a dozen multiply-adds' worth per loop iteration
-        let tout = pu(7u);
-        let b = n / tout;
-        let k = pu(8u);
-        let c1 = pu(4u);
-        let c2 = pu(5u);
-        let tin = pu(6u);
-        let t0 = i32((n % tout) * pu(9u)) - i32(pu(10u));
-        for (var ci = 0u; ci < c1 + c2; ci++) {
-            var row: u32;
-            if ci < c1 {
-                row = (b * c1 + ci) * tin;
-            } else {
-                row = (b * c2 + ci - c1) * tin;
-            }
-            tap(ci < c1, row, t0, tin, kk * n4 + n);
-            if k > 1u {
-                tap(ci < c1, row, t0 + 1, tin, (kk + 1u) * n4 + n);
-            }
-            if k > 2u {
-                tap(ci < c1, row, t0 + 2, tin, (kk + 2u) * n4 + n);
-            }
-            if k > 3u {
-                tap(ci < c1, row, t0 + 3, tin, (kk + 3u) * n4 + n);
-            }
-            if k > 4u {
-                tap(ci < c1, row, t0 + 4, tin, (kk + 4u) * n4 + n);
-            }
-            kk += k;
-        }
-    } else if mode == 0u {
+    if mode == 0u {
         let tout = pu(7u);
         let b = n / tout;
         let t = n % tout;

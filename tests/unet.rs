@@ -130,9 +130,10 @@ mod layers {
     #[test]
     fn conv1d_kernels() {
         let Some((s, mut rng)) = setup() else { return };
-        let (b, t) = (3, 16);
+        let (b, t) = (3, 18);
         let wb = upload_weights(&s.ctx, &s.weights, s.kernels.gemm).unwrap().0;
-        // k5 pad 2 (block conv), concat input, k1 residual, k3 stride 2 (downsample)
+        // k5 pad 2 (block conv), concat input, k1 residual, k3 stride 2 (downsample); T = 18
+        // and 9 leave column quads that straddle two batch elements (nn_im2col_conv)
         let (x, xt) = act(&s.ctx, &mut rng, b, 32, t);
         let (x2, x2t) = act(&s.ctx, &mut rng, b, 32, t);
         let (xs, xst) = act(&s.ctx, &mut rng, b, 16, t);

@@ -23,6 +23,7 @@ pub enum Kernel {
     Gemm,
     GemmSg,
     Im2col,
+    Im2colConv,
     Embed,
     Mha,
     Gather,
@@ -33,7 +34,7 @@ pub enum Kernel {
     DiffPoses,
 }
 
-const KERNELS: [(Kernel, &str); 23] = [
+const KERNELS: [(Kernel, &str); 24] = [
     (Kernel::Conv1d, "nn_conv1d"),
     (Kernel::Linear, "nn_linear"),
     (Kernel::GroupNorm, "nn_groupnorm"),
@@ -49,6 +50,7 @@ const KERNELS: [(Kernel, &str); 23] = [
     (Kernel::Gemm, "nn_gemm"),
     (Kernel::GemmSg, "nn_gemm_sg"),
     (Kernel::Im2col, "nn_im2col"),
+    (Kernel::Im2colConv, "nn_im2col_conv"),
     (Kernel::Embed, "nn_embed"),
     (Kernel::Mha, "nn_mha"),
     (Kernel::Gather, "nn_gather"),

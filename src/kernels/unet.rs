@@ -104,9 +104,16 @@ impl<'a> Builder<'a> {
         let col = self.col(kd * n4);
         let gw = gather.u(1, n4).u(2, kd).u(3, n);
         let slots = Slots { src: Some(src), src2, ..Default::default() };
-        // one invocation per column
-        let groups = [n.div_ceil(64) as u32, 1, 1];
-        self.graph.push(self.ctx, self.kernels, Kernel::Im2col, label, gw, slots, &col, groups);
+        // Conv1d with K <= 5 and stride 1 or 2 (mode 0, not transposed): nn_im2col_conv, four
+        // columns an invocation; everything else nn_im2col, one column an invocation
+        let w = &gather.0;
+        if w[0] == 0 && w[11] == 0 && w[8] <= 5 && (1..=2).contains(&w[9]) {
+            let groups = [(n4 / 4).div_ceil(64) as u32, 1, 1];
+            self.graph.push(self.ctx, self.kernels, Kernel::Im2colConv, label, gw, slots, &col, groups);
+        } else {
+            let groups = [n.div_ceil(64) as u32, 1, 1];
+            self.graph.push(self.ctx, self.kernels, Kernel::Im2col, label, gw, slots, &col, groups);
+        }
         let words = Words::default()
             .u(0, m)
             .u(1, n)

@@ -1,0 +1,138 @@
+// The B operand of nn_gemm for a Conv1d with K <= 5 and stride 1 or 2 (every non-transposed
+// convolution of the UNet), the same matrix as nn_im2col mode 0 (row kk = ci K + j, column
+// n = b Tout + t, Kd x N4), four columns an invocation written as one vec4 per row (the
+// padding columns N..N4 get 0). Where the four columns lie in one batch element, each input
+// channel's window of 3 stride + K inputs is loaded once and feeds all K taps (8 loads for
+// K = 5 instead of 20): on llvmpipe every storage access with a per-lane address is a loop
+// over the lanes, and this kernel is nothing but such accesses. Input channels of src and of
+// src2 are walked in two loops, so no access picks its buffer per lane.
+// Words (as nn_im2col mode 0): 1 N4, 2 Kd, 3 N, 4 C1, 5 C2, 6 Tin, 7 Tout, 8 K, 9 stride,
+// 10 pad.
+struct NnParams {
+    w: array<vec4<u32>, 4>,
+}
+
+@group(0) @binding(0) var<uniform> prm: NnParams;
+@group(0) @binding(1) var<storage, read> src: array<f32>;
+@group(0) @binding(2) var<storage, read> src2: array<f32>;
+@group(0) @binding(7) var<storage, read_write> dst: array<vec4<f32>>;
+
+fn pu(i: u32) -> u32 {
+    return prm.w[i / 4u][i % 4u];
+}
+
+// Input tt of the row starting at `row` of src (`first`) or src2; 0 outside 0..tin. The
+// index is clamped instead of branched on, so the load is always in bounds.
+fn ld(first: bool, row: u32, tt: i32, tin: u32) -> f32 {
+    let at = row + u32(clamp(tt, 0, i32(tin) - 1));
+    var v: f32;
+    if first {
+        v = src[at];
+    } else {
+        v = src2[at];
+    }
+    return select(0.0, v, tt >= 0 && tt < i32(tin));
+}
+
+// Rows kk0 .. kk0 + K of quad q for one input channel, all four columns in one batch element:
+// the window w_i = x[base + i] and tap j = (w_j, w_(j+s), w_(j+2s), w_(j+3s)).
+fn taps_shared(first: bool, row: u32, base: i32, tin: u32, kk0: u32, q: u32) {
+    let k = pu(8u);
+    let n4q = pu(1u) / 4u;
+    let w0 = ld(first, row, base, tin);
+    let w1 = ld(first, row, base + 1, tin);
+    let w2 = ld(first, row, base + 2, tin);
+    let w3 = ld(first, row, base + 3, tin);
+    if pu(9u) == 1u {
+        dst[kk0 * n4q + q] = vec4<f32>(w0, w1, w2, w3);
+        if k > 1u {
+            let w4 = ld(first, row, base + 4, tin);
+            dst[(kk0 + 1u) * n4q + q] = vec4<f32>(w1, w2, w3, w4);
+            if k > 2u {
+                let w5 = ld(first, row, base + 5, tin);
+                dst[(kk0 + 2u) * n4q + q] = vec4<f32>(w2, w3, w4, w5);
+                if k > 3u {
+                    let w6 = ld(first, row, base + 6, tin);
+                    dst[(kk0 + 3u) * n4q + q] = vec4<f32>(w3, w4, w5, w6);
+                    if k > 4u {
+                        let w7 = ld(first, row, base + 7, tin);
+                        dst[(kk0 + 4u) * n4q + q] = vec4<f32>(w4, w5, w6, w7);
+                    }
+                }
+            }
+        }
+    } else {
+        let w4 = ld(first, row, base + 4, tin);
+        let w5 = ld(first, row, base + 5, tin);
+        let w6 = ld(first, row, base + 6, tin);
+        dst[kk0 * n4q + q] = vec4<f32>(w0, w2, w4, w6);
+        if k > 1u {
+            let w7 = ld(first, row, base + 7, tin);
+            dst[(kk0 + 1u) * n4q + q] = vec4<f32>(w1, w3, w5, w7);
+            if k > 2u {
+                let w8 = ld(first, row, base + 8, tin);
+                dst[(kk0 + 2u) * n4q + q] = vec4<f32>(w2, w4, w6, w8);
+                if k > 3u {
+                    let w9 = ld(first, row, base + 9, tin);
+                    dst[(kk0 + 3u) * n4q + q] = vec4<f32>(w3, w5, w7, w9);
+                    if k > 4u {
+                        let w10 = ld(first, row, base + 10, tin);
+                        dst[(kk0 + 4u) * n4q + q] = vec4<f32>(w4, w6, w8, w10);
+                    }
+                }
+            }
+        }
+    }
+}
+
+// The same rows where the columns may lie in different batch elements or past N: column i
+// reads the row at rows[i] from its own start t0[i] (ok[i] false: 0).
+fn taps_apart(first: bool, rows: vec4<u32>, t0: vec4<i32>, ok: vec4<bool>, tin: u32, kk0: u32, q: u32) {
+    let n4q = pu(1u) / 4u;
+    for (var j = 0u; j < pu(8u); j++) {
+        let tt = t0 + vec4<i32>(i32(j));
+        let v = vec4<f32>(
+            ld(first, rows.x, tt.x, tin),
+            ld(first, rows.y, tt.y, tin),
+            ld(first, rows.z, tt.z, tin),
+            ld(first, rows.w, tt.w, tin),
+        );
+        dst[(kk0 + j) * n4q + q] = select(vec4<f32>(0.0), v, ok);
+    }
+}
+
+@compute @workgroup_size(64)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let q = gid.x;
+    if q >= pu(1u) / 4u {
+        return;
+    }
+    let n_all = pu(3u);
+    let tout = pu(7u);
+    let k = pu(8u);
+    let c1 = pu(4u);
+    let c2 = pu(5u);
+    let tin = pu(6u);
+    let s = pu(9u);
+    let pad = i32(pu(10u));
+    let n = vec4<u32>(4u * q) + vec4<u32>(0u, 1u, 2u, 3u);
+    let ok = n < vec4<u32>(n_all);
+    let nc = min(n, vec4<u32>(n_all - 1u));
+    let b = nc / tout;
+    let t0 = vec4<i32>((nc % tout) * s) - vec4<i32>(pad);
+    if all(ok) && b.x == b.w {
+        for (var ci = 0u; ci < c1; ci++) {
+            taps_shared(true, (b.x * c1 + ci) * tin, t0.x, tin, ci * k, q);
+        }
+        for (var ci = 0u; ci < c2; ci++) {
+            taps_shared(false, (b.x * c2 + ci) * tin, t0.x, tin, (c1 + ci) * k, q);
+        }
+    } else {
+        for (var ci = 0u; ci < c1; ci++) {
+            taps_apart(true, (b * c1 + vec4<u32>(ci)) * tin, t0, ok, tin, ci * k, q);
+        }
+        for (var ci = 0u; ci < c2; ci++) {
+            taps_apart(false, (b * c2 + vec4<u32>(ci)) * tin, t0, ok, tin, (c1 + ci) * k, q);
+        }
+    }
+}
