@@ -30,15 +30,7 @@ fn whole_network(cfg: UnetConfig, b: usize, t: usize, h: usize, w: usize) {
 }
 
 /// `subgroups` false: the plain twins of the 8-lane subgroup kernels.
-fn whole_network_on(
-    cfg: UnetConfig,
-    b: usize,
-    t: usize,
-    h: usize,
-    w: usize,
-    gemm: Option<GemmPath>,
-    subgroups: bool,
-) {
+fn whole_network_on(cfg: UnetConfig, b: usize, t: usize, h: usize, w: usize, gemm: Option<GemmPath>, subgroups: bool) {
     let Some(ctx) = common::gpu() else { return };
     let s = seed();
     let mut rng = ChaCha8Rng::seed_from_u64(s);
@@ -177,7 +169,8 @@ mod layers {
         }
         let emb2 = upload(&s.ctx, "emb2", &emb2);
         let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, &cfg, b);
-        let cond = Cond { buf: diffippo_gpu::kernels::nn::scratch(&s.ctx, "cond", b * rows), row_stride: rows, offsets };
+        let cond =
+            Cond { buf: diffippo_gpu::kernels::nn::scratch(&s.ctx, "cond", b * rows), row_stride: rows, offsets };
         bl.linear("cond", &emb2, b, 1, [2 * td, 0, 1], 2 * td, rows, &cond.buf, [rows, 0, 1], 0, 1, None);
         let (x, xt) = act(&s.ctx, &mut rng, b, 16, t);
         let (x32, x32t) = act(&s.ctx, &mut rng, b, 32, t);
