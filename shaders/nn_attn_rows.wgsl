@@ -17,13 +17,7 @@
 // reads the same N keys), 11 causal. The output row stride is heads dh.
 // Invocation i: head i / (batches groups), batch element and four rows from the rest, with
 // groups = ceil(L / 4) per batch element.
-#import nn_bindings
-
-const R: u32 = 4u;
-
-fn kv4(o: u32) -> vec4<f32> {
-    return vec4<f32>(src2[o], src2[o + 1u], src2[o + 2u], src2[o + 3u]);
-}
+#import attn_rows
 
 // The four rows' scores against the key at ko (q already scaled; chunk c of row r at
 // q[r * 16 + c]).
@@ -53,35 +47,21 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let h = i / (groups * batches);
     let bg = i % (groups * batches);
     let b = bg / groups;
-    // position in the batch element of this invocation's first row, and that row
-    let l0 = (bg % groups) * R;
-    let r0 = b * seq + l0;
-    // position of the last of this invocation's rows that exists (rows past the batch element
-    // or the end repeat it)
-    let last = min(min(seq, l0 + R), rows - b * seq) - 1u;
-    let scale = pf(4u);
+    let g = row_group(b, (bg % groups) * R);
+    let pos = g.pos;
     let chunks = dh / 4u;
-    let q_stride = pu(5u);
     let kv_stride = pu(6u);
     let causal = pu(11u) != 0u;
     var n_tok = pu(1u);
     if causal {
-        n_tok = min(n_tok, last + 1u);
+        n_tok = min(n_tok, g.last + 1u);
     }
     let kv0 = b * pu(10u) * kv_stride + h * dh;
     let k_off = pu(7u);
     let v_off = pu(8u);
-    // positions of the four rows (the causal limit of each)
-    let pos = vec4<u32>(l0, min(l0 + 1u, last), min(l0 + 2u, last), min(l0 + 3u, last));
-    // q[r * 16 + c]: chunk c of row r0 + r (rows past the last repeat it)
+    // q[r * 16 + c]: chunk c of row r (rows past the last repeat it)
     var q: array<vec4<f32>, 64>;
-    for (var r = 0u; r < R; r++) {
-        let qo = (b * seq + pos[r]) * q_stride + h * dh;
-        for (var c = 0u; c < chunks; c++) {
-            let o = qo + 4u * c;
-            q[r * 16u + c] = vec4<f32>(src[o], src[o + 1u], src[o + 2u], src[o + 3u]) * scale;
-        }
-    }
+    load_q(&q, b, g, h);
     var m = vec4<f32>(-3.4e38);
     for (var j = 0u; j < n_tok; j++) {
         let s = scores(&q, kv0 + j * kv_stride + k_off, chunks);
@@ -104,18 +84,5 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             acc[48u + c] += e.w * v;
         }
     }
-    let out_stride = heads * dh;
-    for (var r = 0u; r < R; r++) {
-        if l0 + r <= last {
-            let qo = (r0 + r) * out_stride + h * dh;
-            for (var c = 0u; c < chunks; c++) {
-                let o = qo + 4u * c;
-                let v = acc[r * 16u + c] / z[r];
-                dst[o] = v.x;
-                dst[o + 1u] = v.y;
-                dst[o + 2u] = v.z;
-                dst[o + 3u] = v.w;
-            }
-        }
-    }
+    store_rows(&acc, z, b, g, h);
 }

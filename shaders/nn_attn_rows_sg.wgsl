@@ -11,13 +11,7 @@
 // Invocation i: head i / (batches gp), batch element and four rows from the rest, with
 // groups = ceil(L / 4) row groups per batch element padded to gp = 8 ceil(groups / 8); the
 // padding lanes take part in the loads and write nothing.
-#import nn_bindings
-
-const R: u32 = 4u;
-
-fn kv4(o: u32) -> vec4<f32> {
-    return vec4<f32>(src2[o], src2[o + 1u], src2[o + 2u], src2[o + 3u]);
-}
+#import attn_rows
 
 // The four rows' partial scores (chunks q0..q3) against key chunk k.
 fn sc(q0: vec4<f32>, q1: vec4<f32>, q2: vec4<f32>, q3: vec4<f32>, k: vec4<f32>) -> vec4<f32> {
@@ -56,15 +50,10 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(subgroup_invocat
     let b = bg / gp;
     let g = bg % gp;
     let writes = g < groups;
-    // position in the batch element of this invocation's first row (padding lanes repeat
-    // the last group), and the last of its rows that exists (rows past the batch element or
-    // the end repeat it)
-    let l0 = min(g, groups - 1u) * R;
-    let r0 = b * seq + l0;
-    let last = min(min(seq, l0 + R), rows - b * seq) - 1u;
-    let scale = pf(4u);
+    // padding lanes repeat the last group
+    let rg = row_group(b, min(g, groups - 1u) * R);
+    let pos = rg.pos;
     let chunks = dh / 4u;
-    let q_stride = pu(5u);
     let kv_stride = pu(6u);
     let causal = pu(11u) != 0u;
     // the same for all lanes of the subgroup (a row's causal limit is applied per lane)
@@ -73,16 +62,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(subgroup_invocat
     let k_off = pu(7u);
     let v_off = pu(8u);
     let lane = sg_lane % 8u;
-    let pos = vec4<u32>(l0, min(l0 + 1u, last), min(l0 + 2u, last), min(l0 + 3u, last));
-    // q[r * 16 + c]: chunk c of row r0 + r (rows past the last repeat it)
+    // q[r * 16 + c]: chunk c of row r (rows past the last repeat it)
     var q: array<vec4<f32>, 64>;
-    for (var r = 0u; r < R; r++) {
-        let qo = (b * seq + pos[r]) * q_stride + h * dh;
-        for (var c = 0u; c < chunks; c++) {
-            let o = qo + 4u * c;
-            q[r * 16u + c] = vec4<f32>(src[o], src[o + 1u], src[o + 2u], src[o + 3u]) * scale;
-        }
-    }
+    load_q(&q, b, rg, h);
     var m = vec4<f32>(-3.4e38);
     var z = vec4<f32>(0.0);
     var acc: array<vec4<f32>, 64>;
@@ -155,21 +137,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(subgroup_invocat
                 + e4.w * v4 + e5.w * v5 + e6.w * v6 + e7.w * v7;
         }
     }
-    if !writes {
-        return;
-    }
-    let out_stride = heads * dh;
-    for (var r = 0u; r < R; r++) {
-        if l0 + r <= last {
-            let qo = (r0 + r) * out_stride + h * dh;
-            for (var c = 0u; c < chunks; c++) {
-                let o = qo + 4u * c;
-                let v = acc[r * 16u + c] / z[r];
-                dst[o] = v.x;
-                dst[o + 1u] = v.y;
-                dst[o + 2u] = v.z;
-                dst[o + 3u] = v.w;
-            }
-        }
+    if writes {
+        store_rows(&acc, z, b, rg, h);
     }
 }

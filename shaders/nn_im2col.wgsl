@@ -1,7 +1,7 @@
 // The B operand of nn_gemm, Kd x N4 (n contiguous, zero past N), from
 //   mode 0: Conv1d / ConvTranspose1d input concat(src (C1), src2 (C2)) of (B, C, Tin):
-//           row kk = ci K + j, column n = b Tout + t (nn_im2col_conv writes the same for
-//           the Conv1ds with K <= 5 and stride 1 or 2, four columns an invocation);
+//           row kk = ci K + j, column n = b Tout + t (mode 4, the same for Conv1ds with
+//           K <= 5 and stride 1 or 2, runs as nn_im2col_conv, four columns an invocation);
 //   mode 1: a strided matrix x[(n / T) sb + (n % T) st + i si] (Linear), optionally Mish'ed;
 //   mode 2: Conv2d 3 x 3 stride 2 pad 1 of src (1, C, H, W): row kk = (ci 3 + ky) 3 + kx,
 //           column n = oy Wo + ox;

@@ -6,7 +6,7 @@
 // K = 5 instead of 20): on llvmpipe every storage access with a per-lane address is a loop
 // over the lanes, and this kernel is nothing but such accesses. Input channels of src and of
 // src2 are walked in two loops, so no access picks its buffer per lane.
-// Words (as nn_im2col mode 0): 1 N4, 2 Kd, 3 N, 4 C1, 5 C2, 6 Tin, 7 Tout, 8 K, 9 stride,
+// Words (as nn_im2col mode 0; word 0, the mode, is 4 here and unread): 1 N4, 2 Kd, 3 N, 4 C1, 5 C2, 6 Tin, 7 Tout, 8 K, 9 stride,
 // 10 pad.
 struct NnParams {
     w: array<vec4<u32>, 4>,
@@ -34,61 +34,87 @@ fn ld(first: bool, row: u32, tt: i32, tin: u32) -> f32 {
     return select(0.0, v, tt >= 0 && tt < i32(tin));
 }
 
+// Row kk of quad q.
+fn put(kk: u32, q: u32, v: vec4<f32>) {
+    dst[kk * (pu(1u) / 4u) + q] = v;
+}
+
 // Rows kk0 .. kk0 + K of quad q for one input channel, all four columns in one batch element:
-// the window w_i = x[base + i] and tap j = (w_j, w_(j+s), w_(j+2s), w_(j+3s)).
-fn taps_shared(first: bool, row: u32, base: i32, tin: u32, kk0: u32, q: u32) {
+// the window w_i = x[base + i] and tap j = (w_j, w_(j+s), w_(j+2s), w_(j+3s)); stride 1.
+fn taps_shared1(first: bool, row: u32, base: i32, tin: u32, kk0: u32, q: u32) {
     let k = pu(8u);
-    let n4q = pu(1u) / 4u;
     let w0 = ld(first, row, base, tin);
     let w1 = ld(first, row, base + 1, tin);
     let w2 = ld(first, row, base + 2, tin);
     let w3 = ld(first, row, base + 3, tin);
+    put(kk0, q, vec4<f32>(w0, w1, w2, w3));
+    if k < 2u {
+        return;
+    }
+    let w4 = ld(first, row, base + 4, tin);
+    put(kk0 + 1u, q, vec4<f32>(w1, w2, w3, w4));
+    if k < 3u {
+        return;
+    }
+    let w5 = ld(first, row, base + 5, tin);
+    put(kk0 + 2u, q, vec4<f32>(w2, w3, w4, w5));
+    if k < 4u {
+        return;
+    }
+    let w6 = ld(first, row, base + 6, tin);
+    put(kk0 + 3u, q, vec4<f32>(w3, w4, w5, w6));
+    if k < 5u {
+        return;
+    }
+    let w7 = ld(first, row, base + 7, tin);
+    put(kk0 + 4u, q, vec4<f32>(w4, w5, w6, w7));
+}
+
+// The same at stride 2.
+fn taps_shared2(first: bool, row: u32, base: i32, tin: u32, kk0: u32, q: u32) {
+    let k = pu(8u);
+    let w0 = ld(first, row, base, tin);
+    let w1 = ld(first, row, base + 1, tin);
+    let w2 = ld(first, row, base + 2, tin);
+    let w3 = ld(first, row, base + 3, tin);
+    let w4 = ld(first, row, base + 4, tin);
+    let w5 = ld(first, row, base + 5, tin);
+    let w6 = ld(first, row, base + 6, tin);
+    put(kk0, q, vec4<f32>(w0, w2, w4, w6));
+    if k < 2u {
+        return;
+    }
+    let w7 = ld(first, row, base + 7, tin);
+    put(kk0 + 1u, q, vec4<f32>(w1, w3, w5, w7));
+    if k < 3u {
+        return;
+    }
+    let w8 = ld(first, row, base + 8, tin);
+    put(kk0 + 2u, q, vec4<f32>(w2, w4, w6, w8));
+    if k < 4u {
+        return;
+    }
+    let w9 = ld(first, row, base + 9, tin);
+    put(kk0 + 3u, q, vec4<f32>(w3, w5, w7, w9));
+    if k < 5u {
+        return;
+    }
+    let w10 = ld(first, row, base + 10, tin);
+    put(kk0 + 4u, q, vec4<f32>(w4, w6, w8, w10));
+}
+
+// One input channel's rows, all four columns in one batch element.
+fn taps_shared(first: bool, row: u32, base: i32, tin: u32, kk0: u32, q: u32) {
     if pu(9u) == 1u {
-        dst[kk0 * n4q + q] = vec4<f32>(w0, w1, w2, w3);
-        if k > 1u {
-            let w4 = ld(first, row, base + 4, tin);
-            dst[(kk0 + 1u) * n4q + q] = vec4<f32>(w1, w2, w3, w4);
-            if k > 2u {
-                let w5 = ld(first, row, base + 5, tin);
-                dst[(kk0 + 2u) * n4q + q] = vec4<f32>(w2, w3, w4, w5);
-                if k > 3u {
-                    let w6 = ld(first, row, base + 6, tin);
-                    dst[(kk0 + 3u) * n4q + q] = vec4<f32>(w3, w4, w5, w6);
-                    if k > 4u {
-                        let w7 = ld(first, row, base + 7, tin);
-                        dst[(kk0 + 4u) * n4q + q] = vec4<f32>(w4, w5, w6, w7);
-                    }
-                }
-            }
-        }
+        taps_shared1(first, row, base, tin, kk0, q);
     } else {
-        let w4 = ld(first, row, base + 4, tin);
-        let w5 = ld(first, row, base + 5, tin);
-        let w6 = ld(first, row, base + 6, tin);
-        dst[kk0 * n4q + q] = vec4<f32>(w0, w2, w4, w6);
-        if k > 1u {
-            let w7 = ld(first, row, base + 7, tin);
-            dst[(kk0 + 1u) * n4q + q] = vec4<f32>(w1, w3, w5, w7);
-            if k > 2u {
-                let w8 = ld(first, row, base + 8, tin);
-                dst[(kk0 + 2u) * n4q + q] = vec4<f32>(w2, w4, w6, w8);
-                if k > 3u {
-                    let w9 = ld(first, row, base + 9, tin);
-                    dst[(kk0 + 3u) * n4q + q] = vec4<f32>(w3, w5, w7, w9);
-                    if k > 4u {
-                        let w10 = ld(first, row, base + 10, tin);
-                        dst[(kk0 + 4u) * n4q + q] = vec4<f32>(w4, w6, w8, w10);
-                    }
-                }
-            }
-        }
+        taps_shared2(first, row, base, tin, kk0, q);
     }
 }
 
 // The same rows where the columns may lie in different batch elements or past N: column i
 // reads the row at rows[i] from its own start t0[i] (ok[i] false: 0).
 fn taps_apart(first: bool, rows: vec4<u32>, t0: vec4<i32>, ok: vec4<bool>, tin: u32, kk0: u32, q: u32) {
-    let n4q = pu(1u) / 4u;
     for (var j = 0u; j < pu(8u); j++) {
         let tt = t0 + vec4<i32>(i32(j));
         let v = vec4<f32>(
@@ -97,7 +123,7 @@ fn taps_apart(first: bool, rows: vec4<u32>, t0: vec4<i32>, ok: vec4<bool>, tin: 
             ld(first, rows.z, tt.z, tin),
             ld(first, rows.w, tt.w, tin),
         );
-        dst[(kk0 + j) * n4q + q] = select(vec4<f32>(0.0), v, ok);
+        put(kk0 + j, q, select(vec4<f32>(0.0), v, ok));
     }
 }
 

@@ -33,6 +33,10 @@ pub struct Builder<'a> {
     scratch_bytes: std::cell::Cell<u64>,
 }
 
+/// The im2col mode word of a Conv1d whose B operand nn_im2col_conv gathers (nn_im2col's
+/// mode 0 words; K <= 5, stride 1 or 2, not transposed).
+const CONV_QUADS: u32 = 4;
+
 /// Where the block epilogues of one ResidualTemporalBlock find their conditioning in the
 /// `cond` buffer: batch row b at b `row_stride` (0: one row for the whole batch), the block's
 /// values from its offset in the row.
@@ -104,10 +108,9 @@ impl<'a> Builder<'a> {
         let col = self.col(kd * n4);
         let gw = gather.u(1, n4).u(2, kd).u(3, n);
         let slots = Slots { src: Some(src), src2, ..Default::default() };
-        // Conv1d with K <= 5 and stride 1 or 2 (mode 0, not transposed): nn_im2col_conv, four
-        // columns an invocation; everything else nn_im2col, one column an invocation
-        let w = &gather.0;
-        if w[0] == 0 && w[11] == 0 && w[8] <= 5 && (1..=2).contains(&w[9]) {
+        // mode CONV_QUADS: nn_im2col_conv, four columns an invocation; the other modes
+        // nn_im2col, one column an invocation
+        if gather.0[0] == CONV_QUADS {
             let groups = [(n4 / 4).div_ceil(64) as u32, 1, 1];
             self.graph.push(self.ctx, self.kernels, Kernel::Im2colConv, label, gw, slots, &col, groups);
         } else {
@@ -177,7 +180,10 @@ impl<'a> Builder<'a> {
         let wname = format!("{p}.weight");
         let bname = format!("{p}.bias");
         if self.kernels.gemm == GemmPath::Direct {
+            // nn_im2col_conv takes K <= 5 at stride 1 or 2, nn_im2col (mode 0) the others
+            let quads = !transposed && k <= 5 && (1..=2).contains(&stride);
             let g = Words::default()
+                .u(0, if quads { CONV_QUADS as usize } else { 0 })
                 .u(4, x.c)
                 .u(5, c2)
                 .u(6, x.t)
@@ -535,13 +541,13 @@ impl<'a> Builder<'a> {
             .u(10, a.kv_per_batch)
             .u(11, a.causal as usize);
         let slots = Slots { src: Some(q), src2: Some(kv), ..Default::default() };
-        // R rows of one batch element and head an invocation (nn_attn_rows.wgsl); the
+        // R rows of one batch element and head an invocation (common/attn_rows.wgsl); the
         // subgroup variant pads each batch element and head to whole 8-lane subgroups
-        use crate::gpu::shaders::consts::{nn_attn_rows, nn_attn_rows_sg};
+        let groups = a.seq.div_ceil(crate::gpu::shaders::consts::attn_rows::R as usize);
         let (kernel, groups) = if self.kernels.subgroups {
-            (Kernel::AttnRowsSg, a.seq.div_ceil(nn_attn_rows_sg::R as usize).next_multiple_of(8))
+            (Kernel::AttnRowsSg, groups.next_multiple_of(8))
         } else {
-            (Kernel::AttnRows, a.seq.div_ceil(nn_attn_rows::R as usize))
+            (Kernel::AttnRows, groups)
         };
         let invocations = a.rows.div_ceil(a.seq) * groups * a.heads;
         let grid = [invocations.div_ceil(16) as u32, 1, 1];

@@ -1,0 +1,57 @@
+// Shared by the attention-rows kernels (nn_attn_rows, nn_attn_rows_sg): an invocation holds
+// R = 4 query rows of one head and batch element. Words as in nn_attn_rows.wgsl.
+#import nn_bindings
+
+const R: u32 = 4u;
+
+// Four consecutive values of src2 (keys / values) from o.
+fn kv4(o: u32) -> vec4<f32> {
+    return vec4<f32>(src2[o], src2[o + 1u], src2[o + 2u], src2[o + 3u]);
+}
+
+// The invocation's rows of batch element b: at positions l0.. in it, the last one that
+// exists (rows past the batch element or the end repeat it), and each row's position.
+struct RowGroup {
+    l0: u32,
+    last: u32,
+    pos: vec4<u32>,
+}
+
+fn row_group(b: u32, l0: u32) -> RowGroup {
+    let seq = pu(9u);
+    let last = min(min(seq, l0 + R), pu(0u) - b * seq) - 1u;
+    let pos = vec4<u32>(l0, min(l0 + 1u, last), min(l0 + 2u, last), min(l0 + 3u, last));
+    return RowGroup(l0, last, pos);
+}
+
+// q[r * 16 + c] = chunk c of row r of the group for head h, scaled.
+fn load_q(q: ptr<function, array<vec4<f32>, 64>>, b: u32, g: RowGroup, h: u32) {
+    let dh = pu(3u);
+    let scale = pf(4u);
+    for (var r = 0u; r < R; r++) {
+        let qo = (b * pu(9u) + g.pos[r]) * pu(5u) + h * dh;
+        for (var c = 0u; c < dh / 4u; c++) {
+            let o = qo + 4u * c;
+            (*q)[r * 16u + c] = vec4<f32>(src[o], src[o + 1u], src[o + 2u], src[o + 3u]) * scale;
+        }
+    }
+}
+
+// Writes acc[r * 16 + c] / z[r] for the group's rows that exist (output row stride heads dh).
+fn store_rows(acc: ptr<function, array<vec4<f32>, 64>>, z: vec4<f32>, b: u32, g: RowGroup, h: u32) {
+    let dh = pu(3u);
+    let out_stride = pu(2u) * dh;
+    for (var r = 0u; r < R; r++) {
+        if g.l0 + r <= g.last {
+            let qo = (b * pu(9u) + g.l0 + r) * out_stride + h * dh;
+            for (var c = 0u; c < dh / 4u; c++) {
+                let o = qo + 4u * c;
+                let v = (*acc)[r * 16u + c] / z[r];
+                dst[o] = v.x;
+                dst[o + 1u] = v.y;
+                dst[o + 2u] = v.z;
+                dst[o + 3u] = v.w;
+            }
+        }
+    }
+}
