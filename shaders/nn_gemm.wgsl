@@ -1,6 +1,6 @@
 // C = A B + epilogue, without workgroup memory or barriers: every invocation computes a 4 x 4
-// block from vec4 loads of A^T (Kd x M4, m contiguous) and B (Kd x N4, n contiguous, written by
-// nn_im2col). This is the fast form on CPU adapters (llvmpipe runs a workgroup as coroutines
+// block from vec4 loads of A^T and B (written by nn_im2col), both in the 32-column panels of
+// gemm_direct.wgsl. This is the fast form on CPU adapters (llvmpipe runs a workgroup as coroutines
 // and pays for every barrier); GPUs use the tiled nn_conv1d / nn_linear.
 #import gemm_direct
 
@@ -18,8 +18,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     var c1 = vec4<f32>(0.0);
     var c2 = vec4<f32>(0.0);
     var c3 = vec4<f32>(0.0);
-    var ia = mb;
-    var ib = nb;
+    var ia = panel_at(mb, 0u, kd);
+    var ib = panel_at(nb, 0u, kd);
     for (var k = 0u; k < kd; k++) {
         let a = amat[ia];
         let b = bmat[ib];
@@ -27,8 +27,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         c1 = fma(vec4<f32>(a.y), b, c1);
         c2 = fma(vec4<f32>(a.z), b, c2);
         c3 = fma(vec4<f32>(a.w), b, c3);
-        ia += m4;
-        ib += n4;
+        ia += 8u;
+        ib += 8u;
     }
     let m = mb * 4u;
     let n = nb * 4u;

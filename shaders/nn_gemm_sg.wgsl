@@ -26,8 +26,10 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     let nb = wg.x * 8u + li % 8u;
     let mb = (wg.y * 8u + li / 8u) * 8u;
     let l8 = sg_lane % 8u;
-    let nbc = min(nb, n4 - 1u);
     let kd = pu(2u);
+    // B panel wg.x, column nb % 8 of it; A panel mb / 8 (gemm_direct.wgsl)
+    let ib = panel_at(nb, 0u, kd);
+    let ia0 = panel_at(mb, 0u, kd);
     // a subgroup whose rows all lie past M has nothing to do (mb is the same on all its
     // lanes, so the broadcasts below still see every lane of the subgroups that stay)
     if mb >= m4 {
@@ -44,42 +46,26 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         var mine6 = vec4<f32>(0.0);
         var mine7 = vec4<f32>(0.0);
         if k0 + l8 < kd {
-            let ia = (k0 + l8) * m4 + mb;
-            if mb + 0u < m4 {
-                mine0 = amat[ia + 0u];
-            }
-            if mb + 1u < m4 {
-                mine1 = amat[ia + 1u];
-            }
-            if mb + 2u < m4 {
-                mine2 = amat[ia + 2u];
-            }
-            if mb + 3u < m4 {
-                mine3 = amat[ia + 3u];
-            }
-            if mb + 4u < m4 {
-                mine4 = amat[ia + 4u];
-            }
-            if mb + 5u < m4 {
-                mine5 = amat[ia + 5u];
-            }
-            if mb + 6u < m4 {
-                mine6 = amat[ia + 6u];
-            }
-            if mb + 7u < m4 {
-                mine7 = amat[ia + 7u];
-            }
+            let ia = ia0 + (k0 + l8) * 8u;
+            mine0 = amat[ia + 0u];
+            mine1 = amat[ia + 1u];
+            mine2 = amat[ia + 2u];
+            mine3 = amat[ia + 3u];
+            mine4 = amat[ia + 4u];
+            mine5 = amat[ia + 5u];
+            mine6 = amat[ia + 6u];
+            mine7 = amat[ia + 7u];
         }
         // kk past kd: A is 0 there, and B is read at the last row instead
         let last = kd - 1u;
-        let b0 = bmat[min(k0 + 0u, last) * n4 + nbc];
-        let b1 = bmat[min(k0 + 1u, last) * n4 + nbc];
-        let b2 = bmat[min(k0 + 2u, last) * n4 + nbc];
-        let b3 = bmat[min(k0 + 3u, last) * n4 + nbc];
-        let b4 = bmat[min(k0 + 4u, last) * n4 + nbc];
-        let b5 = bmat[min(k0 + 5u, last) * n4 + nbc];
-        let b6 = bmat[min(k0 + 6u, last) * n4 + nbc];
-        let b7 = bmat[min(k0 + 7u, last) * n4 + nbc];
+        let b0 = bmat[ib + min(k0 + 0u, last) * 8u];
+        let b1 = bmat[ib + min(k0 + 1u, last) * 8u];
+        let b2 = bmat[ib + min(k0 + 2u, last) * 8u];
+        let b3 = bmat[ib + min(k0 + 3u, last) * 8u];
+        let b4 = bmat[ib + min(k0 + 4u, last) * 8u];
+        let b5 = bmat[ib + min(k0 + 5u, last) * 8u];
+        let b6 = bmat[ib + min(k0 + 6u, last) * 8u];
+        let b7 = bmat[ib + min(k0 + 7u, last) * 8u];
         {
             var acc = c[0];
             acc = fma(vec4<f32>(subgroupBroadcast(mine0.x, 0u)), b0, acc);

@@ -1,4 +1,4 @@
-// The B operand of nn_gemm, Kd x N4 (n contiguous, zero past N), from
+// The B operand of nn_gemm, Kd x N in 32-column panels (see gemm_direct.wgsl), from
 //   mode 0: Conv1d / ConvTranspose1d input concat(src (C1), src2 (C2)) of (B, C, Tin):
 //           row kk = ci K + j, column n = b Tout + t (mode 4, the same for Conv1ds with
 //           K <= 5 and stride 1 or 2, runs as nn_im2col_conv, four columns an invocation);
@@ -42,14 +42,15 @@ fn conv1d_at(ci: u32, j: u32, b: u32, t: u32) -> f32 {
 @compute @workgroup_size(64)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     // one invocation per column n walks its whole column (kk counted up through nested loops,
-    // no per-element division); the padding columns N..N4 are left as they are (nn_gemm drops
+    // no per-element division); the padding columns past N are left as they are (nn_gemm drops
     // their outputs)
-    let n4 = pu(1u);
     let n = gid.x;
     if n >= pu(3u) {
         return;
     }
     let mode = pu(0u);
+    // (kk, n) lies at at0 + 32 kk: panel n / 32, row kk, column n % 32 within it
+    let at0 = (n / 32u) * pu(2u) * 32u + n % 32u;
     var kk = 0u;
     if mode == 0u {
         let tout = pu(7u);
@@ -59,7 +60,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         let cin = pu(4u) + pu(5u);
         for (var ci = 0u; ci < cin; ci++) {
             for (var j = 0u; j < k; j++) {
-                dst[kk * n4 + n] = conv1d_at(ci, j, b, t);
+                dst[at0 + kk * 32u] = conv1d_at(ci, j, b, t);
                 kk++;
             }
         }
@@ -73,7 +74,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             if mish_in {
                 v = mish(v);
             }
-            dst[kk * n4 + n] = v;
+            dst[at0 + kk * 32u] = v;
             at += si;
         }
     } else if mode == 2u {
@@ -92,7 +93,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                     if iy >= 0 && ix >= 0 && iy < i32(h) && ix < i32(w) {
                         v = src[(ci * h + u32(iy)) * w + u32(ix)];
                     }
-                    dst[kk * n4 + n] = v;
+                    dst[at0 + kk * 32u] = v;
                     kk++;
                 }
             }
@@ -109,7 +110,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             for (var ky = 0u; ky < pp; ky++) {
                 let row = ((b * c_all + c) * sz + py * pp + ky) * sz + px * pp;
                 for (var kx = 0u; kx < pp; kx++) {
-                    dst[kk * n4 + n] = src[row + kx];
+                    dst[at0 + kk * 32u] = src[row + kx];
                     kk++;
                 }
             }

@@ -1,6 +1,6 @@
 // The B operand of nn_gemm for a Conv1d with K <= 5 and stride 1 or 2 (every non-transposed
 // convolution of the UNet), the same matrix as nn_im2col mode 0 (row kk = ci K + j, column
-// n = b Tout + t, Kd x N4), four columns an invocation written as one vec4 per row (the
+// n = b Tout + t, in 32-column panels as gemm_direct.wgsl reads them), four columns an invocation written as one vec4 per row (the
 // padding columns N..N4 get 0). Where the four columns lie in one batch element, each input
 // channel's window of 3 stride + K inputs is loaded once and feeds all K taps (8 loads for
 // K = 5 instead of 20): on llvmpipe every storage access with a per-lane address is a loop
@@ -34,9 +34,9 @@ fn ld(first: bool, row: u32, tt: i32, tin: u32) -> f32 {
     return select(0.0, v, tt >= 0 && tt < i32(tin));
 }
 
-// Row kk of quad q.
+// Row kk of quad q, in the 32-column panels of gemm_direct.wgsl.
 fn put(kk: u32, q: u32, v: vec4<f32>) {
-    dst[kk * (pu(1u) / 4u) + q] = v;
+    dst[(q / 8u) * pu(2u) * 8u + kk * 8u + q % 8u] = v;
 }
 
 // Rows kk0 .. kk0 + K of quad q for one input channel, all four columns in one batch element:

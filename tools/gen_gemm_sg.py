@@ -3,6 +3,7 @@
 # tests/unet.rs checks that the committed shader is this script's output for 8).
 import sys
 R = int(sys.argv[1])  # m blocks (4 rows each) per invocation
+assert 8 % R == 0, "an invocation's rows must lie in one 32-row panel of A"
 U = 8
 out = []
 out.append(f"""// nn_gemm for adapters whose subgroups have exactly 8 lanes (llvmpipe on AVX2): the 8
@@ -33,8 +34,10 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     let nb = wg.x * 8u + li % 8u;""")
 out.append(f"    let mb = (wg.y * 8u + li / 8u) * {R}u;")
 out.append("""    let l8 = sg_lane % 8u;
-    let nbc = min(nb, n4 - 1u);
     let kd = pu(2u);
+    // B panel wg.x, column nb % 8 of it; A panel mb / 8 (gemm_direct.wgsl)
+    let ib = panel_at(nb, 0u, kd);
+    let ia0 = panel_at(mb, 0u, kd);
     // a subgroup whose rows all lie past M has nothing to do (mb is the same on all its
     // lanes, so the broadcasts below still see every lane of the subgroups that stay)
     if mb >= m4 {
@@ -44,12 +47,12 @@ out.append(f"    var c: array<vec4<f32>, {4*R}>;")
 out.append("    for (var k0 = 0u; k0 < kd; k0 += 8u) {")
 for r in range(R):
     out.append(f"        var mine{r} = vec4<f32>(0.0);")
-out.append("        if k0 + l8 < kd {\n            let ia = (k0 + l8) * m4 + mb;")
+out.append("        if k0 + l8 < kd {\n            let ia = ia0 + (k0 + l8) * 8u;")
 for r in range(R):
-    out.append(f"            if mb + {r}u < m4 {{\n                mine{r} = amat[ia + {r}u];\n            }}")
+    out.append(f"            mine{r} = amat[ia + {r}u];")
 out.append("        }\n        // kk past kd: A is 0 there, and B is read at the last row instead\n        let last = kd - 1u;")
 for j in range(U):
-    out.append(f"        let b{j} = bmat[min(k0 + {j}u, last) * n4 + nbc];")
+    out.append(f"        let b{j} = bmat[ib + min(k0 + {j}u, last) * 8u];")
 for r in range(R):
     for q, comp in enumerate("xyzw"):
         i = 4*r+q

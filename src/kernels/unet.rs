@@ -105,7 +105,7 @@ impl<'a> Builder<'a> {
     ) {
         let n4 = n.div_ceil(4) * 4;
         let m4 = m.div_ceil(4) * 4;
-        let col = self.col(kd * n4);
+        let col = self.col(kd * n.div_ceil(PANEL) * PANEL);
         let gw = gather.u(1, n4).u(2, kd).u(3, n);
         let slots = Slots { src: Some(src), src2, ..Default::default() };
         // mode CONV_QUADS: nn_im2col_conv, four columns an invocation; the other modes
@@ -701,13 +701,13 @@ fn is_matrix(name: &str, shape: &[usize]) -> bool {
     name.ends_with(".weight") && shape.len() >= 2
 }
 
-/// A operand of nn_gemm: A^T as (Kd, M4) with M padded to a multiple of 4, A[m][kk] =
-/// W[m][kk] (Conv1d (Cout, Cin, K), Linear (O, I), Conv2d (Cout, Cin, 3, 3)), or for a
-/// ConvTranspose1d weight (Cin, Cout, K): A[m][ci K + j] = W[ci][m][j].
+/// A operand of nn_gemm: A^T (Kd x M) in the 32-column panels of gemm_direct.wgsl (M padded
+/// with zeros to a multiple of 32; see [`panel_at`]), A[m][kk] = W[m][kk] (Conv1d
+/// (Cout, Cin, K), Linear (O, I), Conv2d (Cout, Cin, 3, 3)), or for a ConvTranspose1d weight
+/// (Cin, Cout, K): A[m][ci K + j] = W[ci][m][j].
 pub fn transpose_a(w: &[f32], shape: &[usize], conv_transposed: bool) -> Vec<f32> {
     let (m, kd) = if conv_transposed { (shape[1], shape[0] * shape[2]) } else { (shape[0], w.len() / shape[0]) };
-    let m4 = m.div_ceil(4) * 4;
-    let mut out = vec![0f32; kd * m4];
+    let mut out = vec![0f32; kd * m.div_ceil(PANEL) * PANEL];
     for mi in 0..m {
         for kk in 0..kd {
             let v = if conv_transposed {
@@ -716,10 +716,19 @@ pub fn transpose_a(w: &[f32], shape: &[usize], conv_transposed: bool) -> Vec<f32
             } else {
                 w[mi * kd + kk]
             };
-            out[kk * m4 + mi] = v;
+            out[panel_at(mi, kk, kd)] = v;
         }
     }
     out
+}
+
+/// Columns of one panel of the direct GEMM's operands (gemm_direct.wgsl).
+pub const PANEL: usize = 32;
+
+/// Index of element (row kk, column j) of a Kd-row panel matrix (gemm_direct.wgsl): the
+/// panels of 32 columns follow each other, each row-major.
+pub fn panel_at(j: usize, kk: usize, kd: usize) -> usize {
+    (j / PANEL) * kd * PANEL + kk * PANEL + j % PANEL
 }
 
 /// The network for a batch of `batch` samples of `horizon` poses over an H x W belief.
