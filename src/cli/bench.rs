@@ -457,6 +457,11 @@ pub struct UnetBenchRow {
     pub gpu_step_ms: f64,
     pub gpu_encode_ms: f64,
     pub gpu_gflops: f64,
+    /// Process CPU time (all threads) per GPU step, the mean over the timed steps. On a CPU
+    /// adapter such as llvmpipe this is the device's work, and it drifts far less than the
+    /// wall time on a shared machine; on a real GPU it is the host's share. None where the
+    /// platform has no getrusage.
+    pub gpu_step_cpu_ms: Option<f64>,
     pub cpu_step_ms: f64,
     pub cpu_encode_ms: f64,
     pub cpu_gflops: f64,
@@ -512,6 +517,8 @@ pub struct PlanBenchRow {
     pub guided_steps: usize,
     /// Encoders + sampling + readback of one plan, s (network built beforehand).
     pub gpu_plan_s: f64,
+    /// Process CPU time (all threads) of the GPU plan (see `UnetBenchRow::gpu_step_cpu_ms`).
+    pub gpu_plan_cpu_s: Option<f64>,
     pub gpu_encode_s: f64,
     pub gpu_gflops: f64,
     pub cpu_plan_s: Option<f64>,
@@ -564,7 +571,9 @@ pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchR
             ctx.wait()
         };
         step()?; // warm-up
+        let cpu0 = process_cpu_s();
         let gpu_step_ms = median_ms(step, a.repeats)?;
+        let gpu_step_cpu_ms = cpu0.zip(process_cpu_s()).map(|(c0, c1)| (c1 - c0) * 1e3 / a.repeats as f64);
         if a.profile {
             print_profile(&format!("K = {k}"), &net.step, &ctx, &kernels)?;
         }
@@ -583,6 +592,7 @@ pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchR
             gpu_step_ms,
             gpu_encode_ms,
             gpu_gflops: flops / gpu_step_ms / 1e6,
+            gpu_step_cpu_ms,
             cpu_step_ms,
             cpu_encode_ms,
             cpu_gflops: flops / cpu_step_ms / 1e6,
@@ -635,9 +645,10 @@ pub fn plan_bench(adapter: Option<&str>, a: &PlanBenchArgs) -> Result<PlanBenchR
                     seed: a.seed,
                     sensor,
                 };
-                let t0 = Instant::now();
+                let (t0, cpu0) = (Instant::now(), process_cpu_s());
                 let (_, timing) = sampler.plan(&ctx, &belief, &starts, &opts)?;
                 let gpu_plan_s = t0.elapsed().as_secs_f64();
+                let gpu_plan_cpu_s = cpu0.zip(process_cpu_s()).map(|(c0, c1)| c1 - c0);
                 let (cpu_plan_s, extrapolated) = match &reference {
                     None => (None, false),
                     Some(r) => {
@@ -653,6 +664,7 @@ pub fn plan_bench(adapter: Option<&str>, a: &PlanBenchArgs) -> Result<PlanBenchR
                     steps: timing.steps,
                     guided_steps: timing.guided_steps,
                     gpu_plan_s,
+                    gpu_plan_cpu_s,
                     gpu_encode_s: timing.encode_s,
                     gpu_gflops: flops * timing.steps as f64 / gpu_plan_s / 1e9,
                     cpu_plan_s,
@@ -752,6 +764,25 @@ pub fn random_walks(size: usize, k: usize, t: usize, seed: u64) -> Vec<Vec<Pose>
                 .collect()
         })
         .collect()
+}
+
+/// CPU time (user + system, all threads) this process has used so far, in seconds.
+#[cfg(unix)]
+fn process_cpu_s() -> Option<f64> {
+    let mut u = std::mem::MaybeUninit::<libc::rusage>::zeroed();
+    // SAFETY: getrusage only writes the struct it is given.
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, u.as_mut_ptr()) } != 0 {
+        return None;
+    }
+    // SAFETY: getrusage returned 0, so it filled the struct.
+    let u = unsafe { u.assume_init() };
+    let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    Some(s(u.ru_utime) + s(u.ru_stime))
+}
+
+#[cfg(not(unix))]
+fn process_cpu_s() -> Option<f64> {
+    None
 }
 
 fn median_ms(f: impl FnMut() -> Result<()>, n: usize) -> Result<f64> {
@@ -1024,11 +1055,12 @@ pub fn run(adapter: Option<&str>, cmd: &BenchCommand) -> Result<()> {
                 "adapter {} ({} GEMM), {} CPU threads, {} parameters, belief {}^2",
                 r.adapter, r.gemm_path, r.cpu_threads, r.n_params, r.size
             );
-            println!("| K | T | GFLOP/step | GPU step | GPU GFLOP/s | GPU encoders | candle step | candle GFLOP/s | candle encoders | candle/GPU |");
-            println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+            println!("| K | T | GFLOP/step | GPU step | GPU GFLOP/s | GPU step CPU time | GPU encoders | candle step | candle GFLOP/s | candle encoders | candle/GPU |");
+            println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
             for w in &r.rows {
+                let cpu = w.gpu_step_cpu_ms.map_or("-".into(), |c| format!("{c:.1} ms"));
                 println!(
-                    "| {} | {} | {:.2} | {:.1} ms | {:.1} | {:.1} ms | {:.1} ms | {:.1} | {:.1} ms | {:.2}x |",
+                    "| {} | {} | {:.2} | {:.1} ms | {:.1} | {cpu} | {:.1} ms | {:.1} ms | {:.1} | {:.1} ms | {:.2}x |",
                     w.k,
                     w.horizon,
                     w.gflop_per_step,
@@ -1052,15 +1084,16 @@ pub fn run(adapter: Option<&str>, cmd: &BenchCommand) -> Result<()> {
                 "adapter {} ({} GEMM), {} CPU threads, belief {}^2, guidance scale {} every {} steps",
                 r.adapter, r.gemm_path, r.cpu_threads, r.size, r.guidance_scale, r.guidance_every
             );
-            println!("| K | T | sampler | steps (guided) | GPU plan | GPU GFLOP/s | candle plan | candle/GPU |");
-            println!("|---:|---:|---|---:|---:|---:|---:|---:|");
+            println!("| K | T | sampler | steps (guided) | GPU plan | GPU plan CPU time | GPU GFLOP/s | candle plan | candle/GPU |");
+            println!("|---:|---:|---|---:|---:|---:|---:|---:|---:|");
             for w in &r.rows {
                 let cpu = w
                     .cpu_plan_s
                     .map_or("-".into(), |c| format!("{c:.1} s{}", if w.cpu_extrapolated { "*" } else { "" }));
                 let sp = w.speedup.map_or("-".into(), |s| format!("{s:.2}x"));
+                let pc = w.gpu_plan_cpu_s.map_or("-".into(), |c| format!("{c:.2} s"));
                 println!(
-                    "| {} | {} | {} | {} ({}) | {:.2} s | {:.1} | {cpu} | {sp} |",
+                    "| {} | {} | {} | {} ({}) | {:.2} s | {pc} | {:.1} | {cpu} | {sp} |",
                     w.k, w.horizon, w.sampler, w.steps, w.guided_steps, w.gpu_plan_s, w.gpu_gflops
                 );
             }
