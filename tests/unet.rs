@@ -41,6 +41,10 @@ fn whole_network_on(cfg: UnetConfig, b: usize, t: usize, h: usize, w: usize, gem
     }
     eprintln!("GEMM path {:?}, subgroups {}", kernels.gemm, kernels.subgroups);
     let net = GpuUnet::new(&ctx, &kernels, &weights, b, t, h, w).unwrap();
+    // layers write into buffers that no later op reads (checked by the results below)
+    let (asked, held) = net.step_act_bytes;
+    eprintln!("step: {asked} bytes of activations in {held} bytes of buffers");
+    assert!(held * 3 < asked, "{asked} bytes of activations in {held} bytes of buffers: they are not reused");
     let belief: Vec<f32> = (0..h * w).map(|_| rng.random_range(0.0f32..1.0)).collect();
     let x = randn(&mut rng, b * t * cfg.transition_dim);
     net.set_belief(&ctx, &kernels, &belief).unwrap();

@@ -31,6 +31,12 @@ pub struct Builder<'a> {
     col: Option<(wgpu::Buffer, usize)>,
     /// Bytes of the scratch buffers (activations, im2col) allocated through [`Builder::scratch`].
     scratch_bytes: std::cell::Cell<u64>,
+    /// Bytes of every activation asked for, reused or not (see [`Builder::release`]), and
+    /// of the activation buffers actually made.
+    act_bytes: std::cell::Cell<u64>,
+    act_buffer_bytes: std::cell::Cell<u64>,
+    /// Activation buffers no later op reads (f32 capacity each), for [`Builder::act`] to reuse.
+    free: std::cell::RefCell<Vec<(wgpu::Buffer, usize)>>,
 }
 
 /// The im2col mode word of a Conv1d whose B operand nn_im2col_conv gathers (nn_im2col's
@@ -55,7 +61,19 @@ impl<'a> Builder<'a> {
         config: &'a UnetConfig,
         batch: usize,
     ) -> Self {
-        Builder { ctx, kernels, w, config, graph: Graph::new(ctx), batch, col: None, scratch_bytes: Default::default() }
+        Builder {
+            ctx,
+            kernels,
+            w,
+            config,
+            graph: Graph::new(ctx),
+            batch,
+            col: None,
+            scratch_bytes: Default::default(),
+            act_bytes: Default::default(),
+            act_buffer_bytes: Default::default(),
+            free: Default::default(),
+        }
     }
 
     /// A scratch buffer of `n` f32, counted in [`Builder::scratch_bytes`].
@@ -68,6 +86,37 @@ impl<'a> Builder<'a> {
     /// keep each one alive, including an im2col buffer that was later outgrown.
     pub fn scratch_bytes(&self) -> u64 {
         self.scratch_bytes.get()
+    }
+
+    /// Bytes of all the activations the layers asked for, as if none were reused, and of
+    /// the buffers that hold them.
+    pub fn act_bytes(&self) -> (u64, u64) {
+        (self.act_bytes.get(), self.act_buffer_bytes.get())
+    }
+
+    /// A buffer of at least `n` f32 for an op's output: the smallest released one that is
+    /// large enough, else a new one. (The ops of a graph run in the order they were recorded,
+    /// so a buffer that no later op reads may be written again.)
+    fn take(&self, label: &str, n: usize) -> wgpu::Buffer {
+        self.act_bytes.set(self.act_bytes.get() + (n * 4) as u64);
+        let mut free = self.free.borrow_mut();
+        let best = free.iter().enumerate().filter(|(_, (_, len))| *len >= n).min_by_key(|(_, (_, len))| *len);
+        match best.map(|(i, _)| i) {
+            Some(i) => free.swap_remove(i).0,
+            None => {
+                self.act_buffer_bytes.set(self.act_buffer_bytes.get() + (n * 4) as u64);
+                self.scratch(label, n)
+            }
+        }
+    }
+
+    /// Hands `a`'s buffer back for reuse: no op recorded after this may read it. The layer
+    /// methods release only the temporaries they made, never their inputs or outputs.
+    pub fn release(&self, a: Act) {
+        let len = (a.buf.size() / 4) as usize;
+        let mut free = self.free.borrow_mut();
+        debug_assert!(free.iter().all(|(b, _)| *b != a.buf), "an activation released twice");
+        free.push((a.buf, len));
     }
 
     fn col(&mut self, n: usize) -> wgpu::Buffer {
@@ -143,7 +192,7 @@ impl<'a> Builder<'a> {
     }
 
     fn act(&self, label: &str, c: usize, t: usize) -> Act {
-        Act { buf: self.scratch(label, self.batch * c * t), c, t }
+        Act { buf: self.take(label, self.batch * c * t), c, t }
     }
 
     /// Conv1d (`transposed`: ConvTranspose1d) of concat(x, x2) with weights `p.weight`
@@ -278,7 +327,9 @@ impl<'a> Builder<'a> {
         res: Option<&Act>,
     ) -> Act {
         let h = self.conv1d(&format!("{p}.block.0"), x, x2, cout, 5, 1, 2, true, false, None);
-        self.group_norm(&format!("{p}.block.2"), &h, true, cond, res)
+        let out = self.group_norm(&format!("{p}.block.2"), &h, true, cond, res);
+        self.release(h);
+        out
     }
 
     /// ResidualTemporalBlock `p` on concat(x, x2).
@@ -286,11 +337,16 @@ impl<'a> Builder<'a> {
         let h = self.conv_block(&format!("{p}.block1"), x, x2, cout, Some((cond, p)), None);
         let cin = x.c + x2.map_or(0, |a| a.c);
         let res = if cin != cout {
-            self.conv1d(&format!("{p}.residual"), x, x2, cout, 1, 1, 0, true, false, None)
+            Some(self.conv1d(&format!("{p}.residual"), x, x2, cout, 1, 1, 0, true, false, None))
         } else {
-            x.clone()
+            None
         };
-        self.conv_block(&format!("{p}.block2"), &h, None, cout, None, Some(&res))
+        let out = self.conv_block(&format!("{p}.block2"), &h, None, cout, None, Some(res.as_ref().unwrap_or(x)));
+        self.release(h);
+        if let Some(r) = res {
+            self.release(r);
+        }
+        out
     }
 
     /// LayerNorm over the last dimension of a row-major (rows, d) matrix with `p.weight`,
@@ -372,13 +428,18 @@ impl<'a> Builder<'a> {
             &core.buf,
             [heads as u32, self.batch as u32, 1],
         );
-        self.conv1d(&format!("{p}.to_out"), &core, None, x.c, 1, 1, 0, true, false, res)
+        self.release(qkv);
+        let out = self.conv1d(&format!("{p}.to_out"), &core, None, x.c, 1, 1, 0, true, false, res);
+        self.release(core);
+        out
     }
 
     /// Residual(PreNorm(LinearAttention)) named `p`.
     pub fn attn_block(&mut self, p: &str, x: &Act) -> Act {
         let n = self.layer_norm(&format!("{p}.fn.norm"), x);
-        self.linear_attention(&format!("{p}.fn.fn"), &n, Some(x))
+        let out = self.linear_attention(&format!("{p}.fn.fn"), &n, Some(x));
+        self.release(n);
+        out
     }
 
     /// Linear layer over `rows` rows with explicit strides (see nn_linear.wgsl).
@@ -560,7 +621,7 @@ impl<'a> Builder<'a> {
         let (heads, dh) = (self.config.cross_heads, self.config.cross_dim_head);
         let inner = heads * dh;
         let (c, t, b) = (x.c, x.t, self.batch);
-        let q = self.scratch("xattn q", b * t * inner);
+        let q = self.act("xattn q", t * inner, 1);
         self.linear(
             "mid_cross_attn.to_q",
             &x.buf,
@@ -569,13 +630,13 @@ impl<'a> Builder<'a> {
             [c * t, 1, t],
             c,
             inner,
-            &q,
+            &q.buf,
             [t * inner, inner, 1],
             0,
             0,
             None,
         );
-        let o = self.scratch("xattn o", b * t * inner);
+        let o = self.act("xattn o", t * inner, 1);
         let rows = AttnRows {
             rows: b * t,
             keys: n_tok,
@@ -589,17 +650,18 @@ impl<'a> Builder<'a> {
             kv_per_batch: 0,
             causal: false,
         };
-        if !self.attention_rows("mid_cross_attn", &rows, &q, kv, &o) {
+        if !self.attention_rows("mid_cross_attn", &rows, &q.buf, kv, &o.buf) {
             // GPUs: the workgroup-per-row kernel
             let words = Words::default().u(0, b * t).u(1, n_tok).u(2, heads).u(3, dh).f(4, (dh as f64).powf(-0.5));
-            let slots = Slots { src: Some(&q), src2: Some(kv), ..Default::default() };
+            let slots = Slots { src: Some(&q.buf), src2: Some(kv), ..Default::default() };
             let grid = [(b * t) as u32, heads as u32, 1];
-            self.graph.push(self.ctx, self.kernels, Kernel::CrossAttn, "mid_cross_attn", words, slots, &o, grid);
+            self.graph.push(self.ctx, self.kernels, Kernel::CrossAttn, "mid_cross_attn", words, slots, &o.buf, grid);
         }
+        self.release(q);
         let out = self.act("xattn out", c, t);
         self.linear(
             "mid_cross_attn.to_out",
-            &o,
+            &o.buf,
             b * t,
             t,
             [t * inner, inner, 1],
@@ -611,6 +673,7 @@ impl<'a> Builder<'a> {
             1,
             Some(&x.buf),
         );
+        self.release(o);
         out
     }
 }
@@ -755,6 +818,11 @@ pub struct GpuUnet {
     pub x: wgpu::Buffer,
     /// Predicted noise (B, C, T) channels-first.
     pub eps: wgpu::Buffer,
+    /// Bytes of the per-step graph's scratch buffers (activations, im2col), and (see
+    /// [`Builder::act_bytes`]) of all the activations it writes as if none shared a buffer,
+    /// against the buffers that hold them.
+    pub step_scratch_bytes: u64,
+    pub step_act_bytes: (u64, u64),
     _weights: HashMap<String, wgpu::Buffer>,
 }
 
@@ -866,33 +934,64 @@ impl GpuUnet {
         let x = Act { buf: scratch(ctx, "x", b * cfg.transition_dim * t), c: cfg.transition_dim, t };
         let dims = cfg.dims();
         let levels = dims.len() - 1;
+        // each activation is released once the last op that reads it is recorded, so later
+        // layers reuse its buffer; the input x and the skips stay until they are read
         let mut h = x.clone();
         let mut skips = Vec::new();
+        let step = |sb: &mut Builder, h: &mut Act, next: Act| sb.release(std::mem::replace(h, next));
         for l in 0..levels {
             let o = dims[l + 1];
-            h = sb.rtb(&format!("downs.{l}.0"), &h, None, o, &cond);
-            h = sb.rtb(&format!("downs.{l}.1"), &h, None, o, &cond);
-            h = sb.attn_block(&format!("downs.{l}.2"), &h);
-            skips.push(h.clone());
+            let h0 = sb.rtb(&format!("downs.{l}.0"), &h, None, o, &cond);
+            if l == 0 {
+                h = h0;
+            } else {
+                step(&mut sb, &mut h, h0);
+            }
+            let h1 = sb.rtb(&format!("downs.{l}.1"), &h, None, o, &cond);
+            step(&mut sb, &mut h, h1);
+            let h2 = sb.attn_block(&format!("downs.{l}.2"), &h);
+            step(&mut sb, &mut h, h2);
+            // the level-0 skip is never read: only levels 1.. are concatenated on the way up
+            if l > 0 {
+                skips.push(h.clone());
+            }
             if l + 1 < levels {
-                h = sb.conv1d(&format!("downs.{l}.3.conv"), &h, None, o, 3, 2, 1, true, false, None);
+                let d = sb.conv1d(&format!("downs.{l}.3.conv"), &h, None, o, 3, 2, 1, true, false, None);
+                if l == 0 {
+                    step(&mut sb, &mut h, d);
+                } else {
+                    h = d;
+                }
             }
         }
         let mid = cfg.mid_dim();
+        // h is the deepest level's skip: kept for ups.0.0
         h = sb.rtb("mid1", &h, None, mid, &cond);
-        h = sb.cross_attention(&h, &kv, tokens);
-        h = sb.attn_block("mid_attn", &h);
-        h = sb.rtb("mid2", &h, None, mid, &cond);
+        let c = sb.cross_attention(&h, &kv, tokens);
+        step(&mut sb, &mut h, c);
+        let a = sb.attn_block("mid_attn", &h);
+        step(&mut sb, &mut h, a);
+        let m2 = sb.rtb("mid2", &h, None, mid, &cond);
+        step(&mut sb, &mut h, m2);
         for (u, l) in (1..levels).rev().enumerate() {
             let i = dims[l];
-            let skip = skips.pop().expect("one skip per level");
-            h = sb.rtb(&format!("ups.{u}.0"), &h, Some(&skip), i, &cond);
-            h = sb.rtb(&format!("ups.{u}.1"), &h, None, i, &cond);
-            h = sb.attn_block(&format!("ups.{u}.2"), &h);
-            h = sb.conv1d(&format!("ups.{u}.3.conv"), &h, None, i, 4, 2, 1, true, true, None);
+            let skip = skips.pop().expect("one skip per level below the top");
+            let h0 = sb.rtb(&format!("ups.{u}.0"), &h, Some(&skip), i, &cond);
+            step(&mut sb, &mut h, h0);
+            sb.release(skip);
+            let h1 = sb.rtb(&format!("ups.{u}.1"), &h, None, i, &cond);
+            step(&mut sb, &mut h, h1);
+            let h2 = sb.attn_block(&format!("ups.{u}.2"), &h);
+            step(&mut sb, &mut h, h2);
+            let up = sb.conv1d(&format!("ups.{u}.3.conv"), &h, None, i, 4, 2, 1, true, true, None);
+            step(&mut sb, &mut h, up);
         }
-        h = sb.conv_block("final.0", &h, None, cfg.dim, None, None);
+        let f = sb.conv_block("final.0", &h, None, cfg.dim, None, None);
+        step(&mut sb, &mut h, f);
         let eps = sb.conv1d("final.1", &h, None, cfg.transition_dim, 1, 1, 0, true, false, None);
+        sb.release(h);
+        let (step_scratch_bytes, step_act_bytes) = (sb.scratch_bytes(), sb.act_bytes());
+        tracing::debug!(step_scratch_bytes, ?step_act_bytes, "per-step buffers");
         ctx.check()?;
         Ok(GpuUnet {
             config: w.config.clone(),
@@ -909,6 +1008,8 @@ impl GpuUnet {
             belief,
             x: x.buf,
             eps: eps.buf,
+            step_scratch_bytes,
+            step_act_bytes,
             _weights: wbufs,
         })
     }
