@@ -1,11 +1,12 @@
 // The B operand of nn_gemm for a Conv1d with K <= 5 and stride 1 or 2 (every non-transposed
-// convolution of the UNet), the same matrix as nn_im2col mode 0 (row kk = ci K + j, column
-// n = b Tout + t, in 32-column panels as gemm_direct.wgsl reads them), four columns an invocation written as one vec4 per row (the
-// padding columns N..N4 get 0). Where the four columns lie in one batch element, each input
-// channel's window of 3 stride + K inputs is loaded once and feeds all K taps (8 loads for
-// K = 5 instead of 20): on llvmpipe every storage access with a per-lane address is a loop
-// over the lanes, and this kernel is nothing but such accesses. Input channels of src and of
-// src2 are walked in two loops, so no access picks its buffer per lane.
+// convolution of the UNet), the same matrix as nn_im2col mode 0 (row kk = ci K + j, column n =
+// b Tout + t, in the 32-column panels of gemm_direct.wgsl), four columns an invocation written
+// as one vec4 per row (the padding columns N..N4 get 0). Where the four columns lie in one
+// batch element, each input channel's window of 3 stride + K inputs is loaded once and feeds
+// all K taps (8 loads for K = 5 instead of 20): on llvmpipe every storage access with a
+// per-lane address is a loop over the lanes, and this kernel is nothing but such accesses.
+// Input channels of src and of src2 are walked in two loops, so no access picks its buffer per
+// lane.
 // Words (as nn_im2col mode 0; word 0, the mode, is 4 here and unread): 1 N4, 2 Kd, 3 N, 4 C1, 5 C2, 6 Tin, 7 Tout, 8 K, 9 stride,
 // 10 pad.
 struct NnParams {

@@ -1,10 +1,11 @@
 // Bindings and output of the barrier-free GEMMs (nn_gemm, nn_gemm_sg): B (Kd x N, from
 // nn_im2col) and A^T (Kd x M) as vec4 arrays in panels of 32 columns: the vec4 of columns
 // 4j..4j+3 of row kk is element (j / 8) 8 Kd + 8 kk + j % 8 (panel_at), N and M padded to
-// multiples of 32 (A with zeros; B's padding columns are never stored). A subgroup of
-// nn_gemm_sg reads one panel of each, so it walks memory in order; in plain row-major
-// matrices its rows lay N * 4 bytes apart, which the CPU's prefetchers do not follow, and
-// llvmpipe spent a third of the GEMM's time waiting on those loads (BENCHMARKS.md).
+// multiples of 32 (A with zeros; B's padding columns hold whatever the shared im2col buffer
+// held, and their outputs are dropped). A subgroup of nn_gemm_sg reads one panel of each, so it
+// walks memory in order; in plain row-major matrices its rows lay N * 4 bytes apart, which the
+// CPU's prefetchers do not follow, and llvmpipe spent a third of the GEMM's time waiting on
+// those loads (BENCHMARKS.md).
 // Output row n = (nb, t) with nb = n / T, t = n % T goes to dst[y_off + nb y_sb + t y_st + m y_so].
 // Words: 0 M, 1 N, 2 Kd, 3 M4 / 4, 4 N4 / 4, 5 T, 6 y_sb, 7 y_st, 8 y_so, 9 y_off,
 //        10 flags (see epilogue.wgsl).

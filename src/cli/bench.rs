@@ -573,7 +573,7 @@ pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchR
         step()?; // warm-up
         let cpu0 = process_cpu_s();
         let gpu_step_ms = median_ms(step, a.repeats)?;
-        let gpu_step_cpu_ms = cpu0.zip(process_cpu_s()).map(|(c0, c1)| (c1 - c0) * 1e3 / a.repeats as f64);
+        let gpu_step_cpu_ms = cpu0.zip(process_cpu_s()).map(|(c0, c1)| (c1 - c0) * 1e3 / a.repeats.max(1) as f64);
         if a.profile {
             print_profile(&format!("K = {k}"), &net.step, &ctx, &kernels)?;
         }
