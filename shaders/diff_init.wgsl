@@ -3,7 +3,10 @@
 #import nn_bindings
 #import rng
 
-@compute @workgroup_size(64)
+// invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
+const WG: u32 = 64u;
+
+@compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x;
     if i >= pu(0u) {

@@ -7,7 +7,10 @@ fn x0_at(i: u32) -> f32 {
     return clamp((src[i] - pf(7u) * src2[i]) / pf(6u), -1.0, 1.0);
 }
 
-@compute @workgroup_size(64)
+// invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
+const WG: u32 = 64u;
+
+@compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let p = gid.x;
     let n_p = pu(0u);

@@ -25,7 +25,10 @@ fn accel(row: u32, s: i32, t_all: u32) -> f32 {
     return x0_at(i + 1u) - 2.0 * x0_at(i) + x0_at(i - 1u);
 }
 
-@compute @workgroup_size(64)
+// invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
+const WG: u32 = 64u;
+
+@compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x;
     if i >= pu(0u) {

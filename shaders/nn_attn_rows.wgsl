@@ -32,7 +32,10 @@ fn scores(q: ptr<function, array<vec4<f32>, 64>>, ko: u32, chunks: u32) -> vec4<
 
 // Small workgroups: there are only about (rows / 4) heads invocations, and they should
 // spread over every core.
-@compute @workgroup_size(16)
+// invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
+const WG: u32 = 16u;
+
+@compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let rows = pu(0u);
     let heads = pu(2u);

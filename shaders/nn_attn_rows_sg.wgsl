@@ -31,7 +31,10 @@ fn visible(s: vec4<f32>, j: u32, n: u32, pos: vec4<u32>, causal: bool) -> vec4<f
     return select(s, vec4<f32>(-3.4e38), hidden | vec4<bool>(j >= n));
 }
 
-@compute @workgroup_size(16)
+// invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
+const WG: u32 = 16u;
+
+@compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(subgroup_invocation_id) sg_lane: u32) {
     let rows = pu(0u);
     let heads = pu(2u);

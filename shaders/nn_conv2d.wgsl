@@ -3,7 +3,10 @@
 // Words: 0 B, 1 Cin, 2 H, 3 W, 4 Cout, 5 Ho, 6 Wo.
 #import nn_bindings
 
-@compute @workgroup_size(64)
+// invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
+const WG: u32 = 64u;
+
+@compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let cin = pu(1u);
     let h = pu(2u);

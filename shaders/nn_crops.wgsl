@@ -19,7 +19,10 @@ fn cubic(x: f32) -> f32 {
     return 0.0;
 }
 
-@compute @workgroup_size(64)
+// invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
+const WG: u32 = 64u;
+
+@compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let w_img = pu(2u);
     let win = pu(3u);

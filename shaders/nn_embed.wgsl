@@ -5,7 +5,10 @@
 // One invocation per element. Words: 0 B, 1 L, 2 D, 3 mode.
 #import nn_bindings
 
-@compute @workgroup_size(64)
+// invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
+const WG: u32 = 64u;
+
+@compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let l_all = pu(1u);
     let d_all = pu(2u);

@@ -6,7 +6,10 @@
 #import nn_bindings
 #import groupnorm_out
 
-@compute @workgroup_size(8)
+// invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
+const WG: u32 = 8u;
+
+@compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let c_all = pu(1u);
     let t = pu(2u);

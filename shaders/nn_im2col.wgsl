@@ -39,7 +39,10 @@ fn conv1d_at(ci: u32, j: u32, b: u32, t: u32) -> f32 {
     return src2[(b * c2 + ci - c1) * tin + u32(tt)];
 }
 
-@compute @workgroup_size(64)
+// invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
+const WG: u32 = 64u;
+
+@compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     // one invocation per column n walks its whole column (kk counted up through nested loops,
     // no per-element division); the padding columns past N are left as they are (nn_gemm drops

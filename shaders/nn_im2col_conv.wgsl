@@ -128,7 +128,10 @@ fn taps_apart(first: bool, rows: vec4<u32>, t0: vec4<i32>, ok: vec4<bool>, tin: 
     }
 }
 
-@compute @workgroup_size(64)
+// invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
+const WG: u32 = 64u;
+
+@compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let q = gid.x;
     if q >= pu(1u) / 4u {

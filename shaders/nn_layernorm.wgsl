@@ -3,7 +3,10 @@
 // Words: 0 B, 1 C, 2 T, 3 eps (f32).
 #import nn_bindings
 
-@compute @workgroup_size(64)
+// invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
+const WG: u32 = 64u;
+
+@compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let c_all = pu(1u);
     let t = pu(2u);

@@ -4,7 +4,10 @@
 // Words: 0 B, 1 C, 2 H, 3 W, 4 G, 5 layout.
 #import nn_bindings
 
-@compute @workgroup_size(64)
+// invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
+const WG: u32 = 64u;
+
+@compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let c_all = pu(1u);
     let h = pu(2u);

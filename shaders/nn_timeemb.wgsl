@@ -4,7 +4,10 @@
 // Words: 0 B, 1 dim, 2 k0 (f32), 3 dk (f32).
 #import nn_bindings
 
-@compute @workgroup_size(64)
+// invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
+const WG: u32 = 64u;
+
+@compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let dim = pu(1u);
     if gid.x >= pu(0u) * dim {

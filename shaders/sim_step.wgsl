@@ -187,7 +187,10 @@ fn axpy(s: St, k: St, h: f32) -> St {
     return St(s.p + h * k.p, s.v + h * k.v, s.e + h * k.e, s.w + h * k.w, s.m + h * k.m);
 }
 
-@compute @workgroup_size(64)
+// invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
+const WG: u32 = 64u;
+
+@compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x;
     if i >= pu(0u) {

@@ -2,7 +2,10 @@
 // poses of b within r_cut of the tile's bounding box. Invocation (t, b); lists in `bins`.
 #import vis_bindings
 
-@compute @workgroup_size(64)
+// invocations per workgroup (the host sizes its grids by it, visibility.rs)
+const WG: u32 = 64u;
+
+@compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let tile = gid.x;
     let b = gid.y;

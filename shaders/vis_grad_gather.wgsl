@@ -4,7 +4,10 @@
 // pose, so exactly the entries vis_grad_tiles wrote are read.
 #import vis_bindings
 
-@compute @workgroup_size(64)
+// invocations per workgroup (the host sizes its grids by it, visibility.rs)
+const WG: u32 = 64u;
+
+@compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let p = gid.y * nwg.x * 64u + gid.x;
     if p >= params.n_poses {

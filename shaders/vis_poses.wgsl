@@ -2,7 +2,10 @@
 // input pose poses[P + p] = (x, y, theta, 0). One invocation per pose.
 #import vis_bindings
 
-@compute @workgroup_size(64)
+// invocations per workgroup (the host sizes its grids by it, visibility.rs)
+const WG: u32 = 64u;
+
+@compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let p = gid.x;
     if p >= params.n_poses {

@@ -3,7 +3,10 @@
 // the band (two-dimensional grid for large bands).
 #import vis_bindings
 
-@compute @workgroup_size(64)
+// invocations per workgroup (the host sizes its grids by it, visibility.rs)
+const WG: u32 = 64u;
+
+@compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let cells = params.width * params.band_rows;
     let cell = gid.y * nwg.x * 64u + gid.x;

@@ -260,7 +260,7 @@ impl GpuClip {
             words,
             slots,
             &x,
-            [n.div_ceil(64) as u32, 1, 1],
+            [Kernel::Embed.groups(n), 1, 1],
         );
         let eps = v.layer_norm_eps;
         let h = bl.layer_norm_rows("vision_model.pre_layrnorm", &x, batch * seq, d, eps);
@@ -325,7 +325,7 @@ impl GpuClip {
             words,
             slots,
             &x,
-            [n.div_ceil(64) as u32, 1, 1],
+            [Kernel::Embed.groups(n), 1, 1],
         );
         let eps = t.layer_norm_eps;
         let h = self.encoder(
@@ -373,7 +373,7 @@ impl GpuClip {
             words,
             slots,
             &pooled,
-            [(batch * d).div_ceil(64) as u32, 1, 1],
+            [Kernel::Gather.groups(batch * d), 1, 1],
         );
         let normed = bl.layer_norm_rows(norm, &pooled, batch, d, eps);
         let pd = self.weights.config.projection_dim;
@@ -406,7 +406,7 @@ impl GpuClip {
             words,
             slots,
             &tower.input,
-            [(s * s).div_ceil(64) as u32, 3, tower.batch as u32],
+            [Kernel::Crops.groups(s * s), 3, tower.batch as u32],
         );
         g
     }

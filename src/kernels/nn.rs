@@ -61,6 +61,34 @@ const KERNELS: [(Kernel, &str); 24] = [
     (Kernel::DiffPoses, "diff_poses"),
 ];
 
+impl Kernel {
+    /// Workgroups of this kernel's 1-D grid of `invocations` invocations: its shader's
+    /// workgroup size `WG`, read from the shader (build.rs), not kept here.
+    pub fn groups(self, invocations: usize) -> u32 {
+        use crate::gpu::shaders::consts as c;
+        let wg = match self {
+            Kernel::DiffInit => c::diff_init::WG,
+            Kernel::DiffPoses => c::diff_poses::WG,
+            Kernel::DiffStep => c::diff_step::WG,
+            Kernel::Im2col => c::nn_im2col::WG,
+            Kernel::Im2colConv => c::nn_im2col_conv::WG,
+            Kernel::GroupNormRows => c::nn_groupnorm_rows::WG,
+            Kernel::LayerNorm => c::nn_layernorm::WG,
+            Kernel::Conv2d => c::nn_conv2d::WG,
+            Kernel::Pool => c::nn_pool::WG,
+            Kernel::AttnRows => c::nn_attn_rows::WG,
+            Kernel::AttnRowsSg => c::nn_attn_rows_sg::WG,
+            Kernel::TimeEmb => c::nn_timeemb::WG,
+            Kernel::Embed => c::nn_embed::WG,
+            Kernel::Gather => c::nn_gather::WG,
+            Kernel::Crops => c::nn_crops::WG,
+            Kernel::SimStep => c::sim_step::WG,
+            _ => panic!("{self:?} is not dispatched over a 1-D grid of invocations"),
+        };
+        u32::try_from(invocations.div_ceil(wg as usize)).expect("workgroup count fits u32")
+    }
+}
+
 /// Most loop iterations one invocation of a barrier-free CPU-adapter kernel (nn_attn_rows,
 /// nn_groupnorm_rows) may run: llvmpipe silently ends an invocation's loops after 65535 in all,
 /// so the callers pick the workgroup kernels beyond this.

@@ -160,10 +160,10 @@ impl<'a> Builder<'a> {
         // mode CONV_QUADS: nn_im2col_conv, four columns an invocation; the other modes
         // nn_im2col, one column an invocation
         if gather.0[0] == CONV_QUADS {
-            let groups = [(n4 / 4).div_ceil(64) as u32, 1, 1];
+            let groups = [Kernel::Im2colConv.groups(n4 / 4), 1, 1];
             self.graph.push(self.ctx, self.kernels, Kernel::Im2colConv, label, gw, slots, &col, groups);
         } else {
-            let groups = [n.div_ceil(64) as u32, 1, 1];
+            let groups = [Kernel::Im2col.groups(n), 1, 1];
             self.graph.push(self.ctx, self.kernels, Kernel::Im2col, label, gw, slots, &col, groups);
         }
         let words = Words::default()
@@ -307,7 +307,7 @@ impl<'a> Builder<'a> {
         // CPU adapters: the barrier-free kernel, where its loops stay under llvmpipe's cap
         let n = x.c / self.config.groups * x.t;
         if self.kernels.gemm == GemmPath::Direct && 3 * n + x.c < LOOP_BUDGET {
-            let grid = [(self.batch * self.config.groups).div_ceil(8) as u32, 1, 1];
+            let grid = [Kernel::GroupNormRows.groups(self.batch * self.config.groups), 1, 1];
             self.graph.push(self.ctx, self.kernels, Kernel::GroupNormRows, p, words, slots, &out.buf, grid);
         } else {
             let groups = [self.config.groups as u32, self.batch as u32, 1];
@@ -382,7 +382,7 @@ impl<'a> Builder<'a> {
             words,
             slots,
             out,
-            [rows.div_ceil(64) as u32, 1, 1],
+            [Kernel::LayerNorm.groups(rows), 1, 1],
         );
     }
 
@@ -405,7 +405,7 @@ impl<'a> Builder<'a> {
             words,
             slots,
             &out.buf,
-            [n.div_ceil(64) as u32, 1, 1],
+            [Kernel::LayerNorm.groups(n), 1, 1],
         );
         out
     }
@@ -540,7 +540,7 @@ impl<'a> Builder<'a> {
             words,
             slots,
             &out,
-            [(ho * wo).div_ceil(64) as u32, cout as u32, 1],
+            [Kernel::Conv2d.groups(ho * wo), cout as u32, 1],
         );
         (out, ho, wo)
     }
@@ -567,7 +567,7 @@ impl<'a> Builder<'a> {
             words,
             slots,
             &out,
-            [(g * g).div_ceil(64) as u32, c as u32, 1],
+            [Kernel::Pool.groups(g * g), c as u32, 1],
         );
         out
     }
@@ -611,7 +611,7 @@ impl<'a> Builder<'a> {
             (Kernel::AttnRows, groups)
         };
         let invocations = a.rows.div_ceil(a.seq) * groups * a.heads;
-        let grid = [invocations.div_ceil(16) as u32, 1, 1];
+        let grid = [kernel.groups(invocations), 1, 1];
         self.graph.push(self.ctx, self.kernels, kernel, label, words, slots, out, grid);
         true
     }
@@ -913,7 +913,7 @@ impl GpuUnet {
             Words::default().u(0, steps).u(1, td).f(2, 0.0).f(3, 1.0),
             Slots::default(),
             &te,
-            [(steps * td).div_ceil(64) as u32, 1, 1],
+            [Kernel::TimeEmb.groups(steps * td), 1, 1],
         );
         let h1 = scratch(ctx, "time hidden", steps * 4 * td);
         let s = steps;

@@ -254,7 +254,7 @@ fn band_rows(h: usize, w: usize, k: usize, p: usize, tile_grad: bool, limit: u64
         let partial = if tile_grad { tiles * p as u64 * 16 } else { 0 };
         let biggest = [cells * 4 * k.max(2) as u64, tiles * (k + p) as u64 * 4, (1 + chunks) * nv * 4, partial];
         biggest.iter().all(|&b| b <= limit)
-            && tiles.div_ceil(64) <= max_groups
+            && tiles.div_ceil(consts::vis_bin::WG as u64) <= max_groups
             && r.div_ceil(TILE_H as u64) <= max_groups
     };
     if fits(h) {
@@ -311,7 +311,10 @@ impl VisibilityPlan {
         }
         let p: usize = lengths.iter().sum();
         let max_groups = ctx.limits.max_compute_workgroups_per_dimension as u64;
-        if p.div_ceil(64) as u64 > max_groups || k as u64 > max_groups || n_values(k) as u64 > max_groups {
+        if p.div_ceil(consts::vis_poses::WG as usize) as u64 > max_groups
+            || k as u64 > max_groups
+            || n_values(k) as u64 > max_groups
+        {
             return Err(Error::invalid("trajectories", format!("{k} trajectories / {p} poses exceed one dispatch")));
         }
         // llvmpipe quietly ends an invocation's loops after 65535 iterations in all, and a
@@ -531,12 +534,16 @@ impl VisibilityPlan {
         let (tiles_x, tiles_y) = self.tile_grid(band);
         let (k, p) = (self.n_traj as u32, self.n_poses as u32);
         let mut d = vec![
-            ("vis_poses", &kernels.poses, [p.div_ceil(64), 1, 1]),
-            ("vis_bin", &kernels.bin, [(tiles_x * tiles_y).div_ceil(64), k, 1]),
+            ("vis_poses", &kernels.poses, [p.div_ceil(consts::vis_poses::WG), 1, 1]),
+            ("vis_bin", &kernels.bin, [(tiles_x * tiles_y).div_ceil(consts::vis_bin::WG), k, 1]),
             (kernels.forward_name, &kernels.forward, [tiles_x, tiles_y, self.groups as u32]),
         ];
         if self.groups > 1 {
-            d.push(("vis_union", &kernels.union, grid_1d((band.rows * self.width).div_ceil(64) as u32)));
+            d.push((
+                "vis_union",
+                &kernels.union,
+                grid_1d((band.rows * self.width).div_ceil(consts::vis_union::WG as usize) as u32),
+            ));
         }
         if reduce {
             if !self.fwd_sums {
@@ -547,7 +554,7 @@ impl VisibilityPlan {
         if grad {
             if let (true, Some((tiles, gather))) = (self.tile_grad, &kernels.tiles) {
                 d.push(("vis_grad_tiles", tiles, [tiles_x, tiles_y, self.groups as u32]));
-                d.push(("vis_grad_gather", gather, grid_1d(p.div_ceil(64))));
+                d.push(("vis_grad_gather", gather, grid_1d(p.div_ceil(consts::vis_grad_gather::WG))));
             } else {
                 d.push((kernels.grad_name, &kernels.grad, grid_1d(p.div_ceil(GRAD_POSES))));
             }

@@ -256,7 +256,6 @@ impl GpuSampler {
         let x_next = scratch(ctx, "x next", n);
         let starts = scratch(ctx, "starts", k * c);
         let mut ops = Graph::new(ctx);
-        let groups = [n.div_ceil(64) as u32, 1, 1];
         let init_op = ops.push(
             ctx,
             &kernels,
@@ -265,7 +264,7 @@ impl GpuSampler {
             Words::default(),
             Slots { wt: Some(&starts), ..Default::default() },
             &net.x,
-            groups,
+            [Kernel::DiffInit.groups(n), 1, 1],
         );
         let poses_op = ops.push(
             ctx,
@@ -275,7 +274,7 @@ impl GpuSampler {
             Words::default(),
             Slots { src: Some(&net.x), src2: Some(&net.eps), ..Default::default() },
             vis.pose_buffer(),
-            [(k * horizon).div_ceil(64) as u32, 1, 1],
+            [Kernel::DiffPoses.groups(k * horizon), 1, 1],
         );
         let step_op = ops.push(
             ctx,
@@ -291,7 +290,7 @@ impl GpuSampler {
                 ..Default::default()
             },
             &x_next,
-            groups,
+            [Kernel::DiffStep.groups(n), 1, 1],
         );
         ctx.check()?;
         Ok(GpuSampler {
