@@ -245,6 +245,9 @@ fn benchmark_runs_the_diffusion_planner_and_benches_smoke() {
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert!(j["rows"][0]["gpu_step_ms"].as_f64().unwrap() > 0.0);
     assert!(j["rows"][0]["cpu_step_ms"].as_f64().unwrap() > 0.0);
+    // the process CPU time of the GPU step (getrusage): there on Unix, never negative
+    #[cfg(unix)]
+    assert!(j["rows"][0]["gpu_step_cpu_ms"].as_f64().unwrap() >= 0.0, "{}", j["rows"][0]);
     let o =
         run(&["bench", "plan", "--tiny", "--k", "2", "--horizon", "16", "--size", "32", "--cpu-steps", "2", "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
@@ -255,6 +258,9 @@ fn benchmark_runs_the_diffusion_planner_and_benches_smoke() {
     assert_eq!(rows[0]["guided_steps"], 30);
     assert_eq!(rows[1]["steps"], 25);
     assert_eq!(rows[0]["cpu_extrapolated"], true);
+    // 150 steps of host work at least: the plan's process CPU time cannot be zero
+    #[cfg(unix)]
+    assert!(rows[0]["gpu_plan_cpu_s"].as_f64().unwrap() > 0.0, "{}", rows[0]);
 }
 
 #[test]
