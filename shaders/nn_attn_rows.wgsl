@@ -37,20 +37,14 @@ const WG: u32 = 16u;
 
 @compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let rows = pu(0u);
-    let heads = pu(2u);
     let dh = pu(3u);
-    let seq = pu(9u);
-    let batches = (rows + seq - 1u) / seq;
-    let groups = (seq + R - 1u) / R;
-    let i = gid.x;
-    if i >= groups * batches * heads {
+    let slot = grid_slot(gid.x, row_groups());
+    if slot.x >= pu(2u) {
         return;
     }
-    let h = i / (groups * batches);
-    let bg = i % (groups * batches);
-    let b = bg / groups;
-    let g = row_group(b, (bg % groups) * R);
+    let h = slot.x;
+    let b = slot.y;
+    let g = row_group(b, slot.z * R);
     let pos = g.pos;
     let chunks = dh / 4u;
     let kv_stride = pu(6u);

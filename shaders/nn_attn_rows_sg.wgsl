@@ -36,22 +36,16 @@ const WG: u32 = 16u;
 
 @compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(subgroup_invocation_id) sg_lane: u32) {
-    let rows = pu(0u);
-    let heads = pu(2u);
     let dh = pu(3u);
-    let seq = pu(9u);
-    let batches = (rows + seq - 1u) / seq;
-    let groups = (seq + R - 1u) / R;
-    let gp = (groups + 7u) / 8u * 8u;
-    let i = gid.x;
+    let groups = row_groups();
     // the grid is a multiple of 8 invocations: whole subgroups return here
-    if i >= gp * batches * heads {
+    let slot = grid_slot(gid.x, (groups + 7u) / 8u * 8u);
+    if slot.x >= pu(2u) {
         return;
     }
-    let h = i / (gp * batches);
-    let bg = i % (gp * batches);
-    let b = bg / gp;
-    let g = bg % gp;
+    let h = slot.x;
+    let b = slot.y;
+    let g = slot.z;
     let writes = g < groups;
     // padding lanes repeat the last group
     let rg = row_group(b, min(g, groups - 1u) * R);

@@ -13,6 +13,7 @@
 //   mode 2: 0 mode, 1 N4, 2 Kd, 3 N, 4 H, 5 W, 6 Wo
 //   mode 3: 0 mode, 1 N4, 2 Kd, 3 N, 4 C, 5 S, 6 P
 #import nn_bindings
+#import panel
 
 fn conv1d_at(ci: u32, j: u32, b: u32, t: u32) -> f32 {
     let c1 = pu(4u);
@@ -52,8 +53,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         return;
     }
     let mode = pu(0u);
-    // (kk, n) lies at at0 + 32 kk: panel n / 32, row kk, column n % 32 within it
-    let at0 = (n / 32u) * pu(2u) * 32u + n % 32u;
+    // (kk, n) lies at at0 + 4 PANEL kk: value n % 4 of vec4 column n / 4 of the panel layout
+    let at0 = 4u * panel_at(n / 4u, 0u, pu(2u)) + n % 4u;
     var kk = 0u;
     if mode == 0u {
         let tout = pu(7u);
@@ -63,7 +64,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         let cin = pu(4u) + pu(5u);
         for (var ci = 0u; ci < cin; ci++) {
             for (var j = 0u; j < k; j++) {
-                dst[at0 + kk * 32u] = conv1d_at(ci, j, b, t);
+                dst[at0 + kk * 4u * PANEL] = conv1d_at(ci, j, b, t);
                 kk++;
             }
         }
@@ -77,7 +78,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             if mish_in {
                 v = mish(v);
             }
-            dst[at0 + kk * 32u] = v;
+            dst[at0 + kk * 4u * PANEL] = v;
             at += si;
         }
     } else if mode == 2u {
@@ -96,7 +97,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                     if iy >= 0 && ix >= 0 && iy < i32(h) && ix < i32(w) {
                         v = src[(ci * h + u32(iy)) * w + u32(ix)];
                     }
-                    dst[at0 + kk * 32u] = v;
+                    dst[at0 + kk * 4u * PANEL] = v;
                     kk++;
                 }
             }
@@ -113,7 +114,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             for (var ky = 0u; ky < pp; ky++) {
                 let row = ((b * c_all + c) * sz + py * pp + ky) * sz + px * pp;
                 for (var kx = 0u; kx < pp; kx++) {
-                    dst[at0 + kk * 32u] = src[row + kx];
+                    dst[at0 + kk * 4u * PANEL] = src[row + kx];
                     kk++;
                 }
             }

@@ -35,9 +35,11 @@ fn ld(first: bool, row: u32, tt: i32, tin: u32) -> f32 {
     return select(0.0, v, tt >= 0 && tt < i32(tin));
 }
 
-// Row kk of quad q, in the 32-column panels of gemm_direct.wgsl.
+#import panel
+
+// Row kk of quad q, in the panels of the GEMM's B operand.
 fn put(kk: u32, q: u32, v: vec4<f32>) {
-    dst[(q / 8u) * pu(2u) * 8u + kk * 8u + q % 8u] = v;
+    dst[panel_at(q, kk, pu(2u))] = v;
 }
 
 // Rows kk0 .. kk0 + K of quad q for one input channel, all four columns in one batch element:

@@ -245,9 +245,10 @@ fn benchmark_runs_the_diffusion_planner_and_benches_smoke() {
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert!(j["rows"][0]["gpu_step_ms"].as_f64().unwrap() > 0.0);
     assert!(j["rows"][0]["cpu_step_ms"].as_f64().unwrap() > 0.0);
-    // the process CPU time of the GPU step (getrusage): there on Unix, never negative
+    // the process CPU time of the GPU step (getrusage): there on Unix, and a submit and wait
+    // cost the host some time even on a real GPU
     #[cfg(unix)]
-    assert!(j["rows"][0]["gpu_step_cpu_ms"].as_f64().unwrap() >= 0.0, "{}", j["rows"][0]);
+    assert!(j["rows"][0]["gpu_step_cpu_ms"].as_f64().unwrap() > 0.0, "{}", j["rows"][0]);
     let o =
         run(&["bench", "plan", "--tiny", "--k", "2", "--horizon", "16", "--size", "32", "--cpu-steps", "2", "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));

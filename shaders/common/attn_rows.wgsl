@@ -9,6 +9,22 @@ fn kv4(o: u32) -> vec4<f32> {
     return vec4<f32>(src2[o], src2[o + 1u], src2[o + 2u], src2[o + 3u]);
 }
 
+// Row groups of R rows per batch element, ceil(L / R).
+fn row_groups() -> u32 {
+    return (pu(9u) + R - 1u) / R;
+}
+
+// Invocation i of a grid with `per` invocations per (head, batch element), heads outermost:
+// (head, batch element, index within them), or x = heads past the grid's end.
+fn grid_slot(i: u32, per: u32) -> vec3<u32> {
+    let seq = pu(9u);
+    let n = per * ((pu(0u) + seq - 1u) / seq);
+    if i >= n * pu(2u) {
+        return vec3<u32>(pu(2u), 0u, 0u);
+    }
+    return vec3<u32>(i / n, (i % n) / per, (i % n) % per);
+}
+
 // The invocation's rows of batch element b: at positions l0.. in it, the last one that
 // exists (rows past the batch element or the end repeat it), and each row's position.
 struct RowGroup {

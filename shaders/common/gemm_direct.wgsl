@@ -24,10 +24,7 @@ fn pu(i: u32) -> u32 {
     return prm.w[i / 4u][i % 4u];
 }
 
-// Element of vec4 column j, row kk, of a panel matrix with kd rows.
-fn panel_at(j: u32, kk: u32, kd: u32) -> u32 {
-    return (j / 8u) * kd * 8u + kk * 8u + j % 8u;
-}
+#import panel
 
 #import epilogue
 

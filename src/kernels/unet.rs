@@ -35,8 +35,8 @@ pub struct Builder<'a> {
     /// of the activation buffers actually made.
     act_bytes: std::cell::Cell<u64>,
     act_buffer_bytes: std::cell::Cell<u64>,
-    /// Activation buffers no later op reads (f32 capacity each), for [`Builder::act`] to reuse.
-    free: std::cell::RefCell<Vec<(wgpu::Buffer, usize)>>,
+    /// Activation buffers no later op reads, for [`Builder::act`] to reuse.
+    free: std::cell::RefCell<Vec<wgpu::Buffer>>,
 }
 
 /// The im2col mode word of a Conv1d whose B operand nn_im2col_conv gathers (nn_im2col's
@@ -99,10 +99,11 @@ impl<'a> Builder<'a> {
     /// so a buffer that no later op reads may be written again.)
     fn take(&self, label: &str, n: usize) -> wgpu::Buffer {
         self.act_bytes.set(self.act_bytes.get() + (n * 4) as u64);
+        let bytes = (n * 4) as u64;
         let mut free = self.free.borrow_mut();
-        let best = free.iter().enumerate().filter(|(_, (_, len))| *len >= n).min_by_key(|(_, (_, len))| *len);
+        let best = free.iter().enumerate().filter(|(_, b)| b.size() >= bytes).min_by_key(|(_, b)| b.size());
         match best.map(|(i, _)| i) {
-            Some(i) => free.swap_remove(i).0,
+            Some(i) => free.swap_remove(i),
             None => {
                 self.act_buffer_bytes.set(self.act_buffer_bytes.get() + (n * 4) as u64);
                 self.scratch(label, n)
@@ -113,10 +114,9 @@ impl<'a> Builder<'a> {
     /// Hands `a`'s buffer back for reuse: no op recorded after this may read it. The layer
     /// methods release only the temporaries they made, never their inputs or outputs.
     pub fn release(&self, a: Act) {
-        let len = (a.buf.size() / 4) as usize;
         let mut free = self.free.borrow_mut();
-        debug_assert!(free.iter().all(|(b, _)| *b != a.buf), "an activation released twice");
-        free.push((a.buf, len));
+        debug_assert!(!free.contains(&a.buf), "an activation released twice");
+        free.push(a.buf);
     }
 
     fn col(&mut self, n: usize) -> wgpu::Buffer {
@@ -785,8 +785,9 @@ pub fn transpose_a(w: &[f32], shape: &[usize], conv_transposed: bool) -> Vec<f32
     out
 }
 
-/// Columns of one panel of the direct GEMM's operands (gemm_direct.wgsl).
-pub const PANEL: usize = 32;
+/// Columns of one panel of the direct GEMM's operands (shaders/common/panel.wgsl counts them
+/// in vec4s).
+pub const PANEL: usize = 4 * crate::gpu::shaders::consts::panel::PANEL as usize;
 
 /// Index of element (row kk, column j) of a Kd-row panel matrix (gemm_direct.wgsl): the
 /// panels of 32 columns follow each other, each row-major.
@@ -935,59 +936,59 @@ impl GpuUnet {
         let dims = cfg.dims();
         let levels = dims.len() - 1;
         // each activation is released once the last op that reads it is recorded, so later
-        // layers reuse its buffer; the input x and the skips stay until they are read
+        // layers reuse its buffer; `kept` marks an h that must outlive its replacement (the
+        // input x, and each skip until ups reads it)
         let mut h = x.clone();
+        let mut kept = true;
+        let advance = |sb: &Builder, h: &mut Act, kept: &mut bool, next: Act| {
+            let old = std::mem::replace(h, next);
+            if !std::mem::replace(kept, false) {
+                sb.release(old);
+            }
+        };
         let mut skips = Vec::new();
-        let step = |sb: &mut Builder, h: &mut Act, next: Act| sb.release(std::mem::replace(h, next));
         for l in 0..levels {
             let o = dims[l + 1];
-            let h0 = sb.rtb(&format!("downs.{l}.0"), &h, None, o, &cond);
-            if l == 0 {
-                h = h0;
-            } else {
-                step(&mut sb, &mut h, h0);
-            }
-            let h1 = sb.rtb(&format!("downs.{l}.1"), &h, None, o, &cond);
-            step(&mut sb, &mut h, h1);
-            let h2 = sb.attn_block(&format!("downs.{l}.2"), &h);
-            step(&mut sb, &mut h, h2);
+            let n = sb.rtb(&format!("downs.{l}.0"), &h, None, o, &cond);
+            advance(&sb, &mut h, &mut kept, n);
+            let n = sb.rtb(&format!("downs.{l}.1"), &h, None, o, &cond);
+            advance(&sb, &mut h, &mut kept, n);
+            let n = sb.attn_block(&format!("downs.{l}.2"), &h);
+            advance(&sb, &mut h, &mut kept, n);
             // the level-0 skip is never read: only levels 1.. are concatenated on the way up
             if l > 0 {
                 skips.push(h.clone());
+                kept = true;
             }
             if l + 1 < levels {
-                let d = sb.conv1d(&format!("downs.{l}.3.conv"), &h, None, o, 3, 2, 1, true, false, None);
-                if l == 0 {
-                    step(&mut sb, &mut h, d);
-                } else {
-                    h = d;
-                }
+                let n = sb.conv1d(&format!("downs.{l}.3.conv"), &h, None, o, 3, 2, 1, true, false, None);
+                advance(&sb, &mut h, &mut kept, n);
             }
         }
         let mid = cfg.mid_dim();
-        // h is the deepest level's skip: kept for ups.0.0
-        h = sb.rtb("mid1", &h, None, mid, &cond);
-        let c = sb.cross_attention(&h, &kv, tokens);
-        step(&mut sb, &mut h, c);
-        let a = sb.attn_block("mid_attn", &h);
-        step(&mut sb, &mut h, a);
-        let m2 = sb.rtb("mid2", &h, None, mid, &cond);
-        step(&mut sb, &mut h, m2);
+        let n = sb.rtb("mid1", &h, None, mid, &cond);
+        advance(&sb, &mut h, &mut kept, n);
+        let n = sb.cross_attention(&h, &kv, tokens);
+        advance(&sb, &mut h, &mut kept, n);
+        let n = sb.attn_block("mid_attn", &h);
+        advance(&sb, &mut h, &mut kept, n);
+        let n = sb.rtb("mid2", &h, None, mid, &cond);
+        advance(&sb, &mut h, &mut kept, n);
         for (u, l) in (1..levels).rev().enumerate() {
             let i = dims[l];
             let skip = skips.pop().expect("one skip per level below the top");
-            let h0 = sb.rtb(&format!("ups.{u}.0"), &h, Some(&skip), i, &cond);
-            step(&mut sb, &mut h, h0);
+            let n = sb.rtb(&format!("ups.{u}.0"), &h, Some(&skip), i, &cond);
+            advance(&sb, &mut h, &mut kept, n);
             sb.release(skip);
-            let h1 = sb.rtb(&format!("ups.{u}.1"), &h, None, i, &cond);
-            step(&mut sb, &mut h, h1);
-            let h2 = sb.attn_block(&format!("ups.{u}.2"), &h);
-            step(&mut sb, &mut h, h2);
-            let up = sb.conv1d(&format!("ups.{u}.3.conv"), &h, None, i, 4, 2, 1, true, true, None);
-            step(&mut sb, &mut h, up);
+            let n = sb.rtb(&format!("ups.{u}.1"), &h, None, i, &cond);
+            advance(&sb, &mut h, &mut kept, n);
+            let n = sb.attn_block(&format!("ups.{u}.2"), &h);
+            advance(&sb, &mut h, &mut kept, n);
+            let n = sb.conv1d(&format!("ups.{u}.3.conv"), &h, None, i, 4, 2, 1, true, true, None);
+            advance(&sb, &mut h, &mut kept, n);
         }
-        let f = sb.conv_block("final.0", &h, None, cfg.dim, None, None);
-        step(&mut sb, &mut h, f);
+        let n = sb.conv_block("final.0", &h, None, cfg.dim, None, None);
+        advance(&sb, &mut h, &mut kept, n);
         let eps = sb.conv1d("final.1", &h, None, cfg.transition_dim, 1, 1, 0, true, false, None);
         sb.release(h);
         let (step_scratch_bytes, step_act_bytes) = (sb.scratch_bytes(), sb.act_bytes());
