@@ -64,6 +64,8 @@ fn towers_match_on(ctx: &GpuContext, reference: &CandleClip, gpu: GpuClip, rng: 
     let b = 3;
     let pixels: Vec<f32> = (0..b * 3 * 32 * 32).map(|_| rng.random_range(-2.0f32..2.0)).collect();
     let tower = gpu.vision(ctx, b).unwrap();
+    // the direct path's attention rows take the last layer for the class tokens alone
+    assert_eq!(tower.pooled_last_layer, gpu.kernels().gemm == GemmPath::Direct);
     let got = gpu.embed_images(ctx, &tower, &pixels).unwrap();
     let want = reference.image_features(&pixels, b, 3, 32).unwrap();
     common::assert_close("image embeddings", &f64s(&got), &f64s(&want), 1e-4, 1e-4);
@@ -275,6 +277,21 @@ mod generator {
         assert_eq!((b.height, b.width), (24, 24));
         assert_eq!(t.windows, openvocab::windows(h, w, 32, 16).len());
         assert_eq!(scores.len(), t.windows);
+        // 35 windows in five equal batches of at most 8, and their scores those of one batch
+        assert_eq!((t.windows, t.batch), (35, 7));
+        let (_, one, t1) = openvocab::generate(
+            &ctx,
+            &gpu,
+            &tok,
+            &rgb,
+            h,
+            w,
+            "burning building",
+            &BeliefParams { batch: 35, ..p.clone() },
+        )
+        .unwrap();
+        assert_eq!(t1.batch, 35);
+        common::assert_close("scores in one batch", &one, &scores, 1e-5, 1e-5);
         assert!(scores.iter().all(|s| s.abs() <= 1.0 + 1e-6), "cosine similarities");
         let removed = b.data.iter().filter(|v| v.is_nan()).count();
         assert!((100..=190).contains(&removed), "about a quarter of 576 cells removed, got {removed}");
@@ -309,6 +326,29 @@ mod cli {
         let tok = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/tokenizer/tiny_clip_tokenizer.json");
         std::fs::copy(tok, dir.path().join("tokenizer.json")).unwrap();
         dir
+    }
+
+    #[test]
+    fn bench_clip_reports_the_towers_and_the_belief_map_parts() {
+        let Some(_ctx) = common::gpu() else { return };
+        // from another directory: the bench's tokenizer is built into the binary
+        let dir = tempfile::tempdir().unwrap();
+        let o = Command::new(env!("CARGO_BIN_EXE_diffippo-gpu"))
+            .env_remove("DIFFIPPO_ADAPTER")
+            .current_dir(dir.path())
+            .args(["bench", "clip", "--batch", "2", "--image", "336", "--repeats", "1", "--json"])
+            .output()
+            .expect("binary runs");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(j["batch"], 2);
+        for key in ["gpu_vision_ms", "cpu_vision_ms", "gpu_text_ms", "cpu_text_ms", "gpu_belief_s"] {
+            assert!(j[key].as_f64().is_some_and(|v| v > 0.0), "{key} in {j}");
+        }
+        // a 336 px image holds 2 x 2 windows of 224 at stride 112: two batches of two
+        let t = &j["belief_timings"];
+        assert_eq!((t["windows"].as_u64(), t["batch"].as_u64()), (Some(4), Some(2)), "{j}");
+        assert!(t["windows_s"].as_f64().unwrap() > 0.0 && t["text_s"].as_f64().unwrap() > 0.0);
     }
 
     #[test]

@@ -288,7 +288,14 @@ pub struct ClipTokenizer {
 
 impl ClipTokenizer {
     pub fn load(path: &Path, context: usize) -> Result<Self> {
-        let inner = tokenizers::Tokenizer::from_file(path)
+        let json = std::fs::read(path)
+            .map_err(|e| Error::format(path, format!("not a tokenizer.json: {e}; {CHECKPOINT_HELP}")))?;
+        Self::from_bytes(&json, path, context)
+    }
+
+    /// The tokenizer from the text of a tokenizer.json; `path` names it in errors.
+    pub fn from_bytes(json: &[u8], path: &Path, context: usize) -> Result<Self> {
+        let inner = tokenizers::Tokenizer::from_bytes(json)
             .map_err(|e| Error::format(path, format!("not a tokenizer.json: {e}; {CHECKPOINT_HELP}")))?;
         let id = |t: &str| {
             inner.token_to_id(t).ok_or_else(|| Error::format(path, format!("the tokenizer has no {t} token")))

@@ -69,7 +69,7 @@ pub struct BeliefParams {
     /// Negative queries: with any, a window's score is the softmax probability of the query
     /// against them (CLIP's logit scale), instead of the cosine similarity.
     pub negatives: Vec<String>,
-    /// Windows per GPU batch.
+    /// Windows per GPU batch, at most (the windows run in batches of equal size).
     pub batch: usize,
 }
 
@@ -297,6 +297,8 @@ pub struct BeliefTimings {
     pub windows_s: f64,
     pub post_s: f64,
     pub windows: usize,
+    /// Windows per GPU batch (the windows split into equal batches of at most --batch).
+    pub batch: usize,
 }
 
 /// The belief map of `query` over an RGB image (H x W x 3, 0..255).
@@ -333,7 +335,9 @@ pub fn generate(
     let pd = clip.weights.config.projection_dim;
     let scale = clip.weights.get("logit_scale").data[0].exp() as f64;
     let mut scores = Vec::with_capacity(origins.len());
-    let b = p.batch.min(origins.len());
+    // batches of equal size, at most p.batch: 49 windows run as 4 x 13, not 4 x 16 with 15
+    // padding crops in the last
+    let b = origins.len().div_ceil(origins.len().div_ceil(p.batch));
     let tower = clip.vision(ctx, b)?;
     let obuf = crate::kernels::nn::scratch(ctx, "origins", 2 * b);
     let crops = clip.crops(ctx, &image, h, w, p.window, &obuf, &tower);
@@ -368,5 +372,5 @@ pub fn generate(
     let data: Vec<f32> = map.iter().map(|&v| if level.is_some_and(|l| v < l) { f32::NAN } else { v as f32 }).collect();
     let belief = BeliefMap::new(n, n, data, std::path::Path::new("generated belief"))?;
     let post_s = t2.elapsed().as_secs_f64();
-    Ok((belief, scores, BeliefTimings { text_s, windows_s, post_s, windows: origins.len() }))
+    Ok((belief, scores, BeliefTimings { text_s, windows_s, post_s, windows: origins.len(), batch: b }))
 }

@@ -345,6 +345,8 @@ pub struct ClipBenchReport {
     pub belief_image: usize,
     pub belief_windows: usize,
     pub gpu_belief_s: Option<f64>,
+    /// The belief map's parts: text encodings, windows (crops and vision tower), post-processing.
+    pub belief_timings: Option<crate::belief::openvocab::BeliefTimings>,
 }
 
 /// Times every dispatch of `graph` on its own (one submit each) and prints the sums per
@@ -392,19 +394,21 @@ pub fn clip_bench(adapter: Option<&str>, a: &ClipBenchArgs) -> Result<ClipBenchR
     clip.embed_texts(&ctx, &ttower, &ids)?;
     let gpu_text_ms = median_ms(|| clip.embed_texts(&ctx, &ttower, &ids).map(|_| ()), a.repeats)?;
     let cpu_text_ms = median_ms(|| reference.text_features(&ids, nt, 77).map(|_| ()), a.repeats.min(2))?;
-    let (mut windows, mut gpu_belief_s) = (0, None);
+    let (mut windows, mut gpu_belief_s, mut belief_timings) = (0, None, None);
     if a.image > 0 {
         use crate::belief::openvocab::{generate, windows as wins, BeliefParams};
         let n = a.image;
         let rgb: Vec<f32> = (0..n * n * 3).map(|i| ((i * 2654435761usize) >> 13 & 255) as f32).collect();
-        let tok_json =
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/tokenizer/tiny_clip_tokenizer.json");
-        let tok = crate::belief::clip::ClipTokenizer::load(&tok_json, 77)?;
+        // built in, so that an installed binary runs it too
+        let tok_json = include_bytes!("../../assets/tokenizer/tiny_clip_tokenizer.json");
+        let tok_name = std::path::Path::new("the built-in tiny_clip_tokenizer.json");
+        let tok = crate::belief::clip::ClipTokenizer::from_bytes(tok_json, tok_name, 77)?;
         let p = BeliefParams { batch: b, ..Default::default() };
         windows = wins(n, n, p.window, p.stride).len();
         let t0 = Instant::now();
-        generate(&ctx, &clip, &tok, &rgb, n, n, "burning building", &p)?;
+        let (_, _, timings) = generate(&ctx, &clip, &tok, &rgb, n, n, "burning building", &p)?;
         gpu_belief_s = Some(t0.elapsed().as_secs_f64());
+        belief_timings = Some(timings);
     }
     Ok(ClipBenchReport {
         adapter: ctx.adapter_label(),
@@ -422,6 +426,7 @@ pub fn clip_bench(adapter: Option<&str>, a: &ClipBenchArgs) -> Result<ClipBenchR
         belief_image: a.image,
         belief_windows: windows,
         gpu_belief_s,
+        belief_timings,
     })
 }
 
@@ -1041,8 +1046,11 @@ pub fn run(adapter: Option<&str>, cmd: &BenchCommand) -> Result<()> {
                 r.batch,
                 r.vision_scratch_bytes as f64 / (1 << 20) as f64
             );
-            if let Some(s) = r.gpu_belief_s {
-                println!("| belief map of a {0} x {0} image, {1} windows (crops, towers, post-processing) | {s:.1} s | - | - |", r.belief_image, r.belief_windows);
+            if let (Some(s), Some(t)) = (r.gpu_belief_s, &r.belief_timings) {
+                println!(
+                    "| belief map of a {0} x {0} image, {1} windows: text {2:.2} s, windows {3:.2} s, post-processing {4:.2} s | {s:.1} s | - | - |",
+                    r.belief_image, r.belief_windows, t.text_s, t.windows_s, t.post_s
+                );
             }
             Ok(())
         }

@@ -1106,7 +1106,7 @@ pub struct BeliefArgs {
     /// Negative query (repeat); scores become the query's softmax probability against them.
     #[arg(long)]
     pub negative: Vec<String>,
-    /// Windows per GPU batch.
+    /// Windows per GPU batch, at most (the windows run in batches of equal size).
     #[arg(long, default_value_t = 16)]
     pub batch: usize,
     #[arg(long)]

@@ -77,6 +77,9 @@ pub struct Tower {
     pub seq: usize,
     /// Bytes of the tower's activation and scratch buffers (weights not counted).
     pub scratch_bytes: u64,
+    /// Whether the last encoder layer runs for the pooled rows only (the vision tower on the
+    /// attention-rows kernels).
+    pub pooled_last_layer: bool,
 }
 
 pub struct GpuClip {
@@ -90,6 +93,66 @@ fn act_flag(a: Act) -> usize {
         Act::QuickGelu => 16,
         Act::Gelu => 32,
     }
+}
+
+/// The second half of an encoder layer.
+struct Mlp {
+    d: usize,
+    ff: usize,
+    act: Act,
+    eps: f64,
+}
+
+impl Mlp {
+    /// h = m + fc2(act(fc1(norm2(m)))) with m = h + out_proj(a), for `rows` rows; the
+    /// scratch buffers (m, the normed rows, the MLP's hidden rows) hold at least as many rows.
+    fn record(
+        &self,
+        bl: &mut Builder,
+        p: &str,
+        a: &wgpu::Buffer,
+        h: &wgpu::Buffer,
+        rows: usize,
+        scratch: [&wgpu::Buffer; 3],
+    ) {
+        let Mlp { d, ff, act, eps } = *self;
+        let [mid, normed, f] = scratch;
+        bl.linear(&format!("{p}.self_attn.out_proj"), a, rows, 1, [d, 0, 1], d, d, mid, [d, 0, 1], 0, 1, Some(h));
+        bl.layer_norm_rows_into(&format!("{p}.layer_norm2"), mid, rows, d, eps, normed);
+        bl.linear(
+            &format!("{p}.mlp.fc1"),
+            normed,
+            rows,
+            1,
+            [d, 0, 1],
+            d,
+            ff,
+            f,
+            [ff, 0, 1],
+            0,
+            1 | act_flag(act),
+            None,
+        );
+        bl.linear(&format!("{p}.mlp.fc2"), f, rows, 1, [ff, 0, 1], ff, d, h, [d, 0, 1], 0, 1, Some(mid));
+    }
+}
+
+/// dst[i] = src[idx[i]] for `n` rows of `width` values (idx as f32 row indices).
+#[allow(clippy::too_many_arguments)]
+fn gather_rows(
+    bl: &mut Builder,
+    kernels: &NnKernels,
+    label: &str,
+    src: &wgpu::Buffer,
+    idx: &wgpu::Buffer,
+    n: usize,
+    width: usize,
+    dst: &wgpu::Buffer,
+) {
+    let words = Words::default().u(0, n).u(1, width);
+    let slots = Slots { src: Some(src), wt: Some(idx), ..Default::default() };
+    let grid = [Kernel::Gather.groups(n * width), 1, 1];
+    bl.graph.push(bl.ctx, kernels, Kernel::Gather, label, words, slots, dst, grid);
 }
 
 impl GpuClip {
@@ -113,7 +176,12 @@ impl GpuClip {
         &self.kernels
     }
 
-    /// The encoder layers of `tower` on x (rows = B L, D) in place of a new buffer.
+    /// The encoder layers of `tower` on x (rows = B L, D). Returns the last hidden states,
+    /// (B L, D), or, where `pool` is given (the row of each batch element that the tower
+    /// pools, as f32 indices into the B L rows) and attention is not causal, only the pooled
+    /// rows, (B, D), and true: the last layer then takes the keys and values of every token
+    /// but runs its attention, projection and MLP for those B rows alone, which is all the
+    /// pooled output depends on (about 1 / 12 of ViT-B/32's work; [`Self::vision`]).
     #[allow(clippy::too_many_arguments)]
     fn encoder(
         &self,
@@ -129,7 +197,8 @@ impl GpuClip {
         act: Act,
         eps: f64,
         causal: bool,
-    ) -> wgpu::Buffer {
+        pool: Option<&wgpu::Buffer>,
+    ) -> (wgpu::Buffer, bool) {
         let rows = batch * seq;
         let ctx = bl.ctx;
         let h = x;
@@ -141,24 +210,39 @@ impl GpuClip {
         let a = bl.scratch("attn", rows * d);
         let mid = bl.scratch("residual", rows * d);
         let f = bl.scratch("mlp", rows * ff);
+        let shape = AttnRows {
+            rows,
+            keys: seq,
+            heads,
+            dh,
+            q_stride: 3 * d,
+            kv_stride: 3 * d,
+            k_off: d,
+            v_off: 2 * d,
+            seq,
+            kv_per_batch: seq,
+            causal,
+        };
+        // the pooled rows' queries: one row per batch element, its keys those of its own
+        let pooled_shape = AttnRows { rows: batch, seq: 1, ..shape };
+        let pool = pool.filter(|_| !causal && bl.attention_rows_fit(&pooled_shape));
+        let mlp = Mlp { d, ff, act, eps };
         for l in 0..layers {
             let p = format!("{tower}.encoder.layers.{l}");
             bl.layer_norm_rows_into(&format!("{p}.layer_norm1"), &h, rows, d, eps, &normed);
             let name = format!("{p}.self_attn.qkv_proj");
             bl.linear(&name, &normed, rows, 1, [d, 0, 1], d, 3 * d, &qkv, [3 * d, 0, 1], 0, 1, None);
-            let shape = AttnRows {
-                rows,
-                keys: seq,
-                heads,
-                dh,
-                q_stride: 3 * d,
-                kv_stride: 3 * d,
-                k_off: d,
-                v_off: 2 * d,
-                seq,
-                kv_per_batch: seq,
-                causal,
-            };
+            if let (Some(idx), true) = (pool, l + 1 == layers) {
+                let qp = bl.scratch("pooled qkv", batch * 3 * d);
+                gather_rows(bl, &self.kernels, "pooled qkv", &qkv, idx, batch, 3 * d, &qp);
+                let hp = bl.scratch("pooled hidden", batch * d);
+                gather_rows(bl, &self.kernels, "pooled hidden", &h, idx, batch, d, &hp);
+                let ap = bl.scratch("pooled attn", batch * d);
+                let fits = bl.attention_rows(&p, &pooled_shape, &qp, &qkv, &ap);
+                debug_assert!(fits, "checked above");
+                mlp.record(bl, &p, &ap, &hp, batch, [&mid, &normed, &f]);
+                return (hp, true);
+            }
             if !bl.attention_rows(&p, &shape, &qkv, &qkv, &a) {
                 let words = Words::default()
                     .u(0, rows)
@@ -179,38 +263,9 @@ impl GpuClip {
                     [rows.div_ceil(8) as u32, heads as u32, 1],
                 );
             }
-            bl.linear(
-                &format!("{p}.self_attn.out_proj"),
-                &a,
-                rows,
-                1,
-                [d, 0, 1],
-                d,
-                d,
-                &mid,
-                [d, 0, 1],
-                0,
-                1,
-                Some(&h),
-            );
-            bl.layer_norm_rows_into(&format!("{p}.layer_norm2"), &mid, rows, d, eps, &normed);
-            bl.linear(
-                &format!("{p}.mlp.fc1"),
-                &normed,
-                rows,
-                1,
-                [d, 0, 1],
-                d,
-                ff,
-                &f,
-                [ff, 0, 1],
-                0,
-                1 | act_flag(act),
-                None,
-            );
-            bl.linear(&format!("{p}.mlp.fc2"), &f, rows, 1, [ff, 0, 1], ff, d, &h, [d, 0, 1], 0, 1, Some(&mid));
+            mlp.record(bl, &p, &a, &h, rows, [&mid, &normed, &f]);
         }
-        h
+        (h, false)
     }
 
     /// The vision tower for `batch` images of (C, S, S), CLIP-normalised pixels.
@@ -264,7 +319,10 @@ impl GpuClip {
         );
         let eps = v.layer_norm_eps;
         let h = bl.layer_norm_rows("vision_model.pre_layrnorm", &x, batch * seq, d, eps);
-        let h = self.encoder(
+        // the class token of each image
+        let idx: Vec<f32> = (0..batch).map(|b| (b * seq) as f32).collect();
+        let pool_idx = upload(ctx, "pool idx", &idx);
+        let (h, pooled) = self.encoder(
             &mut bl,
             "vision_model",
             h,
@@ -277,13 +335,12 @@ impl GpuClip {
             v.hidden_act,
             eps,
             false,
+            Some(&pool_idx),
         );
-        let idx: Vec<f32> = (0..batch).map(|b| (b * seq) as f32).collect();
-        let pool_idx = upload(ctx, "pool idx", &idx);
         let out = self.pool_project(
             &mut bl,
             &h,
-            &pool_idx,
+            (!pooled).then_some(&pool_idx),
             batch,
             d,
             "vision_model.post_layernorm",
@@ -291,7 +348,16 @@ impl GpuClip {
             eps,
         );
         let scratch_bytes = bl.scratch_bytes();
-        Ok(Tower { graph: bl.graph, input: pixels, pool_idx, out, batch, seq, scratch_bytes })
+        Ok(Tower {
+            graph: bl.graph,
+            input: pixels,
+            pool_idx,
+            out,
+            batch,
+            seq,
+            scratch_bytes,
+            pooled_last_layer: pooled,
+        })
     }
 
     /// The text tower for `batch` token sequences of length `seq` (<= max positions).
@@ -328,7 +394,8 @@ impl GpuClip {
             [Kernel::Embed.groups(n), 1, 1],
         );
         let eps = t.layer_norm_eps;
-        let h = self.encoder(
+        // causal: the end token's row depends on its position, so every row runs to the end
+        let (h, _) = self.encoder(
             &mut bl,
             "text_model",
             x,
@@ -341,41 +408,47 @@ impl GpuClip {
             t.hidden_act,
             eps,
             true,
+            None,
         );
         let pool_idx = bl.scratch("pool idx", batch);
-        let out =
-            self.pool_project(&mut bl, &h, &pool_idx, batch, d, "text_model.final_layer_norm", "text_projection", eps);
+        let out = self.pool_project(
+            &mut bl,
+            &h,
+            Some(&pool_idx),
+            batch,
+            d,
+            "text_model.final_layer_norm",
+            "text_projection",
+            eps,
+        );
         let scratch_bytes = bl.scratch_bytes();
-        Ok(Tower { graph: bl.graph, input: ids, pool_idx, out, batch, seq, scratch_bytes })
+        Ok(Tower { graph: bl.graph, input: ids, pool_idx, out, batch, seq, scratch_bytes, pooled_last_layer: false })
     }
 
+    /// The final norm and projection of the pooled rows: h[idx] where `idx` is given, else h
+    /// is already the (B, D) pooled rows.
     #[allow(clippy::too_many_arguments)]
     fn pool_project(
         &self,
         bl: &mut Builder,
         h: &wgpu::Buffer,
-        idx: &wgpu::Buffer,
+        idx: Option<&wgpu::Buffer>,
         batch: usize,
         d: usize,
         norm: &str,
         proj: &str,
         eps: f64,
     ) -> wgpu::Buffer {
-        let ctx = bl.ctx;
-        let pooled = bl.scratch("pooled", batch * d);
-        let words = Words::default().u(0, batch).u(1, d);
-        let slots = Slots { src: Some(h), wt: Some(idx), ..Default::default() };
-        bl.graph.push(
-            ctx,
-            &self.kernels,
-            Kernel::Gather,
-            "pool",
-            words,
-            slots,
-            &pooled,
-            [Kernel::Gather.groups(batch * d), 1, 1],
-        );
-        let normed = bl.layer_norm_rows(norm, &pooled, batch, d, eps);
+        let gathered;
+        let pooled = match idx {
+            Some(idx) => {
+                gathered = bl.scratch("pooled", batch * d);
+                gather_rows(bl, &self.kernels, "pool", h, idx, batch, d, &gathered);
+                &gathered
+            }
+            None => h,
+        };
+        let normed = bl.layer_norm_rows(norm, pooled, batch, d, eps);
         let pd = self.weights.config.projection_dim;
         let out = bl.scratch("embedding", batch * pd);
         bl.linear(proj, &normed, batch, 1, [d, 0, 1], d, pd, &out, [pd, 0, 1], 0, 0, None);

@@ -572,6 +572,13 @@ impl<'a> Builder<'a> {
         out
     }
 
+    /// Whether [`Self::attention_rows`] takes `a` (the direct GEMM path, a head of at most 64
+    /// in whole vec4s, and keys within the loop budget).
+    pub fn attention_rows_fit(&self, a: &AttnRows) -> bool {
+        let fits = a.dh % 4 == 0 && a.dh <= 64 && a.keys * (3 * a.dh / 4 + 2) + a.dh < LOOP_BUDGET;
+        self.kernels.gemm == GemmPath::Direct && fits && a.seq > 0
+    }
+
     /// Records the barrier-free attention kernel (nn_attn_rows) for `a`, q rows in `q` and keys
     /// and values in `kv`, and returns true, where it is the right kernel: on the direct path
     /// (CPU adapters), and where its loops stay under llvmpipe's 65535 iterations per
@@ -584,8 +591,7 @@ impl<'a> Builder<'a> {
         kv: &wgpu::Buffer,
         out: &wgpu::Buffer,
     ) -> bool {
-        let fits = a.dh % 4 == 0 && a.dh <= 64 && a.keys * (3 * a.dh / 4 + 2) + a.dh < LOOP_BUDGET;
-        if self.kernels.gemm != GemmPath::Direct || !fits || a.seq == 0 {
+        if !self.attention_rows_fit(a) {
             return false;
         }
         let words = Words::default()
