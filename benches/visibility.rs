@@ -14,6 +14,7 @@ struct Wrap {
 }
 
 fn main() {
+    diffippo_gpu::gpu::default_llvmpipe_threads();
     let w = Wrap::parse();
     match visibility_bench(None, &w.args) {
         Ok(r) => print_report(&r),

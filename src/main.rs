@@ -2,6 +2,8 @@ use clap::Parser;
 use diffippo_gpu::cli::{run, Cli};
 
 fn main() {
+    // first, while this is the only thread
+    diffippo_gpu::gpu::default_llvmpipe_threads();
     let cli = Cli::parse();
     let default = match cli.verbose {
         0 => "warn,diffippo_gpu=info",

@@ -182,3 +182,30 @@ fn info_lists_adapters_with_limits() {
     assert!(list[0]["max_storage_buffer_binding_size"].as_u64().unwrap() > 0);
     assert!(list[0]["backend"].as_str().is_some());
 }
+
+#[test]
+fn llvmpipe_gets_two_threads_a_cpu_unless_lp_num_threads_is_set() {
+    let Some(_ctx) = common::gpu() else { return };
+    let label = |env: Option<&str>| {
+        let mut c = bin();
+        c.env_remove("LP_NUM_THREADS");
+        if let Some(n) = env {
+            c.env("LP_NUM_THREADS", n);
+        }
+        let o = c.args(["bench", "gemm", "--shapes", "8x8x8", "--repeats", "1", "--json"]).output().unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+        let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        j["adapter"].as_str().unwrap().to_string()
+    };
+    let default = label(None);
+    if !default.contains("llvmpipe") {
+        assert!(!default.contains("LP_NUM_THREADS"), "{default}");
+        return;
+    }
+    let cpus = std::thread::available_parallelism().unwrap().get();
+    if cpus > 1 {
+        assert!(default.contains(&format!("LP_NUM_THREADS={})", 2 * cpus)), "{default}");
+    }
+    let set = label(Some("3"));
+    assert!(set.contains("LP_NUM_THREADS=3)"), "the user's value wins: {set}");
+}

@@ -11,6 +11,26 @@ use crate::error::{Error, Result};
 /// Environment variable that chooses an adapter by (case-insensitive) name substring.
 pub const ADAPTER_ENV: &str = "DIFFIPPO_ADAPTER";
 
+/// Mesa's variable for llvmpipe's (lavapipe's) worker threads.
+pub const LLVMPIPE_THREADS_ENV: &str = "LP_NUM_THREADS";
+
+/// Gives llvmpipe twice as many worker threads as there are CPUs, unless `LP_NUM_THREADS` is
+/// set already (the user's value wins) or there is only one CPU. llvmpipe's default is one a
+/// CPU; the UNet's many small dispatches then leave a core idle at the end of each, and two a
+/// CPU made whole diffusion plans about 0.8x as long on the 2-core development machine
+/// (BENCHMARKS.md, "llvmpipe threads"). Other drivers ignore the variable. It must be called
+/// before any other thread exists and before the first adapter is enumerated (`main` does):
+/// setting the environment races with threads that read it.
+pub fn default_llvmpipe_threads() {
+    if std::env::var_os(LLVMPIPE_THREADS_ENV).is_some() {
+        return;
+    }
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if cpus > 1 {
+        std::env::set_var(LLVMPIPE_THREADS_ENV, (2 * cpus).to_string());
+    }
+}
+
 /// A device and queue plus what we learnt about the adapter.
 pub struct GpuContext {
     pub device: wgpu::Device,
@@ -244,7 +264,12 @@ impl GpuContext {
         })
     }
 
+    /// Name, backend and type, and on llvmpipe its worker threads where LP_NUM_THREADS sets them.
     pub fn adapter_label(&self) -> String {
-        format!("{} ({:?}, {:?})", self.info.name, self.info.backend, self.info.device_type)
+        let threads = match std::env::var(LLVMPIPE_THREADS_ENV) {
+            Ok(n) if self.info.name.contains("llvmpipe") => format!(", {LLVMPIPE_THREADS_ENV}={n}"),
+            _ => String::new(),
+        };
+        format!("{} ({:?}, {:?}{threads})", self.info.name, self.info.backend, self.info.device_type)
     }
 }

@@ -4,7 +4,9 @@ mod buffers;
 mod context;
 
 pub use buffers::{read_buffer, storage_buffer, uniform_buffer};
-pub use context::{adapter_report, AdapterReport, GpuContext, ADAPTER_ENV};
+pub use context::{
+    adapter_report, default_llvmpipe_threads, AdapterReport, GpuContext, ADAPTER_ENV, LLVMPIPE_THREADS_ENV,
+};
 
 /// Every composed shader (build.rs output), by kernel name.
 pub mod shaders {
