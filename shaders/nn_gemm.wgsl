@@ -4,7 +4,12 @@
 // and pays for every barrier); GPUs use the tiled nn_conv1d / nn_linear.
 #import gemm_direct
 
-@compute @workgroup_size(8, 8)
+// the host sizes its grids by these (consts::nn_gemm): GRID x GRID invocations a workgroup,
+// each ROWS rows of C
+const GRID: u32 = 8u;
+const ROWS: u32 = 4u;
+
+@compute @workgroup_size(GRID, GRID)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let nb = gid.x;
     let mb = gid.y;

@@ -26,6 +26,9 @@ fn wg_reduce(v: f32, lid: u32, is_max: bool) -> f32 {
     return r;
 }
 
+// rows a workgroup (the host sizes its grid by it: consts::nn_mha::ROWS)
+const ROWS: u32 = 8u;
+
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let l_all = pu(1u);
@@ -33,8 +36,8 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     let dh = pu(3u);
     let d_all = heads * dh;
     let h = wg.y;
-    for (var r = 0u; r < 8u; r++) {
-    let row = wg.x * 8u + r;
+    for (var r = 0u; r < ROWS; r++) {
+    let row = wg.x * ROWS + r;
     if row >= pu(0u) {
         break;
     }

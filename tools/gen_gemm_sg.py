@@ -26,13 +26,19 @@ out.append("""fn put4(m: u32, n: u32, r: vec4<f32>) {
     put(m, n + 3u, r.w);
 }
 
-@compute @workgroup_size(64)
+""")
+out.append(f"""// the host sizes its grids by these (consts::nn_gemm_sg): GRID x GRID invocations a
+// workgroup, each ROWS rows of C
+const GRID: u32 = 8u;
+const ROWS: u32 = {4 * R}u;
+""")
+out.append("""@compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) li: u32,
         @builtin(subgroup_invocation_id) sg_lane: u32) {
     let m4 = pu(3u);
     let n4 = pu(4u);
-    let nb = wg.x * 8u + li % 8u;""")
-out.append(f"    let mb = (wg.y * 8u + li / 8u) * {R}u;")
+    let nb = wg.x * GRID + li % GRID;""")
+out.append(f"    let mb = (wg.y * GRID + li / GRID) * {R}u;")
 out.append("""    let l8 = sg_lane % 8u;
     let kd = pu(2u);
     // B panel wg.x, column nb % 8 of it; A panel mb / 8 (gemm_direct.wgsl)

@@ -260,7 +260,7 @@ impl GpuClip {
                     words,
                     slots,
                     &a,
-                    [rows.div_ceil(8) as u32, heads as u32, 1],
+                    [rows.div_ceil(crate::gpu::shaders::consts::nn_mha::ROWS as usize) as u32, heads as u32, 1],
                 );
             }
             mlp.record(bl, &p, &a, &h, rows, [&mid, &normed, &f]);

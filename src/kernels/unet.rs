@@ -179,10 +179,15 @@ impl<'a> Builder<'a> {
             .u(9, y_off)
             .u(10, flags | (bias.is_some() as usize) | (res.is_some() as usize) << 3);
         let slots = Slots { src: Some(&col), wt: Some(a), bias, res, ..Default::default() };
-        let kernel = if self.kernels.subgroups { Kernel::GemmSg } else { Kernel::Gemm };
-        // nn_gemm_sg covers 32 rows per invocation (tools/gen_gemm_sg.py 8), nn_gemm 4
-        let rows_per = if self.kernels.subgroups { 32 } else { 4 };
-        let groups = [(n4 / 4).div_ceil(8) as u32, m4.div_ceil(rows_per).div_ceil(8) as u32, 1];
+        use crate::gpu::shaders::consts::{nn_gemm, nn_gemm_sg};
+        // GRID x GRID invocations a workgroup, each 4 columns and ROWS rows of C
+        let (kernel, rows_per, grid) = if self.kernels.subgroups {
+            (Kernel::GemmSg, nn_gemm_sg::ROWS, nn_gemm_sg::GRID)
+        } else {
+            (Kernel::Gemm, nn_gemm::ROWS, nn_gemm::GRID)
+        };
+        let (rows_per, grid) = (rows_per as usize, grid as usize);
+        let groups = [(n4 / 4).div_ceil(grid) as u32, m4.div_ceil(rows_per).div_ceil(grid) as u32, 1];
         self.graph.push(self.ctx, self.kernels, kernel, label, words, slots, dst, groups);
     }
 
