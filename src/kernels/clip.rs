@@ -239,7 +239,7 @@ impl GpuClip {
                 gather_rows(bl, &self.kernels, "pooled hidden", &h, idx, batch, d, &hp);
                 let ap = bl.scratch("pooled attn", batch * d);
                 let fits = bl.attention_rows(&p, &pooled_shape, &qp, &qkv, &ap);
-                debug_assert!(fits, "checked above");
+                assert!(fits, "attention_rows_fit was checked above");
                 mlp.record(bl, &p, &ap, &hp, batch, [&mid, &normed, &f]);
                 return (hp, true);
             }
