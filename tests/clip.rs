@@ -183,6 +183,32 @@ mod generator {
     }
 
     #[test]
+    fn text_tower_runs_only_up_to_the_last_end_token() {
+        let Some(ctx) = common::gpu() else { return };
+        let dir = clip_dir();
+        let gpu = GpuClip::new(&ctx, ClipWeights::load(dir.path()).unwrap()).unwrap();
+        let tok = tokenizer();
+        let prompts = vec!["fire".to_string(), "a burning building".to_string()];
+        let (ids, len) = openvocab::prompt_ids(&tok, &prompts).unwrap();
+        assert_eq!(ids.len(), 2 * len);
+        let full: Vec<u32> = prompts.iter().flat_map(|p| tok.encode(p).unwrap()).collect();
+        let longest = full.chunks(16).map(openvocab::pooled_position).max().unwrap();
+        assert_eq!(len, longest + 1);
+        assert!(len < 16, "{len} of 16 positions");
+        // the embeddings of the whole context, unit-normalised as text_embeddings does
+        let tower = gpu.text(&ctx, 2, 16).unwrap();
+        let want = gpu.embed_texts(&ctx, &tower, &full).unwrap();
+        let got = openvocab::text_embeddings(&ctx, &gpu, &tok, &prompts, &["{}".to_string()]).unwrap();
+        let pd = got[0].len();
+        for (q, g) in got.iter().enumerate() {
+            let w = &want[q * pd..(q + 1) * pd];
+            let norm = w.iter().map(|v| v * v).sum::<f32>().sqrt();
+            let w: Vec<f64> = w.iter().map(|v| (v / norm) as f64).collect();
+            common::assert_close(&format!("text {q}"), &f64s(g), &w, 1e-5, 1e-5);
+        }
+    }
+
+    #[test]
     fn crop_kernel_matches_its_twin() {
         let Some(ctx) = common::gpu() else { return };
         let s = seed();

@@ -260,6 +260,22 @@ fn unit(v: &mut [f32]) {
 }
 
 /// Unit text embeddings of `texts` (each averaged over `templates` and renormalised).
+/// Where CLIP pools a token row: the first position of its largest id (the end token), as
+/// [`GpuClip::embed_texts`] and the reference do.
+pub fn pooled_position(ids: &[u32]) -> usize {
+    ids.iter().enumerate().max_by_key(|(i, &v)| (v, std::cmp::Reverse(*i))).map_or(0, |(i, _)| i)
+}
+
+/// The token ids of `prompts`, each cut to the same length L, and L. The text tower is causal
+/// and pools each text at its end token, so nothing after the last end token of the batch
+/// reaches the embeddings: the tower runs L positions, not the whole context (about 10 of 77
+/// for a short query).
+pub fn prompt_ids(tok: &ClipTokenizer, prompts: &[String]) -> Result<(Vec<u32>, usize)> {
+    let rows: Vec<Vec<u32>> = prompts.iter().map(|p| tok.encode(p)).collect::<Result<_>>()?;
+    let len = rows.iter().map(|r| pooled_position(r) + 1).max().unwrap_or(1);
+    Ok((rows.iter().flat_map(|r| r[..len].iter().copied()).collect(), len))
+}
+
 pub fn text_embeddings(
     ctx: &GpuContext,
     clip: &GpuClip,
@@ -269,11 +285,8 @@ pub fn text_embeddings(
 ) -> Result<Vec<Vec<f32>>> {
     let templates: Vec<String> = if templates.is_empty() { vec!["{}".into()] } else { templates.to_vec() };
     let prompts: Vec<String> = texts.iter().flat_map(|q| templates.iter().map(move |t| t.replace("{}", q))).collect();
-    let mut ids = Vec::new();
-    for p in &prompts {
-        ids.extend(tok.encode(p)?);
-    }
-    let tower = clip.text(ctx, prompts.len(), tok.context)?;
+    let (ids, len) = prompt_ids(tok, &prompts)?;
+    let tower = clip.text(ctx, prompts.len(), len)?;
     let emb = clip.embed_texts(ctx, &tower, &ids)?;
     let pd = clip.weights.config.projection_dim;
     let nt = templates.len();

@@ -538,10 +538,7 @@ impl GpuClip {
         let idx: Vec<f32> = ids
             .chunks(tower.seq)
             .enumerate()
-            .map(|(b, row)| {
-                let pos = row.iter().enumerate().max_by_key(|(i, &v)| (v, std::cmp::Reverse(*i))).map_or(0, |(i, _)| i);
-                (b * tower.seq + pos) as f32
-            })
+            .map(|(b, row)| (b * tower.seq + crate::belief::openvocab::pooled_position(row)) as f32)
             .collect();
         ctx.queue.write_buffer(&tower.pool_idx, 0, bytemuck::cast_slice(&idx));
         self.run(ctx, tower)
