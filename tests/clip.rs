@@ -192,7 +192,7 @@ mod generator {
         let (ids, len) = openvocab::prompt_ids(&tok, &prompts).unwrap();
         assert_eq!(ids.len(), 2 * len);
         let full: Vec<u32> = prompts.iter().flat_map(|p| tok.encode(p).unwrap()).collect();
-        let longest = full.chunks(16).map(openvocab::pooled_position).max().unwrap();
+        let longest = full.chunks(16).map(diffippo_gpu::belief::clip::pooled_position).max().unwrap();
         assert_eq!(len, longest + 1);
         assert!(len < 16, "{len} of 16 positions");
         // the embeddings of the whole context, unit-normalised as text_embeddings does

@@ -275,6 +275,12 @@ impl ClipWeights {
     }
 }
 
+/// Where CLIP pools a token row: the first position of its largest id (the end token), as the
+/// reference does.
+pub fn pooled_position(ids: &[u32]) -> usize {
+    ids.iter().enumerate().max_by_key(|(i, &v)| (v, std::cmp::Reverse(*i))).map_or(0, |(i, _)| i)
+}
+
 /// CLIP's tokenizer: the `tokenizers` crate on tokenizer.json, start and end tokens from its
 /// post-processor, truncated to the context (the end token kept last) and padded with the
 /// end token, as Hugging Face's CLIPTokenizer does for the openai checkpoints.

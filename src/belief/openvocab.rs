@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use super::clip::ClipTokenizer;
+use super::clip::{pooled_position, ClipTokenizer};
 use super::BeliefMap;
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
@@ -259,13 +259,6 @@ fn unit(v: &mut [f32]) {
     v.iter_mut().for_each(|x| *x = (*x as f64 / n) as f32);
 }
 
-/// Unit text embeddings of `texts` (each averaged over `templates` and renormalised).
-/// Where CLIP pools a token row: the first position of its largest id (the end token), as
-/// [`GpuClip::embed_texts`] and the reference do.
-pub fn pooled_position(ids: &[u32]) -> usize {
-    ids.iter().enumerate().max_by_key(|(i, &v)| (v, std::cmp::Reverse(*i))).map_or(0, |(i, _)| i)
-}
-
 /// The token ids of `prompts`, each cut to the same length L, and L. The text tower is causal
 /// and pools each text at its end token, so nothing after the last end token of the batch
 /// reaches the embeddings: the tower runs L positions, not the whole context (about 10 of 77
@@ -276,6 +269,7 @@ pub fn prompt_ids(tok: &ClipTokenizer, prompts: &[String]) -> Result<(Vec<u32>, 
     Ok((rows.iter().flat_map(|r| r[..len].iter().copied()).collect(), len))
 }
 
+/// Unit text embeddings of `texts` (each averaged over `templates` and renormalised).
 pub fn text_embeddings(
     ctx: &GpuContext,
     clip: &GpuClip,

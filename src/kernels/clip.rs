@@ -538,7 +538,7 @@ impl GpuClip {
         let idx: Vec<f32> = ids
             .chunks(tower.seq)
             .enumerate()
-            .map(|(b, row)| (b * tower.seq + crate::belief::openvocab::pooled_position(row)) as f32)
+            .map(|(b, row)| (b * tower.seq + crate::belief::clip::pooled_position(row)) as f32)
             .collect();
         ctx.queue.write_buffer(&tower.pool_idx, 0, bytemuck::cast_slice(&idx));
         self.run(ctx, tower)
