@@ -172,21 +172,21 @@ mod generator {
         ClipTokenizer::load(&path, 16).unwrap()
     }
 
-    /// The small CLIP with a vocabulary as large as the test tokenizer's.
-    fn clip_dir() -> tempfile::TempDir {
+    /// The small CLIP with a vocabulary as large as the test tokenizer's, saved and loaded
+    /// back as a checkpoint directory.
+    fn small_clip(ctx: &GpuContext) -> GpuClip {
         let mut j = small_json();
         j["text_config"]["vocab_size"] = serde_json::json!(634);
         let cfg: ClipConfig = serde_json::from_value(j.clone()).unwrap();
         let dir = tempfile::tempdir().unwrap();
         ClipWeights::random(cfg, 3).unwrap().save(dir.path(), &j).unwrap();
-        dir
+        GpuClip::new(ctx, ClipWeights::load(dir.path()).unwrap()).unwrap()
     }
 
     #[test]
     fn text_tower_runs_only_up_to_the_last_end_token() {
         let Some(ctx) = common::gpu() else { return };
-        let dir = clip_dir();
-        let gpu = GpuClip::new(&ctx, ClipWeights::load(dir.path()).unwrap()).unwrap();
+        let gpu = small_clip(&ctx);
         let tok = tokenizer();
         let prompts = vec!["fire".to_string(), "a burning building".to_string()];
         let (ids, len) = openvocab::prompt_ids(&tok, &prompts).unwrap();
@@ -213,8 +213,7 @@ mod generator {
         let Some(ctx) = common::gpu() else { return };
         let s = seed();
         let mut rng = ChaCha8Rng::seed_from_u64(s);
-        let dir = clip_dir();
-        let gpu = GpuClip::new(&ctx, ClipWeights::load(dir.path()).unwrap()).unwrap();
+        let gpu = small_clip(&ctx);
         let (h, w) = (70, 90);
         let rgb: Vec<f32> = (0..h * w * 3).map(|_| rng.random_range(0.0f32..255.0)).collect();
         // windows larger, equal and smaller than the model's 32 px input
@@ -286,8 +285,7 @@ mod generator {
     #[test]
     fn belief_from_an_image_has_the_requested_shape_and_thresholds() {
         let Some(ctx) = common::gpu() else { return };
-        let dir = clip_dir();
-        let gpu = GpuClip::new(&ctx, ClipWeights::load(dir.path()).unwrap()).unwrap();
+        let gpu = small_clip(&ctx);
         let tok = tokenizer();
         let (h, w) = (96, 128);
         let rgb: Vec<f32> = (0..h * w * 3).map(|i| ((i * 7919) % 256) as f32).collect();

@@ -98,14 +98,14 @@ impl<'a> Builder<'a> {
     /// large enough, else a new one. (The ops of a graph run in the order they were recorded,
     /// so a buffer that no later op reads may be written again.)
     fn take(&self, label: &str, n: usize) -> wgpu::Buffer {
-        self.act_bytes.set(self.act_bytes.get() + (n * 4) as u64);
         let bytes = (n * 4) as u64;
+        self.act_bytes.set(self.act_bytes.get() + bytes);
         let mut free = self.free.borrow_mut();
         let best = free.iter().enumerate().filter(|(_, b)| b.size() >= bytes).min_by_key(|(_, b)| b.size());
         match best.map(|(i, _)| i) {
             Some(i) => free.swap_remove(i),
             None => {
-                self.act_buffer_bytes.set(self.act_buffer_bytes.get() + (n * 4) as u64);
+                self.act_buffer_bytes.set(self.act_buffer_bytes.get() + bytes);
                 self.scratch(label, n)
             }
         }

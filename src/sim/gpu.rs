@@ -161,16 +161,8 @@ impl GpuSim {
             let words = Words::default().u(0, n).u(1, steps).f(2, dt).u(3, mode);
             let slots =
                 Slots { src: Some(&vb), src2: Some(&ib), wt: Some(&spb), bias: Some(&afb), ..Default::default() };
-            graph.push(
-                ctx,
-                &kernels,
-                Kernel::SimStep,
-                "sim_step",
-                words,
-                slots,
-                &state,
-                [Kernel::SimStep.groups(n), 1, 1],
-            );
+            let grid = [Kernel::SimStep.groups(n), 1, 1];
+            graph.push(ctx, &kernels, Kernel::SimStep, "sim_step", words, slots, &state, grid);
         }
         ctx.check()?;
         Ok(GpuSim { kernels, graph, state, n, substeps, dt })
