@@ -22,13 +22,27 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let g = gid.x % n_groups;
     let n = cg * t;
     let base = (b * c_all + g * cg) * t;
-    var s = 0.0;
-    for (var i = 0u; i < n; i++) {
+    // both passes four values an iteration (an llvmpipe loop iteration costs about as much
+    // as a few per-lane loads), then the n % 4 left
+    let n4 = n / 4u * 4u;
+    var s4 = vec4<f32>(0.0);
+    for (var i = 0u; i < n4; i += 4u) {
+        let j = base + i;
+        s4 += vec4<f32>(src[j], src[j + 1u], src[j + 2u], src[j + 3u]);
+    }
+    var s = (s4.x + s4.y) + (s4.z + s4.w);
+    for (var i = n4; i < n; i++) {
         s += src[base + i];
     }
     let mean = s / f32(n);
-    var q = 0.0;
-    for (var i = 0u; i < n; i++) {
+    var q4 = vec4<f32>(0.0);
+    for (var i = 0u; i < n4; i += 4u) {
+        let j = base + i;
+        let d = vec4<f32>(src[j], src[j + 1u], src[j + 2u], src[j + 3u]) - vec4<f32>(mean);
+        q4 += d * d;
+    }
+    var q = (q4.x + q4.y) + (q4.z + q4.w);
+    for (var i = n4; i < n; i++) {
         let d = src[base + i] - mean;
         q += d * d;
     }

@@ -16,15 +16,23 @@ fn groupnorm_channel(b: u32, c: u32, row: u32, t0: u32, dt: u32, mean: f32, rstd
         film_g = 1.0 + extra[fo + c];
         film_b = extra[fo + pu(1u) + c];
     }
-    for (var tt = t0; tt < pu(2u); tt += dt) {
-        var y = src[row + tt] * scale + shift;
-        if (f & 1u) != 0u {
-            y = mish(y);
+    // the residual test outside the loop: llvmpipe runs a small `if` under a mask, its
+    // per-lane load loop included, even where no lane takes it
+    if (f & 8u) != 0u {
+        for (var tt = t0; tt < pu(2u); tt += dt) {
+            dst[row + tt] = groupnorm_value(src[row + tt], scale, shift, add, film_g, film_b, f) + res[row + tt];
         }
-        y = (y + add) * film_g + film_b;
-        if (f & 8u) != 0u {
-            y += res[row + tt];
+    } else {
+        for (var tt = t0; tt < pu(2u); tt += dt) {
+            dst[row + tt] = groupnorm_value(src[row + tt], scale, shift, add, film_g, film_b, f);
         }
-        dst[row + tt] = y;
     }
+}
+
+fn groupnorm_value(x: f32, scale: f32, shift: f32, add: f32, film_g: f32, film_b: f32, f: u32) -> f32 {
+    var y = x * scale + shift;
+    if (f & 1u) != 0u {
+        y = mish(y);
+    }
+    return (y + add) * film_g + film_b;
 }
