@@ -140,6 +140,9 @@ mod layers {
         let yd = bl.conv1d("downs.1.3.conv", &xs, None, 16, 3, 2, 1, true, false, None);
         let (xu, xut) = act(&s.ctx, &mut rng, b, 16, 8);
         let yu = bl.conv1d("ups.1.3.conv", &xu, None, 16, 4, 2, 1, true, true, None);
+        // T = 9: the column quads of both output parities straddle batch elements
+        let (xu9, xu9t) = act(&s.ctx, &mut rng, b, 16, 9);
+        let yu9 = bl.conv1d("ups.1.3.conv", &xu9, None, 16, 4, 2, 1, true, true, None);
         let g = bl.graph;
         run(&s, &g);
         let cat = Tensor::cat(&[&xt, &x2t], 1).unwrap();
@@ -152,6 +155,8 @@ mod layers {
         let bt = tensor(&s.weights.get("ups.1.3.conv.bias").data, &[16, 1]);
         let want_u = xut.conv_transpose1d(&wt, 1, 0, 2, 1, 1).unwrap().broadcast_add(&bt).unwrap();
         check(&s, "conv_transpose1d k4 stride 2", &yu.buf, &want_u);
+        let want_u9 = xu9t.conv_transpose1d(&wt, 1, 0, 2, 1, 1).unwrap().broadcast_add(&bt).unwrap();
+        check(&s, "conv_transpose1d k4 stride 2, T = 9", &yu9.buf, &want_u9);
     }
 
     #[test]

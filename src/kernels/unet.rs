@@ -233,6 +233,28 @@ impl<'a> Builder<'a> {
             .u(9, flags);
         let wname = format!("{p}.weight");
         let bname = format!("{p}.bias");
+        if self.kernels.gemm == GemmPath::Direct && transposed && (k, stride, pad) == (4, 2, 1) {
+            // by output parity (UPSAMPLE_PHASES): two 2-tap convolutions of the input, each
+            // writing every other output
+            let b = if bias { Some(self.wb(&bname)) } else { None };
+            for ((phase, pad_p), _) in UPSAMPLE_PHASES {
+                let g = Words::default()
+                    .u(0, CONV_QUADS as usize)
+                    .u(4, x.c)
+                    .u(5, c2)
+                    .u(6, x.t)
+                    .u(7, x.t)
+                    .u(8, 2)
+                    .u(9, 1)
+                    .u(10, pad_p);
+                let a = self.wb(&format!("{wname}#{phase}"));
+                let (kd, n) = ((x.c + c2) * 2, self.batch * x.t);
+                let ys = [cout * tout, 2, tout];
+                let res = res.map(|a| &a.buf);
+                self.direct_with(p, g, &x.buf, x2.map(|a| &a.buf), a, cout, n, kd, x.t, ys, phase, 0, b, res, &out.buf);
+            }
+            return out;
+        }
         if self.kernels.gemm == GemmPath::Direct {
             // nn_im2col_conv takes K <= 5 at stride 1 or 2, nn_im2col (mode 0) the others
             let quads = !transposed && k <= 5 && (1..=2).contains(&stride);
@@ -726,6 +748,12 @@ pub fn upload_weights(
         for (n, t) in &w.tensors {
             let data = if gemm == GemmPath::Direct && is_matrix(n, &t.shape) {
                 let transposed = n.starts_with("ups.") && n.ends_with(".3.conv.weight");
+                if transposed && t.shape[2] == 4 {
+                    for ((phase, _), taps) in UPSAMPLE_PHASES {
+                        let a = phase_a(&t.data, &t.shape, taps);
+                        bufs.insert(format!("{n}#{phase}"), upload(ctx, n, &a));
+                    }
+                }
                 transpose_a(&t.data, &t.shape, transposed)
             } else {
                 t.data.clone()
@@ -791,6 +819,27 @@ pub fn transpose_a(w: &[f32], shape: &[usize], conv_transposed: bool) -> Vec<f32
                 w[mi * kd + kk]
             };
             out[panel_at(mi, kk, kd)] = v;
+        }
+    }
+    out
+}
+
+/// ConvTranspose1d with K = 4, stride 2 and pad 1 (Upsample1d) by output parity: output 2u + p
+/// is a 2-tap convolution of the input, x[u + a - pad_p] with tap `taps[a]` of the kernel (even:
+/// x[u - 1], x[u] with taps 3, 1; odd: x[u], x[u + 1] with taps 2, 0). Each phase's A^T is
+/// uploaded as "{weight}#{phase}", so the direct path multiplies by the 2 taps that meet each
+/// output instead of im2col's 4 rows of which 2 are zeros. (phase, pad_p), taps.
+const UPSAMPLE_PHASES: [((usize, usize), [usize; 2]); 2] = [((0, 1), [3, 1]), ((1, 0), [2, 0])];
+
+/// A^T (panels) of one phase of a ConvTranspose1d weight (Cin, Cout, K): row kk = ci 2 + a holds
+/// w[ci, m, taps[a]].
+fn phase_a(w: &[f32], shape: &[usize], taps: [usize; 2]) -> Vec<f32> {
+    let (cin, m, k) = (shape[0], shape[1], shape[2]);
+    let kd = 2 * cin;
+    let mut out = vec![0f32; kd * m.div_ceil(PANEL) * PANEL];
+    for mi in 0..m {
+        for kk in 0..kd {
+            out[panel_at(mi, kk, kd)] = w[((kk / 2) * m + mi) * k + taps[kk % 2]];
         }
     }
     out
