@@ -16,9 +16,6 @@
 // the destinations of its 4 columns once; and the residual test sits outside the row loop, so
 // llvmpipe (which runs both sides of a small `if` under a mask, loads included) skips whole
 // halves. About half the cost of calling put per output (BENCHMARKS.md).
-fn fin(y: f32, f: u32) -> f32 {
-    return activate(y, f);
-}
 
 
 // the host sizes its grids by these (consts::nn_gemm_sg): GRID x GRID invocations a
@@ -487,515 +484,515 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         if m0 + 0u < big_m {
             let r = c[0] + vec4<f32>(subgroupBroadcast(bv.x, 0u));
             let o = (m0 + 0u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 1u < big_m {
             let r = c[1] + vec4<f32>(subgroupBroadcast(bv.y, 0u));
             let o = (m0 + 1u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 2u < big_m {
             let r = c[2] + vec4<f32>(subgroupBroadcast(bv.z, 0u));
             let o = (m0 + 2u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 3u < big_m {
             let r = c[3] + vec4<f32>(subgroupBroadcast(bv.w, 0u));
             let o = (m0 + 3u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 4u < big_m {
             let r = c[4] + vec4<f32>(subgroupBroadcast(bv.x, 1u));
             let o = (m0 + 4u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 5u < big_m {
             let r = c[5] + vec4<f32>(subgroupBroadcast(bv.y, 1u));
             let o = (m0 + 5u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 6u < big_m {
             let r = c[6] + vec4<f32>(subgroupBroadcast(bv.z, 1u));
             let o = (m0 + 6u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 7u < big_m {
             let r = c[7] + vec4<f32>(subgroupBroadcast(bv.w, 1u));
             let o = (m0 + 7u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 8u < big_m {
             let r = c[8] + vec4<f32>(subgroupBroadcast(bv.x, 2u));
             let o = (m0 + 8u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 9u < big_m {
             let r = c[9] + vec4<f32>(subgroupBroadcast(bv.y, 2u));
             let o = (m0 + 9u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 10u < big_m {
             let r = c[10] + vec4<f32>(subgroupBroadcast(bv.z, 2u));
             let o = (m0 + 10u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 11u < big_m {
             let r = c[11] + vec4<f32>(subgroupBroadcast(bv.w, 2u));
             let o = (m0 + 11u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 12u < big_m {
             let r = c[12] + vec4<f32>(subgroupBroadcast(bv.x, 3u));
             let o = (m0 + 12u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 13u < big_m {
             let r = c[13] + vec4<f32>(subgroupBroadcast(bv.y, 3u));
             let o = (m0 + 13u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 14u < big_m {
             let r = c[14] + vec4<f32>(subgroupBroadcast(bv.z, 3u));
             let o = (m0 + 14u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 15u < big_m {
             let r = c[15] + vec4<f32>(subgroupBroadcast(bv.w, 3u));
             let o = (m0 + 15u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 16u < big_m {
             let r = c[16] + vec4<f32>(subgroupBroadcast(bv.x, 4u));
             let o = (m0 + 16u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 17u < big_m {
             let r = c[17] + vec4<f32>(subgroupBroadcast(bv.y, 4u));
             let o = (m0 + 17u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 18u < big_m {
             let r = c[18] + vec4<f32>(subgroupBroadcast(bv.z, 4u));
             let o = (m0 + 18u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 19u < big_m {
             let r = c[19] + vec4<f32>(subgroupBroadcast(bv.w, 4u));
             let o = (m0 + 19u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 20u < big_m {
             let r = c[20] + vec4<f32>(subgroupBroadcast(bv.x, 5u));
             let o = (m0 + 20u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 21u < big_m {
             let r = c[21] + vec4<f32>(subgroupBroadcast(bv.y, 5u));
             let o = (m0 + 21u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 22u < big_m {
             let r = c[22] + vec4<f32>(subgroupBroadcast(bv.z, 5u));
             let o = (m0 + 22u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 23u < big_m {
             let r = c[23] + vec4<f32>(subgroupBroadcast(bv.w, 5u));
             let o = (m0 + 23u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 24u < big_m {
             let r = c[24] + vec4<f32>(subgroupBroadcast(bv.x, 6u));
             let o = (m0 + 24u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 25u < big_m {
             let r = c[25] + vec4<f32>(subgroupBroadcast(bv.y, 6u));
             let o = (m0 + 25u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 26u < big_m {
             let r = c[26] + vec4<f32>(subgroupBroadcast(bv.z, 6u));
             let o = (m0 + 26u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 27u < big_m {
             let r = c[27] + vec4<f32>(subgroupBroadcast(bv.w, 6u));
             let o = (m0 + 27u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 28u < big_m {
             let r = c[28] + vec4<f32>(subgroupBroadcast(bv.x, 7u));
             let o = (m0 + 28u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 29u < big_m {
             let r = c[29] + vec4<f32>(subgroupBroadcast(bv.y, 7u));
             let o = (m0 + 29u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 30u < big_m {
             let r = c[30] + vec4<f32>(subgroupBroadcast(bv.z, 7u));
             let o = (m0 + 30u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
         if m0 + 31u < big_m {
             let r = c[31] + vec4<f32>(subgroupBroadcast(bv.w, 7u));
             let o = (m0 + 31u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f) + res[d0 + o]; }
-            if ok1 { dst[d1 + o] = fin(r.y, f) + res[d1 + o]; }
-            if ok2 { dst[d2 + o] = fin(r.z, f) + res[d2 + o]; }
-            if ok3 { dst[d3 + o] = fin(r.w, f) + res[d3 + o]; }
+            if ok0 { dst[d0 + o] = activate(r.x, f) + res[d0 + o]; }
+            if ok1 { dst[d1 + o] = activate(r.y, f) + res[d1 + o]; }
+            if ok2 { dst[d2 + o] = activate(r.z, f) + res[d2 + o]; }
+            if ok3 { dst[d3 + o] = activate(r.w, f) + res[d3 + o]; }
         }
     } else {
         if m0 + 0u < big_m {
             let r = c[0] + vec4<f32>(subgroupBroadcast(bv.x, 0u));
             let o = (m0 + 0u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 1u < big_m {
             let r = c[1] + vec4<f32>(subgroupBroadcast(bv.y, 0u));
             let o = (m0 + 1u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 2u < big_m {
             let r = c[2] + vec4<f32>(subgroupBroadcast(bv.z, 0u));
             let o = (m0 + 2u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 3u < big_m {
             let r = c[3] + vec4<f32>(subgroupBroadcast(bv.w, 0u));
             let o = (m0 + 3u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 4u < big_m {
             let r = c[4] + vec4<f32>(subgroupBroadcast(bv.x, 1u));
             let o = (m0 + 4u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 5u < big_m {
             let r = c[5] + vec4<f32>(subgroupBroadcast(bv.y, 1u));
             let o = (m0 + 5u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 6u < big_m {
             let r = c[6] + vec4<f32>(subgroupBroadcast(bv.z, 1u));
             let o = (m0 + 6u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 7u < big_m {
             let r = c[7] + vec4<f32>(subgroupBroadcast(bv.w, 1u));
             let o = (m0 + 7u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 8u < big_m {
             let r = c[8] + vec4<f32>(subgroupBroadcast(bv.x, 2u));
             let o = (m0 + 8u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 9u < big_m {
             let r = c[9] + vec4<f32>(subgroupBroadcast(bv.y, 2u));
             let o = (m0 + 9u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 10u < big_m {
             let r = c[10] + vec4<f32>(subgroupBroadcast(bv.z, 2u));
             let o = (m0 + 10u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 11u < big_m {
             let r = c[11] + vec4<f32>(subgroupBroadcast(bv.w, 2u));
             let o = (m0 + 11u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 12u < big_m {
             let r = c[12] + vec4<f32>(subgroupBroadcast(bv.x, 3u));
             let o = (m0 + 12u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 13u < big_m {
             let r = c[13] + vec4<f32>(subgroupBroadcast(bv.y, 3u));
             let o = (m0 + 13u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 14u < big_m {
             let r = c[14] + vec4<f32>(subgroupBroadcast(bv.z, 3u));
             let o = (m0 + 14u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 15u < big_m {
             let r = c[15] + vec4<f32>(subgroupBroadcast(bv.w, 3u));
             let o = (m0 + 15u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 16u < big_m {
             let r = c[16] + vec4<f32>(subgroupBroadcast(bv.x, 4u));
             let o = (m0 + 16u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 17u < big_m {
             let r = c[17] + vec4<f32>(subgroupBroadcast(bv.y, 4u));
             let o = (m0 + 17u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 18u < big_m {
             let r = c[18] + vec4<f32>(subgroupBroadcast(bv.z, 4u));
             let o = (m0 + 18u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 19u < big_m {
             let r = c[19] + vec4<f32>(subgroupBroadcast(bv.w, 4u));
             let o = (m0 + 19u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 20u < big_m {
             let r = c[20] + vec4<f32>(subgroupBroadcast(bv.x, 5u));
             let o = (m0 + 20u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 21u < big_m {
             let r = c[21] + vec4<f32>(subgroupBroadcast(bv.y, 5u));
             let o = (m0 + 21u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 22u < big_m {
             let r = c[22] + vec4<f32>(subgroupBroadcast(bv.z, 5u));
             let o = (m0 + 22u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 23u < big_m {
             let r = c[23] + vec4<f32>(subgroupBroadcast(bv.w, 5u));
             let o = (m0 + 23u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 24u < big_m {
             let r = c[24] + vec4<f32>(subgroupBroadcast(bv.x, 6u));
             let o = (m0 + 24u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 25u < big_m {
             let r = c[25] + vec4<f32>(subgroupBroadcast(bv.y, 6u));
             let o = (m0 + 25u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 26u < big_m {
             let r = c[26] + vec4<f32>(subgroupBroadcast(bv.z, 6u));
             let o = (m0 + 26u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 27u < big_m {
             let r = c[27] + vec4<f32>(subgroupBroadcast(bv.w, 6u));
             let o = (m0 + 27u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 28u < big_m {
             let r = c[28] + vec4<f32>(subgroupBroadcast(bv.x, 7u));
             let o = (m0 + 28u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 29u < big_m {
             let r = c[29] + vec4<f32>(subgroupBroadcast(bv.y, 7u));
             let o = (m0 + 29u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 30u < big_m {
             let r = c[30] + vec4<f32>(subgroupBroadcast(bv.z, 7u));
             let o = (m0 + 30u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
         if m0 + 31u < big_m {
             let r = c[31] + vec4<f32>(subgroupBroadcast(bv.w, 7u));
             let o = (m0 + 31u) * so;
-            if ok0 { dst[d0 + o] = fin(r.x, f); }
-            if ok1 { dst[d1 + o] = fin(r.y, f); }
-            if ok2 { dst[d2 + o] = fin(r.z, f); }
-            if ok3 { dst[d3 + o] = fin(r.w, f); }
+            if ok0 { dst[d0 + o] = activate(r.x, f); }
+            if ok1 { dst[d1 + o] = activate(r.y, f); }
+            if ok2 { dst[d2 + o] = activate(r.z, f); }
+            if ok3 { dst[d3 + o] = activate(r.w, f); }
         }
     }
 }

@@ -24,9 +24,6 @@ out.append("""// The output step (gemm_direct.wgsl's put and epilogue.wgsl's epi
 // the destinations of its 4 columns once; and the residual test sits outside the row loop, so
 // llvmpipe (which runs both sides of a small `if` under a mask, loads included) skips whole
 // halves. About half the cost of calling put per output (BENCHMARKS.md).
-fn fin(y: f32, f: u32) -> f32 {
-    return activate(y, f);
-}
 
 """)
 out.append(f"""// the host sizes its grids by these (consts::nn_gemm_sg): GRID x GRID invocations a
@@ -97,7 +94,7 @@ for res in (True, False):
         out.append(f"            let o = (m0 + {i}u) * so;")
         for q, cq in enumerate("xyzw"):
             extra = f" + res[d{q} + o]" if res else ""
-            out.append(f"            if ok{q} {{ dst[d{q} + o] = fin(r.{cq}, f){extra}; }}")
+            out.append(f"            if ok{q} {{ dst[d{q} + o] = activate(r.{cq}, f){extra}; }}")
         out.append("        }")
 out.append("    }\n}")
 print("\n".join(out))

@@ -237,6 +237,8 @@ impl<'a> Builder<'a> {
             // by output parity (UPSAMPLE_PHASES): two 2-tap convolutions of the input, each
             // writing every other output
             let b = if bias { Some(self.wb(&bname)) } else { None };
+            let (kd, n, ys) = ((x.c + c2) * 2, self.batch * x.t, [cout * tout, 2, tout]);
+            let res = res.map(|a| &a.buf);
             for ((phase, pad_p), _) in UPSAMPLE_PHASES {
                 let g = Words::default()
                     .u(0, CONV_QUADS as usize)
@@ -248,9 +250,6 @@ impl<'a> Builder<'a> {
                     .u(9, 1)
                     .u(10, pad_p);
                 let a = self.wb(&format!("{wname}#{phase}"));
-                let (kd, n) = ((x.c + c2) * 2, self.batch * x.t);
-                let ys = [cout * tout, 2, tout];
-                let res = res.map(|a| &a.buf);
                 self.direct_with(p, g, &x.buf, x2.map(|a| &a.buf), a, cout, n, kd, x.t, ys, phase, 0, b, res, &out.buf);
             }
             return out;
@@ -750,8 +749,9 @@ pub fn upload_weights(
                 let transposed = n.starts_with("ups.") && n.ends_with(".3.conv.weight");
                 if transposed && t.shape[2] == 4 {
                     for ((phase, _), taps) in UPSAMPLE_PHASES {
-                        let a = phase_a(&t.data, &t.shape, taps);
-                        bufs.insert(format!("{n}#{phase}"), upload(ctx, n, &a));
+                        let name = format!("{n}#{phase}");
+                        let a = upload(ctx, &name, &phase_a(&t.data, &t.shape, taps));
+                        bufs.insert(name, a);
                     }
                 }
                 transpose_a(&t.data, &t.shape, transposed)
