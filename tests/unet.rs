@@ -206,6 +206,35 @@ mod layers {
     }
 
     #[test]
+    fn linear_attention_with_heads_of_32() {
+        // the authors' heads of 32 take nn_linattn_sg on 8-lane subgroups (the tiny network's
+        // heads of 8 do not); T = 9 leaves an odd last step and a short last output block
+        let Some(ctx) = common::gpu() else { return };
+        let s = seed();
+        let cfg = UnetConfig { attn_dim_head: 32, ..UnetConfig::tiny() };
+        let weights = Weights::random(&cfg, s).unwrap();
+        let reference = CandleUnet::new(&weights).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(s ^ 11);
+        let kernels = NnKernels::new(&ctx).unwrap();
+        let mut st = Setup { ctx, kernels, weights, reference };
+        let wb = upload_weights(&st.ctx, &st.weights, GemmPath::Direct).unwrap().0;
+        for subgroups in [true, false] {
+            st.kernels = NnKernels::with_subgroups(&st.ctx, subgroups).unwrap().with_gemm(GemmPath::Direct);
+            let cpu = st.ctx.info.device_type == wgpu::DeviceType::Cpu;
+            assert!(!subgroups || !cpu || st.kernels.subgroups, "llvmpipe has 8-lane subgroups");
+            for t in [9, 24] {
+                let (x, xt) = act(&st.ctx, &mut rng, 2, 32, t);
+                let mut bl = Builder::new(&st.ctx, &st.kernels, &wb, &cfg, 2);
+                let attn = bl.attn_block("downs.2.2", &x);
+                let g = bl.graph;
+                run(&st, &g);
+                let what = format!("linear attention, heads of 32, T = {t}, subgroups {subgroups}");
+                check(&st, &what, &attn.buf, &st.reference.attn_block(&xt, "downs.2.2").unwrap());
+            }
+        }
+    }
+
+    #[test]
     fn encoders_time_embedding_and_cross_attention() {
         let Some((s, mut rng)) = setup() else { return };
         let cfg = s.weights.config.clone();

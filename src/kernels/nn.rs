@@ -14,6 +14,7 @@ pub enum Kernel {
     GroupNormRows,
     LayerNorm,
     LinAttn,
+    LinAttnSg,
     CrossAttn,
     AttnRows,
     AttnRowsSg,
@@ -34,13 +35,14 @@ pub enum Kernel {
     DiffPoses,
 }
 
-const KERNELS: [(Kernel, &str); 24] = [
+const KERNELS: [(Kernel, &str); 25] = [
     (Kernel::Conv1d, "nn_conv1d"),
     (Kernel::Linear, "nn_linear"),
     (Kernel::GroupNorm, "nn_groupnorm"),
     (Kernel::GroupNormRows, "nn_groupnorm_rows"),
     (Kernel::LayerNorm, "nn_layernorm"),
     (Kernel::LinAttn, "nn_linattn"),
+    (Kernel::LinAttnSg, "nn_linattn_sg"),
     (Kernel::CrossAttn, "nn_xattn"),
     (Kernel::AttnRows, "nn_attn_rows"),
     (Kernel::AttnRowsSg, "nn_attn_rows_sg"),
@@ -121,7 +123,7 @@ pub struct NnKernels {
     pub layout: wgpu::BindGroupLayout,
     pipelines: Vec<wgpu::ComputePipeline>,
     pub gemm: GemmPath,
-    /// The direct path uses nn_gemm_sg and nn_attn_rows_sg (subgroups of exactly 8 lanes).
+    /// The direct path uses nn_gemm_sg, nn_attn_rows_sg and nn_linattn_sg (subgroups of exactly 8 lanes).
     pub subgroups: bool,
 }
 
@@ -158,7 +160,7 @@ impl NnKernels {
         let layout = ctx
             .device
             .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some("nn"), entries: &entries });
-        // nn_gemm_sg and nn_attn_rows_sg broadcast from constant lanes 0..7 to the lanes of
+        // nn_gemm_sg, nn_attn_rows_sg and nn_linattn_sg broadcast from constant lanes 0..7 to the lanes of
         // one block, so they need subgroups of exactly 8 lanes (llvmpipe on AVX2).
         let sg = allow
             && ctx.device.features().contains(wgpu::Features::SUBGROUP)
@@ -171,6 +173,7 @@ impl NnKernels {
                 let n = match k {
                     Kernel::GemmSg if !sg => "nn_gemm",
                     Kernel::AttnRowsSg if !sg => "nn_attn_rows",
+                    Kernel::LinAttnSg if !sg => "nn_linattn",
                     _ => n,
                 };
                 ctx.pipeline(n, &layout)

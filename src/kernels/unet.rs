@@ -444,10 +444,12 @@ impl<'a> Builder<'a> {
         let core = self.act(&format!("{p}.core"), hidden, x.t);
         let words = Words::default().u(0, self.batch).u(1, heads).u(2, dh).u(3, x.t).f(4, (dh as f64).powf(-0.5));
         let slots = Slots { src: Some(&qkv.buf), ..Default::default() };
+        // nn_linattn_sg takes heads of 32 (the authors'), on 8-lane subgroups
+        let kernel = if self.kernels.subgroups && dh == 32 { Kernel::LinAttnSg } else { Kernel::LinAttn };
         self.graph.push(
             self.ctx,
             self.kernels,
-            Kernel::LinAttn,
+            kernel,
             p,
             words,
             slots,
