@@ -87,9 +87,10 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
                 subgroupBroadcast(qq, 3u));
             let q1 = vec4<f32>(subgroupBroadcast(qq, 4u), subgroupBroadcast(qq, 5u), subgroupBroadcast(qq, 6u),
                 subgroupBroadcast(qq, 7u));
-            let c0 = vec4<f32>(ctx[d * 32u + e0], ctx[d * 32u + e0 + 1u], ctx[d * 32u + e0 + 2u], ctx[d * 32u + e0 + 3u]);
-            let c1 = vec4<f32>(ctx[(d + 1u) * 32u + e0], ctx[(d + 1u) * 32u + e0 + 1u], ctx[(d + 1u) * 32u + e0 + 2u],
-                ctx[(d + 1u) * 32u + e0 + 3u]);
+            let r0 = d * 32u + e0;
+            let r1 = r0 + 32u;
+            let c0 = vec4<f32>(ctx[r0], ctx[r0 + 1u], ctx[r0 + 2u], ctx[r0 + 3u]);
+            let c1 = vec4<f32>(ctx[r1], ctx[r1 + 1u], ctx[r1 + 2u], ctx[r1 + 3u]);
             o0 += c0.x * q0 + c1.x * q1;
             o1 += c0.y * q0 + c1.y * q1;
             o2 += c0.z * q0 + c1.z * q1;

@@ -123,7 +123,8 @@ pub struct NnKernels {
     pub layout: wgpu::BindGroupLayout,
     pipelines: Vec<wgpu::ComputePipeline>,
     pub gemm: GemmPath,
-    /// The direct path uses nn_gemm_sg, nn_attn_rows_sg and nn_linattn_sg (subgroups of exactly 8 lanes).
+    /// The direct path uses nn_gemm_sg, nn_attn_rows_sg and nn_linattn_sg (subgroups of exactly
+    /// 8 lanes).
     pub subgroups: bool,
 }
 
@@ -160,8 +161,8 @@ impl NnKernels {
         let layout = ctx
             .device
             .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some("nn"), entries: &entries });
-        // nn_gemm_sg, nn_attn_rows_sg and nn_linattn_sg broadcast from constant lanes 0..7 to the lanes of
-        // one block, so they need subgroups of exactly 8 lanes (llvmpipe on AVX2).
+        // nn_gemm_sg, nn_attn_rows_sg and nn_linattn_sg broadcast from constant lanes 0..7 to the
+        // lanes of one block, so they need subgroups of exactly 8 lanes (llvmpipe on AVX2).
         let sg = allow
             && ctx.device.features().contains(wgpu::Features::SUBGROUP)
             && ctx.info.subgroup_min_size == 8
