@@ -4,10 +4,7 @@
 // Both products run in 4 x 4 register blocks, so each load feeds four products.
 // Words: 0 B, 1 heads, 2 dh, 3 T, 4 scale (f32).
 #import nn_bindings
-
-var<workgroup> kmax: array<f32, 32>;
-var<workgroup> kinv: array<f32, 32>;
-var<workgroup> ctx: array<f32, 1024>;
+#import linattn_softmax
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
@@ -21,16 +18,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     let kb = qb + hidden * t;
     let vb = kb + hidden * t;
     for (var d = lid; d < dh; d += 64u) {
-        var m = -3.4e38;
-        for (var n = 0u; n < t; n++) {
-            m = max(m, src[kb + d * t + n]);
-        }
-        var s = 0.0;
-        for (var n = 0u; n < t; n++) {
-            s += exp(src[kb + d * t + n] - m);
-        }
-        kmax[d] = m;
-        kinv[d] = 1.0 / s;
+        k_softmax_stats(kb, d, t);
     }
     workgroupBarrier();
     // context[d, e] in 4 x 4 blocks, one block per invocation (dh <= 32: at most 8 x 8

@@ -6,10 +6,7 @@
 // load with a per-lane address is a loop over the lanes, so this loads 9 values a lane per two
 // steps instead of 16, and takes one exp instead of eight.
 #import nn_bindings
-
-var<workgroup> kmax: array<f32, 32>;
-var<workgroup> kinv: array<f32, 32>;
-var<workgroup> ctx: array<f32, 1024>;
+#import linattn_softmax
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32,
@@ -23,16 +20,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     let kb = qb + hidden * t;
     let vb = kb + hidden * t;
     if lid < 32u {
-        var m = -3.4e38;
-        for (var n = 0u; n < t; n++) {
-            m = max(m, src[kb + lid * t + n]);
-        }
-        var s = 0.0;
-        for (var n = 0u; n < t; n++) {
-            s += exp(src[kb + lid * t + n] - m);
-        }
-        kmax[lid] = m;
-        kinv[lid] = 1.0 / s;
+        k_softmax_stats(kb, lid, t);
     }
     workgroupBarrier();
     let l = sg_lane % 8u;
