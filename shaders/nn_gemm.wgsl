@@ -23,8 +23,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     var c1 = vec4<f32>(0.0);
     var c2 = vec4<f32>(0.0);
     var c3 = vec4<f32>(0.0);
-    var ia = panel_at(mb, 0u, kd);
-    var ib = panel_at(nb, 0u, kd);
+    let z = gid.z;
+    var ia = panel_at(mb, 0u, kd) + z * pu(11u);
+    var ib = panel_at(nb, 0u, kd) + z * pu(12u);
     for (var k = 0u; k < kd; k++) {
         let a = amat[ia];
         let b = bmat[ib];
@@ -39,9 +40,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let n = nb * 4u;
     let rows = array<vec4<f32>, 4>(c0, c1, c2, c3);
     for (var i = 0u; i < 4u; i++) {
-        put(m + i, n, rows[i].x);
-        put(m + i, n + 1u, rows[i].y);
-        put(m + i, n + 2u, rows[i].z);
-        put(m + i, n + 3u, rows[i].w);
+        put(m + i, n, z, rows[i].x);
+        put(m + i, n + 1u, z, rows[i].y);
+        put(m + i, n + 2u, z, rows[i].z);
+        put(m + i, n + 3u, z, rows[i].w);
     }
 }

@@ -33,8 +33,8 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     let l8 = sg_lane % 8u;
     let kd = pu(2u);
     // B panel wg.x, column nb % 8 of it; A panel mb / 8 (gemm_direct.wgsl)
-    let ib = panel_at(nb, 0u, kd);
-    let ia0 = panel_at(mb, 0u, kd);
+    let ib = panel_at(nb, 0u, kd) + wg.z * pu(12u);
+    let ia0 = panel_at(mb, 0u, kd) + wg.z * pu(11u);
     // a subgroup whose rows all lie past M has nothing to do (mb is the same on all its
     // lanes, so the broadcasts below still see every lane of the subgroups that stay)
     if mb >= m4 {
@@ -464,6 +464,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     let big_n = pu(1u);
     let t = pu(5u);
     let so = pu(8u);
+    let y0 = pu(9u) + wg.z * pu(13u);
     // bias rows m0 + 4 l8 .. + 3 on lane l8 (0 without a bias: its slot holds a dummy)
     let has_bias = (f & 1u) != 0u;
     let bq = m0 + 4u * l8;
@@ -472,13 +473,13 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         bv = vec4<f32>(bias[min(bq, big_m - 1u)], bias[min(bq + 1u, big_m - 1u)],
                        bias[min(bq + 2u, big_m - 1u)], bias[min(bq + 3u, big_m - 1u)]);
     }
-    let d0 = pu(9u) + ((n0 + 0u) / t) * pu(6u) + ((n0 + 0u) % t) * pu(7u);
+    let d0 = y0 + ((n0 + 0u) / t) * pu(6u) + ((n0 + 0u) % t) * pu(7u);
     let ok0 = n0 + 0u < big_n;
-    let d1 = pu(9u) + ((n0 + 1u) / t) * pu(6u) + ((n0 + 1u) % t) * pu(7u);
+    let d1 = y0 + ((n0 + 1u) / t) * pu(6u) + ((n0 + 1u) % t) * pu(7u);
     let ok1 = n0 + 1u < big_n;
-    let d2 = pu(9u) + ((n0 + 2u) / t) * pu(6u) + ((n0 + 2u) % t) * pu(7u);
+    let d2 = y0 + ((n0 + 2u) / t) * pu(6u) + ((n0 + 2u) % t) * pu(7u);
     let ok2 = n0 + 2u < big_n;
-    let d3 = pu(9u) + ((n0 + 3u) / t) * pu(6u) + ((n0 + 3u) % t) * pu(7u);
+    let d3 = y0 + ((n0 + 3u) / t) * pu(6u) + ((n0 + 3u) % t) * pu(7u);
     let ok3 = n0 + 3u < big_n;
     if (f & 8u) != 0u {
         if m0 + 0u < big_m {

@@ -159,6 +159,73 @@ mod layers {
         check(&s, "conv_transpose1d k4 stride 2, T = 9", &yu9.buf, &want_u9);
     }
 
+    /// nn_wino_in and nn_wino_out against their CPU twins (src/kernels/winograd.rs) on fresh
+    /// random inputs, at lengths with partial tiles and quads of tile columns that straddle
+    /// batch elements or run past the last column, with and without a second input; and the
+    /// block convolution they make, through conv1d, against candle at short lengths.
+    #[test]
+    fn winograd_block_convolution() {
+        use diffippo_gpu::kernels::unet::panel_at;
+        use diffippo_gpu::kernels::winograd::{self, N};
+        let Some((s, mut rng)) = setup() else { return };
+        let no_weights = std::collections::HashMap::new();
+        for (b, c1, c2, t) in [(3, 5, 3, 18), (2, 4, 0, 1), (1, 3, 2, 7), (2, 6, 0, 9), (1, 2, 0, 16)] {
+            let (x, _) = act(&s.ctx, &mut rng, b, c1, t);
+            let (x2, _) = act(&s.ctx, &mut rng, b, c2.max(1), t);
+            let x2 = (c2 > 0).then(|| Act { c: c2, ..x2 });
+            let mut bl = Builder::new(&s.ctx, &s.kernels, &no_weights, &s.weights.config, b);
+            let v = bl.winograd_input("wino in", &x, x2.as_ref());
+            let (ncols, quads) = bl.winograd_columns(t);
+            let cout = 3;
+            let prod = randn(&mut rng, N * cout * 4 * quads);
+            let bias = randn(&mut rng, cout);
+            let (r, _) = act(&s.ctx, &mut rng, b, cout, t);
+            let out = Act { buf: diffippo_gpu::kernels::nn::scratch(&s.ctx, "y", b * cout * t), c: cout, t };
+            let (pb, bb) = (upload(&s.ctx, "prod", &prod), upload(&s.ctx, "bias", &bias));
+            bl.winograd_output("wino out", &pb, cout, t, Some(&bb), Some(&r), &out);
+            run(&s, &bl.graph);
+            // the twin on concat(x, x2), batch element by element
+            let xs = download(&s.ctx, &x.buf, b * c1 * t).unwrap();
+            let x2s = x2.as_ref().map(|a| download(&s.ctx, &a.buf, b * c2 * t).unwrap()).unwrap_or_default();
+            let cin = c1 + c2;
+            let mut cat = Vec::new();
+            for bi in 0..b {
+                cat.extend_from_slice(&xs[bi * c1 * t..(bi + 1) * c1 * t]);
+                cat.extend_from_slice(&x2s[bi * c2 * t..(bi + 1) * c2 * t]);
+            }
+            let want = winograd::input(&cat, b, cin, t);
+            let npad = ncols.div_ceil(32) * 32;
+            let gv = download(&s.ctx, &v, N * cin * npad).unwrap();
+            let mut got = Vec::new();
+            for p in 0..N {
+                for ci in 0..cin {
+                    for n in 0..ncols {
+                        got.push(gv[p * cin * npad + panel_at(n, ci, cin)] as f64);
+                    }
+                }
+            }
+            common::assert_close(&format!("nn_wino_in {b}x{cin}x{t}"), &got, &f64s(&want), 1e-5, 1e-5);
+            let rs = download(&s.ctx, &r.buf, b * cout * t).unwrap();
+            let want: Vec<f64> =
+                winograd::output(&prod, b, cout, t, Some(&bias)).iter().zip(&rs).map(|(y, r)| (y + r) as f64).collect();
+            let got = f64s(&download(&s.ctx, &out.buf, b * cout * t).unwrap());
+            common::assert_close(&format!("nn_wino_out {b}x{cout}x{t}"), &got, &want, 1e-5, 1e-5);
+        }
+        // the whole convolution (on the direct path; the tiled path runs its own kernel) at
+        // lengths shorter than a tile, a quad of tiles, and batch 3
+        let wb = upload_weights(&s.ctx, &s.weights, s.kernels.gemm).unwrap().0;
+        for t in [1, 2, 3, 5, 13] {
+            let (x, xt) = act(&s.ctx, &mut rng, 3, 32, t);
+            let (x2, x2t) = act(&s.ctx, &mut rng, 3, 32, t);
+            let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, &s.weights.config, 3);
+            let y = bl.conv1d("ups.1.0.block1.block.0", &x, Some(&x2), 16, 5, 1, 2, true, false, None);
+            run(&s, &bl.graph);
+            let cat = Tensor::cat(&[&xt, &x2t], 1).unwrap();
+            let want = s.reference.conv1d(&cat, "ups.1.0.block1.block.0", 2, 1, true).unwrap();
+            check(&s, &format!("conv1d k5 concat, T = {t}"), &y.buf, &want);
+        }
+    }
+
     #[test]
     fn norms_attention_and_blocks() {
         let Some((s, mut rng)) = setup() else { return };

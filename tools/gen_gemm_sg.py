@@ -41,8 +41,8 @@ out.append(f"    let mb = (wg.y * GRID + li / GRID) * {R}u;")
 out.append("""    let l8 = sg_lane % 8u;
     let kd = pu(2u);
     // B panel wg.x, column nb % 8 of it; A panel mb / 8 (gemm_direct.wgsl)
-    let ib = panel_at(nb, 0u, kd);
-    let ia0 = panel_at(mb, 0u, kd);
+    let ib = panel_at(nb, 0u, kd) + wg.z * pu(12u);
+    let ia0 = panel_at(mb, 0u, kd) + wg.z * pu(11u);
     // a subgroup whose rows all lie past M has nothing to do (mb is the same on all its
     // lanes, so the broadcasts below still see every lane of the subgroups that stay)
     if mb >= m4 {
@@ -74,6 +74,7 @@ out.append("""    }
     let big_n = pu(1u);
     let t = pu(5u);
     let so = pu(8u);
+    let y0 = pu(9u) + wg.z * pu(13u);
     // bias rows m0 + 4 l8 .. + 3 on lane l8 (0 without a bias: its slot holds a dummy)
     let has_bias = (f & 1u) != 0u;
     let bq = m0 + 4u * l8;
@@ -83,7 +84,7 @@ out.append("""    }
                        bias[min(bq + 2u, big_m - 1u)], bias[min(bq + 3u, big_m - 1u)]);
     }""")
 for q in range(4):
-    out.append(f"    let d{q} = pu(9u) + ((n0 + {q}u) / t) * pu(6u) + ((n0 + {q}u) % t) * pu(7u);")
+    out.append(f"    let d{q} = y0 + ((n0 + {q}u) / t) * pu(6u) + ((n0 + {q}u) % t) * pu(7u);")
     out.append(f"    let ok{q} = n0 + {q}u < big_n;")
 for res in (True, False):
     out.append("    if (f & 8u) != 0u {" if res else "    } else {")

@@ -8,7 +8,8 @@
 // those loads (BENCHMARKS.md).
 // Output row n = (nb, t) with nb = n / T, t = n % T goes to dst[y_off + nb y_sb + t y_st + m y_so].
 // Words: 0 M, 1 N, 2 Kd, 3 M4 / 4, 4 N4 / 4, 5 T, 6 y_sb, 7 y_st, 8 y_so, 9 y_off,
-//        10 flags (see epilogue.wgsl).
+//        10 flags (see epilogue.wgsl), 11 / 12 / 13: the strides of A (vec4s), B (vec4s) and
+//        dst (floats) between the GEMMs of a batch, one per workgroup z (Winograd's 8 points).
 struct NnParams {
     w: array<vec4<u32>, 4>,
 }
@@ -28,10 +29,11 @@ fn pu(i: u32) -> u32 {
 
 #import epilogue
 
-fn put(m: u32, n: u32, v: f32) {
+// Output (m, n) of GEMM z of the batch.
+fn put(m: u32, n: u32, z: u32, v: f32) {
     if m >= pu(0u) || n >= pu(1u) {
         return;
     }
     let t = pu(5u);
-    epilogue(v, m, pu(9u) + (n / t) * pu(6u) + (n % t) * pu(7u) + m * pu(8u), pu(10u));
+    epilogue(v, m, pu(9u) + z * pu(13u) + (n / t) * pu(6u) + (n % t) * pu(7u) + m * pu(8u), pu(10u));
 }

@@ -4,3 +4,4 @@ pub mod clip;
 pub mod nn;
 pub mod unet;
 pub mod visibility;
+pub mod winograd;

@@ -25,6 +25,8 @@ pub enum Kernel {
     GemmSg,
     Im2col,
     Im2colConv,
+    WinoIn,
+    WinoOut,
     Embed,
     Mha,
     Gather,
@@ -35,7 +37,7 @@ pub enum Kernel {
     DiffPoses,
 }
 
-const KERNELS: [(Kernel, &str); 25] = [
+const KERNELS: [(Kernel, &str); 27] = [
     (Kernel::Conv1d, "nn_conv1d"),
     (Kernel::Linear, "nn_linear"),
     (Kernel::GroupNorm, "nn_groupnorm"),
@@ -53,6 +55,8 @@ const KERNELS: [(Kernel, &str); 25] = [
     (Kernel::GemmSg, "nn_gemm_sg"),
     (Kernel::Im2col, "nn_im2col"),
     (Kernel::Im2colConv, "nn_im2col_conv"),
+    (Kernel::WinoIn, "nn_wino_in"),
+    (Kernel::WinoOut, "nn_wino_out"),
     (Kernel::Embed, "nn_embed"),
     (Kernel::Mha, "nn_mha"),
     (Kernel::Gather, "nn_gather"),
@@ -88,6 +92,20 @@ impl Kernel {
             _ => panic!("{self:?} is not dispatched over a 1-D grid of invocations"),
         };
         u32::try_from(invocations.div_ceil(wg as usize)).expect("workgroup count fits u32")
+    }
+
+    /// Workgroups of a kernel that numbers its invocations (wg.y nwg.x + wg.x) WG + local
+    /// index (nn_wino_in, nn_wino_out): up to 65535 a row, in as many rows as it takes.
+    pub fn grid(self, invocations: usize) -> [u32; 3] {
+        use crate::gpu::shaders::consts as c;
+        let wg = match self {
+            Kernel::WinoIn => c::nn_wino_in::WG,
+            Kernel::WinoOut => c::nn_wino_out::WG,
+            _ => panic!("{self:?} is not dispatched over a numbered 2-D grid"),
+        };
+        let groups = invocations.div_ceil(wg as usize).max(1);
+        let x = groups.min(65535);
+        [x as u32, u32::try_from(groups.div_ceil(x)).expect("workgroup rows fit u32"), 1]
     }
 }
 

@@ -153,7 +153,6 @@ impl<'a> Builder<'a> {
         dst: &wgpu::Buffer,
     ) {
         let n4 = n.div_ceil(4) * 4;
-        let m4 = m.div_ceil(4) * 4;
         let col = self.col(kd * n.div_ceil(PANEL) * PANEL);
         let gw = gather.u(1, n4).u(2, kd).u(3, n);
         let slots = Slots { src: Some(src), src2, ..Default::default() };
@@ -166,6 +165,32 @@ impl<'a> Builder<'a> {
             let groups = [Kernel::Im2col.groups(n), 1, 1];
             self.graph.push(self.ctx, self.kernels, Kernel::Im2col, label, gw, slots, &col, groups);
         }
+        let slots = Slots { src: Some(&col), wt: Some(a), bias, res, ..Default::default() };
+        self.gemm(label, slots, m, n, kd, t, ys, y_off, flags, (1, [0; 3]), dst);
+    }
+
+    /// nn_gemm (nn_gemm_sg) of A^T `slots.wt` and B `slots.src`, both in panels, writing
+    /// dst[y_off + (n / t) ys[0] + (n % t) ys[1] + m ys[2]] (epilogue `flags`, bias and res from
+    /// `slots`); `batch` = (count, strides of A, B (vec4s) and dst): that many GEMMs, GEMM z
+    /// reading and writing its operands z strides on.
+    #[allow(clippy::too_many_arguments)]
+    fn gemm(
+        &mut self,
+        label: &str,
+        slots: Slots,
+        m: usize,
+        n: usize,
+        kd: usize,
+        t: usize,
+        ys: [usize; 3],
+        y_off: usize,
+        flags: usize,
+        batch: (usize, [usize; 3]),
+        dst: &wgpu::Buffer,
+    ) {
+        let n4 = n.div_ceil(4) * 4;
+        let m4 = m.div_ceil(4) * 4;
+        let (count, zs) = batch;
         let words = Words::default()
             .u(0, m)
             .u(1, n)
@@ -177,8 +202,10 @@ impl<'a> Builder<'a> {
             .u(7, ys[1])
             .u(8, ys[2])
             .u(9, y_off)
-            .u(10, flags | (bias.is_some() as usize) | (res.is_some() as usize) << 3);
-        let slots = Slots { src: Some(&col), wt: Some(a), bias, res, ..Default::default() };
+            .u(10, flags | (slots.bias.is_some() as usize) | (slots.res.is_some() as usize) << 3)
+            .u(11, zs[0])
+            .u(12, zs[1])
+            .u(13, zs[2]);
         use crate::gpu::shaders::consts::{nn_gemm, nn_gemm_sg};
         // GRID x GRID invocations a workgroup, each 4 columns and ROWS rows of C
         let (kernel, rows_per, grid) = if self.kernels.subgroups {
@@ -187,8 +214,93 @@ impl<'a> Builder<'a> {
             (Kernel::Gemm, nn_gemm::ROWS, nn_gemm::GRID)
         };
         let (rows_per, grid) = (rows_per as usize, grid as usize);
-        let groups = [(n4 / 4).div_ceil(grid) as u32, m4.div_ceil(rows_per).div_ceil(grid) as u32, 1];
+        let groups = [(n4 / 4).div_ceil(grid) as u32, m4.div_ceil(rows_per).div_ceil(grid) as u32, count as u32];
         self.graph.push(self.ctx, self.kernels, kernel, label, words, slots, dst, groups);
+    }
+
+    /// The block convolution (Conv1d K 5, stride 1, pad 2) of concat(x, x2) by Winograd
+    /// F(4, 5) (src/kernels/winograd.rs): nn_wino_in transforms the input tiles into the B
+    /// operands of the 8 points, one batched GEMM multiplies each by its transformed filter
+    /// `{weight}#wino` (uploaded by [`upload_weights`]), and nn_wino_out folds the 8 products
+    /// into 4 outputs a tile, adding the bias and res.
+    #[allow(clippy::too_many_arguments)]
+    fn conv1d_winograd(
+        &mut self,
+        p: &str,
+        x: &Act,
+        x2: Option<&Act>,
+        cout: usize,
+        bias: Option<&'a wgpu::Buffer>,
+        res: Option<&Act>,
+        out: &Act,
+    ) {
+        use super::winograd::N;
+        let cin = x.c + x2.map_or(0, |a| a.c);
+        let v = self.winograd_input(p, x, x2);
+        let (ncols, quads) = self.winograd_columns(x.t);
+        let npad = ncols.div_ceil(PANEL) * PANEL;
+        let prod = self.take("winograd products", N * cout * 4 * quads);
+        let a = self.wb(&format!("{p}.weight#wino"));
+        let strides = [cin * cout.div_ceil(PANEL) * PANEL / 4, cin * npad / 4, 4 * quads];
+        let slots = Slots { src: Some(&v), wt: Some(a), ..Default::default() };
+        self.gemm(p, slots, cout, ncols, cin, ncols, [0, 1, N * 4 * quads], 0, 0, (N, strides), &prod);
+        self.winograd_output(p, &prod, cout, x.t, bias, res, out);
+        self.free.borrow_mut().push(prod);
+    }
+
+    /// Tile columns (batch x tiles of T) of a Winograd convolution, and their quads.
+    pub fn winograd_columns(&self, t: usize) -> (usize, usize) {
+        let ncols = self.batch * super::winograd::tiles(t);
+        (ncols, ncols.div_ceil(4))
+    }
+
+    /// nn_wino_in: the B operands of the 8 points of concat(x, x2), each a panel matrix of
+    /// Cin rows and the tile columns padded to a panel (see [`panel_at`]), one after another,
+    /// in the shared im2col scratch (returned).
+    pub fn winograd_input(&mut self, p: &str, x: &Act, x2: Option<&Act>) -> wgpu::Buffer {
+        let c2 = x2.map_or(0, |a| a.c);
+        let cin = x.c + c2;
+        let (ncols, quads) = self.winograd_columns(x.t);
+        let npad = ncols.div_ceil(PANEL) * PANEL;
+        let v = self.col(super::winograd::N * cin * npad);
+        let words = Words::default()
+            .u(1, ncols)
+            .u(2, cin)
+            .u(3, cin * npad / 4)
+            .u(4, x.c)
+            .u(5, c2)
+            .u(6, x.t)
+            .u(7, super::winograd::tiles(x.t))
+            .u(8, quads);
+        let slots = Slots { src: Some(&x.buf), src2: x2.map(|a| &a.buf), ..Default::default() };
+        self.graph.push(self.ctx, self.kernels, Kernel::WinoIn, p, words, slots, &v, Kernel::WinoIn.grid(quads * cin));
+        v
+    }
+
+    /// nn_wino_out: `out` (Cout, T) from the products prod[(o 8 + p) 4 quads + n] of tile
+    /// column n (+ bias, + res).
+    #[allow(clippy::too_many_arguments)]
+    pub fn winograd_output(
+        &mut self,
+        p: &str,
+        prod: &wgpu::Buffer,
+        cout: usize,
+        t: usize,
+        bias: Option<&wgpu::Buffer>,
+        res: Option<&Act>,
+        out: &Act,
+    ) {
+        let (ncols, quads) = self.winograd_columns(t);
+        let words = Words::default()
+            .u(0, cout)
+            .u(1, ncols)
+            .u(2, super::winograd::tiles(t))
+            .u(3, t)
+            .u(4, bias.is_some() as usize | (res.is_some() as usize) << 3)
+            .u(5, quads);
+        let slots = Slots { src: Some(prod), bias, res: res.map(|r| &r.buf), ..Default::default() };
+        let grid = Kernel::WinoOut.grid(cout * quads);
+        self.graph.push(self.ctx, self.kernels, Kernel::WinoOut, p, words, slots, &out.buf, grid);
     }
 
     fn wb(&self, name: &str) -> &'a wgpu::Buffer {
@@ -252,6 +364,13 @@ impl<'a> Builder<'a> {
                 let a = self.wb(&format!("{wname}#{phase}"));
                 self.direct_with(p, g, &x.buf, x2.map(|a| &a.buf), a, cout, n, kd, x.t, ys, phase, 0, b, res, &out.buf);
             }
+            return out;
+        }
+        if self.kernels.gemm == GemmPath::Direct && !transposed && (k, stride, pad) == (5, 1, 2) {
+            // the block convolutions, by Winograd F(4, 5) (their weights are uploaded only
+            // in that form on this path)
+            let b = if bias { Some(self.wb(&bname)) } else { None };
+            self.conv1d_winograd(p, x, x2, cout, b, res, &out);
             return out;
         }
         if self.kernels.gemm == GemmPath::Direct {
@@ -749,6 +868,12 @@ pub fn upload_weights(
         for (n, t) in &w.tensors {
             let data = if gemm == GemmPath::Direct && is_matrix(n, &t.shape) {
                 let transposed = n.starts_with("ups.") && n.ends_with(".3.conv.weight");
+                if !transposed && t.shape.len() == 3 && t.shape[2] == super::winograd::R {
+                    // the block convolutions, which this path runs by Winograd F(4, 5) only
+                    let name = format!("{n}#wino");
+                    bufs.insert(name.clone(), upload(ctx, &name, &winograd_a(&t.data, &t.shape)));
+                    continue;
+                }
                 if transposed && t.shape[2] == 4 {
                     for ((phase, _), taps) in UPSAMPLE_PHASES {
                         let name = format!("{n}#{phase}");
@@ -845,6 +970,15 @@ fn phase_a(w: &[f32], shape: &[usize], taps: [usize; 2]) -> Vec<f32> {
         }
     }
     out
+}
+
+/// A^T (panels, Cin x Cout each) of the 8 transformed filters U_p of a Conv1d weight (Cout,
+/// Cin, 5), one after another: the A operands of the batched GEMM of
+/// [`Builder::conv1d_winograd`].
+fn winograd_a(w: &[f32], shape: &[usize]) -> Vec<f32> {
+    let (cout, cin) = (shape[0], shape[1]);
+    let u = super::winograd::filter(w, cout, cin);
+    u.chunks(cout * cin).flat_map(|up| transpose_a(up, &[cout, cin], false)).collect()
 }
 
 /// Columns of one panel of the direct GEMM's operands (shaders/common/panel.wgsl counts them
