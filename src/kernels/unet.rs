@@ -875,11 +875,13 @@ pub fn upload_weights(
                     continue;
                 }
                 if transposed && t.shape[2] == 4 {
+                    // Upsample1d, which this path runs by output parity only
                     for ((phase, _), taps) in UPSAMPLE_PHASES {
                         let name = format!("{n}#{phase}");
                         let a = upload(ctx, &name, &phase_a(&t.data, &t.shape, taps));
                         bufs.insert(name, a);
                     }
+                    continue;
                 }
                 transpose_a(&t.data, &t.shape, transposed)
             } else {
