@@ -1269,7 +1269,9 @@ impl GpuUnet {
     }
 
     /// FLOPs of one evaluation (2 per multiply-add) of the convolutions, projections and
-    /// attention products, the terms that dominate; for the FLOP/s of `bench unet`.
+    /// attention products, the terms that dominate; for the FLOP/s of `bench unet`. The
+    /// convolutions count as direct sums, also where the direct path runs them by Winograd
+    /// (2.5x fewer multiply-adds), so its FLOP/s is an effective rate.
     pub fn flops_per_step(&self) -> f64 {
         let cfg = &self.config;
         let dims = cfg.dims();
