@@ -2,7 +2,7 @@
 //! on random weights and inputs (seed printed; DIFFIPPO_TEST_SEED replays).
 mod common;
 
-use diffippo_gpu::kernels::nn::{GemmPath, NnKernels};
+use diffippo_gpu::kernels::nn::{GemmPath, Kernel, NnKernels, Winograd};
 use diffippo_gpu::kernels::unet::GpuUnet;
 use diffippo_gpu::planner::diffusion::{UnetConfig, Weights};
 use diffippo_gpu::reference::unet::CandleUnet;
@@ -26,11 +26,21 @@ fn f64s(v: &[f32]) -> Vec<f64> {
 }
 
 fn whole_network(cfg: UnetConfig, b: usize, t: usize, h: usize, w: usize) {
-    whole_network_on(cfg, b, t, h, w, None, true)
+    whole_network_on(cfg, b, t, h, w, None, true, Winograd::Auto)
 }
 
 /// `subgroups` false: the plain twins of the 8-lane subgroup kernels.
-fn whole_network_on(cfg: UnetConfig, b: usize, t: usize, h: usize, w: usize, gemm: Option<GemmPath>, subgroups: bool) {
+#[allow(clippy::too_many_arguments)]
+fn whole_network_on(
+    cfg: UnetConfig,
+    b: usize,
+    t: usize,
+    h: usize,
+    w: usize,
+    gemm: Option<GemmPath>,
+    subgroups: bool,
+    winograd: Winograd,
+) {
     let Some(ctx) = common::gpu() else { return };
     let s = seed();
     let mut rng = ChaCha8Rng::seed_from_u64(s);
@@ -39,8 +49,26 @@ fn whole_network_on(cfg: UnetConfig, b: usize, t: usize, h: usize, w: usize, gem
     if let Some(g) = gemm {
         kernels = kernels.with_gemm(g);
     }
-    eprintln!("GEMM path {:?}, subgroups {}", kernels.gemm, kernels.subgroups);
+    kernels.winograd = winograd;
+    eprintln!("GEMM path {:?}, subgroups {}, Winograd {winograd:?}", kernels.gemm, kernels.subgroups);
     let net = GpuUnet::new(&ctx, &kernels, &weights, b, t, h, w).unwrap();
+    // the block convolutions' lengths: 4 a level down, 4 in the middle, 4 a level up (all but
+    // the deepest), 1 at the end
+    let levels = cfg.dim_mults.len();
+    let at = |l: usize| t >> l;
+    let mut lengths: Vec<usize> = (0..levels).flat_map(|l| [at(l); 4]).collect();
+    lengths.extend([at(levels - 1); 4]);
+    lengths.extend((0..levels - 1).rev().flat_map(|l| [at(l + 1); 4]));
+    lengths.push(t);
+    let want = match (kernels.gemm, winograd) {
+        (GemmPath::Direct, Winograd::Always) => lengths.len(),
+        (GemmPath::Direct, Winograd::Auto) => {
+            lengths.iter().filter(|&&tl| diffippo_gpu::kernels::winograd::pays(b, tl)).count()
+        }
+        _ => 0,
+    };
+    let wino = net.step.ops.iter().filter(|o| o.kernel == Kernel::WinoIn).count();
+    assert_eq!(wino, want, "block convolutions by Winograd");
     // layers write into buffers that no later op reads (checked by the results below)
     let (asked, held) = net.step_act_bytes;
     eprintln!("step: {asked} bytes of activations in {held} bytes of buffers");
@@ -70,10 +98,12 @@ fn tiny_network_matches_candle() {
 #[test]
 fn both_gemm_paths_match_candle() {
     // whichever path the adapter picks by default, the other one is checked here too
-    whole_network_on(UnetConfig::tiny(), 2, 24, 30, 34, Some(GemmPath::Tiled), true);
-    whole_network_on(UnetConfig::tiny(), 2, 24, 30, 34, Some(GemmPath::Direct), true);
+    whole_network_on(UnetConfig::tiny(), 2, 24, 30, 34, Some(GemmPath::Tiled), true, Winograd::Auto);
+    // the direct path with and without Winograd block convolutions
+    whole_network_on(UnetConfig::tiny(), 2, 24, 30, 34, Some(GemmPath::Direct), true, Winograd::Always);
+    whole_network_on(UnetConfig::tiny(), 2, 24, 30, 34, Some(GemmPath::Direct), true, Winograd::Never);
     // the direct path's plain kernels, which stand in for the 8-lane subgroup ones elsewhere
-    whole_network_on(UnetConfig::tiny(), 2, 24, 30, 34, Some(GemmPath::Direct), false);
+    whole_network_on(UnetConfig::tiny(), 2, 24, 30, 34, Some(GemmPath::Direct), false, Winograd::Always);
 }
 
 mod layers {
@@ -167,7 +197,7 @@ mod layers {
     fn winograd_block_convolution() {
         use diffippo_gpu::kernels::unet::panel_at;
         use diffippo_gpu::kernels::winograd::{self, N};
-        let Some((s, mut rng)) = setup() else { return };
+        let Some((mut s, mut rng)) = setup() else { return };
         let no_weights = std::collections::HashMap::new();
         for (b, c1, c2, t) in [(3, 5, 3, 18), (2, 4, 0, 1), (1, 3, 2, 7), (2, 6, 0, 9), (1, 2, 0, 16)] {
             let (x, _) = act(&s.ctx, &mut rng, b, c1, t);
@@ -214,11 +244,14 @@ mod layers {
         // the whole convolution (on the direct path; the tiled path runs its own kernel) at
         // lengths shorter than a tile, a quad of tiles, and batch 3
         let wb = upload_weights(&s.ctx, &s.weights, s.kernels.gemm).unwrap().0;
+        s.kernels.winograd = Winograd::Always;
         for t in [1, 2, 3, 5, 13] {
             let (x, xt) = act(&s.ctx, &mut rng, 3, 32, t);
             let (x2, x2t) = act(&s.ctx, &mut rng, 3, 32, t);
             let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, &s.weights.config, 3);
             let y = bl.conv1d("ups.1.0.block1.block.0", &x, Some(&x2), 16, 5, 1, 2, true, false, None);
+            let direct = s.kernels.gemm == GemmPath::Direct;
+            assert_eq!(bl.graph.ops.iter().any(|o| o.kernel == Kernel::WinoIn), direct, "by Winograd");
             run(&s, &bl.graph);
             let cat = Tensor::cat(&[&xt, &x2t], 1).unwrap();
             let want = s.reference.conv1d(&cat, "ups.1.0.block1.block.0", 2, 1, true).unwrap();

@@ -144,6 +144,32 @@ pub struct NnKernels {
     /// The direct path uses nn_gemm_sg, nn_attn_rows_sg and nn_linattn_sg (subgroups of exactly
     /// 8 lanes).
     pub subgroups: bool,
+    /// Where the direct path runs the block convolutions by Winograd F(4, 5).
+    pub winograd: Winograd,
+}
+
+/// Which block convolutions (Conv1d K 5, stride 1, pad 2) the direct path runs by Winograd
+/// F(4, 5) (src/kernels/winograd.rs): `Auto` those where it does less GEMM work than im2col
+/// ([`super::winograd::pays`]; not at small batches of short sequences), or all, or none
+/// (tests run each).
+/// `DIFFIPPO_WINOGRAD=auto|always|never` overrides the choice.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Winograd {
+    Auto,
+    Always,
+    Never,
+}
+
+pub const WINOGRAD_ENV: &str = "DIFFIPPO_WINOGRAD";
+
+impl Winograd {
+    pub fn from_env() -> Self {
+        match std::env::var(WINOGRAD_ENV).ok().as_deref() {
+            Some("always") => Winograd::Always,
+            Some("never") => Winograd::Never,
+            _ => Winograd::Auto,
+        }
+    }
 }
 
 impl NnKernels {
@@ -198,7 +224,13 @@ impl NnKernels {
                 ctx.pipeline(n, &layout)
             })
             .collect::<Result<Vec<_>>>()?;
-        Ok(NnKernels { layout, pipelines, gemm: GemmPath::for_adapter(ctx), subgroups: sg })
+        Ok(NnKernels {
+            layout,
+            pipelines,
+            gemm: GemmPath::for_adapter(ctx),
+            subgroups: sg,
+            winograd: Winograd::from_env(),
+        })
     }
 
     /// The same kernels with the GEMM path forced (tests run both).

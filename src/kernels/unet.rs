@@ -5,7 +5,7 @@
 use std::collections::HashMap;
 
 use super::nn::{
-    download, gemm_groups, scratch, upload, GemmPath, Graph, Kernel, NnKernels, Slots, Words, LOOP_BUDGET,
+    download, gemm_groups, scratch, upload, GemmPath, Graph, Kernel, NnKernels, Slots, Winograd, Words, LOOP_BUDGET,
 };
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
@@ -37,6 +37,8 @@ pub struct Builder<'a> {
     act_buffer_bytes: std::cell::Cell<u64>,
     /// Activation buffers no later op reads, for [`Builder::act`] to reuse.
     free: std::cell::RefCell<Vec<wgpu::Buffer>>,
+    /// Names of the weight buffers the recorded ops read.
+    used: std::cell::RefCell<std::collections::HashSet<String>>,
 }
 
 /// The im2col mode word of a Conv1d whose B operand nn_im2col_conv gathers (nn_im2col's
@@ -73,7 +75,13 @@ impl<'a> Builder<'a> {
             act_bytes: Default::default(),
             act_buffer_bytes: Default::default(),
             free: Default::default(),
+            used: Default::default(),
         }
+    }
+
+    /// Names of the weight buffers the ops recorded so far read.
+    pub fn used_weights(&self) -> std::collections::HashSet<String> {
+        self.used.borrow().clone()
     }
 
     /// A scratch buffer of `n` f32, counted in [`Builder::scratch_bytes`].
@@ -304,6 +312,7 @@ impl<'a> Builder<'a> {
     }
 
     fn wb(&self, name: &str) -> &'a wgpu::Buffer {
+        self.used.borrow_mut().insert(name.to_string());
         let w: &'a HashMap<String, wgpu::Buffer> = self.w;
         w.get(name).unwrap_or_else(|| panic!("no GPU tensor {name} (weights are checked at load)"))
     }
@@ -366,9 +375,13 @@ impl<'a> Builder<'a> {
             }
             return out;
         }
-        if self.kernels.gemm == GemmPath::Direct && !transposed && (k, stride, pad) == (5, 1, 2) {
-            // the block convolutions, by Winograd F(4, 5) (their weights are uploaded only
-            // in that form on this path)
+        let winograd = match self.kernels.winograd {
+            Winograd::Auto => super::winograd::pays(self.batch, x.t),
+            Winograd::Always => true,
+            Winograd::Never => false,
+        };
+        if self.kernels.gemm == GemmPath::Direct && !transposed && (k, stride, pad) == (5, 1, 2) && winograd {
+            // the block convolutions, by Winograd F(4, 5)
             let b = if bias { Some(self.wb(&bname)) } else { None };
             self.conv1d_winograd(p, x, x2, cout, b, res, &out);
             return out;
@@ -869,10 +882,10 @@ pub fn upload_weights(
             let data = if gemm == GemmPath::Direct && is_matrix(n, &t.shape) {
                 let transposed = n.starts_with("ups.") && n.ends_with(".3.conv.weight");
                 if !transposed && t.shape.len() == 3 && t.shape[2] == super::winograd::R {
-                    // the block convolutions, which this path runs by Winograd F(4, 5) only
+                    // the block convolutions, which this path may run by Winograd F(4, 5) (the
+                    // network keeps only the form its graphs use)
                     let name = format!("{n}#wino");
                     bufs.insert(name.clone(), upload(ctx, &name, &winograd_a(&t.data, &t.shape)));
-                    continue;
                 }
                 if transposed && t.shape[2] == 4 {
                     // Upsample1d, which this path runs by output parity only
@@ -1123,6 +1136,7 @@ impl GpuUnet {
         eb.linear("context_proj", &ctxin, s, 1, [td + bd, 0, 1], td + bd, td, &emb2, [2 * td, 0, 1], td, 1 | 4, None);
         let cond_table = scratch(ctx, "cond table", steps * cond_rows);
         eb.linear("cond", &emb2, s, 1, [2 * td, 0, 1], 2 * td, cond_rows, &cond_table, [cond_rows, 0, 1], 0, 1, None);
+        let mut used = eb.used_weights();
         let encode = eb.graph;
 
         // ---- per-step network ----
@@ -1190,6 +1204,12 @@ impl GpuUnet {
         let eps = sb.conv1d("final.1", &h, None, cfg.transition_dim, 1, 1, 0, true, false, None);
         sb.release(h);
         let (step_scratch_bytes, step_act_bytes) = (sb.scratch_bytes(), sb.act_bytes());
+        // every block convolution's weight was uploaded in both forms the direct path may use;
+        // the graphs' bind groups hold what they read, and the rest is freed here
+        used.extend(sb.used_weights());
+        let step = sb.graph;
+        let mut wbufs = wbufs;
+        wbufs.retain(|name, _| used.contains(name));
         tracing::debug!(step_scratch_bytes, ?step_act_bytes, "per-step buffers");
         ctx.check()?;
         Ok(GpuUnet {
@@ -1199,7 +1219,7 @@ impl GpuUnet {
             height,
             width,
             encode,
-            step: sb.graph,
+            step,
             cond_table,
             cond: cond.buf,
             cond_rows,

@@ -58,6 +58,16 @@ pub fn tiles(t: usize) -> usize {
     t.div_ceil(M)
 }
 
+/// Whether a block convolution over `t` steps of a batch of `batch` pays by Winograd: the lane
+/// work of its 8 GEMMs (tile columns padded to a 32-column panel) is at most 3/4 of the direct
+/// im2col GEMM's (5 rows a channel, columns padded alike), the rest left for the two transform
+/// passes. Small batches of short sequences pad their few tile columns to a whole panel 8
+/// times over and keep the direct GEMM (K = 1 at T = 18: 256 against 160).
+pub fn pays(batch: usize, t: usize) -> bool {
+    let panel = |n: usize| n.div_ceil(32) * 32;
+    4 * N * panel(batch * tiles(t)) <= 3 * R * panel(batch * t)
+}
+
 /// The transformed filter of point p: U_p[o][c] = sum_j G[p][j] w[o][c][j] for a Conv1d
 /// weight (Cout, Cin, 5); returns the 8 matrices (Cout x Cin, row-major) one after another.
 pub fn filter(w: &[f32], cout: usize, cin: usize) -> Vec<f32> {
@@ -169,6 +179,12 @@ mod tests {
                 assert!((y - want).abs() < 1e-12, "output {i}: {y} against {want}");
             }
         }
+    }
+
+    #[test]
+    fn winograd_pays_where_the_tile_columns_fill_panels() {
+        assert!(pays(5, 18) && pays(5, 144) && pays(16, 8) && pays(1, 144));
+        assert!(!pays(1, 18) && !pays(1, 8) && !pays(3, 16));
     }
 
     /// The twins' convolution against the direct sum, at lengths that leave partial tiles.
