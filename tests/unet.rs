@@ -96,6 +96,13 @@ fn tiny_network_matches_candle() {
 }
 
 #[test]
+fn tiny_network_with_winograd_on_its_long_levels_matches_candle() {
+    // one trajectory of 144 steps: Winograd pays at T = 144 and 72 but not at 36 and 18, so
+    // the uploaded weight forms must follow the level of each block
+    whole_network(UnetConfig::tiny(), 1, 144, 32, 32);
+}
+
+#[test]
 fn both_gemm_paths_match_candle() {
     // whichever path the adapter picks by default, the other one is checked here too
     whole_network_on(UnetConfig::tiny(), 2, 24, 30, 34, Some(GemmPath::Tiled), true, Winograd::Auto);
@@ -110,7 +117,7 @@ mod layers {
     use super::*;
     use candle_core::{Device, Tensor};
     use diffippo_gpu::kernels::nn::{download, upload, Graph};
-    use diffippo_gpu::kernels::unet::{upload_weights, Act, Builder, Cond};
+    use diffippo_gpu::kernels::unet::{upload_weights, Act, BlockForms, Builder, Cond};
 
     struct Setup {
         ctx: diffippo_gpu::gpu::GpuContext,
@@ -157,7 +164,7 @@ mod layers {
     fn conv1d_kernels() {
         let Some((s, mut rng)) = setup() else { return };
         let (b, t) = (3, 18);
-        let wb = upload_weights(&s.ctx, &s.weights, s.kernels.gemm).unwrap().0;
+        let wb = upload_weights(&s.ctx, &s.weights, s.kernels.gemm, BlockForms::Both).unwrap().0;
         // k5 pad 2 (block conv), concat input, k1 residual, k3 stride 2 (downsample); T = 18
         // and 9 leave column quads that straddle two batch elements (nn_im2col_conv)
         let (x, xt) = act(&s.ctx, &mut rng, b, 32, t);
@@ -243,7 +250,7 @@ mod layers {
         }
         // the whole convolution (on the direct path; the tiled path runs its own kernel) at
         // lengths shorter than a tile, a quad of tiles, and batch 3
-        let wb = upload_weights(&s.ctx, &s.weights, s.kernels.gemm).unwrap().0;
+        let wb = upload_weights(&s.ctx, &s.weights, s.kernels.gemm, BlockForms::Both).unwrap().0;
         s.kernels.winograd = Winograd::Always;
         for t in [1, 2, 3, 5, 13] {
             let (x, xt) = act(&s.ctx, &mut rng, 3, 32, t);
@@ -263,7 +270,7 @@ mod layers {
     fn norms_attention_and_blocks() {
         let Some((s, mut rng)) = setup() else { return };
         let (b, t) = (2, 8);
-        let (wb, offsets, rows) = upload_weights(&s.ctx, &s.weights, s.kernels.gemm).unwrap();
+        let (wb, offsets, rows) = upload_weights(&s.ctx, &s.weights, s.kernels.gemm, BlockForms::Both).unwrap();
         let cfg = s.weights.config.clone();
         let td = cfg.time_dim;
         let emb = randn(&mut rng, b * td);
@@ -317,7 +324,7 @@ mod layers {
         let mut rng = ChaCha8Rng::seed_from_u64(s ^ 11);
         let kernels = NnKernels::new(&ctx).unwrap();
         let mut st = Setup { ctx, kernels, weights, reference };
-        let wb = upload_weights(&st.ctx, &st.weights, GemmPath::Direct).unwrap().0;
+        let wb = upload_weights(&st.ctx, &st.weights, GemmPath::Direct, BlockForms::Both).unwrap().0;
         for subgroups in [true, false] {
             st.kernels = NnKernels::with_subgroups(&st.ctx, subgroups).unwrap().with_gemm(GemmPath::Direct);
             let cpu = st.ctx.info.device_type == wgpu::DeviceType::Cpu;
@@ -340,7 +347,7 @@ mod layers {
         let cfg = s.weights.config.clone();
         let (h, w) = (37, 30); // odd sizes: conv2d padding and uneven adaptive pooling bins
         let belief: Vec<f32> = (0..h * w).map(|_| rng.random_range(0.0f32..1.0)).collect();
-        let (wb, ..) = upload_weights(&s.ctx, &s.weights, s.kernels.gemm).unwrap();
+        let (wb, ..) = upload_weights(&s.ctx, &s.weights, s.kernels.gemm, BlockForms::Both).unwrap();
         let bt = tensor(&belief, &[1, 1, h, w]);
         let rf = &s.reference;
         // encoders through the network's own per-plan graph
@@ -379,7 +386,7 @@ mod layers {
         what: &str,
     ) {
         let cfg = &weights.config;
-        let (wb, ..) = upload_weights(&s.ctx, weights, s.kernels.gemm).unwrap();
+        let (wb, ..) = upload_weights(&s.ctx, weights, s.kernels.gemm, BlockForms::Both).unwrap();
         let (b, mid) = (2, cfg.mid_dim());
         let n_tok = tok.len() / mid;
         let inner = cfg.cross_heads * cfg.cross_dim_head;

@@ -163,6 +163,15 @@ pub enum Winograd {
 pub const WINOGRAD_ENV: &str = "DIFFIPPO_WINOGRAD";
 
 impl Winograd {
+    /// Whether a block convolution over `t` steps of a batch of `batch` runs by Winograd.
+    pub fn takes(self, batch: usize, t: usize) -> bool {
+        match self {
+            Winograd::Auto => super::winograd::pays(batch, t),
+            Winograd::Always => true,
+            Winograd::Never => false,
+        }
+    }
+
     pub fn from_env() -> Self {
         match std::env::var(WINOGRAD_ENV).ok().as_deref() {
             Some("always") => Winograd::Always,

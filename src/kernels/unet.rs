@@ -37,8 +37,6 @@ pub struct Builder<'a> {
     act_buffer_bytes: std::cell::Cell<u64>,
     /// Activation buffers no later op reads, for [`Builder::act`] to reuse.
     free: std::cell::RefCell<Vec<wgpu::Buffer>>,
-    /// Names of the weight buffers the recorded ops read.
-    used: std::cell::RefCell<std::collections::HashSet<String>>,
 }
 
 /// The im2col mode word of a Conv1d whose B operand nn_im2col_conv gathers (nn_im2col's
@@ -75,13 +73,7 @@ impl<'a> Builder<'a> {
             act_bytes: Default::default(),
             act_buffer_bytes: Default::default(),
             free: Default::default(),
-            used: Default::default(),
         }
-    }
-
-    /// Names of the weight buffers the ops recorded so far read.
-    pub fn used_weights(&self) -> std::collections::HashSet<String> {
-        self.used.borrow().clone()
     }
 
     /// A scratch buffer of `n` f32, counted in [`Builder::scratch_bytes`].
@@ -312,7 +304,6 @@ impl<'a> Builder<'a> {
     }
 
     fn wb(&self, name: &str) -> &'a wgpu::Buffer {
-        self.used.borrow_mut().insert(name.to_string());
         let w: &'a HashMap<String, wgpu::Buffer> = self.w;
         w.get(name).unwrap_or_else(|| panic!("no GPU tensor {name} (weights are checked at load)"))
     }
@@ -375,11 +366,7 @@ impl<'a> Builder<'a> {
             }
             return out;
         }
-        let winograd = match self.kernels.winograd {
-            Winograd::Auto => super::winograd::pays(self.batch, x.t),
-            Winograd::Always => true,
-            Winograd::Never => false,
-        };
+        let winograd = self.kernels.winograd.takes(self.batch, x.t);
         if self.kernels.gemm == GemmPath::Direct && !transposed && (k, stride, pad) == (5, 1, 2) && winograd {
             // the block convolutions, by Winograd F(4, 5)
             let b = if bias { Some(self.wb(&bname)) } else { None };
@@ -861,12 +848,42 @@ pub struct AttnRows {
     pub causal: bool,
 }
 
+/// Which forms of the block convolutions' weights [`upload_weights`] makes on the direct path:
+/// the plain A^T and the Winograd filters `{weight}#wino` of every one (`Both`, for callers
+/// that pick per call), or for a network of `batch` x `horizon` only the form its
+/// [`Builder::conv1d`] takes at each block's length under `mode`.
+#[derive(Debug, Clone, Copy)]
+pub enum BlockForms {
+    Both,
+    Network { batch: usize, horizon: usize, mode: Winograd },
+}
+
+/// The sequence length a block convolution of the network runs at, by its name: level l of
+/// `downs` and `ups` u (at level levels - 1 - u) at horizon / 2^l, the middle at the deepest
+/// level, `final` at the horizon.
+fn block_length(name: &str, horizon: usize, levels: usize) -> Option<usize> {
+    let index = |rest: &str| rest.split('.').next().and_then(|i| i.parse::<usize>().ok());
+    let level = if let Some(rest) = name.strip_prefix("downs.") {
+        index(rest)?
+    } else if let Some(rest) = name.strip_prefix("ups.") {
+        (levels - 1).checked_sub(index(rest)?)?
+    } else if name.starts_with("mid") {
+        levels - 1
+    } else if name.starts_with("final.") {
+        0
+    } else {
+        return None;
+    };
+    Some(horizon >> level)
+}
+
 /// Uploads every tensor (f32) and the fused conditioning matrix `cond.weight`/`cond.bias`:
 /// returns the buffers by name, each block's row offset in `cond` and its row count.
 pub fn upload_weights(
     ctx: &GpuContext,
     w: &Weights,
     gemm: GemmPath,
+    blocks: BlockForms,
 ) -> Result<(HashMap<String, wgpu::Buffer>, HashMap<String, usize>, usize)> {
     let cfg = &w.config;
     let mut bufs = HashMap::new();
@@ -882,10 +899,22 @@ pub fn upload_weights(
             let data = if gemm == GemmPath::Direct && is_matrix(n, &t.shape) {
                 let transposed = n.starts_with("ups.") && n.ends_with(".3.conv.weight");
                 if !transposed && t.shape.len() == 3 && t.shape[2] == super::winograd::R {
-                    // the block convolutions, which this path may run by Winograd F(4, 5) (the
-                    // network keeps only the form its graphs use)
-                    let name = format!("{n}#wino");
-                    bufs.insert(name.clone(), upload(ctx, &name, &winograd_a(&t.data, &t.shape)));
+                    // the block convolutions, which this path may run by Winograd F(4, 5)
+                    let (wino, plain) = match blocks {
+                        BlockForms::Both => (true, true),
+                        BlockForms::Network { batch, horizon, mode } => {
+                            let t = block_length(n, horizon, cfg.dim_mults.len()).unwrap_or(horizon);
+                            let wino = mode.takes(batch, t);
+                            (wino, !wino)
+                        }
+                    };
+                    if wino {
+                        let name = format!("{n}#wino");
+                        bufs.insert(name.clone(), upload(ctx, &name, &winograd_a(&t.data, &t.shape)));
+                    }
+                    if !plain {
+                        continue;
+                    }
                 }
                 if transposed && t.shape[2] == 4 {
                     // Upsample1d, which this path runs by output parity only
@@ -1071,7 +1100,8 @@ impl GpuUnet {
         if tokens > 2048 {
             return Err(Error::invalid("network config", format!("{tokens} belief tokens; at most 2048")));
         }
-        let (wbufs, offsets, cond_rows) = upload_weights(ctx, w, kernels.gemm)?;
+        let forms = BlockForms::Network { batch, horizon, mode: kernels.winograd };
+        let (wbufs, offsets, cond_rows) = upload_weights(ctx, w, kernels.gemm, forms)?;
         let td = cfg.time_dim;
         let bd = cfg.belief_dim;
         let (b, t) = (batch, horizon);
@@ -1136,7 +1166,6 @@ impl GpuUnet {
         eb.linear("context_proj", &ctxin, s, 1, [td + bd, 0, 1], td + bd, td, &emb2, [2 * td, 0, 1], td, 1 | 4, None);
         let cond_table = scratch(ctx, "cond table", steps * cond_rows);
         eb.linear("cond", &emb2, s, 1, [2 * td, 0, 1], 2 * td, cond_rows, &cond_table, [cond_rows, 0, 1], 0, 1, None);
-        let mut used = eb.used_weights();
         let encode = eb.graph;
 
         // ---- per-step network ----
@@ -1204,12 +1233,7 @@ impl GpuUnet {
         let eps = sb.conv1d("final.1", &h, None, cfg.transition_dim, 1, 1, 0, true, false, None);
         sb.release(h);
         let (step_scratch_bytes, step_act_bytes) = (sb.scratch_bytes(), sb.act_bytes());
-        // every block convolution's weight was uploaded in both forms the direct path may use;
-        // the graphs' bind groups hold what they read, and the rest is freed here
-        used.extend(sb.used_weights());
         let step = sb.graph;
-        let mut wbufs = wbufs;
-        wbufs.retain(|name, _| used.contains(name));
         tracing::debug!(step_scratch_bytes, ?step_act_bytes, "per-step buffers");
         ctx.check()?;
         Ok(GpuUnet {
