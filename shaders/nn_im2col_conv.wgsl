@@ -22,18 +22,7 @@ fn pu(i: u32) -> u32 {
     return prm.w[i / 4u][i % 4u];
 }
 
-// Input tt of the row starting at `row` of src (`first`) or src2; 0 outside 0..tin. The
-// index is clamped instead of branched on, so the load is always in bounds.
-fn ld(first: bool, row: u32, tt: i32, tin: u32) -> f32 {
-    let at = row + u32(clamp(tt, 0, i32(tin) - 1));
-    var v: f32;
-    if first {
-        v = src[at];
-    } else {
-        v = src2[at];
-    }
-    return select(0.0, v, tt >= 0 && tt < i32(tin));
-}
+#import conv_ld
 
 #import panel
 

@@ -22,18 +22,7 @@ fn pu(i: u32) -> u32 {
 
 #import panel
 
-// Step s of the row starting at `row` of src (`first`) or src2; 0 outside 0..t. The index is
-// clamped instead of branched on, so the load is always in bounds.
-fn ld(first: bool, row: u32, s: i32, t: u32) -> f32 {
-    let at = row + u32(clamp(s, 0, i32(t) - 1));
-    var v: f32;
-    if first {
-        v = src[at];
-    } else {
-        v = src2[at];
-    }
-    return select(0.0, v, s >= 0 && s < i32(t));
-}
+#import conv_ld
 
 // The transform of four columns at once (d_j: input j of each column) and its 8 stores.
 fn transform(d0: vec4<f32>, d1: vec4<f32>, d2: vec4<f32>, d3: vec4<f32>, d4: vec4<f32>, d5: vec4<f32>,
@@ -128,8 +117,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let c2 = pu(5u);
     let n = vec4<u32>(4u * q) + vec4<u32>(0u, 1u, 2u, 3u);
     let at = panel_at(q, ci, kd);
-    // the source is chosen by a literal, so each inlined copy reads one buffer (llvmpipe runs
-    // a small `if` under a mask with both sides' loads)
+    // the source is chosen by a literal (see conv_ld.wgsl)
     if ci < c1 {
         quad(true, ci, c1, n, at);
     } else {
