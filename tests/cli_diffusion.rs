@@ -142,6 +142,27 @@ fn bad_weights_are_refused_naming_the_tensor() {
 }
 
 #[test]
+fn unknown_kernel_choices_in_the_environment_are_refused() {
+    let Some(_ctx) = common::gpu() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let (w, _) = tiny_weights(dir.path(), false);
+    let b = belief(dir.path());
+    let out = dir.path().join("t.csv");
+    for (var, value) in [("DIFFIPPO_WINOGRAD", "sideways"), ("DIFFIPPO_GEMM", "fast")] {
+        let o = Command::new(env!("CARGO_BIN_EXE_diffippo-gpu"))
+            .env_remove("DIFFIPPO_ADAPTER")
+            .env(var, value)
+            .args(["plan", "--planner", "diffusion", "--weights", s(&w), "--belief", s(&b), "--k", "1"])
+            .args(["--horizon", "16", "--seed", "1", "--out", s(&out)])
+            .output()
+            .expect("binary runs");
+        assert_eq!(o.status.code(), Some(2), "{var}={value}: {}", stderr(&o));
+        assert!(stderr(&o).contains(var) && stderr(&o).contains(value), "{}", stderr(&o));
+        assert!(!out.exists(), "no partial output");
+    }
+}
+
+#[test]
 fn denoise_matches_the_candle_reference_for_f32_and_f16_weights() {
     if common::gpu().is_none() {
         return;

@@ -412,7 +412,7 @@ pub fn clip_bench(adapter: Option<&str>, a: &ClipBenchArgs) -> Result<ClipBenchR
     }
     Ok(ClipBenchReport {
         adapter: ctx.adapter_label(),
-        gemm_path: format!("{:?}", crate::kernels::nn::GemmPath::for_adapter(&ctx)),
+        gemm_path: format!("{:?}", crate::kernels::nn::GemmPath::for_adapter(&ctx)?),
         cpu_threads: rayon::current_num_threads(),
         n_params,
         batch: b,

@@ -157,7 +157,7 @@ fn gather_rows(
 
 impl GpuClip {
     pub fn new(ctx: &GpuContext, weights: ClipWeights) -> Result<Self> {
-        let gemm = GemmPath::for_adapter(ctx);
+        let gemm = GemmPath::for_adapter(ctx)?;
         Self::with_gemm(ctx, weights, gemm)
     }
 

@@ -2,7 +2,7 @@
 //! group layout for all of them, a recorded list of dispatches ([`Graph`]) that replays
 //! with one compute pass, and the parameter words of each layer.
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::gpu::{storage_buffer, GpuContext};
 
 /// Kernels of the family, in the order of [`NnKernels::pipelines`].
@@ -126,14 +126,33 @@ pub enum GemmPath {
 pub const GEMM_ENV: &str = "DIFFIPPO_GEMM";
 
 impl GemmPath {
-    pub fn for_adapter(ctx: &GpuContext) -> Self {
-        match std::env::var(GEMM_ENV).ok().as_deref() {
+    /// The path for `ctx`'s adapter, or the one `DIFFIPPO_GEMM` names (an unknown value is an
+    /// error naming the variable).
+    pub fn for_adapter(ctx: &GpuContext) -> Result<Self> {
+        Ok(match env_choice(GEMM_ENV, &["tiled", "direct"])? {
             Some("tiled") => GemmPath::Tiled,
-            Some("direct") => GemmPath::Direct,
-            _ if ctx.info.device_type == wgpu::DeviceType::Cpu => GemmPath::Direct,
-            _ => GemmPath::Tiled,
-        }
+            Some(_) => GemmPath::Direct,
+            None if ctx.info.device_type == wgpu::DeviceType::Cpu => GemmPath::Direct,
+            None => GemmPath::Tiled,
+        })
     }
+}
+
+/// The value of environment variable `name` if it is set and not empty: one of `allowed`, or
+/// an error naming the variable and the values it takes.
+fn env_choice(name: &str, allowed: &[&'static str]) -> Result<Option<&'static str>> {
+    parse_choice(name, std::env::var_os(name), allowed)
+}
+
+fn parse_choice(
+    name: &str,
+    value: Option<std::ffi::OsString>,
+    allowed: &[&'static str],
+) -> Result<Option<&'static str>> {
+    let Some(v) = value.filter(|v| !v.is_empty()) else { return Ok(None) };
+    let bad = || Error::invalid(name, format!("{v:?} is not one of {}", allowed.join(", ")));
+    let v_str = v.to_str().ok_or_else(bad)?;
+    allowed.iter().find(|a| **a == v_str).map(|a| Some(*a)).ok_or_else(bad)
 }
 
 /// The compiled kernels and their shared layout.
@@ -172,12 +191,13 @@ impl Winograd {
         }
     }
 
-    pub fn from_env() -> Self {
-        match std::env::var(WINOGRAD_ENV).ok().as_deref() {
+    /// `DIFFIPPO_WINOGRAD`'s choice (unset: auto; an unknown value is an error naming it).
+    pub fn from_env() -> Result<Self> {
+        Ok(match env_choice(WINOGRAD_ENV, &["auto", "always", "never"])? {
             Some("always") => Winograd::Always,
             Some("never") => Winograd::Never,
             _ => Winograd::Auto,
-        }
+        })
     }
 }
 
@@ -236,9 +256,9 @@ impl NnKernels {
         Ok(NnKernels {
             layout,
             pipelines,
-            gemm: GemmPath::for_adapter(ctx),
+            gemm: GemmPath::for_adapter(ctx)?,
             subgroups: sg,
-            winograd: Winograd::from_env(),
+            winograd: Winograd::from_env()?,
         })
     }
 
@@ -406,4 +426,19 @@ pub fn scratch(ctx: &GpuContext, label: &str, n: usize) -> wgpu::Buffer {
 pub fn download(ctx: &GpuContext, buf: &wgpu::Buffer, n: usize) -> Result<Vec<f32>> {
     let raw = crate::gpu::read_buffer(ctx, buf, 0, (n * 4) as u64)?;
     Ok(bytemuck::cast_slice(&raw).to_vec())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn environment_choices_are_checked() {
+        let allowed = ["tiled", "direct"];
+        assert_eq!(parse_choice("V", None, &allowed).unwrap(), None);
+        assert_eq!(parse_choice("V", Some("".into()), &allowed).unwrap(), None);
+        assert_eq!(parse_choice("V", Some("direct".into()), &allowed).unwrap(), Some("direct"));
+        let err = parse_choice("DIFFIPPO_GEMM", Some("fast".into()), &allowed).unwrap_err().to_string();
+        assert!(err.contains("DIFFIPPO_GEMM") && err.contains("fast") && err.contains("tiled, direct"), "{err}");
+    }
 }
