@@ -4,6 +4,7 @@ mod common;
 
 use diffippo_gpu::kernels::nn::{GemmPath, Kernel, NnKernels, Winograd};
 use diffippo_gpu::kernels::unet::GpuUnet;
+use diffippo_gpu::kernels::winograd::Tile;
 use diffippo_gpu::planner::diffusion::{UnetConfig, Weights};
 use diffippo_gpu::reference::unet::CandleUnet;
 use rand::{Rng, SeedableRng};
@@ -60,15 +61,15 @@ fn whole_network_on(
     lengths.extend([at(levels - 1); 4]);
     lengths.extend((0..levels - 1).rev().flat_map(|l| [at(l + 1); 4]));
     lengths.push(t);
-    let want = match (kernels.gemm, winograd) {
-        (GemmPath::Direct, Winograd::Always) => lengths.len(),
-        (GemmPath::Direct, Winograd::Auto) => {
-            lengths.iter().filter(|&&tl| diffippo_gpu::kernels::winograd::pays(b, tl)).count()
-        }
-        _ => 0,
-    };
-    let wino = net.step.ops.iter().filter(|o| o.kernel == Kernel::WinoIn).count();
-    assert_eq!(wino, want, "block convolutions by Winograd");
+    let direct = kernels.gemm == GemmPath::Direct;
+    for (tile, kernel) in [(Tile::F4, Kernel::WinoIn), (Tile::F3, Kernel::WinoIn3)] {
+        let want = lengths.iter().filter(|&&tl| direct && winograd.tile(b, tl) == Some(tile)).count();
+        let got = net.step.ops.iter().filter(|o| o.kernel == kernel).count();
+        assert_eq!(got, want, "block convolutions by Winograd {tile:?}");
+    }
+    if direct && winograd != Winograd::Never && winograd != Winograd::Auto {
+        assert!(lengths.iter().all(|&tl| winograd.tile(b, tl).is_some()));
+    }
     // layers write into buffers that no later op reads (checked by the results below)
     let (asked, held) = net.step_act_bytes;
     eprintln!("step: {asked} bytes of activations in {held} bytes of buffers");
@@ -97,8 +98,8 @@ fn tiny_network_matches_candle() {
 
 #[test]
 fn tiny_network_with_winograd_on_its_long_levels_matches_candle() {
-    // one trajectory of 144 steps: Winograd pays at T = 144 and 72 but not at 36 and 18, so
-    // the uploaded weight forms must follow the level of each block
+    // one trajectory of 144 steps: Winograd (F(3, 5)) pays at T = 144 and 72 but not at 36 and
+    // 18, so the uploaded weight forms must follow the level of each block
     whole_network(UnetConfig::tiny(), 1, 144, 32, 32);
 }
 
@@ -110,7 +111,8 @@ fn both_gemm_paths_match_candle() {
     whole_network_on(UnetConfig::tiny(), 2, 24, 30, 34, Some(GemmPath::Direct), true, Winograd::Always);
     whole_network_on(UnetConfig::tiny(), 2, 24, 30, 34, Some(GemmPath::Direct), true, Winograd::Never);
     // the direct path's plain kernels, which stand in for the 8-lane subgroup ones elsewhere
-    whole_network_on(UnetConfig::tiny(), 2, 24, 30, 34, Some(GemmPath::Direct), false, Winograd::Always);
+    // (and F(4, 5) everywhere: at these sizes the best tile is F(3, 5))
+    whole_network_on(UnetConfig::tiny(), 2, 24, 30, 34, Some(GemmPath::Direct), false, Winograd::F4);
 }
 
 mod layers {
@@ -164,7 +166,7 @@ mod layers {
     fn conv1d_kernels() {
         let Some((s, mut rng)) = setup() else { return };
         let (b, t) = (3, 18);
-        let wb = upload_weights(&s.ctx, &s.weights, s.kernels.gemm, BlockForms::Both).unwrap().0;
+        let wb = upload_weights(&s.ctx, &s.weights, s.kernels.gemm, BlockForms::All).unwrap().0;
         // k5 pad 2 (block conv), concat input, k1 residual, k3 stride 2 (downsample); T = 18
         // and 9 leave column quads that straddle two batch elements (nn_im2col_conv)
         let (x, xt) = act(&s.ctx, &mut rng, b, 32, t);
@@ -203,23 +205,25 @@ mod layers {
     #[test]
     fn winograd_block_convolution() {
         use diffippo_gpu::kernels::unet::panel_at;
-        use diffippo_gpu::kernels::winograd::{self, N};
+        use diffippo_gpu::kernels::winograd;
         let Some((mut s, mut rng)) = setup() else { return };
         let no_weights = std::collections::HashMap::new();
-        for (b, c1, c2, t) in [(3, 5, 3, 18), (2, 4, 0, 1), (1, 3, 2, 7), (2, 6, 0, 9), (1, 2, 0, 16)] {
+        let shapes = [(3, 5, 3, 18), (2, 4, 0, 1), (1, 3, 2, 7), (2, 6, 0, 9), (1, 2, 0, 16)];
+        for (tile, (b, c1, c2, t)) in [Tile::F4, Tile::F3].into_iter().flat_map(|k| shapes.map(|sh| (k, sh))) {
+            let np = tile.points();
             let (x, _) = act(&s.ctx, &mut rng, b, c1, t);
             let (x2, _) = act(&s.ctx, &mut rng, b, c2.max(1), t);
             let x2 = (c2 > 0).then(|| Act { c: c2, ..x2 });
             let mut bl = Builder::new(&s.ctx, &s.kernels, &no_weights, &s.weights.config, b);
-            let v = bl.winograd_input("wino in", &x, x2.as_ref());
-            let (ncols, quads) = bl.winograd_columns(t);
+            let v = bl.winograd_input(tile, "wino in", &x, x2.as_ref());
+            let (ncols, quads) = bl.winograd_columns(tile, t);
             let cout = 3;
-            let prod = randn(&mut rng, N * cout * 4 * quads);
+            let prod = randn(&mut rng, np * cout * 4 * quads);
             let bias = randn(&mut rng, cout);
             let (r, _) = act(&s.ctx, &mut rng, b, cout, t);
             let out = Act { buf: diffippo_gpu::kernels::nn::scratch(&s.ctx, "y", b * cout * t), c: cout, t };
             let (pb, bb) = (upload(&s.ctx, "prod", &prod), upload(&s.ctx, "bias", &bias));
-            bl.winograd_output("wino out", &pb, cout, t, Some(&bb), Some(&r), &out);
+            bl.winograd_output(tile, "wino out", &pb, cout, t, Some(&bb), Some(&r), &out);
             run(&s, &bl.graph);
             // the twin on concat(x, x2), batch element by element
             let xs = download(&s.ctx, &x.buf, b * c1 * t).unwrap();
@@ -230,39 +234,45 @@ mod layers {
                 cat.extend_from_slice(&xs[bi * c1 * t..(bi + 1) * c1 * t]);
                 cat.extend_from_slice(&x2s[bi * c2 * t..(bi + 1) * c2 * t]);
             }
-            let want = winograd::input(&cat, b, cin, t);
+            let want = winograd::input(tile, &cat, b, cin, t);
             let npad = ncols.div_ceil(32) * 32;
-            let gv = download(&s.ctx, &v, N * cin * npad).unwrap();
+            let gv = download(&s.ctx, &v, np * cin * npad).unwrap();
             let mut got = Vec::new();
-            for p in 0..N {
+            for p in 0..np {
                 for ci in 0..cin {
                     for n in 0..ncols {
                         got.push(gv[p * cin * npad + panel_at(n, ci, cin)] as f64);
                     }
                 }
             }
-            common::assert_close(&format!("nn_wino_in {b}x{cin}x{t}"), &got, &f64s(&want), 1e-5, 1e-5);
+            let what = format!("{tile:?} input transform {b}x{cin}x{t}");
+            common::assert_close(&what, &got, &f64s(&want), 1e-5, 1e-5);
             let rs = download(&s.ctx, &r.buf, b * cout * t).unwrap();
-            let want: Vec<f64> =
-                winograd::output(&prod, b, cout, t, Some(&bias)).iter().zip(&rs).map(|(y, r)| (y + r) as f64).collect();
+            let want: Vec<f64> = winograd::output(tile, &prod, b, cout, t, Some(&bias))
+                .iter()
+                .zip(&rs)
+                .map(|(y, r)| (y + r) as f64)
+                .collect();
             let got = f64s(&download(&s.ctx, &out.buf, b * cout * t).unwrap());
-            common::assert_close(&format!("nn_wino_out {b}x{cout}x{t}"), &got, &want, 1e-5, 1e-5);
+            common::assert_close(&format!("{tile:?} output transform {b}x{cout}x{t}"), &got, &want, 1e-5, 1e-5);
         }
-        // the whole convolution (on the direct path; the tiled path runs its own kernel) at
-        // lengths shorter than a tile, a quad of tiles, and batch 3
-        let wb = upload_weights(&s.ctx, &s.weights, s.kernels.gemm, BlockForms::Both).unwrap().0;
-        s.kernels.winograd = Winograd::Always;
-        for t in [1, 2, 3, 5, 13] {
-            let (x, xt) = act(&s.ctx, &mut rng, 3, 32, t);
-            let (x2, x2t) = act(&s.ctx, &mut rng, 3, 32, t);
-            let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, &s.weights.config, 3);
-            let y = bl.conv1d("ups.1.0.block1.block.0", &x, Some(&x2), 16, 5, 1, 2, true, false, None);
-            let direct = s.kernels.gemm == GemmPath::Direct;
-            assert_eq!(bl.graph.ops.iter().any(|o| o.kernel == Kernel::WinoIn), direct, "by Winograd");
-            run(&s, &bl.graph);
-            let cat = Tensor::cat(&[&xt, &x2t], 1).unwrap();
-            let want = s.reference.conv1d(&cat, "ups.1.0.block1.block.0", 2, 1, true).unwrap();
-            check(&s, &format!("conv1d k5 concat, T = {t}"), &y.buf, &want);
+        // the whole convolution with each tile (on the direct path; the tiled path runs its own
+        // kernel) at lengths shorter than a tile, a quad of tiles, and batch 3
+        let wb = upload_weights(&s.ctx, &s.weights, s.kernels.gemm, BlockForms::All).unwrap().0;
+        for (mode, kernel) in [(Winograd::F4, Kernel::WinoIn), (Winograd::F3, Kernel::WinoIn3)] {
+            s.kernels.winograd = mode;
+            for t in [1, 2, 3, 5, 13] {
+                let (x, xt) = act(&s.ctx, &mut rng, 3, 32, t);
+                let (x2, x2t) = act(&s.ctx, &mut rng, 3, 32, t);
+                let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, &s.weights.config, 3);
+                let y = bl.conv1d("ups.1.0.block1.block.0", &x, Some(&x2), 16, 5, 1, 2, true, false, None);
+                let direct = s.kernels.gemm == GemmPath::Direct;
+                assert_eq!(bl.graph.ops.iter().any(|o| o.kernel == kernel), direct, "by Winograd {mode:?}");
+                run(&s, &bl.graph);
+                let cat = Tensor::cat(&[&xt, &x2t], 1).unwrap();
+                let want = s.reference.conv1d(&cat, "ups.1.0.block1.block.0", 2, 1, true).unwrap();
+                check(&s, &format!("conv1d k5 concat, {mode:?}, T = {t}"), &y.buf, &want);
+            }
         }
     }
 
@@ -270,7 +280,7 @@ mod layers {
     fn norms_attention_and_blocks() {
         let Some((s, mut rng)) = setup() else { return };
         let (b, t) = (2, 8);
-        let (wb, offsets, rows) = upload_weights(&s.ctx, &s.weights, s.kernels.gemm, BlockForms::Both).unwrap();
+        let (wb, offsets, rows) = upload_weights(&s.ctx, &s.weights, s.kernels.gemm, BlockForms::All).unwrap();
         let cfg = s.weights.config.clone();
         let td = cfg.time_dim;
         let emb = randn(&mut rng, b * td);
@@ -324,7 +334,7 @@ mod layers {
         let mut rng = ChaCha8Rng::seed_from_u64(s ^ 11);
         let kernels = NnKernels::new(&ctx).unwrap();
         let mut st = Setup { ctx, kernels, weights, reference };
-        let wb = upload_weights(&st.ctx, &st.weights, GemmPath::Direct, BlockForms::Both).unwrap().0;
+        let wb = upload_weights(&st.ctx, &st.weights, GemmPath::Direct, BlockForms::All).unwrap().0;
         for subgroups in [true, false] {
             st.kernels = NnKernels::with_subgroups(&st.ctx, subgroups).unwrap().with_gemm(GemmPath::Direct);
             let cpu = st.ctx.info.device_type == wgpu::DeviceType::Cpu;
@@ -347,7 +357,7 @@ mod layers {
         let cfg = s.weights.config.clone();
         let (h, w) = (37, 30); // odd sizes: conv2d padding and uneven adaptive pooling bins
         let belief: Vec<f32> = (0..h * w).map(|_| rng.random_range(0.0f32..1.0)).collect();
-        let (wb, ..) = upload_weights(&s.ctx, &s.weights, s.kernels.gemm, BlockForms::Both).unwrap();
+        let (wb, ..) = upload_weights(&s.ctx, &s.weights, s.kernels.gemm, BlockForms::All).unwrap();
         let bt = tensor(&belief, &[1, 1, h, w]);
         let rf = &s.reference;
         // encoders through the network's own per-plan graph
@@ -386,7 +396,7 @@ mod layers {
         what: &str,
     ) {
         let cfg = &weights.config;
-        let (wb, ..) = upload_weights(&s.ctx, weights, s.kernels.gemm, BlockForms::Both).unwrap();
+        let (wb, ..) = upload_weights(&s.ctx, weights, s.kernels.gemm, BlockForms::All).unwrap();
         let (b, mid) = (2, cfg.mid_dim());
         let n_tok = tok.len() / mid;
         let inner = cfg.cross_heads * cfg.cross_dim_head;

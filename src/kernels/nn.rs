@@ -27,6 +27,8 @@ pub enum Kernel {
     Im2colConv,
     WinoIn,
     WinoOut,
+    WinoIn3,
+    WinoOut3,
     Embed,
     Mha,
     Gather,
@@ -37,7 +39,7 @@ pub enum Kernel {
     DiffPoses,
 }
 
-const KERNELS: [(Kernel, &str); 27] = [
+const KERNELS: [(Kernel, &str); 29] = [
     (Kernel::Conv1d, "nn_conv1d"),
     (Kernel::Linear, "nn_linear"),
     (Kernel::GroupNorm, "nn_groupnorm"),
@@ -57,6 +59,8 @@ const KERNELS: [(Kernel, &str); 27] = [
     (Kernel::Im2colConv, "nn_im2col_conv"),
     (Kernel::WinoIn, "nn_wino_in"),
     (Kernel::WinoOut, "nn_wino_out"),
+    (Kernel::WinoIn3, "nn_wino3_in"),
+    (Kernel::WinoOut3, "nn_wino3_out"),
     (Kernel::Embed, "nn_embed"),
     (Kernel::Mha, "nn_mha"),
     (Kernel::Gather, "nn_gather"),
@@ -95,12 +99,11 @@ impl Kernel {
     }
 
     /// Workgroups of a kernel that numbers its invocations (wg.y nwg.x + wg.x) WG + local
-    /// index (nn_wino_in, nn_wino_out): up to 65535 a row, in as many rows as it takes.
+    /// index (the Winograd transforms): up to 65535 a row, in as many rows as it takes.
     pub fn grid(self, invocations: usize) -> [u32; 3] {
         use crate::gpu::shaders::consts as c;
         let wg = match self {
-            Kernel::WinoIn => c::nn_wino_in::WG,
-            Kernel::WinoOut => c::nn_wino_out::WG,
+            Kernel::WinoIn | Kernel::WinoIn3 | Kernel::WinoOut | Kernel::WinoOut3 => c::grid2d::WG,
             _ => panic!("{self:?} is not dispatched over a numbered 2-D grid"),
         };
         let groups = invocations.div_ceil(wg as usize).max(1);
@@ -163,39 +166,46 @@ pub struct NnKernels {
     /// The direct path uses nn_gemm_sg, nn_attn_rows_sg and nn_linattn_sg (subgroups of exactly
     /// 8 lanes).
     pub subgroups: bool,
-    /// Where the direct path runs the block convolutions by Winograd F(4, 5).
+    /// Where the direct path runs the block convolutions by Winograd, and with which tile.
     pub winograd: Winograd,
 }
 
 /// Which block convolutions (Conv1d K 5, stride 1, pad 2) the direct path runs by Winograd
-/// F(4, 5) (src/kernels/winograd.rs): `Auto` those where it does less GEMM work than im2col
-/// ([`super::winograd::pays`]; not at small batches of short sequences), or all, or none
-/// (tests run each).
-/// `DIFFIPPO_WINOGRAD=auto|always|never` overrides the choice.
+/// (src/kernels/winograd.rs): `Auto` those where it does less GEMM work than im2col, by the
+/// tile that fills panels best ([`super::winograd::choose`]; not at small batches of short
+/// sequences); `Always` all, by the best tile; `Never` none; `F4` / `F3` all, by that tile
+/// (tests run each). `DIFFIPPO_WINOGRAD=auto|always|never|f4|f3` overrides the choice.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Winograd {
     Auto,
     Always,
     Never,
+    F4,
+    F3,
 }
 
 pub const WINOGRAD_ENV: &str = "DIFFIPPO_WINOGRAD";
 
 impl Winograd {
-    /// Whether a block convolution over `t` steps of a batch of `batch` runs by Winograd.
-    pub fn takes(self, batch: usize, t: usize) -> bool {
+    /// The tile a block convolution over `t` steps of a batch of `batch` runs by, if any.
+    pub fn tile(self, batch: usize, t: usize) -> Option<super::winograd::Tile> {
+        use super::winograd::{best, choose, Tile};
         match self {
-            Winograd::Auto => super::winograd::pays(batch, t),
-            Winograd::Always => true,
-            Winograd::Never => false,
+            Winograd::Auto => choose(batch, t),
+            Winograd::Always => Some(best(batch, t)),
+            Winograd::Never => None,
+            Winograd::F4 => Some(Tile::F4),
+            Winograd::F3 => Some(Tile::F3),
         }
     }
 
     /// `DIFFIPPO_WINOGRAD`'s choice (unset: auto; an unknown value is an error naming it).
     pub fn from_env() -> Result<Self> {
-        Ok(match env_choice(WINOGRAD_ENV, &["auto", "always", "never"])? {
+        Ok(match env_choice(WINOGRAD_ENV, &["auto", "always", "never", "f4", "f3"])? {
             Some("always") => Winograd::Always,
             Some("never") => Winograd::Never,
+            Some("f4") => Winograd::F4,
+            Some("f3") => Winograd::F3,
             _ => Winograd::Auto,
         })
     }

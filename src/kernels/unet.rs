@@ -7,6 +7,7 @@ use std::collections::HashMap;
 use super::nn::{
     download, gemm_groups, scratch, upload, GemmPath, Graph, Kernel, NnKernels, Slots, Winograd, Words, LOOP_BUDGET,
 };
+use super::winograd::Tile;
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
 use crate::planner::diffusion::{UnetConfig, Weights};
@@ -219,13 +220,15 @@ impl<'a> Builder<'a> {
     }
 
     /// The block convolution (Conv1d K 5, stride 1, pad 2) of concat(x, x2) by Winograd
-    /// F(4, 5) (src/kernels/winograd.rs): nn_wino_in transforms the input tiles into the B
-    /// operands of the 8 points, one batched GEMM multiplies each by its transformed filter
-    /// `{weight}#wino` (uploaded by [`upload_weights`]), and nn_wino_out folds the 8 products
-    /// into 4 outputs a tile, adding the bias and res.
+    /// F(m, 5) with `tile` (src/kernels/winograd.rs): nn_wino_in / nn_wino3_in transforms the
+    /// input tiles into the B operands of the points, one GEMM batched over them multiplies
+    /// each by its transformed filter `{weight}#wino4` / `#wino3` (uploaded by
+    /// [`upload_weights`]), and nn_wino_out / nn_wino3_out folds the products into the outputs of
+    /// each tile, adding the bias and res.
     #[allow(clippy::too_many_arguments)]
-    fn conv1d_winograd(
+    pub fn conv1d_winograd(
         &mut self,
+        tile: Tile,
         p: &str,
         x: &Act,
         x2: Option<&Act>,
@@ -234,35 +237,35 @@ impl<'a> Builder<'a> {
         res: Option<&Act>,
         out: &Act,
     ) {
-        use super::winograd::N;
+        let np = tile.points();
         let cin = x.c + x2.map_or(0, |a| a.c);
-        let v = self.winograd_input(p, x, x2);
-        let (ncols, quads) = self.winograd_columns(x.t);
+        let v = self.winograd_input(tile, p, x, x2);
+        let (ncols, quads) = self.winograd_columns(tile, x.t);
         let npad = ncols.div_ceil(PANEL) * PANEL;
-        let prod = self.take("winograd products", N * cout * 4 * quads);
-        let a = self.wb(&format!("{p}.weight#wino"));
+        let prod = self.take("winograd products", np * cout * 4 * quads);
+        let a = self.wb(&format!("{p}.weight{}", tile.suffix()));
         let strides = [cin * cout.div_ceil(PANEL) * PANEL / 4, cin * npad / 4, 4 * quads];
         let slots = Slots { src: Some(&v), wt: Some(a), ..Default::default() };
-        self.gemm(p, slots, cout, ncols, cin, ncols, [0, 1, N * 4 * quads], 0, 0, (N, strides), &prod);
-        self.winograd_output(p, &prod, cout, x.t, bias, res, out);
+        self.gemm(p, slots, cout, ncols, cin, ncols, [0, 1, np * 4 * quads], 0, 0, (np, strides), &prod);
+        self.winograd_output(tile, p, &prod, cout, x.t, bias, res, out);
         self.free.borrow_mut().push(prod);
     }
 
     /// Tile columns (batch x tiles of T) of a Winograd convolution, and their quads.
-    pub fn winograd_columns(&self, t: usize) -> (usize, usize) {
-        let ncols = self.batch * super::winograd::tiles(t);
+    pub fn winograd_columns(&self, tile: Tile, t: usize) -> (usize, usize) {
+        let ncols = self.batch * tile.tiles(t);
         (ncols, ncols.div_ceil(4))
     }
 
-    /// nn_wino_in: the B operands of the 8 points of concat(x, x2), each a panel matrix of
-    /// Cin rows and the tile columns padded to a panel (see [`panel_at`]), one after another,
-    /// in the shared im2col scratch (returned).
-    pub fn winograd_input(&mut self, p: &str, x: &Act, x2: Option<&Act>) -> wgpu::Buffer {
+    /// nn_wino_in / nn_wino3_in: the B operands of the points of concat(x, x2), each a panel
+    /// matrix of Cin rows and the tile columns padded to a panel (see [`panel_at`]), one after
+    /// another, in the shared im2col scratch (returned).
+    pub fn winograd_input(&mut self, tile: Tile, p: &str, x: &Act, x2: Option<&Act>) -> wgpu::Buffer {
         let c2 = x2.map_or(0, |a| a.c);
         let cin = x.c + c2;
-        let (ncols, quads) = self.winograd_columns(x.t);
+        let (ncols, quads) = self.winograd_columns(tile, x.t);
         let npad = ncols.div_ceil(PANEL) * PANEL;
-        let v = self.col(super::winograd::N * cin * npad);
+        let v = self.col(tile.points() * cin * npad);
         let words = Words::default()
             .u(1, ncols)
             .u(2, cin)
@@ -270,18 +273,20 @@ impl<'a> Builder<'a> {
             .u(4, x.c)
             .u(5, c2)
             .u(6, x.t)
-            .u(7, super::winograd::tiles(x.t))
+            .u(7, tile.tiles(x.t))
             .u(8, quads);
         let slots = Slots { src: Some(&x.buf), src2: x2.map(|a| &a.buf), ..Default::default() };
-        self.graph.push(self.ctx, self.kernels, Kernel::WinoIn, p, words, slots, &v, Kernel::WinoIn.grid(quads * cin));
+        let kernel = if tile == Tile::F4 { Kernel::WinoIn } else { Kernel::WinoIn3 };
+        self.graph.push(self.ctx, self.kernels, kernel, p, words, slots, &v, kernel.grid(quads * cin));
         v
     }
 
-    /// nn_wino_out: `out` (Cout, T) from the products prod[(o 8 + p) 4 quads + n] of tile
-    /// column n (+ bias, + res).
+    /// nn_wino_out / nn_wino3_out: `out` (Cout, T) from the products prod[(o points + p) 4
+    /// quads + n] of tile column n (+ bias, + res).
     #[allow(clippy::too_many_arguments)]
     pub fn winograd_output(
         &mut self,
+        tile: Tile,
         p: &str,
         prod: &wgpu::Buffer,
         cout: usize,
@@ -290,17 +295,17 @@ impl<'a> Builder<'a> {
         res: Option<&Act>,
         out: &Act,
     ) {
-        let (ncols, quads) = self.winograd_columns(t);
+        let (ncols, quads) = self.winograd_columns(tile, t);
         let words = Words::default()
             .u(0, cout)
             .u(1, ncols)
-            .u(2, super::winograd::tiles(t))
+            .u(2, tile.tiles(t))
             .u(3, t)
             .u(4, bias.is_some() as usize | (res.is_some() as usize) << 3)
             .u(5, quads);
         let slots = Slots { src: Some(prod), bias, res: res.map(|r| &r.buf), ..Default::default() };
-        let grid = Kernel::WinoOut.grid(cout * quads);
-        self.graph.push(self.ctx, self.kernels, Kernel::WinoOut, p, words, slots, &out.buf, grid);
+        let kernel = if tile == Tile::F4 { Kernel::WinoOut } else { Kernel::WinoOut3 };
+        self.graph.push(self.ctx, self.kernels, kernel, p, words, slots, &out.buf, kernel.grid(cout * quads));
     }
 
     fn wb(&self, name: &str) -> &'a wgpu::Buffer {
@@ -366,11 +371,11 @@ impl<'a> Builder<'a> {
             }
             return out;
         }
-        let winograd = self.kernels.winograd.takes(self.batch, x.t);
-        if self.kernels.gemm == GemmPath::Direct && !transposed && (k, stride, pad) == (5, 1, 2) && winograd {
-            // the block convolutions, by Winograd F(4, 5)
+        let block = self.kernels.gemm == GemmPath::Direct && !transposed && (k, stride, pad) == (5, 1, 2);
+        if let Some(tile) = self.kernels.winograd.tile(self.batch, x.t).filter(|_| block) {
+            // the block convolutions, by Winograd
             let b = if bias { Some(self.wb(&bname)) } else { None };
-            self.conv1d_winograd(p, x, x2, cout, b, res, &out);
+            self.conv1d_winograd(tile, p, x, x2, cout, b, res, &out);
             return out;
         }
         if self.kernels.gemm == GemmPath::Direct {
@@ -849,12 +854,12 @@ pub struct AttnRows {
 }
 
 /// Which forms of the block convolutions' weights [`upload_weights`] makes on the direct path:
-/// the plain A^T and the Winograd filters `{weight}#wino` of every one (`Both`, for callers
-/// that pick per call), or for a network of `batch` x `horizon` only the form its
+/// the plain A^T and the Winograd filters `{weight}#wino4` and `#wino3` of every one (`All`,
+/// for callers that pick per call), or for a network of `batch` x `horizon` only the form its
 /// [`Builder::conv1d`] takes at each block's length under `mode`.
 #[derive(Debug, Clone, Copy)]
 pub enum BlockForms {
-    Both,
+    All,
     Network { batch: usize, horizon: usize, mode: Winograd },
 }
 
@@ -899,20 +904,19 @@ pub fn upload_weights(
             let data = if gemm == GemmPath::Direct && is_matrix(n, &t.shape) {
                 let transposed = n.starts_with("ups.") && n.ends_with(".3.conv.weight");
                 if !transposed && t.shape.len() == 3 && t.shape[2] == super::winograd::R {
-                    // the block convolutions, which this path may run by Winograd F(4, 5)
-                    let (wino, plain) = match blocks {
-                        BlockForms::Both => (true, true),
+                    // the block convolutions, which this path may run by Winograd
+                    let tiles = match blocks {
+                        BlockForms::All => vec![Tile::F4, Tile::F3],
                         BlockForms::Network { batch, horizon, mode } => {
                             let t = block_length(n, horizon, cfg.dim_mults.len()).unwrap_or(horizon);
-                            let wino = mode.takes(batch, t);
-                            (wino, !wino)
+                            mode.tile(batch, t).into_iter().collect()
                         }
                     };
-                    if wino {
-                        let name = format!("{n}#wino");
-                        bufs.insert(name.clone(), upload(ctx, &name, &winograd_a(&t.data, &t.shape)));
+                    for &tile in &tiles {
+                        let name = format!("{n}{}", tile.suffix());
+                        bufs.insert(name.clone(), upload(ctx, &name, &winograd_a(tile, &t.data, &t.shape)));
                     }
-                    if !plain {
+                    if matches!(blocks, BlockForms::Network { .. }) && !tiles.is_empty() {
                         continue;
                     }
                 }
@@ -1016,12 +1020,12 @@ fn phase_a(w: &[f32], shape: &[usize], taps: [usize; 2]) -> Vec<f32> {
     out
 }
 
-/// A^T (panels, Cin x Cout each) of the 8 transformed filters U_p of a Conv1d weight (Cout,
-/// Cin, 5), one after another: the A operands of the batched GEMM of
+/// A^T (panels, Cin x Cout each) of the transformed filters U_p of a Conv1d weight (Cout,
+/// Cin, 5), one point after another: the A operands of the batched GEMM of
 /// [`Builder::conv1d_winograd`].
-fn winograd_a(w: &[f32], shape: &[usize]) -> Vec<f32> {
+fn winograd_a(tile: Tile, w: &[f32], shape: &[usize]) -> Vec<f32> {
     let (cout, cin) = (shape[0], shape[1]);
-    let u = super::winograd::filter(w, cout, cin);
+    let u = super::winograd::filter(tile, w, cout, cin);
     u.chunks(cout * cin).flat_map(|up| transpose_a(up, &[cout, cin], false)).collect()
 }
 

@@ -1,0 +1,99 @@
+// The shared part of the Winograd input transforms nn_wino_in (F(4, 5)) and nn_wino3_in
+// (F(3, 5)); src/kernels/winograd.rs is their CPU twin. For input channel ci and the four tile
+// columns n = 4 q .. 4 q + 3 (n = b tiles + tile), the including shader's transform writes the
+// points V_p = B^T d of each column's inputs d_j = x[b, ci, MT tile - 2 + j] (0 outside 0..T),
+// one vec4 of four columns per point, into the B operand of point p's GEMM: one panel matrix
+// of Kd rows (gemm_direct.wgsl) per point, one after another. Columns past ncols get 0. Input
+// channels of src (C1) come before those of src2 (C2). Invocation (ci, q) = ci quads + q over a
+// 2-D grid of workgroups (so large batches stay under the 65535 workgroups of one dimension).
+// Words: 1 ncols, 2 Kd = C1 + C2, 3 vec4s per point's matrix, 4 C1, 5 C2, 6 T, 7 tiles per
+// batch element, 8 quads = ceil(ncols / 4).
+struct NnParams {
+    w: array<vec4<u32>, 4>,
+}
+
+@group(0) @binding(0) var<uniform> prm: NnParams;
+@group(0) @binding(1) var<storage, read> src: array<f32>;
+@group(0) @binding(2) var<storage, read> src2: array<f32>;
+@group(0) @binding(7) var<storage, read_write> dst: array<vec4<f32>>;
+
+fn pu(i: u32) -> u32 {
+    return prm.w[i / 4u][i % 4u];
+}
+
+#import panel
+
+#import conv_ld
+
+// Input j of each of four columns, column i from its own row and start (ok false: 0).
+fn apart(first: bool, rows: vec4<u32>, s0: vec4<i32>, ok: vec4<bool>, j: i32, t: u32) -> vec4<f32> {
+    let s = s0 + vec4<i32>(j);
+    let v = vec4<f32>(ld(first, rows.x, s.x, t), ld(first, rows.y, s.y, t), ld(first, rows.z, s.z, t),
+                      ld(first, rows.w, s.w, t));
+    return select(vec4<f32>(0.0), v, ok);
+}
+
+// The columns' batch elements, first inputs and validity, and whether all four lie in one
+// batch element.
+struct Cols {
+    b: vec4<u32>,
+    s0: vec4<i32>,
+    ok: vec4<bool>,
+    together: bool,
+}
+
+fn columns(n: vec4<u32>, m: u32) -> Cols {
+    let ncols = pu(1u);
+    let tb = pu(7u);
+    let ok = n < vec4<u32>(ncols);
+    let nc = min(n, vec4<u32>(ncols - 1u));
+    let b = nc / tb;
+    let s0 = vec4<i32>(m * (nc % tb)) - vec4<i32>(2);
+    return Cols(b, s0, ok, all(ok) && b.x == b.w);
+}
+
+// Inputs s .. s + 3 of a row (see ld).
+fn ld4(first: bool, row: u32, s: i32, t: u32) -> vec4<f32> {
+    return vec4<f32>(ld(first, row, s, t), ld(first, row, s + 1, t), ld(first, row, s + 2, t),
+                     ld(first, row, s + 3, t));
+}
+
+// Channel c of the source's cn channels (`first`: src, else src2) at the four columns n,
+// stored at `at` and the matrices of the other points after it: the including shader's
+// `together` where the columns lie in one batch element (each input loaded once), else its
+// `spread` (each column from its own row).
+fn quad(first: bool, c: u32, cn: u32, n: vec4<u32>, at: u32) {
+    let t = pu(6u);
+    let zs = pu(3u);
+    let k = columns(n, MT);
+    if k.together {
+        together(first, (k.b.x * cn + c) * t, k.s0.x, t, at, zs);
+    } else {
+        spread(first, (k.b * cn + vec4<u32>(c)) * t, k.s0, k.ok, t, at, zs);
+    }
+}
+
+#import grid2d
+
+@compute @workgroup_size(WG)
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+        @builtin(local_invocation_index) li: u32) {
+    let quads = pu(8u);
+    let kd = pu(2u);
+    let id = grid_id(wg, nwg, li);
+    if id >= quads * kd {
+        return;
+    }
+    let q = id % quads;
+    let ci = id / quads;
+    let c1 = pu(4u);
+    let c2 = pu(5u);
+    let n = vec4<u32>(4u * q) + vec4<u32>(0u, 1u, 2u, 3u);
+    let at = panel_at(q, ci, kd);
+    // the source is chosen by a literal (see conv_ld.wgsl)
+    if ci < c1 {
+        quad(true, ci, c1, n, at);
+    } else {
+        quad(false, ci - c1, c2, n, at);
+    }
+}
