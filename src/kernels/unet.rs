@@ -226,7 +226,7 @@ impl<'a> Builder<'a> {
     /// [`upload_weights`]), and nn_wino_out / nn_wino3_out folds the products into the outputs of
     /// each tile, adding the bias and res.
     #[allow(clippy::too_many_arguments)]
-    pub fn conv1d_winograd(
+    fn conv1d_winograd(
         &mut self,
         tile: Tile,
         p: &str,

@@ -17,8 +17,6 @@
 
 /// Taps of the filter.
 pub const R: usize = 5;
-/// Points of F(4, 5) (the most of either tile).
-pub const N: usize = 8;
 
 /// F(4, 5)'s filter transform: row p of G holds the powers a_p^j of point p (row 7, infinity:
 /// the last tap).
