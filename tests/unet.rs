@@ -98,8 +98,8 @@ fn tiny_network_matches_candle() {
 
 #[test]
 fn tiny_network_with_winograd_on_its_long_levels_matches_candle() {
-    // one trajectory of 144 steps: Winograd (F(3, 5)) pays at T = 144 and 72 but not at 36 and
-    // 18, so the uploaded weight forms must follow the level of each block
+    // one trajectory of 144 steps: Winograd (F(3, 5)) pays at T = 144, 72 and 36 but not at 18,
+    // so the uploaded weight forms must follow the level of each block
     whole_network(UnetConfig::tiny(), 1, 144, 32, 32);
 }
 
@@ -215,7 +215,7 @@ mod layers {
             let (x2, _) = act(&s.ctx, &mut rng, b, c2.max(1), t);
             let x2 = (c2 > 0).then(|| Act { c: c2, ..x2 });
             let mut bl = Builder::new(&s.ctx, &s.kernels, &no_weights, &s.weights.config, b);
-            let v = bl.winograd_input(tile, "wino in", &x, x2.as_ref());
+            let (v, _) = bl.winograd_input(tile, "wino in", &x, x2.as_ref());
             let (ncols, quads) = bl.winograd_columns(tile, t);
             let cout = 3;
             let prod = randn(&mut rng, np * cout * 4 * quads);

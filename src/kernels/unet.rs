@@ -239,12 +239,11 @@ impl<'a> Builder<'a> {
     ) {
         let np = tile.points();
         let cin = x.c + x2.map_or(0, |a| a.c);
-        let v = self.winograd_input(tile, p, x, x2);
+        let (v, b_stride) = self.winograd_input(tile, p, x, x2);
         let (ncols, quads) = self.winograd_columns(tile, x.t);
-        let npad = ncols.div_ceil(PANEL) * PANEL;
         let prod = self.take("winograd products", np * cout * 4 * quads);
         let a = self.wb(&format!("{p}.weight{}", tile.suffix()));
-        let strides = [cin * cout.div_ceil(PANEL) * PANEL / 4, cin * npad / 4, 4 * quads];
+        let strides = [cin * cout.div_ceil(PANEL) * PANEL / 4, b_stride, 4 * quads];
         let slots = Slots { src: Some(&v), wt: Some(a), ..Default::default() };
         self.gemm(p, slots, cout, ncols, cin, ncols, [0, 1, np * 4 * quads], 0, 0, (np, strides), &prod);
         self.winograd_output(tile, p, &prod, cout, x.t, bias, res, out);
@@ -259,17 +258,18 @@ impl<'a> Builder<'a> {
 
     /// nn_wino_in / nn_wino3_in: the B operands of the points of concat(x, x2), each a panel
     /// matrix of Cin rows and the tile columns padded to a panel (see [`panel_at`]), one after
-    /// another, in the shared im2col scratch (returned).
-    pub fn winograd_input(&mut self, tile: Tile, p: &str, x: &Act, x2: Option<&Act>) -> wgpu::Buffer {
+    /// another, in the shared im2col scratch; returns it and the vec4s per point's matrix.
+    pub fn winograd_input(&mut self, tile: Tile, p: &str, x: &Act, x2: Option<&Act>) -> (wgpu::Buffer, usize) {
         let c2 = x2.map_or(0, |a| a.c);
         let cin = x.c + c2;
         let (ncols, quads) = self.winograd_columns(tile, x.t);
         let npad = ncols.div_ceil(PANEL) * PANEL;
         let v = self.col(tile.points() * cin * npad);
+        let stride = cin * npad / 4;
         let words = Words::default()
             .u(1, ncols)
             .u(2, cin)
-            .u(3, cin * npad / 4)
+            .u(3, stride)
             .u(4, x.c)
             .u(5, c2)
             .u(6, x.t)
@@ -278,7 +278,7 @@ impl<'a> Builder<'a> {
         let slots = Slots { src: Some(&x.buf), src2: x2.map(|a| &a.buf), ..Default::default() };
         let kernel = if tile == Tile::F4 { Kernel::WinoIn } else { Kernel::WinoIn3 };
         self.graph.push(self.ctx, self.kernels, kernel, p, words, slots, &v, kernel.grid(quads * cin));
-        v
+        (v, stride)
     }
 
     /// nn_wino_out / nn_wino3_out: `out` (Cout, T) from the products prod[(o points + p) 4
@@ -905,18 +905,19 @@ pub fn upload_weights(
                 let transposed = n.starts_with("ups.") && n.ends_with(".3.conv.weight");
                 if !transposed && t.shape.len() == 3 && t.shape[2] == super::winograd::R {
                     // the block convolutions, which this path may run by Winograd
-                    let tiles = match blocks {
-                        BlockForms::All => vec![Tile::F4, Tile::F3],
+                    let (tiles, plain) = match blocks {
+                        BlockForms::All => (vec![Tile::F4, Tile::F3], true),
                         BlockForms::Network { batch, horizon, mode } => {
                             let t = block_length(n, horizon, cfg.dim_mults.len()).unwrap_or(horizon);
-                            mode.tile(batch, t).into_iter().collect()
+                            let tile = mode.tile(batch, t);
+                            (tile.into_iter().collect(), tile.is_none())
                         }
                     };
                     for &tile in &tiles {
                         let name = format!("{n}{}", tile.suffix());
                         bufs.insert(name.clone(), upload(ctx, &name, &winograd_a(tile, &t.data, &t.shape)));
                     }
-                    if matches!(blocks, BlockForms::Network { .. }) && !tiles.is_empty() {
+                    if !plain {
                         continue;
                     }
                 }
@@ -1237,7 +1238,6 @@ impl GpuUnet {
         let eps = sb.conv1d("final.1", &h, None, cfg.transition_dim, 1, 1, 0, true, false, None);
         sb.release(h);
         let (step_scratch_bytes, step_act_bytes) = (sb.scratch_bytes(), sb.act_bytes());
-        let step = sb.graph;
         tracing::debug!(step_scratch_bytes, ?step_act_bytes, "per-step buffers");
         ctx.check()?;
         Ok(GpuUnet {
@@ -1247,7 +1247,7 @@ impl GpuUnet {
             height,
             width,
             encode,
-            step,
+            step: sb.graph,
             cond_table,
             cond: cond.buf,
             cond_rows,

@@ -18,26 +18,11 @@
 /// Taps of the filter.
 pub const R: usize = 5;
 
-/// F(4, 5)'s filter transform: row p of G holds the powers a_p^j of point p (row 7, infinity:
-/// the last tap).
-const G4: [[f64; R]; 8] = [
-    [1.0, 0.0, 0.0, 0.0, 0.0],
-    [1.0, 1.0, 1.0, 1.0, 1.0],
-    [1.0, -1.0, 1.0, -1.0, 1.0],
-    [1.0, 2.0, 4.0, 8.0, 16.0],
-    [1.0, -2.0, 4.0, -8.0, 16.0],
-    [1.0, 0.5, 0.25, 0.125, 0.0625],
-    [1.0, -0.5, 0.25, -0.125, 0.0625],
-    [0.0, 0.0, 0.0, 0.0, 1.0],
-];
-
-/// F(4, 5)'s output transform: A^T[i][p] = a_p^i (infinity: 1 in the last row only).
-const AT4: [[f64; 8]; 4] = [
-    [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0],
-    [0.0, 1.0, -1.0, 2.0, -2.0, 0.5, -0.5, 0.0],
-    [0.0, 1.0, 1.0, 4.0, 4.0, 0.25, 0.25, 0.0],
-    [0.0, 1.0, -1.0, 8.0, -8.0, 0.125, -0.125, 1.0],
-];
+/// The finite points of each tile (the last point is infinity). G and A^T are their
+/// Vandermonde rows: G[p][j] = a_p^j, A^T[i][p] = a_p^i (exact in f64 for these points), and
+/// at infinity only the last tap / the last output.
+const POINTS4: [f64; 7] = [0.0, 1.0, -1.0, 2.0, -2.0, 0.5, -0.5];
+const POINTS3: [f64; 6] = [0.0, 1.0, -1.0, 2.0, -2.0, 0.5];
 
 /// F(4, 5)'s input transform B^T.
 const BT4: [[f64; 8]; 8] = [
@@ -50,21 +35,6 @@ const BT4: [[f64; 8]; 8] = [
     [0.0, -64.0 / 45.0, 128.0 / 45.0, 16.0 / 9.0, -32.0 / 9.0, -16.0 / 45.0, 32.0 / 45.0, 0.0],
     [0.0, -1.0, 0.0, 21.0 / 4.0, 0.0, -21.0 / 4.0, 0.0, 1.0],
 ];
-
-/// F(3, 5)'s filter transform (points 0, 1, -1, 2, -2, 1/2, infinity).
-const G3: [[f64; R]; 7] = [
-    [1.0, 0.0, 0.0, 0.0, 0.0],
-    [1.0, 1.0, 1.0, 1.0, 1.0],
-    [1.0, -1.0, 1.0, -1.0, 1.0],
-    [1.0, 2.0, 4.0, 8.0, 16.0],
-    [1.0, -2.0, 4.0, -8.0, 16.0],
-    [1.0, 0.5, 0.25, 0.125, 0.0625],
-    [0.0, 0.0, 0.0, 0.0, 1.0],
-];
-
-/// F(3, 5)'s output transform.
-const AT3: [[f64; 7]; 3] =
-    [[1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0], [0.0, 1.0, -1.0, 2.0, -2.0, 0.5, 0.0], [0.0, 1.0, 1.0, 4.0, 4.0, 0.25, 1.0]];
 
 /// F(3, 5)'s input transform B^T.
 const BT3: [[f64; 7]; 7] = [
@@ -98,20 +68,21 @@ impl Tile {
         self.m() + R - 1
     }
 
+    fn finite(self) -> &'static [f64] {
+        match self {
+            Tile::F4 => &POINTS4,
+            Tile::F3 => &POINTS3,
+        }
+    }
+
     /// G[p][j].
     pub fn g(self, p: usize, j: usize) -> f64 {
-        match self {
-            Tile::F4 => G4[p][j],
-            Tile::F3 => G3[p][j],
-        }
+        self.finite().get(p).map_or((j == R - 1) as u8 as f64, |a| a.powi(j as i32))
     }
 
     /// A^T[i][p].
     pub fn at(self, i: usize, p: usize) -> f64 {
-        match self {
-            Tile::F4 => AT4[i][p],
-            Tile::F3 => AT3[i][p],
-        }
+        self.finite().get(p).map_or((i == self.m() - 1) as u8 as f64, |a| a.powi(i as i32))
     }
 
     /// B^T[p][j].
