@@ -286,6 +286,38 @@ fn benchmark_runs_the_diffusion_planner_and_benches_smoke() {
 }
 
 #[test]
+fn bench_unet_against_times_a_second_network_in_pairs() {
+    if common::gpu().is_none() {
+        return;
+    }
+    let spec = "winograd=never,subgroups=off,repeat=Gemm+GemmSg";
+    let args = ["bench", "unet", "--tiny", "--k", "2", "--horizon", "16", "--size", "32", "--repeats", "3"];
+    let o = run(&[&args[..], &["--cpu-repeats", "1", "--against", spec, "--json"]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let b = &j["rows"][0]["against"];
+    assert_eq!(b["config"], spec);
+    assert_eq!(b["pairs"], 3);
+    let f = |k: &str| b[k].as_f64().unwrap_or_else(|| panic!("{k} in {b}"));
+    assert!(f("base_step_ms") > 0.0 && f("gpu_step_ms") > 0.0, "{b}");
+    assert!(f("paired_ratio_q1") <= f("paired_ratio") && f("paired_ratio") <= f("paired_ratio_q3"), "{b}");
+    // without --against there is no second network
+    let o = run(&[&args[..], &["--cpu-repeats", "1", "--json"]].concat());
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(j["rows"][0]["against"].is_null(), "{}", j["rows"][0]);
+    // a bad choice fails before any work, naming the flag and what it takes
+    for (bad, says) in
+        [("winograd=f5", "f4"), ("repeat=Gemm+Nope", "GemmSg"), ("speed=11", "unknown key"), ("f4", "KEY=VALUE")]
+    {
+        let o = run(&[&args[..], &["--against", bad]].concat());
+        assert_eq!(o.status.code(), Some(2), "{bad}: {}", stderr(&o));
+        let e = stderr(&o);
+        assert!(e.contains("--against") && e.contains(says), "{bad}: {e}");
+        assert!(o.stdout.is_empty(), "{bad}");
+    }
+}
+
+#[test]
 fn bench_gemm_matches_candle_and_refuses_bad_shapes() {
     if common::gpu().is_none() {
         return;

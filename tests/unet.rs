@@ -70,6 +70,20 @@ fn whole_network_on(
     if direct && winograd != Winograd::Never && winograd != Winograd::Auto {
         assert!(lengths.iter().all(|&tl| winograd.tile(b, tl).is_some()));
     }
+    // bench unet --against repeat=...: the ops of the repeated kernels are dispatched twice in
+    // a row, the others once, in the graph's order
+    let ops = &net.step.ops;
+    let n = ops.len();
+    let key = |o: &diffippo_gpu::kernels::nn::Op| (o.label.clone(), o.kernel);
+    let once: Vec<_> = net.step.dispatch_order(&kernels, 0..n).map(key).collect();
+    assert_eq!(once, ops.iter().map(key).collect::<Vec<_>>());
+    let twice = [ops[0].kernel, ops[n - 1].kernel];
+    kernels.repeat = twice.to_vec();
+    let got: Vec<_> = net.step.dispatch_order(&kernels, 0..n).map(key).collect();
+    let want: Vec<_> =
+        ops.iter().flat_map(|o| std::iter::repeat_n(key(o), if twice.contains(&o.kernel) { 2 } else { 1 })).collect();
+    assert!(got.len() > n && got == want, "repeat {twice:?}");
+    kernels.repeat.clear();
     // layers write into buffers that no later op reads (checked by the results below)
     let (asked, held) = net.step_act_bytes;
     eprintln!("step: {asked} bytes of activations in {held} bytes of buffers");

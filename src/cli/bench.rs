@@ -452,6 +452,13 @@ pub struct UnetBenchArgs {
     /// Also time every kernel of one evaluation on its own (stderr).
     #[arg(long)]
     pub profile: bool,
+    /// Also time a second network built with other kernel choices, comma-separated KEY=VALUE:
+    /// winograd=auto|always|never|f4|f3, gemm=tiled|direct, subgroups=on|off, repeat=KERNEL
+    /// (every dispatch of that kernel twice, so the difference is its in-graph cost). Its steps
+    /// alternate with the default network's in --repeats pairs in this one process, so that a
+    /// shared machine's drift falls on both alike; reports the median of the paired ratios.
+    #[arg(long, value_name = "KEY=VALUE,...")]
+    pub against: Option<String>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -472,6 +479,23 @@ pub struct UnetBenchRow {
     pub cpu_gflops: f64,
     /// CPU step time / GPU step time.
     pub speedup_step: f64,
+    /// The `--against` network, timed in pairs with this one.
+    pub against: Option<AgainstRow>,
+}
+
+/// A second network's step against the default one's, from alternated pairs of steps.
+#[derive(Debug, Clone, Serialize)]
+pub struct AgainstRow {
+    /// The `--against` choices.
+    pub config: String,
+    pub pairs: usize,
+    /// Medians over the pairs of the default network's step and of the other's.
+    pub base_step_ms: f64,
+    pub gpu_step_ms: f64,
+    /// The median of the pairs' ratios (other / default), and their quartiles.
+    pub paired_ratio: f64,
+    pub paired_ratio_q1: f64,
+    pub paired_ratio_q3: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -543,6 +567,64 @@ pub struct PlanBenchReport {
     pub rows: Vec<PlanBenchRow>,
 }
 
+/// The kernel choices of `bench unet --against` (see [`UnetBenchArgs::against`]).
+#[derive(Debug, Clone)]
+pub struct Against {
+    winograd: Option<crate::kernels::nn::Winograd>,
+    gemm: Option<crate::kernels::nn::GemmPath>,
+    subgroups: bool,
+    repeat: Vec<crate::kernels::nn::Kernel>,
+}
+
+impl Against {
+    /// Parses comma-separated KEY=VALUE pairs; a bad one is an error naming the flag.
+    pub fn parse(spec: &str) -> Result<Self> {
+        use crate::kernels::nn::{GemmPath, Kernel, Winograd};
+        let bad = |m: String| Error::invalid("--against", m);
+        let mut a = Against { winograd: None, gemm: None, subgroups: true, repeat: Vec::new() };
+        for part in spec.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+            let (key, value) = part.split_once('=').ok_or_else(|| bad(format!("{part:?} is not KEY=VALUE")))?;
+            let one_of =
+                |v: &str, names: &[&str]| bad(format!("{key}={v:?}: the value is one of {}", names.join(", ")));
+            match key {
+                "winograd" => {
+                    a.winograd = Some(Winograd::from_name(value).ok_or_else(|| one_of(value, Winograd::NAMES))?)
+                }
+                "gemm" => a.gemm = Some(GemmPath::from_name(value).ok_or_else(|| one_of(value, GemmPath::NAMES))?),
+                "subgroups" => {
+                    a.subgroups = match value {
+                        "on" => true,
+                        "off" => false,
+                        _ => return Err(one_of(value, &["on", "off"])),
+                    }
+                }
+                "repeat" => {
+                    for name in value.split('+') {
+                        let names = Kernel::names();
+                        let names: Vec<&str> = names.iter().map(String::as_str).collect();
+                        a.repeat.push(Kernel::from_name(name).ok_or_else(|| one_of(name, &names))?);
+                    }
+                }
+                _ => return Err(bad(format!("unknown key {key:?} (winograd, gemm, subgroups, repeat)"))),
+            }
+        }
+        Ok(a)
+    }
+
+    /// The default kernels of `ctx` with these choices.
+    pub fn kernels(&self, ctx: &GpuContext) -> Result<crate::kernels::nn::NnKernels> {
+        let mut k = crate::kernels::nn::NnKernels::with_subgroups(ctx, self.subgroups)?;
+        if let Some(w) = self.winograd {
+            k.winograd = w;
+        }
+        if let Some(g) = self.gemm {
+            k.gemm = g;
+        }
+        k.repeat = self.repeat.clone();
+        Ok(k)
+    }
+}
+
 pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchReport> {
     use crate::kernels::{nn::NnKernels, unet::GpuUnet};
     use crate::planner::diffusion::{UnetConfig, Weights};
@@ -550,6 +632,7 @@ pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchR
     if a.size < 8 || a.k.contains(&0) || a.horizon == 0 || a.horizon % 8 != 0 {
         return Err(Error::invalid("bench unet", "need --size >= 8, every --k >= 1 and --horizon a multiple of 8"));
     }
+    let against = a.against.as_deref().map(Against::parse).transpose()?;
     let ctx = GpuContext::new(adapter)?;
     let kernels = NnKernels::new(&ctx)?;
     let weights = Weights::random(&if a.tiny { UnetConfig::tiny() } else { UnetConfig::default() }, 0)?;
@@ -579,6 +662,48 @@ pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchR
         let cpu0 = process_cpu_s();
         let gpu_step_ms = median_ms(step, a.repeats)?;
         let gpu_step_cpu_ms = cpu0.zip(process_cpu_s()).map(|(c0, c1)| (c1 - c0) * 1e3 / a.repeats.max(1) as f64);
+        let against = match (&against, &a.against) {
+            (Some(choices), Some(spec)) => {
+                let kb = choices.kernels(&ctx)?;
+                let nb = GpuUnet::new(&ctx, &kb, &weights, k, a.horizon, a.size, a.size)?;
+                nb.set_belief(&ctx, &kb, &bw)?;
+                nb.set_step(75)?;
+                let step_b = || -> Result<()> {
+                    let mut enc = ctx.device.create_command_encoder(&Default::default());
+                    nb.record(&kb, &mut enc);
+                    ctx.queue.submit([enc.finish()]);
+                    ctx.wait()
+                };
+                step_b()?; // warm-up
+                let (mut ta, mut tb) = (Vec::new(), Vec::new());
+                for i in 0..a.repeats.max(1) {
+                    // A then B, then B then A, ...
+                    for b_side in [i % 2 == 1, i % 2 == 0] {
+                        let t0 = Instant::now();
+                        if b_side {
+                            step_b()?;
+                            tb.push(t0.elapsed().as_secs_f64() * 1e3);
+                        } else {
+                            step()?;
+                            ta.push(t0.elapsed().as_secs_f64() * 1e3);
+                        }
+                    }
+                }
+                let mut ratios: Vec<f64> = ta.iter().zip(&tb).map(|(x, y)| y / x).collect();
+                ratios.sort_by(|x, y| x.total_cmp(y));
+                let q = |f: f64| ratios[((ratios.len() - 1) as f64 * f).round() as usize];
+                Some(AgainstRow {
+                    config: spec.clone(),
+                    pairs: ratios.len(),
+                    base_step_ms: median(&ta),
+                    gpu_step_ms: median(&tb),
+                    paired_ratio: median(&ratios),
+                    paired_ratio_q1: q(0.25),
+                    paired_ratio_q3: q(0.75),
+                })
+            }
+            _ => None,
+        };
         if a.profile {
             print_profile(&format!("K = {k}"), &net.step, &ctx, &kernels)?;
         }
@@ -602,6 +727,7 @@ pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchR
             cpu_encode_ms,
             cpu_gflops: flops / cpu_step_ms / 1e6,
             speedup_step: cpu_step_ms / gpu_step_ms,
+            against,
         });
     }
     Ok(UnetBenchReport {
@@ -1079,6 +1205,12 @@ pub fn run(adapter: Option<&str>, cmd: &BenchCommand) -> Result<()> {
                     w.cpu_gflops,
                     w.cpu_encode_ms,
                     w.speedup_step
+                );
+            }
+            for (w, b) in r.rows.iter().filter_map(|w| w.against.as_ref().map(|b| (w, b))) {
+                println!(
+                    "K = {}, against {}: {:.1} ms a step against {:.1} ms, paired ratio {:.3} (quartiles {:.3}-{:.3}, {} pairs)",
+                    w.k, b.config, b.gpu_step_ms, b.base_step_ms, b.paired_ratio, b.paired_ratio_q1, b.paired_ratio_q3, b.pairs
                 );
             }
             Ok(())

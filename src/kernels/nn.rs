@@ -72,6 +72,16 @@ const KERNELS: [(Kernel, &str); 29] = [
 ];
 
 impl Kernel {
+    /// The kernel of this name (its Debug name, any case: `GemmSg`, `groupnormrows`).
+    pub fn from_name(name: &str) -> Option<Kernel> {
+        KERNELS.iter().map(|(k, _)| *k).find(|k| format!("{k:?}").eq_ignore_ascii_case(name))
+    }
+
+    /// Every kernel's Debug name, for messages.
+    pub fn names() -> Vec<String> {
+        KERNELS.iter().map(|(k, _)| format!("{k:?}")).collect()
+    }
+
     /// Workgroups of this kernel's 1-D grid of `invocations` invocations: its shader's
     /// workgroup size `WG`, read from the shader (build.rs), not kept here.
     pub fn groups(self, invocations: usize) -> u32 {
@@ -129,12 +139,22 @@ pub enum GemmPath {
 pub const GEMM_ENV: &str = "DIFFIPPO_GEMM";
 
 impl GemmPath {
+    /// The names `DIFFIPPO_GEMM` and `bench unet --against gemm=` take.
+    pub const NAMES: &'static [&'static str] = &["tiled", "direct"];
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "tiled" => Some(GemmPath::Tiled),
+            "direct" => Some(GemmPath::Direct),
+            _ => None,
+        }
+    }
+
     /// The path for `ctx`'s adapter, or the one `DIFFIPPO_GEMM` names (an unknown value is an
     /// error naming the variable).
     pub fn for_adapter(ctx: &GpuContext) -> Result<Self> {
-        Ok(match env_choice(GEMM_ENV, &["tiled", "direct"])? {
-            Some("tiled") => GemmPath::Tiled,
-            Some(_) => GemmPath::Direct,
+        Ok(match env_choice(GEMM_ENV, Self::NAMES)?.and_then(Self::from_name) {
+            Some(p) => p,
             None if ctx.info.device_type == wgpu::DeviceType::Cpu => GemmPath::Direct,
             None => GemmPath::Tiled,
         })
@@ -168,6 +188,10 @@ pub struct NnKernels {
     pub subgroups: bool,
     /// Where the direct path runs the block convolutions by Winograd, and with which tile.
     pub winograd: Winograd,
+    /// Benchmarks only (`bench unet --against repeat=KERNEL+...`): every dispatch of these kernels
+    /// is recorded twice, so that the paired difference in step time is their in-graph cost. The
+    /// second dispatch may read its own output, so the results are only good for timing.
+    pub repeat: Vec<Kernel>,
 }
 
 /// Which block convolutions (Conv1d K 5, stride 1, pad 2) the direct path runs by Winograd
@@ -201,13 +225,21 @@ impl Winograd {
 
     /// `DIFFIPPO_WINOGRAD`'s choice (unset: auto; an unknown value is an error naming it).
     pub fn from_env() -> Result<Self> {
-        Ok(match env_choice(WINOGRAD_ENV, &["auto", "always", "never", "f4", "f3"])? {
-            Some("always") => Winograd::Always,
-            Some("never") => Winograd::Never,
-            Some("f4") => Winograd::F4,
-            Some("f3") => Winograd::F3,
-            _ => Winograd::Auto,
-        })
+        Ok(env_choice(WINOGRAD_ENV, Self::NAMES)?.and_then(Self::from_name).unwrap_or(Winograd::Auto))
+    }
+
+    /// The names `DIFFIPPO_WINOGRAD` and `bench unet --against winograd=` take.
+    pub const NAMES: &'static [&'static str] = &["auto", "always", "never", "f4", "f3"];
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "auto" => Some(Winograd::Auto),
+            "always" => Some(Winograd::Always),
+            "never" => Some(Winograd::Never),
+            "f4" => Some(Winograd::F4),
+            "f3" => Some(Winograd::F3),
+            _ => None,
+        }
     }
 }
 
@@ -269,6 +301,7 @@ impl NnKernels {
             gemm: GemmPath::for_adapter(ctx)?,
             subgroups: sg,
             winograd: Winograd::from_env()?,
+            repeat: Vec::new(),
         })
     }
 
@@ -385,12 +418,22 @@ impl Graph {
     pub fn record(&self, kernels: &NnKernels, enc: &mut wgpu::CommandEncoder, range: std::ops::Range<usize>) {
         let mut pass =
             enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("nn"), timestamp_writes: None });
-        for op in &self.ops[range] {
+        for op in self.dispatch_order(kernels, range) {
             pass.set_pipeline(kernels.pipeline(op.kernel));
             pass.set_bind_group(0, &op.bind, &[]);
             let [x, y, z] = op.groups;
             pass.dispatch_workgroups(x, y, z);
         }
+    }
+
+    /// The ops of `range` in the order [`Self::record`] dispatches them: each once, and those of
+    /// the kernels in `kernels.repeat` twice in a row.
+    pub fn dispatch_order<'a>(
+        &'a self,
+        kernels: &'a NnKernels,
+        range: std::ops::Range<usize>,
+    ) -> impl Iterator<Item = &'a Op> + 'a {
+        self.ops[range].iter().flat_map(|op| std::iter::repeat_n(op, 1 + kernels.repeat.contains(&op.kernel) as usize))
     }
 }
 
