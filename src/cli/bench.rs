@@ -453,8 +453,8 @@ pub struct UnetBenchArgs {
     #[arg(long)]
     pub profile: bool,
     /// Also time a second network built with other kernel choices, comma-separated KEY=VALUE:
-    /// winograd=auto|always|never|f4|f3, gemm=tiled|direct, subgroups=on|off, repeat=KERNEL
-    /// (every dispatch of that kernel twice, so the difference is its in-graph cost). Its steps
+    /// winograd=auto|always|never|f4|f3, gemm=tiled|direct, subgroups=on|off, repeat=KERNEL+...
+    /// (every dispatch of those kernels twice, so the difference is their in-graph cost). Its steps
     /// alternate with the default network's in --repeats pairs in this one process, so that a
     /// shared machine's drift falls on both alike; reports the median of the paired ratios.
     #[arg(long, value_name = "KEY=VALUE,...")]
@@ -570,6 +570,7 @@ pub struct PlanBenchReport {
 /// The kernel choices of `bench unet --against` (see [`UnetBenchArgs::against`]).
 #[derive(Debug, Clone)]
 pub struct Against {
+    spec: String,
     winograd: Option<crate::kernels::nn::Winograd>,
     gemm: Option<crate::kernels::nn::GemmPath>,
     subgroups: bool,
@@ -581,7 +582,7 @@ impl Against {
     pub fn parse(spec: &str) -> Result<Self> {
         use crate::kernels::nn::{GemmPath, Kernel, Winograd};
         let bad = |m: String| Error::invalid("--against", m);
-        let mut a = Against { winograd: None, gemm: None, subgroups: true, repeat: Vec::new() };
+        let mut a = Against { spec: spec.to_string(), winograd: None, gemm: None, subgroups: true, repeat: Vec::new() };
         for part in spec.split(',').map(str::trim).filter(|p| !p.is_empty()) {
             let (key, value) = part.split_once('=').ok_or_else(|| bad(format!("{part:?} is not KEY=VALUE")))?;
             let one_of =
@@ -662,8 +663,8 @@ pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchR
         let cpu0 = process_cpu_s();
         let gpu_step_ms = median_ms(step, a.repeats)?;
         let gpu_step_cpu_ms = cpu0.zip(process_cpu_s()).map(|(c0, c1)| (c1 - c0) * 1e3 / a.repeats.max(1) as f64);
-        let against = match (&against, &a.against) {
-            (Some(choices), Some(spec)) => {
+        let against = match &against {
+            Some(choices) => {
                 let kb = choices.kernels(&ctx)?;
                 let nb = GpuUnet::new(&ctx, &kb, &weights, k, a.horizon, a.size, a.size)?;
                 nb.set_belief(&ctx, &kb, &bw)?;
@@ -693,7 +694,7 @@ pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchR
                 ratios.sort_by(|x, y| x.total_cmp(y));
                 let q = |f: f64| ratios[((ratios.len() - 1) as f64 * f).round() as usize];
                 Some(AgainstRow {
-                    config: spec.clone(),
+                    config: choices.spec.clone(),
                     pairs: ratios.len(),
                     base_step_ms: median(&ta),
                     gpu_step_ms: median(&tb),
@@ -702,7 +703,7 @@ pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchR
                     paired_ratio_q3: q(0.75),
                 })
             }
-            _ => None,
+            None => None,
         };
         if a.profile {
             print_profile(&format!("K = {k}"), &net.step, &ctx, &kernels)?;
