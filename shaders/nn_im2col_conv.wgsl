@@ -9,19 +9,6 @@
 // lane.
 // Words (as nn_im2col mode 0; word 0, the mode, is 4 here and unread): 1 N4, 2 Kd, 3 N, 4 C1, 5 C2, 6 Tin, 7 Tout, 8 K, 9 stride,
 // 10 pad.
-struct NnParams {
-    w: array<vec4<u32>, 4>,
-}
-
-@group(0) @binding(0) var<uniform> prm: NnParams;
-@group(0) @binding(1) var<storage, read> src: array<f32>;
-@group(0) @binding(2) var<storage, read> src2: array<f32>;
-@group(0) @binding(7) var<storage, read_write> dst: array<vec4<f32>>;
-
-fn pu(i: u32) -> u32 {
-    return prm.w[i / 4u][i % 4u];
-}
-
 #import conv_ld
 
 #import panel

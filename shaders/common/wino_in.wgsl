@@ -8,19 +8,6 @@
 // 2-D grid of workgroups (so large batches stay under the 65535 workgroups of one dimension).
 // Words: 1 ncols, 2 Kd = C1 + C2, 3 vec4s per point's matrix, 4 C1, 5 C2, 6 T, 7 tiles per
 // batch element, 8 quads = ceil(ncols / 4).
-struct NnParams {
-    w: array<vec4<u32>, 4>,
-}
-
-@group(0) @binding(0) var<uniform> prm: NnParams;
-@group(0) @binding(1) var<storage, read> src: array<f32>;
-@group(0) @binding(2) var<storage, read> src2: array<f32>;
-@group(0) @binding(7) var<storage, read_write> dst: array<vec4<f32>>;
-
-fn pu(i: u32) -> u32 {
-    return prm.w[i / 4u][i % 4u];
-}
-
 #import panel
 
 #import conv_ld

@@ -601,9 +601,8 @@ impl Against {
                 }
                 "repeat" => {
                     for name in value.split('+') {
-                        let names = Kernel::names();
-                        let names: Vec<&str> = names.iter().map(String::as_str).collect();
-                        a.repeat.push(Kernel::from_name(name).ok_or_else(|| one_of(name, &names))?);
+                        let unknown = || one_of(name, &Kernel::names().iter().map(String::as_str).collect::<Vec<_>>());
+                        a.repeat.push(Kernel::from_name(name).ok_or_else(unknown)?);
                     }
                 }
                 _ => return Err(bad(format!("unknown key {key:?} (winograd, gemm, subgroups, repeat)"))),
@@ -624,6 +623,18 @@ impl Against {
         k.repeat = self.repeat.clone();
         Ok(k)
     }
+}
+
+/// One network evaluation of `net`: record, submit, wait.
+fn one_step(
+    ctx: &GpuContext,
+    net: &crate::kernels::unet::GpuUnet,
+    kernels: &crate::kernels::nn::NnKernels,
+) -> Result<()> {
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    net.record(kernels, &mut enc);
+    ctx.queue.submit([enc.finish()]);
+    ctx.wait()
 }
 
 pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchReport> {
@@ -653,12 +664,7 @@ pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchR
             a.repeats.min(3),
         )?;
         net.set_step(75)?;
-        let step = || -> Result<()> {
-            let mut enc = ctx.device.create_command_encoder(&Default::default());
-            net.record(&kernels, &mut enc);
-            ctx.queue.submit([enc.finish()]);
-            ctx.wait()
-        };
+        let step = || one_step(&ctx, &net, &kernels);
         step()?; // warm-up
         let cpu0 = process_cpu_s();
         let gpu_step_ms = median_ms(step, a.repeats)?;
@@ -669,12 +675,7 @@ pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchR
                 let nb = GpuUnet::new(&ctx, &kb, &weights, k, a.horizon, a.size, a.size)?;
                 nb.set_belief(&ctx, &kb, &bw)?;
                 nb.set_step(75)?;
-                let step_b = || -> Result<()> {
-                    let mut enc = ctx.device.create_command_encoder(&Default::default());
-                    nb.record(&kb, &mut enc);
-                    ctx.queue.submit([enc.finish()]);
-                    ctx.wait()
-                };
+                let step_b = || one_step(&ctx, &nb, &kb);
                 step_b()?; // warm-up
                 let (mut ta, mut tb) = (Vec::new(), Vec::new());
                 for i in 0..a.repeats.max(1) {
