@@ -12,14 +12,6 @@
 
 #import conv_ld
 
-// Input j of each of four columns, column i from its own row and start (ok false: 0).
-fn apart(first: bool, rows: vec4<u32>, s0: vec4<i32>, ok: vec4<bool>, j: i32, t: u32) -> vec4<f32> {
-    let s = s0 + vec4<i32>(j);
-    let v = vec4<f32>(ld(first, rows.x, s.x, t), ld(first, rows.y, s.y, t), ld(first, rows.z, s.z, t),
-                      ld(first, rows.w, s.w, t));
-    return select(vec4<f32>(0.0), v, ok);
-}
-
 // The columns' batch elements, first inputs and validity, and whether all four lie in one
 // batch element.
 struct Cols {
