@@ -266,6 +266,9 @@ fn benchmark_runs_the_diffusion_planner_and_benches_smoke() {
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert!(j["rows"][0]["gpu_step_ms"].as_f64().unwrap() > 0.0);
     assert!(j["rows"][0]["cpu_step_ms"].as_f64().unwrap() > 0.0);
+    // the first encoding and step, timed on their own: an encoding and a step at least
+    let first = j["rows"][0]["gpu_first_ms"].as_f64().unwrap();
+    assert!(first > 0.0, "{}", j["rows"][0]);
     // the process CPU time of the GPU step (getrusage): there on Unix, and a submit and wait
     // cost the host some time even on a real GPU
     #[cfg(unix)]

@@ -468,6 +468,10 @@ pub struct UnetBenchRow {
     pub gflop_per_step: f64,
     pub gpu_step_ms: f64,
     pub gpu_encode_ms: f64,
+    /// Wall time of this K's first encoding and first step. On llvmpipe the first K's includes
+    /// compiling every kernel that Mesa's shader cache does not hold yet (each is compiled at
+    /// its first dispatch), so with `MESA_SHADER_CACHE_DISABLE=true` it is the cold start.
+    pub gpu_first_ms: f64,
     pub gpu_gflops: f64,
     /// Process CPU time (all threads) per GPU step, the mean over the timed steps. On a CPU
     /// adapter such as llvmpipe this is the device's work, and it drifts far less than the
@@ -654,8 +658,11 @@ pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchR
     let mut rows = Vec::new();
     for &k in &a.k {
         let net = GpuUnet::new(&ctx, &kernels, &weights, k, a.horizon, a.size, a.size)?;
+        let t_first = Instant::now();
         net.set_belief(&ctx, &kernels, &bw)?;
-        ctx.wait()?;
+        net.set_step(75)?;
+        one_step(&ctx, &net, &kernels)?;
+        let gpu_first_ms = t_first.elapsed().as_secs_f64() * 1e3;
         let gpu_encode_ms = median_ms(
             || {
                 net.set_belief(&ctx, &kernels, &bw)?;
@@ -723,6 +730,7 @@ pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchR
             gflop_per_step: flops / 1e9,
             gpu_step_ms,
             gpu_encode_ms,
+            gpu_first_ms,
             gpu_gflops: flops / gpu_step_ms / 1e6,
             gpu_step_cpu_ms,
             cpu_step_ms,
@@ -1207,6 +1215,12 @@ pub fn run(adapter: Option<&str>, cmd: &BenchCommand) -> Result<()> {
                     w.cpu_gflops,
                     w.cpu_encode_ms,
                     w.speedup_step
+                );
+            }
+            if let Some(w) = r.rows.first() {
+                println!(
+                    "first encoding + step (K = {}; on llvmpipe it compiles what Mesa's shader cache lacks): {:.1} ms",
+                    w.k, w.gpu_first_ms
                 );
             }
             for (w, b) in r.rows.iter().filter_map(|w| w.against.as_ref().map(|b| (w, b))) {
