@@ -467,7 +467,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
             c[31] = acc;
         }
     }
-    // no early return for lanes past N: the bias broadcasts below read every lane
+    // no early return for lanes past N: the bias shuffles below read every lane
     let m0 = mb * 4u;
     let n0 = nb * 4u;
     let f = pu(10u);

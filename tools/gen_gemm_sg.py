@@ -77,7 +77,7 @@ for r in range(R):
             out.append(f"            acc = fma(vec4<f32>(subgroupBroadcast(mine{r}.{comp}, {j}u)), b{j}, acc);")
         out.append(f"            c[{i}] = acc;\n        }}")
 out.append("""    }
-    // no early return for lanes past N: the bias broadcasts below read every lane
+    // no early return for lanes past N: the bias shuffles below read every lane
     let m0 = mb * 4u;
     let n0 = nb * 4u;
     let f = pu(10u);
