@@ -4,6 +4,8 @@
 
 // outputs a tile
 const MT: u32 = 3u;
+// inputs a tile
+const NIN: u32 = 7u;
 
 // The transform of four columns at once (d_j: input j of each column) and its 7 stores.
 fn transform(d0: vec4<f32>, d1: vec4<f32>, d2: vec4<f32>, d3: vec4<f32>, d4: vec4<f32>, d5: vec4<f32>,
@@ -30,19 +32,7 @@ fn together(first: bool, row: u32, s: i32, t: u32, at: u32, zs: u32) {
               vec4<f32>(w[6], w[9], w[12], w[15]), at, zs);
 }
 
-// The four columns' inputs, each from its own row (quads that straddle two batch elements or
-// end past ncols): a loop over the columns, so the loads are written out once, not per column
-// (llvmpipe's compile time grows faster than the code; BENCHMARKS.md).
-fn spread(first: bool, rows: vec4<u32>, s0: vec4<i32>, ok: vec4<bool>, t: u32, at: u32, zs: u32) {
-    var d: array<vec4<f32>, 7>;
-    for (var i = 0u; i < 4u; i++) {
-        d[0][i] = select(0.0, ld(first, rows[i], s0[i] + 0, t), ok[i]);
-        d[1][i] = select(0.0, ld(first, rows[i], s0[i] + 1, t), ok[i]);
-        d[2][i] = select(0.0, ld(first, rows[i], s0[i] + 2, t), ok[i]);
-        d[3][i] = select(0.0, ld(first, rows[i], s0[i] + 3, t), ok[i]);
-        d[4][i] = select(0.0, ld(first, rows[i], s0[i] + 4, t), ok[i]);
-        d[5][i] = select(0.0, ld(first, rows[i], s0[i] + 5, t), ok[i]);
-        d[6][i] = select(0.0, ld(first, rows[i], s0[i] + 6, t), ok[i]);
-    }
+// transform of spread's inputs (common/wino_in.wgsl)
+fn transform_inputs(d: array<vec4<f32>, 8>, at: u32, zs: u32) {
     transform(d[0], d[1], d[2], d[3], d[4], d[5], d[6], at, zs);
 }

@@ -12,6 +12,27 @@
 
 #import conv_ld
 
+// The four columns' inputs, each from its own row (quads that straddle two batch elements or
+// end past ncols), for the including shader's `transform_inputs` (its NIN inputs a tile): a loop
+// over the columns, so the loads are written out once, not per column (llvmpipe's compile time
+// grows faster than the code; BENCHMARKS.md).
+fn spread(first: bool, rows: vec4<u32>, s0: vec4<i32>, ok: vec4<bool>, t: u32, at: u32, zs: u32) {
+    var d: array<vec4<f32>, 8>;
+    for (var i = 0u; i < 4u; i++) {
+        d[0][i] = select(0.0, ld(first, rows[i], s0[i] + 0, t), ok[i]);
+        d[1][i] = select(0.0, ld(first, rows[i], s0[i] + 1, t), ok[i]);
+        d[2][i] = select(0.0, ld(first, rows[i], s0[i] + 2, t), ok[i]);
+        d[3][i] = select(0.0, ld(first, rows[i], s0[i] + 3, t), ok[i]);
+        d[4][i] = select(0.0, ld(first, rows[i], s0[i] + 4, t), ok[i]);
+        d[5][i] = select(0.0, ld(first, rows[i], s0[i] + 5, t), ok[i]);
+        d[6][i] = select(0.0, ld(first, rows[i], s0[i] + 6, t), ok[i]);
+        if NIN > 7u {
+            d[7][i] = select(0.0, ld(first, rows[i], s0[i] + 7, t), ok[i]);
+        }
+    }
+    transform_inputs(d, at, zs);
+}
+
 // The columns' batch elements, first inputs and validity, and whether all four lie in one
 // batch element.
 struct Cols {
