@@ -17,17 +17,7 @@
 // from accumulators 0..3, and moves the others down. Written out row by row (the activation
 // and the residual test inlined at each of the 32 x 4 stores), llvmpipe took about 16 s to
 // compile this kernel on a cold shader cache; the loop compiles in a fraction of that and
-// runs as fast (BENCHMARKS.md).
-
-// Output `at` = y (+ res[at]).
-fn store_y(at: u32, y: f32, res_on: bool) {
-    var v = y;
-    if res_on {
-        v += res[at];
-    }
-    dst[at] = v;
-}
-
+// runs as fast (BENCHMARKS.md). store_y: common/store_res.wgsl (through epilogue.wgsl).
 
 // the host sizes its grids by these (consts::nn_gemm_sg): GRID x GRID invocations a
 // workgroup, each ROWS rows of C

@@ -1,18 +1,11 @@
 // The bindings and the input load of the kernels that gather a convolution's inputs into the
 // GEMM's B operand (nn_im2col_conv, the Winograd input transforms): the words, the inputs src
 // and src2 (the second input of a concat), and dst as vec4s (one row of four columns).
-struct NnParams {
-    w: array<vec4<u32>, 4>,
-}
+#import nn_params
 
-@group(0) @binding(0) var<uniform> prm: NnParams;
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read> src2: array<f32>;
 @group(0) @binding(7) var<storage, read_write> dst: array<vec4<f32>>;
-
-fn pu(i: u32) -> u32 {
-    return prm.w[i / 4u][i % 4u];
-}
 
 // Input step s of the row starting at `row` of a convolution's src (`first`) or src2; 0
 // outside 0..t. The index is clamped instead of branched on, so the load is always in bounds.

@@ -10,20 +10,13 @@
 // Words: 0 M, 1 N, 2 Kd, 3 M4 / 4, 4 N4 / 4, 5 T, 6 y_sb, 7 y_st, 8 y_so, 9 y_off,
 //        10 flags (see epilogue.wgsl), 11 / 12 / 13: the strides of A (vec4s), B (vec4s) and
 //        dst (floats) between the GEMMs of a batch, one per workgroup z (Winograd's 8 points).
-struct NnParams {
-    w: array<vec4<u32>, 4>,
-}
+#import nn_params
 
-@group(0) @binding(0) var<uniform> prm: NnParams;
 @group(0) @binding(1) var<storage, read> bmat: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read> amat: array<vec4<f32>>;
 @group(0) @binding(4) var<storage, read> bias: array<f32>;
 @group(0) @binding(5) var<storage, read> res: array<f32>;
 @group(0) @binding(7) var<storage, read_write> dst: array<f32>;
-
-fn pu(i: u32) -> u32 {
-    return prm.w[i / 4u][i % 4u];
-}
 
 #import panel
 

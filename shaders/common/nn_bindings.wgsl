@@ -1,11 +1,8 @@
 // Bind group of every network kernel (nn_*.wgsl) and sampler kernel (diff_*.wgsl): one
 // uniform block of 16 words, six read-only storage buffers and one output. A kernel uses
 // the slots it needs; the host binds a dummy buffer to the others (src/kernels/nn.rs).
-struct NnParams {
-    w: array<vec4<u32>, 4>,
-}
+#import nn_params
 
-@group(0) @binding(0) var<uniform> prm: NnParams;
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read> src2: array<f32>;
 @group(0) @binding(3) var<storage, read> wt: array<f32>;
@@ -13,14 +10,5 @@ struct NnParams {
 @group(0) @binding(5) var<storage, read> res: array<f32>;
 @group(0) @binding(6) var<storage, read> extra: array<f32>;
 @group(0) @binding(7) var<storage, read_write> dst: array<f32>;
-
-// Parameter word i as u32 / as f32.
-fn pu(i: u32) -> u32 {
-    return prm.w[i / 4u][i % 4u];
-}
-
-fn pf(i: u32) -> f32 {
-    return bitcast<f32>(prm.w[i / 4u][i % 4u]);
-}
 
 #import activations

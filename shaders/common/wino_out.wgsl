@@ -6,28 +6,19 @@
 // `outputs`; y is (B, Cout, T) channels-first. Invocation o quads + q over a 2-D grid of
 // workgroups.
 // Words: 0 Cout, 1 ncols, 2 tiles per batch element, 3 T, 4 flags (1 bias, 8 res), 5 quads.
-struct NnParams {
-    w: array<vec4<u32>, 4>,
-}
+#import nn_params
 
-@group(0) @binding(0) var<uniform> prm: NnParams;
 @group(0) @binding(1) var<storage, read> prod: array<vec4<f32>>;
 @group(0) @binding(4) var<storage, read> bias: array<f32>;
 @group(0) @binding(5) var<storage, read> res: array<f32>;
 @group(0) @binding(7) var<storage, read_write> dst: array<f32>;
 
-fn pu(i: u32) -> u32 {
-    return prm.w[i / 4u][i % 4u];
-}
+#import store_res
 
 // Output `at` = v (+ res[at]) where `ok`.
 fn store(at: u32, v: f32, ok: bool, res_on: bool) {
     if ok {
-        var y = v;
-        if res_on {
-            y += res[at];
-        }
-        dst[at] = y;
+        store_y(at, v, res_on);
     }
 }
 

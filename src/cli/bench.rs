@@ -670,7 +670,6 @@ pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchR
             },
             a.repeats.min(3),
         )?;
-        net.set_step(75)?;
         let step = || one_step(&ctx, &net, &kernels);
         step()?; // warm-up
         let cpu0 = process_cpu_s();
