@@ -1,5 +1,7 @@
 // Poses of the predicted x0 = clip((x_t - s1m eps) / sab, -1, 1) of every (b, t), written as
-// the visibility kernels' raw poses dst[P + p] = (x, y, theta, 0) in px, p = b T + t.
+// the visibility kernels' raw poses dst[P + p] = (x, y, theta, 0) in px, p = b T + t, and
+// clamped into the map as the planner's output poses are (decode_pose), so guidance climbs
+// the J of the trajectories it returns.
 // src x_t, src2 eps. Words: 0 P, 1 C, 2 T, 6 sab, 7 s1m, 13 W, 14 H.
 #import nn_bindings
 
@@ -22,8 +24,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let b = p / t_all;
     let t = p % t_all;
     let base = b * c_all * t_all + t;
-    let px = (x0_at(base) + 0.5) * pf(13u);
-    let py = (x0_at(base + t_all) + 0.5) * pf(14u);
+    let px = clamp((x0_at(base) + 0.5) * pf(13u), 0.0, pf(13u) - 1.0);
+    let py = clamp((x0_at(base + t_all) + 0.5) * pf(14u), 0.0, pf(14u) - 1.0);
     let th = atan2(x0_at(base + 2u * t_all), x0_at(base + 3u * t_all));
     let o = (n_p + p) * 4u;
     dst[o] = px;

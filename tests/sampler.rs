@@ -131,7 +131,14 @@ fn plans_are_reproducible_and_keep_their_starts() {
 #[test]
 fn coverage_guidance_raises_j() {
     // A network whose last layer is zero predicts eps = 0, so deterministic DDIM keeps x0 fixed
-    // and guidance alone moves it: J must go up, for every seed.
+    // and guidance alone moves it. To first order a small step along the gradient of J cannot
+    // lower J: at a small scale no plan may lose J. That fails for a wrong sign, or for a
+    // gradient of J at other poses than the output's (as when guidance saw the poses beyond
+    // the map edge that the output clamps onto it: then 1 of 288 plans lost J at every scale,
+    // linearly in the scale, and 4 lost up to 8 % at scale 2). At scale 2 a step could
+    // overshoot in principle; over 384 plans of 8 seeds it never lowered J (smallest gain
+    // +0.3 %, smallest mean of eight plans +0.117), so a fall of 2 % or a mean gain under 0.05
+    // is a fault.
     let Some(ctx) = common::gpu() else { return };
     let s = seed();
     let mut weights = Weights::random(&UnetConfig::tiny(), s).unwrap();
@@ -141,9 +148,6 @@ fn coverage_guidance_raises_j() {
     let belief = synthetic::gaussians(SIZE, SIZE, 3, s);
     let sensor = Sensor::default();
     let smp = GpuSampler::new(&ctx, &weights, &belief, K, T, sensor).unwrap();
-    // Eight plans: in about one in five, every pose's x0 ends up clipped outside the map, where
-    // nothing is seen and nothing moves, so four plans could average below the bar by chance
-    // (seen once in CI: gains 0.0002, 0, 0.0067, 0.0091; over 32 other seeds the mean was 0.11).
     let n = 8;
     let mut gain = 0.0;
     for k in 0..n {
@@ -153,14 +157,11 @@ fn coverage_guidance_raises_j() {
             let trajs: Vec<Vec<Pose>> = set.trajectories.iter().map(|t| t.poses.clone()).collect();
             objective(&belief, &trajs, &sensor)
         };
-        let (plain, guided) = (j(0.0), j(2.0));
-        eprintln!("seed {}: J unguided {plain:.4}, guided {guided:.4}", s + k);
-        // poses whose x0 is clipped outside the map see nothing and get no gradient; a step of
-        // scale 2 may overshoot a little (seen: 0.5774 -> 0.5737, and 0.4173 -> 0.4080 with
-        // DIFFIPPO_TEST_SEED=1797303184275639799, third plan), not by 5 %; a wrong sign fails
-        // the mean below
-        assert!(guided >= plain - (0.05 * plain).max(1e-3), "guidance must not lower J: {guided} vs {plain}");
+        let (plain, small, guided) = (j(0.0), j(0.05), j(2.0));
+        eprintln!("seed {}: J unguided {plain:.5}, scale 0.05 {small:.5}, scale 2 {guided:.5}", s + k);
+        assert!(small >= plain - 1e-5, "a small guidance step must not lower J: {small} vs {plain}");
+        assert!(guided >= plain * 0.98, "guidance at scale 2 must not lower J: {guided} vs {plain}");
         gain += (guided - plain) / n as f64;
     }
-    assert!(gain > 0.02, "guidance should raise J on average, by {gain}");
+    assert!(gain > 0.05, "guidance should raise J on average, by {gain}");
 }

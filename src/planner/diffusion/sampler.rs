@@ -148,7 +148,8 @@ pub fn step_cpu(x: &[f32], eps: &[f32], b: usize, c: usize, t: usize, s: &StepIn
     out
 }
 
-/// CPU twin of diff_poses.wgsl: the poses (x, y, theta) of clip(x0) for every (b, t).
+/// CPU twin of diff_poses.wgsl: the poses (x, y, theta) of clip(x0) for every (b, t), clamped
+/// into the map as [`decode_pose`] clamps the output.
 pub fn poses_cpu(
     x: &[f32],
     eps: &[f32],
@@ -164,7 +165,11 @@ pub fn poses_cpu(
     for bi in 0..b {
         for ti in 0..t {
             let base = bi * c * t + ti;
-            out.push([(x0(base) + 0.5) * w, (x0(base + t) + 0.5) * h, x0(base + 2 * t).atan2(x0(base + 3 * t))]);
+            out.push([
+                ((x0(base) + 0.5) * w).clamp(0.0, w - 1.0),
+                ((x0(base + t) + 0.5) * h).clamp(0.0, h - 1.0),
+                x0(base + 2 * t).atan2(x0(base + 3 * t)),
+            ]);
         }
     }
     out
