@@ -128,40 +128,56 @@ fn plans_are_reproducible_and_keep_their_starts() {
     assert_eq!((timing.steps, timing.guided_steps), (150, 30));
 }
 
-#[test]
-fn coverage_guidance_raises_j() {
-    // A network whose last layer is zero predicts eps = 0, so deterministic DDIM keeps x0 fixed
-    // and guidance alone moves it. To first order a small step along the gradient of J cannot
-    // lower J: at a small scale no plan may lose J. That fails for a wrong sign, or for a
-    // gradient of J at other poses than the output's (as when guidance saw the poses beyond
-    // the map edge that the output clamps onto it: then 1 of 288 plans lost J at every scale,
-    // linearly in the scale, and 4 lost up to 8 % at scale 2). At scale 2 a step could
-    // overshoot in principle; over 384 plans of 8 seeds it never lowered J (smallest gain
-    // +0.3 %, smallest mean of eight plans +0.117), so a fall of 2 % or a mean gain under 0.05
-    // is a fault.
-    let Some(ctx) = common::gpu() else { return };
-    let s = seed();
+/// J unguided, at guidance scale 0.05 and at scale 2 of the plans of `seeds` (deterministic
+/// DDIM 25), on a network and belief of seed `s` whose last layer is zero: such a network
+/// predicts eps = 0, so DDIM keeps x0 fixed and guidance alone moves it. To first order a
+/// small step along the gradient of J cannot lower J, so no plan may lose J at the small
+/// scale. That fails for a wrong sign, or for a gradient of J at other poses than the
+/// output's (as when guidance saw the poses beyond the map edge that the output clamps onto
+/// it: then 1 of 288 plans lost J at every scale, linearly in the scale, and 4 lost up to 8 %
+/// at scale 2). At scale 2 a step could overshoot in principle; over 384 plans of 8 seeds it
+/// never lowered J (smallest gain +0.3 %, smallest mean of eight plans +0.117), so a fall of
+/// 2 % is a fault. Returns the mean gain at scale 2.
+fn guidance_gain(ctx: &diffippo_gpu::gpu::GpuContext, s: u64, seeds: std::ops::Range<u64>) -> f64 {
     let mut weights = Weights::random(&UnetConfig::tiny(), s).unwrap();
     for n in ["final.1.weight", "final.1.bias"] {
         weights.tensors.get_mut(n).unwrap().data.iter_mut().for_each(|v| *v = 0.0);
     }
     let belief = synthetic::gaussians(SIZE, SIZE, 3, s);
     let sensor = Sensor::default();
-    let smp = GpuSampler::new(&ctx, &weights, &belief, K, T, sensor).unwrap();
-    let n = 8;
+    let smp = GpuSampler::new(ctx, &weights, &belief, K, T, sensor).unwrap();
+    let n = seeds.end - seeds.start;
     let mut gain = 0.0;
-    for k in 0..n {
+    for plan in seeds {
         let j = |g: f64| {
-            let o = SampleOpts { sampler: Sampler::Ddim { steps: 25, eta: 0.0 }, ..opts(s + k, g) };
-            let (set, _) = smp.sample(&ctx, None, &o, None).unwrap();
+            let o = SampleOpts { sampler: Sampler::Ddim { steps: 25, eta: 0.0 }, ..opts(plan, g) };
+            let (set, _) = smp.sample(ctx, None, &o, None).unwrap();
             let trajs: Vec<Vec<Pose>> = set.trajectories.iter().map(|t| t.poses.clone()).collect();
             objective(&belief, &trajs, &sensor)
         };
         let (plain, small, guided) = (j(0.0), j(0.05), j(2.0));
-        eprintln!("seed {}: J unguided {plain:.5}, scale 0.05 {small:.5}, scale 2 {guided:.5}", s + k);
-        assert!(small >= plain - 1e-5, "a small guidance step must not lower J: {small} vs {plain}");
-        assert!(guided >= plain * 0.98, "guidance at scale 2 must not lower J: {guided} vs {plain}");
+        eprintln!("plan {plan}: J unguided {plain:.5}, scale 0.05 {small:.5}, scale 2 {guided:.5}");
+        assert!(small >= plain - 1e-5, "plan {plan}: a small guidance step must not lower J: {small} vs {plain}");
+        assert!(guided >= plain * 0.98, "plan {plan}: guidance at scale 2 must not lower J: {guided} vs {plain}");
         gain += (guided - plain) / n as f64;
     }
+    gain
+}
+
+#[test]
+fn coverage_guidance_raises_j() {
+    let Some(ctx) = common::gpu() else { return };
+    let s = seed();
+    let gain = guidance_gain(&ctx, s, s..s + 8);
     assert!(gain > 0.05, "guidance should raise J on average, by {gain}");
+}
+
+#[test]
+fn guidance_keeps_j_on_plans_that_once_lost_it() {
+    // Plans of a CI run (J 0.4813 -> 0.4434 at scale 2) and an earlier one (0.4173 -> 0.4169 at
+    // 0.05, -> 0.4080 at 2) that lost J while guidance saw poses beyond the map edge.
+    let Some(ctx) = common::gpu() else { return };
+    for (s, plan) in [(1797342815966625432, 1), (1797303184275639799, 2)] {
+        guidance_gain(&ctx, s, s + plan..s + plan + 1);
+    }
 }
