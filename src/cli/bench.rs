@@ -584,29 +584,22 @@ pub struct Against {
 impl Against {
     /// Parses comma-separated KEY=VALUE pairs; a bad one is an error naming the flag.
     pub fn parse(spec: &str) -> Result<Self> {
-        use crate::kernels::nn::{GemmPath, Kernel, Winograd};
+        use crate::kernels::nn::{choice, choice_names, GemmPath, Kernel, Winograd};
         let bad = |m: String| Error::invalid("--against", m);
         let mut a = Against { spec: spec.to_string(), winograd: None, gemm: None, subgroups: true, repeat: Vec::new() };
         for part in spec.split(',').map(str::trim).filter(|p| !p.is_empty()) {
             let (key, value) = part.split_once('=').ok_or_else(|| bad(format!("{part:?} is not KEY=VALUE")))?;
-            let one_of =
-                |v: &str, names: &[&str]| bad(format!("{key}={v:?}: the value is one of {}", names.join(", ")));
+            let one_of = |v: &str, names: String| bad(format!("{key}={v:?}: the value is one of {names}"));
+            fn pick<T: Copy>(choices: &[(&str, T)], v: &str, one_of: impl Fn(&str, String) -> Error) -> Result<T> {
+                choice(choices, v).ok_or_else(|| one_of(v, choice_names(choices)))
+            }
             match key {
-                "winograd" => {
-                    a.winograd = Some(Winograd::from_name(value).ok_or_else(|| one_of(value, Winograd::NAMES))?)
-                }
-                "gemm" => a.gemm = Some(GemmPath::from_name(value).ok_or_else(|| one_of(value, GemmPath::NAMES))?),
-                "subgroups" => {
-                    a.subgroups = match value {
-                        "on" => true,
-                        "off" => false,
-                        _ => return Err(one_of(value, &["on", "off"])),
-                    }
-                }
+                "winograd" => a.winograd = Some(pick(Winograd::CHOICES, value, one_of)?),
+                "gemm" => a.gemm = Some(pick(GemmPath::CHOICES, value, one_of)?),
+                "subgroups" => a.subgroups = pick(&[("on", true), ("off", false)], value, one_of)?,
                 "repeat" => {
                     for name in value.split('+') {
-                        let unknown = || one_of(name, &Kernel::names().iter().map(String::as_str).collect::<Vec<_>>());
-                        a.repeat.push(Kernel::from_name(name).ok_or_else(unknown)?);
+                        a.repeat.push(Kernel::from_name(name).ok_or_else(|| one_of(name, Kernel::names().join(", ")))?);
                     }
                 }
                 _ => return Err(bad(format!("unknown key {key:?} (winograd, gemm, subgroups, repeat)"))),

@@ -140,20 +140,12 @@ pub const GEMM_ENV: &str = "DIFFIPPO_GEMM";
 
 impl GemmPath {
     /// The names `DIFFIPPO_GEMM` and `bench unet --against gemm=` take.
-    pub const NAMES: &'static [&'static str] = &["tiled", "direct"];
-
-    pub fn from_name(name: &str) -> Option<Self> {
-        match name {
-            "tiled" => Some(GemmPath::Tiled),
-            "direct" => Some(GemmPath::Direct),
-            _ => None,
-        }
-    }
+    pub const CHOICES: &'static [(&'static str, Self)] = &[("tiled", GemmPath::Tiled), ("direct", GemmPath::Direct)];
 
     /// The path for `ctx`'s adapter, or the one `DIFFIPPO_GEMM` names (an unknown value is an
     /// error naming the variable).
     pub fn for_adapter(ctx: &GpuContext) -> Result<Self> {
-        Ok(match env_choice(GEMM_ENV, Self::NAMES)?.and_then(Self::from_name) {
+        Ok(match env_choice(GEMM_ENV, Self::CHOICES)? {
             Some(p) => p,
             None if ctx.info.device_type == wgpu::DeviceType::Cpu => GemmPath::Direct,
             None => GemmPath::Tiled,
@@ -161,21 +153,26 @@ impl GemmPath {
     }
 }
 
-/// The value of environment variable `name` if it is set and not empty: one of `allowed`, or
-/// an error naming the variable and the values it takes.
-fn env_choice(name: &str, allowed: &[&'static str]) -> Result<Option<&'static str>> {
-    parse_choice(name, std::env::var_os(name), allowed)
+/// The value named `name` in a table of (name, value) choices.
+pub fn choice<T: Copy>(choices: &[(&str, T)], name: &str) -> Option<T> {
+    choices.iter().find(|(n, _)| *n == name).map(|(_, v)| *v)
 }
 
-fn parse_choice(
-    name: &str,
-    value: Option<std::ffi::OsString>,
-    allowed: &[&'static str],
-) -> Result<Option<&'static str>> {
+/// The names of a table of choices, for messages: "a, b, c".
+pub fn choice_names<T>(choices: &[(&str, T)]) -> String {
+    choices.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", ")
+}
+
+/// The choice environment variable `name` names if it is set and not empty, or an error
+/// naming the variable and the values it takes.
+fn env_choice<T: Copy>(name: &str, choices: &[(&str, T)]) -> Result<Option<T>> {
+    parse_choice(name, std::env::var_os(name), choices)
+}
+
+fn parse_choice<T: Copy>(name: &str, value: Option<std::ffi::OsString>, choices: &[(&str, T)]) -> Result<Option<T>> {
     let Some(v) = value.filter(|v| !v.is_empty()) else { return Ok(None) };
-    let bad = || Error::invalid(name, format!("{v:?} is not one of {}", allowed.join(", ")));
-    let v_str = v.to_str().ok_or_else(bad)?;
-    allowed.iter().find(|a| **a == v_str).map(|a| Some(*a)).ok_or_else(bad)
+    let bad = || Error::invalid(name, format!("{v:?} is not one of {}", choice_names(choices)));
+    v.to_str().and_then(|v| choice(choices, v)).map(Some).ok_or_else(bad)
 }
 
 /// The compiled kernels and their shared layout.
@@ -225,22 +222,17 @@ impl Winograd {
 
     /// `DIFFIPPO_WINOGRAD`'s choice (unset: auto; an unknown value is an error naming it).
     pub fn from_env() -> Result<Self> {
-        Ok(env_choice(WINOGRAD_ENV, Self::NAMES)?.and_then(Self::from_name).unwrap_or(Winograd::Auto))
+        Ok(env_choice(WINOGRAD_ENV, Self::CHOICES)?.unwrap_or(Winograd::Auto))
     }
 
     /// The names `DIFFIPPO_WINOGRAD` and `bench unet --against winograd=` take.
-    pub const NAMES: &'static [&'static str] = &["auto", "always", "never", "f4", "f3"];
-
-    pub fn from_name(name: &str) -> Option<Self> {
-        match name {
-            "auto" => Some(Winograd::Auto),
-            "always" => Some(Winograd::Always),
-            "never" => Some(Winograd::Never),
-            "f4" => Some(Winograd::F4),
-            "f3" => Some(Winograd::F3),
-            _ => None,
-        }
-    }
+    pub const CHOICES: &'static [(&'static str, Self)] = &[
+        ("auto", Winograd::Auto),
+        ("always", Winograd::Always),
+        ("never", Winograd::Never),
+        ("f4", Winograd::F4),
+        ("f3", Winograd::F3),
+    ];
 }
 
 impl NnKernels {
@@ -487,11 +479,12 @@ mod tests {
 
     #[test]
     fn environment_choices_are_checked() {
-        let allowed = ["tiled", "direct"];
-        assert_eq!(parse_choice("V", None, &allowed).unwrap(), None);
-        assert_eq!(parse_choice("V", Some("".into()), &allowed).unwrap(), None);
-        assert_eq!(parse_choice("V", Some("direct".into()), &allowed).unwrap(), Some("direct"));
-        let err = parse_choice("DIFFIPPO_GEMM", Some("fast".into()), &allowed).unwrap_err().to_string();
+        let allowed = GemmPath::CHOICES;
+        assert_eq!(parse_choice("V", None, allowed).unwrap(), None);
+        assert_eq!(parse_choice("V", Some("".into()), allowed).unwrap(), None);
+        assert_eq!(parse_choice("V", Some("direct".into()), allowed).unwrap(), Some(GemmPath::Direct));
+        assert_eq!(parse_choice("V", Some("f3".into()), Winograd::CHOICES).unwrap(), Some(Winograd::F3));
+        let err = parse_choice("DIFFIPPO_GEMM", Some("fast".into()), allowed).unwrap_err().to_string();
         assert!(err.contains("DIFFIPPO_GEMM") && err.contains("fast") && err.contains("tiled, direct"), "{err}");
     }
 }
