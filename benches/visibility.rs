@@ -2,7 +2,7 @@
 //! at the default sizes (256 x 256, T = 144, K = 1, 5, 64).
 
 use clap::Parser;
-use diffippo_gpu::cli::bench::{print_report, visibility_bench, VisBenchArgs};
+use diffippo_gpu::bench::{print_report, visibility_bench, VisBenchArgs};
 
 #[derive(Parser)]
 struct Wrap {

@@ -5,16 +5,23 @@
 // pipelines have long types; both read better as they are than wrapped in one-off structs.
 #![allow(clippy::too_many_arguments, clippy::type_complexity)]
 
+pub mod app;
 pub mod belief;
+pub mod bench;
 pub mod cli;
+pub mod dataset;
 pub mod error;
 pub mod eval;
-pub mod export;
 pub mod gpu;
+pub mod io;
 pub mod kernels;
+pub mod map;
+pub mod model;
 pub mod planner;
+pub mod progress;
 pub mod reference;
 pub mod render;
+pub mod seeds;
 pub mod sensor;
 pub mod sim;
 pub mod trajectory;

@@ -5,7 +5,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use diffippo_gpu::planner::diffusion::{UnetConfig, Weights};
+use diffippo_gpu::model::unet::{UnetConfig, Weights};
 
 fn run(args: &[&str]) -> Output {
     let mut c = Command::new(env!("CARGO_BIN_EXE_diffippo-gpu"));
@@ -172,7 +172,7 @@ fn denoise_matches_the_candle_reference_for_f32_and_f16_weights() {
     let (bt, t) = (2usize, 16usize);
     let x: Vec<f32> = (0..bt * t * 4).map(|i| ((i * 37 % 29) as f32 / 14.0) - 1.0).collect();
     let sample = dir.path().join("x.npy");
-    diffippo_gpu::belief::write_npy_f32(&sample, &[bt as u64, t as u64, 4], &x).unwrap();
+    diffippo_gpu::io::npy::write_npy_f32(&sample, &[bt as u64, t as u64, 4], &x).unwrap();
     for f16 in [false, true] {
         let (wp, _) = tiny_weights(dir.path(), f16);
         let eps = dir.path().join("eps.npy");
@@ -190,12 +190,12 @@ fn denoise_matches_the_candle_reference_for_f32_and_f16_weights() {
             s(&eps),
         ]);
         assert!(o.status.success(), "{}", stderr(&o));
-        let (shape, got) = diffippo_gpu::belief::read_npy(&eps, "eps").unwrap();
+        let (shape, got) = diffippo_gpu::io::npy::read_npy(&eps, "eps").unwrap();
         assert_eq!(shape, vec![bt, t, 4]);
         // the reference loads the same file (f16 rounded the same way)
         let w = Weights::load(&wp).unwrap();
-        let r = diffippo_gpu::reference::unet::CandleUnet::new(&w).unwrap();
-        let bm = diffippo_gpu::belief::BeliefMap::load(&b).unwrap();
+        let r = diffippo_gpu::model::unet::candle::CandleUnet::new(&w).unwrap();
+        let bm = diffippo_gpu::map::BeliefMap::load(&b).unwrap();
         let want = r.forward(&x, bt, t, 40.0, &bm.weights(), 40, 40).unwrap();
         let g: Vec<f64> = got.iter().map(|&v| v as f64).collect();
         let wv: Vec<f64> = want.iter().map(|&v| v as f64).collect();
@@ -203,7 +203,7 @@ fn denoise_matches_the_candle_reference_for_f32_and_f16_weights() {
     }
     // a sample of the wrong shape names the file
     let bad = dir.path().join("bad.npy");
-    diffippo_gpu::belief::write_npy_f32(&bad, &[2, 16, 3], &vec![0.0; 96]).unwrap();
+    diffippo_gpu::io::npy::write_npy_f32(&bad, &[2, 16, 3], &vec![0.0; 96]).unwrap();
     let (wp, _) = tiny_weights(dir.path(), false);
     let eps = dir.path().join("eps2.npy");
     let o =

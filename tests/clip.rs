@@ -2,11 +2,11 @@
 //! and checkpoint errors naming the file and tensor.
 mod common;
 
-use diffippo_gpu::belief::clip::{ClipConfig, ClipWeights};
 use diffippo_gpu::gpu::GpuContext;
-use diffippo_gpu::kernels::clip::GpuClip;
 use diffippo_gpu::kernels::nn::{GemmPath, NnKernels};
-use diffippo_gpu::reference::clip::CandleClip;
+use diffippo_gpu::model::clip::candle::CandleClip;
+use diffippo_gpu::model::clip::gpu::GpuClip;
+use diffippo_gpu::model::clip::{ClipConfig, ClipWeights};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -123,7 +123,7 @@ fn bad_checkpoints_name_the_file_and_tensor() {
 
 #[test]
 fn tokenizer_wraps_the_tokenizers_crate_with_clip_rules() {
-    use diffippo_gpu::belief::clip::ClipTokenizer;
+    use diffippo_gpu::model::clip::ClipTokenizer;
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/tokenizer/tiny_clip_tokenizer.json");
     let tok = ClipTokenizer::load(&path, 77).unwrap();
     let long = "a burning building ".repeat(40);
@@ -164,8 +164,8 @@ fn tokenizer_wraps_the_tokenizers_crate_with_clip_rules() {
 
 mod generator {
     use super::*;
-    use diffippo_gpu::belief::clip::ClipTokenizer;
     use diffippo_gpu::belief::openvocab::{self, BeliefParams, Threshold};
+    use diffippo_gpu::model::clip::ClipTokenizer;
 
     fn tokenizer() -> ClipTokenizer {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/tokenizer/tiny_clip_tokenizer.json");
@@ -192,7 +192,7 @@ mod generator {
         let (ids, len) = openvocab::prompt_ids(&tok, &prompts).unwrap();
         assert_eq!(ids.len(), 2 * len);
         let full: Vec<u32> = prompts.iter().flat_map(|p| tok.encode(p).unwrap()).collect();
-        let longest = full.chunks(16).map(diffippo_gpu::belief::clip::pooled_position).max().unwrap();
+        let longest = full.chunks(16).map(diffippo_gpu::model::clip::pooled_position).max().unwrap();
         assert_eq!(len, longest + 1);
         assert!(len < 16, "{len} of 16 positions");
         // the embeddings of the whole context, unit-normalised as text_embeddings does
@@ -427,7 +427,7 @@ mod cli {
         for f in ["belief.npy", "belief.png", "overlay.png", "mask.png", "belief.json"] {
             assert!(out.join(f).exists(), "{f} missing");
         }
-        let b = diffippo_gpu::belief::BeliefMap::load(&out.join("belief.npy")).unwrap();
+        let b = diffippo_gpu::map::BeliefMap::load(&out.join("belief.npy")).unwrap();
         assert_eq!((b.height, b.width), (32, 32));
         let j: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("belief.json")).unwrap()).unwrap();
         assert_eq!(j["params"]["window"], 40);

@@ -3,8 +3,8 @@
 use std::collections::BTreeSet;
 use std::path::Path;
 
-use diffippo_gpu::belief::dataset::{generate, write, DatasetSpec, Kind, Shard};
-use diffippo_gpu::belief::BeliefMap;
+use diffippo_gpu::dataset::{generate, write, DatasetSpec, Kind, Shard};
+use diffippo_gpu::map::BeliefMap;
 
 fn spec(kind: Kind, count: usize, out: &Path, shard: Option<Shard>) -> DatasetSpec {
     DatasetSpec { kind, count, size: 64, seed: 42, out: out.to_path_buf(), shard }
@@ -99,7 +99,7 @@ fn bad_dataset_flags_are_refused() {
 
 #[test]
 fn expert_data_is_resampled_and_resumable() {
-    use diffippo_gpu::belief::dataset::{write_with, Expert};
+    use diffippo_gpu::dataset::{write_with, Expert};
     use diffippo_gpu::planner::{Tigris, TigrisParams};
     let d = tempfile::tempdir().unwrap();
     let sp = spec(Kind::Blobs, 4, d.path(), None);

@@ -5,8 +5,8 @@
 mod common;
 
 use common::assert_close;
-use diffippo_gpu::belief::BeliefMap;
 use diffippo_gpu::kernels::visibility::{VisRequest, VisibilityKernels, VisibilityPlan};
+use diffippo_gpu::map::BeliefMap;
 use diffippo_gpu::reference::visibility as twin;
 use diffippo_gpu::sensor::Sensor;
 use diffippo_gpu::trajectory::Pose;

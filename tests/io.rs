@@ -2,7 +2,8 @@
 
 use std::path::Path;
 
-use diffippo_gpu::belief::{write_npy_f32, BeliefMap};
+use diffippo_gpu::io::npy::write_npy_f32;
+use diffippo_gpu::map::BeliefMap;
 use diffippo_gpu::trajectory::{Pose, Trajectory, TrajectorySet};
 
 fn err_of<T: std::fmt::Debug>(r: diffippo_gpu::Result<T>) -> String {

@@ -1,6 +1,6 @@
 //! Classical planners: budget, map bounds, determinism, teams, and TIGRIS's Bayes update.
 
-use diffippo_gpu::belief::dataset::{generate, Kind};
+use diffippo_gpu::dataset::{generate, Kind};
 use diffippo_gpu::planner::{
     path_length, plan_team, random_starts, resample_count, savitzky_golay, tigris, Greedy, Lawnmower, Planner, Tigris,
     TigrisParams,

@@ -1,7 +1,7 @@
 //! Coverage-gradient refinement of classical plans, its local objective and gradient, the
 //! total budget, and the length fit after resampling.
 
-use diffippo_gpu::belief::dataset::{generate, Kind};
+use diffippo_gpu::dataset::{generate, Kind};
 use diffippo_gpu::planner::refine::{path_gradient, refine, Refine};
 use diffippo_gpu::planner::{
     fit_length, path_length, plan_team_with, random_starts, resample_spacing, set_headings, TeamOpts, Tigris,
@@ -31,7 +31,7 @@ fn walk(n: usize, s: f64, seed: u64) -> Vec<Pose> {
     out
 }
 
-fn weights(b: &diffippo_gpu::belief::BeliefMap) -> Vec<f64> {
+fn weights(b: &diffippo_gpu::map::BeliefMap) -> Vec<f64> {
     b.weights().into_iter().map(f64::from).collect()
 }
 

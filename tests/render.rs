@@ -31,7 +31,7 @@ fn snapshot(name: &str, img: &image::RgbImage) {
     assert!(off * 1000 <= total, "{name}: {off} of {total} pixels differ from the snapshot");
 }
 
-fn scene() -> (diffippo_gpu::belief::BeliefMap, TrajectorySet) {
+fn scene() -> (diffippo_gpu::map::BeliefMap, TrajectorySet) {
     let mut belief = synthetic::gaussians(72, 96, 4, 3);
     for i in 0..10 {
         belief.data[30 * 96 + 40 + i] = f32::NAN; // a removed strip

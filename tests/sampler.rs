@@ -3,8 +3,9 @@
 mod common;
 
 use diffippo_gpu::belief::synthetic;
+use diffippo_gpu::model::unet::{UnetConfig, Weights};
 use diffippo_gpu::planner::diffusion::sampler::{gauss, poses_cpu, step_cpu, StepInputs};
-use diffippo_gpu::planner::diffusion::{GpuSampler, SampleOpts, Sampler, Schedule, UnetConfig, Weights};
+use diffippo_gpu::planner::diffusion::{GpuSampler, SampleOpts, Sampler, Schedule};
 use diffippo_gpu::reference::visibility::objective;
 use diffippo_gpu::sensor::Sensor;
 use diffippo_gpu::trajectory::Pose;

@@ -2,11 +2,11 @@
 //! on random weights and inputs (seed printed; DIFFIPPO_TEST_SEED replays).
 mod common;
 
+use diffippo_gpu::kernels::nn::winograd::Tile;
 use diffippo_gpu::kernels::nn::{GemmPath, Kernel, NnKernels, Winograd};
-use diffippo_gpu::kernels::unet::GpuUnet;
-use diffippo_gpu::kernels::winograd::Tile;
-use diffippo_gpu::planner::diffusion::{UnetConfig, Weights};
-use diffippo_gpu::reference::unet::CandleUnet;
+use diffippo_gpu::model::unet::candle::CandleUnet;
+use diffippo_gpu::model::unet::GpuUnet;
+use diffippo_gpu::model::unet::{UnetConfig, Weights};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -132,8 +132,9 @@ fn both_gemm_paths_match_candle() {
 mod layers {
     use super::*;
     use candle_core::{Device, Tensor};
+    use diffippo_gpu::kernels::nn::builder::{Act, Builder, Cond};
     use diffippo_gpu::kernels::nn::{download, upload, Graph};
-    use diffippo_gpu::kernels::unet::{upload_weights, Act, BlockForms, Builder, Cond};
+    use diffippo_gpu::model::unet::gpu::{self as unet_gpu, upload_weights, BlockForms};
 
     struct Setup {
         ctx: diffippo_gpu::gpu::GpuContext,
@@ -186,7 +187,7 @@ mod layers {
         let (x, xt) = act(&s.ctx, &mut rng, b, 32, t);
         let (x2, x2t) = act(&s.ctx, &mut rng, b, 32, t);
         let (xs, xst) = act(&s.ctx, &mut rng, b, 16, t);
-        let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, &s.weights.config, b);
+        let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, b);
         let y5 = bl.conv1d("ups.1.0.block1.block.0", &x, Some(&x2), 16, 5, 1, 2, true, false, None);
         let (r, rt) = act(&s.ctx, &mut rng, b, 16, t);
         let y1 = bl.conv1d("ups.1.0.residual", &x, Some(&x2), 16, 1, 1, 0, true, false, Some(&r));
@@ -218,8 +219,8 @@ mod layers {
     /// block convolution they make, through conv1d, against candle at short lengths.
     #[test]
     fn winograd_block_convolution() {
-        use diffippo_gpu::kernels::unet::panel_at;
-        use diffippo_gpu::kernels::winograd;
+        use diffippo_gpu::kernels::nn::builder::panel_at;
+        use diffippo_gpu::kernels::nn::winograd;
         let Some((mut s, mut rng)) = setup() else { return };
         let no_weights = std::collections::HashMap::new();
         let shapes = [(3, 5, 3, 18), (2, 4, 0, 1), (1, 3, 2, 7), (2, 6, 0, 9), (1, 2, 0, 16)];
@@ -228,7 +229,7 @@ mod layers {
             let (x, _) = act(&s.ctx, &mut rng, b, c1, t);
             let (x2, _) = act(&s.ctx, &mut rng, b, c2.max(1), t);
             let x2 = (c2 > 0).then(|| Act { c: c2, ..x2 });
-            let mut bl = Builder::new(&s.ctx, &s.kernels, &no_weights, &s.weights.config, b);
+            let mut bl = Builder::new(&s.ctx, &s.kernels, &no_weights, b);
             let (v, _) = bl.winograd_input(tile, "wino in", &x, x2.as_ref());
             let (ncols, quads) = bl.winograd_columns(tile, t);
             let cout = 3;
@@ -278,7 +279,7 @@ mod layers {
             for t in [1, 2, 3, 5, 13] {
                 let (x, xt) = act(&s.ctx, &mut rng, 3, 32, t);
                 let (x2, x2t) = act(&s.ctx, &mut rng, 3, 32, t);
-                let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, &s.weights.config, 3);
+                let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, 3);
                 let y = bl.conv1d("ups.1.0.block1.block.0", &x, Some(&x2), 16, 5, 1, 2, true, false, None);
                 let direct = s.kernels.gemm == GemmPath::Direct;
                 assert_eq!(bl.graph.ops.iter().any(|o| o.kernel == kernel), direct, "by Winograd {mode:?}");
@@ -301,29 +302,29 @@ mod layers {
         let embt = tensor(&emb, &[b, td]);
         // [emb, mish(emb)] as the network builds it
         let mish: Vec<f32> =
-            flat(&diffippo_gpu::reference::unet::mish(&embt).unwrap()).into_iter().map(|v| v as f32).collect();
+            flat(&diffippo_gpu::model::unet::candle::mish(&embt).unwrap()).into_iter().map(|v| v as f32).collect();
         let mut emb2 = Vec::new();
         for i in 0..b {
             emb2.extend_from_slice(&emb[i * td..(i + 1) * td]);
             emb2.extend_from_slice(&mish[i * td..(i + 1) * td]);
         }
         let emb2 = upload(&s.ctx, "emb2", &emb2);
-        let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, &cfg, b);
+        let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, b);
         let cond =
             Cond { buf: diffippo_gpu::kernels::nn::scratch(&s.ctx, "cond", b * rows), row_stride: rows, offsets };
         bl.linear("cond", &emb2, b, 1, [2 * td, 0, 1], 2 * td, rows, &cond.buf, [rows, 0, 1], 0, 1, None);
         let (x, xt) = act(&s.ctx, &mut rng, b, 16, t);
         let (x32, x32t) = act(&s.ctx, &mut rng, b, 32, t);
-        let gn = bl.group_norm("downs.1.0.block1.block.2", &x, true, None, None);
+        let gn = bl.group_norm("downs.1.0.block1.block.2", &x, cfg.groups, true, None, None);
         let ln = bl.layer_norm("downs.1.2.fn.norm", &x);
-        let rtb_res = bl.rtb("downs.2.0", &x, None, 32, &cond);
-        let rtb_id = bl.rtb("downs.2.1", &x32, None, 32, &cond);
-        let attn = bl.attn_block("downs.2.2", &x32);
+        let rtb_res = unet_gpu::rtb(&mut bl, &cfg, "downs.2.0", &x, None, 32, &cond);
+        let rtb_id = unet_gpu::rtb(&mut bl, &cfg, "downs.2.1", &x32, None, 32, &cond);
+        let attn = unet_gpu::attn_block(&mut bl, &cfg, "downs.2.2", &x32);
         let g = bl.graph;
         run(&s, &g);
         let rf = &s.reference;
         let want_gn =
-            diffippo_gpu::reference::unet::mish(&rf.group_norm(&xt, "downs.1.0.block1.block.2").unwrap()).unwrap();
+            diffippo_gpu::model::unet::candle::mish(&rf.group_norm(&xt, "downs.1.0.block1.block.2").unwrap()).unwrap();
         check(&s, "group norm + mish", &gn.buf, &want_gn);
         check(&s, "channel layer norm", &ln.buf, &rf.channel_norm(&xt, "downs.1.2.fn.norm").unwrap());
         check(
@@ -355,8 +356,8 @@ mod layers {
             assert!(!subgroups || !cpu || st.kernels.subgroups, "llvmpipe has 8-lane subgroups");
             for t in [9, 24] {
                 let (x, xt) = act(&st.ctx, &mut rng, 2, 32, t);
-                let mut bl = Builder::new(&st.ctx, &st.kernels, &wb, &cfg, 2);
-                let attn = bl.attn_block("downs.2.2", &x);
+                let mut bl = Builder::new(&st.ctx, &st.kernels, &wb, 2);
+                let attn = unet_gpu::attn_block(&mut bl, &cfg, "downs.2.2", &x);
                 let g = bl.graph;
                 run(&st, &g);
                 let what = format!("linear attention, heads of 32, T = {t}, subgroups {subgroups}");
@@ -379,7 +380,7 @@ mod layers {
         net.set_belief(&s.ctx, &s.kernels, &belief).unwrap();
         let _ = net;
         // the same layers one by one, to name the failing one
-        let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, &cfg, 1);
+        let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, 1);
         let bbuf = upload(&s.ctx, "belief", &belief);
         let (c1, h1, w1) = bl.conv2d_mish("belief_encoder.net.0", &bbuf, 1, h, w, cfg.belief_channels[0]);
         let pooled = bl.pool("pool", &c1, cfg.belief_channels[0], h1, w1, 3, true);
@@ -387,7 +388,7 @@ mod layers {
         run(&s, &g);
         let want_c1 = rf.conv2d_mish(&bt, "belief_encoder.net.0").unwrap();
         check(&s, "conv2d stride 2 + mish", &c1, &want_c1);
-        let want_pool = diffippo_gpu::reference::unet::adaptive_avg_pool2d(&want_c1, 3).unwrap();
+        let want_pool = diffippo_gpu::model::unet::candle::adaptive_avg_pool2d(&want_c1, 3).unwrap();
         let want_tok =
             want_pool.reshape((1, cfg.belief_channels[0], 9)).unwrap().transpose(1, 2).unwrap().contiguous().unwrap();
         check(&s, "adaptive average pool (tokens)", &pooled, &want_tok);
@@ -415,7 +416,7 @@ mod layers {
         let n_tok = tok.len() / mid;
         let inner = cfg.cross_heads * cfg.cross_dim_head;
         let tokens = tensor(tok, &[1, n_tok, mid]);
-        let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, cfg, b);
+        let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, b);
         let tok_buf = upload(&s.ctx, "tokens", tok);
         let kv = diffippo_gpu::kernels::nn::scratch(&s.ctx, "kv", n_tok * 2 * inner);
         bl.linear(
@@ -433,7 +434,7 @@ mod layers {
             None,
         );
         let (x, xt) = act(&s.ctx, rng, b, mid, t);
-        let out = bl.cross_attention(&x, &kv, n_tok);
+        let out = unet_gpu::cross_attention(&mut bl, cfg, &x, &kv, n_tok);
         let g = bl.graph;
         run(s, &g);
         let want = (&xt + rf.cross_attention(&xt, &tokens.repeat((b, 1, 1)).unwrap()).unwrap()).unwrap();
@@ -474,7 +475,7 @@ fn reference_conv2d_matches_a_direct_loop() {
         let x = candle_core::Tensor::from_vec(inp.clone(), (1, cin, h, w), &candle_core::Device::Cpu).unwrap();
         let k = candle_core::Tensor::from_vec(wt.clone(), (co, cin, 3, 3), &candle_core::Device::Cpu).unwrap();
         let y: Vec<f32> =
-            diffippo_gpu::reference::unet::conv2d_3x3_s2(&x, &k).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+            diffippo_gpu::model::unet::candle::conv2d_3x3_s2(&x, &k).unwrap().flatten_all().unwrap().to_vec1().unwrap();
         let (ho, wo) = ((h - 1) / 2 + 1, (w - 1) / 2 + 1);
         let mut want = vec![0f64; co * ho * wo];
         for o in 0..co {
@@ -519,15 +520,14 @@ fn gemm_epilogue_activations_match_candle() {
         let kernels = NnKernels::new(&ctx).unwrap().with_gemm(gemm);
         let mut bufs = std::collections::HashMap::new();
         let wdata = if gemm == GemmPath::Direct {
-            diffippo_gpu::kernels::unet::transpose_a(&w, &[o, i], false)
+            diffippo_gpu::kernels::nn::builder::transpose_a(&w, &[o, i], false)
         } else {
             w.clone()
         };
         bufs.insert("l.weight".to_string(), diffippo_gpu::kernels::nn::upload(&ctx, "w", &wdata));
         bufs.insert("l.bias".to_string(), diffippo_gpu::kernels::nn::upload(&ctx, "b", &b));
         for (flag, name) in [(16usize, "quick_gelu"), (32, "gelu")] {
-            let cfg = UnetConfig::default();
-            let mut bl = diffippo_gpu::kernels::unet::Builder::new(&ctx, &kernels, &bufs, &cfg, 1);
+            let mut bl = diffippo_gpu::kernels::nn::builder::Builder::new(&ctx, &kernels, &bufs, 1);
             let xb = diffippo_gpu::kernels::nn::upload(&ctx, "x", &x);
             let y = diffippo_gpu::kernels::nn::scratch(&ctx, "y", rows * o);
             bl.linear("l", &xb, rows, 1, [i, 0, 1], i, o, &y, [o, 0, 1], 0, 1 | flag, None);

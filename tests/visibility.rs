@@ -4,9 +4,9 @@
 mod common;
 
 use common::{assert_close, gpu};
-use diffippo_gpu::belief::BeliefMap;
 use diffippo_gpu::gpu::GpuContext;
 use diffippo_gpu::kernels::visibility::{VisOutput, VisRequest, VisibilityKernels, VisibilityPlan};
+use diffippo_gpu::map::BeliefMap;
 use diffippo_gpu::reference::visibility as twin;
 use diffippo_gpu::sensor::Sensor;
 use diffippo_gpu::trajectory::Pose;

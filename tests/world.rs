@@ -384,7 +384,7 @@ fn cli_writes_the_files_and_refuses_bad_flags() {
     assert_eq!(meta["origin"], serde_json::json!([0.5, 399.5]));
     assert!(out.join("gallery.png").exists());
     // The truth belief for "building": the footprint share per cell, 256 x 256 by default.
-    let b = diffippo_gpu::belief::BeliefMap::load(&out.join("belief_buildings.npy")).unwrap();
+    let b = diffippo_gpu::map::BeliefMap::load(&out.join("belief_buildings.npy")).unwrap();
     assert_eq!((b.height, b.width), (256, 256));
     assert_eq!(meta["belief_buildings"]["size"], 256);
     assert_eq!(meta["belief_buildings"]["metres_per_px"], 400.0 / 256.0);

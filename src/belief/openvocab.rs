@@ -7,12 +7,12 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use super::clip::{pooled_position, ClipTokenizer};
-use super::BeliefMap;
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
-use crate::kernels::clip::GpuClip;
 use crate::kernels::nn::upload;
+use crate::map::BeliefMap;
+use crate::model::clip::gpu::GpuClip;
+use crate::model::clip::{pooled_position, ClipTokenizer};
 
 /// How cells are removed after normalisation.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]

@@ -4,7 +4,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::BeliefMap;
+use crate::map::BeliefMap;
 
 /// Gaussians `[cx, cy, sigma_a, sigma_b, rotation, peak]`, max-combined on an H x W grid.
 pub fn gaussian_field(height: usize, width: usize, g: &[[f64; 6]]) -> Vec<f64> {

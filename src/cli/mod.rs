@@ -1,19 +1,18 @@
 //! The command line: `info`, `eval`, `render`, `demo`, `bench`.
 
-pub mod bench;
-
-use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
 use clap::{Args, Parser, Subcommand};
 
-use crate::belief::BeliefMap;
 use crate::error::{Error, Result};
 use crate::eval::Metrics;
 use crate::gpu::{adapter_report, GpuContext};
-use crate::kernels::visibility::{run_visibility, VisRequest, VisSums, VisibilityKernels};
+use crate::io::image::{read_rgb_resized, save_png};
+use crate::kernels::visibility::{run_visibility, VisRequest, VisibilityKernels};
+use crate::map::BeliefMap;
 use crate::reference;
-use crate::render::{load_rgb, render_panels, save_png, RenderInput};
+use crate::reference::visibility::VisSums;
+use crate::render::{render_panels, RenderInput};
 use crate::sensor::Sensor;
 use crate::trajectory::TrajectorySet;
 
@@ -65,7 +64,7 @@ pub enum Command {
     World(WorldArgs),
     /// Throughput benchmarks.
     #[command(subcommand)]
-    Bench(bench::BenchCommand),
+    Bench(crate::bench::BenchCommand),
 }
 
 #[derive(Args, Debug, Clone, Copy)]
@@ -185,7 +184,7 @@ pub struct DemoArgs {
 #[derive(Args, Debug)]
 pub struct DatasetArgs {
     #[arg(long, value_enum)]
-    pub kind: crate::belief::dataset::Kind,
+    pub kind: crate::dataset::Kind,
     /// Number of maps in the whole run (all shards together).
     #[arg(long)]
     pub count: usize,
@@ -197,7 +196,7 @@ pub struct DatasetArgs {
     pub out: PathBuf,
     /// Make only the maps with index = I mod N; manifests of all shards concatenate.
     #[arg(long)]
-    pub shard: Option<crate::belief::dataset::Shard>,
+    pub shard: Option<crate::dataset::Shard>,
     /// Also store each map's expert trajectory from this planner (training data).
     #[arg(long, value_enum)]
     pub expert: Option<PlannerName>,
@@ -257,8 +256,11 @@ fn world_cmd(a: &WorldArgs) -> Result<()> {
     let t0 = std::time::Instant::now();
     // A bar only for worlds that take a while (4 Mpx and up: a second or more here).
     let bands = crate::world::progress_len(&spec)?;
-    let bar =
-        if bands * bands >= 128 * 128 { progress_bar(bands as u64, "bands") } else { indicatif::ProgressBar::hidden() };
+    let bar = if bands * bands >= 128 * 128 {
+        crate::progress::bar(bands as u64, "bands")
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
     let world = crate::world::generate_with(&spec, &|| bar.inc(1))?.with_truth_belief(a.belief_size);
     bar.finish_and_clear();
     let gen_s = t0.elapsed().as_secs_f64();
@@ -295,7 +297,7 @@ fn world_cmd(a: &WorldArgs) -> Result<()> {
 }
 
 fn dataset(a: &DatasetArgs) -> Result<()> {
-    use crate::belief::dataset::{write_with, DatasetSpec, Expert};
+    use crate::dataset::{write_with, DatasetSpec, Expert};
     let spec =
         DatasetSpec { kind: a.kind, count: a.count, size: a.size, seed: a.seed, out: a.out.clone(), shard: a.shard };
     spec.validate()?;
@@ -317,7 +319,7 @@ fn dataset(a: &DatasetArgs) -> Result<()> {
     if todo < total {
         tracing::info!(done = total - todo, todo, "resuming: finished maps are kept");
     }
-    let bar = progress_bar(total as u64, "maps");
+    let bar = crate::progress::bar(total as u64, "maps");
     let t0 = std::time::Instant::now();
     let entries = write_with(&spec, expert.as_ref(), &|| bar.inc(1))?;
     bar.finish_and_clear();
@@ -331,20 +333,6 @@ fn dataset(a: &DatasetArgs) -> Result<()> {
         "dataset written"
     );
     Ok(())
-}
-
-/// A progress bar on stderr when it is a terminal, hidden otherwise.
-pub fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
-    if !interactive() {
-        return indicatif::ProgressBar::hidden();
-    }
-    let bar = indicatif::ProgressBar::new(len);
-    if let Ok(style) =
-        indicatif::ProgressStyle::with_template(&format!("{{bar:40}} {{pos}}/{{len}} {what} [{{elapsed}} < {{eta}}]"))
-    {
-        bar.set_style(style);
-    }
-    bar
 }
 
 /// Runs the forward pass on the GPU (or the CPU twin) and returns sums plus, when asked,
@@ -423,7 +411,7 @@ pub fn render_flown(
     if !(0.0..=1.0).contains(&rho) {
         return Err(Error::invalid("--rho", format!("{rho} is not in [0, 1]")));
     }
-    let rgb = image.map(|p| load_rgb(p, belief.width, belief.height)).transpose()?;
+    let rgb = image.map(|p| read_rgb_resized(p, belief.width, belief.height)).transpose()?;
     let (sums, vis, _) = visibility(adapter, cpu, belief, trajs, sensor, true)?;
     let img = render_panels(&RenderInput {
         height: belief.height,
@@ -473,7 +461,7 @@ fn demo(adapter: Option<&str>, a: &DemoArgs) -> Result<()> {
     let sums = render_to(adapter, a.cpu, &belief, None, 0.5, &trajs, sensor, &a.out.join("render.png"))?;
     let m = Metrics::from_sums(&sums, &trajs, &sensor, belief.height, belief.width);
     let json = serde_json::to_string_pretty(&m).map_err(|e| Error::invalid("json", e.to_string()))?;
-    crate::export::atomic_write(&a.out.join("metrics.json"), |w| w.write_all(json.as_bytes()))?;
+    crate::io::atomic_write(&a.out.join("metrics.json"), |w| w.write_all(json.as_bytes()))?;
     if a.json {
         println!("{json}");
     } else {
@@ -517,11 +505,6 @@ fn info(adapter: Option<&str>, json: bool) -> Result<()> {
     Ok(())
 }
 
-/// Whether progress bars should be drawn (stderr is a terminal).
-pub fn interactive() -> bool {
-    std::io::stderr().is_terminal()
-}
-
 pub fn run(cli: &Cli) -> Result<()> {
     let adapter = cli.adapter.as_deref();
     match &cli.command {
@@ -537,7 +520,7 @@ pub fn run(cli: &Cli) -> Result<()> {
         Command::Simulate(a) => simulate(adapter, a),
         Command::ClipEmbed(a) => clip_embed(adapter, a),
         Command::Benchmark(a) => benchmark(adapter, a),
-        Command::Bench(b) => bench::run(adapter, b),
+        Command::Bench(b) => crate::bench::run(adapter, b),
     }
 }
 
@@ -592,8 +575,8 @@ pub struct DiffusionArgs {
 }
 
 impl DiffusionArgs {
-    pub fn load_weights(&self) -> Result<crate::planner::diffusion::Weights> {
-        use crate::planner::diffusion::{UnetConfig, Weights};
+    pub fn load_weights(&self) -> Result<crate::model::unet::Weights> {
+        use crate::model::unet::{UnetConfig, Weights};
         match (&self.weights, self.random_weights) {
             (Some(p), _) => Weights::load(p),
             (None, true) => Weights::random(&UnetConfig::default(), self.weights_seed),
@@ -1042,7 +1025,7 @@ pub fn simulate(adapter: Option<&str>, a: &SimulateArgs) -> Result<()> {
             "completed": p.profile.duration() <= limit,
         }));
     }
-    crate::export::atomic_write(&a.out, |w| w.write_all(csv.as_bytes()))?;
+    crate::io::atomic_write(&a.out, |w| w.write_all(csv.as_bytes()))?;
     let report = serde_json::json!({
         "drones": paths.len(),
         "dt": a.dt,
@@ -1115,8 +1098,8 @@ pub struct BeliefArgs {
     pub json: bool,
 }
 
-fn load_clip(dir: &Option<PathBuf>) -> Result<(crate::belief::clip::ClipWeights, crate::belief::clip::ClipTokenizer)> {
-    use crate::belief::clip::{ClipTokenizer, ClipWeights, CHECKPOINT_HELP};
+fn load_clip(dir: &Option<PathBuf>) -> Result<(crate::model::clip::ClipWeights, crate::model::clip::ClipTokenizer)> {
+    use crate::model::clip::{ClipTokenizer, ClipWeights, CHECKPOINT_HELP};
     let Some(dir) = dir else {
         return Err(Error::invalid(
             "--clip",
@@ -1162,7 +1145,7 @@ pub fn belief_cmd(adapter: Option<&str>, a: &BeliefArgs) -> Result<()> {
         batch: a.batch,
     };
     let ctx = GpuContext::new(adapter)?;
-    let clip = crate::kernels::clip::GpuClip::new(&ctx, w)?;
+    let clip = crate::model::clip::gpu::GpuClip::new(&ctx, w)?;
     let t0 = std::time::Instant::now();
     let (belief, _scores, timings) = generate(&ctx, &clip, &tok, &rgb, ih, iw, &a.query, &p)?;
     let total_s = t0.elapsed().as_secs_f64();
@@ -1173,14 +1156,14 @@ pub fn belief_cmd(adapter: Option<&str>, a: &BeliefArgs) -> Result<()> {
         let v = belief.data[y as usize * n + x as usize];
         image::Luma([if v.is_nan() { 0 } else { (v.clamp(0.0, 1.0) * 255.0).round() as u8 }])
     });
-    crate::render::save_png(&image::DynamicImage::ImageLuma8(gray), &a.out.join("belief.png"))?;
+    crate::io::image::save_png(&image::DynamicImage::ImageLuma8(gray), &a.out.join("belief.png"))?;
     let mask = image::GrayImage::from_fn(n as u32, n as u32, |x, y| {
         let v = belief.data[y as usize * n + x as usize];
         image::Luma([if v as f64 >= a.tau { 255 } else { 0 }])
     });
-    crate::render::save_png(&image::DynamicImage::ImageLuma8(mask), &a.out.join("mask.png"))?;
+    crate::io::image::save_png(&image::DynamicImage::ImageLuma8(mask), &a.out.join("mask.png"))?;
     let ov = crate::render::overlay_image(&img, &belief.data, n, n, a.rho);
-    crate::render::save_png(&image::DynamicImage::ImageRgb8(ov), &a.out.join("overlay.png"))?;
+    crate::io::image::save_png(&image::DynamicImage::ImageRgb8(ov), &a.out.join("overlay.png"))?;
     let report = serde_json::json!({
         "image": a.image.display().to_string(),
         "image_size": [iw, ih],
@@ -1195,7 +1178,7 @@ pub fn belief_cmd(adapter: Option<&str>, a: &BeliefArgs) -> Result<()> {
         "adapter": ctx.adapter_label(),
     });
     let text = serde_json::to_string_pretty(&report).map_err(|e| Error::invalid("json", e.to_string()))?;
-    crate::export::atomic_write(&a.out.join("belief.json"), |w| w.write_all(text.as_bytes()))?;
+    crate::io::atomic_write(&a.out.join("belief.json"), |w| w.write_all(text.as_bytes()))?;
     if a.json {
         println!("{text}");
     } else {
@@ -1229,7 +1212,7 @@ pub fn clip_embed(adapter: Option<&str>, a: &ClipEmbedArgs) -> Result<()> {
     }
     let (w, tok) = load_clip(&a.clip)?;
     let ctx = GpuContext::new(adapter)?;
-    let clip = crate::kernels::clip::GpuClip::new(&ctx, w)?;
+    let clip = crate::model::clip::gpu::GpuClip::new(&ctx, w)?;
     let mut images = Vec::new();
     for p in &a.image {
         let img = read_rgb(p)?;
@@ -1296,10 +1279,11 @@ pub struct DenoiseArgs {
 }
 
 pub fn denoise(adapter: Option<&str>, a: &DenoiseArgs) -> Result<()> {
-    use crate::kernels::{nn::NnKernels, unet::GpuUnet};
-    let weights = crate::planner::diffusion::Weights::load(&a.weights)?;
+    use crate::kernels::nn::NnKernels;
+    use crate::model::unet::GpuUnet;
+    let weights = crate::model::unet::Weights::load(&a.weights)?;
     let belief = BeliefMap::load(&a.belief)?;
-    let (shape, sample) = crate::belief::read_npy(&a.sample, "sample")?;
+    let (shape, sample) = crate::io::npy::read_npy(&a.sample, "sample")?;
     let c = weights.config.transition_dim;
     let file = a.sample.display().to_string();
     if shape.len() != 3 || shape[2] != c || shape[0] == 0 || shape[1] == 0 {
@@ -1325,7 +1309,7 @@ pub fn denoise(adapter: Option<&str>, a: &DenoiseArgs) -> Result<()> {
     net.set_belief(&ctx, &kernels, &belief.weights())?;
     let eps = net.denoise(&ctx, &kernels, &sample, a.step)?;
     let dims: Vec<u64> = shape.iter().map(|&d| d as u64).collect();
-    crate::belief::write_npy_f32(&a.out, &dims, &eps)?;
+    crate::io::npy::write_npy_f32(&a.out, &dims, &eps)?;
     eprintln!("predicted noise {:?} -> {}", shape, a.out.display());
     Ok(())
 }
@@ -1418,7 +1402,7 @@ pub fn benchmark(adapter: Option<&str>, a: &BenchmarkArgs) -> Result<()> {
             None => visibility(None, true, b, t, sensor, false).map(|r| r.0),
         }
     };
-    let bar = progress_bar(spec.maps.len() as u64, "maps");
+    let bar = crate::progress::bar(spec.maps.len() as u64, "maps");
     let t0 = std::time::Instant::now();
     let rows = run(&spec, &score, &|| bar.inc(1))?;
     bar.finish_and_clear();

@@ -9,12 +9,12 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::belief::BeliefMap;
 use crate::error::{Error, Result};
 use crate::eval::Metrics;
-use crate::export::atomic_write;
-use crate::kernels::visibility::VisSums;
+use crate::io::atomic_write;
+use crate::map::BeliefMap;
 use crate::planner::{random_starts, TeamPlanner};
+use crate::reference::visibility::VisSums;
 use crate::sensor::Sensor;
 use crate::trajectory::TrajectorySet;
 
@@ -103,7 +103,7 @@ pub fn run(
             let mut rows = Vec::new();
             for p in &spec.planners {
                 for &k in &spec.ks {
-                    let seed = crate::belief::dataset::map_seed(spec.seed, m.index);
+                    let seed = crate::seeds::map_seed(spec.seed, m.index);
                     let starts = random_starts(belief.height, belief.width, k, seed);
                     let t0 = Instant::now();
                     let trajs = p.plan(&belief, &starts, seed)?;
@@ -256,7 +256,7 @@ pub fn write_outputs(rows: &[Row], spec_line: &str, out: &Path) -> Result<()> {
         .collect();
     if series.iter().any(|s| !s.1.is_empty()) {
         let img = super::plot::scatter("detection vs path length", &series, false);
-        crate::render::save_png(&image::DynamicImage::ImageRgb8(img), &out.join("detection_vs_length.png"))?;
+        crate::io::image::save_png(&image::DynamicImage::ImageRgb8(img), &out.join("detection_vs_length.png"))?;
     }
     let ks: Vec<usize> = {
         let mut v: Vec<usize> = rows.iter().map(|r| r.k).collect();
@@ -281,7 +281,7 @@ pub fn write_outputs(rows: &[Row], spec_line: &str, out: &Path) -> Result<()> {
                 })
                 .collect();
             let img = super::plot::scatter(title, &series, true);
-            crate::render::save_png(&image::DynamicImage::ImageRgb8(img), &out.join(file))?;
+            crate::io::image::save_png(&image::DynamicImage::ImageRgb8(img), &out.join(file))?;
         }
     }
     Ok(())

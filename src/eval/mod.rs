@@ -6,7 +6,7 @@ mod plot;
 
 use serde::Serialize;
 
-use crate::kernels::visibility::VisSums;
+use crate::reference::visibility::VisSums;
 use crate::sensor::Sensor;
 use crate::trajectory::TrajectorySet;
 

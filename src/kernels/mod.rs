@@ -1,7 +1,5 @@
-//! Rust wrappers of the WGSL kernels (shaders/*.wgsl).
+//! Rust wrappers of the WGSL kernels (shaders/*.wgsl): the visibility model and the neural
+//! network layers with their builder.
 
-pub mod clip;
 pub mod nn;
-pub mod unet;
 pub mod visibility;
-pub mod winograd;

@@ -10,10 +10,11 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use crate::belief::BeliefMap;
 use crate::error::{Error, Result};
 use crate::gpu::shaders::consts;
 use crate::gpu::{read_buffer, storage_buffer, uniform_buffer, GpuContext};
+use crate::map::BeliefMap;
+use crate::reference::visibility::VisSums;
 use crate::sensor::{Sensor, EPS_J};
 use crate::trajectory::{Pose, TrajectorySet};
 
@@ -51,23 +52,6 @@ pub struct VisParams {
     pub grouped: u32,
     /// 1: vis_forward_tiles writes per-tile partial sums and vis_sum does not run.
     pub fwd_sums: u32,
-}
-
-/// Belief-weighted and plain sums of one forward pass.
-#[derive(Debug, Clone, PartialEq)]
-pub struct VisSums {
-    /// Per trajectory: (sum B V_b, sum V_b).
-    pub per_traj: Vec<(f64, f64)>,
-    pub union_bv: f64,
-    pub union_v: f64,
-    pub belief: f64,
-}
-
-impl VisSums {
-    /// The joint coverage objective J = sum(B V_union) / (sum B + eps).
-    pub fn objective(&self) -> f64 {
-        self.union_bv / (self.belief + EPS_J)
-    }
 }
 
 /// What [`VisibilityPlan::execute`] should compute and read back.

@@ -16,8 +16,8 @@ pub use tigris::{Tigris, TigrisParams, TigrisReward};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::belief::BeliefMap;
 use crate::error::{Error, Result};
+use crate::map::BeliefMap;
 use crate::reference::visibility::observe;
 use crate::sensor::Sensor;
 pub use crate::trajectory::path_length;
@@ -152,7 +152,7 @@ pub fn plan_team_with(
     let mut remaining: Vec<f64> = belief.weights().into_iter().map(f64::from).collect();
     let mut out = Vec::with_capacity(starts.len());
     for (n, &start) in starts.iter().enumerate() {
-        let mut rng = ChaCha8Rng::seed_from_u64(crate::belief::dataset::map_seed(seed, n));
+        let mut rng = ChaCha8Rng::seed_from_u64(crate::seeds::map_seed(seed, n));
         let input = PlanInput {
             height: h,
             width: w,

@@ -9,10 +9,10 @@
 use std::path::Path;
 use std::sync::Mutex;
 
-use crate::belief::BeliefMap;
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
 use crate::kernels::visibility::{VisRequest, VisibilityKernels, VisibilityPlan};
+use crate::map::BeliefMap;
 use crate::reference::visibility::{objective_grad, LocalScratch};
 use crate::sensor::Sensor;
 use crate::trajectory::Pose;

@@ -1,5 +1,3 @@
 //! CPU twins (f64) of the math kernels, for tests and the CPU baseline of benchmarks.
 
-pub mod clip;
-pub mod unet;
 pub mod visibility;

@@ -5,10 +5,26 @@
 
 use rayon::prelude::*;
 
-use crate::belief::BeliefMap;
-use crate::kernels::visibility::VisSums;
+use crate::map::BeliefMap;
 use crate::sensor::{Sensor, D2_MIN, EPS_J, V_MAX};
 use crate::trajectory::Pose;
+
+/// Belief-weighted and plain sums of one forward pass.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VisSums {
+    /// Per trajectory: (sum B V_b, sum V_b).
+    pub per_traj: Vec<(f64, f64)>,
+    pub union_bv: f64,
+    pub union_v: f64,
+    pub belief: f64,
+}
+
+impl VisSums {
+    /// The joint coverage objective J = sum(B V_union) / (sum B + eps).
+    pub fn objective(&self) -> f64 {
+        self.union_bv / (self.belief + EPS_J)
+    }
+}
 
 fn sigmoid(z: f64) -> f64 {
     1.0 / (1.0 + (-z.clamp(-80.0, 80.0)).exp())

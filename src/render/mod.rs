@@ -4,24 +4,12 @@
 
 mod draw;
 
-use std::path::Path;
-
 use image::{Rgb, RgbImage};
 
 use crate::error::{Error, Result};
-use crate::export::atomic_write;
 use crate::trajectory::TrajectorySet;
 
 pub use draw::{draw_text, Canvas};
-
-/// Writes any image as PNG atomically.
-pub fn save_png(img: &image::DynamicImage, path: &Path) -> Result<()> {
-    atomic_write(path, |w| {
-        let mut buf = Vec::new();
-        img.write_to(&mut std::io::Cursor::new(&mut buf), image::ImageFormat::Png).map_err(std::io::Error::other)?;
-        w.write_all(&buf)
-    })
-}
 
 /// Colour map phi: [0, 1] -> RGB in [0, 1] (viridis).
 pub fn colormap(v: f64) -> [f64; 3] {
@@ -206,21 +194,6 @@ fn draw_trajectories(canvas: &mut Canvas, trajs: &TrajectorySet, to_px: &dyn Fn(
             canvas.square(b, 3.0, col);
         }
     }
-}
-
-/// Loads an RGB image for `--image`, resized (bilinear) to the belief's size.
-pub fn load_rgb(path: &Path, width: usize, height: usize) -> Result<RgbImage> {
-    let img = image::ImageReader::open(path)
-        .map_err(|e| Error::io(path, e))?
-        .with_guessed_format()
-        .map_err(|e| Error::io(path, e))?
-        .decode()
-        .map_err(|e| Error::format(path, format!("cannot decode image: {e}")))?
-        .to_rgb8();
-    if img.width() as usize == width && img.height() as usize == height {
-        return Ok(img);
-    }
-    Ok(image::imageops::resize(&img, width as u32, height as u32, image::imageops::FilterType::Triangle))
 }
 
 pub(crate) type Pixel = Rgb<u8>;

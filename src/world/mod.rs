@@ -19,7 +19,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use crate::error::{Error, Result};
-use crate::export::atomic_write;
+use crate::io::atomic_write;
 
 pub use layout::class;
 
@@ -354,7 +354,7 @@ impl World {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
         if let Some(t) = &self.meta.belief_buildings {
             let b = self.building_belief(t.size);
-            crate::belief::write_npy_f32(&dir.join(t.file), &[t.size as u64, t.size as u64], &b)?;
+            crate::io::npy::write_npy_f32(&dir.join(t.file), &[t.size as u64, t.size as u64], &b)?;
         }
         for (name, bytes) in files {
             atomic_write(&dir.join(name), |w| w.write_all(&bytes))?;

@@ -1,21 +1,18 @@
-//! The diffusion planner: the authors' ConditionalTemporalUnet (config, weights), its noise
-//! schedule and samplers, and coverage guidance through the GPU visibility gradient.
+//! The diffusion planner: the noise schedule and samplers around the network of
+//! [`crate::model::unet`], and coverage guidance through the GPU visibility gradient.
 
-mod config;
 pub mod sampler;
 pub mod schedule;
-pub mod weights;
 
-pub use config::{TensorSpec, UnetConfig};
 pub use sampler::{GpuSampler, PlanTiming, SampleOpts};
 pub use schedule::{Sampler, Schedule, StepCoefs};
-pub use weights::{Tensor, Weights};
 
 use std::sync::Mutex;
 
-use crate::belief::BeliefMap;
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
+use crate::map::BeliefMap;
+use crate::model::unet::Weights;
 use crate::trajectory::{Pose, TrajectorySet};
 
 /// The diffusion planner as a team planner: the K trajectories of a team are one batch,

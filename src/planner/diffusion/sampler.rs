@@ -4,13 +4,14 @@
 //! until the end. The CPU twins of the sampler kernels are here too.
 
 use super::schedule::{Sampler, Schedule, StepCoefs};
-use super::weights::Weights;
-use crate::belief::BeliefMap;
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
 use crate::kernels::nn::{download, scratch, Graph, Kernel, NnKernels, Slots, Words};
-use crate::kernels::unet::GpuUnet;
 use crate::kernels::visibility::{VisRequest, VisibilityKernels, VisibilityPlan};
+use crate::map::BeliefMap;
+use crate::model::unet::GpuUnet;
+use crate::model::unet::Weights;
+use crate::seeds::seed32;
 use crate::sensor::Sensor;
 use crate::trajectory::{Pose, Trajectory, TrajectorySet};
 
@@ -65,11 +66,6 @@ fn uniform01(seed: u32, stream: u32, idx: u32, j: u32) -> f64 {
 pub fn gauss(seed: u32, stream: u32, idx: u32) -> f64 {
     let (u1, u2) = (uniform01(seed, stream, idx, 0), uniform01(seed, stream, idx, 1));
     (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-}
-
-/// The 32-bit seed the kernels use for a user seed.
-pub fn seed32(seed: u64) -> u32 {
-    (seed ^ (seed >> 32)) as u32
 }
 
 /// What one reverse step needs besides x_t and eps.
@@ -517,7 +513,7 @@ impl GpuSampler {
 /// and of the visibility gradient. Runs at most `max_steps` steps (all when None) and returns
 /// the wall time and the number of steps done; the CPU baseline of `bench plan`.
 pub fn sample_cpu(
-    reference: &crate::reference::unet::CandleUnet,
+    reference: &crate::model::unet::candle::CandleUnet,
     belief: &BeliefMap,
     starts: &[Pose],
     opts: &SampleOpts,
@@ -537,8 +533,9 @@ pub fn sample_cpu(
         .collect();
     let limit = max_steps.unwrap_or(steps.len()).min(steps.len());
     for (i, coefs) in steps.iter().take(limit).enumerate() {
-        let eps_tm = reference.step(&crate::kernels::unet::to_time_major(&x, k, t, c), k, t, coefs.t as f32, &enc)?;
-        let eps = crate::kernels::unet::to_channels_first(&eps_tm, k, t, c);
+        let eps_tm =
+            reference.step(&crate::model::unet::gpu::to_time_major(&x, k, t, c), k, t, coefs.t as f32, &enc)?;
+        let eps = crate::model::unet::gpu::to_channels_first(&eps_tm, k, t, c);
         let guided = opts.guidance_scale != 0.0 && i % opts.guidance_every == 0;
         let grad: Vec<f32> = if guided {
             let poses = poses_cpu(&x, &eps, k, c, t, coefs, w as f64, h as f64);

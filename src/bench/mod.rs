@@ -7,11 +7,12 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::belief::{synthetic, BeliefMap};
+use crate::belief::synthetic;
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
 use crate::kernels::nn::{Graph, NnKernels};
 use crate::kernels::visibility::{VisRequest, VisibilityKernels, VisibilityPlan};
+use crate::map::BeliefMap;
 use crate::reference;
 use crate::sensor::Sensor;
 use crate::trajectory::Pose;
@@ -77,8 +78,8 @@ fn parse_shape(s: &str) -> Result<(usize, usize, usize)> {
 }
 
 fn gemm_bench(adapter: Option<&str>, a: &GemmBenchArgs) -> Result<(String, String, Vec<GemmBenchRow>)> {
+    use crate::kernels::nn::builder::{transpose_a, Builder};
     use crate::kernels::nn::{download, scratch, upload, GemmPath};
-    use crate::kernels::unet::{transpose_a, Builder};
     if a.repeats == 0 {
         return Err(Error::invalid("--repeats", "must be at least 1"));
     }
@@ -89,7 +90,6 @@ fn gemm_bench(adapter: Option<&str>, a: &GemmBenchArgs) -> Result<(String, Strin
     let dev = candle_core::Device::Cpu;
     let ce = |e: candle_core::Error| Error::invalid("candle", e.to_string());
     let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let cfg = crate::planner::diffusion::UnetConfig::default();
     let mut out = Vec::new();
     for (rows, i, o) in shapes {
         let x: Vec<f32> = (0..rows * i).map(|_| rng.random_range(-1.0f32..1.0)).collect();
@@ -97,7 +97,7 @@ fn gemm_bench(adapter: Option<&str>, a: &GemmBenchArgs) -> Result<(String, Strin
         let wdata = if kernels.gemm == GemmPath::Direct { transpose_a(&w, &[o, i], false) } else { w.clone() };
         let mut bufs = std::collections::HashMap::new();
         bufs.insert("l.weight".to_string(), upload(&ctx, "gemm weight", &wdata));
-        let mut bl = Builder::new(&ctx, &kernels, &bufs, &cfg, 1);
+        let mut bl = Builder::new(&ctx, &kernels, &bufs, 1);
         let xb = upload(&ctx, "gemm x", &x);
         let y = scratch(&ctx, "gemm y", rows * o);
         bl.linear("l", &xb, rows, 1, [i, 0, 1], i, o, &y, [o, 0, 1], 0, 0, None);
@@ -366,9 +366,9 @@ fn print_profile(what: &str, graph: &Graph, ctx: &GpuContext, kernels: &NnKernel
 }
 
 pub fn clip_bench(adapter: Option<&str>, a: &ClipBenchArgs) -> Result<ClipBenchReport> {
-    use crate::belief::clip::{ClipConfig, ClipWeights};
-    use crate::kernels::clip::GpuClip;
-    use crate::reference::clip::CandleClip;
+    use crate::model::clip::candle::CandleClip;
+    use crate::model::clip::gpu::GpuClip;
+    use crate::model::clip::{ClipConfig, ClipWeights};
     if a.batch == 0 || (a.image != 0 && a.image < 224) {
         return Err(Error::invalid("bench clip", "--batch must be positive and --image 0 or at least 224"));
     }
@@ -402,7 +402,7 @@ pub fn clip_bench(adapter: Option<&str>, a: &ClipBenchArgs) -> Result<ClipBenchR
         // built in, so that an installed binary runs it too
         let tok_json = include_bytes!("../../assets/tokenizer/tiny_clip_tokenizer.json");
         let tok_name = std::path::Path::new("the built-in tiny_clip_tokenizer.json");
-        let tok = crate::belief::clip::ClipTokenizer::from_bytes(tok_json, tok_name, 77)?;
+        let tok = crate::model::clip::ClipTokenizer::from_bytes(tok_json, tok_name, 77)?;
         let p = BeliefParams { batch: b, ..Default::default() };
         windows = wins(n, n, p.window, p.stride).len();
         let t0 = Instant::now();
@@ -625,7 +625,7 @@ impl Against {
 /// One network evaluation of `net`: record, submit, wait.
 fn one_step(
     ctx: &GpuContext,
-    net: &crate::kernels::unet::GpuUnet,
+    net: &crate::model::unet::GpuUnet,
     kernels: &crate::kernels::nn::NnKernels,
 ) -> Result<()> {
     let mut enc = ctx.device.create_command_encoder(&Default::default());
@@ -635,9 +635,10 @@ fn one_step(
 }
 
 pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchReport> {
-    use crate::kernels::{nn::NnKernels, unet::GpuUnet};
-    use crate::planner::diffusion::{UnetConfig, Weights};
-    use crate::reference::unet::CandleUnet;
+    use crate::kernels::nn::NnKernels;
+    use crate::model::unet::candle::CandleUnet;
+    use crate::model::unet::GpuUnet;
+    use crate::model::unet::{UnetConfig, Weights};
     if a.size < 8 || a.k.contains(&0) || a.horizon == 0 || a.horizon % 8 != 0 {
         return Err(Error::invalid("bench unet", "need --size >= 8, every --k >= 1 and --horizon a multiple of 8"));
     }
@@ -743,9 +744,10 @@ pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchR
 }
 
 pub fn plan_bench(adapter: Option<&str>, a: &PlanBenchArgs) -> Result<PlanBenchReport> {
+    use crate::model::unet::candle::CandleUnet;
+    use crate::model::unet::{UnetConfig, Weights};
     use crate::planner::diffusion::sampler::sample_cpu;
-    use crate::planner::diffusion::{GpuSampler, SampleOpts, Sampler, UnetConfig, Weights};
-    use crate::reference::unet::CandleUnet;
+    use crate::planner::diffusion::{GpuSampler, SampleOpts, Sampler};
     if a.size < 8 || a.k.contains(&0) || a.horizon.iter().any(|&t| t == 0 || t % 8 != 0) {
         return Err(Error::invalid(
             "bench plan",
@@ -948,7 +950,7 @@ pub fn visibility_bench(adapter: Option<&str>, a: &VisBenchArgs) -> Result<VisBe
     let kernels = VisibilityKernels::new(&ctx)?;
     let sensor = Sensor::default();
     let belief: BeliefMap = synthetic::gaussians(a.size, a.size, 6, a.seed);
-    let bar = super::progress_bar(a.k.len() as u64, "team sizes");
+    let bar = crate::progress::bar(a.k.len() as u64, "team sizes");
     let mut rows = Vec::new();
     for &k in &a.k {
         bar.set_message(format!("K = {k}"));

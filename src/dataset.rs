@@ -11,9 +11,10 @@ use rayon::prelude::*;
 use serde::Serialize;
 use serde_json::json;
 
-use super::BeliefMap;
 use crate::error::{Error, Result};
-use crate::export::atomic_write;
+use crate::io::atomic_write;
+use crate::map::BeliefMap;
+use crate::seeds::map_seed;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
@@ -53,19 +54,6 @@ impl std::str::FromStr for Shard {
         }
         Ok(Shard { index, count })
     }
-}
-
-/// SplitMix64 step: decorrelates the per-map seeds of one run.
-fn mix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
-/// The seed of map `index` of a run seeded with `seed`.
-pub fn map_seed(seed: u64, index: usize) -> u64 {
-    mix(seed ^ mix(index as u64))
 }
 
 fn smoothstep(e0: f64, e1: f64, x: f64) -> f64 {
@@ -127,8 +115,8 @@ fn blobs(rng: &mut ChaCha8Rng, size: usize, sparse: bool) -> (Vec<f64>, serde_js
 /// A random number of sparse anisotropic Gaussians, max-combined.
 fn scattered(rng: &mut ChaCha8Rng, size: usize, few: bool) -> (Vec<f64>, serde_json::Value) {
     let n = if few { rng.random_range(2..=6) } else { rng.random_range(3..=12) };
-    let g = super::synthetic::random_gaussians(rng, size, size, n, 0.05..0.95, 0.012..0.06, 0.3..1.0);
-    (super::synthetic::gaussian_field(size, size, &g), json!({ "count": n, "gaussians": g }))
+    let g = crate::belief::synthetic::random_gaussians(rng, size, size, n, 0.05..0.95, 0.012..0.06, 0.3..1.0);
+    (crate::belief::synthetic::gaussian_field(size, size, &g), json!({ "count": n, "gaussians": g }))
 }
 
 /// One map of `kind` with its generation parameters.
@@ -232,7 +220,7 @@ fn preview(b: &BeliefMap, path: &Path) -> Result<()> {
         .ok_or_else(|| Error::invalid("preview", "bad size"))?;
     let side = 128u32.min(b.width as u32);
     let small = image::imageops::resize(&img, side, side, image::imageops::FilterType::Triangle);
-    crate::render::save_png(&image::DynamicImage::ImageLuma8(small), path)
+    crate::io::image::save_png(&image::DynamicImage::ImageLuma8(small), path)
 }
 
 /// Makes the maps of `spec` (in parallel) and writes them with their previews and the

@@ -1,4 +1,4 @@
-//! Network weights: safetensors in (f32, f16 or bf16, names = PyTorch module paths, config
+//! The UNet's weights: safetensors in (f32, f16 or bf16, names = PyTorch module paths, config
 //! in the metadata) and out, checked tensor by tensor against the configuration; and
 //! seeded random weights for benchmarks and tests.
 
@@ -11,37 +11,13 @@ use safetensors::{Dtype, SafeTensors};
 
 use super::config::UnetConfig;
 use crate::error::{Error, Result};
-
-/// One tensor, f32, row-major (PyTorch's contiguous layout).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Tensor {
-    pub shape: Vec<usize>,
-    pub data: Vec<f32>,
-}
+use crate::model::tensors::{read_tensors, Tensor};
 
 /// A complete, shape-checked set of weights for `config`.
 #[derive(Debug, Clone)]
 pub struct Weights {
     pub config: UnetConfig,
     pub tensors: BTreeMap<String, Tensor>,
-}
-
-/// Every tensor of a safetensors file as f32 (from f32, f16 or bf16), by name.
-pub fn read_tensors(bytes: &[u8], file: &str) -> Result<BTreeMap<String, Tensor>> {
-    let st =
-        SafeTensors::deserialize(bytes).map_err(|e| Error::format(file, format!("not a safetensors file: {e}")))?;
-    let mut tensors = BTreeMap::new();
-    for (name, view) in st.tensors() {
-        let raw = view.data();
-        let data: Vec<f32> = match view.dtype() {
-            Dtype::F32 => raw.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
-            Dtype::F16 => raw.chunks_exact(2).map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
-            Dtype::BF16 => raw.chunks_exact(2).map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
-            d => return Err(Error::format(file, format!("tensor {name} has dtype {d:?}; f32, f16 or bf16 expected"))),
-        };
-        tensors.insert(name, Tensor { shape: view.shape().to_vec(), data });
-    }
-    Ok(tensors)
 }
 
 impl Weights {

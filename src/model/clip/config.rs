@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::error::{Error, Result};
-use crate::planner::diffusion::Tensor;
+use crate::model::tensors::Tensor;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -199,7 +199,7 @@ impl ClipWeights {
         let bytes = std::fs::read(&st_path)
             .map_err(|e| Error::format(&st_path, format!("cannot read the CLIP weights ({e}); {CHECKPOINT_HELP}")))?;
         let file = st_path.display().to_string();
-        let raw = crate::planner::diffusion::weights::read_tensors(&bytes, &file)?;
+        let raw = crate::model::tensors::read_tensors(&bytes, &file)?;
         let mut tensors = BTreeMap::new();
         for (name, shape) in config.tensors() {
             let t = raw
@@ -269,9 +269,9 @@ impl ClipWeights {
             })
             .collect();
         let st = safetensors::serialize(views, None).map_err(|e| Error::invalid("CLIP weights", e.to_string()))?;
-        crate::export::atomic_write(&dir.join("model.safetensors"), |w| w.write_all(&st))?;
+        crate::io::atomic_write(&dir.join("model.safetensors"), |w| w.write_all(&st))?;
         let cfg = serde_json::to_string_pretty(config_json).expect("json");
-        crate::export::atomic_write(&dir.join("config.json"), |w| w.write_all(cfg.as_bytes()))
+        crate::io::atomic_write(&dir.join("config.json"), |w| w.write_all(cfg.as_bytes()))
     }
 }
 

@@ -1,16 +1,12 @@
-//! The ConditionalTemporalUnet on the GPU: weights uploaded once, the belief encoders and the
-//! key/value projection of the belief tokens recorded in a per-plan graph, and every network
-//! evaluation recorded once as a per-step graph that replays with one compute pass.
+//! The layer builder: records convolutions, norms, linear layers, attention and pooling into
+//! a [`Graph`] over weight buffers found by name. It knows no model; the networks in
+//! [`crate::model`] compose it.
 
 use std::collections::HashMap;
 
-use super::nn::{
-    download, gemm_groups, scratch, upload, GemmPath, Graph, Kernel, NnKernels, Slots, Winograd, Words, LOOP_BUDGET,
-};
 use super::winograd::Tile;
-use crate::error::{Error, Result};
+use super::{gemm_groups, scratch, GemmPath, Graph, Kernel, NnKernels, Slots, Words, LOOP_BUDGET};
 use crate::gpu::GpuContext;
-use crate::planner::diffusion::{UnetConfig, Weights};
 
 /// An activation (B, C, T) channels-first on the GPU.
 #[derive(Clone)]
@@ -25,7 +21,6 @@ pub struct Builder<'a> {
     pub ctx: &'a GpuContext,
     pub kernels: &'a NnKernels,
     pub w: &'a HashMap<String, wgpu::Buffer>,
-    pub config: &'a UnetConfig,
     pub graph: Graph,
     pub batch: usize,
     /// im2col scratch of the direct GEMM path, shared by the ops (grown on demand).
@@ -59,14 +54,12 @@ impl<'a> Builder<'a> {
         ctx: &'a GpuContext,
         kernels: &'a NnKernels,
         w: &'a HashMap<String, wgpu::Buffer>,
-        config: &'a UnetConfig,
         batch: usize,
     ) -> Self {
         Builder {
             ctx,
             kernels,
             w,
-            config,
             graph: Graph::new(ctx),
             batch,
             col: None,
@@ -313,7 +306,7 @@ impl<'a> Builder<'a> {
         w.get(name).unwrap_or_else(|| panic!("no GPU tensor {name} (weights are checked at load)"))
     }
 
-    fn act(&self, label: &str, c: usize, t: usize) -> Act {
+    pub fn act(&self, label: &str, c: usize, t: usize) -> Act {
         Act { buf: self.take(label, self.batch * c * t), c, t }
     }
 
@@ -435,10 +428,19 @@ impl<'a> Builder<'a> {
         out
     }
 
-    /// GroupNorm with affine `p`, Mish, then + time bias / FiLM from `cond` at `rtb`, + res.
-    pub fn group_norm(&mut self, p: &str, x: &Act, mish: bool, cond: Option<(&Cond, &str)>, res: Option<&Act>) -> Act {
+    /// GroupNorm of `groups` groups with affine `p`, Mish, then + time bias / FiLM from `cond`
+    /// at `rtb`, + res.
+    pub fn group_norm(
+        &mut self,
+        p: &str,
+        x: &Act,
+        groups: usize,
+        mish: bool,
+        cond: Option<(&Cond, &str)>,
+        res: Option<&Act>,
+    ) -> Act {
         let out = self.act(p, x.c, x.t);
-        let mut words = Words::default().u(0, self.batch).u(1, x.c).u(2, x.t).u(3, self.config.groups).f(4, 1e-5);
+        let mut words = Words::default().u(0, self.batch).u(1, x.c).u(2, x.t).u(3, groups).f(4, 1e-5);
         let mut flags = mish as usize | (res.is_some() as usize) << 3;
         if let Some((c, rtb)) = cond {
             let off = c.offsets[rtb];
@@ -455,46 +457,13 @@ impl<'a> Builder<'a> {
             extra: cond.map(|c| &c.0.buf),
         };
         // CPU adapters: the barrier-free kernel, where its loops stay under llvmpipe's cap
-        let n = x.c / self.config.groups * x.t;
+        let n = x.c / groups * x.t;
         if self.kernels.gemm == GemmPath::Direct && 3 * n + x.c < LOOP_BUDGET {
-            let grid = [Kernel::GroupNormRows.groups(self.batch * self.config.groups), 1, 1];
+            let grid = [Kernel::GroupNormRows.groups(self.batch * groups), 1, 1];
             self.graph.push(self.ctx, self.kernels, Kernel::GroupNormRows, p, words, slots, &out.buf, grid);
         } else {
-            let groups = [self.config.groups as u32, self.batch as u32, 1];
+            let groups = [groups as u32, self.batch as u32, 1];
             self.graph.push(self.ctx, self.kernels, Kernel::GroupNorm, p, words, slots, &out.buf, groups);
-        }
-        out
-    }
-
-    /// Conv1dBlock: conv k (pad k/2) -> GroupNorm -> Mish (+ epilogues).
-    pub fn conv_block(
-        &mut self,
-        p: &str,
-        x: &Act,
-        x2: Option<&Act>,
-        cout: usize,
-        cond: Option<(&Cond, &str)>,
-        res: Option<&Act>,
-    ) -> Act {
-        let h = self.conv1d(&format!("{p}.block.0"), x, x2, cout, 5, 1, 2, true, false, None);
-        let out = self.group_norm(&format!("{p}.block.2"), &h, true, cond, res);
-        self.release(h);
-        out
-    }
-
-    /// ResidualTemporalBlock `p` on concat(x, x2).
-    pub fn rtb(&mut self, p: &str, x: &Act, x2: Option<&Act>, cout: usize, cond: &Cond) -> Act {
-        let h = self.conv_block(&format!("{p}.block1"), x, x2, cout, Some((cond, p)), None);
-        let cin = x.c + x2.map_or(0, |a| a.c);
-        let res = if cin != cout {
-            Some(self.conv1d(&format!("{p}.residual"), x, x2, cout, 1, 1, 0, true, false, None))
-        } else {
-            None
-        };
-        let out = self.conv_block(&format!("{p}.block2"), &h, None, cout, None, Some(res.as_ref().unwrap_or(x)));
-        self.release(h);
-        if let Some(r) = res {
-            self.release(r);
         }
         out
     }
@@ -560,9 +529,8 @@ impl<'a> Builder<'a> {
         out
     }
 
-    /// LinearAttention `p` (to_qkv, core, to_out), + res when given.
-    pub fn linear_attention(&mut self, p: &str, x: &Act, res: Option<&Act>) -> Act {
-        let (heads, dh) = (self.config.attn_heads, self.config.attn_dim_head);
+    /// LinearAttention `p` of `heads` x `dh` (to_qkv, core, to_out), + res when given.
+    pub fn linear_attention(&mut self, p: &str, x: &Act, heads: usize, dh: usize, res: Option<&Act>) -> Act {
         let hidden = heads * dh;
         let qkv = self.conv1d(&format!("{p}.to_qkv"), x, None, 3 * hidden, 1, 1, 0, false, false, None);
         let core = self.act(&format!("{p}.core"), hidden, x.t);
@@ -583,14 +551,6 @@ impl<'a> Builder<'a> {
         self.release(qkv);
         let out = self.conv1d(&format!("{p}.to_out"), &core, None, x.c, 1, 1, 0, true, false, res);
         self.release(core);
-        out
-    }
-
-    /// Residual(PreNorm(LinearAttention)) named `p`.
-    pub fn attn_block(&mut self, p: &str, x: &Act) -> Act {
-        let n = self.layer_norm(&format!("{p}.fn.norm"), x);
-        let out = self.linear_attention(&format!("{p}.fn.fn"), &n, Some(x));
-        self.release(n);
         out
     }
 
@@ -773,67 +733,6 @@ impl<'a> Builder<'a> {
         self.graph.push(self.ctx, self.kernels, kernel, label, words, slots, out, grid);
         true
     }
-
-    /// Cross-attention of x (B, mid, T) over kv (N, 2 inner); returns x + attention.
-    pub fn cross_attention(&mut self, x: &Act, kv: &wgpu::Buffer, n_tok: usize) -> Act {
-        let (heads, dh) = (self.config.cross_heads, self.config.cross_dim_head);
-        let inner = heads * dh;
-        let (c, t, b) = (x.c, x.t, self.batch);
-        let q = self.act("xattn q", t * inner, 1);
-        self.linear(
-            "mid_cross_attn.to_q",
-            &x.buf,
-            b * t,
-            t,
-            [c * t, 1, t],
-            c,
-            inner,
-            &q.buf,
-            [t * inner, inner, 1],
-            0,
-            0,
-            None,
-        );
-        let o = self.act("xattn o", t * inner, 1);
-        let rows = AttnRows {
-            rows: b * t,
-            keys: n_tok,
-            heads,
-            dh,
-            q_stride: inner,
-            kv_stride: 2 * inner,
-            k_off: 0,
-            v_off: inner,
-            seq: b * t,
-            kv_per_batch: 0,
-            causal: false,
-        };
-        if !self.attention_rows("mid_cross_attn", &rows, &q.buf, kv, &o.buf) {
-            // GPUs: the workgroup-per-row kernel
-            let words = Words::default().u(0, b * t).u(1, n_tok).u(2, heads).u(3, dh).f(4, (dh as f64).powf(-0.5));
-            let slots = Slots { src: Some(&q.buf), src2: Some(kv), ..Default::default() };
-            let grid = [(b * t) as u32, heads as u32, 1];
-            self.graph.push(self.ctx, self.kernels, Kernel::CrossAttn, "mid_cross_attn", words, slots, &o.buf, grid);
-        }
-        self.release(q);
-        let out = self.act("xattn out", c, t);
-        self.linear(
-            "mid_cross_attn.to_out",
-            &o.buf,
-            b * t,
-            t,
-            [t * inner, inner, 1],
-            inner,
-            c,
-            &out.buf,
-            [c * t, 1, t],
-            0,
-            1,
-            Some(&x.buf),
-        );
-        self.release(o);
-        out
-    }
 }
 
 /// Shape of one nn_attn_rows dispatch (see shaders/nn_attn_rows.wgsl): `rows` query rows of
@@ -851,132 +750,6 @@ pub struct AttnRows {
     pub seq: usize,
     pub kv_per_batch: usize,
     pub causal: bool,
-}
-
-/// Which forms of the block convolutions' weights [`upload_weights`] makes on the direct path:
-/// the plain A^T and the Winograd filters `{weight}#wino4` and `#wino3` of every one (`All`,
-/// for callers that pick per call), or for a network of `batch` x `horizon` only the form its
-/// [`Builder::conv1d`] takes at each block's length under `mode`.
-#[derive(Debug, Clone, Copy)]
-pub enum BlockForms {
-    All,
-    Network { batch: usize, horizon: usize, mode: Winograd },
-}
-
-/// The sequence length a block convolution of the network runs at, by its name: level l of
-/// `downs` and `ups` u (at level levels - 1 - u) at horizon / 2^l, the middle at the deepest
-/// level, `final` at the horizon.
-fn block_length(name: &str, horizon: usize, levels: usize) -> Option<usize> {
-    let index = |rest: &str| rest.split('.').next().and_then(|i| i.parse::<usize>().ok());
-    let level = if let Some(rest) = name.strip_prefix("downs.") {
-        index(rest)?
-    } else if let Some(rest) = name.strip_prefix("ups.") {
-        (levels - 1).checked_sub(index(rest)?)?
-    } else if name.starts_with("mid") {
-        levels - 1
-    } else if name.starts_with("final.") {
-        0
-    } else {
-        return None;
-    };
-    Some(horizon >> level)
-}
-
-/// Uploads every tensor (f32) and the fused conditioning matrix `cond.weight`/`cond.bias`:
-/// returns the buffers by name, each block's row offset in `cond` and its row count.
-pub fn upload_weights(
-    ctx: &GpuContext,
-    w: &Weights,
-    gemm: GemmPath,
-    blocks: BlockForms,
-) -> Result<(HashMap<String, wgpu::Buffer>, HashMap<String, usize>, usize)> {
-    let cfg = &w.config;
-    let mut bufs = HashMap::new();
-    let too_big = w.tensors.iter().find(|(_, t)| (t.data.len() * 4) as u64 > ctx.max_binding());
-    if let Some((n, _)) = too_big {
-        return Err(Error::invalid(
-            "weights",
-            format!("tensor {n} is larger than one GPU binding ({} bytes)", ctx.max_binding()),
-        ));
-    }
-    ctx.scoped("uploading network weights", || {
-        for (n, t) in &w.tensors {
-            let data = if gemm == GemmPath::Direct && is_matrix(n, &t.shape) {
-                let transposed = n.starts_with("ups.") && n.ends_with(".3.conv.weight");
-                if !transposed && t.shape.len() == 3 && t.shape[2] == super::winograd::R {
-                    // the block convolutions, which this path may run by Winograd
-                    let (tiles, plain) = match blocks {
-                        BlockForms::All => (vec![Tile::F4, Tile::F3], true),
-                        BlockForms::Network { batch, horizon, mode } => {
-                            let t = block_length(n, horizon, cfg.dim_mults.len()).unwrap_or(horizon);
-                            let tile = mode.tile(batch, t);
-                            (tile.into_iter().collect(), tile.is_none())
-                        }
-                    };
-                    for &tile in &tiles {
-                        let name = format!("{n}{}", tile.suffix());
-                        bufs.insert(name.clone(), upload(ctx, &name, &winograd_a(tile, &t.data, &t.shape)));
-                    }
-                    if !plain {
-                        continue;
-                    }
-                }
-                if transposed && t.shape[2] == 4 {
-                    // Upsample1d, which this path runs by output parity only
-                    for ((phase, _), taps) in UPSAMPLE_PHASES {
-                        let name = format!("{n}#{phase}");
-                        let a = upload(ctx, &name, &phase_a(&t.data, &t.shape, taps));
-                        bufs.insert(name, a);
-                    }
-                    continue;
-                }
-                transpose_a(&t.data, &t.shape, transposed)
-            } else {
-                t.data.clone()
-            };
-            bufs.insert(n.clone(), upload(ctx, n, &data));
-        }
-    })?;
-    // Every block's time bias (Linear on emb) and FiLM (Linear on Mish(emb)) as one matrix over
-    // [emb, mish(emb)]: rows (out time rows, 2 out film rows) per block, zero-padded halves.
-    let td = cfg.time_dim;
-    let rtbs: Vec<(String, usize)> = w
-        .tensors
-        .iter()
-        .filter(|(n, _)| n.ends_with(".time_mlp.weight"))
-        .map(|(n, t)| (n.trim_end_matches(".time_mlp.weight").to_string(), t.shape[0]))
-        .collect();
-    let rows: usize = rtbs.iter().map(|(_, o)| 3 * o).sum();
-    let mut m = vec![0f32; rows * 2 * td];
-    let mut b = vec![0f32; rows];
-    let mut offsets = HashMap::new();
-    let mut r = 0;
-    for (p, o) in &rtbs {
-        offsets.insert(p.clone(), r);
-        let tw = w.get(&format!("{p}.time_mlp.weight"));
-        let tb = w.get(&format!("{p}.time_mlp.bias"));
-        let fw = w.get(&format!("{p}.film.net.1.weight"));
-        let fb = w.get(&format!("{p}.film.net.1.bias"));
-        for i in 0..*o {
-            m[(r + i) * 2 * td..(r + i) * 2 * td + td].copy_from_slice(&tw.data[i * td..(i + 1) * td]);
-            b[r + i] = tb.data[i];
-        }
-        for i in 0..2 * o {
-            let row = r + o + i;
-            m[row * 2 * td + td..(row + 1) * 2 * td].copy_from_slice(&fw.data[i * td..(i + 1) * td]);
-            b[row] = fb.data[i];
-        }
-        r += 3 * o;
-    }
-    let m = if gemm == GemmPath::Direct { transpose_a(&m, &[rows, 2 * td], false) } else { m };
-    bufs.insert("cond.weight".into(), upload(ctx, "cond.weight", &m));
-    bufs.insert("cond.bias".into(), upload(ctx, "cond.bias", &b));
-    Ok((bufs, offsets, rows))
-}
-
-/// Weights that are the A operand of a GEMM (conv and linear weights, not norm vectors).
-fn is_matrix(name: &str, shape: &[usize]) -> bool {
-    name.ends_with(".weight") && shape.len() >= 2
 }
 
 /// A operand of nn_gemm: A^T (Kd x M) in the 32-column panels of gemm_direct.wgsl (M padded
@@ -1005,11 +778,11 @@ pub fn transpose_a(w: &[f32], shape: &[usize], conv_transposed: bool) -> Vec<f32
 /// x[u - 1], x[u] with taps 3, 1; odd: x[u], x[u + 1] with taps 2, 0). Each phase's A^T is
 /// uploaded as "{weight}#{phase}", so the direct path multiplies by the 2 taps that meet each
 /// output instead of im2col's 4 rows of which 2 are zeros. (phase, pad_p), taps.
-const UPSAMPLE_PHASES: [((usize, usize), [usize; 2]); 2] = [((0, 1), [3, 1]), ((1, 0), [2, 0])];
+pub const UPSAMPLE_PHASES: [((usize, usize), [usize; 2]); 2] = [((0, 1), [3, 1]), ((1, 0), [2, 0])];
 
 /// A^T (panels) of one phase of a ConvTranspose1d weight (Cin, Cout, K): row kk = ci 2 + a holds
 /// w[ci, m, taps[a]].
-fn phase_a(w: &[f32], shape: &[usize], taps: [usize; 2]) -> Vec<f32> {
+pub fn phase_a(w: &[f32], shape: &[usize], taps: [usize; 2]) -> Vec<f32> {
     let (cin, m, k) = (shape[0], shape[1], shape[2]);
     let kd = 2 * cin;
     let mut out = vec![0f32; kd * m.div_ceil(PANEL) * PANEL];
@@ -1024,7 +797,7 @@ fn phase_a(w: &[f32], shape: &[usize], taps: [usize; 2]) -> Vec<f32> {
 /// A^T (panels, Cin x Cout each) of the transformed filters U_p of a Conv1d weight (Cout,
 /// Cin, 5), one point after another: the A operands of the batched GEMM of
 /// [`Builder::conv1d_winograd`].
-fn winograd_a(tile: Tile, w: &[f32], shape: &[usize]) -> Vec<f32> {
+pub fn winograd_a(tile: Tile, w: &[f32], shape: &[usize]) -> Vec<f32> {
     let (cout, cin) = (shape[0], shape[1]);
     let u = super::winograd::filter(tile, w, cout, cin);
     u.chunks(cout * cin).flat_map(|up| transpose_a(up, &[cout, cin], false)).collect()
@@ -1038,350 +811,4 @@ pub const PANEL: usize = 4 * crate::gpu::shaders::consts::panel::PANEL as usize;
 /// panels of 32 columns follow each other, each row-major.
 pub fn panel_at(j: usize, kk: usize, kd: usize) -> usize {
     (j / PANEL) * kd * PANEL + kk * PANEL + j % PANEL
-}
-
-/// The network for a batch of `batch` samples of `horizon` poses over an H x W belief.
-pub struct GpuUnet {
-    pub config: UnetConfig,
-    pub batch: usize,
-    pub horizon: usize,
-    pub height: usize,
-    pub width: usize,
-    /// Per plan: belief -> belief embedding and token keys/values, then `cond_table`.
-    pub encode: Graph,
-    /// Per step: x (+ the step's row of `cond_table`) -> eps.
-    pub step: Graph,
-    /// Per plan (after the encoders, in `encode`): the conditioning rows of every diffusion
-    /// step (n_timesteps x `cond_rows`), as they depend only on the step and the belief.
-    cond_table: wgpu::Buffer,
-    /// The conditioning of the next evaluation: one row, shared by the batch.
-    cond: wgpu::Buffer,
-    cond_rows: usize,
-    /// Diffusion step of the next evaluation (its row of `cond_table`).
-    step_k: std::cell::Cell<usize>,
-    pub belief: wgpu::Buffer,
-    /// Input sample (B, C, T) channels-first.
-    pub x: wgpu::Buffer,
-    /// Predicted noise (B, C, T) channels-first.
-    pub eps: wgpu::Buffer,
-    /// Bytes of the per-step graph's scratch buffers (activations, im2col), and (see
-    /// [`Builder::act_bytes`]) of all the activations it writes as if none shared a buffer,
-    /// against the buffers that hold them.
-    pub step_scratch_bytes: u64,
-    pub step_act_bytes: (u64, u64),
-    _weights: HashMap<String, wgpu::Buffer>,
-}
-
-impl GpuUnet {
-    pub fn new(
-        ctx: &GpuContext,
-        kernels: &NnKernels,
-        w: &Weights,
-        batch: usize,
-        horizon: usize,
-        height: usize,
-        width: usize,
-    ) -> Result<Self> {
-        let cfg = w.config.clone();
-        if batch == 0 {
-            return Err(Error::invalid("--k", "the batch needs at least one trajectory"));
-        }
-        let div = 1usize << cfg.n_down();
-        if horizon == 0 || horizon % div != 0 {
-            return Err(Error::invalid("--horizon", format!("{horizon} is not a positive multiple of {div}")));
-        }
-        if height < 2 || width < 2 {
-            return Err(Error::invalid("belief", "the map must be at least 2 x 2"));
-        }
-        for (what, dh) in [("attn_dim_head", cfg.attn_dim_head), ("cross_dim_head", cfg.cross_dim_head)] {
-            if dh > 32 || 64 % dh != 0 {
-                return Err(Error::invalid(
-                    "network config",
-                    format!("{what} = {dh}: the kernels need a divisor of 32"),
-                ));
-            }
-        }
-        let tokens = cfg.token_grid * cfg.token_grid;
-        if tokens > 2048 {
-            return Err(Error::invalid("network config", format!("{tokens} belief tokens; at most 2048")));
-        }
-        let forms = BlockForms::Network { batch, horizon, mode: kernels.winograd };
-        let (wbufs, offsets, cond_rows) = upload_weights(ctx, w, kernels.gemm, forms)?;
-        let td = cfg.time_dim;
-        let bd = cfg.belief_dim;
-        let (b, t) = (batch, horizon);
-        // one conditioning row per diffusion step: the time embedding of the step and the
-        // belief embedding, through time_mlp, context_proj and every block's time_mlp / FiLM
-        let steps = cfg.n_timesteps;
-        let belief = scratch(ctx, "belief", height * width);
-        let ctxin = scratch(ctx, "ctxin", steps * (td + bd));
-        let kv = scratch(ctx, "kv", tokens * 2 * cfg.cross_heads * cfg.cross_dim_head);
-
-        // ---- per-plan encoders ----
-        let mut eb = Builder::new(ctx, kernels, &wbufs, &cfg, 1);
-        let (mut h, mut hh, mut ww, mut c) = (belief.clone(), height, width, 1);
-        for (i, &co) in cfg.belief_channels.iter().enumerate() {
-            let (o, a, bb) = eb.conv2d_mish(&format!("belief_encoder.net.{}", 2 * i), &h, c, hh, ww, co);
-            (h, hh, ww, c) = (o, a, bb, co);
-        }
-        let pooled = eb.pool("belief pool", &h, c, hh, ww, 1, false);
-        // the same embedding for every step's row (x row stride 0), into ctxin[:, td..]
-        eb.linear("belief_encoder.net.8", &pooled, steps, 1, [0, 0, 1], c, bd, &ctxin, [td + bd, 0, 1], td, 1, None);
-        let (mut h, mut hh, mut ww, mut c) = (belief.clone(), height, width, 1);
-        let chans: Vec<usize> = cfg.token_channels.iter().copied().chain(std::iter::once(cfg.mid_dim())).collect();
-        for (i, &co) in chans.iter().enumerate() {
-            let (o, a, bb) = eb.conv2d_mish(&format!("belief_token_encoder.conv.{}", 2 * i), &h, c, hh, ww, co);
-            (h, hh, ww, c) = (o, a, bb, co);
-        }
-        let g = cfg.token_grid;
-        let toks = eb.pool("token pool", &h, c, hh, ww, g, true);
-        let inner = cfg.cross_heads * cfg.cross_dim_head;
-        eb.linear(
-            "mid_cross_attn.to_kv",
-            &toks,
-            tokens,
-            1,
-            [c, 0, 1],
-            c,
-            2 * inner,
-            &kv,
-            [2 * inner, 0, 1],
-            0,
-            0,
-            None,
-        );
-        // the conditioning table: row k for diffusion step k
-        let te = scratch(ctx, "time emb", steps * td);
-        eb.graph.push(
-            ctx,
-            kernels,
-            Kernel::TimeEmb,
-            "time emb",
-            Words::default().u(0, steps).u(1, td).f(2, 0.0).f(3, 1.0),
-            Slots::default(),
-            &te,
-            [Kernel::TimeEmb.groups(steps * td), 1, 1],
-        );
-        let h1 = scratch(ctx, "time hidden", steps * 4 * td);
-        let s = steps;
-        eb.linear("time_mlp.1", &te, s, 1, [td, 0, 1], td, 4 * td, &h1, [4 * td, 0, 1], 0, 1 | 4, None);
-        eb.linear("time_mlp.3", &h1, s, 1, [4 * td, 0, 1], 4 * td, td, &ctxin, [td + bd, 0, 1], 0, 1, None);
-        let emb2 = scratch(ctx, "emb, mish(emb)", steps * 2 * td);
-        eb.linear("context_proj", &ctxin, s, 1, [td + bd, 0, 1], td + bd, td, &emb2, [2 * td, 0, 1], 0, 1, None);
-        eb.linear("context_proj", &ctxin, s, 1, [td + bd, 0, 1], td + bd, td, &emb2, [2 * td, 0, 1], td, 1 | 4, None);
-        let cond_table = scratch(ctx, "cond table", steps * cond_rows);
-        eb.linear("cond", &emb2, s, 1, [2 * td, 0, 1], 2 * td, cond_rows, &cond_table, [cond_rows, 0, 1], 0, 1, None);
-        let encode = eb.graph;
-
-        // ---- per-step network ----
-        let mut sb = Builder::new(ctx, kernels, &wbufs, &cfg, b);
-        // the step's row of the table, copied in by `record`, serves every batch row
-        let cond = Cond { buf: scratch(ctx, "cond", cond_rows), row_stride: 0, offsets };
-
-        let x = Act { buf: scratch(ctx, "x", b * cfg.transition_dim * t), c: cfg.transition_dim, t };
-        let dims = cfg.dims();
-        let levels = dims.len() - 1;
-        // each activation is released once the last op that reads it is recorded, so later
-        // layers reuse its buffer; `kept` marks an h that must outlive its replacement (the
-        // input x, and each skip until ups reads it)
-        let mut h = x.clone();
-        let mut kept = true;
-        let advance = |sb: &Builder, h: &mut Act, kept: &mut bool, next: Act| {
-            let old = std::mem::replace(h, next);
-            if !std::mem::replace(kept, false) {
-                sb.release(old);
-            }
-        };
-        let mut skips = Vec::new();
-        for l in 0..levels {
-            let o = dims[l + 1];
-            let n = sb.rtb(&format!("downs.{l}.0"), &h, None, o, &cond);
-            advance(&sb, &mut h, &mut kept, n);
-            let n = sb.rtb(&format!("downs.{l}.1"), &h, None, o, &cond);
-            advance(&sb, &mut h, &mut kept, n);
-            let n = sb.attn_block(&format!("downs.{l}.2"), &h);
-            advance(&sb, &mut h, &mut kept, n);
-            // the level-0 skip is never read: only levels 1.. are concatenated on the way up
-            if l > 0 {
-                skips.push(h.clone());
-                kept = true;
-            }
-            if l + 1 < levels {
-                let n = sb.conv1d(&format!("downs.{l}.3.conv"), &h, None, o, 3, 2, 1, true, false, None);
-                advance(&sb, &mut h, &mut kept, n);
-            }
-        }
-        let mid = cfg.mid_dim();
-        let n = sb.rtb("mid1", &h, None, mid, &cond);
-        advance(&sb, &mut h, &mut kept, n);
-        let n = sb.cross_attention(&h, &kv, tokens);
-        advance(&sb, &mut h, &mut kept, n);
-        let n = sb.attn_block("mid_attn", &h);
-        advance(&sb, &mut h, &mut kept, n);
-        let n = sb.rtb("mid2", &h, None, mid, &cond);
-        advance(&sb, &mut h, &mut kept, n);
-        for (u, l) in (1..levels).rev().enumerate() {
-            let i = dims[l];
-            let skip = skips.pop().expect("one skip per level below the top");
-            let n = sb.rtb(&format!("ups.{u}.0"), &h, Some(&skip), i, &cond);
-            advance(&sb, &mut h, &mut kept, n);
-            sb.release(skip);
-            let n = sb.rtb(&format!("ups.{u}.1"), &h, None, i, &cond);
-            advance(&sb, &mut h, &mut kept, n);
-            let n = sb.attn_block(&format!("ups.{u}.2"), &h);
-            advance(&sb, &mut h, &mut kept, n);
-            let n = sb.conv1d(&format!("ups.{u}.3.conv"), &h, None, i, 4, 2, 1, true, true, None);
-            advance(&sb, &mut h, &mut kept, n);
-        }
-        let n = sb.conv_block("final.0", &h, None, cfg.dim, None, None);
-        advance(&sb, &mut h, &mut kept, n);
-        let eps = sb.conv1d("final.1", &h, None, cfg.transition_dim, 1, 1, 0, true, false, None);
-        sb.release(h);
-        let (step_scratch_bytes, step_act_bytes) = (sb.scratch_bytes(), sb.act_bytes());
-        tracing::debug!(step_scratch_bytes, ?step_act_bytes, "per-step buffers");
-        ctx.check()?;
-        Ok(GpuUnet {
-            config: w.config.clone(),
-            batch: b,
-            horizon: t,
-            height,
-            width,
-            encode,
-            step: sb.graph,
-            cond_table,
-            cond: cond.buf,
-            cond_rows,
-            step_k: Default::default(),
-            belief,
-            x: x.buf,
-            eps: eps.buf,
-            step_scratch_bytes,
-            step_act_bytes,
-            _weights: wbufs,
-        })
-    }
-
-    /// Uploads the belief (NaN as 0) and runs the encoders; once per plan.
-    pub fn set_belief(&self, ctx: &GpuContext, kernels: &NnKernels, belief: &[f32]) -> Result<()> {
-        if belief.len() != self.height * self.width {
-            return Err(Error::invalid(
-                "belief",
-                format!("{} cells given, the network was built for {}", belief.len(), self.height * self.width),
-            ));
-        }
-        let clean: Vec<f32> = belief.iter().map(|v| if v.is_finite() { *v } else { 0.0 }).collect();
-        ctx.queue.write_buffer(&self.belief, 0, bytemuck::cast_slice(&clean));
-        ctx.scoped("belief encoders", || {
-            let mut enc = ctx.device.create_command_encoder(&Default::default());
-            self.encode.record(kernels, &mut enc, 0..self.encode.ops.len());
-            ctx.queue.submit([enc.finish()]);
-        })
-    }
-
-    /// Sets the diffusion step of the next evaluation (0 = least noisy, below n_timesteps).
-    pub fn set_step(&self, k: usize) -> Result<()> {
-        if k >= self.config.n_timesteps {
-            return Err(Error::invalid(
-                "step",
-                format!("{k} is beyond the network's {} diffusion steps", self.config.n_timesteps),
-            ));
-        }
-        self.step_k.set(k);
-        Ok(())
-    }
-
-    /// Records one network evaluation (x -> eps) into `enc`: the step's conditioning row, then
-    /// the network.
-    pub fn record(&self, kernels: &NnKernels, enc: &mut wgpu::CommandEncoder) {
-        let row = (self.cond_rows * 4) as u64;
-        enc.copy_buffer_to_buffer(&self.cond_table, self.step_k.get() as u64 * row, &self.cond, 0, row);
-        self.step.record(kernels, enc, 0..self.step.ops.len());
-    }
-
-    /// One evaluation on a (B, T, C) sample at step k (tests, `denoise`): uploads, runs, reads back
-    /// (B, T, C).
-    pub fn denoise(&self, ctx: &GpuContext, kernels: &NnKernels, sample: &[f32], k: usize) -> Result<Vec<f32>> {
-        let (b, t, c) = (self.batch, self.horizon, self.config.transition_dim);
-        if sample.len() != b * t * c {
-            return Err(Error::invalid("sample", format!("{} values given, ({b}, {t}, {c}) expected", sample.len())));
-        }
-        ctx.queue.write_buffer(&self.x, 0, bytemuck::cast_slice(&to_channels_first(sample, b, t, c)));
-        self.set_step(k)?;
-        ctx.scoped("network evaluation", || {
-            let mut enc = ctx.device.create_command_encoder(&Default::default());
-            self.record(kernels, &mut enc);
-            ctx.queue.submit([enc.finish()]);
-        })?;
-        let out = download(ctx, &self.eps, b * c * t)?;
-        Ok(to_time_major(&out, b, t, c))
-    }
-
-    /// FLOPs of one evaluation (2 per multiply-add) of the convolutions, projections and
-    /// attention products, the terms that dominate; for the FLOP/s of `bench unet`. The
-    /// convolutions count as direct sums, also where the direct path runs them by Winograd
-    /// (2.5x fewer multiply-adds), so its FLOP/s is an effective rate.
-    pub fn flops_per_step(&self) -> f64 {
-        let cfg = &self.config;
-        let dims = cfg.dims();
-        let (b, mut t) = (self.batch as f64, self.horizon as f64);
-        let conv = |ci: usize, co: usize, k: usize, t: f64| 2.0 * (ci * co * k) as f64 * t;
-        let hidden = cfg.attn_heads * cfg.attn_dim_head;
-        let attn = |c: usize, t: f64| {
-            conv(c, 3 * hidden, 1, t) + conv(hidden, c, 1, t) + 4.0 * (hidden * cfg.attn_dim_head) as f64 * t
-        };
-        let rtb = |ci: usize, co: usize, t: f64| {
-            conv(ci, co, 5, t) + conv(co, co, 5, t) + if ci != co { conv(ci, co, 1, t) } else { 0.0 }
-        };
-        let mut f = 0.0;
-        let levels = dims.len() - 1;
-        for l in 0..levels {
-            let (i, o) = (dims[l], dims[l + 1]);
-            f += rtb(i, o, t) + rtb(o, o, t) + attn(o, t);
-            if l + 1 < levels {
-                t /= 2.0;
-                f += conv(o, o, 3, t);
-            }
-        }
-        let mid = cfg.mid_dim();
-        let inner = cfg.cross_heads * cfg.cross_dim_head;
-        let ntok = (cfg.token_grid * cfg.token_grid) as f64;
-        f += 2.0 * rtb(mid, mid, t)
-            + attn(mid, t)
-            + 2.0 * (mid * inner) as f64 * t * 2.0
-            + 4.0 * ntok * inner as f64 * t;
-        for l in (1..levels).rev() {
-            let (i, o) = (dims[l], dims[l + 1]);
-            f += rtb(2 * o, i, t) + rtb(i, i, t) + attn(i, t);
-            f += conv(i, i, 4, 2.0 * t) / 2.0;
-            t *= 2.0;
-        }
-        f += conv(cfg.dim, cfg.dim, 5, t) + conv(cfg.dim, cfg.transition_dim, 1, t);
-        f * b
-    }
-}
-
-/// (B, T, C) -> (B, C, T).
-pub fn to_channels_first(x: &[f32], b: usize, t: usize, c: usize) -> Vec<f32> {
-    let mut out = vec![0f32; x.len()];
-    for bi in 0..b {
-        for ti in 0..t {
-            for ci in 0..c {
-                out[(bi * c + ci) * t + ti] = x[(bi * t + ti) * c + ci];
-            }
-        }
-    }
-    out
-}
-
-/// (B, C, T) -> (B, T, C).
-pub fn to_time_major(x: &[f32], b: usize, t: usize, c: usize) -> Vec<f32> {
-    let mut out = vec![0f32; x.len()];
-    for bi in 0..b {
-        for ci in 0..c {
-            for ti in 0..t {
-                out[(bi * t + ti) * c + ci] = x[(bi * c + ci) * t + ti];
-            }
-        }
-    }
-    out
 }

@@ -1,5 +1,4 @@
-//! Output files: every writer goes through [`atomic_write`], so a failed run leaves no
-//! partial file behind.
+//! Atomic file writes: a temporary file beside the target, renamed into place.
 
 use std::io::Write;
 use std::path::Path;

@@ -2,6 +2,9 @@
 //! group layout for all of them, a recorded list of dispatches ([`Graph`]) that replays
 //! with one compute pass, and the parameter words of each layer.
 
+pub mod builder;
+pub mod winograd;
+
 use crate::error::{Error, Result};
 use crate::gpu::{storage_buffer, GpuContext};
 
@@ -193,7 +196,7 @@ pub struct NnKernels {
 
 /// Which block convolutions (Conv1d K 5, stride 1, pad 2) the direct path runs by Winograd
 /// (src/kernels/winograd.rs): `Auto` those where it does less GEMM work than im2col, by the
-/// tile that fills panels best ([`super::winograd::choose`]; not at small batches of short
+/// tile that fills panels best ([`winograd::choose`]; not at small batches of short
 /// sequences); `Always` all, by the best tile; `Never` none; `F4` / `F3` all, by that tile
 /// (tests run each). `DIFFIPPO_WINOGRAD=auto|always|never|f4|f3` overrides the choice.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -209,8 +212,8 @@ pub const WINOGRAD_ENV: &str = "DIFFIPPO_WINOGRAD";
 
 impl Winograd {
     /// The tile a block convolution over `t` steps of a batch of `batch` runs by, if any.
-    pub fn tile(self, batch: usize, t: usize) -> Option<super::winograd::Tile> {
-        use super::winograd::{best, choose, Tile};
+    pub fn tile(self, batch: usize, t: usize) -> Option<winograd::Tile> {
+        use winograd::{best, choose, Tile};
         match self {
             Winograd::Auto => choose(batch, t),
             Winograd::Always => Some(best(batch, t)),

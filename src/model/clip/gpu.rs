@@ -3,12 +3,12 @@
 
 use std::collections::HashMap;
 
-use super::nn::{download, upload, GemmPath, Graph, Kernel, NnKernels, Slots, Words};
-use super::unet::{transpose_a, AttnRows, Builder};
-use crate::belief::clip::{Act, ClipWeights};
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
-use crate::planner::diffusion::{Tensor, UnetConfig};
+use crate::kernels::nn::builder::{transpose_a, AttnRows, Builder};
+use crate::kernels::nn::{download, upload, GemmPath, Graph, Kernel, NnKernels, Slots, Words};
+use crate::model::clip::{Act, ClipWeights};
+use crate::model::tensors::Tensor;
 
 /// Uploads the CLIP tensors: GEMM weights transposed for the direct path, the patch embedding
 /// always as a GEMM operand (it runs through im2col on every path), and each layer's q, k and
@@ -272,8 +272,7 @@ impl GpuClip {
     pub fn vision(&self, ctx: &GpuContext, batch: usize) -> Result<Tower> {
         let cfg = &self.weights.config;
         let v = &cfg.vision_config;
-        let dummy = UnetConfig::default();
-        let mut bl = Builder::new(ctx, &self.kernels, &self.bufs, &dummy, batch);
+        let mut bl = Builder::new(ctx, &self.kernels, &self.bufs, batch);
         let (d, s, p, c) = (v.hidden_size, v.image_size, v.patch_size, v.num_channels);
         let np = cfg.num_patches();
         let seq = np + 1;
@@ -370,8 +369,7 @@ impl GpuClip {
                 format!("{seq} tokens; the model takes 1 to {}", t.max_position_embeddings),
             ));
         }
-        let dummy = UnetConfig::default();
-        let mut bl = Builder::new(ctx, &self.kernels, &self.bufs, &dummy, batch);
+        let mut bl = Builder::new(ctx, &self.kernels, &self.bufs, batch);
         let d = t.hidden_size;
         let ids = bl.scratch("token ids", batch * seq);
         let x = bl.scratch("embeddings", batch * seq * d);
@@ -538,7 +536,7 @@ impl GpuClip {
         let idx: Vec<f32> = ids
             .chunks(tower.seq)
             .enumerate()
-            .map(|(b, row)| (b * tower.seq + crate::belief::clip::pooled_position(row)) as f32)
+            .map(|(b, row)| (b * tower.seq + crate::model::clip::pooled_position(row)) as f32)
             .collect();
         ctx.queue.write_buffer(&tower.pool_idx, 0, bytemuck::cast_slice(&idx));
         self.run(ctx, tower)

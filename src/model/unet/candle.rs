@@ -5,7 +5,7 @@
 use candle_core::{DType, Device, Tensor, D};
 
 use crate::error::{Error, Result};
-use crate::planner::diffusion::{UnetConfig, Weights};
+use crate::model::unet::{UnetConfig, Weights};
 
 fn ce(e: candle_core::Error) -> Error {
     Error::invalid("candle reference", e.to_string())

@@ -4,8 +4,8 @@
 use candle_core::{DType, Device, Tensor};
 use candle_transformers::models::clip::{text_model, vision_model, ClipConfig, ClipModel};
 
-use crate::belief::clip::{Act, ClipWeights};
 use crate::error::{Error, Result};
+use crate::model::clip::{Act, ClipWeights};
 
 fn ce(e: candle_core::Error) -> Error {
     Error::invalid("candle CLIP reference", e.to_string())

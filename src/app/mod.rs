@@ -1,0 +1,1 @@
+//! What each command does, between the CLI's arguments and the library.

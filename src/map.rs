@@ -1,0 +1,126 @@
+//! The belief map type: H x W non-negative weights in the grid frame (row 0 at the top), NaN for
+//! cells removed by thresholding (they weigh 0). Read from `.npy` (2-D float32/float64) or
+//! grayscale PNG (8/16 bit, scaled to [0, 1]); written as `.npy` (float32) or 8-bit PNG.
+
+use std::path::Path;
+
+use crate::error::{Error, Result};
+use crate::io::npy::{read_npy, write_npy_f32};
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct BeliefMap {
+    pub height: usize,
+    pub width: usize,
+    /// Row-major, `height * width`; NaN marks a removed cell.
+    pub data: Vec<f32>,
+}
+
+impl BeliefMap {
+    /// Checks shape and values; `source` names the file (or flag) in errors.
+    pub fn new(height: usize, width: usize, data: Vec<f32>, source: &Path) -> Result<Self> {
+        if height == 0 || width == 0 {
+            return Err(Error::format(source, format!("belief map is empty ({height} x {width})")));
+        }
+        if height * width == 1 {
+            return Err(Error::format(source, "belief map has a single cell; need at least 2"));
+        }
+        if data.len() != height * width {
+            return Err(Error::format(source, format!("{} values for a {height} x {width} map", data.len())));
+        }
+        for (k, &v) in data.iter().enumerate() {
+            if v.is_infinite() {
+                return Err(Error::format(
+                    source,
+                    format!("infinite value at row {}, column {}", k / width, k % width),
+                ));
+            }
+            if v < 0.0 {
+                return Err(Error::format(
+                    source,
+                    format!("negative value {v} at row {}, column {}", k / width, k % width),
+                ));
+            }
+        }
+        Ok(BeliefMap { height, width, data })
+    }
+
+    /// Reads `.npy` or `.png` by extension.
+    pub fn load(path: &Path) -> Result<Self> {
+        match format_of(path)? {
+            Format::Npy => Self::load_npy(path),
+            Format::Png => Self::load_png(path),
+        }
+    }
+
+    fn load_npy(path: &Path) -> Result<Self> {
+        let (shape, data) = read_npy(path, "belief")?;
+        if shape.len() != 2 {
+            return Err(Error::format(path, format!("belief must be a 2-D array, found shape {shape:?}")));
+        }
+        Self::new(shape[0], shape[1], data, path)
+    }
+
+    fn load_png(path: &Path) -> Result<Self> {
+        let img = crate::io::image::decode(path)?;
+        let (w, h) = (img.width() as usize, img.height() as usize);
+        let data: Vec<f32> = match img {
+            image::DynamicImage::ImageLuma8(b) => b.into_raw().into_iter().map(|v| v as f32 / 255.0).collect(),
+            image::DynamicImage::ImageLuma16(b) => b.into_raw().into_iter().map(|v| v as f32 / 65535.0).collect(),
+            other => {
+                return Err(Error::format(
+                    path,
+                    format!(
+                        "belief PNG must be 8- or 16-bit grayscale, found {:?}; convert it to gray first \
+                         (an RGB aerial image goes to `--image`, not `--belief`)",
+                        other.color()
+                    ),
+                ))
+            }
+        };
+        Self::new(h, w, data, path)
+    }
+
+    /// Cell weights for the metric: NaN (removed) becomes 0.
+    pub fn weights(&self) -> Vec<f32> {
+        self.data.iter().map(|&v| if v.is_nan() { 0.0 } else { v }).collect()
+    }
+
+    pub fn total(&self) -> f64 {
+        self.data.iter().filter(|v| !v.is_nan()).map(|&v| v as f64).sum()
+    }
+
+    /// Writes `.npy` or `.png` by extension.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        match format_of(path)? {
+            Format::Npy => self.save_npy(path),
+            Format::Png => self.save_png(path),
+        }
+    }
+
+    pub fn save_npy(&self, path: &Path) -> Result<()> {
+        write_npy_f32(path, &[self.height as u64, self.width as u64], &self.data)
+    }
+
+    /// 8-bit gray, value * 255 clamped; removed cells are written as 0.
+    pub fn save_png(&self, path: &Path) -> Result<()> {
+        let px: Vec<u8> =
+            self.data.iter().map(|&v| if v.is_nan() { 0 } else { (v.clamp(0.0, 1.0) * 255.0).round() as u8 }).collect();
+        let img = image::GrayImage::from_raw(self.width as u32, self.height as u32, px)
+            .ok_or_else(|| Error::invalid(path.display().to_string(), "bad image size"))?;
+        crate::io::image::save_png(&image::DynamicImage::ImageLuma8(img), path)
+    }
+}
+
+enum Format {
+    Npy,
+    Png,
+}
+
+fn format_of(path: &Path) -> Result<Format> {
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+    match ext.as_str() {
+        "npy" => Ok(Format::Npy),
+        "png" => Ok(Format::Png),
+        _ => Err(Error::format(path, "unknown belief format: expected a .npy or .png file")),
+    }
+}

@@ -1,0 +1,9 @@
+//! CLIP (the Hugging Face layout): configuration, weights and tokenizer, the GPU towers and
+//! the candle reference.
+
+pub mod candle;
+mod config;
+pub mod gpu;
+
+pub use config::*;
+pub use gpu::GpuClip;

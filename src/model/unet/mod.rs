@@ -1,0 +1,11 @@
+//! The authors' ConditionalTemporalUnet (DESIGN.md "The diffusion network"): its
+//! hyper-parameters and tensor list, weights, the GPU network and the candle network.
+
+pub mod candle;
+mod config;
+pub mod gpu;
+mod weights;
+
+pub use config::{TensorSpec, UnetConfig};
+pub use gpu::GpuUnet;
+pub use weights::Weights;
