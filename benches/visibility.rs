@@ -16,7 +16,15 @@ struct Wrap {
 fn main() {
     diffippo_gpu::gpu::default_llvmpipe_threads();
     let w = Wrap::parse();
-    match visibility_bench(None, &w.args) {
+    let adapter = std::env::var(diffippo_gpu::gpu::ADAPTER_ENV).ok().filter(|a| !a.is_empty());
+    let engine = match diffippo_gpu::gpu::Engine::new(adapter.as_deref()) {
+        Ok(e) => e,
+        Err(e) => {
+            eprintln!("error: {e}");
+            std::process::exit(e.exit_code());
+        }
+    };
+    match visibility_bench(&engine, &w.args) {
         Ok(r) => print_report(&r),
         Err(e) => {
             eprintln!("error: {e}");

@@ -1,14 +1,31 @@
 // Quadrotor flight, one invocation per drone: `substeps` RK4 steps of dt, the geometric
 // controller evaluated at the start of each step and held over it (as src/sim/mod.rs, the
-// f64 CPU twin). State per drone in dst, 24 f32: p(3) v(3) euler(3) body rates(3) motor
+// f64 CPU twin). `states`: 24 f32 per drone: p(3) v(3) euler(3) body rates(3) motor
 // thrusts(4) last commands(4) step count (time = steps dt, exact in f32), path segment, 2 spare.
-// Mode 0: setpoints in wt, 4 f32 per drone: x, y, z, yaw (velocity and acceleration zero).
-// Mode 1: waypoint following as src/sim/path.rs: vertices in src, 8 f32 each (x, y, z, yaw,
-// cumulative length, 3 spare), per-drone path in src2, 8 f32 (first vertex, vertex count,
-// length, cruise speed, acceleration, acceleration time, cruise time, spare). Airframe in bias: mass, arm, Jx, Jy, Jz, c = torque/thrust
-// coefficient, min, max thrust, motor tau, kp(3), kv(3), kr(3), kw(3), max_accel, max_speed.
-// Words: 0 N, 1 substeps, 2 dt (f32), 3 mode.
-#import nn_bindings
+// Mode SIM_FIXED: `setpoints`, 4 f32 per drone: x, y, z, yaw (velocity and acceleration zero).
+// Mode SIM_PATHS: waypoint following as src/sim/path.rs: `vertices`, 8 f32 each (x, y, z, yaw,
+// cumulative length, 3 spare), `paths`, 8 f32 per drone (first vertex, vertex count, length,
+// cruise speed, acceleration, acceleration time, cruise time, spare). `airframe`: mass, arm,
+// Jx, Jy, Jz, c = torque/thrust coefficient, min, max thrust, motor tau, kp(3), kv(3), kr(3),
+// kw(3), max_accel, max_speed.
+
+// keep in sync with SimParams in src/sim/gpu.rs
+struct SimParams {
+    drones: u32,
+    substeps: u32,
+    dt: f32,
+    mode: u32,
+}
+
+const SIM_FIXED: u32 = 0u;
+const SIM_PATHS: u32 = 1u;
+
+@group(0) @binding(0) var<uniform> prm: SimParams;
+@group(0) @binding(1) var<storage, read> vertices: array<f32>;
+@group(0) @binding(2) var<storage, read> paths: array<f32>;
+@group(0) @binding(3) var<storage, read> setpoints: array<f32>;
+@group(0) @binding(4) var<storage, read> airframe: array<f32>;
+@group(0) @binding(5) var<storage, read_write> states: array<f32>;
 
 const G: f32 = 9.81;
 
@@ -21,11 +38,11 @@ struct St {
 }
 
 fn af(i: u32) -> f32 {
-    return bias[i];
+    return airframe[i];
 }
 
 fn af3(i: u32) -> vec3<f32> {
-    return vec3<f32>(bias[i], bias[i + 1u], bias[i + 2u]);
+    return vec3<f32>(airframe[i], airframe[i + 1u], airframe[i + 2u]);
 }
 
 // Rotation body -> world of ZYX Euler angles (roll e.x, pitch e.y, yaw e.z); columns.
@@ -67,13 +84,13 @@ struct Sp {
 // segment, moved forward.
 fn path_setpoint(i: u32, t: f32, seg: ptr<function, u32>) -> Sp {
     let info = i * 8u;
-    let off = u32(src2[info]);
-    let count = u32(src2[info + 1u]);
-    let len = src2[info + 2u];
-    let vmax = src2[info + 3u];
-    let amax = src2[info + 4u];
-    let ta = src2[info + 5u];
-    let tc = src2[info + 6u];
+    let off = u32(paths[info]);
+    let count = u32(paths[info + 1u]);
+    let len = paths[info + 2u];
+    let vmax = paths[info + 3u];
+    let amax = paths[info + 4u];
+    let ta = paths[info + 5u];
+    let tc = paths[info + 6u];
     var s = 0.0;
     var v = 0.0;
     var a = 0.0;
@@ -96,25 +113,25 @@ fn path_setpoint(i: u32, t: f32, seg: ptr<function, u32>) -> Sp {
     let last = count - 1u;
     if last == 0u {
         let q = off * 8u;
-        return Sp(vec3<f32>(src[q], src[q + 1u], src[q + 2u]), vec3<f32>(0.0), vec3<f32>(0.0), src[q + 3u]);
+        return Sp(vec3<f32>(vertices[q], vertices[q + 1u], vertices[q + 2u]), vec3<f32>(0.0), vec3<f32>(0.0), vertices[q + 3u]);
     }
-    while *seg + 1u < last && src[(off + *seg + 1u) * 8u + 4u] <= s {
+    while *seg + 1u < last && vertices[(off + *seg + 1u) * 8u + 4u] <= s {
         *seg += 1u;
     }
     let q0 = (off + *seg) * 8u;
     let q1 = q0 + 8u;
-    let p0 = vec3<f32>(src[q0], src[q0 + 1u], src[q0 + 2u]);
-    let p1 = vec3<f32>(src[q1], src[q1 + 1u], src[q1 + 2u]);
-    let l = src[q1 + 4u] - src[q0 + 4u];
+    let p0 = vec3<f32>(vertices[q0], vertices[q0 + 1u], vertices[q0 + 2u]);
+    let p1 = vec3<f32>(vertices[q1], vertices[q1 + 1u], vertices[q1 + 2u]);
+    let l = vertices[q1 + 4u] - vertices[q0 + 4u];
     var u = 0.0;
     var dir = vec3<f32>(0.0);
     if l > 0.0 {
-        u = clamp((s - src[q0 + 4u]) / l, 0.0, 1.0);
+        u = clamp((s - vertices[q0 + 4u]) / l, 0.0, 1.0);
         dir = (p1 - p0) / l;
     }
-    var yaw = src[q1 + 3u];
+    var yaw = vertices[q1 + 3u];
     if *seg == 0u {
-        yaw = src[q0 + 3u];
+        yaw = vertices[q0 + 3u];
     }
     return Sp(p0 + u * (p1 - p0), dir * v, dir * a, yaw);
 }
@@ -187,32 +204,32 @@ fn axpy(s: St, k: St, h: f32) -> St {
     return St(s.p + h * k.p, s.v + h * k.v, s.e + h * k.e, s.w + h * k.w, s.m + h * k.m);
 }
 
-// invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
+// invocations per workgroup (the host sizes its grids by it)
 const WG: u32 = 64u;
 
 @compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x;
-    if i >= pu(0u) {
+    if i >= prm.drones {
         return;
     }
     let o = i * 24u;
     var s = St(
-        vec3<f32>(dst[o], dst[o + 1u], dst[o + 2u]),
-        vec3<f32>(dst[o + 3u], dst[o + 4u], dst[o + 5u]),
-        vec3<f32>(dst[o + 6u], dst[o + 7u], dst[o + 8u]),
-        vec3<f32>(dst[o + 9u], dst[o + 10u], dst[o + 11u]),
-        vec4<f32>(dst[o + 12u], dst[o + 13u], dst[o + 14u], dst[o + 15u]),
+        vec3<f32>(states[o], states[o + 1u], states[o + 2u]),
+        vec3<f32>(states[o + 3u], states[o + 4u], states[o + 5u]),
+        vec3<f32>(states[o + 6u], states[o + 7u], states[o + 8u]),
+        vec3<f32>(states[o + 9u], states[o + 10u], states[o + 11u]),
+        vec4<f32>(states[o + 12u], states[o + 13u], states[o + 14u], states[o + 15u]),
     );
-    let fixed = Sp(vec3<f32>(wt[i * 4u], wt[i * 4u + 1u], wt[i * 4u + 2u]), vec3<f32>(0.0), vec3<f32>(0.0), wt[i * 4u + 3u]);
-    let dt = pf(2u);
-    let mode = pu(3u);
-    var steps = u32(dst[o + 20u]);
-    var seg = u32(dst[o + 21u]);
+    let fixed = Sp(vec3<f32>(setpoints[i * 4u], setpoints[i * 4u + 1u], setpoints[i * 4u + 2u]), vec3<f32>(0.0), vec3<f32>(0.0), setpoints[i * 4u + 3u]);
+    let dt = prm.dt;
+    let mode = prm.mode;
+    var steps = u32(states[o + 20u]);
+    var seg = u32(states[o + 21u]);
     var cmd = vec4<f32>(0.0);
-    for (var k = 0u; k < pu(1u); k++) {
+    for (var k = 0u; k < prm.substeps; k++) {
         var sp = fixed;
-        if mode == 1u {
+        if mode == SIM_PATHS {
             sp = path_setpoint(i, f32(steps) * dt, &seg);
         }
         cmd = control(s, sp);
@@ -232,6 +249,6 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let vals = array<f32, 24>(s.p.x, s.p.y, s.p.z, s.v.x, s.v.y, s.v.z, s.e.x, s.e.y, s.e.z, s.w.x, s.w.y, s.w.z,
         s.m.x, s.m.y, s.m.z, s.m.w, cmd.x, cmd.y, cmd.z, cmd.w, f32(steps), f32(seg), 0.0, 0.0);
     for (var k = 0u; k < 24u; k++) {
-        dst[o + k] = vals[k];
+        states[o + k] = vals[k];
     }
 }

@@ -14,9 +14,10 @@ use serde_json::json;
 use crate::error::{Error, Result};
 use crate::io::atomic_write;
 use crate::map::BeliefMap;
+use crate::named::Named;
 use crate::seeds::map_seed;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Kind {
     Blobs,
@@ -24,14 +25,9 @@ pub enum Kind {
     Mixed,
 }
 
-impl Kind {
-    pub fn name(self) -> &'static str {
-        match self {
-            Kind::Blobs => "blobs",
-            Kind::Gaussians => "gaussians",
-            Kind::Mixed => "mixed",
-        }
-    }
+impl Named for Kind {
+    const NAMES: &'static [(&'static str, Self)] =
+        &[("blobs", Kind::Blobs), ("gaussians", Kind::Gaussians), ("mixed", Kind::Mixed)];
 }
 
 /// `I/N`: this process makes the maps whose index is I modulo N.
@@ -187,10 +183,10 @@ impl DatasetSpec {
 
     pub fn validate(&self) -> Result<()> {
         if self.count == 0 {
-            return Err(Error::invalid("--count", "must be at least 1"));
+            return Err(Error::invalid("count", "must be at least 1"));
         }
         if !(16..=8192).contains(&self.size) {
-            return Err(Error::invalid("--size", format!("{} is not in 16..=8192", self.size)));
+            return Err(Error::invalid("size", format!("{} is not in 16..=8192", self.size)));
         }
         Ok(())
     }

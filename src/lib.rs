@@ -17,6 +17,7 @@ pub mod io;
 pub mod kernels;
 pub mod map;
 pub mod model;
+pub mod named;
 pub mod planner;
 pub mod progress;
 pub mod reference;

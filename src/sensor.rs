@@ -43,10 +43,10 @@ impl Sensor {
                 Ok(())
             }
         };
-        check("--r-max", self.r_max, self.r_max > 0.0, "a positive range in pixels")?;
-        check("--fov-deg", self.fov_deg, self.fov_deg > 0.0 && self.fov_deg <= 360.0, "in (0, 360]")?;
-        check("--k-r", self.k_r, self.k_r > 0.0, "positive")?;
-        check("--k-theta", self.k_theta, self.k_theta > 0.0, "positive")?;
+        check("r_max", self.r_max, self.r_max > 0.0, "a positive range in pixels")?;
+        check("fov_deg", self.fov_deg, self.fov_deg > 0.0 && self.fov_deg <= 360.0, "in (0, 360]")?;
+        check("k_r", self.k_r, self.k_r > 0.0, "positive")?;
+        check("k_theta", self.k_theta, self.k_theta > 0.0, "positive")?;
         Ok(())
     }
 

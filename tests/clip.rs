@@ -57,7 +57,12 @@ fn towers_match_candle_transformers() {
     eprintln!("Direct path without subgroups");
     let plain = NnKernels::with_subgroups(&ctx, false).unwrap().with_gemm(GemmPath::Direct);
     assert!(!plain.subgroups);
-    towers_match_on(&ctx, &reference, GpuClip::with_kernels(&ctx, w.clone(), plain).unwrap(), &mut rng);
+    towers_match_on(
+        &ctx,
+        &reference,
+        GpuClip::with_kernels(&ctx, w.clone(), std::sync::Arc::new(plain)).unwrap(),
+        &mut rng,
+    );
 }
 
 fn towers_match_on(ctx: &GpuContext, reference: &CandleClip, gpu: GpuClip, rng: &mut ChaCha8Rng) {
@@ -94,7 +99,7 @@ fn tower_memory_does_not_grow_with_depth() {
         j["vision_config"]["num_hidden_layers"] = layers.into();
         j["text_config"]["num_hidden_layers"] = layers.into();
         let w = ClipWeights::random(serde_json::from_value(j).unwrap(), 3).unwrap();
-        let gpu = GpuClip::new(&ctx, w).unwrap();
+        let gpu = GpuClip::with_kernels(&ctx, w, std::sync::Arc::new(NnKernels::new(&ctx).unwrap())).unwrap();
         (gpu.vision(&ctx, 4).unwrap().scratch_bytes, gpu.text(&ctx, 2, 12).unwrap().scratch_bytes)
     };
     let (v2, t2) = bytes(2);
@@ -180,7 +185,8 @@ mod generator {
         let cfg: ClipConfig = serde_json::from_value(j.clone()).unwrap();
         let dir = tempfile::tempdir().unwrap();
         ClipWeights::random(cfg, 3).unwrap().save(dir.path(), &j).unwrap();
-        GpuClip::new(ctx, ClipWeights::load(dir.path()).unwrap()).unwrap()
+        let kernels = std::sync::Arc::new(NnKernels::new(ctx).unwrap());
+        GpuClip::with_kernels(ctx, ClipWeights::load(dir.path()).unwrap(), kernels).unwrap()
     }
 
     #[test]
@@ -221,9 +227,9 @@ mod generator {
             let origins =
                 [(0usize, 0usize), (w - win, h - win), (rng.random_range(0..w - win), rng.random_range(0..h - win))];
             let tower = gpu.vision(&ctx, origins.len()).unwrap();
-            let image = diffippo_gpu::kernels::nn::upload(&ctx, "image", &rgb);
+            let image = diffippo_gpu::gpu::upload(&ctx, "image", &rgb);
             let o: Vec<f32> = origins.iter().flat_map(|&(x, y)| [x as f32, y as f32]).collect();
-            let obuf = diffippo_gpu::kernels::nn::upload(&ctx, "origins", &o);
+            let obuf = diffippo_gpu::gpu::upload(&ctx, "origins", &o);
             let crops = gpu.crops(&ctx, &image, h, w, win, &obuf, &tower);
             gpu.embed_crops(&ctx, &crops, &tower).unwrap();
             let got = gpu.read_input(&ctx, &tower).unwrap();

@@ -170,7 +170,8 @@ fn total_budget_caps_every_agent_and_refinement_helps_the_team() {
 #[test]
 fn gpu_refinement_matches_the_twin_objective_and_raises_detection() {
     let Some(ctx) = common::gpu() else { return };
-    let gpu = diffippo_gpu::planner::refine::GpuObjective::new(ctx).unwrap();
+    let engine = std::sync::Arc::new(diffippo_gpu::gpu::Engine::from_context(ctx));
+    let gpu = diffippo_gpu::planner::refine::GpuObjective::new(engine).unwrap();
     let (belief, _) = generate(Kind::Mixed, 80, 31);
     let b = weights(&belief);
     let s = Sensor::default();

@@ -3,7 +3,9 @@
 mod common;
 
 use diffippo_gpu::belief::synthetic;
+use diffippo_gpu::gpu::Engine;
 use diffippo_gpu::model::unet::{UnetConfig, Weights};
+use diffippo_gpu::planner::diffusion::kernels::{DiffKernel, DiffKernels, DiffParams};
 use diffippo_gpu::planner::diffusion::sampler::{gauss, poses_cpu, step_cpu, StepInputs};
 use diffippo_gpu::planner::diffusion::{GpuSampler, SampleOpts, Sampler, Schedule};
 use diffippo_gpu::reference::visibility::objective;
@@ -28,26 +30,31 @@ const K: usize = 3;
 const T: usize = 16;
 const SIZE: usize = 96;
 
-fn sampler(ctx: &diffippo_gpu::gpu::GpuContext, s: u64) -> GpuSampler {
+fn sampler(engine: &Engine, s: u64) -> GpuSampler {
     let weights = Weights::random(&UnetConfig::tiny(), s).unwrap();
     let belief = synthetic::gaussians(SIZE, SIZE, 3, s);
-    GpuSampler::new(ctx, &weights, &belief, K, T, Sensor::default()).unwrap()
+    GpuSampler::new(engine, &weights, &belief, K, T, Sensor::default()).unwrap()
 }
 
 #[test]
 fn sampler_kernels_match_their_twins() {
-    let Some(ctx) = common::gpu() else { return };
+    let Some(engine) = common::engine() else { return };
     let s = seed();
     let mut rng = ChaCha8Rng::seed_from_u64(s);
-    let smp = sampler(&ctx, s);
+    let dk = engine.kernels::<DiffKernels>().unwrap();
     let n = K * 4 * T;
     let seed32 = rng.random::<u32>();
+    let init = |starts: Option<&[f32]>| {
+        let p = DiffParams::init(n, 4, T, seed32, starts.is_some());
+        dk.run_once(&engine.ctx, DiffKernel::Init, &p, [&[], &[], starts.unwrap_or(&[]), &[]], n, n).unwrap()
+    };
 
-    let init = smp.test_init(&ctx, seed32, None).unwrap();
+    let init_noise = init(None);
+    let init = |starts| init(Some(starts));
     let want: Vec<f64> = (0..n).map(|i| gauss(seed32, 0, i as u32)).collect();
-    common::assert_close("diff_init noise", &f64s(&init), &want, 1e-5, 1e-4);
+    common::assert_close("diff_init noise", &f64s(&init_noise), &want, 1e-5, 1e-4);
     let starts: Vec<f32> = (0..K * 4).map(|_| rng.random_range(-0.5f32..0.5)).collect();
-    let init = smp.test_init(&ctx, seed32, Some(&starts)).unwrap();
+    let init = init(&starts);
     for b in 0..K {
         for c in 0..4 {
             assert_eq!(init[(b * 4 + c) * T], starts[b * 4 + c], "inpainted start of trajectory {b}");
@@ -72,11 +79,14 @@ fn sampler_kernels_match_their_twins() {
             width: SIZE as f64,
             height: SIZE as f64,
         };
-        let got = smp.test_step(&ctx, &x, &eps, &inputs, true).unwrap();
+        let p = DiffParams::step(n, 4, T, &inputs, true);
+        let got = dk.run_once(&engine.ctx, DiffKernel::Step, &p, [&x, &eps, &starts, &grad], n, n).unwrap();
         let want = step_cpu(&x, &eps, K, 4, T, &inputs);
         common::assert_close(&format!("diff_step {sampler_kind:?} t={}", coefs.t), &f64s(&got), &want, 1e-4, 1e-4);
 
-        let got = smp.test_poses(&ctx, &x, &eps, &coefs).unwrap();
+        let p = DiffParams::poses(K * T, 4, T, &coefs, SIZE as f64, SIZE as f64);
+        let raw = dk.run_once(&engine.ctx, DiffKernel::Poses, &p, [&x, &eps, &[], &[]], K * T, 2 * K * T * 4).unwrap();
+        let got: Vec<&[f32]> = raw[K * T * 4..].chunks(4).collect();
         let want = poses_cpu(&x, &eps, K, 4, T, &coefs, SIZE as f64, SIZE as f64);
         for (p, (g, w)) in got.iter().zip(&want).enumerate() {
             assert!((g[0] as f64 - w[0]).abs() < 1e-3 && (g[1] as f64 - w[1]).abs() < 1e-3, "pose {p}: {g:?} vs {w:?}");
@@ -102,15 +112,16 @@ fn opts(seed: u64, guidance: f64) -> SampleOpts {
 
 #[test]
 fn plans_are_reproducible_and_keep_their_starts() {
-    let Some(ctx) = common::gpu() else { return };
+    let Some(engine) = common::engine() else { return };
+    let ctx = &engine;
     let s = seed();
-    let smp = sampler(&ctx, s);
+    let smp = sampler(ctx, s);
     let starts = vec![Pose::new(5.0, 6.0, 0.3), Pose::new(20.0, 10.0, -2.0), Pose::new(40.0, 30.0, 3.0)];
-    let (a, timing) = smp.sample(&ctx, Some(&starts), &opts(11, 0.5), None).unwrap();
+    let (a, timing) = smp.sample(ctx, Some(&starts), &opts(11, 0.5), None).unwrap();
     assert_eq!(timing.steps, 10);
     assert_eq!(timing.guided_steps, 10);
-    let (b, _) = smp.sample(&ctx, Some(&starts), &opts(11, 0.5), None).unwrap();
-    let (c, _) = smp.sample(&ctx, Some(&starts), &opts(12, 0.5), None).unwrap();
+    let (b, _) = smp.sample(ctx, Some(&starts), &opts(11, 0.5), None).unwrap();
+    let (c, _) = smp.sample(ctx, Some(&starts), &opts(12, 0.5), None).unwrap();
     assert_eq!(a.trajectories, b.trajectories, "same seed, same adapter: same trajectories");
     assert_ne!(a.trajectories, c.trajectories, "another seed gives other trajectories");
     assert_eq!(a.trajectories.len(), K);
@@ -125,7 +136,7 @@ fn plans_are_reproducible_and_keep_their_starts() {
     }
     // DDPM walks all 150 steps; guidance every 5 guides 30 of them
     let o = SampleOpts { sampler: Sampler::Ddpm, guidance_every: 5, ..opts(3, 0.5) };
-    let (_, timing) = smp.sample(&ctx, None, &o, None).unwrap();
+    let (_, timing) = smp.sample(ctx, None, &o, None).unwrap();
     assert_eq!((timing.steps, timing.guided_steps), (150, 30));
 }
 
@@ -139,7 +150,7 @@ fn plans_are_reproducible_and_keep_their_starts() {
 /// at scale 2). At scale 2 a step could overshoot in principle; over 384 plans of 8 seeds it
 /// never lowered J (smallest gain +0.3 %, smallest mean of eight plans +0.117), so a fall of
 /// 2 % is a fault. Returns the mean gain at scale 2.
-fn guidance_gain(ctx: &diffippo_gpu::gpu::GpuContext, s: u64, seeds: std::ops::Range<u64>) -> f64 {
+fn guidance_gain(ctx: &Engine, s: u64, seeds: std::ops::Range<u64>) -> f64 {
     let mut weights = Weights::random(&UnetConfig::tiny(), s).unwrap();
     for n in ["final.1.weight", "final.1.bias"] {
         weights.tensors.get_mut(n).unwrap().data.iter_mut().for_each(|v| *v = 0.0);
@@ -167,9 +178,10 @@ fn guidance_gain(ctx: &diffippo_gpu::gpu::GpuContext, s: u64, seeds: std::ops::R
 
 #[test]
 fn coverage_guidance_raises_j() {
-    let Some(ctx) = common::gpu() else { return };
+    let Some(engine) = common::engine() else { return };
+    let ctx = &engine;
     let s = seed();
-    let gain = guidance_gain(&ctx, s, s..s + 8);
+    let gain = guidance_gain(ctx, s, s..s + 8);
     assert!(gain > 0.05, "guidance should raise J on average, by {gain}");
 }
 
@@ -177,8 +189,9 @@ fn coverage_guidance_raises_j() {
 fn guidance_keeps_j_on_plans_that_once_lost_it() {
     // Plans of a CI run (J 0.4813 -> 0.4434 at scale 2) and an earlier one (0.4173 -> 0.4169 at
     // 0.05, -> 0.4080 at 2) that lost J while guidance saw poses beyond the map edge.
-    let Some(ctx) = common::gpu() else { return };
+    let Some(engine) = common::engine() else { return };
+    let ctx = &engine;
     for (s, plan) in [(1797342815966625432, 1), (1797303184275639799, 2)] {
-        guidance_gain(&ctx, s, s + plan..s + plan + 1);
+        guidance_gain(ctx, s, s + plan..s + plan + 1);
     }
 }

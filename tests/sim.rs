@@ -147,7 +147,8 @@ fn gpu_flight_matches_the_f64_twin_over_20_s() {
     // 2 ms; stated tolerance: positions within 5 mm, attitudes within 1e-3 rad, all along
     use diffippo_gpu::sim::gpu::{unpack, GpuSim, STATE_LEN};
     use rand::{Rng, SeedableRng};
-    let Some(ctx) = common::gpu() else { return };
+    let Some(engine) = common::engine() else { return };
+    let ctx = &engine.ctx;
     let seed = std::env::var("DIFFIPPO_TEST_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or_else(|| {
         std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64
     });
@@ -181,8 +182,8 @@ fn gpu_flight_matches_the_f64_twin_over_20_s() {
         });
     }
     let (dt, sub, frames) = (0.002, 250, 40); // a frame every 0.5 s
-    let sim = GpuSim::new(&ctx, &af, &states, &sps, dt, sub).unwrap();
-    let log = sim.run(&ctx, frames, true).unwrap();
+    let sim = GpuSim::new(&engine, &af, &states, &sps, dt, sub).unwrap();
+    let log = sim.run(ctx, frames, true).unwrap();
     assert_eq!(log.len(), frames);
     let mut worst_p = 0.0f64;
     let mut worst_e = 0.0f64;
@@ -218,7 +219,8 @@ fn lifted_plans_are_flown_on_the_gpu_as_on_the_cpu() {
     use diffippo_gpu::sim::gpu::{start_state, unpack, GpuSim, STATE_LEN};
     use diffippo_gpu::sim::path::{lift, Lift, PathRef};
     use diffippo_gpu::trajectory::{Pose, Trajectory};
-    let Some(ctx) = common::gpu() else { return };
+    let Some(engine) = common::engine() else { return };
+    let ctx = &engine.ctx;
     let af = Airframe::default();
     let l = Lift { metres_per_px: 2.0, origin: [100.0, 200.0], altitude: 30.0 };
     let square = Trajectory {
@@ -246,8 +248,8 @@ fn lifted_plans_are_flown_on_the_gpu_as_on_the_cpu() {
     let (dt, sub) = (0.002, 250);
     let secs = paths.iter().map(|p| p.profile.duration()).fold(0.0, f64::max) + 5.0;
     let frames = (secs / (dt * sub as f64)).ceil() as usize;
-    let sim = GpuSim::with_paths(&ctx, &af, &paths, dt, sub).unwrap();
-    let log = sim.run(&ctx, frames, true).unwrap();
+    let sim = GpuSim::with_paths(&engine, &af, &paths, dt, sub).unwrap();
+    let log = sim.run(ctx, frames, true).unwrap();
     for (d, p) in paths.iter().enumerate() {
         let cpu = fly(&af, start_state(&af, p), frames as f64 * sub as f64 * dt, dt, sub, |t| p.setpoint_at(t));
         let (mut worst_gc, mut worst_track) = (0.0f64, 0.0f64);
@@ -387,13 +389,14 @@ fn long_frames_are_split_into_dispatches() {
     let c = dispatch_chunks(70_000);
     assert_eq!(c.iter().sum::<usize>(), 70_000);
     assert!(c.iter().all(|&s| s <= MAX_STEPS_PER_DISPATCH) && c.len() == 5);
-    let Some(ctx) = common::gpu() else { return };
+    let Some(engine) = common::engine() else { return };
+    let ctx = &engine.ctx;
     let af = Airframe::default();
     let s0 = State { p: [0.0, 0.0, 10.0], ..Default::default() };
     // a drone that keeps flying: a far setpoint, reached at max_speed long after 140 s
     let sp = Setpoint { p: [900.0, -400.0, 30.0], yaw: 0.5, ..Default::default() };
-    let long = GpuSim::new(&ctx, &af, &[s0], &[sp], 0.002, 70_000).unwrap().run(&ctx, 1, false).unwrap();
-    let short = GpuSim::new(&ctx, &af, &[s0], &[sp], 0.002, 7_000).unwrap().run(&ctx, 10, false).unwrap();
+    let long = GpuSim::new(&engine, &af, &[s0], &[sp], 0.002, 70_000).unwrap().run(ctx, 1, false).unwrap();
+    let short = GpuSim::new(&engine, &af, &[s0], &[sp], 0.002, 7_000).unwrap().run(ctx, 10, false).unwrap();
     let (a, _) = unpack(&long[0]);
     let (b, _) = unpack(&short[0]);
     let moved = (a.p[0] - s0.p[0]).hypot(a.p[1] - s0.p[1]);

@@ -75,15 +75,13 @@ fn whole_network_on(
     let ops = &net.step.ops;
     let n = ops.len();
     let key = |o: &diffippo_gpu::kernels::nn::Op| (o.label.clone(), o.kernel);
-    let once: Vec<_> = net.step.dispatch_order(&kernels, 0..n).map(key).collect();
+    let once: Vec<_> = diffippo_gpu::bench::repeated(ops, &[]).map(key).collect();
     assert_eq!(once, ops.iter().map(key).collect::<Vec<_>>());
     let twice = [ops[0].kernel, ops[n - 1].kernel];
-    kernels.repeat = twice.to_vec();
-    let got: Vec<_> = net.step.dispatch_order(&kernels, 0..n).map(key).collect();
+    let got: Vec<_> = diffippo_gpu::bench::repeated(ops, &twice).map(key).collect();
     let want: Vec<_> =
         ops.iter().flat_map(|o| std::iter::repeat_n(key(o), if twice.contains(&o.kernel) { 2 } else { 1 })).collect();
     assert!(got.len() > n && got == want, "repeat {twice:?}");
-    kernels.repeat.clear();
     // layers write into buffers that no later op reads (checked by the results below)
     let (asked, held) = net.step_act_bytes;
     eprintln!("step: {asked} bytes of activations in {held} bytes of buffers");
@@ -132,8 +130,9 @@ fn both_gemm_paths_match_candle() {
 mod layers {
     use super::*;
     use candle_core::{Device, Tensor};
+    use diffippo_gpu::gpu::{download, upload};
     use diffippo_gpu::kernels::nn::builder::{Act, Builder, Cond};
-    use diffippo_gpu::kernels::nn::{download, upload, Graph};
+    use diffippo_gpu::kernels::nn::Graph;
     use diffippo_gpu::model::unet::gpu::{self as unet_gpu, upload_weights, BlockForms};
 
     struct Setup {
@@ -236,7 +235,7 @@ mod layers {
             let prod = randn(&mut rng, np * cout * 4 * quads);
             let bias = randn(&mut rng, cout);
             let (r, _) = act(&s.ctx, &mut rng, b, cout, t);
-            let out = Act { buf: diffippo_gpu::kernels::nn::scratch(&s.ctx, "y", b * cout * t), c: cout, t };
+            let out = Act { buf: diffippo_gpu::gpu::scratch(&s.ctx, "y", b * cout * t), c: cout, t };
             let (pb, bb) = (upload(&s.ctx, "prod", &prod), upload(&s.ctx, "bias", &bias));
             bl.winograd_output(tile, "wino out", &pb, cout, t, Some(&bb), Some(&r), &out);
             run(&s, &bl.graph);
@@ -310,8 +309,7 @@ mod layers {
         }
         let emb2 = upload(&s.ctx, "emb2", &emb2);
         let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, b);
-        let cond =
-            Cond { buf: diffippo_gpu::kernels::nn::scratch(&s.ctx, "cond", b * rows), row_stride: rows, offsets };
+        let cond = Cond { buf: diffippo_gpu::gpu::scratch(&s.ctx, "cond", b * rows), row_stride: rows, offsets };
         bl.linear("cond", &emb2, b, 1, [2 * td, 0, 1], 2 * td, rows, &cond.buf, [rows, 0, 1], 0, 1, None);
         let (x, xt) = act(&s.ctx, &mut rng, b, 16, t);
         let (x32, x32t) = act(&s.ctx, &mut rng, b, 32, t);
@@ -418,7 +416,7 @@ mod layers {
         let tokens = tensor(tok, &[1, n_tok, mid]);
         let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, b);
         let tok_buf = upload(&s.ctx, "tokens", tok);
-        let kv = diffippo_gpu::kernels::nn::scratch(&s.ctx, "kv", n_tok * 2 * inner);
+        let kv = diffippo_gpu::gpu::scratch(&s.ctx, "kv", n_tok * 2 * inner);
         bl.linear(
             "mid_cross_attn.to_kv",
             &tok_buf,
@@ -524,17 +522,17 @@ fn gemm_epilogue_activations_match_candle() {
         } else {
             w.clone()
         };
-        bufs.insert("l.weight".to_string(), diffippo_gpu::kernels::nn::upload(&ctx, "w", &wdata));
-        bufs.insert("l.bias".to_string(), diffippo_gpu::kernels::nn::upload(&ctx, "b", &b));
+        bufs.insert("l.weight".to_string(), diffippo_gpu::gpu::upload(&ctx, "w", &wdata));
+        bufs.insert("l.bias".to_string(), diffippo_gpu::gpu::upload(&ctx, "b", &b));
         for (flag, name) in [(16usize, "quick_gelu"), (32, "gelu")] {
             let mut bl = diffippo_gpu::kernels::nn::builder::Builder::new(&ctx, &kernels, &bufs, 1);
-            let xb = diffippo_gpu::kernels::nn::upload(&ctx, "x", &x);
-            let y = diffippo_gpu::kernels::nn::scratch(&ctx, "y", rows * o);
+            let xb = diffippo_gpu::gpu::upload(&ctx, "x", &x);
+            let y = diffippo_gpu::gpu::scratch(&ctx, "y", rows * o);
             bl.linear("l", &xb, rows, 1, [i, 0, 1], i, o, &y, [o, 0, 1], 0, 1 | flag, None);
             let mut enc = ctx.device.create_command_encoder(&Default::default());
             bl.graph.record(&kernels, &mut enc, 0..bl.graph.ops.len());
             ctx.queue.submit([enc.finish()]);
-            let got = diffippo_gpu::kernels::nn::download(&ctx, &y, rows * o).unwrap();
+            let got = diffippo_gpu::gpu::download(&ctx, &y, rows * o).unwrap();
             let want = if flag == 16 {
                 (&lin * candle_nn::ops::sigmoid(&(&lin * 1.702).unwrap()).unwrap()).unwrap()
             } else {

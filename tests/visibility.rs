@@ -354,7 +354,7 @@ fn bad_plans_are_refused() {
     assert!(VisibilityPlan::new(&g.ctx, &g.kernels, &belief, &[3, 0], Sensor::default(), None).is_err());
     let bad = Sensor { r_max: -1.0, ..Sensor::default() };
     let e = VisibilityPlan::new(&g.ctx, &g.kernels, &belief, &[3], bad, None).err().unwrap();
-    assert!(e.to_string().contains("--r-max"), "{e}");
+    assert!(e.to_string().starts_with("r_max:"), "{e}");
     let plan = VisibilityPlan::new(&g.ctx, &g.kernels, &belief, &[3], Sensor::default(), None).unwrap();
     assert!(plan.set_poses(&g.ctx, &[Pose::default()]).is_err());
 }

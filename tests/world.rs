@@ -328,7 +328,7 @@ fn many_seeds_and_sizes_generate() {
             }
             Err(e) => {
                 assert_eq!(n, 0, "{what}: {e}");
-                assert!(e.to_string().contains("--fires"), "{what}: {e}");
+                assert!(e.to_string().starts_with("fires:"), "{what}: {e}");
             }
         }
     }

@@ -1,1 +1,12 @@
-//! What each command does, between the CLI's arguments and the library.
+//! What each command does, between the CLI (which parses, checks flags and prints) and the
+//! stages of the library. Functions here take library values and return reports.
+
+pub mod belief;
+pub mod benchmark;
+pub mod dataset;
+pub mod demo;
+pub mod denoise;
+pub mod plan;
+pub mod score;
+pub mod simulate;
+pub mod world;

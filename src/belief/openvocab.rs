@@ -8,8 +8,7 @@ use std::time::Instant;
 use serde::Serialize;
 
 use crate::error::{Error, Result};
-use crate::gpu::GpuContext;
-use crate::kernels::nn::upload;
+use crate::gpu::{upload, GpuContext};
 use crate::map::BeliefMap;
 use crate::model::clip::gpu::GpuClip;
 use crate::model::clip::{pooled_position, ClipTokenizer};
@@ -298,6 +297,20 @@ pub fn text_embeddings(
         .collect())
 }
 
+/// The unit-normalised embedding of an RGB image (`w` x `h`, 0..255 row-major): its centred
+/// square, resized to the model's input.
+pub fn image_embedding(ctx: &GpuContext, clip: &GpuClip, rgb: &[f32], h: usize, w: usize) -> Result<Vec<f32>> {
+    let side = w.min(h);
+    let image = upload(ctx, "image", rgb);
+    let origin = [((w - side) / 2) as f32, ((h - side) / 2) as f32];
+    let obuf = upload(ctx, "origin", &origin);
+    let tower = clip.vision(ctx, 1)?;
+    let crops = clip.crops(ctx, &image, h, w, side, &obuf, &tower);
+    let mut e = clip.embed_crops(ctx, &crops, &tower)?;
+    unit(&mut e);
+    Ok(e)
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct BeliefTimings {
     pub text_s: f64,
@@ -320,16 +333,13 @@ pub fn generate(
     p: &BeliefParams,
 ) -> Result<(BeliefMap, Vec<f64>, BeliefTimings)> {
     if p.window == 0 || p.stride == 0 || p.size < 2 || p.batch == 0 {
-        return Err(Error::invalid(
-            "--window/--stride/--size",
-            "window, stride and batch must be positive and size at least 2",
-        ));
+        return Err(Error::invalid("window", "window, stride and batch must be positive and size at least 2"));
     }
     if p.window > h || p.window > w {
-        return Err(Error::invalid("--window", format!("{} px does not fit the {w} x {h} image", p.window)));
+        return Err(Error::invalid("window", format!("{} px does not fit the {w} x {h} image", p.window)));
     }
     if !(p.sigma >= 0.0 && p.sigma.is_finite()) {
-        return Err(Error::invalid("--sigma", format!("{} is not a non-negative number", p.sigma)));
+        return Err(Error::invalid("sigma", format!("{} is not a non-negative number", p.sigma)));
     }
     let t0 = Instant::now();
     let mut texts = vec![query.to_string()];
@@ -346,7 +356,7 @@ pub fn generate(
     // padding crops in the last
     let b = origins.len().div_ceil(origins.len().div_ceil(p.batch));
     let tower = clip.vision(ctx, b)?;
-    let obuf = crate::kernels::nn::scratch(ctx, "origins", 2 * b);
+    let obuf = crate::gpu::scratch(ctx, "origins", 2 * b);
     let crops = clip.crops(ctx, &image, h, w, p.window, &obuf, &tower);
     for chunk in origins.chunks(b) {
         let mut o: Vec<f32> = chunk.iter().flat_map(|&(x, y)| [x as f32, y as f32]).collect();

@@ -9,7 +9,7 @@ use serde::Serialize;
 
 use crate::belief::synthetic;
 use crate::error::{Error, Result};
-use crate::gpu::GpuContext;
+use crate::gpu::{Engine, GpuContext, LazyEngine};
 use crate::kernels::nn::{Graph, NnKernels};
 use crate::kernels::visibility::{VisRequest, VisibilityKernels, VisibilityPlan};
 use crate::map::BeliefMap;
@@ -77,15 +77,16 @@ fn parse_shape(s: &str) -> Result<(usize, usize, usize)> {
     }
 }
 
-fn gemm_bench(adapter: Option<&str>, a: &GemmBenchArgs) -> Result<(String, String, Vec<GemmBenchRow>)> {
+fn gemm_bench(engine: &Engine, a: &GemmBenchArgs) -> Result<(String, String, Vec<GemmBenchRow>)> {
+    use crate::gpu::{download, scratch, upload};
     use crate::kernels::nn::builder::{transpose_a, Builder};
-    use crate::kernels::nn::{download, scratch, upload, GemmPath};
+    use crate::kernels::nn::GemmPath;
     if a.repeats == 0 {
         return Err(Error::invalid("--repeats", "must be at least 1"));
     }
     let shapes = a.shapes.iter().map(|s| parse_shape(s)).collect::<Result<Vec<_>>>()?;
-    let ctx = GpuContext::new(adapter)?;
-    let kernels = NnKernels::new(&ctx)?;
+    let ctx = &engine.ctx;
+    let kernels = NnKernels::new(ctx)?;
     let path = format!("{:?}{}", kernels.gemm, if kernels.subgroups { " (subgroups)" } else { "" });
     let dev = candle_core::Device::Cpu;
     let ce = |e: candle_core::Error| Error::invalid("candle", e.to_string());
@@ -96,10 +97,10 @@ fn gemm_bench(adapter: Option<&str>, a: &GemmBenchArgs) -> Result<(String, Strin
         let w: Vec<f32> = (0..o * i).map(|_| rng.random_range(-1.0f32..1.0)).collect();
         let wdata = if kernels.gemm == GemmPath::Direct { transpose_a(&w, &[o, i], false) } else { w.clone() };
         let mut bufs = std::collections::HashMap::new();
-        bufs.insert("l.weight".to_string(), upload(&ctx, "gemm weight", &wdata));
-        let mut bl = Builder::new(&ctx, &kernels, &bufs, 1);
-        let xb = upload(&ctx, "gemm x", &x);
-        let y = scratch(&ctx, "gemm y", rows * o);
+        bufs.insert("l.weight".to_string(), upload(ctx, "gemm weight", &wdata));
+        let mut bl = Builder::new(ctx, &kernels, &bufs, 1);
+        let xb = upload(ctx, "gemm x", &x);
+        let y = scratch(ctx, "gemm y", rows * o);
         bl.linear("l", &xb, rows, 1, [i, 0, 1], i, o, &y, [o, 0, 1], 0, 0, None);
         // one untimed warm-up run on each side, then the best of --repeats
         let mut gpu = f64::MAX;
@@ -113,7 +114,7 @@ fn gemm_bench(adapter: Option<&str>, a: &GemmBenchArgs) -> Result<(String, Strin
                 gpu = gpu.min(t.elapsed().as_secs_f64());
             }
         }
-        let got = download(&ctx, &y, rows * o)?;
+        let got = download(ctx, &y, rows * o)?;
         let xt = candle_core::Tensor::from_vec(x, (rows, i), &dev).map_err(ce)?;
         let wt = candle_core::Tensor::from_vec(w, (o, i), &dev).map_err(ce)?.t().map_err(ce)?;
         let mut cpu = f64::MAX;
@@ -242,7 +243,7 @@ pub struct SimBenchRow {
     pub speedup: f64,
 }
 
-pub fn sim_bench(adapter: Option<&str>, a: &SimBenchArgs) -> Result<(String, Vec<SimBenchRow>)> {
+pub fn sim_bench(engine: &Engine, a: &SimBenchArgs) -> Result<(String, Vec<SimBenchRow>)> {
     use crate::sim::{fly, gpu::GpuSim, Airframe, Setpoint, State};
     use rayon::prelude::*;
     if a.drones.is_empty()
@@ -257,7 +258,7 @@ pub fn sim_bench(adapter: Option<&str>, a: &SimBenchArgs) -> Result<(String, Vec
     {
         return Err(Error::invalid("bench sim", "drones, seconds, dt, substeps and cpu-seconds must be positive"));
     }
-    let ctx = GpuContext::new(adapter)?;
+    let ctx = &engine.ctx;
     let af = Airframe::default();
     let mut rows = Vec::new();
     for &n in &a.drones {
@@ -276,10 +277,10 @@ pub fn sim_bench(adapter: Option<&str>, a: &SimBenchArgs) -> Result<(String, Vec
             })
             .collect();
         let frames = ((a.seconds / a.dt) / a.substeps as f64).ceil() as usize;
-        let sim = GpuSim::new(&ctx, &af, &states, &sps, a.dt, a.substeps)?;
-        sim.run(&ctx, 1, false)?; // warm-up
+        let sim = GpuSim::new(engine, &af, &states, &sps, a.dt, a.substeps)?;
+        sim.run(ctx, 1, false)?; // warm-up
         let t0 = Instant::now();
-        sim.run(&ctx, frames, false)?;
+        sim.run(ctx, frames, false)?;
         let gpu_s = t0.elapsed().as_secs_f64();
         let steps = (frames * a.substeps) as f64;
         let sim_s = steps * a.dt;
@@ -365,34 +366,34 @@ fn print_profile(what: &str, graph: &Graph, ctx: &GpuContext, kernels: &NnKernel
     Ok(())
 }
 
-pub fn clip_bench(adapter: Option<&str>, a: &ClipBenchArgs) -> Result<ClipBenchReport> {
+pub fn clip_bench(engine: &Engine, a: &ClipBenchArgs) -> Result<ClipBenchReport> {
     use crate::model::clip::candle::CandleClip;
     use crate::model::clip::gpu::GpuClip;
     use crate::model::clip::{ClipConfig, ClipWeights};
     if a.batch == 0 || (a.image != 0 && a.image < 224) {
         return Err(Error::invalid("bench clip", "--batch must be positive and --image 0 or at least 224"));
     }
-    let ctx = GpuContext::new(adapter)?;
+    let ctx = &engine.ctx;
     let w = ClipWeights::random(ClipConfig::default(), 0)?;
     let n_params = w.tensors.values().map(|t| t.data.len()).sum();
     let reference = CandleClip::new(&w)?;
-    let clip = GpuClip::new(&ctx, w)?;
+    let clip = GpuClip::new(engine, w)?;
     let s = 224;
     let b = a.batch;
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let pixels: Vec<f32> = (0..b * 3 * s * s).map(|_| rng.random_range(-1.5f32..1.5)).collect();
-    let tower = clip.vision(&ctx, b)?;
-    clip.embed_images(&ctx, &tower, &pixels)?;
-    let gpu_vision_ms = median_ms(|| clip.embed_images(&ctx, &tower, &pixels).map(|_| ()), a.repeats)?;
+    let tower = clip.vision(ctx, b)?;
+    clip.embed_images(ctx, &tower, &pixels)?;
+    let gpu_vision_ms = median_ms(|| clip.embed_images(ctx, &tower, &pixels).map(|_| ()), a.repeats)?;
     if a.profile {
-        print_profile(&format!("vision tower, {b} crops"), &tower.graph, &ctx, clip.kernels())?;
+        print_profile(&format!("vision tower, {b} crops"), &tower.graph, ctx, clip.kernels())?;
     }
     let cpu_vision_ms = median_ms(|| reference.image_features(&pixels, b, 3, s).map(|_| ()), a.repeats.min(2))?;
     let nt = 4;
     let ids: Vec<u32> = (0..nt * 77).map(|i| if i % 77 == 10 { 49407 } else { (i as u32 * 7919) % 49000 }).collect();
-    let ttower = clip.text(&ctx, nt, 77)?;
-    clip.embed_texts(&ctx, &ttower, &ids)?;
-    let gpu_text_ms = median_ms(|| clip.embed_texts(&ctx, &ttower, &ids).map(|_| ()), a.repeats)?;
+    let ttower = clip.text(ctx, nt, 77)?;
+    clip.embed_texts(ctx, &ttower, &ids)?;
+    let gpu_text_ms = median_ms(|| clip.embed_texts(ctx, &ttower, &ids).map(|_| ()), a.repeats)?;
     let cpu_text_ms = median_ms(|| reference.text_features(&ids, nt, 77).map(|_| ()), a.repeats.min(2))?;
     let (mut windows, mut gpu_belief_s, mut belief_timings) = (0, None, None);
     if a.image > 0 {
@@ -406,13 +407,13 @@ pub fn clip_bench(adapter: Option<&str>, a: &ClipBenchArgs) -> Result<ClipBenchR
         let p = BeliefParams { batch: b, ..Default::default() };
         windows = wins(n, n, p.window, p.stride).len();
         let t0 = Instant::now();
-        let (_, _, timings) = generate(&ctx, &clip, &tok, &rgb, n, n, "burning building", &p)?;
+        let (_, _, timings) = generate(ctx, &clip, &tok, &rgb, n, n, "burning building", &p)?;
         gpu_belief_s = Some(t0.elapsed().as_secs_f64());
         belief_timings = Some(timings);
     }
     Ok(ClipBenchReport {
         adapter: ctx.adapter_label(),
-        gemm_path: format!("{:?}", crate::kernels::nn::GemmPath::for_adapter(&ctx)?),
+        gemm_path: format!("{:?}", crate::kernels::nn::GemmPath::for_adapter(ctx)),
         cpu_threads: rayon::current_num_threads(),
         n_params,
         batch: b,
@@ -584,19 +585,26 @@ pub struct Against {
 impl Against {
     /// Parses comma-separated KEY=VALUE pairs; a bad one is an error naming the flag.
     pub fn parse(spec: &str) -> Result<Self> {
-        use crate::kernels::nn::{choice, choice_names, GemmPath, Kernel, Winograd};
+        use crate::kernels::nn::{GemmPath, Kernel, Winograd};
+        use crate::named::Named;
         let bad = |m: String| Error::invalid("--against", m);
         let mut a = Against { spec: spec.to_string(), winograd: None, gemm: None, subgroups: true, repeat: Vec::new() };
         for part in spec.split(',').map(str::trim).filter(|p| !p.is_empty()) {
             let (key, value) = part.split_once('=').ok_or_else(|| bad(format!("{part:?} is not KEY=VALUE")))?;
             let one_of = |v: &str, names: String| bad(format!("{key}={v:?}: the value is one of {names}"));
-            fn pick<T: Copy>(choices: &[(&str, T)], v: &str, one_of: impl Fn(&str, String) -> Error) -> Result<T> {
-                choice(choices, v).ok_or_else(|| one_of(v, choice_names(choices)))
+            fn pick<T: Named>(v: &str, one_of: impl Fn(&str, String) -> Error) -> Result<T> {
+                T::parse(v).ok_or_else(|| one_of(v, T::names()))
             }
             match key {
-                "winograd" => a.winograd = Some(pick(Winograd::CHOICES, value, one_of)?),
-                "gemm" => a.gemm = Some(pick(GemmPath::CHOICES, value, one_of)?),
-                "subgroups" => a.subgroups = pick(&[("on", true), ("off", false)], value, one_of)?,
+                "winograd" => a.winograd = Some(pick::<Winograd>(value, one_of)?),
+                "gemm" => a.gemm = Some(pick::<GemmPath>(value, one_of)?),
+                "subgroups" => {
+                    a.subgroups = match value {
+                        "on" => true,
+                        "off" => false,
+                        v => return Err(one_of(v, "on, off".into())),
+                    }
+                }
                 "repeat" => {
                     for name in value.split('+') {
                         a.repeat.push(Kernel::from_name(name).ok_or_else(|| one_of(name, Kernel::names().join(", ")))?);
@@ -608,33 +616,45 @@ impl Against {
         Ok(a)
     }
 
-    /// The default kernels of `ctx` with these choices.
-    pub fn kernels(&self, ctx: &GpuContext) -> Result<crate::kernels::nn::NnKernels> {
-        let mut k = crate::kernels::nn::NnKernels::with_subgroups(ctx, self.subgroups)?;
-        if let Some(w) = self.winograd {
-            k.winograd = w;
-        }
-        if let Some(g) = self.gemm {
-            k.gemm = g;
-        }
-        k.repeat = self.repeat.clone();
-        Ok(k)
+    /// The engine's network kernels with these choices, as a second set.
+    pub fn kernels(&self, engine: &Engine) -> Result<crate::kernels::nn::NnKernels> {
+        use crate::kernels::nn::{NnKernels, NnOptions};
+        let base = engine.options::<NnKernels>();
+        let options = NnOptions {
+            gemm: self.gemm.or(base.gemm),
+            winograd: self.winograd.unwrap_or(base.winograd),
+            subgroups: self.subgroups,
+        };
+        <NnKernels as crate::gpu::KernelSet>::build(&engine.ctx, &options)
     }
 }
 
-/// One network evaluation of `net`: record, submit, wait.
+/// `ops` in order, those of the kernels in `repeat` twice in a row (`bench unet --against
+/// repeat=KERNEL+...`: the paired difference in step time is then their in-graph cost; the
+/// second dispatch may read its own output, so the results are only good for timing).
+pub fn repeated<'a>(
+    ops: &'a [crate::kernels::nn::Op],
+    repeat: &'a [crate::kernels::nn::Kernel],
+) -> impl Iterator<Item = &'a crate::kernels::nn::Op> + 'a {
+    ops.iter().flat_map(move |op| std::iter::repeat_n(op, 1 + repeat.contains(&op.kernel) as usize))
+}
+
+/// One network evaluation of `net`, dispatching the kernels of `repeat` twice: record,
+/// submit, wait.
 fn one_step(
     ctx: &GpuContext,
     net: &crate::model::unet::GpuUnet,
     kernels: &crate::kernels::nn::NnKernels,
+    repeat: &[crate::kernels::nn::Kernel],
 ) -> Result<()> {
     let mut enc = ctx.device.create_command_encoder(&Default::default());
-    net.record(kernels, &mut enc);
+    net.record_cond(&mut enc);
+    crate::kernels::nn::record_ops(kernels, &mut enc, repeated(&net.step.ops, repeat));
     ctx.queue.submit([enc.finish()]);
     ctx.wait()
 }
 
-pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchReport> {
+pub fn unet_bench(engine: &Engine, a: &UnetBenchArgs) -> Result<UnetBenchReport> {
     use crate::kernels::nn::NnKernels;
     use crate::model::unet::candle::CandleUnet;
     use crate::model::unet::GpuUnet;
@@ -643,39 +663,39 @@ pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchR
         return Err(Error::invalid("bench unet", "need --size >= 8, every --k >= 1 and --horizon a multiple of 8"));
     }
     let against = a.against.as_deref().map(Against::parse).transpose()?;
-    let ctx = GpuContext::new(adapter)?;
-    let kernels = NnKernels::new(&ctx)?;
+    let ctx = &engine.ctx;
+    let kernels = NnKernels::new(ctx)?;
     let weights = Weights::random(&if a.tiny { UnetConfig::tiny() } else { UnetConfig::default() }, 0)?;
     let reference = CandleUnet::new(&weights)?;
     let belief = synthetic::gaussians(a.size, a.size, 4, 1);
     let bw = belief.weights();
     let mut rows = Vec::new();
     for &k in &a.k {
-        let net = GpuUnet::new(&ctx, &kernels, &weights, k, a.horizon, a.size, a.size)?;
+        let net = GpuUnet::new(ctx, &kernels, &weights, k, a.horizon, a.size, a.size)?;
         let t_first = Instant::now();
-        net.set_belief(&ctx, &kernels, &bw)?;
+        net.set_belief(ctx, &kernels, &bw)?;
         net.set_step(75)?;
-        one_step(&ctx, &net, &kernels)?;
+        one_step(ctx, &net, &kernels, &[])?;
         let gpu_first_ms = t_first.elapsed().as_secs_f64() * 1e3;
         let gpu_encode_ms = median_ms(
             || {
-                net.set_belief(&ctx, &kernels, &bw)?;
+                net.set_belief(ctx, &kernels, &bw)?;
                 ctx.wait()
             },
             a.repeats.min(3),
         )?;
-        let step = || one_step(&ctx, &net, &kernels);
+        let step = || one_step(ctx, &net, &kernels, &[]);
         step()?; // warm-up
         let cpu0 = process_cpu_s();
         let gpu_step_ms = median_ms(step, a.repeats)?;
         let gpu_step_cpu_ms = cpu0.zip(process_cpu_s()).map(|(c0, c1)| (c1 - c0) * 1e3 / a.repeats.max(1) as f64);
         let against = match &against {
             Some(choices) => {
-                let kb = choices.kernels(&ctx)?;
-                let nb = GpuUnet::new(&ctx, &kb, &weights, k, a.horizon, a.size, a.size)?;
-                nb.set_belief(&ctx, &kb, &bw)?;
+                let kb = choices.kernels(engine)?;
+                let nb = GpuUnet::new(ctx, &kb, &weights, k, a.horizon, a.size, a.size)?;
+                nb.set_belief(ctx, &kb, &bw)?;
                 nb.set_step(75)?;
-                let step_b = || one_step(&ctx, &nb, &kb);
+                let step_b = || one_step(ctx, &nb, &kb, &choices.repeat);
                 step_b()?; // warm-up
                 let (mut ta, mut tb) = (Vec::new(), Vec::new());
                 for i in 0..a.repeats.max(1) {
@@ -707,7 +727,7 @@ pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchR
             None => None,
         };
         if a.profile {
-            print_profile(&format!("K = {k}"), &net.step, &ctx, &kernels)?;
+            print_profile(&format!("K = {k}"), &net.step, ctx, &kernels)?;
         }
         let enc = reference.encode(&bw, a.size, a.size)?;
         let cpu_encode_ms = median_ms(|| reference.encode(&bw, a.size, a.size).map(|_| ()), a.cpu_repeats.min(2))?;
@@ -743,7 +763,7 @@ pub fn unet_bench(adapter: Option<&str>, a: &UnetBenchArgs) -> Result<UnetBenchR
     })
 }
 
-pub fn plan_bench(adapter: Option<&str>, a: &PlanBenchArgs) -> Result<PlanBenchReport> {
+pub fn plan_bench(engine: &Engine, a: &PlanBenchArgs) -> Result<PlanBenchReport> {
     use crate::model::unet::candle::CandleUnet;
     use crate::model::unet::{UnetConfig, Weights};
     use crate::planner::diffusion::sampler::sample_cpu;
@@ -757,7 +777,7 @@ pub fn plan_bench(adapter: Option<&str>, a: &PlanBenchArgs) -> Result<PlanBenchR
     if a.guidance_every == 0 || a.cpu_steps == 0 {
         return Err(Error::invalid("--guidance-every/--cpu-steps", "must be at least 1"));
     }
-    let ctx = GpuContext::new(adapter)?;
+    let ctx = &engine.ctx;
     let weights = Weights::random(&if a.tiny { UnetConfig::tiny() } else { UnetConfig::default() }, 0)?;
     let reference = if a.no_cpu { None } else { Some(CandleUnet::new(&weights)?) };
     let belief = synthetic::gaussians(a.size, a.size, 4, 1);
@@ -766,7 +786,7 @@ pub fn plan_bench(adapter: Option<&str>, a: &PlanBenchArgs) -> Result<PlanBenchR
     let mut gemm_path = String::new();
     for &t in &a.horizon {
         for &k in &a.k {
-            let mut sampler = GpuSampler::new(&ctx, &weights, &belief, k, t, sensor)?;
+            let mut sampler = GpuSampler::new(engine, &weights, &belief, k, t, sensor)?;
             gemm_path = sampler.gemm_label();
             let starts = crate::planner::random_starts(a.size, a.size, k, a.seed);
             let flops = sampler.net.flops_per_step();
@@ -781,7 +801,7 @@ pub fn plan_bench(adapter: Option<&str>, a: &PlanBenchArgs) -> Result<PlanBenchR
                     sensor,
                 };
                 let (t0, cpu0) = (Instant::now(), process_cpu_s());
-                let (_, timing) = sampler.plan(&ctx, &belief, &starts, &opts)?;
+                let (_, timing) = sampler.plan(engine, &belief, &starts, &opts)?;
                 let gpu_plan_s = t0.elapsed().as_secs_f64();
                 let gpu_plan_cpu_s = cpu0.zip(process_cpu_s()).map(|(c0, c1)| c1 - c0);
                 let (cpu_plan_s, extrapolated) = match &reference {
@@ -942,12 +962,12 @@ fn median(v: &[f64]) -> f64 {
     v[v.len() / 2]
 }
 
-pub fn visibility_bench(adapter: Option<&str>, a: &VisBenchArgs) -> Result<VisBenchReport> {
+pub fn visibility_bench(engine: &Engine, a: &VisBenchArgs) -> Result<VisBenchReport> {
     if a.size < 16 || a.t == 0 || a.k.contains(&0) {
         return Err(Error::invalid("bench visibility", "need --size >= 16, --t >= 1 and every --k >= 1"));
     }
-    let ctx = GpuContext::new(adapter)?;
-    let kernels = VisibilityKernels::new(&ctx)?;
+    let ctx = &engine.ctx;
+    let kernels = VisibilityKernels::new(ctx)?;
     let sensor = Sensor::default();
     let belief: BeliefMap = synthetic::gaussians(a.size, a.size, 6, a.seed);
     let bar = crate::progress::bar(a.k.len() as u64, "team sizes");
@@ -955,17 +975,17 @@ pub fn visibility_bench(adapter: Option<&str>, a: &VisBenchArgs) -> Result<VisBe
     for &k in &a.k {
         bar.set_message(format!("K = {k}"));
         let trajs = random_walks(a.size, k, a.t, a.seed + k as u64);
-        let plan = VisibilityPlan::new(&ctx, &kernels, &belief, &vec![a.t; k], sensor, None)?;
+        let plan = VisibilityPlan::new(ctx, &kernels, &belief, &vec![a.t; k], sensor, None)?;
         let flat: Vec<Pose> = trajs.iter().flatten().copied().collect();
-        plan.set_poses(&ctx, &flat)?;
+        plan.set_poses(ctx, &flat)?;
         let fwd = VisRequest::default();
         let grad = VisRequest { gradient: true, ..Default::default() };
         for _ in 0..2 {
-            plan.execute(&ctx, &kernels, grad)?;
+            plan.execute(ctx, &kernels, grad)?;
         }
         if a.profile {
             for _ in 0..3 {
-                let prof = plan.profile(&ctx, &kernels, true)?;
+                let prof = plan.profile(ctx, &kernels, true)?;
                 let line: Vec<String> = prof.iter().map(|(n, t)| format!("{n} {t:.2}ms")).collect();
                 eprintln!("K = {k}: {}", line.join(", "));
             }
@@ -988,9 +1008,9 @@ pub fn visibility_bench(adapter: Option<&str>, a: &VisBenchArgs) -> Result<VisBe
         };
         for _ in 0..rounds {
             // one untimed GPU run first: the twin's run before it has filled the caches
-            plan.execute(&ctx, &kernels, grad)?;
-            let f = times_ms(|| plan.execute(&ctx, &kernels, fwd).map(|_| ()), per_round)?;
-            let g = times_ms(|| plan.execute(&ctx, &kernels, grad).map(|_| ()), per_round)?;
+            plan.execute(ctx, &kernels, grad)?;
+            let f = times_ms(|| plan.execute(ctx, &kernels, fwd).map(|_| ()), per_round)?;
+            let g = times_ms(|| plan.execute(ctx, &kernels, grad).map(|_| ()), per_round)?;
             let c_f = times_ms(&mut twin_f, 1)?[0];
             let c_g = times_ms(&mut twin_g, 1)?[0];
             rf.push(c_f / median(&f));
@@ -1053,10 +1073,10 @@ fn json_out<T: Serialize>(v: &T) -> Result<()> {
     Ok(())
 }
 
-pub fn run(adapter: Option<&str>, cmd: &BenchCommand) -> Result<()> {
+pub fn run(gpu: &LazyEngine, cmd: &BenchCommand) -> Result<()> {
     match cmd {
         BenchCommand::Gemm(a) => {
-            let (adapter_label, path, rows) = gemm_bench(adapter, a)?;
+            let (adapter_label, path, rows) = gemm_bench(&*gpu.get()?, a)?;
             if a.json {
                 return json_out(
                     &serde_json::json!({"adapter": adapter_label, "gemm_path": path, "cpu_threads": rayon::current_num_threads(), "repeats": a.repeats, "rows": rows}),
@@ -1115,7 +1135,7 @@ pub fn run(adapter: Option<&str>, cmd: &BenchCommand) -> Result<()> {
             Ok(())
         }
         BenchCommand::Sim(a) => {
-            let (adapter_label, rows) = sim_bench(adapter, a)?;
+            let (adapter_label, rows) = sim_bench(&*gpu.get()?, a)?;
             if a.json {
                 return json_out(
                     &serde_json::json!({"adapter": adapter_label, "seconds": a.seconds, "dt": a.dt, "rows": rows}),
@@ -1146,7 +1166,7 @@ pub fn run(adapter: Option<&str>, cmd: &BenchCommand) -> Result<()> {
             Ok(())
         }
         BenchCommand::Clip(a) => {
-            let r = clip_bench(adapter, a)?;
+            let r = clip_bench(&*gpu.get()?, a)?;
             if a.json {
                 return json_out(&r);
             }
@@ -1185,7 +1205,7 @@ pub fn run(adapter: Option<&str>, cmd: &BenchCommand) -> Result<()> {
             Ok(())
         }
         BenchCommand::Unet(a) => {
-            let r = unet_bench(adapter, a)?;
+            let r = unet_bench(&*gpu.get()?, a)?;
             if a.json {
                 return json_out(&r);
             }
@@ -1226,7 +1246,7 @@ pub fn run(adapter: Option<&str>, cmd: &BenchCommand) -> Result<()> {
             Ok(())
         }
         BenchCommand::Plan(a) => {
-            let r = plan_bench(adapter, a)?;
+            let r = plan_bench(&*gpu.get()?, a)?;
             if a.json {
                 return json_out(&r);
             }
@@ -1253,7 +1273,7 @@ pub fn run(adapter: Option<&str>, cmd: &BenchCommand) -> Result<()> {
             Ok(())
         }
         BenchCommand::Visibility(a) => {
-            let r = visibility_bench(adapter, a)?;
+            let r = visibility_bench(&*gpu.get()?, a)?;
             if a.json {
                 let s = serde_json::to_string_pretty(&r).map_err(|e| Error::invalid("json", e.to_string()))?;
                 println!("{s}");

@@ -51,3 +51,23 @@ pub fn read_buffer(ctx: &GpuContext, src: &wgpu::Buffer, offset: u64, len: u64) 
     staging.unmap();
     Ok(out)
 }
+
+/// A storage buffer holding `data`.
+pub fn upload(ctx: &GpuContext, label: &str, data: &[f32]) -> wgpu::Buffer {
+    let b = storage_buffer(ctx, label, (data.len() * 4) as u64);
+    if !data.is_empty() {
+        ctx.queue.write_buffer(&b, 0, bytemuck::cast_slice(data));
+    }
+    b
+}
+
+/// A zeroed storage buffer of `n` f32.
+pub fn scratch(ctx: &GpuContext, label: &str, n: usize) -> wgpu::Buffer {
+    storage_buffer(ctx, label, (n * 4) as u64)
+}
+
+/// Reads `n` f32 of `buf` back.
+pub fn download(ctx: &GpuContext, buf: &wgpu::Buffer, n: usize) -> Result<Vec<f32>> {
+    let raw = read_buffer(ctx, buf, 0, (n * 4) as u64)?;
+    Ok(bytemuck::cast_slice(&raw).to_vec())
+}

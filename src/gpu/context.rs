@@ -157,13 +157,11 @@ fn pick(adapters: &[wgpu::Adapter], wanted: Option<&str>) -> Result<usize> {
 }
 
 impl GpuContext {
-    /// Opens the best adapter, or the one whose name contains `wanted` (falling back to
-    /// the `DIFFIPPO_ADAPTER` environment variable when `wanted` is None).
+    /// Opens the best adapter, or the one whose name contains `wanted` (the CLI takes it from
+    /// `--adapter` or the `DIFFIPPO_ADAPTER` environment variable).
     pub fn new(wanted: Option<&str>) -> Result<Self> {
-        let env = std::env::var(ADAPTER_ENV).ok().filter(|s| !s.is_empty());
-        let wanted = wanted.map(str::to_string).or(env);
         let adapters = all_adapters();
-        let idx = pick(&adapters, wanted.as_deref())?;
+        let idx = pick(&adapters, wanted)?;
         let adapter = &adapters[idx];
         let info = adapter.get_info();
         let limits = adapter.limits();
@@ -243,25 +241,7 @@ impl GpuContext {
 
     /// A compute pipeline for composed kernel `name` with an explicit layout.
     pub fn pipeline(&self, name: &str, layout: &wgpu::BindGroupLayout) -> Result<wgpu::ComputePipeline> {
-        self.scoped(&format!("building kernel {name}"), || {
-            let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
-                label: Some(name),
-                source: wgpu::ShaderSource::Wgsl(super::shaders::source(name).into()),
-            });
-            let pl = self.device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-                label: Some(name),
-                bind_group_layouts: &[Some(layout)],
-                immediate_size: 0,
-            });
-            self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(name),
-                layout: Some(&pl),
-                module: &module,
-                entry_point: Some("main"),
-                compilation_options: Default::default(),
-                cache: None,
-            })
-        })
+        self.scoped(&format!("building kernel {name}"), || compile(&self.device, name, layout))
     }
 
     /// Name, backend and type, and on llvmpipe its worker threads where LP_NUM_THREADS sets them.
@@ -272,4 +252,26 @@ impl GpuContext {
         };
         format!("{} ({:?}, {:?}{threads})", self.info.name, self.info.backend, self.info.device_type)
     }
+}
+
+/// Compiles composed kernel `name` with an explicit layout. Outside an error scope a driver's
+/// error reaches the device's uncaptured-error handler, which [`GpuContext::check`] reports.
+pub fn compile(device: &wgpu::Device, name: &str, layout: &wgpu::BindGroupLayout) -> wgpu::ComputePipeline {
+    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some(name),
+        source: wgpu::ShaderSource::Wgsl(super::shaders::source(name).into()),
+    });
+    let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some(name),
+        bind_group_layouts: &[Some(layout)],
+        immediate_size: 0,
+    });
+    device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some(name),
+        layout: Some(&pl),
+        module: &module,
+        entry_point: Some("main"),
+        compilation_options: Default::default(),
+        cache: None,
+    })
 }

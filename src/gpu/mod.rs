@@ -2,11 +2,15 @@
 
 mod buffers;
 mod context;
+mod engine;
+mod family;
 
-pub use buffers::{read_buffer, storage_buffer, uniform_buffer};
+pub use buffers::{download, read_buffer, scratch, storage_buffer, uniform_buffer, upload};
 pub use context::{
-    adapter_report, default_llvmpipe_threads, AdapterReport, GpuContext, ADAPTER_ENV, LLVMPIPE_THREADS_ENV,
+    adapter_report, compile, default_llvmpipe_threads, AdapterReport, GpuContext, ADAPTER_ENV, LLVMPIPE_THREADS_ENV,
 };
+pub use engine::{Engine, KernelSet, LazyEngine};
+pub use family::{Dispatch, Family};
 
 /// Every composed shader (build.rs output), by kernel name.
 pub mod shaders {
@@ -16,6 +20,12 @@ pub mod shaders {
     /// the host sizes its dispatches from these rather than from copies.
     pub mod consts {
         include!(concat!(env!("OUT_DIR"), "/shader_consts.rs"));
+    }
+
+    /// The size in bytes of every named struct of the shaders (build.rs output, from naga's
+    /// layout): each `#[repr(C)]` parameter struct of the host is tested against its twin.
+    pub mod struct_sizes {
+        include!(concat!(env!("OUT_DIR"), "/struct_sizes.rs"));
     }
 
     /// The composed source of kernel `name`; panics only on a programming error

@@ -2,6 +2,7 @@
 //! so a failed run leaves no partial file behind.
 
 mod atomic;
+pub mod flight_log;
 pub mod image;
 pub mod npy;
 pub mod trajectory;

@@ -100,6 +100,14 @@ fn layout_entry(binding: u32, ty: wgpu::BufferBindingType) -> wgpu::BindGroupLay
     }
 }
 
+impl crate::gpu::KernelSet for VisibilityKernels {
+    type Options = ();
+
+    fn build(ctx: &GpuContext, _: &()) -> Result<Self> {
+        Self::new(ctx)
+    }
+}
+
 impl VisibilityKernels {
     /// Builds the pipelines, with the subgroup variants of vis_forward and vis_grad where the
     /// device has subgroups, and the tile-major forward and gradient (vis_forward_tiles,

@@ -131,22 +131,19 @@ pub fn plan_team_with(
     team: &TeamOpts,
 ) -> Result<TrajectorySet> {
     if team.total_budget.is_nan() || team.total_budget <= 0.0 {
-        return Err(Error::invalid("--total-budget", format!("{} is not a positive length", team.total_budget)));
+        return Err(Error::invalid("total_budget", format!("{} is not a positive length", team.total_budget)));
     }
     if !(spacing.is_finite() && spacing > 0.0) {
-        return Err(Error::invalid("--spacing", format!("{spacing} is not a positive length")));
+        return Err(Error::invalid("spacing", format!("{spacing} is not a positive length")));
     }
     sensor.validate()?;
     if !(budget.is_finite() && budget > 0.0) {
-        return Err(Error::invalid("--budget", format!("{budget} is not a positive length")));
+        return Err(Error::invalid("budget", format!("{budget} is not a positive length")));
     }
     let (h, w) = (belief.height, belief.width);
     for (n, s) in starts.iter().enumerate() {
         if !(s.x >= 0.0 && s.y >= 0.0 && s.x <= (w - 1) as f64 && s.y <= (h - 1) as f64 && s.theta.is_finite()) {
-            return Err(Error::invalid(
-                "--start",
-                format!("start {n} ({}, {}) is outside the {w} x {h} map", s.x, s.y),
-            ));
+            return Err(Error::invalid("start", format!("start {n} ({}, {}) is outside the {w} x {h} map", s.x, s.y)));
         }
     }
     let mut remaining: Vec<f64> = belief.weights().into_iter().map(f64::from).collect();

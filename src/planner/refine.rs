@@ -7,10 +7,10 @@
 //! ([`crate::reference::visibility::objective_grad`], [`refine`]).
 
 use std::path::Path;
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
 use crate::error::{Error, Result};
-use crate::gpu::GpuContext;
+use crate::gpu::Engine;
 use crate::kernels::visibility::{VisRequest, VisibilityKernels, VisibilityPlan};
 use crate::map::BeliefMap;
 use crate::reference::visibility::{objective_grad, LocalScratch};
@@ -77,19 +77,19 @@ pub fn path_gradient(p: &[Pose], g: &[[f64; 3]]) -> Vec<[f64; 2]> {
 /// J and its gradient on the GPU: the visibility kernels' forward and gradient (f32), one
 /// plan at a time on the device (planners run in parallel on the CPU).
 pub struct GpuObjective {
-    ctx: GpuContext,
-    kernels: VisibilityKernels,
+    engine: Arc<Engine>,
+    kernels: Arc<VisibilityKernels>,
     lock: Mutex<()>,
 }
 
 impl GpuObjective {
-    pub fn new(ctx: GpuContext) -> Result<Self> {
-        let kernels = VisibilityKernels::new(&ctx)?;
-        Ok(GpuObjective { ctx, kernels, lock: Mutex::new(()) })
+    pub fn new(engine: Arc<Engine>) -> Result<Self> {
+        let kernels = engine.kernels::<VisibilityKernels>()?;
+        Ok(GpuObjective { engine, kernels, lock: Mutex::new(()) })
     }
 
     pub fn adapter_label(&self) -> String {
-        self.ctx.adapter_label()
+        self.engine.adapter_label()
     }
 
     /// The device, for one plan at a time.
@@ -121,13 +121,13 @@ pub fn refine_gpu(
     let map = BeliefMap::new(h, w, belief.iter().map(|&b| b as f32).collect(), Path::new("remaining belief"))?;
     let plan = {
         let _one = gpu.one()?;
-        VisibilityPlan::new(&gpu.ctx, &gpu.kernels, &map, &[poses.len()], *sensor, None)?
+        VisibilityPlan::new(&gpu.engine.ctx, &gpu.kernels, &map, &[poses.len()], *sensor, None)?
     };
     let req = VisRequest { gradient: true, ..Default::default() };
     let mut eval = |p: &[Pose]| -> Result<(f64, Vec<[f64; 3]>)> {
         let _one = gpu.one()?;
-        plan.set_poses(&gpu.ctx, p)?;
-        let out = plan.execute(&gpu.ctx, &gpu.kernels, req)?;
+        plan.set_poses(&gpu.engine.ctx, p)?;
+        let out = plan.execute(&gpu.engine.ctx, &gpu.kernels, req)?;
         let j = out.sums.map(|s| s.objective()).ok_or_else(|| Error::Gpu("no visibility sums".into()))?;
         Ok((j, out.grad.iter().map(|g| g.map(f64::from)).collect()))
     };

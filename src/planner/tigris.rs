@@ -54,7 +54,7 @@ pub struct TigrisParams {
 }
 
 /// What a branch collects.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum TigrisReward {
     /// TIGRIS's optimistic entropy reduction; samples drawn in proportion to entropy.
@@ -64,6 +64,11 @@ pub enum TigrisReward {
     /// samples drawn in proportion to the undetected mass. The objective the detection
     /// metric scores.
     Detection,
+}
+
+impl crate::named::Named for TigrisReward {
+    const NAMES: &'static [(&'static str, Self)] =
+        &[("entropy", TigrisReward::Entropy), ("detection", TigrisReward::Detection)];
 }
 
 impl Default for TigrisParams {

@@ -4,14 +4,39 @@
 
 use super::path::PathRef;
 use super::{Airframe, Setpoint, State};
+use crate::error::{Error, Result};
+use crate::gpu::shaders::consts::sim_step::{SIM_FIXED, SIM_PATHS, WG};
+use crate::gpu::{read_buffer, storage_buffer, upload, Dispatch, Engine, Family, GpuContext, KernelSet};
 
 enum Goal<'a> {
     Fixed(&'a [Setpoint]),
     Paths(&'a [PathRef]),
 }
-use crate::error::{Error, Result};
-use crate::gpu::{read_buffer, GpuContext};
-use crate::kernels::nn::{scratch, upload, Graph, Kernel, NnKernels, Slots, Words};
+
+/// The parameters of one sim_step dispatch; keep in sync with `SimParams` in
+/// shaders/sim_step.wgsl.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct SimParams {
+    pub drones: u32,
+    pub substeps: u32,
+    pub dt: f32,
+    pub mode: u32,
+}
+
+/// The simulation kernel: inputs vertices, paths, setpoints, airframe; output the states.
+pub struct SimKernels {
+    family: Family,
+}
+
+impl KernelSet for SimKernels {
+    type Options = ();
+
+    fn build(ctx: &GpuContext, _: &()) -> Result<Self> {
+        let family = ctx.scoped("building kernel sim_step", || Family::new(ctx, "sim", 4, &["sim_step"]))?;
+        Ok(SimKernels { family })
+    }
+}
 
 /// f32 values per drone in the state buffer (and in every log frame).
 pub const STATE_LEN: usize = 24;
@@ -78,8 +103,8 @@ pub fn dispatch_chunks(substeps: usize) -> Vec<usize> {
 }
 
 pub struct GpuSim {
-    kernels: NnKernels,
-    graph: Graph,
+    kernels: std::sync::Arc<SimKernels>,
+    dispatches: Vec<Dispatch>,
     state: wgpu::Buffer,
     pub n: usize,
     pub substeps: usize,
@@ -89,7 +114,7 @@ pub struct GpuSim {
 impl GpuSim {
     /// Drones starting at `states`, each holding its setpoint (position and yaw).
     pub fn new(
-        ctx: &GpuContext,
+        engine: &Engine,
         af: &Airframe,
         states: &[State],
         setpoints: &[Setpoint],
@@ -99,34 +124,35 @@ impl GpuSim {
         if states.len() != setpoints.len() {
             return Err(Error::invalid("drones", "one setpoint per drone"));
         }
-        Self::build(ctx, af, states, Goal::Fixed(setpoints), dt, substeps)
+        Self::build(engine, af, states, Goal::Fixed(setpoints), dt, substeps)
     }
 
     /// Drones following their paths, from rest at each path's first vertex.
-    pub fn with_paths(ctx: &GpuContext, af: &Airframe, paths: &[PathRef], dt: f64, substeps: usize) -> Result<Self> {
+    pub fn with_paths(engine: &Engine, af: &Airframe, paths: &[PathRef], dt: f64, substeps: usize) -> Result<Self> {
         let states: Vec<State> = paths.iter().map(|p| start_state(af, p)).collect();
-        Self::build(ctx, af, &states, Goal::Paths(paths), dt, substeps)
+        Self::build(engine, af, &states, Goal::Paths(paths), dt, substeps)
     }
 
-    fn build(ctx: &GpuContext, af: &Airframe, states: &[State], goal: Goal, dt: f64, substeps: usize) -> Result<Self> {
+    fn build(engine: &Engine, af: &Airframe, states: &[State], goal: Goal, dt: f64, substeps: usize) -> Result<Self> {
+        let ctx = &engine.ctx;
         af.validate()?;
         if states.is_empty() {
             return Err(Error::invalid("drones", "at least one drone"));
         }
         if !(dt > 0.0 && dt.is_finite()) || substeps == 0 {
-            return Err(Error::invalid("--dt", "the step must be positive and substeps at least 1"));
+            return Err(Error::invalid("dt", "the step must be positive and substeps at least 1"));
         }
         let n = states.len();
         if (n * STATE_LEN * 4) as u64 > ctx.max_binding() {
             return Err(Error::invalid("drones", format!("{n} drones exceed one GPU binding")));
         }
-        let kernels = NnKernels::new(ctx)?;
+        let kernels = engine.kernels::<SimKernels>()?;
         let packed: Vec<f32> = states.iter().flat_map(pack).collect();
         let state = upload(ctx, "drone states", &packed);
         let (sp, verts, info, mode) = match goal {
             Goal::Fixed(sps) => {
                 let sp = sps.iter().flat_map(|s| [s.p[0] as f32, s.p[1] as f32, s.p[2] as f32, s.yaw as f32]).collect();
-                (sp, vec![], vec![], 0)
+                (sp, vec![], vec![], SIM_FIXED)
             }
             Goal::Paths(paths) => {
                 let (mut verts, mut info) = (Vec::new(), Vec::new());
@@ -147,25 +173,26 @@ impl GpuSim {
                         verts.extend([v[0] as f32, v[1] as f32, v[2] as f32, v[3] as f32, *c as f32, 0.0, 0.0, 0.0]);
                     }
                 }
-                (vec![], verts, info, 1)
+                (vec![], verts, info, SIM_PATHS)
             }
         };
         let spb = upload(ctx, "setpoints", &sp);
         let vb = upload(ctx, "path vertices", &verts);
         let ib = upload(ctx, "paths", &info);
         let afb = upload(ctx, "airframe", &airframe_words(af));
-        let mut graph = Graph::new(ctx);
         // A frame of `substeps` steps is cut into dispatches of at most MAX_STEPS_PER_DISPATCH:
         // llvmpipe stops any invocation's loops after 65535 iterations in all, silently.
-        for steps in dispatch_chunks(substeps) {
-            let words = Words::default().u(0, n).u(1, steps).f(2, dt).u(3, mode);
-            let slots =
-                Slots { src: Some(&vb), src2: Some(&ib), wt: Some(&spb), bias: Some(&afb), ..Default::default() };
-            let grid = [Kernel::SimStep.groups(n), 1, 1];
-            graph.push(ctx, &kernels, Kernel::SimStep, "sim_step", words, slots, &state, grid);
-        }
+        let groups = [u32::try_from(n.div_ceil(WG as usize)).expect("drones fit one binding"), 1, 1];
+        let dispatches = dispatch_chunks(substeps)
+            .into_iter()
+            .map(|steps| {
+                let params = SimParams { drones: n as u32, substeps: steps as u32, dt: dt as f32, mode };
+                let inputs = [Some(&vb), Some(&ib), Some(&spb), Some(&afb)];
+                kernels.family.dispatch(ctx, 0, "sim_step", &params, &inputs, &state, groups)
+            })
+            .collect();
         ctx.check()?;
-        Ok(GpuSim { kernels, graph, state, n, substeps, dt })
+        Ok(GpuSim { kernels, dispatches, state, n, substeps, dt })
     }
 
     /// Runs `frames` dispatches (frames x substeps steps) in one submit; returns every frame's
@@ -173,11 +200,11 @@ impl GpuSim {
     pub fn run(&self, ctx: &GpuContext, frames: usize, log: bool) -> Result<Vec<Vec<f32>>> {
         let frame_bytes = (self.n * STATE_LEN * 4) as u64;
         let kept = if log { frames } else { 1 };
-        let logbuf = scratch(ctx, "flight log", self.n * STATE_LEN * kept);
+        let logbuf = storage_buffer(ctx, "flight log", frame_bytes * kept as u64);
         ctx.scoped("simulation", || {
             let mut enc = ctx.device.create_command_encoder(&Default::default());
             for f in 0..frames {
-                self.graph.record(&self.kernels, &mut enc, 0..self.graph.ops.len());
+                self.kernels.family.record(&mut enc, &self.dispatches);
                 if log || f + 1 == frames {
                     let at = if log { f as u64 * frame_bytes } else { 0 };
                     enc.copy_buffer_to_buffer(&self.state, 0, &logbuf, at, frame_bytes);
@@ -188,5 +215,13 @@ impl GpuSim {
         let raw = read_buffer(ctx, &logbuf, 0, frame_bytes * kept as u64)?;
         let all: &[f32] = bytemuck::cast_slice(&raw);
         Ok(all.chunks(self.n * STATE_LEN).map(|c| c.to_vec()).collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn parameters_match_the_shader() {
+        assert_eq!(std::mem::size_of::<super::SimParams>(), crate::gpu::shaders::struct_sizes::SimParams);
     }
 }

@@ -1100,7 +1100,7 @@ fn ignite(g: &mut Gen, fires: usize) -> Result<(), String> {
     }
     let n = g.s.buildings.len();
     if fires > n {
-        return Err(format!("--fires {fires} exceeds the {n} buildings of this world"));
+        return Err(format!("{fires} burning buildings exceed the {n} buildings of this world"));
     }
     // Town buildings of some size first; farmsteads and sheds only when those run out.
     let size = g.s.size;

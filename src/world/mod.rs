@@ -105,32 +105,29 @@ impl WorldSpec {
     /// Checks the flags and returns the image side in pixels.
     pub fn validate(&self) -> Result<usize> {
         if !(self.size_m.is_finite() && self.size_m > 0.0) {
-            return Err(Error::invalid(
-                "--size-m",
-                format!("must be a positive number of metres, got {}", self.size_m),
-            ));
+            return Err(Error::invalid("size_m", format!("must be a positive number of metres, got {}", self.size_m)));
         }
         if !(self.gsd.is_finite() && self.gsd > 0.0) {
             return Err(Error::invalid(
-                "--gsd",
+                "gsd",
                 format!("must be a positive number of metres per pixel, got {}", self.gsd),
             ));
         }
         if !(100.0..=20_000.0).contains(&self.size_m) {
-            return Err(Error::invalid("--size-m", format!("{} m is outside 100 to 20000 m", self.size_m)));
+            return Err(Error::invalid("size_m", format!("{} m is outside 100 to 20000 m", self.size_m)));
         }
         let px = (self.size_m / self.gsd).round();
         if !(MIN_PIXELS as f64..=MAX_PIXELS as f64).contains(&px) {
             return Err(Error::invalid(
-                "--gsd",
+                "gsd",
                 format!(
-                    "--size-m {} at --gsd {} gives {px} px per side; allowed {MIN_PIXELS} to {MAX_PIXELS}",
+                    "size_m {} at gsd {} gives {px} px per side; allowed {MIN_PIXELS} to {MAX_PIXELS}",
                     self.size_m, self.gsd
                 ),
             ));
         }
         if !(0.25..=10.0).contains(&self.gsd) {
-            return Err(Error::invalid("--gsd", format!("{} m/px is outside 0.25 to 10", self.gsd)));
+            return Err(Error::invalid("gsd", format!("{} m/px is outside 0.25 to 10", self.gsd)));
         }
         Ok(px as usize)
     }
@@ -237,7 +234,7 @@ pub fn progress_len(spec: &WorldSpec) -> Result<usize> {
 pub fn generate_with(spec: &WorldSpec, tick: &(dyn Fn() + Sync)) -> Result<World> {
     let px = spec.validate()?;
     let size = (px as f64 * spec.gsd) as f32;
-    let scene = layout::build(spec.seed, spec.style, size, spec.fires).map_err(|m| Error::invalid("--fires", m))?;
+    let scene = layout::build(spec.seed, spec.style, size, spec.fires).map_err(|m| Error::invalid("fires", m))?;
     let gsd = spec.gsd as f32;
     let r = raster::render(&scene, px, gsd, tick);
     let enu = |p: geom::P2| [r3(p[0]), r3(size - p[1])];
@@ -389,7 +386,7 @@ impl World {
             tracing::warn!(
                 cells,
                 width = self.width,
-                "--belief-size is finer than the image; using one cell per pixel"
+                "the truth belief is finer than the image; using one cell per pixel"
             );
             self.width
         } else {

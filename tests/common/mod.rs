@@ -1,7 +1,7 @@
 //! Shared helpers for the integration tests.
 #![allow(dead_code)]
 
-use diffippo_gpu::gpu::GpuContext;
+use diffippo_gpu::gpu::{Engine, GpuContext};
 
 /// The GPU context for tests: lavapipe or better. Without an adapter the test is skipped
 /// locally, but fails under CI=true (a missing adapter must never pass CI silently).
@@ -16,6 +16,11 @@ pub fn gpu() -> Option<GpuContext> {
             None
         }
     }
+}
+
+/// The engine on [`gpu`]'s context.
+pub fn engine() -> Option<Engine> {
+    gpu().map(Engine::from_context)
 }
 
 /// Asserts |got - want| <= atol + rtol |want| everywhere, listing the first mismatches.

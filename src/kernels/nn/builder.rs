@@ -5,8 +5,8 @@
 use std::collections::HashMap;
 
 use super::winograd::Tile;
-use super::{gemm_groups, scratch, GemmPath, Graph, Kernel, NnKernels, Slots, Words, LOOP_BUDGET};
-use crate::gpu::GpuContext;
+use super::{gemm_groups, GemmPath, Graph, Kernel, NnKernels, Slots, Words, LOOP_BUDGET};
+use crate::gpu::{scratch, GpuContext};
 
 /// An activation (B, C, T) channels-first on the GPU.
 #[derive(Clone)]

@@ -7,6 +7,7 @@ pub mod winograd;
 
 use crate::error::{Error, Result};
 use crate::gpu::{storage_buffer, GpuContext};
+use crate::named::Named;
 
 /// Kernels of the family, in the order of [`NnKernels::pipelines`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -132,7 +133,8 @@ pub const LOOP_BUDGET: usize = 60_000;
 
 /// How convolutions and linear layers run: `Tiled` GEMM tiles in workgroup memory (GPUs), or
 /// `Direct`: an im2col pass then barrier-free 4 x 4 register blocks (CPU adapters such as
-/// llvmpipe, where barriers are expensive). `DIFFIPPO_GEMM=tiled|direct` overrides the choice.
+/// llvmpipe, where barriers are expensive). The CLI's `DIFFIPPO_GEMM=tiled|direct` overrides
+/// the adapter's choice.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum GemmPath {
     Tiled,
@@ -142,63 +144,85 @@ pub enum GemmPath {
 pub const GEMM_ENV: &str = "DIFFIPPO_GEMM";
 
 impl GemmPath {
-    /// The names `DIFFIPPO_GEMM` and `bench unet --against gemm=` take.
-    pub const CHOICES: &'static [(&'static str, Self)] = &[("tiled", GemmPath::Tiled), ("direct", GemmPath::Direct)];
-
-    /// The path for `ctx`'s adapter, or the one `DIFFIPPO_GEMM` names (an unknown value is an
-    /// error naming the variable).
-    pub fn for_adapter(ctx: &GpuContext) -> Result<Self> {
-        Ok(match env_choice(GEMM_ENV, Self::CHOICES)? {
-            Some(p) => p,
-            None if ctx.info.device_type == wgpu::DeviceType::Cpu => GemmPath::Direct,
-            None => GemmPath::Tiled,
-        })
+    /// The path for `ctx`'s adapter.
+    pub fn for_adapter(ctx: &GpuContext) -> Self {
+        if ctx.info.device_type == wgpu::DeviceType::Cpu {
+            GemmPath::Direct
+        } else {
+            GemmPath::Tiled
+        }
     }
 }
 
-/// The value named `name` in a table of (name, value) choices.
-pub fn choice<T: Copy>(choices: &[(&str, T)], name: &str) -> Option<T> {
-    choices.iter().find(|(n, _)| *n == name).map(|(_, v)| *v)
+/// The names `DIFFIPPO_GEMM` and `bench unet --against gemm=` take.
+impl Named for GemmPath {
+    const NAMES: &'static [(&'static str, Self)] = &[("tiled", GemmPath::Tiled), ("direct", GemmPath::Direct)];
 }
 
-/// The names of a table of choices, for messages: "a, b, c".
-pub fn choice_names<T>(choices: &[(&str, T)]) -> String {
-    choices.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", ")
-}
-
-/// The choice environment variable `name` names if it is set and not empty, or an error
-/// naming the variable and the values it takes.
-fn env_choice<T: Copy>(name: &str, choices: &[(&str, T)]) -> Result<Option<T>> {
-    parse_choice(name, std::env::var_os(name), choices)
-}
-
-fn parse_choice<T: Copy>(name: &str, value: Option<std::ffi::OsString>, choices: &[(&str, T)]) -> Result<Option<T>> {
+/// The value a setting `name` (e.g. an environment variable) names if it is given and not
+/// empty, or an error naming the setting and the values it takes.
+pub fn parse_setting<T: Named>(name: &str, value: Option<std::ffi::OsString>) -> Result<Option<T>> {
     let Some(v) = value.filter(|v| !v.is_empty()) else { return Ok(None) };
-    let bad = || Error::invalid(name, format!("{v:?} is not one of {}", choice_names(choices)));
-    v.to_str().and_then(|v| choice(choices, v)).map(Some).ok_or_else(bad)
+    let bad = || Error::invalid(name, format!("{v:?} is not one of {}", T::names()));
+    v.to_str().and_then(T::parse).map(Some).ok_or_else(bad)
 }
 
-/// The compiled kernels and their shared layout.
+/// The kernels and their shared layout; each pipeline is compiled the first time a graph
+/// records a dispatch of it.
 pub struct NnKernels {
     pub layout: wgpu::BindGroupLayout,
-    pipelines: Vec<wgpu::ComputePipeline>,
+    device: wgpu::Device,
+    pipelines: Vec<std::sync::OnceLock<wgpu::ComputePipeline>>,
     pub gemm: GemmPath,
     /// The direct path uses nn_gemm_sg, nn_attn_rows_sg and nn_linattn_sg (subgroups of exactly
     /// 8 lanes).
     pub subgroups: bool,
     /// Where the direct path runs the block convolutions by Winograd, and with which tile.
     pub winograd: Winograd,
-    /// Benchmarks only (`bench unet --against repeat=KERNEL+...`): every dispatch of these kernels
-    /// is recorded twice, so that the paired difference in step time is their in-graph cost. The
-    /// second dispatch may read its own output, so the results are only good for timing.
-    pub repeat: Vec<Kernel>,
+}
+
+/// The choices [`NnKernels`] are built with; the default is the adapter's best.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct NnOptions {
+    /// The GEMM path (None: the adapter's, [`GemmPath::for_adapter`]).
+    pub gemm: Option<GemmPath>,
+    pub winograd: Winograd,
+    /// Use the 8-lane subgroup kernels where the adapter has them.
+    pub subgroups: bool,
+}
+
+impl Default for NnOptions {
+    fn default() -> Self {
+        NnOptions { gemm: None, winograd: Winograd::Auto, subgroups: true }
+    }
+}
+
+impl NnOptions {
+    /// The options the settings `DIFFIPPO_GEMM` and `DIFFIPPO_WINOGRAD` name (unset or empty:
+    /// the defaults); an unknown value is an error naming the setting and the values it takes.
+    pub fn from_settings(gemm: Option<std::ffi::OsString>, winograd: Option<std::ffi::OsString>) -> Result<Self> {
+        Ok(NnOptions {
+            gemm: parse_setting(GEMM_ENV, gemm)?,
+            winograd: parse_setting(WINOGRAD_ENV, winograd)?.unwrap_or(Winograd::Auto),
+            ..Default::default()
+        })
+    }
+}
+
+impl crate::gpu::KernelSet for NnKernels {
+    type Options = NnOptions;
+
+    fn build(ctx: &GpuContext, options: &NnOptions) -> Result<Self> {
+        let k = Self::with_subgroups(ctx, options.subgroups)?;
+        Ok(NnKernels { gemm: options.gemm.unwrap_or(k.gemm), winograd: options.winograd, ..k })
+    }
 }
 
 /// Which block convolutions (Conv1d K 5, stride 1, pad 2) the direct path runs by Winograd
 /// (src/kernels/winograd.rs): `Auto` those where it does less GEMM work than im2col, by the
 /// tile that fills panels best ([`winograd::choose`]; not at small batches of short
 /// sequences); `Always` all, by the best tile; `Never` none; `F4` / `F3` all, by that tile
-/// (tests run each). `DIFFIPPO_WINOGRAD=auto|always|never|f4|f3` overrides the choice.
+/// (tests run each). The CLI's `DIFFIPPO_WINOGRAD=auto|always|never|f4|f3` overrides the choice.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Winograd {
     Auto,
@@ -222,14 +246,11 @@ impl Winograd {
             Winograd::F3 => Some(Tile::F3),
         }
     }
+}
 
-    /// `DIFFIPPO_WINOGRAD`'s choice (unset: auto; an unknown value is an error naming it).
-    pub fn from_env() -> Result<Self> {
-        Ok(env_choice(WINOGRAD_ENV, Self::CHOICES)?.unwrap_or(Winograd::Auto))
-    }
-
-    /// The names `DIFFIPPO_WINOGRAD` and `bench unet --against winograd=` take.
-    pub const CHOICES: &'static [(&'static str, Self)] = &[
+/// The names `DIFFIPPO_WINOGRAD` and `bench unet --against winograd=` take.
+impl Named for Winograd {
+    const NAMES: &'static [(&'static str, Self)] = &[
         ("auto", Winograd::Auto),
         ("always", Winograd::Always),
         ("never", Winograd::Never),
@@ -277,26 +298,13 @@ impl NnKernels {
             && ctx.device.features().contains(wgpu::Features::SUBGROUP)
             && ctx.info.subgroup_min_size == 8
             && ctx.info.subgroup_max_size == 8;
-        let pipelines = KERNELS
-            .iter()
-            .map(|(k, n)| {
-                // without subgroups the plain kernels stand in for the subgroup ones
-                let n = match k {
-                    Kernel::GemmSg if !sg => "nn_gemm",
-                    Kernel::AttnRowsSg if !sg => "nn_attn_rows",
-                    Kernel::LinAttnSg if !sg => "nn_linattn",
-                    _ => n,
-                };
-                ctx.pipeline(n, &layout)
-            })
-            .collect::<Result<Vec<_>>>()?;
         Ok(NnKernels {
             layout,
-            pipelines,
-            gemm: GemmPath::for_adapter(ctx)?,
+            device: ctx.device.clone(),
+            pipelines: KERNELS.iter().map(|_| Default::default()).collect(),
+            gemm: GemmPath::for_adapter(ctx),
             subgroups: sg,
-            winograd: Winograd::from_env()?,
-            repeat: Vec::new(),
+            winograd: Winograd::Auto,
         })
     }
 
@@ -306,8 +314,19 @@ impl NnKernels {
         self
     }
 
+    /// The pipeline of `k`, compiled on first use.
     pub fn pipeline(&self, k: Kernel) -> &wgpu::ComputePipeline {
-        &self.pipelines[KERNELS.iter().position(|(x, _)| *x == k).expect("every kernel is listed")]
+        let i = KERNELS.iter().position(|(x, _)| *x == k).expect("every kernel is listed");
+        self.pipelines[i].get_or_init(|| {
+            // without subgroups the plain kernels stand in for the subgroup ones
+            let name = match k {
+                Kernel::GemmSg if !self.subgroups => "nn_gemm",
+                Kernel::AttnRowsSg if !self.subgroups => "nn_attn_rows",
+                Kernel::LinAttnSg if !self.subgroups => "nn_linattn",
+                _ => KERNELS[i].1,
+            };
+            crate::gpu::compile(&self.device, name, &self.layout)
+        })
     }
 }
 
@@ -400,6 +419,8 @@ impl Graph {
             layout: &kernels.layout,
             entries: &entries,
         });
+        // compiled here, while the graph is built, rather than in a timed replay
+        kernels.pipeline(kernel);
         self.ops.push(Op { kernel, label: label.to_string(), params, bind, groups, dst: dst.clone() });
         self.ops.len() - 1
     }
@@ -411,24 +432,18 @@ impl Graph {
 
     /// Records ops `range` into one compute pass of `enc`.
     pub fn record(&self, kernels: &NnKernels, enc: &mut wgpu::CommandEncoder, range: std::ops::Range<usize>) {
-        let mut pass =
-            enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("nn"), timestamp_writes: None });
-        for op in self.dispatch_order(kernels, range) {
-            pass.set_pipeline(kernels.pipeline(op.kernel));
-            pass.set_bind_group(0, &op.bind, &[]);
-            let [x, y, z] = op.groups;
-            pass.dispatch_workgroups(x, y, z);
-        }
+        record_ops(kernels, enc, &self.ops[range]);
     }
+}
 
-    /// The ops of `range` in the order [`Self::record`] dispatches them: each once, and those of
-    /// the kernels in `kernels.repeat` twice in a row.
-    pub fn dispatch_order<'a>(
-        &'a self,
-        kernels: &'a NnKernels,
-        range: std::ops::Range<usize>,
-    ) -> impl Iterator<Item = &'a Op> + 'a {
-        self.ops[range].iter().flat_map(|op| std::iter::repeat_n(op, 1 + kernels.repeat.contains(&op.kernel) as usize))
+/// Records `ops` (of any graphs, in this order) into one compute pass of `enc`.
+pub fn record_ops<'a>(kernels: &NnKernels, enc: &mut wgpu::CommandEncoder, ops: impl IntoIterator<Item = &'a Op>) {
+    let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("nn"), timestamp_writes: None });
+    for op in ops {
+        pass.set_pipeline(kernels.pipeline(op.kernel));
+        pass.set_bind_group(0, &op.bind, &[]);
+        let [x, y, z] = op.groups;
+        pass.dispatch_workgroups(x, y, z);
     }
 }
 
@@ -456,38 +471,17 @@ pub fn gemm_groups(m: usize, n: usize) -> [u32; 3] {
     [n.div_ceil(TN as usize) as u32, m.div_ceil(TM as usize) as u32, 1]
 }
 
-/// A storage buffer holding `data`.
-pub fn upload(ctx: &GpuContext, label: &str, data: &[f32]) -> wgpu::Buffer {
-    let b = storage_buffer(ctx, label, (data.len() * 4) as u64);
-    if !data.is_empty() {
-        ctx.queue.write_buffer(&b, 0, bytemuck::cast_slice(data));
-    }
-    b
-}
-
-/// A zeroed storage buffer of `n` f32.
-pub fn scratch(ctx: &GpuContext, label: &str, n: usize) -> wgpu::Buffer {
-    storage_buffer(ctx, label, (n * 4) as u64)
-}
-
-/// Reads `n` f32 of `buf` back.
-pub fn download(ctx: &GpuContext, buf: &wgpu::Buffer, n: usize) -> Result<Vec<f32>> {
-    let raw = crate::gpu::read_buffer(ctx, buf, 0, (n * 4) as u64)?;
-    Ok(bytemuck::cast_slice(&raw).to_vec())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
     fn environment_choices_are_checked() {
-        let allowed = GemmPath::CHOICES;
-        assert_eq!(parse_choice("V", None, allowed).unwrap(), None);
-        assert_eq!(parse_choice("V", Some("".into()), allowed).unwrap(), None);
-        assert_eq!(parse_choice("V", Some("direct".into()), allowed).unwrap(), Some(GemmPath::Direct));
-        assert_eq!(parse_choice("V", Some("f3".into()), Winograd::CHOICES).unwrap(), Some(Winograd::F3));
-        let err = parse_choice("DIFFIPPO_GEMM", Some("fast".into()), allowed).unwrap_err().to_string();
+        assert_eq!(parse_setting::<GemmPath>("V", None).unwrap(), None);
+        assert_eq!(parse_setting::<GemmPath>("V", Some("".into())).unwrap(), None);
+        assert_eq!(parse_setting::<GemmPath>("V", Some("direct".into())).unwrap(), Some(GemmPath::Direct));
+        assert_eq!(parse_setting::<Winograd>("V", Some("f3".into())).unwrap(), Some(Winograd::F3));
+        let err = parse_setting::<GemmPath>("DIFFIPPO_GEMM", Some("fast".into())).unwrap_err().to_string();
         assert!(err.contains("DIFFIPPO_GEMM") && err.contains("fast") && err.contains("tiled, direct"), "{err}");
     }
 }

@@ -2,11 +2,13 @@
 //! layer kernels (GEMMs, row LayerNorm, fused multi-head attention, embeddings, pooling).
 
 use std::collections::HashMap;
+use std::sync::Arc;
 
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
+use crate::gpu::{download, upload, Engine};
 use crate::kernels::nn::builder::{transpose_a, AttnRows, Builder};
-use crate::kernels::nn::{download, upload, GemmPath, Graph, Kernel, NnKernels, Slots, Words};
+use crate::kernels::nn::{GemmPath, Graph, Kernel, NnKernels, Slots, Words};
 use crate::model::clip::{Act, ClipWeights};
 use crate::model::tensors::Tensor;
 
@@ -19,7 +21,7 @@ fn upload_clip(ctx: &GpuContext, w: &ClipWeights, gemm: GemmPath) -> Result<Hash
         fused.iter().map(|(n, t)| (n, t)).chain(w.tensors.iter().filter(|(n, _)| !is_qkv_part(n))).collect();
     // checked on what is uploaded: a stacked qkv_proj is three times a projection
     if let Some((n, _)) = tensors.iter().find(|(_, t)| (t.data.len() * 4) as u64 > ctx.max_binding()) {
-        return Err(Error::invalid("--clip", format!("tensor {n} is larger than one GPU binding")));
+        return Err(Error::invalid("clip", format!("tensor {n} is larger than one GPU binding")));
     }
     let mut bufs = HashMap::new();
     ctx.scoped("uploading CLIP weights", || {
@@ -85,7 +87,7 @@ pub struct Tower {
 pub struct GpuClip {
     pub weights: ClipWeights,
     bufs: HashMap<String, wgpu::Buffer>,
-    kernels: NnKernels,
+    kernels: Arc<NnKernels>,
 }
 
 fn act_flag(a: Act) -> usize {
@@ -156,18 +158,18 @@ fn gather_rows(
 }
 
 impl GpuClip {
-    pub fn new(ctx: &GpuContext, weights: ClipWeights) -> Result<Self> {
-        let gemm = GemmPath::for_adapter(ctx)?;
-        Self::with_gemm(ctx, weights, gemm)
+    /// The towers on the engine's network kernels.
+    pub fn new(engine: &Engine, weights: ClipWeights) -> Result<Self> {
+        Self::with_kernels(&engine.ctx, weights, engine.kernels::<NnKernels>()?)
     }
 
     /// The towers with the GEMM path (and with it the attention kernel) forced; tests run both.
     pub fn with_gemm(ctx: &GpuContext, weights: ClipWeights, gemm: GemmPath) -> Result<Self> {
-        Self::with_kernels(ctx, weights, NnKernels::new(ctx)?.with_gemm(gemm))
+        Self::with_kernels(ctx, weights, Arc::new(NnKernels::new(ctx)?.with_gemm(gemm)))
     }
 
     /// The towers on given kernels (tests: the plain twins of the subgroup kernels).
-    pub fn with_kernels(ctx: &GpuContext, weights: ClipWeights, kernels: NnKernels) -> Result<Self> {
+    pub fn with_kernels(ctx: &GpuContext, weights: ClipWeights, kernels: Arc<NnKernels>) -> Result<Self> {
         let bufs = upload_clip(ctx, &weights, kernels.gemm)?;
         Ok(GpuClip { weights, bufs, kernels })
     }

@@ -7,9 +7,10 @@ use std::collections::HashMap;
 use super::{UnetConfig, Weights};
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
+use crate::gpu::{download, scratch, upload};
 use crate::kernels::nn::builder::{phase_a, transpose_a, winograd_a, Act, AttnRows, Builder, Cond, UPSAMPLE_PHASES};
 use crate::kernels::nn::winograd::Tile;
-use crate::kernels::nn::{download, scratch, upload, GemmPath, Graph, Kernel, NnKernels, Slots, Winograd, Words};
+use crate::kernels::nn::{GemmPath, Graph, Kernel, NnKernels, Slots, Winograd, Words};
 
 // ---- the network's blocks on the layer builder ----
 
@@ -286,11 +287,11 @@ impl GpuUnet {
     ) -> Result<Self> {
         let cfg = w.config.clone();
         if batch == 0 {
-            return Err(Error::invalid("--k", "the batch needs at least one trajectory"));
+            return Err(Error::invalid("k", "the batch needs at least one trajectory"));
         }
         let div = 1usize << cfg.n_down();
         if horizon == 0 || horizon % div != 0 {
-            return Err(Error::invalid("--horizon", format!("{horizon} is not a positive multiple of {div}")));
+            return Err(Error::invalid("horizon", format!("{horizon} is not a positive multiple of {div}")));
         }
         if height < 2 || width < 2 {
             return Err(Error::invalid("belief", "the map must be at least 2 x 2"));
@@ -495,9 +496,14 @@ impl GpuUnet {
     /// Records one network evaluation (x -> eps) into `enc`: the step's conditioning row, then
     /// the network.
     pub fn record(&self, kernels: &NnKernels, enc: &mut wgpu::CommandEncoder) {
+        self.record_cond(enc);
+        self.step.record(kernels, enc, 0..self.step.ops.len());
+    }
+
+    /// Records the copy of the step's conditioning row, which [`Self::step`] reads.
+    pub fn record_cond(&self, enc: &mut wgpu::CommandEncoder) {
         let row = (self.cond_rows * 4) as u64;
         enc.copy_buffer_to_buffer(&self.cond_table, self.step_k.get() as u64 * row, &self.cond, 0, row);
-        self.step.record(kernels, enc, 0..self.step.ops.len());
     }
 
     /// One evaluation on a (B, T, C) sample at step k (tests, `denoise`): uploads, runs, reads back

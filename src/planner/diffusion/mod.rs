@@ -1,58 +1,62 @@
 //! The diffusion planner: the noise schedule and samplers around the network of
 //! [`crate::model::unet`], and coverage guidance through the GPU visibility gradient.
 
+pub mod kernels;
 pub mod sampler;
 pub mod schedule;
 
 pub use sampler::{GpuSampler, PlanTiming, SampleOpts};
 pub use schedule::{Sampler, Schedule, StepCoefs};
 
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
 use crate::error::{Error, Result};
-use crate::gpu::GpuContext;
+use crate::gpu::Engine;
 use crate::map::BeliefMap;
 use crate::model::unet::Weights;
 use crate::trajectory::{Pose, TrajectorySet};
 
 /// The diffusion planner as a team planner: the K trajectories of a team are one batch,
-/// sampled jointly with guidance on their union. Holds one GPU context and reuses the
-/// sampler of the last (K, H, W) shape across plans.
+/// sampled jointly with guidance on their union. Reuses the sampler of the last (K, H, W)
+/// shape across plans.
 pub struct DiffusionPlanner {
     pub weights: Weights,
     pub opts: SampleOpts,
     /// Resample outputs to this pose spacing (px), as the benchmark scores classical plans.
     pub resample: Option<f64>,
-    adapter: Option<String>,
-    state: Mutex<Option<(GpuContext, Option<((usize, usize, usize), GpuSampler)>)>>,
+    engine: Arc<Engine>,
+    cache: Mutex<Option<((usize, usize, usize), GpuSampler)>>,
 }
 
 impl DiffusionPlanner {
-    pub fn new(weights: Weights, opts: SampleOpts, resample: Option<f64>, adapter: Option<&str>) -> Self {
-        DiffusionPlanner { weights, opts, resample, adapter: adapter.map(str::to_string), state: Mutex::new(None) }
+    pub fn new(engine: Arc<Engine>, weights: Weights, opts: SampleOpts, resample: Option<f64>) -> Self {
+        DiffusionPlanner { weights, opts, resample, engine, cache: Mutex::new(None) }
     }
 
     /// Plans and also returns the sampler's timing.
     pub fn plan_timed(&self, belief: &BeliefMap, starts: &[Pose], seed: u64) -> Result<(TrajectorySet, PlanTiming)> {
-        let mut guard = self.state.lock().map_err(|_| Error::Gpu("diffusion planner lock poisoned".into()))?;
-        if guard.is_none() {
-            *guard = Some((GpuContext::new(self.adapter.as_deref())?, None));
-        }
-        let (ctx, cache) = guard.as_mut().expect("just set");
+        let mut cache = self.cache.lock().map_err(|_| Error::Gpu("diffusion planner lock poisoned".into()))?;
         let key = (starts.len(), belief.height, belief.width);
         let t0 = std::time::Instant::now();
-        match cache {
-            Some((k, s)) if *k == key => s.set_belief(ctx, belief)?,
+        match &mut *cache {
+            Some((k, s)) if *k == key => s.set_belief(&self.engine, belief)?,
             _ => {
                 *cache = None;
-                let s = GpuSampler::new(ctx, &self.weights, belief, starts.len(), self.opts.horizon, self.opts.sensor)?;
+                let s = GpuSampler::new(
+                    &self.engine,
+                    &self.weights,
+                    belief,
+                    starts.len(),
+                    self.opts.horizon,
+                    self.opts.sensor,
+                )?;
                 *cache = Some((key, s));
             }
         }
         let encode_s = t0.elapsed().as_secs_f64();
         let sampler = &cache.as_ref().expect("just set").1;
         let opts = SampleOpts { seed, ..self.opts.clone() };
-        let (mut set, mut timing) = sampler.sample(ctx, Some(starts), &opts, None)?;
+        let (mut set, mut timing) = sampler.sample(&self.engine, Some(starts), &opts, None)?;
         timing.encode_s = encode_s;
         if let Some(sp) = self.resample {
             for t in &mut set.trajectories {

@@ -3,10 +3,13 @@
 //! smoothness guidance, with one command encoder and one submit per step and no readback
 //! until the end. The CPU twins of the sampler kernels are here too.
 
+use std::sync::Arc;
+
+use super::kernels::{DiffInputs, DiffKernel, DiffKernels, DiffParams};
 use super::schedule::{Sampler, Schedule, StepCoefs};
 use crate::error::{Error, Result};
-use crate::gpu::GpuContext;
-use crate::kernels::nn::{download, scratch, Graph, Kernel, NnKernels, Slots, Words};
+use crate::gpu::{download, scratch, Dispatch, Engine};
+use crate::kernels::nn::NnKernels;
 use crate::kernels::visibility::{VisRequest, VisibilityKernels, VisibilityPlan};
 use crate::map::BeliefMap;
 use crate::model::unet::GpuUnet;
@@ -183,42 +186,16 @@ pub fn decode_pose(c: [f32; 4], w: usize, h: usize) -> Pose {
     Pose::new(x, y, (c[2] as f64).atan2(c[3] as f64))
 }
 
-/// Words of diff_step for one step.
-fn step_words(n: usize, c: usize, t: usize, s: &StepInputs, inpaint: bool) -> Words {
-    let k = &s.coefs;
-    let flags = inpaint as usize
-        | (s.guidance.is_some() as usize) << 1
-        | (s.noise as usize) << 2
-        | ((s.smooth != 0.0) as usize) << 3;
-    Words::default()
-        .u(0, n)
-        .u(1, c)
-        .u(2, t)
-        .u(3, s.seed as usize)
-        .u(4, s.stream as usize)
-        .u(5, flags)
-        .f(6, k.sqrt_abar)
-        .f(7, k.sqrt_one_minus_abar)
-        .f(8, k.a)
-        .f(9, k.c)
-        .f(10, k.d)
-        .f(11, k.sigma)
-        .f(12, s.guidance.map_or(0.0, |g| g.1))
-        .f(13, s.width)
-        .f(14, s.height)
-        .f(15, s.smooth)
-}
-
 /// Everything one plan shape needs on the GPU, reusable across plans of that shape.
 pub struct GpuSampler {
     pub net: GpuUnet,
-    kernels: NnKernels,
-    vis_kernels: VisibilityKernels,
+    kernels: Arc<NnKernels>,
+    vis_kernels: Arc<VisibilityKernels>,
+    diff: Arc<DiffKernels>,
     vis: VisibilityPlan,
-    ops: Graph,
-    init_op: usize,
-    poses_op: usize,
-    step_op: usize,
+    init_op: Dispatch,
+    poses_op: Dispatch,
+    step_op: Dispatch,
     x_next: wgpu::Buffer,
     starts: wgpu::Buffer,
     schedule: Schedule,
@@ -236,70 +213,65 @@ pub struct PlanTiming {
 impl GpuSampler {
     /// Builds the network for `k` trajectories of `horizon` poses over `belief`.
     pub fn new(
-        ctx: &GpuContext,
+        engine: &Engine,
         weights: &Weights,
         belief: &BeliefMap,
         k: usize,
         horizon: usize,
         sensor: Sensor,
     ) -> Result<Self> {
-        let kernels = NnKernels::new(ctx)?;
+        let ctx = &engine.ctx;
+        let kernels = engine.kernels::<NnKernels>()?;
         let (h, w) = (belief.height, belief.width);
         let net = GpuUnet::new(ctx, &kernels, weights, k, horizon, h, w)?;
         net.set_belief(ctx, &kernels, &belief.weights())?;
-        let vis_kernels = VisibilityKernels::new(ctx)?;
+        let vis_kernels = engine.kernels::<VisibilityKernels>()?;
         let vis = VisibilityPlan::new(ctx, &vis_kernels, belief, &vec![horizon; k], sensor, None)?;
         let c = weights.config.transition_dim;
         if c != 4 {
             return Err(Error::invalid("network config", format!("transition_dim {c}: poses need 4 channels")));
         }
+        let diff = engine.kernels::<DiffKernels>()?;
         let n = k * c * horizon;
         let x_next = scratch(ctx, "x next", n);
         let starts = scratch(ctx, "starts", k * c);
-        let mut ops = Graph::new(ctx);
-        let init_op = ops.push(
+        let none = DiffParams::default();
+        let init_op = diff.dispatch(
             ctx,
-            &kernels,
-            Kernel::DiffInit,
-            "diff_init",
-            Words::default(),
-            Slots { wt: Some(&starts), ..Default::default() },
+            DiffKernel::Init,
+            &none,
+            DiffInputs { starts: Some(&starts), ..Default::default() },
             &net.x,
-            [Kernel::DiffInit.groups(n), 1, 1],
+            n,
         );
-        let poses_op = ops.push(
+        let poses_op = diff.dispatch(
             ctx,
-            &kernels,
-            Kernel::DiffPoses,
-            "diff_poses",
-            Words::default(),
-            Slots { src: Some(&net.x), src2: Some(&net.eps), ..Default::default() },
+            DiffKernel::Poses,
+            &none,
+            DiffInputs { x_t: Some(&net.x), eps: Some(&net.eps), ..Default::default() },
             vis.pose_buffer(),
-            [Kernel::DiffPoses.groups(k * horizon), 1, 1],
+            k * horizon,
         );
-        let step_op = ops.push(
+        let step_op = diff.dispatch(
             ctx,
-            &kernels,
-            Kernel::DiffStep,
-            "diff_step",
-            Words::default(),
-            Slots {
-                src: Some(&net.x),
-                src2: Some(&net.eps),
-                wt: Some(&starts),
-                bias: Some(vis.grad_buffer()),
-                ..Default::default()
+            DiffKernel::Step,
+            &none,
+            DiffInputs {
+                x_t: Some(&net.x),
+                eps: Some(&net.eps),
+                starts: Some(&starts),
+                pose_grad: Some(vis.grad_buffer()),
             },
             &x_next,
-            [Kernel::DiffStep.groups(n), 1, 1],
+            n,
         );
         ctx.check()?;
         Ok(GpuSampler {
             net,
             kernels,
             vis_kernels,
+            diff,
             vis,
-            ops,
             init_op,
             poses_op,
             step_op,
@@ -318,22 +290,23 @@ impl GpuSampler {
     /// timing's `encode_s` is the encoder part.
     pub fn plan(
         &mut self,
-        ctx: &GpuContext,
+        engine: &Engine,
         belief: &BeliefMap,
         starts: &[Pose],
         opts: &SampleOpts,
     ) -> Result<(TrajectorySet, PlanTiming)> {
         let t0 = std::time::Instant::now();
-        self.set_belief(ctx, belief)?;
-        ctx.wait()?;
+        self.set_belief(engine, belief)?;
+        engine.ctx.wait()?;
         let encode_s = t0.elapsed().as_secs_f64();
-        let (set, mut timing) = self.sample(ctx, Some(starts), opts, None)?;
+        let (set, mut timing) = self.sample(engine, Some(starts), opts, None)?;
         timing.encode_s = encode_s;
         Ok((set, timing))
     }
 
     /// Replaces the belief (same size): uploads it and reruns the encoders.
-    pub fn set_belief(&mut self, ctx: &GpuContext, belief: &BeliefMap) -> Result<()> {
+    pub fn set_belief(&mut self, engine: &Engine, belief: &BeliefMap) -> Result<()> {
+        let ctx = &engine.ctx;
         self.vis.set_belief(ctx, belief)?;
         self.net.set_belief(ctx, &self.kernels, &belief.weights())
     }
@@ -341,35 +314,32 @@ impl GpuSampler {
     /// Samples K trajectories from `starts` (one per trajectory; None: free start).
     pub fn sample(
         &self,
-        ctx: &GpuContext,
+        engine: &Engine,
         starts: Option<&[Pose]>,
         opts: &SampleOpts,
         progress: Option<&indicatif::ProgressBar>,
     ) -> Result<(TrajectorySet, PlanTiming)> {
+        let ctx = &engine.ctx;
         let (k, t, c) = (self.net.batch, self.net.horizon, 4usize);
         let (w, h) = (self.net.width, self.net.height);
         let n = k * c * t;
         if let Some(s) = starts {
             if s.len() != k {
-                return Err(Error::invalid("--start", format!("{} start poses for {k} trajectories", s.len())));
+                return Err(Error::invalid("starts", format!("{} start poses for {k} trajectories", s.len())));
             }
             let enc: Vec<f32> = s.iter().flat_map(|p| encode_pose(p, w, h)).collect();
             ctx.queue.write_buffer(&self.starts, 0, bytemuck::cast_slice(&enc));
         }
         if opts.guidance_every == 0 {
-            return Err(Error::invalid("--guidance-every", "must be at least 1"));
+            return Err(Error::invalid("guidance_every", "must be at least 1"));
         }
         let inpaint = starts.is_some();
         let seed = seed32(opts.seed);
         let steps = self.schedule.steps(opts.sampler);
         let t0 = std::time::Instant::now();
-        self.ops.set_words(
-            ctx,
-            self.init_op,
-            Words::default().u(0, n).u(1, c).u(2, t).u(3, seed as usize).u(4, 0).u(5, inpaint as usize),
-        );
+        self.init_op.set_params(ctx, &DiffParams::init(n, c, t, seed, inpaint));
         let mut enc = ctx.device.create_command_encoder(&Default::default());
-        self.ops.record(&self.kernels, &mut enc, self.init_op..self.init_op + 1);
+        self.diff.record(&mut enc, &self.init_op);
         ctx.queue.submit([enc.finish()]);
         let banded = self.vis.n_bands() > 1;
         let mut guided_steps = 0;
@@ -389,22 +359,14 @@ impl GpuSampler {
                 height: h as f64,
             };
             self.net.set_step(coefs.t)?;
-            self.ops.set_words(ctx, self.step_op, step_words(n, c, t, &inputs, inpaint));
+            self.step_op.set_params(ctx, &DiffParams::step(n, c, t, &inputs, inpaint));
             if guided {
-                let pw = Words::default()
-                    .u(0, k * t)
-                    .u(1, c)
-                    .u(2, t)
-                    .f(6, coefs.sqrt_abar)
-                    .f(7, coefs.sqrt_one_minus_abar)
-                    .f(13, w as f64)
-                    .f(14, h as f64);
-                self.ops.set_words(ctx, self.poses_op, pw);
+                self.poses_op.set_params(ctx, &DiffParams::poses(k * t, c, t, coefs, w as f64, h as f64));
             }
             let mut enc = ctx.device.create_command_encoder(&Default::default());
             self.net.record(&self.kernels, &mut enc);
             if guided {
-                self.ops.record(&self.kernels, &mut enc, self.poses_op..self.poses_op + 1);
+                self.diff.record(&mut enc, &self.poses_op);
                 if !banded {
                     self.vis.record_gradient(&self.vis_kernels, &mut enc);
                 }
@@ -419,7 +381,7 @@ impl GpuSampler {
                 )?;
                 enc = ctx.device.create_command_encoder(&Default::default());
             }
-            self.ops.record(&self.kernels, &mut enc, self.step_op..self.step_op + 1);
+            self.diff.record(&mut enc, &self.step_op);
             enc.copy_buffer_to_buffer(&self.x_next, 0, &self.net.x, 0, (n * 4) as u64);
             ctx.queue.submit([enc.finish()]);
             if let Some(p) = progress {
@@ -441,71 +403,6 @@ impl GpuSampler {
             })
             .collect();
         Ok((TrajectorySet { trajectories }, PlanTiming { encode_s: 0.0, sample_s, steps: steps.len(), guided_steps }))
-    }
-
-    /// Runs one sampler kernel on given inputs (tests of the GPU kernels against the twins).
-    pub fn test_step(
-        &self,
-        ctx: &GpuContext,
-        x: &[f32],
-        eps: &[f32],
-        s: &StepInputs,
-        inpaint: bool,
-    ) -> Result<Vec<f32>> {
-        let (k, t, c) = (self.net.batch, self.net.horizon, 4usize);
-        let n = k * c * t;
-        ctx.queue.write_buffer(&self.net.x, 0, bytemuck::cast_slice(x));
-        ctx.queue.write_buffer(&self.net.eps, 0, bytemuck::cast_slice(eps));
-        if let Some(st) = s.starts {
-            ctx.queue.write_buffer(&self.starts, 0, bytemuck::cast_slice(st));
-        }
-        if let Some((g, _)) = s.guidance {
-            ctx.queue.write_buffer(self.vis.grad_buffer(), 0, bytemuck::cast_slice(g));
-        }
-        self.ops.set_words(ctx, self.step_op, step_words(n, c, t, s, inpaint));
-        let mut enc = ctx.device.create_command_encoder(&Default::default());
-        self.ops.record(&self.kernels, &mut enc, self.step_op..self.step_op + 1);
-        ctx.queue.submit([enc.finish()]);
-        download(ctx, &self.x_next, n)
-    }
-
-    /// Runs diff_poses on given inputs and reads the raw poses back.
-    pub fn test_poses(&self, ctx: &GpuContext, x: &[f32], eps: &[f32], coefs: &StepCoefs) -> Result<Vec<[f32; 4]>> {
-        let (k, t, c) = (self.net.batch, self.net.horizon, 4usize);
-        ctx.queue.write_buffer(&self.net.x, 0, bytemuck::cast_slice(x));
-        ctx.queue.write_buffer(&self.net.eps, 0, bytemuck::cast_slice(eps));
-        let pw = Words::default()
-            .u(0, k * t)
-            .u(1, c)
-            .u(2, t)
-            .f(6, coefs.sqrt_abar)
-            .f(7, coefs.sqrt_one_minus_abar)
-            .f(13, self.net.width as f64)
-            .f(14, self.net.height as f64);
-        self.ops.set_words(ctx, self.poses_op, pw);
-        let mut enc = ctx.device.create_command_encoder(&Default::default());
-        self.ops.record(&self.kernels, &mut enc, self.poses_op..self.poses_op + 1);
-        ctx.queue.submit([enc.finish()]);
-        let raw = crate::gpu::read_buffer(ctx, self.vis.pose_buffer(), (k * t * 16) as u64, (k * t * 16) as u64)?;
-        Ok(bytemuck::cast_slice(&raw).to_vec())
-    }
-
-    /// Runs diff_init and reads the starting noise back.
-    pub fn test_init(&self, ctx: &GpuContext, seed: u32, starts: Option<&[f32]>) -> Result<Vec<f32>> {
-        let (k, t, c) = (self.net.batch, self.net.horizon, 4usize);
-        let n = k * c * t;
-        if let Some(st) = starts {
-            ctx.queue.write_buffer(&self.starts, 0, bytemuck::cast_slice(st));
-        }
-        self.ops.set_words(
-            ctx,
-            self.init_op,
-            Words::default().u(0, n).u(1, c).u(2, t).u(3, seed as usize).u(4, 0).u(5, starts.is_some() as usize),
-        );
-        let mut enc = ctx.device.create_command_encoder(&Default::default());
-        self.ops.record(&self.kernels, &mut enc, self.init_op..self.init_op + 1);
-        ctx.queue.submit([enc.finish()]);
-        download(ctx, &self.net.x, n)
     }
 }
 

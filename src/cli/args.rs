@@ -1,0 +1,268 @@
+//! Argument groups several commands share, their parsers, and their conversion into the
+//! library's settings (where the checks that name flags live).
+
+use std::path::PathBuf;
+
+use clap::Args;
+
+use crate::app::plan::{Classical, Diffusion, PlannerName};
+use crate::error::{Error, Result};
+use crate::model::unet::{UnetConfig, Weights};
+use crate::named::parse;
+use crate::planner::diffusion::{SampleOpts, Sampler};
+use crate::planner::{Refine, TigrisParams, TigrisReward};
+use crate::sensor::Sensor;
+use crate::trajectory::Pose;
+
+#[derive(Args, Debug, Clone, Copy)]
+pub struct SensorArgs {
+    /// Sensor range in px.
+    #[arg(long, default_value_t = 25.0)]
+    pub r_max: f64,
+    /// Total field of view in degrees.
+    #[arg(long, default_value_t = 60.0)]
+    pub fov_deg: f64,
+    /// Range sharpness k_r.
+    #[arg(long, default_value_t = 1.0)]
+    pub k_r: f64,
+    /// Angle sharpness k_theta.
+    #[arg(long, default_value_t = 5.0)]
+    pub k_theta: f64,
+}
+
+impl SensorArgs {
+    pub fn sensor(&self) -> Result<Sensor> {
+        let s = Sensor { r_max: self.r_max, fov_deg: self.fov_deg, k_r: self.k_r, k_theta: self.k_theta };
+        s.validate()?;
+        Ok(s)
+    }
+}
+
+pub fn parse_pose(s: &str) -> std::result::Result<Pose, String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|t| t.trim().parse::<f64>().map_err(|_| format!("{t:?} is not a number")))
+        .collect::<std::result::Result<_, _>>()?;
+    match v[..] {
+        [x, y, th] if v.iter().all(|c| c.is_finite()) => Ok(Pose::new(x, y, th)),
+        _ => Err(format!("{s:?} is not x,y,theta")),
+    }
+}
+
+pub fn parse_xy(s: &str) -> std::result::Result<[f64; 2], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|t| t.trim().parse::<f64>().map_err(|_| format!("{t:?} is not a number")))
+        .collect::<std::result::Result<_, _>>()?;
+    match v[..] {
+        [x, y] if x.is_finite() && y.is_finite() => Ok([x, y]),
+        _ => Err(format!("{s:?} is not x,y")),
+    }
+}
+
+pub fn planner_name(s: &str) -> std::result::Result<PlannerName, String> {
+    parse(s)
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SamplerName {
+    Ddpm,
+    Ddim,
+}
+
+/// Settings of the diffusion planner (`plan --planner diffusion`, `benchmark`, `bench plan`).
+#[derive(Args, Debug, Clone)]
+pub struct DiffusionArgs {
+    /// Network weights (safetensors, names = the PyTorch module paths; see tools/convert_checkpoint.py).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Use a network of the authors' size with seeded random weights (benchmarks before
+    /// trained weights exist); seeded by --weights-seed.
+    #[arg(long, conflicts_with = "weights")]
+    pub random_weights: bool,
+    #[arg(long, default_value_t = 0)]
+    pub weights_seed: u64,
+    /// Poses per trajectory (a multiple of 8).
+    #[arg(long, default_value_t = 144)]
+    pub horizon: usize,
+    #[arg(long, value_enum, default_value_t = SamplerName::Ddpm)]
+    pub sampler: SamplerName,
+    /// DDIM steps (DDPM always walks every training step).
+    #[arg(long, default_value_t = 25)]
+    pub steps: usize,
+    /// DDIM stochasticity (0 = deterministic).
+    #[arg(long, default_value_t = 0.0)]
+    pub eta: f64,
+    /// Coverage guidance scale s: a guided step adds s * var_t * dJ/dx_t (0 = off).
+    #[arg(long, default_value_t = 0.5)]
+    pub guidance_scale: f64,
+    /// Guide every g-th denoising step.
+    #[arg(long, default_value_t = 5)]
+    pub guidance_every: usize,
+    /// Smoothness guidance weight on the squared second differences of positions (0 = off).
+    #[arg(long, default_value_t = 0.0)]
+    pub smooth_scale: f64,
+}
+
+impl DiffusionArgs {
+    pub fn load_weights(&self) -> Result<Weights> {
+        match (&self.weights, self.random_weights) {
+            (Some(p), _) => Weights::load(p),
+            (None, true) => Weights::random(&UnetConfig::default(), self.weights_seed),
+            (None, false) => Err(Error::invalid(
+                "--weights",
+                "the diffusion planner needs --weights W.safetensors (or --random-weights for benchmarks)",
+            )),
+        }
+    }
+
+    pub fn sample_opts(&self, sensor: Sensor, seed: u64) -> Result<SampleOpts> {
+        if self.horizon == 0 || self.horizon % 8 != 0 {
+            return Err(Error::invalid("--horizon", format!("{} is not a positive multiple of 8", self.horizon)));
+        }
+        if self.guidance_every == 0 {
+            return Err(Error::invalid("--guidance-every", "must be at least 1"));
+        }
+        for (flag, v) in
+            [("--guidance-scale", self.guidance_scale), ("--smooth-scale", self.smooth_scale), ("--eta", self.eta)]
+        {
+            if !v.is_finite() || v < 0.0 {
+                return Err(Error::invalid(flag, format!("{v} is not a non-negative number")));
+            }
+        }
+        let sampler = match self.sampler {
+            SamplerName::Ddpm => Sampler::Ddpm,
+            SamplerName::Ddim => {
+                if self.steps == 0 {
+                    return Err(Error::invalid("--steps", "must be at least 1"));
+                }
+                Sampler::Ddim { steps: self.steps, eta: self.eta }
+            }
+        };
+        Ok(SampleOpts {
+            horizon: self.horizon,
+            sampler,
+            guidance_scale: self.guidance_scale,
+            guidance_every: self.guidance_every,
+            smooth_scale: self.smooth_scale,
+            seed,
+            sensor,
+        })
+    }
+
+    /// The network and sampling settings, for the diffusion planner only (None for others).
+    pub fn for_planner(&self, name: PlannerName, sensor: Sensor) -> Result<Option<Diffusion>> {
+        if name != PlannerName::Diffusion {
+            return Ok(None);
+        }
+        Ok(Some(Diffusion { weights: self.load_weights()?, sample: self.sample_opts(sensor, 0)? }))
+    }
+}
+
+/// Planner settings shared by `plan`, `benchmark` and `dataset`.
+#[derive(Args, Debug, Clone)]
+pub struct PlannerOpts {
+    /// TIGRIS planning rounds.
+    #[arg(long, default_value_t = 4)]
+    pub replans: usize,
+    /// TIGRIS tree iterations per round.
+    #[arg(long, default_value_t = 400)]
+    pub iterations: usize,
+    /// Switch off TIGRIS's Near-set expansion / pruning / closed nodes / smoothing.
+    #[arg(long)]
+    pub no_near: bool,
+    #[arg(long)]
+    pub no_prune: bool,
+    #[arg(long)]
+    pub no_closed: bool,
+    #[arg(long)]
+    pub no_smooth: bool,
+    /// TIGRIS Near set: radius (px) and how many of the nearest open nodes are extended.
+    #[arg(long, default_value_t = 12.0)]
+    pub near_radius: f64,
+    #[arg(long, default_value_t = 3)]
+    pub near_max: usize,
+    /// TIGRIS pruning radius, px.
+    #[arg(long, default_value_t = 4.0)]
+    pub prune_radius: f64,
+    /// TIGRIS: take the shortest branch reaching this fraction of the best branch's reward.
+    #[arg(long, default_value_t = 1.0)]
+    pub reward_fraction: f64,
+    /// TIGRIS: prior probability of presence = belief x this scale (clamped below 1).
+    #[arg(long, default_value_t = 1.0)]
+    pub prior_scale: f64,
+    /// Cap on each agent's whole path, px (every classical planner; TIGRIS plans rounds until
+    /// it is spent, at most --replans; the diffusion planner ignores it). Default: none.
+    #[arg(long)]
+    pub total_budget: Option<f64>,
+    /// TIGRIS reward: entropy (entropy reduction, TIGRIS's) or detection (expected first
+    /// detections).
+    #[arg(long, value_parser = parse::<TigrisReward>, default_value = "entropy")]
+    pub reward: TigrisReward,
+    /// Lawnmower over the bounding box of the belief mass instead of the whole map.
+    #[arg(long)]
+    pub bbox: bool,
+    /// Pose spacing of every output trajectory, px.
+    #[arg(long, default_value_t = 6.0)]
+    pub spacing: f64,
+    /// Coverage-gradient refinement of every classical plan: Adam iterations (0 = off; the
+    /// diffusion planner has its own guidance and ignores it).
+    #[arg(long, default_value_t = 0)]
+    pub refine: usize,
+    /// Adam step of the refinement, px (1 measured better than 0.5 and as good as 1.5).
+    #[arg(long, default_value_t = 1.0)]
+    pub refine_step: f64,
+    /// Refinement: headings are optimised too instead of following the path.
+    #[arg(long)]
+    pub refine_heading: bool,
+    /// Refinement on the CPU (the f64 twin) instead of the GPU's visibility kernels.
+    #[arg(long)]
+    pub refine_cpu: bool,
+}
+
+impl PlannerOpts {
+    /// The classical planners' settings, checked.
+    pub fn classical(&self) -> Result<Classical> {
+        if self.replans == 0 || self.iterations == 0 {
+            return Err(Error::invalid("--replans/--iterations", "must be at least 1"));
+        }
+        if !(self.near_radius >= 0.0 && self.prune_radius >= 0.0) {
+            return Err(Error::invalid("--near-radius/--prune-radius", "must be non-negative"));
+        }
+        if !(self.prior_scale > 0.0 && self.prior_scale <= 1.0) {
+            return Err(Error::invalid("--prior-scale", format!("{} is not in (0, 1]", self.prior_scale)));
+        }
+        if let Some(t) = self.total_budget {
+            if !(t.is_finite() && t > 0.0) {
+                return Err(Error::invalid("--total-budget", format!("{t} is not a positive length")));
+            }
+        }
+        if !(self.refine_step.is_finite() && self.refine_step > 0.0) {
+            return Err(Error::invalid("--refine-step", format!("{} is not a positive length", self.refine_step)));
+        }
+        if !(self.reward_fraction > 0.0 && self.reward_fraction <= 1.0) {
+            return Err(Error::invalid("--reward-fraction", format!("{} is not in (0, 1]", self.reward_fraction)));
+        }
+        Ok(Classical {
+            tigris: TigrisParams {
+                iterations: self.iterations,
+                replans: self.replans,
+                near: !self.no_near,
+                prune: !self.no_prune,
+                closed: !self.no_closed,
+                smooth: !self.no_smooth,
+                reward_fraction: self.reward_fraction,
+                near_radius: self.near_radius,
+                near_max: self.near_max,
+                prune_radius: self.prune_radius,
+                prior_scale: self.prior_scale,
+                reward: self.reward,
+                ..TigrisParams::default()
+            },
+            bbox: self.bbox,
+            spacing: self.spacing,
+            total_budget: self.total_budget,
+            refine: Refine { iterations: self.refine, step: self.refine_step, free_heading: self.refine_heading },
+        })
+    }
+}

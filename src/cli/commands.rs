@@ -1,0 +1,582 @@
+//! Each command's arguments and its run: parse and check the flags, call [`crate::app`],
+//! print the result (a table or line on stdout, or JSON with `--json`).
+
+use std::path::PathBuf;
+
+use clap::Args;
+
+use super::args::{parse_pose, parse_xy, planner_name, DiffusionArgs, PlannerOpts, SensorArgs};
+use super::print_json;
+use crate::app;
+use crate::app::plan::PlannerName;
+use crate::error::{Error, Result};
+use crate::gpu::LazyEngine;
+use crate::map::BeliefMap;
+use crate::named::parse;
+use crate::trajectory::{Pose, TrajectorySet};
+
+/// The engine, unless `cpu` asks for the CPU twin.
+fn engine_unless(gpu: &LazyEngine, cpu: bool) -> Result<Option<std::sync::Arc<crate::gpu::Engine>>> {
+    if cpu {
+        Ok(None)
+    } else {
+        gpu.get().map(Some)
+    }
+}
+
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    /// Belief map (.npy or gray .png).
+    #[arg(long)]
+    pub belief: PathBuf,
+    /// Trajectories CSV (traj,t,x,y,theta).
+    #[arg(long)]
+    pub trajectories: PathBuf,
+    #[command(flatten)]
+    pub sensor: SensorArgs,
+    /// Machine-readable output on stdout.
+    #[arg(long)]
+    pub json: bool,
+    /// Use the f64 CPU twin instead of the GPU.
+    #[arg(long)]
+    pub cpu: bool,
+}
+
+pub fn eval(gpu: &LazyEngine, a: &EvalArgs) -> Result<()> {
+    let sensor = a.sensor.sensor()?;
+    let belief = BeliefMap::load(&a.belief)?;
+    let trajs = TrajectorySet::read_csv(&a.trajectories)?;
+    let engine = engine_unless(gpu, a.cpu)?;
+    let s = app::score::score(engine.as_deref(), &belief, &trajs, sensor, false)?;
+    tracing::info!(adapter = %s.scorer, "evaluated");
+    let m = crate::eval::Metrics::from_sums(&s.sums, &trajs, &sensor, belief.height, belief.width);
+    if a.json {
+        print_json(&m)
+    } else {
+        print!("{}", m.table());
+        Ok(())
+    }
+}
+
+#[derive(Args, Debug)]
+pub struct RenderArgs {
+    #[arg(long)]
+    pub belief: PathBuf,
+    /// RGB image to blend the belief over (resized to the belief's size).
+    #[arg(long)]
+    pub image: Option<PathBuf>,
+    #[arg(long)]
+    pub trajectories: PathBuf,
+    /// Output PNG.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Blending strength of the belief over --image, in [0, 1].
+    #[arg(long, default_value_t = 0.5)]
+    pub rho: f64,
+    /// Flown states from `simulate` (FLOWN.csv), drawn over the planned paths; needs the
+    /// --metres-per-px and --origin the flight used.
+    #[arg(long)]
+    pub flown: Option<PathBuf>,
+    #[arg(long)]
+    pub metres_per_px: Option<f64>,
+    #[arg(long, value_parser = parse_xy, default_value = "0,0")]
+    pub origin: [f64; 2],
+    #[command(flatten)]
+    pub sensor: SensorArgs,
+    #[arg(long)]
+    pub cpu: bool,
+}
+
+pub fn render(gpu: &LazyEngine, a: &RenderArgs) -> Result<()> {
+    let sensor = a.sensor.sensor()?;
+    let belief = BeliefMap::load(&a.belief)?;
+    let trajs = TrajectorySet::read_csv(&a.trajectories)?;
+    let flown = match (&a.flown, a.metres_per_px) {
+        (None, _) => None,
+        (Some(f), Some(m)) if m.is_finite() && m > 0.0 => Some(crate::io::flight_log::read_flown(f, m, a.origin)?),
+        (Some(_), _) => {
+            return Err(Error::invalid("--metres-per-px", "--flown needs the positive metres per pixel of the flight"))
+        }
+    };
+    let engine = engine_unless(gpu, a.cpu)?;
+    app::score::render(
+        engine.as_deref(),
+        &belief,
+        a.image.as_deref(),
+        a.rho,
+        &trajs,
+        flown.as_deref(),
+        sensor,
+        &a.out,
+    )?;
+    tracing::info!(out = %a.out.display(), "rendered");
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct DemoArgs {
+    /// Output directory.
+    #[arg(long, default_value = "out/demo")]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
+    /// Map size (square).
+    #[arg(long, default_value_t = 256)]
+    pub size: usize,
+    /// Team size.
+    #[arg(long, default_value_t = 3)]
+    pub k: usize,
+    #[command(flatten)]
+    pub sensor: SensorArgs,
+    #[arg(long)]
+    pub json: bool,
+    #[arg(long)]
+    pub cpu: bool,
+}
+
+pub fn demo(gpu: &LazyEngine, a: &DemoArgs) -> Result<()> {
+    let sensor = a.sensor.sensor()?;
+    let engine = engine_unless(gpu, a.cpu)?;
+    let m = app::demo::demo(engine.as_deref(), a.size, a.k, a.seed, sensor, &a.out)?;
+    if a.json {
+        print_json(&m)
+    } else {
+        print!("{}", m.table());
+        println!("\nwrote belief.npy, belief.png, trajectories.csv, render.png, metrics.json to {}", a.out.display());
+        Ok(())
+    }
+}
+
+#[derive(Args, Debug)]
+pub struct DatasetArgs {
+    /// Kind of maps: blobs, gaussians or mixed.
+    #[arg(long, value_parser = parse::<crate::dataset::Kind>)]
+    pub kind: crate::dataset::Kind,
+    /// Number of maps in the whole run (all shards together).
+    #[arg(long)]
+    pub count: usize,
+    #[arg(long, default_value_t = 256)]
+    pub size: usize,
+    #[arg(long)]
+    pub seed: u64,
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Make only the maps with index = I mod N; manifests of all shards concatenate.
+    #[arg(long)]
+    pub shard: Option<crate::dataset::Shard>,
+    /// Also store each map's expert trajectory from this planner (training data): tigris,
+    /// lawnmower or greedy.
+    #[arg(long, value_parser = planner_name)]
+    pub expert: Option<PlannerName>,
+    /// Poses per expert trajectory (arc-length resampled).
+    #[arg(long, default_value_t = 144)]
+    pub expert_poses: usize,
+    /// Path-length budget of one planning round of the expert, px.
+    #[arg(long, default_value_t = 500.0)]
+    pub budget: f64,
+    #[command(flatten)]
+    pub opts: PlannerOpts,
+    #[command(flatten)]
+    pub sensor: SensorArgs,
+}
+
+pub fn dataset(a: &DatasetArgs) -> Result<()> {
+    use crate::dataset::{DatasetSpec, Expert};
+    let spec =
+        DatasetSpec { kind: a.kind, count: a.count, size: a.size, seed: a.seed, out: a.out.clone(), shard: a.shard };
+    let classical = a.opts.classical()?;
+    let expert = match a.expert {
+        Some(name) => Some(Expert {
+            planner: classical.planner(name)?,
+            poses: a.expert_poses,
+            budget: a.budget,
+            sensor: a.sensor.sensor()?,
+        }),
+        None => None,
+    };
+    app::dataset::dataset(&spec, expert.as_ref())
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct WorldArgs {
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Side of the square world, metres.
+    #[arg(long, default_value_t = 1000.0, allow_negative_numbers = true)]
+    pub size_m: f64,
+    /// Ground sampling distance, metres per pixel.
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
+    pub gsd: f64,
+    /// Town style: 1 dense centre, 2 suburb, 3 industrial.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=3))]
+    pub style: u8,
+    /// Burning buildings.
+    #[arg(long, default_value_t = 1)]
+    pub fires: usize,
+    /// Output directory (rgb.png, classes.png, instances.png, world.json).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write gallery.png: crops of each class, labelled.
+    #[arg(long)]
+    pub gallery: bool,
+    /// Cells per side of belief_buildings.npy, the ground-truth belief for "building"
+    /// (share of each cell covered by footprints); 0 writes none.
+    #[arg(long, default_value_t = 256)]
+    pub belief_size: usize,
+    /// Print a summary as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl WorldArgs {
+    pub fn spec(&self) -> Result<crate::world::WorldSpec> {
+        let style = crate::world::Style::from_number(self.style)
+            .ok_or_else(|| Error::invalid("--style", format!("{} is not 1, 2 or 3", self.style)))?;
+        Ok(crate::world::WorldSpec { seed: self.seed, size_m: self.size_m, gsd: self.gsd, style, fires: self.fires })
+    }
+}
+
+pub fn world(a: &WorldArgs) -> Result<()> {
+    let r = app::world::world(&a.spec()?, a.belief_size, a.gallery, &a.out)?;
+    if a.json {
+        print_json(&r)?;
+    }
+    Ok(())
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct PlanArgs {
+    /// tigris, lawnmower, greedy or diffusion.
+    #[arg(long, value_parser = planner_name)]
+    pub planner: PlannerName,
+    #[arg(long)]
+    pub belief: PathBuf,
+    /// Start pose `x,y,theta` (grid frame, radians); give one per agent. Without: seeded
+    /// random starts in the upper-left quarter.
+    #[arg(long, value_parser = parse_pose)]
+    pub start: Vec<Pose>,
+    /// Path-length budget of one planning round, px (TIGRIS plans --replans rounds).
+    #[arg(long, default_value_t = 500.0)]
+    pub budget: f64,
+    #[command(flatten)]
+    pub opts: PlannerOpts,
+    #[command(flatten)]
+    pub diffusion: DiffusionArgs,
+    /// Team size.
+    #[arg(long, default_value_t = 1)]
+    pub k: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[command(flatten)]
+    pub sensor: SensorArgs,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn plan(gpu: &LazyEngine, a: &PlanArgs) -> Result<()> {
+    let sensor = a.sensor.sensor()?;
+    let belief = BeliefMap::load(&a.belief)?;
+    let classical = a.opts.classical()?;
+    let starts = app::plan::starts(&belief, a.k, &a.start, a.seed)?;
+    let diffusion = a.diffusion.for_planner(a.planner, sensor)?;
+    let refine_gpu = app::plan::refine_objective(&classical, a.opts.refine_cpu, gpu)?;
+    let planner =
+        app::plan::team_planner(a.planner, &classical, diffusion.as_ref(), a.budget, sensor, None, gpu, refine_gpu)?;
+    let r = app::plan::plan(planner.as_ref(), a.planner, &belief, &starts, a.seed, a.budget, &a.out)?;
+    if a.json {
+        return print_json(&r);
+    }
+    let lengths: Vec<String> = r.lengths.iter().map(|l| format!("{l:.1}")).collect();
+    println!(
+        "{} trajectories, total length {:.1} px ({}), planned in {:.2} s -> {}",
+        r.k,
+        r.total_length,
+        lengths.join(", "),
+        r.planning_seconds,
+        a.out.display()
+    );
+    Ok(())
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct SimulateArgs {
+    /// Planned trajectories (CSV traj,t,x,y,theta in the grid frame).
+    #[arg(long)]
+    pub trajectories: PathBuf,
+    /// Metres per pixel of the grid.
+    #[arg(long)]
+    pub metres_per_px: f64,
+    /// World position (east, north) of grid cell (0, 0), metres.
+    #[arg(long, value_parser = parse_xy, default_value = "0,0")]
+    pub origin: [f64; 2],
+    /// Flight altitude, m.
+    #[arg(long, default_value_t = 30.0)]
+    pub altitude: f64,
+    /// Cruise speed and acceleration of the reference, m/s and m/s^2.
+    #[arg(long, default_value_t = 5.0)]
+    pub speed: f64,
+    #[arg(long, default_value_t = 2.0)]
+    pub accel: f64,
+    /// Integration step, s.
+    #[arg(long, default_value_t = 0.002)]
+    pub dt: f64,
+    /// Airframe TOML (assets/airframe.toml documents the default).
+    #[arg(long)]
+    pub airframe: Option<PathBuf>,
+    /// Logged states per second.
+    #[arg(long, default_value_t = 10.0)]
+    pub log_hz: f64,
+    /// Time limit, s (default: the longest reference plus 5 s).
+    #[arg(long)]
+    pub max_time: Option<f64>,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn simulate(gpu: &LazyEngine, a: &SimulateArgs) -> Result<()> {
+    let airframe = match &a.airframe {
+        Some(p) => crate::sim::Airframe::load(p)?,
+        None => crate::sim::Airframe::default(),
+    };
+    let flight = app::simulate::Flight {
+        metres_per_px: a.metres_per_px,
+        origin: a.origin,
+        altitude: a.altitude,
+        speed: a.speed,
+        accel: a.accel,
+        dt: a.dt,
+        log_hz: a.log_hz,
+        max_time: a.max_time,
+        airframe,
+    };
+    let set = TrajectorySet::read_csv(&a.trajectories)?;
+    let r = app::simulate::simulate(&*gpu.get()?, &set, &flight, &a.out)?;
+    if a.json {
+        return print_json(&r);
+    }
+    println!("{} drones flown for {:.1} s in {:.2} s -> {}", r.drones, r.simulated_s, r.wall_s, a.out.display());
+    Ok(())
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct BeliefArgs {
+    /// RGB image (PNG or JPEG).
+    #[arg(long)]
+    pub image: PathBuf,
+    /// What to look for, e.g. "burning building".
+    #[arg(long)]
+    pub query: String,
+    /// CLIP checkpoint directory (config.json, model.safetensors, tokenizer.json).
+    #[arg(long)]
+    pub clip: Option<PathBuf>,
+    /// Window side and stride in image pixels.
+    #[arg(long, default_value_t = 224)]
+    pub window: usize,
+    #[arg(long, default_value_t = 112)]
+    pub stride: usize,
+    /// Gaussian smoothing in cells (0 = none).
+    #[arg(long, default_value_t = 1.0)]
+    pub sigma: f64,
+    /// Cell removal: none, fixed:K, percentile:P or otsu (removed cells are NaN).
+    #[arg(long, default_value = "none")]
+    pub threshold: crate::belief::openvocab::Threshold,
+    /// Side of the belief map in cells.
+    #[arg(long, default_value_t = 256)]
+    pub size: usize,
+    /// Level of the binary mask (mask.png: belief >= tau).
+    #[arg(long, default_value_t = 0.5)]
+    pub tau: f64,
+    /// Overlay blending (overlay.png).
+    #[arg(long, default_value_t = 0.5)]
+    pub rho: f64,
+    /// Prompt template with {} for the query (repeat to average several).
+    #[arg(long)]
+    pub template: Vec<String>,
+    /// Negative query (repeat); scores become the query's softmax probability against them.
+    #[arg(long)]
+    pub negative: Vec<String>,
+    /// Windows per GPU batch, at most (the windows run in batches of equal size).
+    #[arg(long, default_value_t = 16)]
+    pub batch: usize,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn belief(gpu: &LazyEngine, a: &BeliefArgs) -> Result<()> {
+    use crate::belief::openvocab::BeliefParams;
+    let templates = if a.template.is_empty() { BeliefParams::default().templates } else { a.template.clone() };
+    let p = BeliefParams {
+        window: a.window,
+        stride: a.stride,
+        sigma: a.sigma,
+        threshold: a.threshold,
+        size: a.size,
+        templates,
+        negatives: a.negative.clone(),
+        batch: a.batch,
+    };
+    let (b, r) = app::belief::belief(&*gpu.get()?, a.clip.as_deref(), &a.image, &a.query, &p, a.tau, a.rho, &a.out)?;
+    if a.json {
+        return print_json(&r);
+    }
+    let n = b.height;
+    println!(
+        "{n} x {n} belief of {:?} from {} windows in {:.2} s -> {}",
+        a.query,
+        r.timings.windows,
+        r.total_s,
+        a.out.display()
+    );
+    Ok(())
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct ClipEmbedArgs {
+    #[arg(long)]
+    pub clip: Option<PathBuf>,
+    /// Image to embed (repeat); the centred square is resized to the model's input.
+    #[arg(long)]
+    pub image: Vec<PathBuf>,
+    /// Text to embed (repeat).
+    #[arg(long)]
+    pub text: Vec<String>,
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn clip_embed(gpu: &LazyEngine, a: &ClipEmbedArgs) -> Result<()> {
+    if a.image.is_empty() && a.text.is_empty() {
+        return Err(Error::invalid("--image/--text", "nothing to embed"));
+    }
+    let e = app::belief::embed(&*gpu.get()?, a.clip.as_deref(), &a.image, &a.text)?;
+    if a.json {
+        return print_json(&e);
+    }
+    for (i, row) in e.images.iter().zip(&e.cosine) {
+        for (t, s) in e.texts.iter().zip(row) {
+            println!("{:.4}  {}  {:?}", s, i.file.display(), t.text);
+        }
+    }
+    if e.cosine.is_empty() || e.texts.is_empty() {
+        println!("{} image and {} text embeddings (use --json to print them)", e.images.len(), e.texts.len());
+    }
+    Ok(())
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct DenoiseArgs {
+    /// Network weights (safetensors).
+    #[arg(long)]
+    pub weights: PathBuf,
+    /// Belief map (H, W), shared by the batch (.npy or .png).
+    #[arg(long)]
+    pub belief: PathBuf,
+    /// Noisy sample (B, T, 4) as .npy (float32/float64), channels (x/W - 0.5, y/H - 0.5, sin, cos).
+    #[arg(long)]
+    pub sample: PathBuf,
+    /// Diffusion step k (0 = least noisy).
+    #[arg(long)]
+    pub step: usize,
+    /// Predicted noise (B, T, 4), float32 .npy.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+pub fn denoise(gpu: &LazyEngine, a: &DenoiseArgs) -> Result<()> {
+    let weights = crate::model::unet::Weights::load(&a.weights)?;
+    let belief = BeliefMap::load(&a.belief)?;
+    if a.step >= weights.config.n_timesteps {
+        return Err(Error::invalid(
+            "--step",
+            format!("{} is beyond the {} training steps", a.step, weights.config.n_timesteps),
+        ));
+    }
+    let shape = app::denoise::denoise(&*gpu.get()?, &weights, &belief, &a.sample, a.step, &a.out)?;
+    eprintln!("predicted noise {:?} -> {}", shape, a.out.display());
+    Ok(())
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct BenchmarkArgs {
+    /// A dataset folder made by `diffippo-gpu dataset` (all its manifest*.jsonl are read).
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// Planners, comma-separated: tigris, lawnmower, greedy, diffusion.
+    #[arg(long, value_parser = planner_name, value_delimiter = ',', default_value = "tigris,greedy,lawnmower")]
+    pub planners: Vec<PlannerName>,
+    /// Team sizes.
+    #[arg(long, value_delimiter = ',', default_values_t = vec![1])]
+    pub k: Vec<usize>,
+    /// Use the first N maps only.
+    #[arg(long)]
+    pub limit: Option<usize>,
+    /// Path-length budget of one planning round, px.
+    #[arg(long, default_value_t = 500.0)]
+    pub budget: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[command(flatten)]
+    pub opts: PlannerOpts,
+    #[command(flatten)]
+    pub diffusion: DiffusionArgs,
+    #[command(flatten)]
+    pub sensor: SensorArgs,
+    /// Score with the f64 CPU twin instead of the GPU.
+    #[arg(long)]
+    pub cpu: bool,
+    /// Report folder: per_map.csv, report.md, PNG plots.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+pub fn benchmark(gpu: &LazyEngine, a: &BenchmarkArgs) -> Result<()> {
+    use crate::eval::benchmark::{read_manifests, report, write_outputs, BenchmarkSpec};
+    let sensor = a.sensor.sensor()?;
+    let classical = a.opts.classical()?;
+    if a.k.contains(&0) || a.k.is_empty() {
+        return Err(Error::invalid("--k", "team sizes must be at least 1"));
+    }
+    let mut maps = read_manifests(&a.dataset)?;
+    if let Some(n) = a.limit {
+        maps.truncate(n);
+    }
+    if maps.is_empty() {
+        return Err(Error::invalid("--limit", "no maps to run"));
+    }
+    let refine_gpu = if a.cpu { None } else { app::plan::refine_objective(&classical, a.opts.refine_cpu, gpu)? };
+    let mut planners = Vec::new();
+    for &p in &a.planners {
+        let d = a.diffusion.for_planner(p, sensor)?;
+        let resample = Some(a.opts.spacing);
+        let rg = refine_gpu.clone();
+        planners.push(app::plan::team_planner(p, &classical, d.as_ref(), a.budget, sensor, resample, gpu, rg)?);
+    }
+    let spec = BenchmarkSpec { maps, planners, ks: a.k.clone(), sensor, seed: a.seed };
+    let engine = engine_unless(gpu, a.cpu)?;
+    let run = app::benchmark::benchmark(engine.as_deref(), &spec)?;
+    let names: Vec<&str> = a.planners.iter().map(|p| crate::named::Named::name(*p)).collect();
+    let line = format!(
+        "{} maps from {}, planners {names:?}, K {:?}, budget {} px per round, spacing {} px, seed {}, sensor r_max {} \
+         fov {} deg; scored on {}; {} CPU threads; wall time {:.1} s.",
+        spec.maps.len(),
+        a.dataset.display(),
+        a.k,
+        a.budget,
+        a.opts.spacing,
+        a.seed,
+        sensor.r_max,
+        sensor.fov_deg,
+        run.scorer,
+        rayon::current_num_threads(),
+        run.wall_s
+    );
+    write_outputs(&run.rows, &line, &a.out)?;
+    print!("{}", report(&run.rows, &line));
+    Ok(())
+}
