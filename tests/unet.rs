@@ -200,10 +200,10 @@ mod layers {
         run(&s, &g);
         let cat = Tensor::cat(&[&xt, &x2t], 1).unwrap();
         let rf = &s.reference;
-        check(&s, "conv1d k5 concat", &y5.buf, &rf.conv1d(&cat, "ups.1.0.block1.block.0", 2, 1, true).unwrap());
-        let want1 = (rf.conv1d(&cat, "ups.1.0.residual", 0, 1, true).unwrap() + &rt).unwrap();
+        check(&s, "conv1d k5 concat", &y5.buf, &rf.ups[1].rtb0.block1.conv.forward(&cat).unwrap());
+        let want1 = (rf.ups[1].rtb0.residual.as_ref().unwrap().forward(&cat).unwrap() + &rt).unwrap();
         check(&s, "conv1d k1 + res", &y1.buf, &want1);
-        check(&s, "conv1d k3 stride 2", &yd.buf, &rf.conv1d(&xst, "downs.1.3.conv", 1, 2, true).unwrap());
+        check(&s, "conv1d k3 stride 2", &yd.buf, &rf.downs[1].down.as_ref().unwrap().forward(&xst).unwrap());
         let wt = tensor(&s.weights.get("ups.1.3.conv.weight").data, &[16, 16, 4]);
         let bt = tensor(&s.weights.get("ups.1.3.conv.bias").data, &[16, 1]);
         let want_u = xut.conv_transpose1d(&wt, 1, 0, 2, 1, 1).unwrap().broadcast_add(&bt).unwrap();
@@ -284,7 +284,7 @@ mod layers {
                 assert_eq!(bl.graph.ops.iter().any(|o| o.kernel == kernel), direct, "by Winograd {mode:?}");
                 run(&s, &bl.graph);
                 let cat = Tensor::cat(&[&xt, &x2t], 1).unwrap();
-                let want = s.reference.conv1d(&cat, "ups.1.0.block1.block.0", 2, 1, true).unwrap();
+                let want = s.reference.ups[1].rtb0.block1.conv.forward(&cat).unwrap();
                 check(&s, &format!("conv1d k5 concat, {mode:?}, T = {t}"), &y.buf, &want);
             }
         }
@@ -315,24 +315,24 @@ mod layers {
         let (x32, x32t) = act(&s.ctx, &mut rng, b, 32, t);
         let gn = bl.group_norm("downs.1.0.block1.block.2", &x, cfg.groups, true, None, None);
         let ln = bl.layer_norm("downs.1.2.fn.norm", &x);
-        let rtb_res = unet_gpu::rtb(&mut bl, &cfg, "downs.2.0", &x, None, 32, &cond);
-        let rtb_id = unet_gpu::rtb(&mut bl, &cfg, "downs.2.1", &x32, None, 32, &cond);
-        let attn = unet_gpu::attn_block(&mut bl, &cfg, "downs.2.2", &x32);
+        let rf = &s.reference;
+        let rtb_res = unet_gpu::rtb(&mut bl, &rf.downs[2].rtb0, &x, None, &cond);
+        let rtb_id = unet_gpu::rtb(&mut bl, &rf.downs[2].rtb1, &x32, None, &cond);
+        let attn = unet_gpu::attn_block(&mut bl, &rf.downs[2].attn, &x32);
         let g = bl.graph;
         run(&s, &g);
-        let rf = &s.reference;
         let want_gn =
-            diffippo_gpu::model::unet::candle::mish(&rf.group_norm(&xt, "downs.1.0.block1.block.2").unwrap()).unwrap();
+            diffippo_gpu::model::unet::candle::mish(&rf.downs[1].rtb0.block1.norm.forward(&xt).unwrap()).unwrap();
         check(&s, "group norm + mish", &gn.buf, &want_gn);
-        check(&s, "channel layer norm", &ln.buf, &rf.channel_norm(&xt, "downs.1.2.fn.norm").unwrap());
+        check(&s, "channel layer norm", &ln.buf, &rf.downs[1].attn.norm.forward(&xt).unwrap());
         check(
             &s,
             "residual temporal block (1x1 residual, FiLM)",
             &rtb_res.buf,
-            &rf.rtb(&xt, &embt, "downs.2.0").unwrap(),
+            &rf.downs[2].rtb0.forward(&xt, &embt).unwrap(),
         );
-        check(&s, "residual temporal block (identity)", &rtb_id.buf, &rf.rtb(&x32t, &embt, "downs.2.1").unwrap());
-        check(&s, "linear attention block", &attn.buf, &rf.attn_block(&x32t, "downs.2.2").unwrap());
+        check(&s, "residual temporal block (identity)", &rtb_id.buf, &rf.downs[2].rtb1.forward(&x32t, &embt).unwrap());
+        check(&s, "linear attention block", &attn.buf, &rf.downs[2].attn.forward(&x32t).unwrap());
     }
 
     #[test]
@@ -355,11 +355,11 @@ mod layers {
             for t in [9, 24] {
                 let (x, xt) = act(&st.ctx, &mut rng, 2, 32, t);
                 let mut bl = Builder::new(&st.ctx, &st.kernels, &wb, 2);
-                let attn = unet_gpu::attn_block(&mut bl, &cfg, "downs.2.2", &x);
+                let attn = unet_gpu::attn_block(&mut bl, &st.reference.downs[2].attn, &x);
                 let g = bl.graph;
                 run(&st, &g);
                 let what = format!("linear attention, heads of 32, T = {t}, subgroups {subgroups}");
-                check(&st, &what, &attn.buf, &st.reference.attn_block(&xt, "downs.2.2").unwrap());
+                check(&st, &what, &attn.buf, &st.reference.downs[2].attn.forward(&xt).unwrap());
             }
         }
     }
@@ -384,7 +384,7 @@ mod layers {
         let pooled = bl.pool("pool", &c1, cfg.belief_channels[0], h1, w1, 3, true);
         let g = bl.graph;
         run(&s, &g);
-        let want_c1 = rf.conv2d_mish(&bt, "belief_encoder.net.0").unwrap();
+        let want_c1 = rf.belief_encoder.convs[0].forward(&bt).unwrap();
         check(&s, "conv2d stride 2 + mish", &c1, &want_c1);
         let want_pool = diffippo_gpu::model::unet::candle::adaptive_avg_pool2d(&want_c1, 3).unwrap();
         let want_tok =
@@ -392,7 +392,7 @@ mod layers {
         check(&s, "adaptive average pool (tokens)", &pooled, &want_tok);
 
         // time embedding -> context, and cross-attention over tokens
-        let tokens = rf.belief_tokens(&bt).unwrap();
+        let tokens = rf.belief_token_encoder.forward(&bt).unwrap();
         let tok: Vec<f32> = flat(&tokens).into_iter().map(|v| v as f32).collect();
         cross_attention_matches(&s, &s.weights, rf, &mut rng, &tok, 2, "cross-attention over belief tokens");
     }
@@ -432,10 +432,10 @@ mod layers {
             None,
         );
         let (x, xt) = act(&s.ctx, rng, b, mid, t);
-        let out = unet_gpu::cross_attention(&mut bl, cfg, &x, &kv, n_tok);
+        let out = unet_gpu::cross_attention(&mut bl, &rf.mid_cross_attn, &x, &kv, n_tok);
         let g = bl.graph;
         run(s, &g);
-        let want = (&xt + rf.cross_attention(&xt, &tokens.repeat((b, 1, 1)).unwrap()).unwrap()).unwrap();
+        let want = (&xt + rf.mid_cross_attn.forward(&xt, &tokens.repeat((b, 1, 1)).unwrap()).unwrap()).unwrap();
         check(s, what, &out.buf, &want);
     }
 
@@ -565,4 +565,117 @@ fn generated_gemm_kernel_matches_its_generator() {
         String::from_utf8_lossy(&out.stdout) == committed,
         "shaders/nn_gemm_sg.wgsl differs from `python3 tools/gen_gemm_sg.py 8`: regenerate it"
     );
+}
+
+/// The candle network is the one to train: built on Vars it computes what the reference
+/// does, every parameter gets a gradient, and the gradients match central finite
+/// differences (f64).
+#[test]
+fn candle_network_trains() {
+    use candle_core::{DType, Device, Tensor};
+    let s = seed();
+    let cfg = UnetConfig::tiny();
+    let weights = Weights::random(&cfg, s).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(s ^ 3);
+    let (b, t, hw) = (2, 16, 32);
+    let x = randn(&mut rng, b * t * 4);
+    let belief: Vec<f32> = (0..hw * hw).map(|_| rng.random_range(0.0f32..1.0)).collect();
+    let want = CandleUnet::new(&weights).unwrap().forward(&x, b, t, 40.0, &belief, hw, hw).unwrap();
+    let (net, vars) = CandleUnet::trainable(&weights, DType::F32, &Device::Cpu).unwrap();
+    let got = net.forward(&x, b, t, 40.0, &belief, hw, hw).unwrap();
+    common::assert_close("trainable forward", &f64s(&got), &f64s(&want), 1e-6, 1e-6);
+
+    let (net, vars64) = CandleUnet::trainable(&weights, DType::F64, &Device::Cpu).unwrap();
+    drop(vars);
+    let dev = Device::Cpu;
+    let xt = Tensor::from_vec(x.clone(), (b, t, 4), &dev).unwrap().to_dtype(DType::F64).unwrap();
+    let bt = Tensor::from_vec(belief.clone(), (1, 1, hw, hw), &dev).unwrap().to_dtype(DType::F64).unwrap();
+    let r: Vec<f64> = (0..b * t * 4).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let rt = Tensor::from_vec(r, (b, t, 4), &dev).unwrap();
+    let loss = |net: &CandleUnet| -> Tensor {
+        let emb = net.belief_encoder.forward(&bt).unwrap().repeat((b, 1)).unwrap();
+        let tok = net.belief_token_encoder.forward(&bt).unwrap().repeat((b, 1, 1)).unwrap();
+        (net.forward_encoded(&xt, 40.0, &emb, &tok).unwrap() * &rt).unwrap().sum_all().unwrap()
+    };
+    let grads = loss(&net).backward().unwrap();
+    let data = vars64.data().lock().unwrap();
+    let missing: Vec<&String> =
+        data.iter().filter(|(_, v)| grads.get(v.as_tensor()).is_none()).map(|(n, _)| n).collect();
+    assert!(missing.is_empty(), "parameters without a gradient: {missing:?}");
+    assert_eq!(data.len(), weights.tensors.len());
+    for name in [
+        "final.1.bias",
+        "downs.0.0.block1.block.0.weight",
+        "downs.0.3.conv.weight",
+        "downs.1.2.fn.fn.to_qkv.weight",
+        "mid_cross_attn.to_q.weight",
+        "belief_encoder.net.0.weight",
+        "belief_token_encoder.conv.2.weight",
+        "ups.0.3.conv.weight",
+        "time_mlp.1.weight",
+    ] {
+        let var = &data[name];
+        let g: Vec<f64> = grads.get(var.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let v0: Vec<f64> = var.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+        let i = rng.random_range(0..v0.len());
+        let at = |d: f64| {
+            let mut v = v0.clone();
+            v[i] += d;
+            var.set(&Tensor::from_vec(v, var.as_tensor().shape(), &dev).unwrap()).unwrap();
+            loss(&net).to_scalar::<f64>().unwrap()
+        };
+        let eps = 1e-5;
+        let fd = (at(eps) - at(-eps)) / (2.0 * eps);
+        at(0.0);
+        let tol = 1e-6 + 1e-4 * fd.abs();
+        assert!((g[i] - fd).abs() <= tol, "{name}[{i}]: gradient {} against finite difference {fd}", g[i]);
+        eprintln!("{name}[{i}]: gradient {:.6e}, finite difference {fd:.6e}", g[i]);
+    }
+}
+
+fn check_conv1d_gradient(b: usize, ci: usize, co: usize, t: usize, k: usize, pad: usize, stride: usize) {
+    let dev = candle_core::Device::Cpu;
+    let x = candle_core::Tensor::randn(0f64, 1., (b, ci, t), &dev).unwrap();
+    let w = candle_core::Var::from_tensor(&candle_core::Tensor::randn(0f64, 1., (co, ci, k), &dev).unwrap()).unwrap();
+    let y0 = diffippo_gpu::model::unet::candle::conv1d(&x, &w, pad, stride).unwrap();
+    let want = x.conv1d(&w, pad, stride, 1, 1).unwrap();
+    assert!((y0.clone() - want).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f64>().unwrap() < 1e-9);
+    let r = candle_core::Tensor::randn(0f64, 1., y0.shape(), &dev).unwrap();
+    let loss = |w: &candle_core::Tensor| {
+        (diffippo_gpu::model::unet::candle::conv1d(&x, w, pad, stride).unwrap() * &r)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar::<f64>()
+            .unwrap()
+    };
+    let l = (diffippo_gpu::model::unet::candle::conv1d(&x, w.as_tensor(), pad, stride).unwrap() * &r)
+        .unwrap()
+        .sum_all()
+        .unwrap();
+    let g = l.backward().unwrap();
+    let gw: Vec<f64> = g.get(w.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+    let w0: Vec<f64> = w.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+    let mut worst = 0f64;
+    for i in 0..w0.len() {
+        let f = |d: f64| {
+            let mut v = w0.clone();
+            v[i] += d;
+            loss(&candle_core::Tensor::from_vec(v, (co, ci, k), &dev).unwrap())
+        };
+        let fd = (f(1e-5) - f(-1e-5)) / 2e-5;
+        worst = worst.max((fd - gw[i]).abs());
+    }
+    assert!(worst < 1e-6, "conv1d k {k} pad {pad} stride {stride}, batch {b}: kernel gradient off by {worst:.3e}");
+}
+/// The network's im2col Conv1d equals candle's and its kernel gradient matches finite
+/// differences for batches of more than one (where candle 0.9.2's own is wrong).
+#[test]
+fn network_conv1d_and_its_gradient() {
+    check_conv1d_gradient(2, 3, 4, 16, 5, 2, 1);
+    check_conv1d_gradient(1, 3, 4, 16, 5, 2, 1);
+    check_conv1d_gradient(2, 3, 4, 16, 3, 1, 2);
+    check_conv1d_gradient(2, 3, 4, 16, 2, 1, 1);
+    check_conv1d_gradient(2, 3, 4, 16, 1, 0, 1);
+    check_conv1d_gradient(2, 8, 8, 16, 5, 2, 1);
 }

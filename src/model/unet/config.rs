@@ -139,97 +139,10 @@ impl UnetConfig {
         Ok(())
     }
 
-    /// Every tensor in the checkpoint, in module order.
-    pub fn tensors(&self) -> Vec<TensorSpec> {
-        let mut v = Vec::new();
-        let mut t = |name: String, shape: &[usize]| v.push(TensorSpec { name, shape: shape.to_vec() });
-        let td = self.time_dim;
-        // time_mlp: sinusoidal -> Linear(td, 4 td) -> Mish -> Linear(4 td, td)
-        t("time_mlp.1.weight".into(), &[td * 4, td]);
-        t("time_mlp.1.bias".into(), &[td * 4]);
-        t("time_mlp.3.weight".into(), &[td, td * 4]);
-        t("time_mlp.3.bias".into(), &[td]);
-        let bc = &self.belief_channels;
-        let mut cin = 1;
-        for (i, &c) in bc.iter().enumerate() {
-            t(format!("belief_encoder.net.{}.weight", 2 * i), &[c, cin, 3, 3]);
-            t(format!("belief_encoder.net.{}.bias", 2 * i), &[c]);
-            cin = c;
-        }
-        t("belief_encoder.net.8.weight".into(), &[self.belief_dim, bc[2]]);
-        t("belief_encoder.net.8.bias".into(), &[self.belief_dim]);
-        let mid = self.mid_dim();
-        let mut cin = 1;
-        for (i, &c) in self.token_channels.iter().chain(std::iter::once(&mid)).enumerate() {
-            t(format!("belief_token_encoder.conv.{}.weight", 2 * i), &[c, cin, 3, 3]);
-            t(format!("belief_token_encoder.conv.{}.bias", 2 * i), &[c]);
-            cin = c;
-        }
-        t("context_proj.weight".into(), &[td, td + self.belief_dim]);
-        t("context_proj.bias".into(), &[td]);
-
-        let dims = self.dims();
-        let levels = dims.len() - 1;
-        for l in 0..levels {
-            let (i, o) = (dims[l], dims[l + 1]);
-            self.rtb(&mut t, &format!("downs.{l}.0"), i, o);
-            self.rtb(&mut t, &format!("downs.{l}.1"), o, o);
-            self.lin_attn(&mut t, &format!("downs.{l}.2"), o);
-            if l + 1 < levels {
-                t(format!("downs.{l}.3.conv.weight"), &[o, o, 3]);
-                t(format!("downs.{l}.3.conv.bias"), &[o]);
-            }
-        }
-        self.rtb(&mut t, "mid1", mid, mid);
-        let inner = self.cross_heads * self.cross_dim_head;
-        t("mid_cross_attn.to_q.weight".into(), &[inner, mid]);
-        t("mid_cross_attn.to_kv.weight".into(), &[2 * inner, mid]);
-        t("mid_cross_attn.to_out.weight".into(), &[mid, inner]);
-        t("mid_cross_attn.to_out.bias".into(), &[mid]);
-        self.lin_attn(&mut t, "mid_attn", mid);
-        self.rtb(&mut t, "mid2", mid, mid);
-        for (u, l) in (1..levels).rev().enumerate() {
-            let (i, o) = (dims[l], dims[l + 1]);
-            self.rtb(&mut t, &format!("ups.{u}.0"), 2 * o, i);
-            self.rtb(&mut t, &format!("ups.{u}.1"), i, i);
-            self.lin_attn(&mut t, &format!("ups.{u}.2"), i);
-            t(format!("ups.{u}.3.conv.weight"), &[i, i, 4]);
-            t(format!("ups.{u}.3.conv.bias"), &[i]);
-        }
-        let d = self.dim;
-        t("final.0.block.0.weight".into(), &[d, d, 5]);
-        t("final.0.block.0.bias".into(), &[d]);
-        t("final.0.block.2.weight".into(), &[d]);
-        t("final.0.block.2.bias".into(), &[d]);
-        t("final.1.weight".into(), &[self.transition_dim, d, 1]);
-        t("final.1.bias".into(), &[self.transition_dim]);
-        v
-    }
-
-    fn rtb(&self, t: &mut impl FnMut(String, &[usize]), p: &str, i: usize, o: usize) {
-        for (b, cin) in [("block1", i), ("block2", o)] {
-            t(format!("{p}.{b}.block.0.weight"), &[o, cin, 5]);
-            t(format!("{p}.{b}.block.0.bias"), &[o]);
-            t(format!("{p}.{b}.block.2.weight"), &[o]);
-            t(format!("{p}.{b}.block.2.bias"), &[o]);
-        }
-        t(format!("{p}.time_mlp.weight"), &[o, self.time_dim]);
-        t(format!("{p}.time_mlp.bias"), &[o]);
-        t(format!("{p}.film.net.1.weight"), &[2 * o, self.time_dim]);
-        t(format!("{p}.film.net.1.bias"), &[2 * o]);
-        if i != o {
-            t(format!("{p}.residual.weight"), &[o, i, 1]);
-            t(format!("{p}.residual.bias"), &[o]);
-        }
-    }
-
-    fn lin_attn(&self, t: &mut impl FnMut(String, &[usize]), p: &str, c: usize) {
-        let hidden = self.attn_heads * self.attn_dim_head;
-        t(format!("{p}.fn.norm.g"), &[1, c, 1]);
-        t(format!("{p}.fn.norm.b"), &[1, c, 1]);
-        t(format!("{p}.fn.fn.to_qkv.weight"), &[3 * hidden, c, 1]);
-        t(format!("{p}.fn.fn.to_out.weight"), &[c, hidden, 1]);
-        t(format!("{p}.fn.fn.to_out.bias"), &[c]);
+    /// Every tensor of the checkpoint, in module order, as the network's module tree reads
+    /// them ([`super::candle::CandleUnet::skeleton`]).
+    pub fn tensors(&self) -> Result<Vec<TensorSpec>> {
+        Ok(super::candle::CandleUnet::skeleton(self)?.1)
     }
 
     /// Reads the hyper-parameters from safetensors metadata (each key a JSON value; absent

@@ -4,6 +4,7 @@
 
 use std::collections::HashMap;
 
+use super::candle::{self as tree, CandleUnet};
 use super::{UnetConfig, Weights};
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
@@ -12,35 +13,31 @@ use crate::kernels::nn::builder::{phase_a, transpose_a, winograd_a, Act, AttnRow
 use crate::kernels::nn::winograd::Tile;
 use crate::kernels::nn::{GemmPath, Graph, Kernel, NnKernels, Slots, Winograd, Words};
 
-// ---- the network's blocks on the layer builder ----
+// ---- the network's blocks on the layer builder, each named and sized by its module in the
+// tree (super::candle) ----
 
-/// Conv1dBlock: conv k (pad k/2) -> GroupNorm -> Mish (+ epilogues).
+/// Conv1dBlock `m`: conv k (pad k/2) -> GroupNorm -> Mish (+ epilogues).
 pub fn conv_block(
     bl: &mut Builder,
-    cfg: &UnetConfig,
-    p: &str,
+    m: &tree::ConvBlock,
     x: &Act,
     x2: Option<&Act>,
-    cout: usize,
     cond: Option<(&Cond, &str)>,
     res: Option<&Act>,
 ) -> Act {
-    let h = bl.conv1d(&format!("{p}.block.0"), x, x2, cout, 5, 1, 2, true, false, None);
-    let out = bl.group_norm(&format!("{p}.block.2"), &h, cfg.groups, true, cond, res);
+    let (cout, k) = (m.conv.weight.dims()[0], m.conv.weight.dims()[2]);
+    let h = bl.conv1d(&m.conv.path, x, x2, cout, k, 1, k / 2, true, false, None);
+    let out = bl.group_norm(&m.norm.path, &h, m.norm.groups, true, cond, res);
     bl.release(h);
     out
 }
 
-/// ResidualTemporalBlock `p` on concat(x, x2).
-pub fn rtb(bl: &mut Builder, cfg: &UnetConfig, p: &str, x: &Act, x2: Option<&Act>, cout: usize, cond: &Cond) -> Act {
-    let h = conv_block(bl, cfg, &format!("{p}.block1"), x, x2, cout, Some((cond, p)), None);
-    let cin = x.c + x2.map_or(0, |a| a.c);
-    let res = if cin != cout {
-        Some(bl.conv1d(&format!("{p}.residual"), x, x2, cout, 1, 1, 0, true, false, None))
-    } else {
-        None
-    };
-    let out = conv_block(bl, cfg, &format!("{p}.block2"), &h, None, cout, None, Some(res.as_ref().unwrap_or(x)));
+/// ResidualTemporalBlock `m` on concat(x, x2).
+pub fn rtb(bl: &mut Builder, m: &tree::Rtb, x: &Act, x2: Option<&Act>, cond: &Cond) -> Act {
+    let h = conv_block(bl, &m.block1, x, x2, Some((cond, &m.path)), None);
+    let cout = h.c;
+    let res = m.residual.as_ref().map(|r| bl.conv1d(&r.path, x, x2, cout, 1, 1, 0, true, false, None));
+    let out = conv_block(bl, &m.block2, &h, None, None, Some(res.as_ref().unwrap_or(x)));
     bl.release(h);
     if let Some(r) = res {
         bl.release(r);
@@ -48,34 +45,21 @@ pub fn rtb(bl: &mut Builder, cfg: &UnetConfig, p: &str, x: &Act, x2: Option<&Act
     out
 }
 
-/// Residual(PreNorm(LinearAttention)) named `p`.
-pub fn attn_block(bl: &mut Builder, cfg: &UnetConfig, p: &str, x: &Act) -> Act {
-    let n = bl.layer_norm(&format!("{p}.fn.norm"), x);
-    let out = bl.linear_attention(&format!("{p}.fn.fn"), &n, cfg.attn_heads, cfg.attn_dim_head, Some(x));
+/// Residual(PreNorm(LinearAttention)) `m`.
+pub fn attn_block(bl: &mut Builder, m: &tree::AttnBlock, x: &Act) -> Act {
+    let n = bl.layer_norm(&m.norm.path, x);
+    let out = bl.linear_attention(&m.attn.path, &n, m.attn.heads, m.attn.dim_head, Some(x));
     bl.release(n);
     out
 }
 
-/// Cross-attention of x (B, mid, T) over kv (N, 2 inner); returns x + attention.
-pub fn cross_attention(bl: &mut Builder, cfg: &UnetConfig, x: &Act, kv: &wgpu::Buffer, n_tok: usize) -> Act {
-    let (heads, dh) = (cfg.cross_heads, cfg.cross_dim_head);
+/// Cross-attention `m` of x (B, mid, T) over kv (N, 2 inner); returns x + attention.
+pub fn cross_attention(bl: &mut Builder, m: &tree::CrossAttention, x: &Act, kv: &wgpu::Buffer, n_tok: usize) -> Act {
+    let (heads, dh) = (m.heads, m.dim_head);
     let inner = heads * dh;
     let (c, t, b) = (x.c, x.t, bl.batch);
     let q = bl.act("xattn q", t * inner, 1);
-    bl.linear(
-        "mid_cross_attn.to_q",
-        &x.buf,
-        b * t,
-        t,
-        [c * t, 1, t],
-        c,
-        inner,
-        &q.buf,
-        [t * inner, inner, 1],
-        0,
-        0,
-        None,
-    );
+    bl.linear(&m.to_q.path, &x.buf, b * t, t, [c * t, 1, t], c, inner, &q.buf, [t * inner, inner, 1], 0, 0, None);
     let o = bl.act("xattn o", t * inner, 1);
     let rows = AttnRows {
         rows: b * t,
@@ -90,17 +74,17 @@ pub fn cross_attention(bl: &mut Builder, cfg: &UnetConfig, x: &Act, kv: &wgpu::B
         kv_per_batch: 0,
         causal: false,
     };
-    if !bl.attention_rows("mid_cross_attn", &rows, &q.buf, kv, &o.buf) {
+    if !bl.attention_rows(&m.path, &rows, &q.buf, kv, &o.buf) {
         // GPUs: the workgroup-per-row kernel
         let words = Words::default().u(0, b * t).u(1, n_tok).u(2, heads).u(3, dh).f(4, (dh as f64).powf(-0.5));
         let slots = Slots { src: Some(&q.buf), src2: Some(kv), ..Default::default() };
         let grid = [(b * t) as u32, heads as u32, 1];
-        bl.graph.push(bl.ctx, bl.kernels, Kernel::CrossAttn, "mid_cross_attn", words, slots, &o.buf, grid);
+        bl.graph.push(bl.ctx, bl.kernels, Kernel::CrossAttn, &m.path, words, slots, &o.buf, grid);
     }
     bl.release(q);
     let out = bl.act("xattn out", c, t);
     bl.linear(
-        "mid_cross_attn.to_out",
+        &m.to_out.path,
         &o.buf,
         b * t,
         t,
@@ -310,6 +294,8 @@ impl GpuUnet {
         }
         let forms = BlockForms::Network { batch, horizon, mode: kernels.winograd };
         let (wbufs, offsets, cond_rows) = upload_weights(ctx, w, kernels.gemm, forms)?;
+        // the module tree names and sizes every layer
+        let (net, _) = CandleUnet::skeleton(&cfg)?;
         let td = cfg.time_dim;
         let bd = cfg.belief_dim;
         let (b, t) = (batch, horizon);
@@ -322,25 +308,26 @@ impl GpuUnet {
 
         // ---- per-plan encoders ----
         let mut eb = Builder::new(ctx, kernels, &wbufs, 1);
-        let (mut h, mut hh, mut ww, mut c) = (belief.clone(), height, width, 1);
-        for (i, &co) in cfg.belief_channels.iter().enumerate() {
-            let (o, a, bb) = eb.conv2d_mish(&format!("belief_encoder.net.{}", 2 * i), &h, c, hh, ww, co);
-            (h, hh, ww, c) = (o, a, bb, co);
-        }
+        let conv2d_stack = |eb: &mut Builder, convs: &[tree::Conv2dMish]| {
+            let (mut h, mut hh, mut ww, mut c) = (belief.clone(), height, width, 1);
+            for m in convs {
+                let co = m.weight.dims()[0];
+                let (o, a, bb) = eb.conv2d_mish(&m.path, &h, c, hh, ww, co);
+                (h, hh, ww, c) = (o, a, bb, co);
+            }
+            (h, hh, ww, c)
+        };
+        let (h, hh, ww, c) = conv2d_stack(&mut eb, &net.belief_encoder.convs);
         let pooled = eb.pool("belief pool", &h, c, hh, ww, 1, false);
         // the same embedding for every step's row (x row stride 0), into ctxin[:, td..]
-        eb.linear("belief_encoder.net.8", &pooled, steps, 1, [0, 0, 1], c, bd, &ctxin, [td + bd, 0, 1], td, 1, None);
-        let (mut h, mut hh, mut ww, mut c) = (belief.clone(), height, width, 1);
-        let chans: Vec<usize> = cfg.token_channels.iter().copied().chain(std::iter::once(cfg.mid_dim())).collect();
-        for (i, &co) in chans.iter().enumerate() {
-            let (o, a, bb) = eb.conv2d_mish(&format!("belief_token_encoder.conv.{}", 2 * i), &h, c, hh, ww, co);
-            (h, hh, ww, c) = (o, a, bb, co);
-        }
+        let out = &net.belief_encoder.out.path;
+        eb.linear(out, &pooled, steps, 1, [0, 0, 1], c, bd, &ctxin, [td + bd, 0, 1], td, 1, None);
+        let (h, hh, ww, c) = conv2d_stack(&mut eb, &net.belief_token_encoder.convs);
         let g = cfg.token_grid;
         let toks = eb.pool("token pool", &h, c, hh, ww, g, true);
         let inner = cfg.cross_heads * cfg.cross_dim_head;
         eb.linear(
-            "mid_cross_attn.to_kv",
+            &net.mid_cross_attn.to_kv.path,
             &toks,
             tokens,
             1,
@@ -367,11 +354,12 @@ impl GpuUnet {
         );
         let h1 = scratch(ctx, "time hidden", steps * 4 * td);
         let s = steps;
-        eb.linear("time_mlp.1", &te, s, 1, [td, 0, 1], td, 4 * td, &h1, [4 * td, 0, 1], 0, 1 | 4, None);
-        eb.linear("time_mlp.3", &h1, s, 1, [4 * td, 0, 1], 4 * td, td, &ctxin, [td + bd, 0, 1], 0, 1, None);
+        let (t1, t3, cp) = (&net.time_mlp.0.path, &net.time_mlp.1.path, &net.context_proj.path);
+        eb.linear(t1, &te, s, 1, [td, 0, 1], td, 4 * td, &h1, [4 * td, 0, 1], 0, 1 | 4, None);
+        eb.linear(t3, &h1, s, 1, [4 * td, 0, 1], 4 * td, td, &ctxin, [td + bd, 0, 1], 0, 1, None);
         let emb2 = scratch(ctx, "emb, mish(emb)", steps * 2 * td);
-        eb.linear("context_proj", &ctxin, s, 1, [td + bd, 0, 1], td + bd, td, &emb2, [2 * td, 0, 1], 0, 1, None);
-        eb.linear("context_proj", &ctxin, s, 1, [td + bd, 0, 1], td + bd, td, &emb2, [2 * td, 0, 1], td, 1 | 4, None);
+        eb.linear(cp, &ctxin, s, 1, [td + bd, 0, 1], td + bd, td, &emb2, [2 * td, 0, 1], 0, 1, None);
+        eb.linear(cp, &ctxin, s, 1, [td + bd, 0, 1], td + bd, td, &emb2, [2 * td, 0, 1], td, 1 | 4, None);
         let cond_table = scratch(ctx, "cond table", steps * cond_rows);
         eb.linear("cond", &emb2, s, 1, [2 * td, 0, 1], 2 * td, cond_rows, &cond_table, [cond_rows, 0, 1], 0, 1, None);
         let encode = eb.graph;
@@ -382,8 +370,6 @@ impl GpuUnet {
         let cond = Cond { buf: scratch(ctx, "cond", cond_rows), row_stride: 0, offsets };
 
         let x = Act { buf: scratch(ctx, "x", b * cfg.transition_dim * t), c: cfg.transition_dim, t };
-        let dims = cfg.dims();
-        let levels = dims.len() - 1;
         // each activation is released once the last op that reads it is recorded, so later
         // layers reuse its buffer; `kept` marks an h that must outlive its replacement (the
         // input x, and each skip until ups reads it)
@@ -396,49 +382,46 @@ impl GpuUnet {
             }
         };
         let mut skips = Vec::new();
-        for l in 0..levels {
-            let o = dims[l + 1];
-            let n = rtb(&mut sb, &cfg, &format!("downs.{l}.0"), &h, None, o, &cond);
+        for (l, d) in net.downs.iter().enumerate() {
+            let n = rtb(&mut sb, &d.rtb0, &h, None, &cond);
             advance(&sb, &mut h, &mut kept, n);
-            let n = rtb(&mut sb, &cfg, &format!("downs.{l}.1"), &h, None, o, &cond);
+            let n = rtb(&mut sb, &d.rtb1, &h, None, &cond);
             advance(&sb, &mut h, &mut kept, n);
-            let n = attn_block(&mut sb, &cfg, &format!("downs.{l}.2"), &h);
+            let n = attn_block(&mut sb, &d.attn, &h);
             advance(&sb, &mut h, &mut kept, n);
             // the level-0 skip is never read: only levels 1.. are concatenated on the way up
             if l > 0 {
                 skips.push(h.clone());
                 kept = true;
             }
-            if l + 1 < levels {
-                let n = sb.conv1d(&format!("downs.{l}.3.conv"), &h, None, o, 3, 2, 1, true, false, None);
+            if let Some(down) = &d.down {
+                let n = sb.conv1d(&down.path, &h, None, h.c, 3, 2, 1, true, false, None);
                 advance(&sb, &mut h, &mut kept, n);
             }
         }
-        let mid = cfg.mid_dim();
-        let n = rtb(&mut sb, &cfg, "mid1", &h, None, mid, &cond);
+        let n = rtb(&mut sb, &net.mid1, &h, None, &cond);
         advance(&sb, &mut h, &mut kept, n);
-        let n = cross_attention(&mut sb, &cfg, &h, &kv, tokens);
+        let n = cross_attention(&mut sb, &net.mid_cross_attn, &h, &kv, tokens);
         advance(&sb, &mut h, &mut kept, n);
-        let n = attn_block(&mut sb, &cfg, "mid_attn", &h);
+        let n = attn_block(&mut sb, &net.mid_attn, &h);
         advance(&sb, &mut h, &mut kept, n);
-        let n = rtb(&mut sb, &cfg, "mid2", &h, None, mid, &cond);
+        let n = rtb(&mut sb, &net.mid2, &h, None, &cond);
         advance(&sb, &mut h, &mut kept, n);
-        for (u, l) in (1..levels).rev().enumerate() {
-            let i = dims[l];
+        for u in &net.ups {
             let skip = skips.pop().expect("one skip per level below the top");
-            let n = rtb(&mut sb, &cfg, &format!("ups.{u}.0"), &h, Some(&skip), i, &cond);
+            let n = rtb(&mut sb, &u.rtb0, &h, Some(&skip), &cond);
             advance(&sb, &mut h, &mut kept, n);
             sb.release(skip);
-            let n = rtb(&mut sb, &cfg, &format!("ups.{u}.1"), &h, None, i, &cond);
+            let n = rtb(&mut sb, &u.rtb1, &h, None, &cond);
             advance(&sb, &mut h, &mut kept, n);
-            let n = attn_block(&mut sb, &cfg, &format!("ups.{u}.2"), &h);
+            let n = attn_block(&mut sb, &u.attn, &h);
             advance(&sb, &mut h, &mut kept, n);
-            let n = sb.conv1d(&format!("ups.{u}.3.conv"), &h, None, i, 4, 2, 1, true, true, None);
+            let n = sb.conv1d(&u.up.path, &h, None, h.c, 4, 2, 1, true, true, None);
             advance(&sb, &mut h, &mut kept, n);
         }
-        let n = conv_block(&mut sb, &cfg, "final.0", &h, None, cfg.dim, None, None);
+        let n = conv_block(&mut sb, &net.final_block, &h, None, None, None);
         advance(&sb, &mut h, &mut kept, n);
-        let eps = sb.conv1d("final.1", &h, None, cfg.transition_dim, 1, 1, 0, true, false, None);
+        let eps = sb.conv1d(&net.final_conv.path, &h, None, cfg.transition_dim, 1, 1, 0, true, false, None);
         sb.release(h);
         let (step_scratch_bytes, step_act_bytes) = (sb.scratch_bytes(), sb.act_bytes());
         tracing::debug!(step_scratch_bytes, ?step_act_bytes, "per-step buffers");

@@ -36,7 +36,7 @@ impl Weights {
 
     /// Every expected tensor present with its shape, nothing extra, everything finite.
     fn check(&self, file: &str) -> Result<()> {
-        let spec = self.config.tensors();
+        let spec = self.config.tensors()?;
         let expected: HashMap<&str, &[usize]> = spec.iter().map(|s| (s.name.as_str(), s.shape.as_slice())).collect();
         for s in &spec {
             match self.tensors.get(&s.name) {
@@ -116,7 +116,7 @@ impl Weights {
         config.validate()?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut tensors = BTreeMap::new();
-        let spec = config.tensors();
+        let spec = config.tensors()?;
         for s in &spec {
             let n: usize = s.shape.iter().product();
             let norm = s.name.ends_with(".g") || s.name.contains("block.2.") || s.name.ends_with(".b");
