@@ -13,7 +13,7 @@ use serde_json::json;
 
 use crate::error::{Error, Result};
 use crate::io::atomic_write;
-use crate::map::BeliefMap;
+use crate::map::{normalise, BeliefMap};
 use crate::named::Named;
 use crate::seeds::map_seed;
 
@@ -75,14 +75,6 @@ fn value_noise(rng: &mut ChaCha8Rng, size: usize, cell: f64) -> Vec<f64> {
         }
     }
     out
-}
-
-fn normalise(v: &mut [f64]) {
-    let (lo, hi) = v.iter().fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
-    let span = (hi - lo).max(1e-12);
-    for x in v {
-        *x = (*x - lo) / span;
-    }
 }
 
 /// Irregular smooth blobs: two octaves of value noise, thresholded with a soft edge, times a

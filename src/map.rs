@@ -124,3 +124,12 @@ fn format_of(path: &Path) -> Result<Format> {
         _ => Err(Error::format(path, "unknown belief format: expected a .npy or .png file")),
     }
 }
+
+/// Min-max normalisation to [0, 1] (all equal: zeros); NaN stays NaN.
+pub fn normalise(v: &mut [f64]) {
+    let (lo, hi) =
+        v.iter().filter(|x| x.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+    for x in v.iter_mut().filter(|x| x.is_finite()) {
+        *x = if hi > lo { (*x - lo) / (hi - lo) } else { 0.0 };
+    }
+}

@@ -9,7 +9,7 @@ use serde::Serialize;
 
 use crate::error::{Error, Result};
 use crate::gpu::{upload, GpuContext};
-use crate::map::BeliefMap;
+use crate::map::{normalise, BeliefMap};
 use crate::model::clip::gpu::GpuClip;
 use crate::model::clip::{pooled_position, ClipTokenizer};
 
@@ -121,15 +121,6 @@ pub fn aggregate(scores: &[f64], origins: &[(usize, usize)], win: usize, h: usiz
         }
     }
     sum.iter().zip(&cnt).map(|(s, &c)| if c > 0 { s / c as f64 } else { f64::NAN }).collect()
-}
-
-/// Min-max normalisation to [0, 1] (all equal: zeros); NaN stays NaN.
-pub fn normalise(v: &mut [f64]) {
-    let (lo, hi) =
-        v.iter().filter(|x| x.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
-    for x in v.iter_mut().filter(|x| x.is_finite()) {
-        *x = if hi > lo { (*x - lo) / (hi - lo) } else { 0.0 };
-    }
 }
 
 /// Separable Gaussian blur of an n x n map (edges clamped, truncated at 3 sigma).

@@ -17,8 +17,8 @@ pub const LLVMPIPE_THREADS_ENV: &str = "LP_NUM_THREADS";
 /// Gives llvmpipe twice as many worker threads as there are CPUs, unless `LP_NUM_THREADS` is
 /// set already (the user's value wins) or there is only one CPU. llvmpipe's default is one a
 /// CPU; the UNet's many small dispatches then leave a core idle at the end of each, and two a
-/// CPU made whole diffusion plans about 0.8x as long on the 2-core development machine
-/// (BENCHMARKS.md, "llvmpipe threads"). Other drivers ignore the variable. It must be called
+/// CPU make whole diffusion plans about 0.8x as long on a 2-core machine (docs/decisions.md,
+/// "GPU engine"). Other drivers ignore the variable. It must be called
 /// before any other thread exists and before the first adapter is enumerated (`main` does):
 /// setting the environment races with threads that read it.
 pub fn default_llvmpipe_threads() {

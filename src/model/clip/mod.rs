@@ -4,6 +4,8 @@
 pub mod candle;
 mod config;
 pub mod gpu;
+mod tokenizer;
 
 pub use config::*;
 pub use gpu::GpuClip;
+pub use tokenizer::{pooled_position, ClipTokenizer};
