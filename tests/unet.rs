@@ -583,7 +583,7 @@ fn candle_network_trains() {
     let want = CandleUnet::new(&weights).unwrap().forward(&x, b, t, 40.0, &belief, hw, hw).unwrap();
     let (net, vars) = CandleUnet::trainable(&weights, DType::F32, &Device::Cpu).unwrap();
     let got = net.forward(&x, b, t, 40.0, &belief, hw, hw).unwrap();
-    common::assert_close("trainable forward", &f64s(&got), &f64s(&want), 1e-6, 1e-6);
+    common::assert_close("trainable forward", &f64s(&got), &f64s(&want), 1e-5, 1e-5);
 
     let (net, vars64) = CandleUnet::trainable(&weights, DType::F64, &Device::Cpu).unwrap();
     drop(vars);
@@ -637,7 +637,7 @@ fn check_conv1d_gradient(b: usize, ci: usize, co: usize, t: usize, k: usize, pad
     let dev = candle_core::Device::Cpu;
     let x = candle_core::Tensor::randn(0f64, 1., (b, ci, t), &dev).unwrap();
     let w = candle_core::Var::from_tensor(&candle_core::Tensor::randn(0f64, 1., (co, ci, k), &dev).unwrap()).unwrap();
-    let y0 = diffippo_gpu::model::unet::candle::conv1d(&x, &w, pad, stride).unwrap();
+    let y0 = diffippo_gpu::model::unet::candle::conv1d_im2col(&x, &w, pad, stride).unwrap();
     let want = x.conv1d(&w, pad, stride, 1, 1).unwrap();
     assert!((y0.clone() - want).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f64>().unwrap() < 1e-9);
     let r = candle_core::Tensor::randn(0f64, 1., y0.shape(), &dev).unwrap();

@@ -626,12 +626,21 @@ impl CandleUnet {
     }
 }
 
-/// Conv1d of x (B, Cin, T) with w (Cout, Cin, K), zero padding `pad` and `stride`, as im2col
-/// (K shifted, strided views of the padded input) and one matmul. candle 0.9.2's own
-/// `conv1d` computes the kernel's gradient wrongly for batches of more than one (the test of
-/// the network's gradients against finite differences caught it), so the network, which is
-/// the one trained, does not use it.
+/// Conv1d of x (B, Cin, T) with w (Cout, Cin, K), zero padding `pad` and `stride`. Where a
+/// gradient may be taken (x or w is, or comes from, a `Var`) it runs as im2col (K shifted,
+/// strided views of the padded input) and one matmul, because candle 0.9.2's own `conv1d`
+/// computes the kernel's gradient wrongly for batches of more than one (the test of the
+/// network's gradients against finite differences caught it); elsewhere (the reference)
+/// candle's faster `conv1d`, which computes the same values.
 pub fn conv1d(x: &Tensor, w: &Tensor, pad: usize, stride: usize) -> R<Tensor> {
+    if !(x.track_op() || w.track_op()) {
+        return x.conv1d(w, pad, stride, 1, 1);
+    }
+    conv1d_im2col(x, w, pad, stride)
+}
+
+/// [`conv1d`] as im2col and one matmul, whose gradient candle computes right.
+pub fn conv1d_im2col(x: &Tensor, w: &Tensor, pad: usize, stride: usize) -> R<Tensor> {
     let (b, ci, t) = x.dims3()?;
     let (co, _, k) = w.dims3()?;
     let len = t + 2 * pad;
