@@ -37,9 +37,9 @@ const WG: u32 = 16u;
 
 @compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let dh = pu(3u);
+    let dh = prm.dh;
     let slot = grid_slot(gid.x, row_groups());
-    if slot.x >= pu(2u) {
+    if slot.x >= prm.heads {
         return;
     }
     let h = slot.x;
@@ -47,15 +47,15 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let g = row_group(b, slot.z * R);
     let pos = g.pos;
     let chunks = dh / 4u;
-    let kv_stride = pu(6u);
-    let causal = pu(11u) != 0u;
-    var n_tok = pu(1u);
+    let kv_stride = prm.kv_stride;
+    let causal = prm.causal != 0u;
+    var n_tok = prm.keys;
     if causal {
         n_tok = min(n_tok, g.last + 1u);
     }
-    let kv0 = b * pu(10u) * kv_stride + h * dh;
-    let k_off = pu(7u);
-    let v_off = pu(8u);
+    let kv0 = b * prm.kv_per_batch * kv_stride + h * dh;
+    let k_off = prm.k_off;
+    let v_off = prm.v_off;
     // q[r * 16 + c]: chunk c of row r (rows past the last repeat it)
     var q: array<vec4<f32>, 64>;
     load_q(&q, b, g, h);

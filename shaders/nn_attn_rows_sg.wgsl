@@ -36,11 +36,11 @@ const WG: u32 = 16u;
 
 @compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(subgroup_invocation_id) sg_lane: u32) {
-    let dh = pu(3u);
+    let dh = prm.dh;
     let groups = row_groups();
     // the grid is a multiple of 8 invocations: whole subgroups return here
     let slot = grid_slot(gid.x, (groups + 7u) / 8u * 8u);
-    if slot.x >= pu(2u) {
+    if slot.x >= prm.heads {
         return;
     }
     let h = slot.x;
@@ -51,13 +51,13 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(subgroup_invocat
     let rg = row_group(b, min(g, groups - 1u) * R);
     let pos = rg.pos;
     let chunks = dh / 4u;
-    let kv_stride = pu(6u);
-    let causal = pu(11u) != 0u;
+    let kv_stride = prm.kv_stride;
+    let causal = prm.causal != 0u;
     // the same for all lanes of the subgroup (a row's causal limit is applied per lane)
-    let n_tok = pu(1u);
-    let kv0 = b * pu(10u) * kv_stride + h * dh;
-    let k_off = pu(7u);
-    let v_off = pu(8u);
+    let n_tok = prm.keys;
+    let kv0 = b * prm.kv_per_batch * kv_stride + h * dh;
+    let k_off = prm.k_off;
+    let v_off = prm.v_off;
     let lane = sg_lane % 8u;
     // q[r * 16 + c]: chunk c of row r (rows past the last repeat it)
     var q: array<vec4<f32>, 64>;

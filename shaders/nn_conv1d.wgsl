@@ -6,27 +6,45 @@
 #import nn_bindings
 #import gemm_tile
 
+// keep in sync with Conv1dParams in src/kernels/nn/params.rs
+struct Conv1dParams {
+    batch: u32,
+    c1: u32,
+    c2: u32,
+    cout: u32,
+    tin: u32,
+    tout: u32,
+    k: u32,
+    stride: u32,
+    pad: u32,
+    flags: u32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+@group(0) @binding(0) var<uniform> prm: Conv1dParams;
+
 fn load_a(m: u32, kk: u32) -> f32 {
-    let cin = pu(1u) + pu(2u);
-    let k = pu(6u);
-    if m >= pu(3u) || kk >= cin * k {
+    let cin = prm.c1 + prm.c2;
+    let k = prm.k;
+    if m >= prm.cout || kk >= cin * k {
         return 0.0;
     }
-    if (pu(9u) & 4u) != 0u {
+    if (prm.flags & 4u) != 0u {
         let ci = kk / k;
         let j = kk % k;
-        return wt[(ci * pu(3u) + m) * k + j];
+        return wt[(ci * prm.cout + m) * k + j];
     }
     return wt[m * cin * k + kk];
 }
 
 fn load_b(kk: u32, n: u32) -> f32 {
-    let c1 = pu(1u);
-    let c2 = pu(2u);
-    let k = pu(6u);
-    let tin = pu(4u);
-    let tout = pu(5u);
-    if kk >= (c1 + c2) * k || n >= pu(0u) * tout {
+    let c1 = prm.c1;
+    let c2 = prm.c2;
+    let k = prm.k;
+    let tin = prm.tin;
+    let tout = prm.tout;
+    if kk >= (c1 + c2) * k || n >= prm.batch * tout {
         return 0.0;
     }
     let ci = kk / k;
@@ -34,14 +52,14 @@ fn load_b(kk: u32, n: u32) -> f32 {
     let b = n / tout;
     let t = n % tout;
     var tt: i32;
-    if (pu(9u) & 4u) != 0u {
-        let num = i32(t) + i32(pu(8u)) - i32(j);
-        if num < 0 || (num % i32(pu(7u))) != 0 {
+    if (prm.flags & 4u) != 0u {
+        let num = i32(t) + i32(prm.pad) - i32(j);
+        if num < 0 || (num % i32(prm.stride)) != 0 {
             return 0.0;
         }
-        tt = num / i32(pu(7u));
+        tt = num / i32(prm.stride);
     } else {
-        tt = i32(t * pu(7u) + j) - i32(pu(8u));
+        tt = i32(t * prm.stride + j) - i32(prm.pad);
     }
     if tt < 0 || tt >= i32(tin) {
         return 0.0;
@@ -53,15 +71,15 @@ fn load_b(kk: u32, n: u32) -> f32 {
 }
 
 fn store(m: u32, n: u32, v: f32) {
-    let tout = pu(5u);
+    let tout = prm.tout;
     let b = n / tout;
     let t = n % tout;
-    let i = (b * pu(3u) + m) * tout + t;
+    let i = (b * prm.cout + m) * tout + t;
     var y = v;
-    if (pu(9u) & 1u) != 0u {
+    if (prm.flags & 1u) != 0u {
         y += bias[m];
     }
-    if (pu(9u) & 2u) != 0u {
+    if (prm.flags & 2u) != 0u {
         y += res[i];
     }
     dst[i] = y;
@@ -69,5 +87,5 @@ fn store(m: u32, n: u32, v: f32) {
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    gemm_tile(pu(3u), pu(0u) * pu(5u), (pu(1u) + pu(2u)) * pu(6u), wg, lid);
+    gemm_tile(prm.cout, prm.batch * prm.tout, (prm.c1 + prm.c2) * prm.k, wg, lid);
 }

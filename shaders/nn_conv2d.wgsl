@@ -3,16 +3,30 @@
 // Words: 0 B, 1 Cin, 2 H, 3 W, 4 Cout, 5 Ho, 6 Wo.
 #import nn_bindings
 
+// keep in sync with Conv2dParams in src/kernels/nn/params.rs
+struct Conv2dParams {
+    batch: u32,
+    cin: u32,
+    h: u32,
+    w: u32,
+    cout: u32,
+    ho: u32,
+    wo: u32,
+    _pad0: u32,
+}
+
+@group(0) @binding(0) var<uniform> prm: Conv2dParams;
+
 // invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
 const WG: u32 = 64u;
 
 @compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let cin = pu(1u);
-    let h = pu(2u);
-    let w = pu(3u);
-    let ho = pu(5u);
-    let wo = pu(6u);
+    let cin = prm.cin;
+    let h = prm.h;
+    let w = prm.w;
+    let ho = prm.ho;
+    let wo = prm.wo;
     if gid.x >= ho * wo {
         return;
     }
@@ -38,5 +52,5 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             }
         }
     }
-    dst[((b * pu(4u) + co) * ho + oy) * wo + ox] = mish(s);
+    dst[((b * prm.cout + co) * ho + oy) * wo + ox] = mish(s);
 }

@@ -7,6 +7,20 @@
 // Words: 0 B, 1 H, 2 W, 3 win, 4 S.
 #import nn_bindings
 
+// keep in sync with CropsParams in src/kernels/nn/params.rs
+struct CropsParams {
+    batch: u32,
+    h: u32,
+    w: u32,
+    win: u32,
+    s: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+}
+
+@group(0) @binding(0) var<uniform> prm: CropsParams;
+
 fn cubic(x: f32) -> f32 {
     let a = -0.5;
     let t = abs(x);
@@ -24,9 +38,9 @@ const WG: u32 = 64u;
 
 @compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let w_img = pu(2u);
-    let win = pu(3u);
-    let s = pu(4u);
+    let w_img = prm.w;
+    let win = prm.win;
+    let s = prm.s;
     if gid.x >= s * s {
         return;
     }

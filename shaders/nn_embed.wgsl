@@ -5,15 +5,25 @@
 // One invocation per element. Words: 0 B, 1 L, 2 D, 3 mode.
 #import nn_bindings
 
+// keep in sync with EmbedParams in src/kernels/nn/params.rs
+struct EmbedParams {
+    batch: u32,
+    l: u32,
+    d: u32,
+    mode: u32,
+}
+
+@group(0) @binding(0) var<uniform> prm: EmbedParams;
+
 // invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
 const WG: u32 = 64u;
 
 @compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let l_all = pu(1u);
-    let d_all = pu(2u);
+    let l_all = prm.l;
+    let d_all = prm.d;
     let i = gid.x;
-    if i >= pu(0u) * l_all * d_all {
+    if i >= prm.batch * l_all * d_all {
         return;
     }
     let d = i % d_all;
@@ -21,7 +31,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let l = row % l_all;
     let b = row / l_all;
     var v: f32;
-    if pu(3u) == 0u {
+    if prm.mode == 0u {
         if l == 0u {
             v = wt[d];
         } else {

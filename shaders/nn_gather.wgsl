@@ -2,13 +2,23 @@
 // f32). CLIP pools the class token / the end token this way. Words: 0 rows, 1 D.
 #import nn_bindings
 
+// keep in sync with GatherParams in src/kernels/nn/params.rs
+struct GatherParams {
+    rows: u32,
+    d: u32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+@group(0) @binding(0) var<uniform> prm: GatherParams;
+
 // invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
 const WG: u32 = 64u;
 
 @compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let d_all = pu(1u);
-    if gid.x >= pu(0u) * d_all {
+    let d_all = prm.d;
+    if gid.x >= prm.rows * d_all {
         return;
     }
     let i = gid.x / d_all;

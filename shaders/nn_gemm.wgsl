@@ -13,19 +13,19 @@ const ROWS: u32 = 4u;
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let nb = gid.x;
     let mb = gid.y;
-    let m4 = pu(3u);
-    let n4 = pu(4u);
+    let m4 = prm.m4;
+    let n4 = prm.n4;
     if nb >= n4 || mb >= m4 {
         return;
     }
-    let kd = pu(2u);
+    let kd = prm.kd;
     var c0 = vec4<f32>(0.0);
     var c1 = vec4<f32>(0.0);
     var c2 = vec4<f32>(0.0);
     var c3 = vec4<f32>(0.0);
     let z = gid.z;
-    var ia = panel_at(mb, 0u, kd) + z * pu(11u);
-    var ib = panel_at(nb, 0u, kd) + z * pu(12u);
+    var ia = panel_at(mb, 0u, kd) + z * prm.a_z;
+    var ib = panel_at(nb, 0u, kd) + z * prm.b_z;
     for (var k = 0u; k < kd; k++) {
         let a = amat[ia];
         let b = bmat[ib];

@@ -27,15 +27,15 @@ const ROWS: u32 = 32u;
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) li: u32,
         @builtin(subgroup_invocation_id) sg_lane: u32) {
-    let m4 = pu(3u);
-    let n4 = pu(4u);
+    let m4 = prm.m4;
+    let n4 = prm.n4;
     let nb = wg.x * GRID + li % GRID;
     let mb = (wg.y * GRID + li / GRID) * 8u;
     let l8 = sg_lane % 8u;
-    let kd = pu(2u);
+    let kd = prm.kd;
     // B panel wg.x, column nb % 8 of it; A panel mb / 8 (gemm_direct.wgsl)
-    let ib = panel_at(nb, 0u, kd) + wg.z * pu(12u);
-    let ia0 = panel_at(mb, 0u, kd) + wg.z * pu(11u);
+    let ib = panel_at(nb, 0u, kd) + wg.z * prm.b_z;
+    let ia0 = panel_at(mb, 0u, kd) + wg.z * prm.a_z;
     // a subgroup whose rows all lie past M has nothing to do (mb is the same on all its
     // lanes, so the broadcasts below still see every lane of the subgroups that stay)
     if mb >= m4 {
@@ -460,12 +460,12 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     // no early return for lanes past N: the bias shuffles below read every lane
     let m0 = mb * 4u;
     let n0 = nb * 4u;
-    let f = pu(10u);
-    let big_m = pu(0u);
-    let big_n = pu(1u);
-    let t = pu(5u);
-    let so = pu(8u);
-    let y0 = pu(9u) + wg.z * pu(13u);
+    let f = prm.flags;
+    let big_m = prm.m;
+    let big_n = prm.n;
+    let t = prm.t;
+    let so = prm.y_so;
+    let y0 = prm.y_off + wg.z * prm.y_z;
     // bias rows m0 + 4 l8 .. + 3 on lane l8 (0 without a bias: its slot holds a dummy)
     let has_bias = (f & 1u) != 0u;
     let bq = m0 + 4u * l8;
@@ -474,13 +474,13 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         bv = vec4<f32>(bias[min(bq, big_m - 1u)], bias[min(bq + 1u, big_m - 1u)],
                        bias[min(bq + 2u, big_m - 1u)], bias[min(bq + 3u, big_m - 1u)]);
     }
-    let d0 = y0 + ((n0 + 0u) / t) * pu(6u) + ((n0 + 0u) % t) * pu(7u);
+    let d0 = y0 + ((n0 + 0u) / t) * prm.y_sb + ((n0 + 0u) % t) * prm.y_st;
     let ok0 = n0 + 0u < big_n;
-    let d1 = y0 + ((n0 + 1u) / t) * pu(6u) + ((n0 + 1u) % t) * pu(7u);
+    let d1 = y0 + ((n0 + 1u) / t) * prm.y_sb + ((n0 + 1u) % t) * prm.y_st;
     let ok1 = n0 + 1u < big_n;
-    let d2 = y0 + ((n0 + 2u) / t) * pu(6u) + ((n0 + 2u) % t) * pu(7u);
+    let d2 = y0 + ((n0 + 2u) / t) * prm.y_sb + ((n0 + 2u) % t) * prm.y_st;
     let ok2 = n0 + 2u < big_n;
-    let d3 = y0 + ((n0 + 3u) / t) * pu(6u) + ((n0 + 3u) % t) * pu(7u);
+    let d3 = y0 + ((n0 + 3u) / t) * prm.y_sb + ((n0 + 3u) % t) * prm.y_st;
     let ok3 = n0 + 3u < big_n;
     let res_on = (f & 8u) != 0u;
     for (var r = 0u; r < 8u; r++) {

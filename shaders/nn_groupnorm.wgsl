@@ -3,15 +3,16 @@
 // Words: 0 B, 1 C, 2 T, 3 groups, 4 eps (f32), 5 flags (1 mish, 2 + src2[tb_off + b * tb_sb + c],
 //        4 FiLM from extra[film_off + b * film_sb + (c | C + c)], 8 + res (same shape)),
 //        6 tb_off, 7 tb_sb, 8 film_off, 9 film_sb.
+#import groupnorm_params
 #import nn_bindings
 #import wg_reduce
 #import groupnorm_out
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let c_all = pu(1u);
-    let t = pu(2u);
-    let cg = c_all / pu(3u);
+    let c_all = prm.c;
+    let t = prm.t;
+    let cg = c_all / prm.groups;
     let g = wg.x;
     let b = wg.y;
     let n = cg * t;
@@ -26,7 +27,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         let d = src[base + i] - mean;
         q += d * d;
     }
-    let rstd = inverseSqrt(wg_sum(q, lid) / f32(n) + pf(4u));
+    let rstd = inverseSqrt(wg_sum(q, lid) / f32(n) + prm.eps);
     for (var cl = 0u; cl < cg; cl++) {
         groupnorm_channel(b, g * cg + cl, base + cl * t, lid, 64u, mean, rstd);
     }

@@ -3,6 +3,7 @@
 // workgroup memory and no barriers (llvmpipe switches every invocation of a workgroup at a
 // barrier). The caller keeps 3 (C / groups) T below llvmpipe's 65535 loop iterations per
 // invocation. Words as nn_groupnorm.wgsl.
+#import groupnorm_params
 #import nn_bindings
 #import groupnorm_out
 
@@ -11,11 +12,11 @@ const WG: u32 = 8u;
 
 @compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let c_all = pu(1u);
-    let t = pu(2u);
-    let n_groups = pu(3u);
+    let c_all = prm.c;
+    let t = prm.t;
+    let n_groups = prm.groups;
     let cg = c_all / n_groups;
-    if gid.x >= pu(0u) * n_groups {
+    if gid.x >= prm.batch * n_groups {
         return;
     }
     let b = gid.x / n_groups;
@@ -46,7 +47,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         let d = src[base + i] - mean;
         q += d * d;
     }
-    let rstd = inverseSqrt(q / f32(n) + pf(4u));
+    let rstd = inverseSqrt(q / f32(n) + prm.eps);
     for (var cl = 0u; cl < cg; cl++) {
         groupnorm_channel(b, g * cg + cl, base + cl * t, 0u, 1u, mean, rstd);
     }

@@ -12,17 +12,18 @@
 //   mode 1: 0 mode, 1 N4, 2 Kd, 3 N, 4 T, 5 sb, 6 st, 7 si, 8 mish
 //   mode 2: 0 mode, 1 N4, 2 Kd, 3 N, 4 H, 5 W, 6 Wo
 //   mode 3: 0 mode, 1 N4, 2 Kd, 3 N, 4 C, 5 S, 6 P
+#import im2col_params
 #import nn_bindings
 #import panel
 
 fn conv1d_at(ci: u32, j: u32, b: u32, t: u32) -> f32 {
-    let c1 = pu(4u);
-    let c2 = pu(5u);
-    let tin = pu(6u);
-    let stride = pu(9u);
-    let pad = pu(10u);
+    let c1 = prm.c1;
+    let c2 = prm.c2;
+    let tin = prm.tin;
+    let stride = prm.stride;
+    let pad = prm.pad;
     var tt: i32;
-    if pu(11u) != 0u {
+    if prm.transposed != 0u {
         let num = i32(t) + i32(pad) - i32(j);
         if num < 0 || (num % i32(stride)) != 0 {
             return 0.0;
@@ -49,19 +50,19 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     // no per-element division); the padding columns past N are left as they are (nn_gemm drops
     // their outputs)
     let n = gid.x;
-    if n >= pu(3u) {
+    if n >= prm.n {
         return;
     }
-    let mode = pu(0u);
+    let mode = prm.mode;
     // (kk, n) lies at at0 + 4 PANEL kk: value n % 4 of vec4 column n / 4 of the panel layout
-    let at0 = 4u * panel_at(n / 4u, 0u, pu(2u)) + n % 4u;
+    let at0 = 4u * panel_at(n / 4u, 0u, prm.kd) + n % 4u;
     var kk = 0u;
     if mode == 0u {
-        let tout = pu(7u);
+        let tout = prm.tout;
         let b = n / tout;
         let t = n % tout;
-        let k = pu(8u);
-        let cin = pu(4u) + pu(5u);
+        let k = prm.k;
+        let cin = prm.c1 + prm.c2;
         for (var ci = 0u; ci < cin; ci++) {
             for (var j = 0u; j < k; j++) {
                 dst[at0 + kk * 4u * PANEL] = conv1d_at(ci, j, b, t);
@@ -69,11 +70,11 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             }
         }
     } else if mode == 1u {
-        let t = pu(4u);
-        let si = pu(7u);
-        let mish_in = pu(8u) != 0u;
-        var at = (n / t) * pu(5u) + (n % t) * pu(6u);
-        for (kk = 0u; kk < pu(2u); kk++) {
+        let t = prm.lin_t;
+        let si = prm.lin_si;
+        let mish_in = prm.lin_mish != 0u;
+        var at = (n / t) * prm.lin_sb + (n % t) * prm.lin_st;
+        for (kk = 0u; kk < prm.kd; kk++) {
             var v = src[at];
             if mish_in {
                 v = mish(v);
@@ -82,10 +83,10 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             at += si;
         }
     } else if mode == 2u {
-        let h = pu(4u);
-        let w = pu(5u);
-        let wo = pu(6u);
-        let cin = pu(2u) / 9u;
+        let h = prm.img_h;
+        let w = prm.img_w;
+        let wo = prm.img_wo;
+        let cin = prm.kd / 9u;
         let iy0 = i32((n / wo) * 2u) - 1;
         let ix0 = i32((n % wo) * 2u) - 1;
         for (var ci = 0u; ci < cin; ci++) {
@@ -103,9 +104,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             }
         }
     } else {
-        let c_all = pu(4u);
-        let sz = pu(5u);
-        let pp = pu(6u);
+        let c_all = prm.patch_c;
+        let sz = prm.patch_s;
+        let pp = prm.patch_p;
         let g = sz / pp;
         let b = n / (g * g);
         let py = (n / g) % g;

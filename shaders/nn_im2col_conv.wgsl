@@ -9,19 +9,20 @@
 // lane.
 // Words (as nn_im2col mode 0; word 0, the mode, is 4 here and unread): 1 N4, 2 Kd, 3 N, 4 C1, 5 C2, 6 Tin, 7 Tout, 8 K, 9 stride,
 // 10 pad.
+#import im2col_params
 #import conv_ld
 
 #import panel
 
 // Row kk of quad q, in the panels of the GEMM's B operand.
 fn put(kk: u32, q: u32, v: vec4<f32>) {
-    dst[panel_at(q, kk, pu(2u))] = v;
+    dst[panel_at(q, kk, prm.kd)] = v;
 }
 
 // Rows kk0 .. kk0 + K of quad q for one input channel, all four columns in one batch element:
 // the window w_i = x[base + i] and tap j = (w_j, w_(j+s), w_(j+2s), w_(j+3s)); stride 1.
 fn taps_shared1(first: bool, row: u32, base: i32, tin: u32, kk0: u32, q: u32) {
-    let k = pu(8u);
+    let k = prm.k;
     let w0 = ld(first, row, base, tin);
     let w1 = ld(first, row, base + 1, tin);
     let w2 = ld(first, row, base + 2, tin);
@@ -51,7 +52,7 @@ fn taps_shared1(first: bool, row: u32, base: i32, tin: u32, kk0: u32, q: u32) {
 
 // The same at stride 2.
 fn taps_shared2(first: bool, row: u32, base: i32, tin: u32, kk0: u32, q: u32) {
-    let k = pu(8u);
+    let k = prm.k;
     let w0 = ld(first, row, base, tin);
     let w1 = ld(first, row, base + 1, tin);
     let w2 = ld(first, row, base + 2, tin);
@@ -84,7 +85,7 @@ fn taps_shared2(first: bool, row: u32, base: i32, tin: u32, kk0: u32, q: u32) {
 
 // One input channel's rows, all four columns in one batch element.
 fn taps_shared(first: bool, row: u32, base: i32, tin: u32, kk0: u32, q: u32) {
-    if pu(9u) == 1u {
+    if prm.stride == 1u {
         taps_shared1(first, row, base, tin, kk0, q);
     } else {
         taps_shared2(first, row, base, tin, kk0, q);
@@ -94,7 +95,7 @@ fn taps_shared(first: bool, row: u32, base: i32, tin: u32, kk0: u32, q: u32) {
 // The same rows where the columns may lie in different batch elements or past N: column i
 // reads the row at rows[i] from its own start t0[i] (ok[i] false: 0).
 fn taps_apart(first: bool, rows: vec4<u32>, t0: vec4<i32>, ok: vec4<bool>, tin: u32, kk0: u32, q: u32) {
-    for (var j = 0u; j < pu(8u); j++) {
+    for (var j = 0u; j < prm.k; j++) {
         let tt = t0 + vec4<i32>(i32(j));
         let v = vec4<f32>(
             ld(first, rows.x, tt.x, tin),
@@ -112,17 +113,17 @@ const WG: u32 = 64u;
 @compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let q = gid.x;
-    if q >= pu(1u) / 4u {
+    if q >= prm.n4 / 4u {
         return;
     }
-    let n_all = pu(3u);
-    let tout = pu(7u);
-    let k = pu(8u);
-    let c1 = pu(4u);
-    let c2 = pu(5u);
-    let tin = pu(6u);
-    let s = pu(9u);
-    let pad = i32(pu(10u));
+    let n_all = prm.n;
+    let tout = prm.tout;
+    let k = prm.k;
+    let c1 = prm.c1;
+    let c2 = prm.c2;
+    let tin = prm.tin;
+    let s = prm.stride;
+    let pad = i32(prm.pad);
     let n = vec4<u32>(4u * q) + vec4<u32>(0u, 1u, 2u, 3u);
     let ok = n < vec4<u32>(n_all);
     let nc = min(n, vec4<u32>(n_all - 1u));

@@ -3,15 +3,25 @@
 // Words: 0 B, 1 C, 2 T, 3 eps (f32).
 #import nn_bindings
 
+// keep in sync with LayerNormParams in src/kernels/nn/params.rs
+struct LayerNormParams {
+    batch: u32,
+    c: u32,
+    t: u32,
+    eps: f32,
+}
+
+@group(0) @binding(0) var<uniform> prm: LayerNormParams;
+
 // invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
 const WG: u32 = 64u;
 
 @compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let c_all = pu(1u);
-    let t = pu(2u);
+    let c_all = prm.c;
+    let t = prm.t;
     let n = gid.x;
-    if n >= pu(0u) * t {
+    if n >= prm.batch * t {
         return;
     }
     let base = (n / t) * c_all * t + n % t;
@@ -25,7 +35,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         let d = src[base + c * t] - mean;
         q += d * d;
     }
-    let rstd = inverseSqrt(q / f32(c_all) + pf(3u));
+    let rstd = inverseSqrt(q / f32(c_all) + prm.eps);
     for (var c = 0u; c < c_all; c++) {
         dst[base + c * t] = (src[base + c * t] - mean) * rstd * wt[c] + bias[c];
     }

@@ -3,14 +3,15 @@
 // q[d, n] scale, written to dst (B, heads dh, T). One workgroup per (head, b); dh <= 32.
 // Both products run in 4 x 4 register blocks, so each load feeds four products.
 // Words: 0 B, 1 heads, 2 dh, 3 T, 4 scale (f32).
+#import linattn_params
 #import nn_bindings
 #import linattn_softmax
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let heads = pu(1u);
-    let dh = pu(2u);
-    let t = pu(3u);
+    let heads = prm.heads;
+    let dh = prm.dh;
+    let t = prm.t;
     let h = wg.x;
     let b = wg.y;
     let hidden = heads * dh;
@@ -59,7 +60,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     }
     workgroupBarrier();
     // out[e, n] = scale sum_d context[d, e] q[d, n], in 4 (e) x 4 (n) blocks.
-    let scale = pf(4u);
+    let scale = prm.scale;
     let ob = (b * hidden + h * dh) * t;
     let nt = (t + 3u) / 4u;
     for (var blk = lid; blk < nb * nt; blk += 64u) {

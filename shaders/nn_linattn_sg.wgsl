@@ -5,14 +5,15 @@
 // others from their lanes with subgroupBroadcast at constant lanes: on llvmpipe every storage
 // load with a per-lane address is a loop over the lanes, so this loads 9 values a lane per two
 // steps instead of 16, and takes one exp instead of eight.
+#import linattn_params
 #import nn_bindings
 #import linattn_softmax
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32,
         @builtin(subgroup_invocation_id) sg_lane: u32) {
-    let heads = pu(1u);
-    let t = pu(3u);
+    let heads = prm.heads;
+    let t = prm.t;
     let h = wg.x;
     let b = wg.y;
     let hidden = heads * 32u;
@@ -59,7 +60,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     // out[e, n] = scale sum_d context[d, e] q[d, n] in 4 (e) x 4 (n) blocks: block blk has
     // e0 = (blk % 8) 4 (lane l) and n0 = (blk / 8) 4 (the same on the subgroup's lanes); lane
     // l loads q[d + l / 4, n0 + l % 4]
-    let scale = pf(4u);
+    let scale = prm.scale;
     let ob = (b * hidden + h * 32u) * t;
     let nt = (t + 3u) / 4u;
     for (var blk = lid; blk < 8u * nt; blk += 64u) {

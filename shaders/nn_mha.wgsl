@@ -5,6 +5,20 @@
 // Words: 0 rows (B L), 1 L, 2 heads, 3 dh, 4 scale (f32), 5 causal.
 #import nn_bindings
 
+// keep in sync with MhaParams in src/kernels/nn/params.rs
+struct MhaParams {
+    rows: u32,
+    l: u32,
+    heads: u32,
+    dh: u32,
+    scale: f32,
+    causal: u32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+@group(0) @binding(0) var<uniform> prm: MhaParams;
+
 var<workgroup> score: array<f32, 2048>;
 var<workgroup> part: array<f32, 64>;
 
@@ -31,24 +45,24 @@ const ROWS: u32 = 8u;
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let l_all = pu(1u);
-    let heads = pu(2u);
-    let dh = pu(3u);
+    let l_all = prm.l;
+    let heads = prm.heads;
+    let dh = prm.dh;
     let d_all = heads * dh;
     let h = wg.y;
     for (var r = 0u; r < ROWS; r++) {
     let row = wg.x * ROWS + r;
-    if row >= pu(0u) {
+    if row >= prm.rows {
         break;
     }
     let b = row / l_all;
     let l = row % l_all;
     var n_keys = l_all;
-    if pu(5u) != 0u {
+    if prm.causal != 0u {
         n_keys = l + 1u;
     }
     let qo = row * 3u * d_all + h * dh;
-    let scale = pf(4u);
+    let scale = prm.scale;
     var m = -3.4e38;
     for (var j = lid; j < n_keys; j += 64u) {
         let ko = (b * l_all + j) * 3u * d_all + d_all + h * dh;

@@ -4,15 +4,29 @@
 // Words: 0 B, 1 C, 2 H, 3 W, 4 G, 5 layout.
 #import nn_bindings
 
+// keep in sync with PoolParams in src/kernels/nn/params.rs
+struct PoolParams {
+    batch: u32,
+    c: u32,
+    h: u32,
+    w: u32,
+    g: u32,
+    tokens: u32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+@group(0) @binding(0) var<uniform> prm: PoolParams;
+
 // invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
 const WG: u32 = 64u;
 
 @compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let c_all = pu(1u);
-    let h = pu(2u);
-    let w = pu(3u);
-    let g = pu(4u);
+    let c_all = prm.c;
+    let h = prm.h;
+    let w = prm.w;
+    let g = prm.g;
     if gid.x >= g * g {
         return;
     }
@@ -32,7 +46,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
     }
     let v = s / f32((r1 - r0) * (c1 - c0));
-    if pu(5u) == 1u {
+    if prm.tokens == 1u {
         dst[(b * g * g + gid.x) * c_all + c] = v;
     } else {
         dst[(b * c_all + c) * g * g + gid.x] = v;

@@ -4,20 +4,30 @@
 // Words: 0 B, 1 dim, 2 k0 (f32), 3 dk (f32).
 #import nn_bindings
 
+// keep in sync with TimeEmbParams in src/kernels/nn/params.rs
+struct TimeEmbParams {
+    batch: u32,
+    dim: u32,
+    k0: f32,
+    dk: f32,
+}
+
+@group(0) @binding(0) var<uniform> prm: TimeEmbParams;
+
 // invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
 const WG: u32 = 64u;
 
 @compute @workgroup_size(WG)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let dim = pu(1u);
-    if gid.x >= pu(0u) * dim {
+    let dim = prm.dim;
+    if gid.x >= prm.batch * dim {
         return;
     }
     let half = dim / 2u;
     let i = gid.x % dim;
     let n = i % half;
     let f = exp(-log(10000.0) * f32(n) / f32(half - 1u));
-    let a = (pf(2u) + f32(gid.x / dim) * pf(3u)) * f;
+    let a = (prm.k0 + f32(gid.x / dim) * prm.dk) * f;
     if i < half {
         dst[gid.x] = sin(a);
     } else {

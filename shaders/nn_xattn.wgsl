@@ -5,19 +5,33 @@
 #import nn_bindings
 #import wg_reduce
 
+// keep in sync with XAttnParams in src/kernels/nn/params.rs
+struct XAttnParams {
+    rows: u32,
+    keys: u32,
+    heads: u32,
+    dh: u32,
+    scale: f32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+}
+
+@group(0) @binding(0) var<uniform> prm: XAttnParams;
+
 var<workgroup> score: array<f32, 2048>;
 var<workgroup> part: array<f32, 64>;
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let n_tok = pu(1u);
-    let heads = pu(2u);
-    let dh = pu(3u);
+    let n_tok = prm.keys;
+    let heads = prm.heads;
+    let dh = prm.dh;
     let inner = heads * dh;
     let row = wg.x;
     let h = wg.y;
     let qo = row * inner + h * dh;
-    let scale = pf(4u);
+    let scale = prm.scale;
     var m = -3.4e38;
     for (var j = lid; j < n_tok; j += 64u) {
         let ko = j * 2u * inner + h * dh;

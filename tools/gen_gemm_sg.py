@@ -1,5 +1,5 @@
 # Writes shaders/nn_gemm_sg.wgsl: python3 tools/gen_gemm_sg.py 8 > shaders/nn_gemm_sg.wgsl
-# (argument: 4-row m blocks per invocation; src/kernels/unet.rs assumes 8, i.e. 32 rows;
+# (argument: 4-row m blocks per invocation; src/kernels/nn/builder.rs assumes 8, i.e. 32 rows;
 # tests/unet.rs checks that the committed shader is this script's output for 8).
 import sys
 R = int(sys.argv[1])  # m blocks (4 rows each) per invocation
@@ -35,15 +35,15 @@ const ROWS: u32 = {4 * R}u;
 out.append("""@compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) li: u32,
         @builtin(subgroup_invocation_id) sg_lane: u32) {
-    let m4 = pu(3u);
-    let n4 = pu(4u);
+    let m4 = prm.m4;
+    let n4 = prm.n4;
     let nb = wg.x * GRID + li % GRID;""")
 out.append(f"    let mb = (wg.y * GRID + li / GRID) * {R}u;")
 out.append("""    let l8 = sg_lane % 8u;
-    let kd = pu(2u);
+    let kd = prm.kd;
     // B panel wg.x, column nb % 8 of it; A panel mb / 8 (gemm_direct.wgsl)
-    let ib = panel_at(nb, 0u, kd) + wg.z * pu(12u);
-    let ia0 = panel_at(mb, 0u, kd) + wg.z * pu(11u);
+    let ib = panel_at(nb, 0u, kd) + wg.z * prm.b_z;
+    let ia0 = panel_at(mb, 0u, kd) + wg.z * prm.a_z;
     // a subgroup whose rows all lie past M has nothing to do (mb is the same on all its
     // lanes, so the broadcasts below still see every lane of the subgroups that stay)
     if mb >= m4 {
@@ -70,12 +70,12 @@ out.append("""    }
     // no early return for lanes past N: the bias shuffles below read every lane
     let m0 = mb * 4u;
     let n0 = nb * 4u;
-    let f = pu(10u);
-    let big_m = pu(0u);
-    let big_n = pu(1u);
-    let t = pu(5u);
-    let so = pu(8u);
-    let y0 = pu(9u) + wg.z * pu(13u);
+    let f = prm.flags;
+    let big_m = prm.m;
+    let big_n = prm.n;
+    let t = prm.t;
+    let so = prm.y_so;
+    let y0 = prm.y_off + wg.z * prm.y_z;
     // bias rows m0 + 4 l8 .. + 3 on lane l8 (0 without a bias: its slot holds a dummy)
     let has_bias = (f & 1u) != 0u;
     let bq = m0 + 4u * l8;
@@ -85,7 +85,7 @@ out.append("""    }
                        bias[min(bq + 2u, big_m - 1u)], bias[min(bq + 3u, big_m - 1u)]);
     }""")
 for q in range(4):
-    out.append(f"    let d{q} = y0 + ((n0 + {q}u) / t) * pu(6u) + ((n0 + {q}u) % t) * pu(7u);")
+    out.append(f"    let d{q} = y0 + ((n0 + {q}u) / t) * prm.y_sb + ((n0 + {q}u) % t) * prm.y_st;")
     out.append(f"    let ok{q} = n0 + {q}u < big_n;")
 out.append("    let res_on = (f & 8u) != 0u;")
 out.append(f"    for (var r = 0u; r < {R}u; r++) {{")

@@ -1,7 +1,6 @@
 // The bindings and the input load of the kernels that gather a convolution's inputs into the
 // GEMM's B operand (nn_im2col_conv, the Winograd input transforms): the words, the inputs src
 // and src2 (the second input of a concat), and dst as vec4s (one row of four columns).
-#import nn_params
 
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read> src2: array<f32>;

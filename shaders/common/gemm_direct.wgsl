@@ -10,7 +10,27 @@
 // Words: 0 M, 1 N, 2 Kd, 3 M4 / 4, 4 N4 / 4, 5 T, 6 y_sb, 7 y_st, 8 y_so, 9 y_off,
 //        10 flags (see epilogue.wgsl), 11 / 12 / 13: the strides of A (vec4s), B (vec4s) and
 //        dst (floats) between the GEMMs of a batch, one per workgroup z (Winograd's 8 points).
-#import nn_params
+// keep in sync with GemmParams in src/kernels/nn/params.rs
+struct GemmParams {
+    m: u32,
+    n: u32,
+    kd: u32,
+    m4: u32,
+    n4: u32,
+    t: u32,
+    y_sb: u32,
+    y_st: u32,
+    y_so: u32,
+    y_off: u32,
+    flags: u32,
+    a_z: u32,
+    b_z: u32,
+    y_z: u32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+@group(0) @binding(0) var<uniform> prm: GemmParams;
 
 @group(0) @binding(1) var<storage, read> bmat: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read> amat: array<vec4<f32>>;
@@ -24,9 +44,9 @@
 
 // Output (m, n) of GEMM z of the batch.
 fn put(m: u32, n: u32, z: u32, v: f32) {
-    if m >= pu(0u) || n >= pu(1u) {
+    if m >= prm.m || n >= prm.n {
         return;
     }
-    let t = pu(5u);
-    epilogue(v, m, pu(9u) + z * pu(13u) + (n / t) * pu(6u) + (n % t) * pu(7u) + m * pu(8u), pu(10u));
+    let t = prm.t;
+    epilogue(v, m, prm.y_off + z * prm.y_z + (n / t) * prm.y_sb + (n % t) * prm.y_st + m * prm.y_so, prm.flags);
 }

@@ -1,7 +1,8 @@
-// Bind group of every network kernel (nn_*.wgsl) and sampler kernel (diff_*.wgsl): one
-// uniform block of 16 words, six read-only storage buffers and one output. A kernel uses
-// the slots it needs; the host binds a dummy buffer to the others (src/kernels/nn.rs).
-#import nn_params
+// The storage bindings of the network kernels (nn_*.wgsl): six inputs (the layer's input,
+// a second input concatenated to it, the weights, the bias, the residual, and the
+// conditioning rows) and the output. A kernel uses the slots it needs; the host binds a dummy
+// buffer to the others (src/kernels/nn/mod.rs). Binding 0 is each kernel's parameter struct
+// (src/kernels/nn/params.rs).
 
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read> src2: array<f32>;

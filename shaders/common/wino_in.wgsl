@@ -43,8 +43,8 @@ struct Cols {
 }
 
 fn columns(n: vec4<u32>, m: u32) -> Cols {
-    let ncols = pu(1u);
-    let tb = pu(7u);
+    let ncols = prm.ncols;
+    let tb = prm.tiles;
     let ok = n < vec4<u32>(ncols);
     let nc = min(n, vec4<u32>(ncols - 1u));
     let b = nc / tb;
@@ -63,8 +63,8 @@ fn ld4(first: bool, row: u32, s: i32, t: u32) -> vec4<f32> {
 // `together` where the columns lie in one batch element (each input loaded once), else its
 // `spread` (each column from its own row).
 fn quad(first: bool, c: u32, cn: u32, n: vec4<u32>, at: u32) {
-    let t = pu(6u);
-    let zs = pu(3u);
+    let t = prm.t;
+    let zs = prm.point_stride;
     let k = columns(n, MT);
     if k.together {
         together(first, (k.b.x * cn + c) * t, k.s0.x, t, at, zs);
@@ -75,19 +75,33 @@ fn quad(first: bool, c: u32, cn: u32, n: vec4<u32>, at: u32) {
 
 #import grid2d
 
+// keep in sync with WinoInParams in src/kernels/nn/params.rs
+struct WinoInParams {
+    ncols: u32,
+    kd: u32,
+    point_stride: u32,
+    c1: u32,
+    c2: u32,
+    t: u32,
+    tiles: u32,
+    quads: u32,
+}
+
+@group(0) @binding(0) var<uniform> prm: WinoInParams;
+
 @compute @workgroup_size(WG)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
         @builtin(local_invocation_index) li: u32) {
-    let quads = pu(8u);
-    let kd = pu(2u);
+    let quads = prm.quads;
+    let kd = prm.kd;
     let id = grid_id(wg, nwg, li);
     if id >= quads * kd {
         return;
     }
     let q = id % quads;
     let ci = id / quads;
-    let c1 = pu(4u);
-    let c2 = pu(5u);
+    let c1 = prm.c1;
+    let c2 = prm.c2;
     let n = vec4<u32>(4u * q) + vec4<u32>(0u, 1u, 2u, 3u);
     let at = panel_at(q, ci, kd);
     // the source is chosen by a literal (see conv_ld.wgsl)

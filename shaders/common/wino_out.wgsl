@@ -6,7 +6,19 @@
 // `outputs`; y is (B, Cout, T) channels-first. Invocation o quads + q over a 2-D grid of
 // workgroups.
 // Words: 0 Cout, 1 ncols, 2 tiles per batch element, 3 T, 4 flags (1 bias, 8 res), 5 quads.
-#import nn_params
+// keep in sync with WinoOutParams in src/kernels/nn/params.rs
+struct WinoOutParams {
+    cout: u32,
+    ncols: u32,
+    tiles: u32,
+    t: u32,
+    flags: u32,
+    quads: u32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+@group(0) @binding(0) var<uniform> prm: WinoOutParams;
 
 @group(0) @binding(1) var<storage, read> prod: array<vec4<f32>>;
 @group(0) @binding(4) var<storage, read> bias: array<f32>;
@@ -30,9 +42,9 @@ struct Col {
 }
 
 fn column_at(n: u32, o: u32) -> Col {
-    let tb = pu(2u);
+    let tb = prm.tiles;
     let s0 = MT * (n % tb);
-    return Col(((n / tb) * pu(0u) + o) * pu(3u) + s0, s0, n < pu(1u));
+    return Col(((n / tb) * prm.cout + o) * prm.t + s0, s0, n < prm.ncols);
 }
 
 // Products 0..4 as both tiles' A^T takes them: point 0, and the sums and differences of the
@@ -56,7 +68,7 @@ fn pairs(at: u32, quads: u32) -> Pairs {
 // The MT outputs y.x, y.y, ... of column n (one lane of the vec4s of A^T P).
 fn column(n: u32, o: u32, y: vec4<f32>, res_on: bool) {
     let c = column_at(n, o);
-    let t = pu(3u);
+    let t = prm.t;
     store(c.base, y.x, c.ok && c.s0 < t, res_on);
     store(c.base + 1u, y.y, c.ok && c.s0 + 1u < t, res_on);
     store(c.base + 2u, y.z, c.ok && c.s0 + 2u < t, res_on);
@@ -70,15 +82,15 @@ fn column(n: u32, o: u32, y: vec4<f32>, res_on: bool) {
 @compute @workgroup_size(WG)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
         @builtin(local_invocation_index) li: u32) {
-    let cout = pu(0u);
-    let quads = pu(5u);
+    let cout = prm.cout;
+    let quads = prm.quads;
     let id = grid_id(wg, nwg, li);
     if id >= cout * quads {
         return;
     }
     let o = id / quads;
     let q = id % quads;
-    let f = pu(4u);
+    let f = prm.flags;
     var b = vec4<f32>(0.0);
     if (f & 1u) != 0u {
         b = vec4<f32>(bias[o]);

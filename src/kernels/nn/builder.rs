@@ -4,8 +4,9 @@
 
 use std::collections::HashMap;
 
+use super::params::*;
 use super::winograd::Tile;
-use super::{gemm_groups, GemmPath, Graph, Kernel, NnKernels, Slots, Words, LOOP_BUDGET};
+use super::{gemm_groups, GemmPath, Graph, Kernel, NnKernels, Slots, LOOP_BUDGET};
 use crate::gpu::{scratch, GpuContext};
 
 /// An activation (B, C, T) channels-first on the GPU.
@@ -124,14 +125,14 @@ impl<'a> Builder<'a> {
         }
     }
 
-    /// Direct path: gathers the B operand with nn_im2col (`gather`: mode in word 0, its words
-    /// from 4 on), then nn_gemm with A = the transposed weight `a` (see [`transpose_a`]),
+    /// Direct path: gathers the B operand with nn_im2col (`gather`: its mode and that mode's
+    /// fields), then nn_gemm with A = the transposed weight `a` (see [`transpose_a`]),
     /// writing dst[y_off + (n / t) ys[0] + (n % t) ys[1] + m ys[2]].
     #[allow(clippy::too_many_arguments)]
     pub fn direct_with(
         &mut self,
         label: &str,
-        gather: Words,
+        gather: Im2colParams,
         src: &wgpu::Buffer,
         src2: Option<&wgpu::Buffer>,
         a: &wgpu::Buffer,
@@ -148,11 +149,11 @@ impl<'a> Builder<'a> {
     ) {
         let n4 = n.div_ceil(4) * 4;
         let col = self.col(kd * n.div_ceil(PANEL) * PANEL);
-        let gw = gather.u(1, n4).u(2, kd).u(3, n);
+        let gw = Im2colParams { n4: u(n4), kd: u(kd), n: u(n), ..gather };
         let slots = Slots { src: Some(src), src2, ..Default::default() };
         // mode CONV_QUADS: nn_im2col_conv, four columns an invocation; the other modes
         // nn_im2col, one column an invocation
-        if gather.0[0] == CONV_QUADS {
+        if gather.mode == CONV_QUADS {
             let groups = [Kernel::Im2colConv.groups(n4 / 4), 1, 1];
             self.graph.push(self.ctx, self.kernels, Kernel::Im2colConv, label, gw, slots, &col, groups);
         } else {
@@ -185,21 +186,23 @@ impl<'a> Builder<'a> {
         let n4 = n.div_ceil(4) * 4;
         let m4 = m.div_ceil(4) * 4;
         let (count, zs) = batch;
-        let words = Words::default()
-            .u(0, m)
-            .u(1, n)
-            .u(2, kd)
-            .u(3, m4 / 4)
-            .u(4, n4 / 4)
-            .u(5, t)
-            .u(6, ys[0])
-            .u(7, ys[1])
-            .u(8, ys[2])
-            .u(9, y_off)
-            .u(10, flags | (slots.bias.is_some() as usize) | (slots.res.is_some() as usize) << 3)
-            .u(11, zs[0])
-            .u(12, zs[1])
-            .u(13, zs[2]);
+        let words = GemmParams {
+            m: u(m),
+            n: u(n),
+            kd: u(kd),
+            m4: u(m4 / 4),
+            n4: u(n4 / 4),
+            t: u(t),
+            y_sb: u(ys[0]),
+            y_st: u(ys[1]),
+            y_so: u(ys[2]),
+            y_off: u(y_off),
+            flags: u(flags | (slots.bias.is_some() as usize) | (slots.res.is_some() as usize) << 3),
+            a_z: u(zs[0]),
+            b_z: u(zs[1]),
+            y_z: u(zs[2]),
+            ..Default::default()
+        };
         use crate::gpu::shaders::consts::{nn_gemm, nn_gemm_sg};
         // GRID x GRID invocations a workgroup, each 4 columns and ROWS rows of C
         let (kernel, rows_per, grid) = if self.kernels.subgroups {
@@ -259,15 +262,17 @@ impl<'a> Builder<'a> {
         let npad = ncols.div_ceil(PANEL) * PANEL;
         let v = self.col(tile.points() * cin * npad);
         let stride = cin * npad / 4;
-        let words = Words::default()
-            .u(1, ncols)
-            .u(2, cin)
-            .u(3, stride)
-            .u(4, x.c)
-            .u(5, c2)
-            .u(6, x.t)
-            .u(7, tile.tiles(x.t))
-            .u(8, quads);
+        let words = WinoInParams {
+            ncols: u(ncols),
+            kd: u(cin),
+            point_stride: u(stride),
+            c1: u(x.c),
+            c2: u(c2),
+            t: u(x.t),
+            tiles: u(tile.tiles(x.t)),
+            quads: u(quads),
+            ..Default::default()
+        };
         let slots = Slots { src: Some(&x.buf), src2: x2.map(|a| &a.buf), ..Default::default() };
         let kernel = if tile == Tile::F4 { Kernel::WinoIn } else { Kernel::WinoIn3 };
         self.graph.push(self.ctx, self.kernels, kernel, p, words, slots, &v, kernel.grid(quads * cin));
@@ -289,13 +294,15 @@ impl<'a> Builder<'a> {
         out: &Act,
     ) {
         let (ncols, quads) = self.winograd_columns(tile, t);
-        let words = Words::default()
-            .u(0, cout)
-            .u(1, ncols)
-            .u(2, tile.tiles(t))
-            .u(3, t)
-            .u(4, bias.is_some() as usize | (res.is_some() as usize) << 3)
-            .u(5, quads);
+        let words = WinoOutParams {
+            cout: u(cout),
+            ncols: u(ncols),
+            tiles: u(tile.tiles(t)),
+            t: u(t),
+            flags: u(bias.is_some() as usize | (res.is_some() as usize) << 3),
+            quads: u(quads),
+            ..Default::default()
+        };
         let slots = Slots { src: Some(prod), bias, res: res.map(|r| &r.buf), ..Default::default() };
         let kernel = if tile == Tile::F4 { Kernel::WinoOut } else { Kernel::WinoOut3 };
         self.graph.push(self.ctx, self.kernels, kernel, p, words, slots, &out.buf, kernel.grid(cout * quads));
@@ -330,17 +337,19 @@ impl<'a> Builder<'a> {
         let tout = if transposed { (x.t - 1) * stride + k - 2 * pad } else { (x.t + 2 * pad - k) / stride + 1 };
         let out = self.act(p, cout, tout);
         let flags = bias as usize | (res.is_some() as usize) << 1 | (transposed as usize) << 2;
-        let words = Words::default()
-            .u(0, self.batch)
-            .u(1, x.c)
-            .u(2, c2)
-            .u(3, cout)
-            .u(4, x.t)
-            .u(5, tout)
-            .u(6, k)
-            .u(7, stride)
-            .u(8, pad)
-            .u(9, flags);
+        let words = Conv1dParams {
+            batch: u(self.batch),
+            c1: u(x.c),
+            c2: u(c2),
+            cout: u(cout),
+            tin: u(x.t),
+            tout: u(tout),
+            k: u(k),
+            stride: u(stride),
+            pad: u(pad),
+            flags: u(flags),
+            ..Default::default()
+        };
         let wname = format!("{p}.weight");
         let bname = format!("{p}.bias");
         if self.kernels.gemm == GemmPath::Direct && transposed && (k, stride, pad) == (4, 2, 1) {
@@ -350,15 +359,17 @@ impl<'a> Builder<'a> {
             let (kd, n, ys) = ((x.c + c2) * 2, self.batch * x.t, [cout * tout, 2, tout]);
             let res = res.map(|a| &a.buf);
             for ((phase, pad_p), _) in UPSAMPLE_PHASES {
-                let g = Words::default()
-                    .u(0, CONV_QUADS as usize)
-                    .u(4, x.c)
-                    .u(5, c2)
-                    .u(6, x.t)
-                    .u(7, x.t)
-                    .u(8, 2)
-                    .u(9, 1)
-                    .u(10, pad_p);
+                let g = Im2colParams {
+                    mode: CONV_QUADS,
+                    c1: u(x.c),
+                    c2: u(c2),
+                    tin: u(x.t),
+                    tout: u(x.t),
+                    k: u(2),
+                    stride: u(1),
+                    pad: u(pad_p),
+                    ..Default::default()
+                };
                 let a = self.wb(&format!("{wname}#{phase}"));
                 self.direct_with(p, g, &x.buf, x2.map(|a| &a.buf), a, cout, n, kd, x.t, ys, phase, 0, b, res, &out.buf);
             }
@@ -374,16 +385,18 @@ impl<'a> Builder<'a> {
         if self.kernels.gemm == GemmPath::Direct {
             // nn_im2col_conv takes K <= 5 at stride 1 or 2, nn_im2col (mode 0) the others
             let quads = !transposed && k <= 5 && (1..=2).contains(&stride);
-            let g = Words::default()
-                .u(0, if quads { CONV_QUADS as usize } else { 0 })
-                .u(4, x.c)
-                .u(5, c2)
-                .u(6, x.t)
-                .u(7, tout)
-                .u(8, k)
-                .u(9, stride)
-                .u(10, pad)
-                .u(11, transposed as usize);
+            let g = Im2colParams {
+                mode: if quads { CONV_QUADS } else { 0 },
+                c1: u(x.c),
+                c2: u(c2),
+                tin: u(x.t),
+                tout: u(tout),
+                k: u(k),
+                stride: u(stride),
+                pad: u(pad),
+                transposed: u(transposed as usize),
+                ..Default::default()
+            };
             let b = if bias { Some(self.wb(&bname)) } else { None };
             let kd = (x.c + c2) * k;
             let n = self.batch * tout;
@@ -440,14 +453,22 @@ impl<'a> Builder<'a> {
         res: Option<&Act>,
     ) -> Act {
         let out = self.act(p, x.c, x.t);
-        let mut words = Words::default().u(0, self.batch).u(1, x.c).u(2, x.t).u(3, groups).f(4, 1e-5);
+        let mut words = GroupNormParams {
+            batch: u(self.batch),
+            c: u(x.c),
+            t: u(x.t),
+            groups: u(groups),
+            eps: 1e-5,
+            ..Default::default()
+        };
         let mut flags = mish as usize | (res.is_some() as usize) << 3;
         if let Some((c, rtb)) = cond {
             let off = c.offsets[rtb];
             flags |= 2 | 4;
-            words = words.u(6, off).u(7, c.row_stride).u(8, off + x.c).u(9, c.row_stride);
+            (words.tb_off, words.tb_sb, words.film_off, words.film_sb) =
+                (u(off), u(c.row_stride), u(off + x.c), u(c.row_stride));
         }
-        let words = words.u(5, flags);
+        words.flags = u(flags);
         let slots = Slots {
             src: Some(&x.buf),
             src2: cond.map(|c| &c.0.buf),
@@ -486,7 +507,7 @@ impl<'a> Builder<'a> {
         eps: f64,
         out: &wgpu::Buffer,
     ) {
-        let words = Words::default().u(0, rows).u(1, d).u(2, 1).f(3, eps);
+        let words = LayerNormParams { batch: u(rows), c: u(d), t: u(1), eps: eps as f32, ..Default::default() };
         let slots = Slots {
             src: Some(x),
             wt: Some(self.wb(&format!("{p}.weight"))),
@@ -508,7 +529,7 @@ impl<'a> Builder<'a> {
     /// LayerNorm over channels with `p.g`, `p.b`.
     pub fn layer_norm(&mut self, p: &str, x: &Act) -> Act {
         let out = self.act(p, x.c, x.t);
-        let words = Words::default().u(0, self.batch).u(1, x.c).u(2, x.t).f(3, 1e-5);
+        let words = LayerNormParams { batch: u(self.batch), c: u(x.c), t: u(x.t), eps: 1e-5, ..Default::default() };
         let slots = Slots {
             src: Some(&x.buf),
             wt: Some(self.wb(&format!("{p}.g"))),
@@ -534,7 +555,14 @@ impl<'a> Builder<'a> {
         let hidden = heads * dh;
         let qkv = self.conv1d(&format!("{p}.to_qkv"), x, None, 3 * hidden, 1, 1, 0, false, false, None);
         let core = self.act(&format!("{p}.core"), hidden, x.t);
-        let words = Words::default().u(0, self.batch).u(1, heads).u(2, dh).u(3, x.t).f(4, (dh as f64).powf(-0.5));
+        let words = LinAttnParams {
+            batch: u(self.batch),
+            heads: u(heads),
+            dh: u(dh),
+            t: u(x.t),
+            scale: (dh as f64).powf(-0.5) as f32,
+            ..Default::default()
+        };
         let slots = Slots { src: Some(&qkv.buf), ..Default::default() };
         // nn_linattn_sg takes heads of 32 (the authors'), on 8-lane subgroups
         let kernel = if self.kernels.subgroups && dh == 32 { Kernel::LinAttnSg } else { Kernel::LinAttn };
@@ -572,26 +600,35 @@ impl<'a> Builder<'a> {
         res: Option<&wgpu::Buffer>,
     ) {
         if self.kernels.gemm == GemmPath::Direct {
-            let g =
-                Words::default().u(0, 1).u(4, t).u(5, xs[0]).u(6, xs[1]).u(7, xs[2]).u(8, (flags & 2 != 0) as usize);
+            let g = Im2colParams {
+                mode: u(1),
+                lin_t: u(t),
+                lin_sb: u(xs[0]),
+                lin_st: u(xs[1]),
+                lin_si: u(xs[2]),
+                lin_mish: u((flags & 2 != 0) as usize),
+                ..Default::default()
+            };
             let b = if flags & 1 != 0 { Some(self.wb(&format!("{p}.bias"))) } else { None };
             let a = self.wb(&format!("{p}.weight"));
             self.direct_with(p, g, x, None, a, o, rows, i, t, ys, y_off, flags & (4 | 16 | 32), b, res, y);
             return;
         }
-        let words = Words::default()
-            .u(0, rows)
-            .u(1, i)
-            .u(2, o)
-            .u(3, t)
-            .u(4, xs[0])
-            .u(5, xs[1])
-            .u(6, xs[2])
-            .u(7, ys[0])
-            .u(8, ys[1])
-            .u(9, ys[2])
-            .u(10, flags | (res.is_some() as usize) << 3)
-            .u(11, y_off);
+        let words = LinearParams {
+            n: u(rows),
+            inputs: u(i),
+            outputs: u(o),
+            t: u(t),
+            x_sb: u(xs[0]),
+            x_st: u(xs[1]),
+            x_si: u(xs[2]),
+            y_sb: u(ys[0]),
+            y_st: u(ys[1]),
+            y_so: u(ys[2]),
+            flags: u(flags | (res.is_some() as usize) << 3),
+            y_off: u(y_off),
+            ..Default::default()
+        };
         let slots = Slots {
             src: Some(x),
             wt: Some(self.wb(&format!("{p}.weight"))),
@@ -616,7 +653,7 @@ impl<'a> Builder<'a> {
         let out = self.scratch(p, cout * ho * wo);
         if self.kernels.gemm == GemmPath::Direct {
             let n = ho * wo;
-            let g = Words::default().u(0, 2).u(4, h).u(5, w).u(6, wo);
+            let g = Im2colParams { mode: u(2), img_h: u(h), img_w: u(w), img_wo: u(wo), ..Default::default() };
             let b = Some(self.wb(&format!("{p}.bias")));
             self.direct_with(
                 p,
@@ -637,7 +674,16 @@ impl<'a> Builder<'a> {
             );
             return (out, ho, wo);
         }
-        let words = Words::default().u(0, 1).u(1, cin).u(2, h).u(3, w).u(4, cout).u(5, ho).u(6, wo);
+        let words = Conv2dParams {
+            batch: u(1),
+            cin: u(cin),
+            h: u(h),
+            w: u(w),
+            cout: u(cout),
+            ho: u(ho),
+            wo: u(wo),
+            ..Default::default()
+        };
         let slots = Slots {
             src: Some(x),
             wt: Some(self.wb(&format!("{p}.weight"))),
@@ -669,7 +715,15 @@ impl<'a> Builder<'a> {
         tokens: bool,
     ) -> wgpu::Buffer {
         let out = self.scratch(label, c * g * g);
-        let words = Words::default().u(0, 1).u(1, c).u(2, h).u(3, w).u(4, g).u(5, tokens as usize);
+        let words = PoolParams {
+            batch: u(1),
+            c: u(c),
+            h: u(h),
+            w: u(w),
+            g: u(g),
+            tokens: u(tokens as usize),
+            ..Default::default()
+        };
         let slots = Slots { src: Some(x), ..Default::default() };
         self.graph.push(
             self.ctx,
@@ -706,19 +760,21 @@ impl<'a> Builder<'a> {
         if !self.attention_rows_fit(a) {
             return false;
         }
-        let words = Words::default()
-            .u(0, a.rows)
-            .u(1, a.keys)
-            .u(2, a.heads)
-            .u(3, a.dh)
-            .f(4, (a.dh as f64).powf(-0.5))
-            .u(5, a.q_stride)
-            .u(6, a.kv_stride)
-            .u(7, a.k_off)
-            .u(8, a.v_off)
-            .u(9, a.seq)
-            .u(10, a.kv_per_batch)
-            .u(11, a.causal as usize);
+        let words = AttnRowsParams {
+            rows: u(a.rows),
+            keys: u(a.keys),
+            heads: u(a.heads),
+            dh: u(a.dh),
+            scale: (a.dh as f64).powf(-0.5) as f32,
+            q_stride: u(a.q_stride),
+            kv_stride: u(a.kv_stride),
+            k_off: u(a.k_off),
+            v_off: u(a.v_off),
+            seq: u(a.seq),
+            kv_per_batch: u(a.kv_per_batch),
+            causal: u(a.causal as usize),
+            ..Default::default()
+        };
         let slots = Slots { src: Some(q), src2: Some(kv), ..Default::default() };
         // R rows of one batch element and head an invocation (common/attn_rows.wgsl); the
         // subgroup variant pads each batch element and head to whole 8-lane subgroups

@@ -1,8 +1,9 @@
-//! Rust side of the network and sampler kernels (shaders/nn_*.wgsl, diff_*.wgsl): one bind
-//! group layout for all of them, a recorded list of dispatches ([`Graph`]) that replays
-//! with one compute pass, and the parameter words of each layer.
+//! Rust side of the network kernels (shaders/nn_*.wgsl): one bind group layout for all of them
+//! (a parameter struct per kernel family, [`params`], six inputs and one output), a recorded
+//! list of dispatches ([`Graph`]) that replays with one compute pass, and the layer builder.
 
 pub mod builder;
+pub mod params;
 pub mod winograd;
 
 use crate::error::{Error, Result};
@@ -330,21 +331,6 @@ impl NnKernels {
     }
 }
 
-/// 16 parameter words; f32 values are stored by their bits.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct Words(pub [u32; 16]);
-
-impl Words {
-    pub fn u(mut self, i: usize, v: usize) -> Self {
-        self.0[i] = u32::try_from(v).expect("parameter fits u32");
-        self
-    }
-    pub fn f(mut self, i: usize, v: f64) -> Self {
-        self.0[i] = (v as f32).to_bits();
-        self
-    }
-}
-
 /// Buffer slots of a dispatch: src, src2, wt, bias, res, extra (read) and dst (written).
 #[derive(Default, Clone, Copy)]
 pub struct Slots<'a> {
@@ -378,26 +364,28 @@ impl Graph {
         Graph { ops: Vec::new(), dummy: storage_buffer(ctx, "nn dummy", 16) }
     }
 
-    /// Records `kernel` over `groups` workgroups writing `dst`.
+    /// Records `kernel` with its `params` (the kernel's struct of [`params`]) over `groups`
+    /// workgroups writing `dst`.
     #[allow(clippy::too_many_arguments)]
-    pub fn push(
+    pub fn push<P: bytemuck::Pod>(
         &mut self,
         ctx: &GpuContext,
         kernels: &NnKernels,
         kernel: Kernel,
         label: &str,
-        words: Words,
+        params: P,
         slots: Slots,
         dst: &wgpu::Buffer,
         groups: [u32; 3],
     ) -> usize {
+        let bytes = bytemuck::bytes_of(&params);
         let params = ctx.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some(label),
-            size: 64,
+            size: bytes.len() as u64,
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        ctx.queue.write_buffer(&params, 0, bytemuck::cast_slice(&words.0));
+        ctx.queue.write_buffer(&params, 0, bytes);
         let d = &self.dummy;
         let bufs = [
             slots.src.unwrap_or(d),
@@ -423,11 +411,6 @@ impl Graph {
         kernels.pipeline(kernel);
         self.ops.push(Op { kernel, label: label.to_string(), params, bind, groups, dst: dst.clone() });
         self.ops.len() - 1
-    }
-
-    /// Rewrites the parameter words of op `i` (takes effect at the next submit).
-    pub fn set_words(&self, ctx: &GpuContext, i: usize, words: Words) {
-        ctx.queue.write_buffer(&self.ops[i].params, 0, bytemuck::cast_slice(&words.0));
     }
 
     /// Records ops `range` into one compute pass of `enc`.

@@ -8,7 +8,8 @@ use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
 use crate::gpu::{download, upload, Engine};
 use crate::kernels::nn::builder::{transpose_a, AttnRows, Builder};
-use crate::kernels::nn::{GemmPath, Graph, Kernel, NnKernels, Slots, Words};
+use crate::kernels::nn::params::*;
+use crate::kernels::nn::{GemmPath, Graph, Kernel, NnKernels, Slots};
 use crate::model::clip::{Act, ClipWeights};
 use crate::model::tensors::Tensor;
 
@@ -151,7 +152,7 @@ fn gather_rows(
     width: usize,
     dst: &wgpu::Buffer,
 ) {
-    let words = Words::default().u(0, n).u(1, width);
+    let words = GatherParams { rows: u(n), d: u(width), ..Default::default() };
     let slots = Slots { src: Some(src), wt: Some(idx), ..Default::default() };
     let grid = [Kernel::Gather.groups(n * width), 1, 1];
     bl.graph.push(bl.ctx, kernels, Kernel::Gather, label, words, slots, dst, grid);
@@ -246,13 +247,15 @@ impl GpuClip {
                 return (hp, true);
             }
             if !bl.attention_rows(&p, &shape, &qkv, &qkv, &a) {
-                let words = Words::default()
-                    .u(0, rows)
-                    .u(1, seq)
-                    .u(2, heads)
-                    .u(3, dh)
-                    .f(4, (dh as f64).powf(-0.5))
-                    .u(5, causal as usize);
+                let words = MhaParams {
+                    rows: u(rows),
+                    l: u(seq),
+                    heads: u(heads),
+                    dh: u(dh),
+                    scale: (dh as f64).powf(-0.5) as f32,
+                    causal: u(causal as usize),
+                    ..Default::default()
+                };
                 let slots = Slots { src: Some(&qkv), ..Default::default() };
                 bl.graph.push(
                     ctx,
@@ -280,7 +283,7 @@ impl GpuClip {
         let seq = np + 1;
         let pixels = bl.scratch("pixels", batch * c * s * s);
         let patches = bl.scratch("patches", batch * np * d);
-        let g = Words::default().u(0, 3).u(4, c).u(5, s).u(6, p);
+        let g = Im2colParams { mode: u(3), patch_c: u(c), patch_s: u(s), patch_p: u(p), ..Default::default() };
         let pw = self.bufs.get("vision_model.embeddings.patch_embedding.weight").expect("checked at load");
         bl.direct_with(
             "patch_embedding",
@@ -300,7 +303,7 @@ impl GpuClip {
             &patches,
         );
         let x = bl.scratch("embeddings", batch * seq * d);
-        let words = Words::default().u(0, batch).u(1, seq).u(2, d).u(3, 0);
+        let words = EmbedParams { batch: u(batch), l: u(seq), d: u(d), mode: u(0), ..Default::default() };
         let slots = Slots {
             src: Some(&patches),
             wt: Some(&self.bufs["vision_model.embeddings.class_embedding"]),
@@ -375,7 +378,7 @@ impl GpuClip {
         let d = t.hidden_size;
         let ids = bl.scratch("token ids", batch * seq);
         let x = bl.scratch("embeddings", batch * seq * d);
-        let words = Words::default().u(0, batch).u(1, seq).u(2, d).u(3, 1);
+        let words = EmbedParams { batch: u(batch), l: u(seq), d: u(d), mode: u(1), ..Default::default() };
         let slots = Slots {
             src: Some(&ids),
             wt: Some(&self.bufs["text_model.embeddings.token_embedding.weight"]),
@@ -469,7 +472,7 @@ impl GpuClip {
     ) -> Graph {
         let s = self.weights.config.vision_config.image_size;
         let mut g = Graph::new(ctx);
-        let words = Words::default().u(0, tower.batch).u(1, h).u(2, w).u(3, win).u(4, s);
+        let words = CropsParams { batch: u(tower.batch), h: u(h), w: u(w), win: u(win), s: u(s), ..Default::default() };
         let slots = Slots { src: Some(image), wt: Some(origins), ..Default::default() };
         g.push(
             ctx,

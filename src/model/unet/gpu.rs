@@ -10,8 +10,9 @@ use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
 use crate::gpu::{download, scratch, upload};
 use crate::kernels::nn::builder::{phase_a, transpose_a, winograd_a, Act, AttnRows, Builder, Cond, UPSAMPLE_PHASES};
+use crate::kernels::nn::params::*;
 use crate::kernels::nn::winograd::Tile;
-use crate::kernels::nn::{GemmPath, Graph, Kernel, NnKernels, Slots, Winograd, Words};
+use crate::kernels::nn::{GemmPath, Graph, Kernel, NnKernels, Slots, Winograd};
 
 // ---- the network's blocks on the layer builder, each named and sized by its module in the
 // tree (super::candle) ----
@@ -76,7 +77,14 @@ pub fn cross_attention(bl: &mut Builder, m: &tree::CrossAttention, x: &Act, kv: 
     };
     if !bl.attention_rows(&m.path, &rows, &q.buf, kv, &o.buf) {
         // GPUs: the workgroup-per-row kernel
-        let words = Words::default().u(0, b * t).u(1, n_tok).u(2, heads).u(3, dh).f(4, (dh as f64).powf(-0.5));
+        let words = XAttnParams {
+            rows: u(b * t),
+            keys: u(n_tok),
+            heads: u(heads),
+            dh: u(dh),
+            scale: (dh as f64).powf(-0.5) as f32,
+            ..Default::default()
+        };
         let slots = Slots { src: Some(&q.buf), src2: Some(kv), ..Default::default() };
         let grid = [(b * t) as u32, heads as u32, 1];
         bl.graph.push(bl.ctx, bl.kernels, Kernel::CrossAttn, &m.path, words, slots, &o.buf, grid);
@@ -347,7 +355,7 @@ impl GpuUnet {
             kernels,
             Kernel::TimeEmb,
             "time emb",
-            Words::default().u(0, steps).u(1, td).f(2, 0.0).f(3, 1.0),
+            TimeEmbParams { batch: u(steps), dim: u(td), k0: 0.0 as f32, dk: 1.0 as f32, ..Default::default() },
             Slots::default(),
             &te,
             [Kernel::TimeEmb.groups(steps * td), 1, 1],
