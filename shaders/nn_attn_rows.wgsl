@@ -11,10 +11,10 @@
 // dh is a multiple of 4, at most 64; the head is walked in vec4 chunks because llvmpipe caps
 // the loop iterations of an invocation at 65535 in all (the caller keeps N (3 dh / 4 + 2) + dh
 // below it).
-// Words: 0 rows, 1 N keys per row, 2 heads, 3 dh, 4 scale (f32), 5 q row stride, 6 kv row
-// stride, 7 k offset in a kv row, 8 v offset, 9 rows per batch element L (the rows of one
-// batch element share their keys), 10 kv rows per batch element (0: every batch element
-// reads the same N keys), 11 causal. The output row stride is heads dh.
+// Parameters (AttnRowsParams): `keys` per row, `q_stride` / `kv_stride` the row strides, `k_off` /
+// `v_off` the offsets of k and v in a kv row, `seq` rows per batch element (the rows of one
+// batch element share their keys), `kv_per_batch` kv rows per batch element (0: every batch
+// element reads the same keys), `causal`. The output row stride is heads dh.
 // Invocation i: head i / (batches groups), batch element and four rows from the rest, with
 // groups = ceil(L / 4) per batch element.
 #import attn_rows

@@ -1,5 +1,5 @@
 // nn_attn_rows for adapters whose subgroups have exactly 8 lanes (llvmpipe on AVX2): same
-// words, inputs and result, one pass over the keys (online softmax) and the keys shared by
+// parameters, inputs and result, one pass over the keys (online softmax) and the keys shared by
 // the lanes of a subgroup. The 8 lanes of a subgroup work on the same head and batch element
 // (the row groups of each are padded to a multiple of 8 invocations), so they read the same
 // keys: each lane loads the key and value of one of 8 consecutive keys, and the 8 are walked

@@ -1,8 +1,9 @@
 // Conv1d and ConvTranspose1d on channels-first (B, C, T) as an implicit GEMM: M = Cout,
 // N = B * Tout, Kd = Cin * K. The input channels are the concatenation of src (C1) and
 // src2 (C2), so the UNet's skip concatenation costs no copy.
-// Words: 0 B, 1 C1, 2 C2, 3 Cout, 4 Tin, 5 Tout, 6 K, 7 stride, 8 pad,
-//        9 flags (1 bias, 2 add res (same shape as dst), 4 transposed: weight (Cin, Cout, K)).
+// Parameters: Conv1dParams; flags CONV_BIAS, CONV_RES (res has dst's shape), CONV_TRANSPOSED
+// (weight (Cin, Cout, K)).
+#import flags
 #import nn_bindings
 #import gemm_tile
 
@@ -30,7 +31,7 @@ fn load_a(m: u32, kk: u32) -> f32 {
     if m >= prm.cout || kk >= cin * k {
         return 0.0;
     }
-    if (prm.flags & 4u) != 0u {
+    if (prm.flags & CONV_TRANSPOSED) != 0u {
         let ci = kk / k;
         let j = kk % k;
         return wt[(ci * prm.cout + m) * k + j];
@@ -52,7 +53,7 @@ fn load_b(kk: u32, n: u32) -> f32 {
     let b = n / tout;
     let t = n % tout;
     var tt: i32;
-    if (prm.flags & 4u) != 0u {
+    if (prm.flags & CONV_TRANSPOSED) != 0u {
         let num = i32(t) + i32(prm.pad) - i32(j);
         if num < 0 || (num % i32(prm.stride)) != 0 {
             return 0.0;
@@ -76,10 +77,10 @@ fn store(m: u32, n: u32, v: f32) {
     let t = n % tout;
     let i = (b * prm.cout + m) * tout + t;
     var y = v;
-    if (prm.flags & 1u) != 0u {
+    if (prm.flags & CONV_BIAS) != 0u {
         y += bias[m];
     }
-    if (prm.flags & 2u) != 0u {
+    if (prm.flags & CONV_RES) != 0u {
         y += res[i];
     }
     dst[i] = y;

@@ -1,6 +1,6 @@
 // Conv2d 3 x 3, stride 2, padding 1, + bias, then Mish, on (B, Cin, H, W) -> (B, Cout, Ho, Wo).
 // One invocation per output: x over Ho Wo, y = output channel, z = batch.
-// Words: 0 B, 1 Cin, 2 H, 3 W, 4 Cout, 5 Ho, 6 Wo.
+// Parameters: Conv2dParams.
 #import nn_bindings
 
 // keep in sync with Conv2dParams in src/kernels/nn/params.rs

@@ -4,7 +4,7 @@
 // window and the weights renormalised; horizontal then vertical, each rounded to 8 bits as
 // PIL does), then normalised with CLIP's mean and std, into
 // dst (B, 3, S, S). One invocation per output pixel and channel.
-// Words: 0 B, 1 H, 2 W, 3 win, 4 S.
+// Parameters: CropsParams (`win` the window side, `s` the model's input side).
 #import nn_bindings
 
 // keep in sync with CropsParams in src/kernels/nn/params.rs

@@ -2,7 +2,8 @@
 //   mode 0 (vision): row (b, 0) = class embedding (wt) + pos[0]; row (b, l) = patch row
 //          src[(b (L - 1) + l - 1)] + pos[l], pos = bias (L, D);
 //   mode 1 (text): row (b, l) = token_embedding (wt) [ids (src, as f32) [b L + l]] + pos[l].
-// One invocation per element. Words: 0 B, 1 L, 2 D, 3 mode.
+// One invocation per element. Parameters: EmbedParams (`mode` EMBED_VISION or EMBED_TEXT).
+#import flags
 #import nn_bindings
 
 // keep in sync with EmbedParams in src/kernels/nn/params.rs
@@ -31,7 +32,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let l = row % l_all;
     let b = row / l_all;
     var v: f32;
-    if prm.mode == 0u {
+    if prm.mode == EMBED_VISION {
         if l == 0u {
             v = wt[d];
         } else {

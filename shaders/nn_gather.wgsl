@@ -1,5 +1,5 @@
 // Rows of a row-major (N, D) matrix picked by index: dst[i] = src[idx[i]] with idx in wt (as
-// f32). CLIP pools the class token / the end token this way. Words: 0 rows, 1 D.
+// f32). CLIP pools the class token / the end token this way. Parameters: GatherParams.
 #import nn_bindings
 
 // keep in sync with GatherParams in src/kernels/nn/params.rs

@@ -467,7 +467,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     let so = prm.y_so;
     let y0 = prm.y_off + wg.z * prm.y_z;
     // bias rows m0 + 4 l8 .. + 3 on lane l8 (0 without a bias: its slot holds a dummy)
-    let has_bias = (f & 1u) != 0u;
+    let has_bias = (f & EPI_BIAS) != 0u;
     let bq = m0 + 4u * l8;
     var bv = vec4<f32>(0.0);
     if has_bias {
@@ -482,7 +482,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     let ok2 = n0 + 2u < big_n;
     let d3 = y0 + ((n0 + 3u) / t) * prm.y_sb + ((n0 + 3u) % t) * prm.y_st;
     let ok3 = n0 + 3u < big_n;
-    let res_on = (f & 8u) != 0u;
+    let res_on = (f & EPI_RES) != 0u;
     for (var r = 0u; r < 8u; r++) {
         // c[0..3] hold rows m0 + 4 r .. + 3 (their bias on lane r); the others move down
         // four rows a block, so every index into c stays a constant

@@ -1,8 +1,8 @@
 // GroupNorm (biased variance) with its affine, then Mish, then the epilogues of the UNet's
 // blocks: + time bias, FiLM h (1 + gamma) + beta, + residual. One workgroup per (b, group).
-// Words: 0 B, 1 C, 2 T, 3 groups, 4 eps (f32), 5 flags (1 mish, 2 + src2[tb_off + b * tb_sb + c],
-//        4 FiLM from extra[film_off + b * film_sb + (c | C + c)], 8 + res (same shape)),
-//        6 tb_off, 7 tb_sb, 8 film_off, 9 film_sb.
+// Parameters (common/groupnorm_params.wgsl): flags GN_MISH, GN_TIME_BIAS (+ src2[tb_off + b
+// tb_sb + c]), GN_FILM (FiLM from extra[film_off + b film_sb + (c | C + c)]), GN_RES (+ res, same
+// shape).
 #import groupnorm_params
 #import nn_bindings
 #import wg_reduce

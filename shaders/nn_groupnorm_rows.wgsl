@@ -2,7 +2,7 @@
 // invocation per (b, group) walking the group's C / groups x T values three times, with no
 // workgroup memory and no barriers (llvmpipe switches every invocation of a workgroup at a
 // barrier). The caller keeps 3 (C / groups) T below llvmpipe's 65535 loop iterations per
-// invocation. Words as nn_groupnorm.wgsl.
+// invocation. Parameters as nn_groupnorm.wgsl.
 #import groupnorm_params
 #import nn_bindings
 #import groupnorm_out

@@ -7,11 +7,9 @@
 //           column n = oy Wo + ox;
 //   mode 3: non-overlapping P x P patches of images src (B, C, S, S) (CLIP's patch embedding):
 //           row kk = (c P + ky) P + kx, column n = (b G + py) G + px, G = S / P.
-// One invocation per column (x = n). Words:
-//   mode 0: 0 mode, 1 N4, 2 Kd, 3 N, 4 C1, 5 C2, 6 Tin, 7 Tout, 8 K, 9 stride, 10 pad, 11 transposed
-//   mode 1: 0 mode, 1 N4, 2 Kd, 3 N, 4 T, 5 sb, 6 st, 7 si, 8 mish
-//   mode 2: 0 mode, 1 N4, 2 Kd, 3 N, 4 H, 5 W, 6 Wo
-//   mode 3: 0 mode, 1 N4, 2 Kd, 3 N, 4 C, 5 S, 6 P
+// One invocation per column (x = n). Parameters (common/im2col_params.wgsl): the mode, N4, Kd,
+// N, and the fields of the mode: IM2COL_CONV c1, c2, tin, tout, k, stride, pad, transposed;
+// IM2COL_LINEAR lin_*; IM2COL_CONV2D img_*; IM2COL_PATCHES patch_*.
 #import im2col_params
 #import nn_bindings
 #import panel
@@ -57,7 +55,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     // (kk, n) lies at at0 + 4 PANEL kk: value n % 4 of vec4 column n / 4 of the panel layout
     let at0 = 4u * panel_at(n / 4u, 0u, prm.kd) + n % 4u;
     var kk = 0u;
-    if mode == 0u {
+    if mode == IM2COL_CONV {
         let tout = prm.tout;
         let b = n / tout;
         let t = n % tout;
@@ -69,7 +67,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                 kk++;
             }
         }
-    } else if mode == 1u {
+    } else if mode == IM2COL_LINEAR {
         let t = prm.lin_t;
         let si = prm.lin_si;
         let mish_in = prm.lin_mish != 0u;
@@ -82,7 +80,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             dst[at0 + kk * 4u * PANEL] = v;
             at += si;
         }
-    } else if mode == 2u {
+    } else if mode == IM2COL_CONV2D {
         let h = prm.img_h;
         let w = prm.img_w;
         let wo = prm.img_wo;

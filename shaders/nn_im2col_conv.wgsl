@@ -7,8 +7,7 @@
 // per-lane address is a loop over the lanes, and this kernel is nothing but such accesses.
 // Input channels of src and of src2 are walked in two loops, so no access picks its buffer per
 // lane.
-// Words (as nn_im2col mode 0; word 0, the mode, is 4 here and unread): 1 N4, 2 Kd, 3 N, 4 C1, 5 C2, 6 Tin, 7 Tout, 8 K, 9 stride,
-// 10 pad.
+// Parameters: the IM2COL_CONV fields of Im2colParams (the mode, IM2COL_CONV_QUADS, is unread).
 #import im2col_params
 #import conv_ld
 

@@ -1,6 +1,6 @@
 // LayerNorm over the channels of (B, C, T) at every (b, t) (biased variance), times g[c]
 // plus b[c] (wt, bias). One invocation per (b, t).
-// Words: 0 B, 1 C, 2 T, 3 eps (f32).
+// Parameters: LayerNormParams.
 #import nn_bindings
 
 // keep in sync with LayerNormParams in src/kernels/nn/params.rs

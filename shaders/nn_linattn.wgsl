@@ -2,7 +2,7 @@
 // k softmax over time, context[d, e] = sum_n k[d, n] v[e, n], out[e, n] = sum_d context[d, e]
 // q[d, n] scale, written to dst (B, heads dh, T). One workgroup per (head, b); dh <= 32.
 // Both products run in 4 x 4 register blocks, so each load feeds four products.
-// Words: 0 B, 1 heads, 2 dh, 3 T, 4 scale (f32).
+// Parameters: LinAttnParams (common/linattn_params.wgsl).
 #import linattn_params
 #import nn_bindings
 #import linattn_softmax

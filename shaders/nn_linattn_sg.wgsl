@@ -1,5 +1,5 @@
 // nn_linattn for adapters whose subgroups have exactly 8 lanes (llvmpipe on AVX2) and heads of
-// dh = 32 (the authors' 4 x 32): same inputs, words and results. In both products the 8 lanes
+// dh = 32 (the authors' 4 x 32): same inputs, parameters and results. In both products the 8 lanes
 // of a subgroup share one operand (the context block's 4 k rows, the output block's 4 time
 // steps of q), so each lane loads one of its values for two steps of the loop and takes the
 // others from their lanes with subgroupBroadcast at constant lanes: on llvmpipe every storage

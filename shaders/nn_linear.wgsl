@@ -1,8 +1,8 @@
 // Linear layer y[n, o] = sum_i x[n, i] W[o, i] + b[o] with strided addressing, so it reads
 // and writes both row-major (N, I) and channels-first (B, I, T) tensors: row n = (nb, t)
 // with nb = n / T, t = n % T. M = O, N = rows, Kd = I.
-// Words: 0 N, 1 I, 2 O, 3 T, 4 x_sb, 5 x_st, 6 x_si, 7 y_sb, 8 y_st, 9 y_so,
-//        10 flags (1 bias, 2 mish on x, 4 mish / 16 quick_gelu / 32 gelu on y, 8 add res indexed like y), 11 y_off.
+// Parameters: LinearParams (x and y strides as above); flags EPI_MISH_IN on x, and the
+// epilogue's (epilogue.wgsl) on y; res is indexed like y.
 #import nn_bindings
 #import gemm_tile
 #import epilogue
@@ -38,7 +38,7 @@ fn load_b(kk: u32, n: u32) -> f32 {
     }
     let t = prm.t;
     let v = src[(n / t) * prm.x_sb + (n % t) * prm.x_st + kk * prm.x_si];
-    if (prm.flags & 2u) != 0u {
+    if (prm.flags & EPI_MISH_IN) != 0u {
         return mish(v);
     }
     return v;

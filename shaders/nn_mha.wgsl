@@ -2,7 +2,7 @@
 // at columns h dh..), optionally causal (key j <= query l): out (B L, D) =
 // softmax(q k^T scale) v per head. One workgroup per 8 consecutive rows and a head (fewer,
 // larger workgroups: llvmpipe pays a fixed cost per workgroup); L <= 2048, dh <= 128.
-// Words: 0 rows (B L), 1 L, 2 heads, 3 dh, 4 scale (f32), 5 causal.
+// Parameters: MhaParams (`rows` = B L, `l` = L).
 #import nn_bindings
 
 // keep in sync with MhaParams in src/kernels/nn/params.rs

@@ -1,7 +1,7 @@
 // Adaptive average pooling of (B, C, H, W) to a G x G grid (PyTorch's bins
 // [floor(i H / G), ceil((i + 1) H / G))). Output channels-first (B, C, G, G), or with
 // layout 1 as tokens (B, G G, C). One invocation per output: x over G G, y = channel, z = batch.
-// Words: 0 B, 1 C, 2 H, 3 W, 4 G, 5 layout.
+// Parameters: PoolParams (`tokens`: write (B, G G, C)).
 #import nn_bindings
 
 // keep in sync with PoolParams in src/kernels/nn/params.rs

@@ -1,7 +1,7 @@
 // Sinusoidal embedding of the diffusion step k_r of every row r: (B, dim) with
 // [sin(k_r f_n), cos(k_r f_n)], f_n = exp(-ln(10000) n / (dim / 2 - 1)), k_r = k0 + r dk
 // (dk = 0: one step for the whole batch; k0 = 0, dk = 1: the table of every step).
-// Words: 0 B, 1 dim, 2 k0 (f32), 3 dk (f32).
+// Parameters: TimeEmbParams.
 #import nn_bindings
 
 // keep in sync with TimeEmbParams in src/kernels/nn/params.rs

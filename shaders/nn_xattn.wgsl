@@ -1,7 +1,7 @@
 // Cross-attention core: q (B Tq, heads dh) row-major attends over kv (N, 2 heads dh)
 // (k then v, shared by the batch), out (B Tq, heads dh) = softmax(q k^T scale) v.
 // One workgroup per (query row, head); N <= 2048.
-// Words: 0 rows (B Tq), 1 N, 2 heads, 3 dh, 4 scale (f32).
+// Parameters: XAttnParams (`rows` = B Tq, `keys` = N).
 #import nn_bindings
 #import wg_reduce
 

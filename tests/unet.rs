@@ -2,6 +2,7 @@
 //! on random weights and inputs (seed printed; DIFFIPPO_TEST_SEED replays).
 mod common;
 
+use diffippo_gpu::gpu::shaders::consts::flags::{EPI_BIAS, EPI_GELU, EPI_QUICK_GELU};
 use diffippo_gpu::kernels::nn::winograd::Tile;
 use diffippo_gpu::kernels::nn::{GemmPath, Kernel, NnKernels, Winograd};
 use diffippo_gpu::model::unet::candle::CandleUnet;
@@ -310,7 +311,7 @@ mod layers {
         let emb2 = upload(&s.ctx, "emb2", &emb2);
         let mut bl = Builder::new(&s.ctx, &s.kernels, &wb, b);
         let cond = Cond { buf: diffippo_gpu::gpu::scratch(&s.ctx, "cond", b * rows), row_stride: rows, offsets };
-        bl.linear("cond", &emb2, b, 1, [2 * td, 0, 1], 2 * td, rows, &cond.buf, [rows, 0, 1], 0, 1, None);
+        bl.linear("cond", &emb2, b, 1, [2 * td, 0, 1], 2 * td, rows, &cond.buf, [rows, 0, 1], 0, EPI_BIAS, None);
         let (x, xt) = act(&s.ctx, &mut rng, b, 16, t);
         let (x32, x32t) = act(&s.ctx, &mut rng, b, 32, t);
         let gn = bl.group_norm("downs.1.0.block1.block.2", &x, cfg.groups, true, None, None);
@@ -524,16 +525,16 @@ fn gemm_epilogue_activations_match_candle() {
         };
         bufs.insert("l.weight".to_string(), diffippo_gpu::gpu::upload(&ctx, "w", &wdata));
         bufs.insert("l.bias".to_string(), diffippo_gpu::gpu::upload(&ctx, "b", &b));
-        for (flag, name) in [(16usize, "quick_gelu"), (32, "gelu")] {
+        for (flag, name) in [(EPI_QUICK_GELU, "quick_gelu"), (EPI_GELU, "gelu")] {
             let mut bl = diffippo_gpu::kernels::nn::builder::Builder::new(&ctx, &kernels, &bufs, 1);
             let xb = diffippo_gpu::gpu::upload(&ctx, "x", &x);
             let y = diffippo_gpu::gpu::scratch(&ctx, "y", rows * o);
-            bl.linear("l", &xb, rows, 1, [i, 0, 1], i, o, &y, [o, 0, 1], 0, 1 | flag, None);
+            bl.linear("l", &xb, rows, 1, [i, 0, 1], i, o, &y, [o, 0, 1], 0, EPI_BIAS | flag, None);
             let mut enc = ctx.device.create_command_encoder(&Default::default());
             bl.graph.record(&kernels, &mut enc, 0..bl.graph.ops.len());
             ctx.queue.submit([enc.finish()]);
             let got = diffippo_gpu::gpu::download(&ctx, &y, rows * o).unwrap();
-            let want = if flag == 16 {
+            let want = if flag == EPI_QUICK_GELU {
                 (&lin * candle_nn::ops::sigmoid(&(&lin * 1.702).unwrap()).unwrap()).unwrap()
             } else {
                 lin.gelu_erf().unwrap()

@@ -77,7 +77,7 @@ out.append("""    }
     let so = prm.y_so;
     let y0 = prm.y_off + wg.z * prm.y_z;
     // bias rows m0 + 4 l8 .. + 3 on lane l8 (0 without a bias: its slot holds a dummy)
-    let has_bias = (f & 1u) != 0u;
+    let has_bias = (f & EPI_BIAS) != 0u;
     let bq = m0 + 4u * l8;
     var bv = vec4<f32>(0.0);
     if has_bias {
@@ -87,7 +87,7 @@ out.append("""    }
 for q in range(4):
     out.append(f"    let d{q} = y0 + ((n0 + {q}u) / t) * prm.y_sb + ((n0 + {q}u) % t) * prm.y_st;")
     out.append(f"    let ok{q} = n0 + {q}u < big_n;")
-out.append("    let res_on = (f & 8u) != 0u;")
+out.append("    let res_on = (f & EPI_RES) != 0u;")
 out.append(f"    for (var r = 0u; r < {R}u; r++) {{")
 out.append("        // c[0..3] hold rows m0 + 4 r .. + 3 (their bias on lane r); the others move down")
 out.append("        // four rows a block, so every index into c stays a constant")

@@ -1,4 +1,5 @@
 // Activations of the network kernels.
+#import flags
 
 // mish(x) = x tanh(softplus(x)) = x n / (n + 2) with n = e^x (e^x + 2), since tanh(log(1 + e^x))
 // = ((1 + e^x)^2 - 1) / ((1 + e^x)^2 + 1): one exp instead of two and a log, and no
@@ -28,15 +29,15 @@ fn gelu(x: f32) -> f32 {
     return 0.5 * x * (1.0 + erf_approx(x * 0.70710678118654752));
 }
 
-// Epilogue activation by flag bits: 4 mish, 16 quick_gelu, 32 gelu.
+// Epilogue activation by flag bits: EPI_MISH, EPI_QUICK_GELU, EPI_GELU.
 fn activate(y: f32, flags: u32) -> f32 {
-    if (flags & 4u) != 0u {
+    if (flags & EPI_MISH) != 0u {
         return mish(y);
     }
-    if (flags & 16u) != 0u {
+    if (flags & EPI_QUICK_GELU) != 0u {
         return quick_gelu(y);
     }
-    if (flags & 32u) != 0u {
+    if (flags & EPI_GELU) != 0u {
         return gelu(y);
     }
     return y;

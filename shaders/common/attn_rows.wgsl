@@ -1,5 +1,5 @@
 // Shared by the attention-rows kernels (nn_attn_rows, nn_attn_rows_sg): an invocation holds
-// R = 4 query rows of one head and batch element. Words as in nn_attn_rows.wgsl.
+// R = 4 query rows of one head and batch element. Parameters: AttnRowsParams (nn_attn_rows.wgsl).
 #import nn_bindings
 
 // keep in sync with AttnRowsParams in src/kernels/nn/params.rs

@@ -1,5 +1,5 @@
 // The bindings and the input load of the kernels that gather a convolution's inputs into the
-// GEMM's B operand (nn_im2col_conv, the Winograd input transforms): the words, the inputs src
+// GEMM's B operand (nn_im2col_conv, the Winograd input transforms): the inputs src
 // and src2 (the second input of a concat), and dst as vec4s (one row of four columns).
 
 @group(0) @binding(1) var<storage, read> src: array<f32>;

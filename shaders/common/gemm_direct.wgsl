@@ -7,9 +7,9 @@
 // CPU's prefetchers do not follow, and llvmpipe spent a third of the GEMM's time waiting on
 // those loads (BENCHMARKS.md).
 // Output row n = (nb, t) with nb = n / T, t = n % T goes to dst[y_off + nb y_sb + t y_st + m y_so].
-// Words: 0 M, 1 N, 2 Kd, 3 M4 / 4, 4 N4 / 4, 5 T, 6 y_sb, 7 y_st, 8 y_so, 9 y_off,
-//        10 flags (see epilogue.wgsl), 11 / 12 / 13: the strides of A (vec4s), B (vec4s) and
-//        dst (floats) between the GEMMs of a batch, one per workgroup z (Winograd's 8 points).
+// Parameters: GemmParams (m4, n4: M and N in vec4s; flags: epilogue.wgsl's; a_z / b_z / y_z:
+// the strides of A (vec4s), B (vec4s) and dst (floats) between the GEMMs of a batch, one per
+// workgroup z (Winograd's 8 points)).
 // keep in sync with GemmParams in src/kernels/nn/params.rs
 struct GemmParams {
     m: u32,

@@ -1,5 +1,7 @@
 // The parameters of the GroupNorm kernels (nn_groupnorm, nn_groupnorm_rows) and their
 // shared output pass (groupnorm_out.wgsl).
+#import flags
+
 // keep in sync with GroupNormParams in src/kernels/nn/params.rs
 struct GroupNormParams {
     batch: u32,

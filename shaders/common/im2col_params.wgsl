@@ -1,5 +1,7 @@
 // The parameters of the im2col kernels (nn_im2col, nn_im2col_conv): the B operand's shape
 // (N4, Kd, N), then the fields of each mode.
+#import flags
+
 // keep in sync with Im2colParams in src/kernels/nn/params.rs
 struct Im2colParams {
     mode: u32,

@@ -6,8 +6,8 @@
 // of Kd rows (gemm_direct.wgsl) per point, one after another. Columns past ncols get 0. Input
 // channels of src (C1) come before those of src2 (C2). Invocation (ci, q) = ci quads + q over a
 // 2-D grid of workgroups (so large batches stay under the 65535 workgroups of one dimension).
-// Words: 1 ncols, 2 Kd = C1 + C2, 3 vec4s per point's matrix, 4 C1, 5 C2, 6 T, 7 tiles per
-// batch element, 8 quads = ceil(ncols / 4).
+// Parameters: WinoInParams (kd = C1 + C2, point_stride = vec4s per point's matrix, tiles per
+// batch element, quads = ceil(ncols / 4)).
 #import panel
 
 #import conv_ld

@@ -5,7 +5,7 @@
 // (+ res at the same index) for the i with MT tile + i < T, in the including shader's
 // `outputs`; y is (B, Cout, T) channels-first. Invocation o quads + q over a 2-D grid of
 // workgroups.
-// Words: 0 Cout, 1 ncols, 2 tiles per batch element, 3 T, 4 flags (1 bias, 8 res), 5 quads.
+// Parameters: WinoOutParams (tiles per batch element; flags EPI_BIAS, EPI_RES).
 // keep in sync with WinoOutParams in src/kernels/nn/params.rs
 struct WinoOutParams {
     cout: u32,
@@ -25,6 +25,7 @@ struct WinoOutParams {
 @group(0) @binding(5) var<storage, read> res: array<f32>;
 @group(0) @binding(7) var<storage, read_write> dst: array<f32>;
 
+#import flags
 #import store_res
 
 // Output `at` = v (+ res[at]) where `ok`.
@@ -92,8 +93,8 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let q = id % quads;
     let f = prm.flags;
     var b = vec4<f32>(0.0);
-    if (f & 1u) != 0u {
+    if (f & EPI_BIAS) != 0u {
         b = vec4<f32>(bias[o]);
     }
-    outputs(o, q, o * POINTS * quads + q, quads, b, (f & 8u) != 0u);
+    outputs(o, q, o * POINTS * quads + q, quads, b, (f & EPI_RES) != 0u);
 }

@@ -7,7 +7,17 @@ use std::collections::HashMap;
 use super::params::*;
 use super::winograd::Tile;
 use super::{gemm_groups, GemmPath, Graph, Kernel, NnKernels, Slots, LOOP_BUDGET};
+use crate::gpu::shaders::consts::flags::*;
 use crate::gpu::{scratch, GpuContext};
+
+/// `flag` where `cond` holds, else 0.
+pub fn on(cond: bool, flag: u32) -> u32 {
+    if cond {
+        flag
+    } else {
+        0
+    }
+}
 
 /// An activation (B, C, T) channels-first on the GPU.
 #[derive(Clone)]
@@ -35,10 +45,6 @@ pub struct Builder<'a> {
     /// Activation buffers no later op reads, for [`Builder::act`] to reuse.
     free: std::cell::RefCell<Vec<wgpu::Buffer>>,
 }
-
-/// The im2col mode word of a Conv1d whose B operand nn_im2col_conv gathers (nn_im2col's
-/// mode 0 words; K <= 5, stride 1 or 2, not transposed).
-const CONV_QUADS: u32 = 4;
 
 /// Where the block epilogues of one ResidualTemporalBlock find their conditioning in the
 /// `cond` buffer: batch row b at b `row_stride` (0: one row for the whole batch), the block's
@@ -142,7 +148,7 @@ impl<'a> Builder<'a> {
         t: usize,
         ys: [usize; 3],
         y_off: usize,
-        flags: usize,
+        flags: u32,
         bias: Option<&wgpu::Buffer>,
         res: Option<&wgpu::Buffer>,
         dst: &wgpu::Buffer,
@@ -151,9 +157,9 @@ impl<'a> Builder<'a> {
         let col = self.col(kd * n.div_ceil(PANEL) * PANEL);
         let gw = Im2colParams { n4: u(n4), kd: u(kd), n: u(n), ..gather };
         let slots = Slots { src: Some(src), src2, ..Default::default() };
-        // mode CONV_QUADS: nn_im2col_conv, four columns an invocation; the other modes
+        // mode IM2COL_CONV_QUADS: nn_im2col_conv, four columns an invocation; the other modes
         // nn_im2col, one column an invocation
-        if gather.mode == CONV_QUADS {
+        if gather.mode == IM2COL_CONV_QUADS {
             let groups = [Kernel::Im2colConv.groups(n4 / 4), 1, 1];
             self.graph.push(self.ctx, self.kernels, Kernel::Im2colConv, label, gw, slots, &col, groups);
         } else {
@@ -179,14 +185,14 @@ impl<'a> Builder<'a> {
         t: usize,
         ys: [usize; 3],
         y_off: usize,
-        flags: usize,
+        flags: u32,
         batch: (usize, [usize; 3]),
         dst: &wgpu::Buffer,
     ) {
         let n4 = n.div_ceil(4) * 4;
         let m4 = m.div_ceil(4) * 4;
         let (count, zs) = batch;
-        let words = GemmParams {
+        let params = GemmParams {
             m: u(m),
             n: u(n),
             kd: u(kd),
@@ -197,7 +203,7 @@ impl<'a> Builder<'a> {
             y_st: u(ys[1]),
             y_so: u(ys[2]),
             y_off: u(y_off),
-            flags: u(flags | (slots.bias.is_some() as usize) | (slots.res.is_some() as usize) << 3),
+            flags: flags | on(slots.bias.is_some(), EPI_BIAS) | on(slots.res.is_some(), EPI_RES),
             a_z: u(zs[0]),
             b_z: u(zs[1]),
             y_z: u(zs[2]),
@@ -212,7 +218,7 @@ impl<'a> Builder<'a> {
         };
         let (rows_per, grid) = (rows_per as usize, grid as usize);
         let groups = [(n4 / 4).div_ceil(grid) as u32, m4.div_ceil(rows_per).div_ceil(grid) as u32, count as u32];
-        self.graph.push(self.ctx, self.kernels, kernel, label, words, slots, dst, groups);
+        self.graph.push(self.ctx, self.kernels, kernel, label, params, slots, dst, groups);
     }
 
     /// The block convolution (Conv1d K 5, stride 1, pad 2) of concat(x, x2) by Winograd
@@ -262,7 +268,7 @@ impl<'a> Builder<'a> {
         let npad = ncols.div_ceil(PANEL) * PANEL;
         let v = self.col(tile.points() * cin * npad);
         let stride = cin * npad / 4;
-        let words = WinoInParams {
+        let params = WinoInParams {
             ncols: u(ncols),
             kd: u(cin),
             point_stride: u(stride),
@@ -271,11 +277,10 @@ impl<'a> Builder<'a> {
             t: u(x.t),
             tiles: u(tile.tiles(x.t)),
             quads: u(quads),
-            ..Default::default()
         };
         let slots = Slots { src: Some(&x.buf), src2: x2.map(|a| &a.buf), ..Default::default() };
         let kernel = if tile == Tile::F4 { Kernel::WinoIn } else { Kernel::WinoIn3 };
-        self.graph.push(self.ctx, self.kernels, kernel, p, words, slots, &v, kernel.grid(quads * cin));
+        self.graph.push(self.ctx, self.kernels, kernel, p, params, slots, &v, kernel.grid(quads * cin));
         (v, stride)
     }
 
@@ -294,18 +299,18 @@ impl<'a> Builder<'a> {
         out: &Act,
     ) {
         let (ncols, quads) = self.winograd_columns(tile, t);
-        let words = WinoOutParams {
+        let params = WinoOutParams {
             cout: u(cout),
             ncols: u(ncols),
             tiles: u(tile.tiles(t)),
             t: u(t),
-            flags: u(bias.is_some() as usize | (res.is_some() as usize) << 3),
+            flags: on(bias.is_some(), EPI_BIAS) | on(res.is_some(), EPI_RES),
             quads: u(quads),
             ..Default::default()
         };
         let slots = Slots { src: Some(prod), bias, res: res.map(|r| &r.buf), ..Default::default() };
         let kernel = if tile == Tile::F4 { Kernel::WinoOut } else { Kernel::WinoOut3 };
-        self.graph.push(self.ctx, self.kernels, kernel, p, words, slots, &out.buf, kernel.grid(cout * quads));
+        self.graph.push(self.ctx, self.kernels, kernel, p, params, slots, &out.buf, kernel.grid(cout * quads));
     }
 
     fn wb(&self, name: &str) -> &'a wgpu::Buffer {
@@ -336,8 +341,8 @@ impl<'a> Builder<'a> {
         let c2 = x2.map_or(0, |a| a.c);
         let tout = if transposed { (x.t - 1) * stride + k - 2 * pad } else { (x.t + 2 * pad - k) / stride + 1 };
         let out = self.act(p, cout, tout);
-        let flags = bias as usize | (res.is_some() as usize) << 1 | (transposed as usize) << 2;
-        let words = Conv1dParams {
+        let flags = on(bias, CONV_BIAS) | on(res.is_some(), CONV_RES) | on(transposed, CONV_TRANSPOSED);
+        let params = Conv1dParams {
             batch: u(self.batch),
             c1: u(x.c),
             c2: u(c2),
@@ -347,7 +352,7 @@ impl<'a> Builder<'a> {
             k: u(k),
             stride: u(stride),
             pad: u(pad),
-            flags: u(flags),
+            flags,
             ..Default::default()
         };
         let wname = format!("{p}.weight");
@@ -360,7 +365,7 @@ impl<'a> Builder<'a> {
             let res = res.map(|a| &a.buf);
             for ((phase, pad_p), _) in UPSAMPLE_PHASES {
                 let g = Im2colParams {
-                    mode: CONV_QUADS,
+                    mode: IM2COL_CONV_QUADS,
                     c1: u(x.c),
                     c2: u(c2),
                     tin: u(x.t),
@@ -386,7 +391,7 @@ impl<'a> Builder<'a> {
             // nn_im2col_conv takes K <= 5 at stride 1 or 2, nn_im2col (mode 0) the others
             let quads = !transposed && k <= 5 && (1..=2).contains(&stride);
             let g = Im2colParams {
-                mode: if quads { CONV_QUADS } else { 0 },
+                mode: if quads { IM2COL_CONV_QUADS } else { IM2COL_CONV },
                 c1: u(x.c),
                 c2: u(c2),
                 tin: u(x.t),
@@ -433,7 +438,7 @@ impl<'a> Builder<'a> {
             self.kernels,
             Kernel::Conv1d,
             p,
-            words,
+            params,
             slots,
             &out.buf,
             gemm_groups(cout, self.batch * tout),
@@ -453,7 +458,7 @@ impl<'a> Builder<'a> {
         res: Option<&Act>,
     ) -> Act {
         let out = self.act(p, x.c, x.t);
-        let mut words = GroupNormParams {
+        let mut params = GroupNormParams {
             batch: u(self.batch),
             c: u(x.c),
             t: u(x.t),
@@ -461,14 +466,14 @@ impl<'a> Builder<'a> {
             eps: 1e-5,
             ..Default::default()
         };
-        let mut flags = mish as usize | (res.is_some() as usize) << 3;
+        let mut flags = on(mish, GN_MISH) | on(res.is_some(), GN_RES);
         if let Some((c, rtb)) = cond {
             let off = c.offsets[rtb];
-            flags |= 2 | 4;
-            (words.tb_off, words.tb_sb, words.film_off, words.film_sb) =
+            flags |= GN_TIME_BIAS | GN_FILM;
+            (params.tb_off, params.tb_sb, params.film_off, params.film_sb) =
                 (u(off), u(c.row_stride), u(off + x.c), u(c.row_stride));
         }
-        words.flags = u(flags);
+        params.flags = flags;
         let slots = Slots {
             src: Some(&x.buf),
             src2: cond.map(|c| &c.0.buf),
@@ -481,10 +486,10 @@ impl<'a> Builder<'a> {
         let n = x.c / groups * x.t;
         if self.kernels.gemm == GemmPath::Direct && 3 * n + x.c < LOOP_BUDGET {
             let grid = [Kernel::GroupNormRows.groups(self.batch * groups), 1, 1];
-            self.graph.push(self.ctx, self.kernels, Kernel::GroupNormRows, p, words, slots, &out.buf, grid);
+            self.graph.push(self.ctx, self.kernels, Kernel::GroupNormRows, p, params, slots, &out.buf, grid);
         } else {
             let groups = [groups as u32, self.batch as u32, 1];
-            self.graph.push(self.ctx, self.kernels, Kernel::GroupNorm, p, words, slots, &out.buf, groups);
+            self.graph.push(self.ctx, self.kernels, Kernel::GroupNorm, p, params, slots, &out.buf, groups);
         }
         out
     }
@@ -507,7 +512,7 @@ impl<'a> Builder<'a> {
         eps: f64,
         out: &wgpu::Buffer,
     ) {
-        let words = LayerNormParams { batch: u(rows), c: u(d), t: u(1), eps: eps as f32, ..Default::default() };
+        let params = LayerNormParams { batch: u(rows), c: u(d), t: u(1), eps: eps as f32 };
         let slots = Slots {
             src: Some(x),
             wt: Some(self.wb(&format!("{p}.weight"))),
@@ -519,7 +524,7 @@ impl<'a> Builder<'a> {
             self.kernels,
             Kernel::LayerNorm,
             p,
-            words,
+            params,
             slots,
             out,
             [Kernel::LayerNorm.groups(rows), 1, 1],
@@ -529,7 +534,7 @@ impl<'a> Builder<'a> {
     /// LayerNorm over channels with `p.g`, `p.b`.
     pub fn layer_norm(&mut self, p: &str, x: &Act) -> Act {
         let out = self.act(p, x.c, x.t);
-        let words = LayerNormParams { batch: u(self.batch), c: u(x.c), t: u(x.t), eps: 1e-5, ..Default::default() };
+        let params = LayerNormParams { batch: u(self.batch), c: u(x.c), t: u(x.t), eps: 1e-5 };
         let slots = Slots {
             src: Some(&x.buf),
             wt: Some(self.wb(&format!("{p}.g"))),
@@ -542,7 +547,7 @@ impl<'a> Builder<'a> {
             self.kernels,
             Kernel::LayerNorm,
             p,
-            words,
+            params,
             slots,
             &out.buf,
             [Kernel::LayerNorm.groups(n), 1, 1],
@@ -555,7 +560,7 @@ impl<'a> Builder<'a> {
         let hidden = heads * dh;
         let qkv = self.conv1d(&format!("{p}.to_qkv"), x, None, 3 * hidden, 1, 1, 0, false, false, None);
         let core = self.act(&format!("{p}.core"), hidden, x.t);
-        let words = LinAttnParams {
+        let params = LinAttnParams {
             batch: u(self.batch),
             heads: u(heads),
             dh: u(dh),
@@ -571,7 +576,7 @@ impl<'a> Builder<'a> {
             self.kernels,
             kernel,
             p,
-            words,
+            params,
             slots,
             &core.buf,
             [heads as u32, self.batch as u32, 1],
@@ -596,25 +601,41 @@ impl<'a> Builder<'a> {
         y: &wgpu::Buffer,
         ys: [usize; 3],
         y_off: usize,
-        flags: usize,
+        flags: u32,
         res: Option<&wgpu::Buffer>,
     ) {
         if self.kernels.gemm == GemmPath::Direct {
             let g = Im2colParams {
-                mode: u(1),
+                mode: IM2COL_LINEAR,
                 lin_t: u(t),
                 lin_sb: u(xs[0]),
                 lin_st: u(xs[1]),
                 lin_si: u(xs[2]),
-                lin_mish: u((flags & 2 != 0) as usize),
+                lin_mish: on(flags & EPI_MISH_IN != 0, 1),
                 ..Default::default()
             };
-            let b = if flags & 1 != 0 { Some(self.wb(&format!("{p}.bias"))) } else { None };
+            let b = if flags & EPI_BIAS != 0 { Some(self.wb(&format!("{p}.bias"))) } else { None };
             let a = self.wb(&format!("{p}.weight"));
-            self.direct_with(p, g, x, None, a, o, rows, i, t, ys, y_off, flags & (4 | 16 | 32), b, res, y);
+            self.direct_with(
+                p,
+                g,
+                x,
+                None,
+                a,
+                o,
+                rows,
+                i,
+                t,
+                ys,
+                y_off,
+                flags & (EPI_MISH | EPI_QUICK_GELU | EPI_GELU),
+                b,
+                res,
+                y,
+            );
             return;
         }
-        let words = LinearParams {
+        let params = LinearParams {
             n: u(rows),
             inputs: u(i),
             outputs: u(o),
@@ -625,18 +646,17 @@ impl<'a> Builder<'a> {
             y_sb: u(ys[0]),
             y_st: u(ys[1]),
             y_so: u(ys[2]),
-            flags: u(flags | (res.is_some() as usize) << 3),
+            flags: flags | on(res.is_some(), EPI_RES),
             y_off: u(y_off),
-            ..Default::default()
         };
         let slots = Slots {
             src: Some(x),
             wt: Some(self.wb(&format!("{p}.weight"))),
-            bias: if flags & 1 != 0 { Some(self.wb(&format!("{p}.bias"))) } else { None },
+            bias: if flags & EPI_BIAS != 0 { Some(self.wb(&format!("{p}.bias"))) } else { None },
             res,
             ..Default::default()
         };
-        self.graph.push(self.ctx, self.kernels, Kernel::Linear, p, words, slots, y, gemm_groups(o, rows));
+        self.graph.push(self.ctx, self.kernels, Kernel::Linear, p, params, slots, y, gemm_groups(o, rows));
     }
 
     /// Stride-2 3x3 Conv2d + Mish on (batch 1, C, H, W).
@@ -653,7 +673,7 @@ impl<'a> Builder<'a> {
         let out = self.scratch(p, cout * ho * wo);
         if self.kernels.gemm == GemmPath::Direct {
             let n = ho * wo;
-            let g = Im2colParams { mode: u(2), img_h: u(h), img_w: u(w), img_wo: u(wo), ..Default::default() };
+            let g = Im2colParams { mode: IM2COL_CONV2D, img_h: u(h), img_w: u(w), img_wo: u(wo), ..Default::default() };
             let b = Some(self.wb(&format!("{p}.bias")));
             self.direct_with(
                 p,
@@ -674,7 +694,7 @@ impl<'a> Builder<'a> {
             );
             return (out, ho, wo);
         }
-        let words = Conv2dParams {
+        let params = Conv2dParams {
             batch: u(1),
             cin: u(cin),
             h: u(h),
@@ -695,7 +715,7 @@ impl<'a> Builder<'a> {
             self.kernels,
             Kernel::Conv2d,
             p,
-            words,
+            params,
             slots,
             &out,
             [Kernel::Conv2d.groups(ho * wo), cout as u32, 1],
@@ -715,7 +735,7 @@ impl<'a> Builder<'a> {
         tokens: bool,
     ) -> wgpu::Buffer {
         let out = self.scratch(label, c * g * g);
-        let words = PoolParams {
+        let params = PoolParams {
             batch: u(1),
             c: u(c),
             h: u(h),
@@ -730,7 +750,7 @@ impl<'a> Builder<'a> {
             self.kernels,
             Kernel::Pool,
             label,
-            words,
+            params,
             slots,
             &out,
             [Kernel::Pool.groups(g * g), c as u32, 1],
@@ -760,7 +780,7 @@ impl<'a> Builder<'a> {
         if !self.attention_rows_fit(a) {
             return false;
         }
-        let words = AttnRowsParams {
+        let params = AttnRowsParams {
             rows: u(a.rows),
             keys: u(a.keys),
             heads: u(a.heads),
@@ -773,7 +793,6 @@ impl<'a> Builder<'a> {
             seq: u(a.seq),
             kv_per_batch: u(a.kv_per_batch),
             causal: u(a.causal as usize),
-            ..Default::default()
         };
         let slots = Slots { src: Some(q), src2: Some(kv), ..Default::default() };
         // R rows of one batch element and head an invocation (common/attn_rows.wgsl); the
@@ -786,7 +805,7 @@ impl<'a> Builder<'a> {
         };
         let invocations = a.rows.div_ceil(a.seq) * groups * a.heads;
         let grid = [kernel.groups(invocations), 1, 1];
-        self.graph.push(self.ctx, self.kernels, kernel, label, words, slots, out, grid);
+        self.graph.push(self.ctx, self.kernels, kernel, label, params, slots, out, grid);
         true
     }
 }

@@ -5,6 +5,7 @@ use std::collections::HashMap;
 use std::sync::Arc;
 
 use crate::error::{Error, Result};
+use crate::gpu::shaders::consts::flags::*;
 use crate::gpu::GpuContext;
 use crate::gpu::{download, upload, Engine};
 use crate::kernels::nn::builder::{transpose_a, AttnRows, Builder};
@@ -91,10 +92,10 @@ pub struct GpuClip {
     kernels: Arc<NnKernels>,
 }
 
-fn act_flag(a: Act) -> usize {
+fn act_flag(a: Act) -> u32 {
     match a {
-        Act::QuickGelu => 16,
-        Act::Gelu => 32,
+        Act::QuickGelu => EPI_QUICK_GELU,
+        Act::Gelu => EPI_GELU,
     }
 }
 
@@ -120,7 +121,20 @@ impl Mlp {
     ) {
         let Mlp { d, ff, act, eps } = *self;
         let [mid, normed, f] = scratch;
-        bl.linear(&format!("{p}.self_attn.out_proj"), a, rows, 1, [d, 0, 1], d, d, mid, [d, 0, 1], 0, 1, Some(h));
+        bl.linear(
+            &format!("{p}.self_attn.out_proj"),
+            a,
+            rows,
+            1,
+            [d, 0, 1],
+            d,
+            d,
+            mid,
+            [d, 0, 1],
+            0,
+            EPI_BIAS,
+            Some(h),
+        );
         bl.layer_norm_rows_into(&format!("{p}.layer_norm2"), mid, rows, d, eps, normed);
         bl.linear(
             &format!("{p}.mlp.fc1"),
@@ -136,7 +150,7 @@ impl Mlp {
             1 | act_flag(act),
             None,
         );
-        bl.linear(&format!("{p}.mlp.fc2"), f, rows, 1, [ff, 0, 1], ff, d, h, [d, 0, 1], 0, 1, Some(mid));
+        bl.linear(&format!("{p}.mlp.fc2"), f, rows, 1, [ff, 0, 1], ff, d, h, [d, 0, 1], 0, EPI_BIAS, Some(mid));
     }
 }
 
@@ -152,10 +166,10 @@ fn gather_rows(
     width: usize,
     dst: &wgpu::Buffer,
 ) {
-    let words = GatherParams { rows: u(n), d: u(width), ..Default::default() };
+    let params = GatherParams { rows: u(n), d: u(width), ..Default::default() };
     let slots = Slots { src: Some(src), wt: Some(idx), ..Default::default() };
     let grid = [Kernel::Gather.groups(n * width), 1, 1];
-    bl.graph.push(bl.ctx, kernels, Kernel::Gather, label, words, slots, dst, grid);
+    bl.graph.push(bl.ctx, kernels, Kernel::Gather, label, params, slots, dst, grid);
 }
 
 impl GpuClip {
@@ -234,7 +248,7 @@ impl GpuClip {
             let p = format!("{tower}.encoder.layers.{l}");
             bl.layer_norm_rows_into(&format!("{p}.layer_norm1"), &h, rows, d, eps, &normed);
             let name = format!("{p}.self_attn.qkv_proj");
-            bl.linear(&name, &normed, rows, 1, [d, 0, 1], d, 3 * d, &qkv, [3 * d, 0, 1], 0, 1, None);
+            bl.linear(&name, &normed, rows, 1, [d, 0, 1], d, 3 * d, &qkv, [3 * d, 0, 1], 0, EPI_BIAS, None);
             if let (Some(idx), true) = (pool, l + 1 == layers) {
                 let qp = bl.scratch("pooled qkv", batch * 3 * d);
                 gather_rows(bl, &self.kernels, "pooled qkv", &qkv, idx, batch, 3 * d, &qp);
@@ -247,7 +261,7 @@ impl GpuClip {
                 return (hp, true);
             }
             if !bl.attention_rows(&p, &shape, &qkv, &qkv, &a) {
-                let words = MhaParams {
+                let params = MhaParams {
                     rows: u(rows),
                     l: u(seq),
                     heads: u(heads),
@@ -262,7 +276,7 @@ impl GpuClip {
                     &self.kernels,
                     Kernel::Mha,
                     &p,
-                    words,
+                    params,
                     slots,
                     &a,
                     [rows.div_ceil(crate::gpu::shaders::consts::nn_mha::ROWS as usize) as u32, heads as u32, 1],
@@ -283,7 +297,8 @@ impl GpuClip {
         let seq = np + 1;
         let pixels = bl.scratch("pixels", batch * c * s * s);
         let patches = bl.scratch("patches", batch * np * d);
-        let g = Im2colParams { mode: u(3), patch_c: u(c), patch_s: u(s), patch_p: u(p), ..Default::default() };
+        let g =
+            Im2colParams { mode: IM2COL_PATCHES, patch_c: u(c), patch_s: u(s), patch_p: u(p), ..Default::default() };
         let pw = self.bufs.get("vision_model.embeddings.patch_embedding.weight").expect("checked at load");
         bl.direct_with(
             "patch_embedding",
@@ -303,7 +318,7 @@ impl GpuClip {
             &patches,
         );
         let x = bl.scratch("embeddings", batch * seq * d);
-        let words = EmbedParams { batch: u(batch), l: u(seq), d: u(d), mode: u(0), ..Default::default() };
+        let params = EmbedParams { batch: u(batch), l: u(seq), d: u(d), mode: EMBED_VISION };
         let slots = Slots {
             src: Some(&patches),
             wt: Some(&self.bufs["vision_model.embeddings.class_embedding"]),
@@ -316,7 +331,7 @@ impl GpuClip {
             &self.kernels,
             Kernel::Embed,
             "vision embeddings",
-            words,
+            params,
             slots,
             &x,
             [Kernel::Embed.groups(n), 1, 1],
@@ -378,7 +393,7 @@ impl GpuClip {
         let d = t.hidden_size;
         let ids = bl.scratch("token ids", batch * seq);
         let x = bl.scratch("embeddings", batch * seq * d);
-        let words = EmbedParams { batch: u(batch), l: u(seq), d: u(d), mode: u(1), ..Default::default() };
+        let params = EmbedParams { batch: u(batch), l: u(seq), d: u(d), mode: EMBED_TEXT };
         let slots = Slots {
             src: Some(&ids),
             wt: Some(&self.bufs["text_model.embeddings.token_embedding.weight"]),
@@ -391,7 +406,7 @@ impl GpuClip {
             &self.kernels,
             Kernel::Embed,
             "text embeddings",
-            words,
+            params,
             slots,
             &x,
             [Kernel::Embed.groups(n), 1, 1],
@@ -472,14 +487,15 @@ impl GpuClip {
     ) -> Graph {
         let s = self.weights.config.vision_config.image_size;
         let mut g = Graph::new(ctx);
-        let words = CropsParams { batch: u(tower.batch), h: u(h), w: u(w), win: u(win), s: u(s), ..Default::default() };
+        let params =
+            CropsParams { batch: u(tower.batch), h: u(h), w: u(w), win: u(win), s: u(s), ..Default::default() };
         let slots = Slots { src: Some(image), wt: Some(origins), ..Default::default() };
         g.push(
             ctx,
             &self.kernels,
             Kernel::Crops,
             "crops",
-            words,
+            params,
             slots,
             &tower.input,
             [Kernel::Crops.groups(s * s), 3, tower.batch as u32],

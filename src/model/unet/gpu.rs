@@ -7,6 +7,7 @@ use std::collections::HashMap;
 use super::candle::{self as tree, CandleUnet};
 use super::{UnetConfig, Weights};
 use crate::error::{Error, Result};
+use crate::gpu::shaders::consts::flags::*;
 use crate::gpu::GpuContext;
 use crate::gpu::{download, scratch, upload};
 use crate::kernels::nn::builder::{phase_a, transpose_a, winograd_a, Act, AttnRows, Builder, Cond, UPSAMPLE_PHASES};
@@ -77,7 +78,7 @@ pub fn cross_attention(bl: &mut Builder, m: &tree::CrossAttention, x: &Act, kv: 
     };
     if !bl.attention_rows(&m.path, &rows, &q.buf, kv, &o.buf) {
         // GPUs: the workgroup-per-row kernel
-        let words = XAttnParams {
+        let params = XAttnParams {
             rows: u(b * t),
             keys: u(n_tok),
             heads: u(heads),
@@ -87,7 +88,7 @@ pub fn cross_attention(bl: &mut Builder, m: &tree::CrossAttention, x: &Act, kv: 
         };
         let slots = Slots { src: Some(&q.buf), src2: Some(kv), ..Default::default() };
         let grid = [(b * t) as u32, heads as u32, 1];
-        bl.graph.push(bl.ctx, bl.kernels, Kernel::CrossAttn, &m.path, words, slots, &o.buf, grid);
+        bl.graph.push(bl.ctx, bl.kernels, Kernel::CrossAttn, &m.path, params, slots, &o.buf, grid);
     }
     bl.release(q);
     let out = bl.act("xattn out", c, t);
@@ -329,7 +330,7 @@ impl GpuUnet {
         let pooled = eb.pool("belief pool", &h, c, hh, ww, 1, false);
         // the same embedding for every step's row (x row stride 0), into ctxin[:, td..]
         let out = &net.belief_encoder.out.path;
-        eb.linear(out, &pooled, steps, 1, [0, 0, 1], c, bd, &ctxin, [td + bd, 0, 1], td, 1, None);
+        eb.linear(out, &pooled, steps, 1, [0, 0, 1], c, bd, &ctxin, [td + bd, 0, 1], td, EPI_BIAS, None);
         let (h, hh, ww, c) = conv2d_stack(&mut eb, &net.belief_token_encoder.convs);
         let g = cfg.token_grid;
         let toks = eb.pool("token pool", &h, c, hh, ww, g, true);
@@ -355,7 +356,7 @@ impl GpuUnet {
             kernels,
             Kernel::TimeEmb,
             "time emb",
-            TimeEmbParams { batch: u(steps), dim: u(td), k0: 0.0 as f32, dk: 1.0 as f32, ..Default::default() },
+            TimeEmbParams { batch: u(steps), dim: u(td), k0: 0.0, dk: 1.0 },
             Slots::default(),
             &te,
             [Kernel::TimeEmb.groups(steps * td), 1, 1],
@@ -363,13 +364,26 @@ impl GpuUnet {
         let h1 = scratch(ctx, "time hidden", steps * 4 * td);
         let s = steps;
         let (t1, t3, cp) = (&net.time_mlp.0.path, &net.time_mlp.1.path, &net.context_proj.path);
-        eb.linear(t1, &te, s, 1, [td, 0, 1], td, 4 * td, &h1, [4 * td, 0, 1], 0, 1 | 4, None);
-        eb.linear(t3, &h1, s, 1, [4 * td, 0, 1], 4 * td, td, &ctxin, [td + bd, 0, 1], 0, 1, None);
+        eb.linear(t1, &te, s, 1, [td, 0, 1], td, 4 * td, &h1, [4 * td, 0, 1], 0, EPI_BIAS | EPI_MISH, None);
+        eb.linear(t3, &h1, s, 1, [4 * td, 0, 1], 4 * td, td, &ctxin, [td + bd, 0, 1], 0, EPI_BIAS, None);
         let emb2 = scratch(ctx, "emb, mish(emb)", steps * 2 * td);
-        eb.linear(cp, &ctxin, s, 1, [td + bd, 0, 1], td + bd, td, &emb2, [2 * td, 0, 1], 0, 1, None);
-        eb.linear(cp, &ctxin, s, 1, [td + bd, 0, 1], td + bd, td, &emb2, [2 * td, 0, 1], td, 1 | 4, None);
+        eb.linear(cp, &ctxin, s, 1, [td + bd, 0, 1], td + bd, td, &emb2, [2 * td, 0, 1], 0, EPI_BIAS, None);
+        eb.linear(cp, &ctxin, s, 1, [td + bd, 0, 1], td + bd, td, &emb2, [2 * td, 0, 1], td, EPI_BIAS | EPI_MISH, None);
         let cond_table = scratch(ctx, "cond table", steps * cond_rows);
-        eb.linear("cond", &emb2, s, 1, [2 * td, 0, 1], 2 * td, cond_rows, &cond_table, [cond_rows, 0, 1], 0, 1, None);
+        eb.linear(
+            "cond",
+            &emb2,
+            s,
+            1,
+            [2 * td, 0, 1],
+            2 * td,
+            cond_rows,
+            &cond_table,
+            [cond_rows, 0, 1],
+            0,
+            EPI_BIAS,
+            None,
+        );
         let encode = eb.graph;
 
         // ---- per-step network ----
