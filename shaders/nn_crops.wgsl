@@ -1,11 +1,14 @@
 // CLIP preprocessing of sliding windows on the GPU: window c of side `win` at origin
-// (wt[2c], wt[2c + 1]) of an RGB image (src: H x W x 3, values 0..255, row-major) is resampled to
+// (origins[2c], origins[2c + 1]) of an RGB `image` (H x W x 3, values 0..255, row-major) is resampled to
 // S x S with PIL's antialiased bicubic (a = -0.5, support 2 max(scale, 1), taps clipped to the
 // window and the weights renormalised; horizontal then vertical, each rounded to 8 bits as
 // PIL does), then normalised with CLIP's mean and std, into
-// dst (B, 3, S, S). One invocation per output pixel and channel.
+// `crops` (B, 3, S, S). One invocation per output pixel and channel.
 // Parameters: CropsParams (`win` the window side, `s` the model's input side).
-#import nn_bindings
+// the network kernels' layout (common/nn_bindings.wgsl), named for what this kernel reads
+@group(0) @binding(1) var<storage, read> image: array<f32>;
+@group(0) @binding(3) var<storage, read> origins: array<f32>;
+@group(0) @binding(7) var<storage, read_write> crops: array<f32>;
 
 // keep in sync with CropsParams in src/kernels/nn/params.rs
 struct CropsParams {
@@ -48,8 +51,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let c = gid.z;
     let oy = gid.x / s;
     let ox = gid.x % s;
-    let x0 = wt[2u * c];
-    let y0 = wt[2u * c + 1u];
+    let x0 = origins[2u * c];
+    let y0 = origins[2u * c + 1u];
     let scale = f32(win) / f32(s);
     let fs = max(scale, 1.0);
     let support = 2.0 * fs;
@@ -68,7 +71,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         for (var x = xa; x < xb; x++) {
             let wx = cubic((f32(x) + 0.5 - cx) / fs);
             let p = ((u32(y0) + y) * w_img + u32(x0) + x) * 3u + ch;
-            row += wx * src[p];
+            row += wx * image[p];
             wsum_x += wx;
         }
         // PIL resamples 8-bit images one axis at a time, rounding and clamping in between
@@ -78,5 +81,5 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     var mu = array<f32, 3>(0.48145466, 0.4578275, 0.40821073);
     var sd = array<f32, 3>(0.26862954, 0.26130258, 0.27577711);
     let v = clamp(floor(acc / wsum_y + 0.5), 0.0, 255.0) / 255.0;
-    dst[((c * 3u + ch) * s + oy) * s + ox] = (v - mu[ch]) / sd[ch];
+    crops[((c * 3u + ch) * s + oy) * s + ox] = (v - mu[ch]) / sd[ch];
 }

@@ -1,10 +1,15 @@
 // Token embeddings of the CLIP towers, row-major (B L, D):
-//   mode 0 (vision): row (b, 0) = class embedding (wt) + pos[0]; row (b, l) = patch row
-//          src[(b (L - 1) + l - 1)] + pos[l], pos = bias (L, D);
-//   mode 1 (text): row (b, l) = token_embedding (wt) [ids (src, as f32) [b L + l]] + pos[l].
+//   EMBED_VISION: row (b, 0) = class embedding (`table`) + positions[0]; row (b, l) = patch row
+//          input[(b (L - 1) + l - 1)] + positions[l] (positions: (L, D));
+//   EMBED_TEXT: row (b, l) = token embedding `table` [ids (`input`, as f32) [b L + l]] +
+//          positions[l].
 // One invocation per element. Parameters: EmbedParams (`mode` EMBED_VISION or EMBED_TEXT).
 #import flags
-#import nn_bindings
+// the network kernels' layout (common/nn_bindings.wgsl), named for what this kernel reads
+@group(0) @binding(1) var<storage, read> input: array<f32>;
+@group(0) @binding(3) var<storage, read> table: array<f32>;
+@group(0) @binding(4) var<storage, read> positions: array<f32>;
+@group(0) @binding(7) var<storage, read_write> embeddings: array<f32>;
 
 // keep in sync with EmbedParams in src/kernels/nn/params.rs
 struct EmbedParams {
@@ -34,13 +39,13 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     var v: f32;
     if prm.mode == EMBED_VISION {
         if l == 0u {
-            v = wt[d];
+            v = table[d];
         } else {
-            v = src[(b * (l_all - 1u) + l - 1u) * d_all + d];
+            v = input[(b * (l_all - 1u) + l - 1u) * d_all + d];
         }
     } else {
-        let id = u32(src[row]);
-        v = wt[id * d_all + d];
+        let id = u32(input[row]);
+        v = table[id * d_all + d];
     }
-    dst[i] = v + bias[l * d_all + d];
+    embeddings[i] = v + positions[l * d_all + d];
 }

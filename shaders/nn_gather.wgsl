@@ -1,6 +1,9 @@
-// Rows of a row-major (N, D) matrix picked by index: dst[i] = src[idx[i]] with idx in wt (as
+// Rows of a row-major (N, D) matrix picked by index: picked[i] = rows[indices[i]] (indices as
 // f32). CLIP pools the class token / the end token this way. Parameters: GatherParams.
-#import nn_bindings
+// the network kernels' layout (common/nn_bindings.wgsl), named for what this kernel reads
+@group(0) @binding(1) var<storage, read> rows: array<f32>;
+@group(0) @binding(3) var<storage, read> indices: array<f32>;
+@group(0) @binding(7) var<storage, read_write> picked: array<f32>;
 
 // keep in sync with GatherParams in src/kernels/nn/params.rs
 struct GatherParams {
@@ -23,5 +26,5 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let i = gid.x / d_all;
     let d = gid.x % d_all;
-    dst[gid.x] = src[u32(wt[i]) * d_all + d];
+    picked[gid.x] = rows[u32(indices[i]) * d_all + d];
 }

@@ -49,6 +49,31 @@ pub struct Classical {
 }
 
 impl Classical {
+    /// Checks the settings; an error names the value (`prior_scale`).
+    pub fn validate(&self) -> Result<()> {
+        let t = &self.tigris;
+        let bad = |what: &str, msg: String| Err(Error::invalid(what, msg));
+        if t.replans == 0 || t.iterations == 0 {
+            return bad(if t.replans == 0 { "replans" } else { "iterations" }, "must be at least 1".into());
+        }
+        for (what, v) in [("near_radius", t.near_radius), ("prune_radius", t.prune_radius)] {
+            if v.is_nan() || v < 0.0 {
+                return bad(what, format!("{v} must be non-negative"));
+            }
+        }
+        for (what, v) in [("prior_scale", t.prior_scale), ("reward_fraction", t.reward_fraction)] {
+            if !(v > 0.0 && v <= 1.0) {
+                return bad(what, format!("{v} is not in (0, 1]"));
+            }
+        }
+        for (what, v) in [("total_budget", self.total_budget.unwrap_or(1.0)), ("refine_step", self.refine.step)] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(what, format!("{v} is not a positive length"));
+            }
+        }
+        Ok(())
+    }
+
     /// The single-agent planner `name` (not the diffusion planner, which plans teams).
     pub fn planner(&self, name: PlannerName) -> Result<Box<dyn Planner>> {
         Ok(match name {

@@ -117,29 +117,14 @@ impl DiffusionArgs {
     }
 
     pub fn sample_opts(&self, sensor: Sensor, seed: u64) -> Result<SampleOpts> {
-        if self.horizon == 0 || self.horizon % 8 != 0 {
-            return Err(Error::invalid("--horizon", format!("{} is not a positive multiple of 8", self.horizon)));
-        }
-        if self.guidance_every == 0 {
-            return Err(Error::invalid("--guidance-every", "must be at least 1"));
-        }
-        for (flag, v) in
-            [("--guidance-scale", self.guidance_scale), ("--smooth-scale", self.smooth_scale), ("--eta", self.eta)]
-        {
-            if !v.is_finite() || v < 0.0 {
-                return Err(Error::invalid(flag, format!("{v} is not a non-negative number")));
-            }
+        if !(self.eta.is_finite() && self.eta >= 0.0) {
+            return Err(Error::invalid("--eta", format!("{} is not a non-negative number", self.eta)));
         }
         let sampler = match self.sampler {
             SamplerName::Ddpm => Sampler::Ddpm,
-            SamplerName::Ddim => {
-                if self.steps == 0 {
-                    return Err(Error::invalid("--steps", "must be at least 1"));
-                }
-                Sampler::Ddim { steps: self.steps, eta: self.eta }
-            }
+            SamplerName::Ddim => Sampler::Ddim { steps: self.steps, eta: self.eta },
         };
-        Ok(SampleOpts {
+        let o = SampleOpts {
             horizon: self.horizon,
             sampler,
             guidance_scale: self.guidance_scale,
@@ -147,7 +132,9 @@ impl DiffusionArgs {
             smooth_scale: self.smooth_scale,
             seed,
             sensor,
-        })
+        };
+        o.validate()?;
+        Ok(o)
     }
 
     /// The network and sampling settings, for the diffusion planner only (None for others).
@@ -223,27 +210,7 @@ pub struct PlannerOpts {
 impl PlannerOpts {
     /// The classical planners' settings, checked.
     pub fn classical(&self) -> Result<Classical> {
-        if self.replans == 0 || self.iterations == 0 {
-            return Err(Error::invalid("--replans/--iterations", "must be at least 1"));
-        }
-        if !(self.near_radius >= 0.0 && self.prune_radius >= 0.0) {
-            return Err(Error::invalid("--near-radius/--prune-radius", "must be non-negative"));
-        }
-        if !(self.prior_scale > 0.0 && self.prior_scale <= 1.0) {
-            return Err(Error::invalid("--prior-scale", format!("{} is not in (0, 1]", self.prior_scale)));
-        }
-        if let Some(t) = self.total_budget {
-            if !(t.is_finite() && t > 0.0) {
-                return Err(Error::invalid("--total-budget", format!("{t} is not a positive length")));
-            }
-        }
-        if !(self.refine_step.is_finite() && self.refine_step > 0.0) {
-            return Err(Error::invalid("--refine-step", format!("{} is not a positive length", self.refine_step)));
-        }
-        if !(self.reward_fraction > 0.0 && self.reward_fraction <= 1.0) {
-            return Err(Error::invalid("--reward-fraction", format!("{} is not in (0, 1]", self.reward_fraction)));
-        }
-        Ok(Classical {
+        let c = Classical {
             tigris: TigrisParams {
                 iterations: self.iterations,
                 replans: self.replans,
@@ -263,6 +230,8 @@ impl PlannerOpts {
             spacing: self.spacing,
             total_budget: self.total_budget,
             refine: Refine { iterations: self.refine, step: self.refine_step, free_heading: self.refine_heading },
-        })
+        };
+        c.validate()?;
+        Ok(c)
     }
 }

@@ -451,9 +451,6 @@ pub struct ClipEmbedArgs {
 }
 
 pub fn clip_embed(gpu: &LazyEngine, a: &ClipEmbedArgs) -> Result<()> {
-    if a.image.is_empty() && a.text.is_empty() {
-        return Err(Error::invalid("--image/--text", "nothing to embed"));
-    }
     let e = app::belief::embed(&*gpu.get()?, a.clip.as_deref(), &a.image, &a.text)?;
     if a.json {
         return print_json(&e);
@@ -491,12 +488,6 @@ pub struct DenoiseArgs {
 pub fn denoise(gpu: &LazyEngine, a: &DenoiseArgs) -> Result<()> {
     let weights = crate::model::unet::Weights::load(&a.weights)?;
     let belief = BeliefMap::load(&a.belief)?;
-    if a.step >= weights.config.n_timesteps {
-        return Err(Error::invalid(
-            "--step",
-            format!("{} is beyond the {} training steps", a.step, weights.config.n_timesteps),
-        ));
-    }
     let shape = app::denoise::denoise(&*gpu.get()?, &weights, &belief, &a.sample, a.step, &a.out)?;
     eprintln!("predicted noise {:?} -> {}", shape, a.out.display());
     Ok(())
@@ -536,19 +527,11 @@ pub struct BenchmarkArgs {
 }
 
 pub fn benchmark(gpu: &LazyEngine, a: &BenchmarkArgs) -> Result<()> {
-    use crate::eval::benchmark::{read_manifests, report, write_outputs, BenchmarkSpec};
+    use crate::eval::benchmark::{read_manifests, BenchmarkSpec};
     let sensor = a.sensor.sensor()?;
     let classical = a.opts.classical()?;
-    if a.k.contains(&0) || a.k.is_empty() {
-        return Err(Error::invalid("--k", "team sizes must be at least 1"));
-    }
     let mut maps = read_manifests(&a.dataset)?;
-    if let Some(n) = a.limit {
-        maps.truncate(n);
-    }
-    if maps.is_empty() {
-        return Err(Error::invalid("--limit", "no maps to run"));
-    }
+    maps.truncate(a.limit.unwrap_or(maps.len()));
     let refine_gpu = if a.cpu { None } else { app::plan::refine_objective(&classical, a.opts.refine_cpu, gpu)? };
     let mut planners = Vec::new();
     for &p in &a.planners {
@@ -558,25 +541,9 @@ pub fn benchmark(gpu: &LazyEngine, a: &BenchmarkArgs) -> Result<()> {
         planners.push(app::plan::team_planner(p, &classical, d.as_ref(), a.budget, sensor, resample, gpu, rg)?);
     }
     let spec = BenchmarkSpec { maps, planners, ks: a.k.clone(), sensor, seed: a.seed };
+    let about =
+        app::benchmark::About { dataset: &a.dataset, planners: &a.planners, budget: a.budget, spacing: a.opts.spacing };
     let engine = engine_unless(gpu, a.cpu)?;
-    let run = app::benchmark::benchmark(engine.as_deref(), &spec)?;
-    let names: Vec<&str> = a.planners.iter().map(|p| crate::named::Named::name(*p)).collect();
-    let line = format!(
-        "{} maps from {}, planners {names:?}, K {:?}, budget {} px per round, spacing {} px, seed {}, sensor r_max {} \
-         fov {} deg; scored on {}; {} CPU threads; wall time {:.1} s.",
-        spec.maps.len(),
-        a.dataset.display(),
-        a.k,
-        a.budget,
-        a.opts.spacing,
-        a.seed,
-        sensor.r_max,
-        sensor.fov_deg,
-        run.scorer,
-        rayon::current_num_threads(),
-        run.wall_s
-    );
-    write_outputs(&run.rows, &line, &a.out)?;
-    print!("{}", report(&run.rows, &line));
+    print!("{}", app::benchmark::benchmark(engine.as_deref(), &spec, &about, &a.out)?);
     Ok(())
 }

@@ -78,29 +78,7 @@ fn info(adapter: Option<&str>, json: bool) -> Result<()> {
     if json {
         return print_json(&list);
     }
-    for a in &list {
-        println!(
-            "{} {} [{} / {}] driver {} {}",
-            if a.chosen { "*" } else { " " },
-            a.name,
-            a.backend,
-            a.device_type,
-            a.driver,
-            a.driver_info
-        );
-        println!(
-            "    max storage binding {} MiB, max buffer {} MiB, uniform binding {} KiB, storage buffers/stage {}, \
-             workgroup {} (x {}), shared {} KiB, groups/dim {}",
-            a.max_storage_buffer_binding_size >> 20,
-            a.max_buffer_size >> 20,
-            a.max_uniform_buffer_binding_size >> 10,
-            a.max_storage_buffers_per_shader_stage,
-            a.max_compute_invocations_per_workgroup,
-            a.max_compute_workgroup_size_x,
-            a.max_compute_workgroup_storage_size >> 10,
-            a.max_compute_workgroups_per_dimension
-        );
-    }
+    list.iter().for_each(|a| println!("{a}"));
     Ok(())
 }
 
@@ -115,22 +93,16 @@ fn lazy_engine(adapter: Option<&str>) -> LazyEngine {
 }
 
 impl Command {
-    fn name(&self) -> &'static str {
-        match self {
-            Command::Info { .. } => "info",
-            Command::Eval(_) => "eval",
-            Command::Render(_) => "render",
-            Command::Demo(_) => "demo",
-            Command::Plan(_) => "plan",
-            Command::Denoise(_) => "denoise",
-            Command::Simulate(_) => "simulate",
-            Command::Belief(_) => "belief",
-            Command::ClipEmbed(_) => "clip-embed",
-            Command::Benchmark(_) => "benchmark",
-            Command::Dataset(_) => "dataset",
-            Command::World(_) => "world",
-            Command::Bench(_) => "bench",
-        }
+    /// The subcommand's name as typed (`ClipEmbed` -> `clip-embed`).
+    fn name(&self) -> String {
+        let variant: String = format!("{self:?}").chars().take_while(|c| c.is_ascii_alphanumeric()).collect();
+        variant.chars().enumerate().fold(String::new(), |mut s, (i, c)| {
+            if c.is_ascii_uppercase() && i > 0 {
+                s.push('-');
+            }
+            s.push(c.to_ascii_lowercase());
+            s
+        })
     }
 }
 
@@ -163,5 +135,5 @@ pub fn run(cli: &Cli) -> Result<()> {
         Command::Benchmark(a) => benchmark(&gpu, a),
         Command::Bench(b) => crate::bench::run(&gpu, b),
     };
-    res.map_err(|e| name_the_flag(e, cli.command.name()))
+    res.map_err(|e| name_the_flag(e, &cli.command.name()))
 }

@@ -97,6 +97,31 @@ pub struct AdapterReport {
     pub chosen: bool,
 }
 
+/// Two lines: `*` for the chosen one, name, backend, type and driver; then the limits.
+impl std::fmt::Display for AdapterReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let mark = if self.chosen { "*" } else { " " };
+        writeln!(
+            f,
+            "{mark} {} [{} / {}] driver {} {}",
+            self.name, self.backend, self.device_type, self.driver, self.driver_info
+        )?;
+        write!(
+            f,
+            "    max storage binding {} MiB, max buffer {} MiB, uniform binding {} KiB, storage buffers/stage {}, \
+             workgroup {} (x {}), shared {} KiB, groups/dim {}",
+            self.max_storage_buffer_binding_size >> 20,
+            self.max_buffer_size >> 20,
+            self.max_uniform_buffer_binding_size >> 10,
+            self.max_storage_buffers_per_shader_stage,
+            self.max_compute_invocations_per_workgroup,
+            self.max_compute_workgroup_size_x,
+            self.max_compute_workgroup_storage_size >> 10,
+            self.max_compute_workgroups_per_dimension
+        )
+    }
+}
+
 /// Every adapter, best first, with the limits that matter for our kernels.
 pub fn adapter_report(wanted: Option<&str>) -> Vec<AdapterReport> {
     let adapters = all_adapters();

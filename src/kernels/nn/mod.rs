@@ -342,6 +342,24 @@ pub struct Slots<'a> {
     pub extra: Option<&'a wgpu::Buffer>,
 }
 
+impl<'a> Slots<'a> {
+    /// nn_crops: the RGB `image` and the windows' `origins`.
+    pub fn crops(image: &'a wgpu::Buffer, origins: &'a wgpu::Buffer) -> Self {
+        Slots { src: Some(image), wt: Some(origins), ..Default::default() }
+    }
+
+    /// nn_gather: the `rows` and the `indices` of those to pick.
+    pub fn gather(rows: &'a wgpu::Buffer, indices: &'a wgpu::Buffer) -> Self {
+        Slots { src: Some(rows), wt: Some(indices), ..Default::default() }
+    }
+
+    /// nn_embed: the `input` (patch rows or token ids), the embedding `table` and the
+    /// `positions`.
+    pub fn embed(input: &'a wgpu::Buffer, table: &'a wgpu::Buffer, positions: &'a wgpu::Buffer) -> Self {
+        Slots { src: Some(input), wt: Some(table), bias: Some(positions), ..Default::default() }
+    }
+}
+
 /// One recorded dispatch.
 pub struct Op {
     pub kernel: Kernel,

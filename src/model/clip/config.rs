@@ -127,47 +127,7 @@ impl ClipConfig {
 
     /// Every tensor of CLIPModel with its shape (the `position_ids` buffers are optional).
     pub fn tensors(&self) -> Vec<(String, Vec<usize>)> {
-        let (t, v) = (&self.text_config, &self.vision_config);
-        let mut out = vec![
-            ("text_model.embeddings.token_embedding.weight".to_string(), vec![t.vocab_size, t.hidden_size]),
-            ("text_model.embeddings.position_embedding.weight".into(), vec![t.max_position_embeddings, t.hidden_size]),
-            ("text_model.final_layer_norm.weight".into(), vec![t.hidden_size]),
-            ("text_model.final_layer_norm.bias".into(), vec![t.hidden_size]),
-            ("vision_model.embeddings.class_embedding".into(), vec![v.hidden_size]),
-            (
-                "vision_model.embeddings.patch_embedding.weight".into(),
-                vec![v.hidden_size, v.num_channels, v.patch_size, v.patch_size],
-            ),
-            ("vision_model.embeddings.position_embedding.weight".into(), vec![self.num_patches() + 1, v.hidden_size]),
-            ("vision_model.pre_layrnorm.weight".into(), vec![v.hidden_size]),
-            ("vision_model.pre_layrnorm.bias".into(), vec![v.hidden_size]),
-            ("vision_model.post_layernorm.weight".into(), vec![v.hidden_size]),
-            ("vision_model.post_layernorm.bias".into(), vec![v.hidden_size]),
-            ("visual_projection.weight".into(), vec![self.projection_dim, v.hidden_size]),
-            ("text_projection.weight".into(), vec![self.projection_dim, t.hidden_size]),
-            ("logit_scale".into(), vec![]),
-        ];
-        for (tower, d, f, n) in [
-            ("text_model", t.hidden_size, t.intermediate_size, t.num_hidden_layers),
-            ("vision_model", v.hidden_size, v.intermediate_size, v.num_hidden_layers),
-        ] {
-            for l in 0..n {
-                let p = format!("{tower}.encoder.layers.{l}");
-                for proj in ["q_proj", "k_proj", "v_proj", "out_proj"] {
-                    out.push((format!("{p}.self_attn.{proj}.weight"), vec![d, d]));
-                    out.push((format!("{p}.self_attn.{proj}.bias"), vec![d]));
-                }
-                for ln in ["layer_norm1", "layer_norm2"] {
-                    out.push((format!("{p}.{ln}.weight"), vec![d]));
-                    out.push((format!("{p}.{ln}.bias"), vec![d]));
-                }
-                out.push((format!("{p}.mlp.fc1.weight"), vec![f, d]));
-                out.push((format!("{p}.mlp.fc1.bias"), vec![f]));
-                out.push((format!("{p}.mlp.fc2.weight"), vec![d, f]));
-                out.push((format!("{p}.mlp.fc2.bias"), vec![d]));
-            }
-        }
-        out
+        super::ClipPaths::new(self).tensors(self)
     }
 }
 

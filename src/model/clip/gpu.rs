@@ -11,16 +11,27 @@ use crate::gpu::{download, upload, Engine};
 use crate::kernels::nn::builder::{transpose_a, AttnRows, Builder};
 use crate::kernels::nn::params::*;
 use crate::kernels::nn::{GemmPath, Graph, Kernel, NnKernels, Slots};
-use crate::model::clip::{Act, ClipWeights};
+use crate::model::clip::{Act, ClipPaths, ClipWeights, LayerPaths, TowerPaths};
 use crate::model::tensors::Tensor;
 
 /// Uploads the CLIP tensors: GEMM weights transposed for the direct path, the patch embedding
 /// always as a GEMM operand (it runs through im2col on every path), and each layer's q, k and
 /// v projections as one stacked `qkv_proj` (see [`fuse_qkv`]) instead of three.
-fn upload_clip(ctx: &GpuContext, w: &ClipWeights, gemm: GemmPath) -> Result<HashMap<String, wgpu::Buffer>> {
-    let fused = fuse_qkv(w);
+fn upload_clip(
+    ctx: &GpuContext,
+    w: &ClipWeights,
+    paths: &ClipPaths,
+    gemm: GemmPath,
+) -> Result<HashMap<String, wgpu::Buffer>> {
+    let layers: Vec<&LayerPaths> = paths.text.layers.iter().chain(&paths.vision.layers).collect();
+    let fused = fuse_qkv(w, &layers);
+    let parts: std::collections::HashSet<String> = layers
+        .iter()
+        .flat_map(|l| [&l.q_proj, &l.k_proj, &l.v_proj])
+        .flat_map(|p| [format!("{p}.weight"), format!("{p}.bias")])
+        .collect();
     let tensors: Vec<(&String, &Tensor)> =
-        fused.iter().map(|(n, t)| (n, t)).chain(w.tensors.iter().filter(|(n, _)| !is_qkv_part(n))).collect();
+        fused.iter().map(|(n, t)| (n, t)).chain(w.tensors.iter().filter(|(n, _)| !parts.contains(*n))).collect();
     // checked on what is uploaded: a stacked qkv_proj is three times a projection
     if let Some((n, _)) = tensors.iter().find(|(_, t)| (t.data.len() * 4) as u64 > ctx.max_binding()) {
         return Err(Error::invalid("clip", format!("tensor {n} is larger than one GPU binding")));
@@ -29,7 +40,7 @@ fn upload_clip(ctx: &GpuContext, w: &ClipWeights, gemm: GemmPath) -> Result<Hash
     ctx.scoped("uploading CLIP weights", || {
         for (n, t) in tensors {
             let linear = t.shape.len() == 2 && !n.contains("embedding");
-            let data = if n.ends_with("patch_embedding.weight") || (linear && gemm == GemmPath::Direct) {
+            let data = if n == paths.patch_embedding || (linear && gemm == GemmPath::Direct) {
                 transpose_a(&t.data, &t.shape, false)
             } else {
                 t.data.clone()
@@ -40,29 +51,21 @@ fn upload_clip(ctx: &GpuContext, w: &ClipWeights, gemm: GemmPath) -> Result<Hash
     Ok(bufs)
 }
 
-/// Whether `name` is a separate q, k or v projection tensor (uploaded stacked instead).
-fn is_qkv_part(name: &str) -> bool {
-    QKV.iter().any(|p| name.contains(&format!("self_attn.{p}.")))
-}
-
-const QKV: [&str; 3] = ["q_proj", "k_proj", "v_proj"];
-
 /// Each attention layer's q, k and v projections stacked into one `self_attn.qkv_proj`
 /// (weight (3 D, D), bias (3 D)), so that one GEMM (and one im2col) makes the q | k | v rows.
-fn fuse_qkv(w: &ClipWeights) -> Vec<(String, Tensor)> {
+fn fuse_qkv(w: &ClipWeights, layers: &[&LayerPaths]) -> Vec<(String, Tensor)> {
     let mut out = Vec::new();
-    for n in w.tensors.keys().filter(|n| n.ends_with("self_attn.q_proj.weight")) {
-        let layer = &n[..n.len() - "q_proj.weight".len()];
+    for l in layers {
         for part in ["weight", "bias"] {
             let mut shape = Vec::new();
             let mut data = Vec::new();
-            for p in QKV {
-                let t = &w.tensors[&format!("{layer}{p}.{part}")];
+            for p in [&l.q_proj, &l.k_proj, &l.v_proj] {
+                let t = &w.tensors[&format!("{p}.{part}")];
                 shape = t.shape.clone();
                 data.extend_from_slice(&t.data);
             }
             shape[0] *= 3;
-            out.push((format!("{layer}qkv_proj.{part}"), Tensor { shape, data }));
+            out.push((format!("{}.{part}", l.qkv_proj), Tensor { shape, data }));
         }
     }
     out
@@ -88,6 +91,7 @@ pub struct Tower {
 
 pub struct GpuClip {
     pub weights: ClipWeights,
+    paths: ClipPaths,
     bufs: HashMap<String, wgpu::Buffer>,
     kernels: Arc<NnKernels>,
 }
@@ -113,7 +117,7 @@ impl Mlp {
     fn record(
         &self,
         bl: &mut Builder,
-        p: &str,
+        l: &LayerPaths,
         a: &wgpu::Buffer,
         h: &wgpu::Buffer,
         rows: usize,
@@ -121,36 +125,10 @@ impl Mlp {
     ) {
         let Mlp { d, ff, act, eps } = *self;
         let [mid, normed, f] = scratch;
-        bl.linear(
-            &format!("{p}.self_attn.out_proj"),
-            a,
-            rows,
-            1,
-            [d, 0, 1],
-            d,
-            d,
-            mid,
-            [d, 0, 1],
-            0,
-            EPI_BIAS,
-            Some(h),
-        );
-        bl.layer_norm_rows_into(&format!("{p}.layer_norm2"), mid, rows, d, eps, normed);
-        bl.linear(
-            &format!("{p}.mlp.fc1"),
-            normed,
-            rows,
-            1,
-            [d, 0, 1],
-            d,
-            ff,
-            f,
-            [ff, 0, 1],
-            0,
-            1 | act_flag(act),
-            None,
-        );
-        bl.linear(&format!("{p}.mlp.fc2"), f, rows, 1, [ff, 0, 1], ff, d, h, [d, 0, 1], 0, EPI_BIAS, Some(mid));
+        bl.linear(&l.out_proj, a, rows, 1, [d, 0, 1], d, d, mid, [d, 0, 1], 0, EPI_BIAS, Some(h));
+        bl.layer_norm_rows_into(&l.layer_norm2, mid, rows, d, eps, normed);
+        bl.linear(&l.fc1, normed, rows, 1, [d, 0, 1], d, ff, f, [ff, 0, 1], 0, EPI_BIAS | act_flag(act), None);
+        bl.linear(&l.fc2, f, rows, 1, [ff, 0, 1], ff, d, h, [d, 0, 1], 0, EPI_BIAS, Some(mid));
     }
 }
 
@@ -167,7 +145,7 @@ fn gather_rows(
     dst: &wgpu::Buffer,
 ) {
     let params = GatherParams { rows: u(n), d: u(width), ..Default::default() };
-    let slots = Slots { src: Some(src), wt: Some(idx), ..Default::default() };
+    let slots = Slots::gather(src, idx);
     let grid = [Kernel::Gather.groups(n * width), 1, 1];
     bl.graph.push(bl.ctx, kernels, Kernel::Gather, label, params, slots, dst, grid);
 }
@@ -185,8 +163,9 @@ impl GpuClip {
 
     /// The towers on given kernels (tests: the plain twins of the subgroup kernels).
     pub fn with_kernels(ctx: &GpuContext, weights: ClipWeights, kernels: Arc<NnKernels>) -> Result<Self> {
-        let bufs = upload_clip(ctx, &weights, kernels.gemm)?;
-        Ok(GpuClip { weights, bufs, kernels })
+        let paths = ClipPaths::new(&weights.config);
+        let bufs = upload_clip(ctx, &weights, &paths, kernels.gemm)?;
+        Ok(GpuClip { weights, paths, bufs, kernels })
     }
 
     pub fn kernels(&self) -> &NnKernels {
@@ -203,13 +182,12 @@ impl GpuClip {
     fn encoder(
         &self,
         bl: &mut Builder,
-        tower: &str,
+        tower: &TowerPaths,
         x: wgpu::Buffer,
         batch: usize,
         seq: usize,
         d: usize,
         ff: usize,
-        layers: usize,
         heads: usize,
         act: Act,
         eps: f64,
@@ -244,23 +222,23 @@ impl GpuClip {
         let pooled_shape = AttnRows { rows: batch, seq: 1, ..shape };
         let pool = pool.filter(|_| !causal && bl.attention_rows_fit(&pooled_shape));
         let mlp = Mlp { d, ff, act, eps };
-        for l in 0..layers {
-            let p = format!("{tower}.encoder.layers.{l}");
-            bl.layer_norm_rows_into(&format!("{p}.layer_norm1"), &h, rows, d, eps, &normed);
-            let name = format!("{p}.self_attn.qkv_proj");
-            bl.linear(&name, &normed, rows, 1, [d, 0, 1], d, 3 * d, &qkv, [3 * d, 0, 1], 0, EPI_BIAS, None);
+        let layers = tower.layers.len();
+        for (l, lp) in tower.layers.iter().enumerate() {
+            let p = &lp.path;
+            bl.layer_norm_rows_into(&lp.layer_norm1, &h, rows, d, eps, &normed);
+            bl.linear(&lp.qkv_proj, &normed, rows, 1, [d, 0, 1], d, 3 * d, &qkv, [3 * d, 0, 1], 0, EPI_BIAS, None);
             if let (Some(idx), true) = (pool, l + 1 == layers) {
                 let qp = bl.scratch("pooled qkv", batch * 3 * d);
                 gather_rows(bl, &self.kernels, "pooled qkv", &qkv, idx, batch, 3 * d, &qp);
                 let hp = bl.scratch("pooled hidden", batch * d);
                 gather_rows(bl, &self.kernels, "pooled hidden", &h, idx, batch, d, &hp);
                 let ap = bl.scratch("pooled attn", batch * d);
-                let fits = bl.attention_rows(&p, &pooled_shape, &qp, &qkv, &ap);
+                let fits = bl.attention_rows(p, &pooled_shape, &qp, &qkv, &ap);
                 assert!(fits, "attention_rows_fit was checked above");
-                mlp.record(bl, &p, &ap, &hp, batch, [&mid, &normed, &f]);
+                mlp.record(bl, lp, &ap, &hp, batch, [&mid, &normed, &f]);
                 return (hp, true);
             }
-            if !bl.attention_rows(&p, &shape, &qkv, &qkv, &a) {
+            if !bl.attention_rows(p, &shape, &qkv, &qkv, &a) {
                 let params = MhaParams {
                     rows: u(rows),
                     l: u(seq),
@@ -275,16 +253,45 @@ impl GpuClip {
                     ctx,
                     &self.kernels,
                     Kernel::Mha,
-                    &p,
+                    p,
                     params,
                     slots,
                     &a,
                     [rows.div_ceil(crate::gpu::shaders::consts::nn_mha::ROWS as usize) as u32, heads as u32, 1],
                 );
             }
-            mlp.record(bl, &p, &a, &h, rows, [&mid, &normed, &f]);
+            mlp.record(bl, lp, &a, &h, rows, [&mid, &normed, &f]);
         }
         (h, false)
+    }
+
+    /// The token embeddings (B L, D) of `tower` (nn_embed in `mode`): its table (the class
+    /// embedding, or the token table indexed by `src`) plus its position embeddings.
+    fn embeddings(
+        &self,
+        bl: &mut Builder,
+        tower: &TowerPaths,
+        src: &wgpu::Buffer,
+        mode: u32,
+        seq: usize,
+        d: usize,
+    ) -> wgpu::Buffer {
+        let batch = bl.batch;
+        let x = bl.scratch("embeddings", batch * seq * d);
+        let params = EmbedParams { batch: u(batch), l: u(seq), d: u(d), mode };
+        let slots = Slots::embed(src, &self.bufs[&tower.table], &self.bufs[&tower.position_embedding]);
+        let groups = [Kernel::Embed.groups(batch * seq * d), 1, 1];
+        bl.graph.push(
+            bl.ctx,
+            &self.kernels,
+            Kernel::Embed,
+            &format!("{} embeddings", tower.path),
+            params,
+            slots,
+            &x,
+            groups,
+        );
+        x
     }
 
     /// The vision tower for `batch` images of (C, S, S), CLIP-normalised pixels.
@@ -299,7 +306,7 @@ impl GpuClip {
         let patches = bl.scratch("patches", batch * np * d);
         let g =
             Im2colParams { mode: IM2COL_PATCHES, patch_c: u(c), patch_s: u(s), patch_p: u(p), ..Default::default() };
-        let pw = self.bufs.get("vision_model.embeddings.patch_embedding.weight").expect("checked at load");
+        let pw = self.bufs.get(self.paths.patch_embedding).expect("checked at load");
         bl.direct_with(
             "patch_embedding",
             g,
@@ -317,55 +324,27 @@ impl GpuClip {
             None,
             &patches,
         );
-        let x = bl.scratch("embeddings", batch * seq * d);
-        let params = EmbedParams { batch: u(batch), l: u(seq), d: u(d), mode: EMBED_VISION };
-        let slots = Slots {
-            src: Some(&patches),
-            wt: Some(&self.bufs["vision_model.embeddings.class_embedding"]),
-            bias: Some(&self.bufs["vision_model.embeddings.position_embedding.weight"]),
-            ..Default::default()
-        };
-        let n = batch * seq * d;
-        bl.graph.push(
-            ctx,
-            &self.kernels,
-            Kernel::Embed,
-            "vision embeddings",
-            params,
-            slots,
-            &x,
-            [Kernel::Embed.groups(n), 1, 1],
-        );
+        let x = self.embeddings(&mut bl, &self.paths.vision, &patches, EMBED_VISION, seq, d);
         let eps = v.layer_norm_eps;
-        let h = bl.layer_norm_rows("vision_model.pre_layrnorm", &x, batch * seq, d, eps);
+        let h = bl.layer_norm_rows(self.paths.pre_layrnorm, &x, batch * seq, d, eps);
         // the class token of each image
         let idx: Vec<f32> = (0..batch).map(|b| (b * seq) as f32).collect();
         let pool_idx = upload(ctx, "pool idx", &idx);
         let (h, pooled) = self.encoder(
             &mut bl,
-            "vision_model",
+            &self.paths.vision,
             h,
             batch,
             seq,
             d,
             v.intermediate_size,
-            v.num_hidden_layers,
             v.num_attention_heads,
             v.hidden_act,
             eps,
             false,
             Some(&pool_idx),
         );
-        let out = self.pool_project(
-            &mut bl,
-            &h,
-            (!pooled).then_some(&pool_idx),
-            batch,
-            d,
-            "vision_model.post_layernorm",
-            "visual_projection",
-            eps,
-        );
+        let out = self.pool_project(&mut bl, &h, (!pooled).then_some(&pool_idx), batch, d, &self.paths.vision, eps);
         let scratch_bytes = bl.scratch_bytes();
         Ok(Tower {
             graph: bl.graph,
@@ -392,36 +371,17 @@ impl GpuClip {
         let mut bl = Builder::new(ctx, &self.kernels, &self.bufs, batch);
         let d = t.hidden_size;
         let ids = bl.scratch("token ids", batch * seq);
-        let x = bl.scratch("embeddings", batch * seq * d);
-        let params = EmbedParams { batch: u(batch), l: u(seq), d: u(d), mode: EMBED_TEXT };
-        let slots = Slots {
-            src: Some(&ids),
-            wt: Some(&self.bufs["text_model.embeddings.token_embedding.weight"]),
-            bias: Some(&self.bufs["text_model.embeddings.position_embedding.weight"]),
-            ..Default::default()
-        };
-        let n = batch * seq * d;
-        bl.graph.push(
-            ctx,
-            &self.kernels,
-            Kernel::Embed,
-            "text embeddings",
-            params,
-            slots,
-            &x,
-            [Kernel::Embed.groups(n), 1, 1],
-        );
+        let x = self.embeddings(&mut bl, &self.paths.text, &ids, EMBED_TEXT, seq, d);
         let eps = t.layer_norm_eps;
         // causal: the end token's row depends on its position, so every row runs to the end
         let (h, _) = self.encoder(
             &mut bl,
-            "text_model",
+            &self.paths.text,
             x,
             batch,
             seq,
             d,
             t.intermediate_size,
-            t.num_hidden_layers,
             t.num_attention_heads,
             t.hidden_act,
             eps,
@@ -429,16 +389,7 @@ impl GpuClip {
             None,
         );
         let pool_idx = bl.scratch("pool idx", batch);
-        let out = self.pool_project(
-            &mut bl,
-            &h,
-            Some(&pool_idx),
-            batch,
-            d,
-            "text_model.final_layer_norm",
-            "text_projection",
-            eps,
-        );
+        let out = self.pool_project(&mut bl, &h, Some(&pool_idx), batch, d, &self.paths.text, eps);
         let scratch_bytes = bl.scratch_bytes();
         Ok(Tower { graph: bl.graph, input: ids, pool_idx, out, batch, seq, scratch_bytes, pooled_last_layer: false })
     }
@@ -453,8 +404,7 @@ impl GpuClip {
         idx: Option<&wgpu::Buffer>,
         batch: usize,
         d: usize,
-        norm: &str,
-        proj: &str,
+        tower: &TowerPaths,
         eps: f64,
     ) -> wgpu::Buffer {
         let gathered;
@@ -466,10 +416,10 @@ impl GpuClip {
             }
             None => h,
         };
-        let normed = bl.layer_norm_rows(norm, pooled, batch, d, eps);
+        let normed = bl.layer_norm_rows(&tower.final_norm, pooled, batch, d, eps);
         let pd = self.weights.config.projection_dim;
         let out = bl.scratch("embedding", batch * pd);
-        bl.linear(proj, &normed, batch, 1, [d, 0, 1], d, pd, &out, [pd, 0, 1], 0, 0, None);
+        bl.linear(tower.projection, &normed, batch, 1, [d, 0, 1], d, pd, &out, [pd, 0, 1], 0, 0, None);
         out
     }
 
@@ -489,7 +439,7 @@ impl GpuClip {
         let mut g = Graph::new(ctx);
         let params =
             CropsParams { batch: u(tower.batch), h: u(h), w: u(w), win: u(win), s: u(s), ..Default::default() };
-        let slots = Slots { src: Some(image), wt: Some(origins), ..Default::default() };
+        let slots = Slots::crops(image, origins);
         g.push(
             ctx,
             &self.kernels,

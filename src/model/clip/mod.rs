@@ -4,8 +4,10 @@
 pub mod candle;
 mod config;
 pub mod gpu;
+mod paths;
 mod tokenizer;
 
 pub use config::*;
 pub use gpu::GpuClip;
+pub use paths::{ClipPaths, LayerPaths, TowerPaths};
 pub use tokenizer::{pooled_position, ClipTokenizer};

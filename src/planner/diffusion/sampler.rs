@@ -33,6 +33,29 @@ pub struct SampleOpts {
     pub sensor: Sensor,
 }
 
+impl SampleOpts {
+    /// Checks the settings; an error names the value (`guidance_every`).
+    pub fn validate(&self) -> Result<()> {
+        if self.horizon == 0 || self.horizon % 8 != 0 {
+            return Err(Error::invalid("horizon", format!("{} is not a positive multiple of 8", self.horizon)));
+        }
+        if self.guidance_every == 0 {
+            return Err(Error::invalid("guidance_every", "must be at least 1"));
+        }
+        let eta = match self.sampler {
+            Sampler::Ddim { steps: 0, .. } => return Err(Error::invalid("steps", "must be at least 1")),
+            Sampler::Ddim { eta, .. } => eta,
+            Sampler::Ddpm => 0.0,
+        };
+        for (what, v) in [("guidance_scale", self.guidance_scale), ("smooth_scale", self.smooth_scale), ("eta", eta)] {
+            if !v.is_finite() || v < 0.0 {
+                return Err(Error::invalid(what, format!("{v} is not a non-negative number")));
+            }
+        }
+        Ok(())
+    }
+}
+
 impl Default for SampleOpts {
     fn default() -> Self {
         SampleOpts {
