@@ -32,7 +32,7 @@ fn scores(q: ptr<function, array<vec4<f32>, 64>>, ko: u32, chunks: u32) -> vec4<
 
 // Small workgroups: there are only about (rows / 4) heads invocations, and they should
 // spread over every core.
-// invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
+// invocations per workgroup (the host sizes its grids by it: Kernel::groups in src/kernels/nn/mod.rs)
 const WG: u32 = 16u;
 
 @compute @workgroup_size(WG)

@@ -31,7 +31,7 @@ fn visible(s: vec4<f32>, j: u32, n: u32, pos: vec4<u32>, causal: bool) -> vec4<f
     return select(s, vec4<f32>(-3.4e38), hidden | vec4<bool>(j >= n));
 }
 
-// invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
+// invocations per workgroup (the host sizes its grids by it: Kernel::groups in src/kernels/nn/mod.rs)
 const WG: u32 = 16u;
 
 @compute @workgroup_size(WG)

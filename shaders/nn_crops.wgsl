@@ -36,7 +36,7 @@ fn cubic(x: f32) -> f32 {
     return 0.0;
 }
 
-// invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
+// invocations per workgroup (the host sizes its grids by it: Kernel::groups in src/kernels/nn/mod.rs)
 const WG: u32 = 64u;
 
 @compute @workgroup_size(WG)

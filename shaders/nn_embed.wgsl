@@ -21,7 +21,7 @@ struct EmbedParams {
 
 @group(0) @binding(0) var<uniform> prm: EmbedParams;
 
-// invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
+// invocations per workgroup (the host sizes its grids by it: Kernel::groups in src/kernels/nn/mod.rs)
 const WG: u32 = 64u;
 
 @compute @workgroup_size(WG)

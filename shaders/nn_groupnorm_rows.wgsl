@@ -7,7 +7,7 @@
 #import nn_bindings
 #import groupnorm_out
 
-// invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
+// invocations per workgroup (the host sizes its grids by it: Kernel::groups in src/kernels/nn/mod.rs)
 const WG: u32 = 8u;
 
 @compute @workgroup_size(WG)

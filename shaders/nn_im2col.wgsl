@@ -39,7 +39,7 @@ fn conv1d_at(ci: u32, j: u32, b: u32, t: u32) -> f32 {
     return src2[(b * c2 + ci - c1) * tin + u32(tt)];
 }
 
-// invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
+// invocations per workgroup (the host sizes its grids by it: Kernel::groups in src/kernels/nn/mod.rs)
 const WG: u32 = 64u;
 
 @compute @workgroup_size(WG)

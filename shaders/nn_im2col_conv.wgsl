@@ -106,7 +106,7 @@ fn taps_apart(first: bool, rows: vec4<u32>, t0: vec4<i32>, ok: vec4<bool>, tin: 
     }
 }
 
-// invocations per workgroup (the host sizes its grids by it: Kernel::groups in nn.rs)
+// invocations per workgroup (the host sizes its grids by it: Kernel::groups in src/kernels/nn/mod.rs)
 const WG: u32 = 64u;
 
 @compute @workgroup_size(WG)

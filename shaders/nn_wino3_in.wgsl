@@ -1,5 +1,5 @@
 // Winograd F(3, 5) input transform: 7 points of 7 inputs a tile (common/wino_in.wgsl has the
-// layout, parameters and grid; src/kernels/winograd.rs is the CPU twin).
+// layout, parameters and grid; src/kernels/nn/winograd.rs is the CPU twin).
 #import wino_in
 
 // outputs a tile

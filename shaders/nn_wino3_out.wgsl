@@ -1,5 +1,5 @@
 // Winograd F(3, 5) output transform: 3 outputs a tile from 7 products (common/wino_out.wgsl
-// has the layout, parameters and grid; src/kernels/winograd.rs is the CPU twin).
+// has the layout, parameters and grid; src/kernels/nn/winograd.rs is the CPU twin).
 #import wino_out
 
 // outputs a tile and points of the transform

@@ -1,5 +1,5 @@
 // Winograd F(4, 5) output transform: 4 outputs a tile from 8 products (common/wino_out.wgsl
-// has the layout, parameters and grid; src/kernels/winograd.rs is the CPU twin).
+// has the layout, parameters and grid; src/kernels/nn/winograd.rs is the CPU twin).
 #import wino_out
 
 // outputs a tile and points of the transform

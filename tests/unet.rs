@@ -213,7 +213,7 @@ mod layers {
         check(&s, "conv_transpose1d k4 stride 2, T = 9", &yu9.buf, &want_u9);
     }
 
-    /// nn_wino_in and nn_wino_out against their CPU twins (src/kernels/winograd.rs) on fresh
+    /// nn_wino_in and nn_wino_out against their CPU twins (src/kernels/nn/winograd.rs) on fresh
     /// random inputs, at lengths with partial tiles and quads of tile columns that straddle
     /// batch elements or run past the last column, with and without a second input; and the
     /// block convolution they make, through conv1d, against candle at short lengths.

@@ -1,5 +1,5 @@
 // Invocations numbered over a 2-D grid of workgroups, (wg.y nwg.x + wg.x) WG + local index, so
-// a kernel can take more than the 65535 workgroups of one dimension (Kernel::grid in nn.rs).
+// a kernel can take more than the 65535 workgroups of one dimension (Kernel::grid in src/kernels/nn/mod.rs).
 
 // invocations per workgroup (the host sizes its grids by it)
 const WG: u32 = 64u;

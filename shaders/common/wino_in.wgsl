@@ -1,5 +1,5 @@
 // The shared part of the Winograd input transforms nn_wino_in (F(4, 5)) and nn_wino3_in
-// (F(3, 5)); src/kernels/winograd.rs is their CPU twin. For input channel ci and the four tile
+// (F(3, 5)); src/kernels/nn/winograd.rs is their CPU twin. For input channel ci and the four tile
 // columns n = 4 q .. 4 q + 3 (n = b tiles + tile), the including shader's transform writes the
 // points V_p = B^T d of each column's inputs d_j = x[b, ci, MT tile - 2 + j] (0 outside 0..T),
 // one vec4 of four columns per point, into the B operand of point p's GEMM: one panel matrix

@@ -1,5 +1,5 @@
 // The shared part of the Winograd output transforms nn_wino_out (F(4, 5)) and nn_wino3_out
-// (F(3, 5)); src/kernels/winograd.rs is their CPU twin. For output channel o and the four tile
+// (F(3, 5)); src/kernels/nn/winograd.rs is their CPU twin. For output channel o and the four tile
 // columns n = 4 q .. 4 q + 3 (n = b tiles + tile), the GEMM products P_p = prod[(o POINTS + p)
 // quads + q] (a vec4 of the four columns each) give y[b, o, MT tile + i] = (A^T P)_i (+ bias[o])
 // (+ res at the same index) for the i with MT tile + i < T, in the including shader's

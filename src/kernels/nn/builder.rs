@@ -222,7 +222,7 @@ impl<'a> Builder<'a> {
     }
 
     /// The block convolution (Conv1d K 5, stride 1, pad 2) of concat(x, x2) by Winograd
-    /// F(m, 5) with `tile` (src/kernels/winograd.rs): nn_wino_in / nn_wino3_in transforms the
+    /// F(m, 5) with `tile` (src/kernels/nn/winograd.rs): nn_wino_in / nn_wino3_in transforms the
     /// input tiles into the B operands of the points, one GEMM batched over them multiplies
     /// each by its transformed filter `{weight}#wino4` / `#wino3` (uploaded by
     /// [`upload_weights`]), and nn_wino_out / nn_wino3_out folds the products into the outputs of

@@ -220,7 +220,7 @@ impl crate::gpu::KernelSet for NnKernels {
 }
 
 /// Which block convolutions (Conv1d K 5, stride 1, pad 2) the direct path runs by Winograd
-/// (src/kernels/winograd.rs): `Auto` those where it does less GEMM work than im2col, by the
+/// (src/kernels/nn/winograd.rs): `Auto` those where it does less GEMM work than im2col, by the
 /// tile that fills panels best ([`winograd::choose`]; not at small batches of short
 /// sequences); `Always` all, by the best tile; `Never` none; `F4` / `F3` all, by that tile
 /// (tests run each). The CLI's `DIFFIPPO_WINOGRAD=auto|always|never|f4|f3` overrides the choice.
