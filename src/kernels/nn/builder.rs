@@ -313,6 +313,16 @@ impl<'a> Builder<'a> {
         self.graph.push(self.ctx, self.kernels, kernel, p, params, slots, &out.buf, kernel.grid(cout * quads));
     }
 
+    /// The slots of layer `p` on `x`: its scale and shift tensors `p.{names[0]}`, `p.{names[1]}`
+    /// as weight and bias.
+    fn layer<'s>(&self, p: &str, x: &'s wgpu::Buffer, names: [&str; 2]) -> Slots<'s>
+    where
+        'a: 's,
+    {
+        let wt = Some(self.wb(&format!("{p}.{}", names[0])));
+        Slots { src: Some(x), wt, bias: Some(self.wb(&format!("{p}.{}", names[1]))), ..Default::default() }
+    }
+
     fn wb(&self, name: &str) -> &'a wgpu::Buffer {
         let w: &'a HashMap<String, wgpu::Buffer> = self.w;
         w.get(name).unwrap_or_else(|| panic!("no GPU tensor {name} (weights are checked at load)"))
@@ -475,12 +485,10 @@ impl<'a> Builder<'a> {
         }
         params.flags = flags;
         let slots = Slots {
-            src: Some(&x.buf),
             src2: cond.map(|c| &c.0.buf),
-            wt: Some(self.wb(&format!("{p}.weight"))),
-            bias: Some(self.wb(&format!("{p}.bias"))),
             res: res.map(|a| &a.buf),
             extra: cond.map(|c| &c.0.buf),
+            ..self.layer(p, &x.buf, ["weight", "bias"])
         };
         // CPU adapters: the barrier-free kernel, where its loops stay under llvmpipe's cap
         let n = x.c / groups * x.t;
@@ -513,12 +521,7 @@ impl<'a> Builder<'a> {
         out: &wgpu::Buffer,
     ) {
         let params = LayerNormParams { batch: u(rows), c: u(d), t: u(1), eps: eps as f32 };
-        let slots = Slots {
-            src: Some(x),
-            wt: Some(self.wb(&format!("{p}.weight"))),
-            bias: Some(self.wb(&format!("{p}.bias"))),
-            ..Default::default()
-        };
+        let slots = self.layer(p, x, ["weight", "bias"]);
         self.graph.push(
             self.ctx,
             self.kernels,
@@ -535,12 +538,7 @@ impl<'a> Builder<'a> {
     pub fn layer_norm(&mut self, p: &str, x: &Act) -> Act {
         let out = self.act(p, x.c, x.t);
         let params = LayerNormParams { batch: u(self.batch), c: u(x.c), t: u(x.t), eps: 1e-5 };
-        let slots = Slots {
-            src: Some(&x.buf),
-            wt: Some(self.wb(&format!("{p}.g"))),
-            bias: Some(self.wb(&format!("{p}.b"))),
-            ..Default::default()
-        };
+        let slots = self.layer(p, &x.buf, ["g", "b"]);
         let n = self.batch * x.t;
         self.graph.push(
             self.ctx,
@@ -704,12 +702,7 @@ impl<'a> Builder<'a> {
             wo: u(wo),
             ..Default::default()
         };
-        let slots = Slots {
-            src: Some(x),
-            wt: Some(self.wb(&format!("{p}.weight"))),
-            bias: Some(self.wb(&format!("{p}.bias"))),
-            ..Default::default()
-        };
+        let slots = self.layer(p, x, ["weight", "bias"]);
         self.graph.push(
             self.ctx,
             self.kernels,
