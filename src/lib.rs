@@ -25,6 +25,7 @@ pub mod render;
 pub mod seeds;
 pub mod sensor;
 pub mod sim;
+pub mod train;
 pub mod trajectory;
 pub mod world;
 

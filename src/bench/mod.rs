@@ -38,6 +38,93 @@ pub enum BenchCommand {
     /// One linear layer (the network kernels' GEMM path on this adapter) against candle's CPU
     /// matmul of the same shape, best of --repeats each, with the largest difference.
     Gemm(GemmBenchArgs),
+    /// One training step (noise and smoothness losses, backward, AdamW) of the diffusion
+    /// network in candle on the CPU: ms per sample.
+    Train(TrainBenchArgs),
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct TrainBenchArgs {
+    /// Samples per step.
+    #[arg(long, default_value_t = 16)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 144)]
+    pub horizon: usize,
+    /// Belief map size (square).
+    #[arg(long, default_value_t = 256)]
+    pub size: usize,
+    /// Timed steps (after one untimed); the median is reported.
+    #[arg(long, default_value_t = 3)]
+    pub steps: usize,
+    /// Use the small test configuration instead of the authors' network (smoke runs).
+    #[arg(long)]
+    pub tiny: bool,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainBenchReport {
+    pub device: String,
+    pub cpu_threads: usize,
+    pub n_params: usize,
+    pub batch: usize,
+    pub horizon: usize,
+    pub size: usize,
+    pub step_ms: f64,
+    pub ms_per_sample: f64,
+    pub samples_per_s: f64,
+    pub final_loss: f64,
+}
+
+/// Training steps of the diffusion network on random smooth trajectories and beliefs.
+pub fn train_bench(a: &TrainBenchArgs) -> Result<TrainBenchReport> {
+    use crate::model::unet::{UnetConfig, Weights};
+    use crate::train::{Batch, Trainer};
+    if a.batch == 0 || a.horizon < 8 || a.horizon % 8 != 0 || a.size < 16 || a.steps == 0 {
+        return Err(Error::invalid(
+            "bench train",
+            "need --batch >= 1, --horizon a multiple of 8, --size >= 16, --steps >= 1",
+        ));
+    }
+    let cfg = if a.tiny { UnetConfig::tiny() } else { UnetConfig::default() };
+    let weights = Weights::random(&cfg, 0)?;
+    let dev = candle_core::Device::Cpu;
+    let mut tr = Trainer::new(&weights, 1e-4, 0, &dev)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let (b, t, n) = (a.batch, a.horizon, a.size);
+    let mut x0 = Vec::with_capacity(b * t * 4);
+    for _ in 0..b {
+        let (x, y, th) =
+            (rng.random_range(-0.4f32..0.4), rng.random_range(-0.4f32..0.4), rng.random_range(0.0f32..6.3));
+        for s in 0..t {
+            let d = s as f32 * 0.5 / t as f32;
+            x0.extend([x + d * th.cos(), y + d * th.sin(), th.sin(), th.cos()]);
+        }
+    }
+    let belief: Vec<f32> = (0..b).flat_map(|i| synthetic::gaussians(n, n, 4, i as u64).data).collect();
+    let batch = Batch::new(&x0, &belief, b, t, n, n, &dev)?;
+    tr.step(&batch)?; // warm-up
+    let mut times = Vec::new();
+    let mut last = 0.0;
+    for _ in 0..a.steps {
+        let t0 = Instant::now();
+        last = tr.step(&batch)?.total;
+        times.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    let step_ms = median(&times);
+    Ok(TrainBenchReport {
+        device: "candle CPU".into(),
+        cpu_threads: rayon::current_num_threads(),
+        n_params: weights.n_params(),
+        batch: b,
+        horizon: t,
+        size: n,
+        step_ms,
+        ms_per_sample: step_ms / b as f64,
+        samples_per_s: b as f64 * 1e3 / step_ms,
+        final_loss: last,
+    })
 }
 
 #[derive(Args, Debug, Clone)]
@@ -1104,6 +1191,23 @@ pub fn run(gpu: &LazyEngine, cmd: &BenchCommand) -> Result<()> {
                     r.max_rel_diff
                 );
             }
+            Ok(())
+        }
+        BenchCommand::Train(a) => {
+            let r = train_bench(a)?;
+            if a.json {
+                return json_out(&r);
+            }
+            println!(
+                "{} on {} threads, {} parameters, batch {}, T = {}, beliefs {}^2, median of {} steps",
+                r.device, r.cpu_threads, r.n_params, r.batch, r.horizon, r.size, a.steps
+            );
+            println!("| step | per sample | samples/s | loss |");
+            println!("|---:|---:|---:|---:|");
+            println!(
+                "| {:.0} ms | {:.1} ms | {:.2} | {:.4} |",
+                r.step_ms, r.ms_per_sample, r.samples_per_s, r.final_loss
+            );
             Ok(())
         }
         BenchCommand::World(a) => {

@@ -543,12 +543,12 @@ impl CandleUnet {
         &self.dev
     }
 
-    /// The context `emb` (B, time_dim) for step `k` and belief embedding (B, belief_dim).
-    pub fn context(&self, k: f32, belief_emb: &Tensor) -> R<Tensor> {
-        let b = belief_emb.dims()[0];
+    /// The context `emb` (B, time_dim) for the steps `ks` (one per row) and belief embedding
+    /// (B, belief_dim).
+    pub fn context(&self, ks: &[f32], belief_emb: &Tensor) -> R<Tensor> {
         let td = self.config.time_dim;
-        let te =
-            Tensor::from_vec(sinusoidal(k, td), (1, td), &self.dev)?.to_dtype(belief_emb.dtype())?.repeat((b, 1))?;
+        let te: Vec<f32> = ks.iter().flat_map(|&k| sinusoidal(k, td)).collect();
+        let te = Tensor::from_vec(te, (ks.len(), td), &self.dev)?.to_dtype(belief_emb.dtype())?;
         let temb = self.time_mlp.1.forward(&mish(&self.time_mlp.0.forward(&te)?)?)?;
         self.context_proj.forward(&Tensor::cat(&[&temb, belief_emb], 1)?)
     }
@@ -556,7 +556,12 @@ impl CandleUnet {
     /// Predicted noise (B, T, 4) for samples x (B, T, 4) at step k, given the belief
     /// embedding (B, belief_dim) and tokens (B, N, mid) from the encoders.
     pub fn forward_encoded(&self, x: &Tensor, k: f32, belief_emb: &Tensor, tokens: &Tensor) -> R<Tensor> {
-        let emb = self.context(k, belief_emb)?;
+        self.forward_steps(x, &vec![k; x.dims()[0]], belief_emb, tokens)
+    }
+
+    /// [`Self::forward_encoded`] with each sample at its own step `ks[b]` (training).
+    pub fn forward_steps(&self, x: &Tensor, ks: &[f32], belief_emb: &Tensor, tokens: &Tensor) -> R<Tensor> {
+        let emb = self.context(ks, belief_emb)?;
         let mut h = x.transpose(1, 2)?.contiguous()?;
         let mut skips = Vec::new();
         for d in &self.downs {
