@@ -93,8 +93,9 @@ pub struct Diffusion {
     pub sample: SampleOpts,
 }
 
-/// The team planner `name`: classical planners decoupled agent by agent (refined on
-/// `refine_gpu` where given), the diffusion planner as one batch on `engine`. `resample`
+/// The team planner `name`: classical planners decoupled agent by agent with `sensor`
+/// (refined on `refine_gpu` where given), the diffusion planner as one batch on `engine` with
+/// the sensor of `diffusion.sample`. `resample`
 /// respaces diffusion outputs as the benchmark scores classical plans.
 pub fn team_planner(
     name: PlannerName,
@@ -108,8 +109,7 @@ pub fn team_planner(
 ) -> Result<Box<dyn TeamPlanner>> {
     if name == PlannerName::Diffusion {
         let d = diffusion.ok_or_else(|| Error::invalid("weights", "the diffusion planner needs network weights"))?;
-        let sample = SampleOpts { sensor, ..d.sample.clone() };
-        return Ok(Box::new(DiffusionPlanner::new(engine.get()?, d.weights.clone(), sample, resample)));
+        return Ok(Box::new(DiffusionPlanner::new(engine.get()?, d.weights.clone(), d.sample.clone(), resample)));
     }
     Ok(Box::new(Decoupled {
         planner: classical.planner(name)?,

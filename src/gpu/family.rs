@@ -7,6 +7,12 @@ use bytemuck::Pod;
 
 use super::{compile, storage_buffer, uniform_buffer, GpuContext};
 
+/// Workgroups of `wg` invocations for a 1-D grid of `invocations` (a count the caller has
+/// checked against the adapter's limits).
+pub fn workgroups(invocations: usize, wg: u32) -> u32 {
+    u32::try_from(invocations.div_ceil(wg as usize)).expect("workgroup count fits u32")
+}
+
 /// The layout and pipelines of one family.
 pub struct Family {
     pub layout: wgpu::BindGroupLayout,

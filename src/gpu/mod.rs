@@ -10,7 +10,7 @@ pub use context::{
     adapter_report, compile, default_llvmpipe_threads, AdapterReport, GpuContext, ADAPTER_ENV, LLVMPIPE_THREADS_ENV,
 };
 pub use engine::{Engine, KernelSet, LazyEngine};
-pub use family::{Dispatch, Family};
+pub use family::{workgroups, Dispatch, Family};
 
 /// Every composed shader (build.rs output), by kernel name.
 pub mod shaders {

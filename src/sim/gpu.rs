@@ -6,7 +6,7 @@ use super::path::PathRef;
 use super::{Airframe, Setpoint, State};
 use crate::error::{Error, Result};
 use crate::gpu::shaders::consts::sim_step::{SIM_FIXED, SIM_PATHS, WG};
-use crate::gpu::{read_buffer, storage_buffer, upload, Dispatch, Engine, Family, GpuContext, KernelSet};
+use crate::gpu::{read_buffer, storage_buffer, upload, workgroups, Dispatch, Engine, Family, GpuContext, KernelSet};
 
 enum Goal<'a> {
     Fixed(&'a [Setpoint]),
@@ -182,7 +182,7 @@ impl GpuSim {
         let afb = upload(ctx, "airframe", &airframe_words(af));
         // A frame of `substeps` steps is cut into dispatches of at most MAX_STEPS_PER_DISPATCH:
         // llvmpipe stops any invocation's loops after 65535 iterations in all, silently.
-        let groups = [u32::try_from(n.div_ceil(WG as usize)).expect("drones fit one binding"), 1, 1];
+        let groups = [workgroups(n, WG), 1, 1];
         let dispatches = dispatch_chunks(substeps)
             .into_iter()
             .map(|steps| {

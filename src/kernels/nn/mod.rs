@@ -110,7 +110,7 @@ impl Kernel {
             Kernel::SimStep => c::sim_step::WG,
             _ => panic!("{self:?} is not dispatched over a 1-D grid of invocations"),
         };
-        u32::try_from(invocations.div_ceil(wg as usize)).expect("workgroup count fits u32")
+        crate::gpu::workgroups(invocations, wg)
     }
 
     /// Workgroups of a kernel that numbers its invocations (wg.y nwg.x + wg.x) WG + local

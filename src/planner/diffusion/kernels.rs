@@ -7,7 +7,7 @@ use super::schedule::StepCoefs;
 use crate::error::Result;
 use crate::gpu::shaders::consts::diff_bindings::{DIFF_GUIDANCE, DIFF_INPAINT, DIFF_NOISE, DIFF_SMOOTH};
 use crate::gpu::shaders::consts::{diff_init, diff_poses, diff_step};
-use crate::gpu::{download, scratch, upload, Dispatch, Family, GpuContext, KernelSet};
+use crate::gpu::{download, scratch, upload, workgroups, Dispatch, Family, GpuContext, KernelSet};
 
 /// The kernels of the family, in the order of their pipelines.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -24,8 +24,8 @@ impl DiffKernel {
             DiffKernel::Init => diff_init::WG,
             DiffKernel::Poses => diff_poses::WG,
             DiffKernel::Step => diff_step::WG,
-        } as usize;
-        [u32::try_from(n.div_ceil(wg)).expect("workgroup count fits u32"), 1, 1]
+        };
+        [workgroups(n, wg), 1, 1]
     }
 }
 
