@@ -147,6 +147,8 @@ pub struct Expert {
     pub poses: usize,
     pub budget: f64,
     pub sensor: crate::sensor::Sensor,
+    /// The whole path's cap and refinement (refined on the CPU twin: maps run in parallel).
+    pub team: crate::planner::TeamOpts,
 }
 
 #[derive(Debug, Clone)]
@@ -251,8 +253,16 @@ pub fn write_with(spec: &DatasetSpec, expert: Option<&Expert>, progress: &(dyn F
                     crate::trajectory::TrajectorySet::read_csv(&full)?
                 } else {
                     let start = crate::planner::random_starts(b.height, b.width, 1, seed);
-                    let planned =
-                        crate::planner::plan_team(x.planner.as_ref(), &b, &start, x.budget, 1.0, x.sensor, seed)?;
+                    let planned = crate::planner::plan_team_with(
+                        x.planner.as_ref(),
+                        &b,
+                        &start,
+                        x.budget,
+                        1.0,
+                        x.sensor,
+                        seed,
+                        &x.team,
+                    )?;
                     let mut t = planned;
                     for tr in &mut t.trajectories {
                         tr.poses = crate::planner::resample_count(&tr.poses, x.poses);

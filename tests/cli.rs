@@ -214,11 +214,11 @@ fn llvmpipe_gets_two_threads_a_cpu_unless_lp_num_threads_is_set() {
 #[test]
 fn bench_train_reports_a_step_and_refuses_bad_sizes() {
     let o =
-        run(&["bench", "train", "--tiny", "--batch", "2", "--horizon", "16", "--size", "32", "--steps", "2", "--json"]);
+        run(&["bench", "train", "--config", "tiny", "--batch", "2", "--horizon", "16", "--size", "32", "--steps", "2", "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(j["batch"], 2);
     assert!(j["ms_per_sample"].as_f64().unwrap() > 0.0 && j["final_loss"].as_f64().unwrap().is_finite(), "{j}");
-    let o = run(&["bench", "train", "--tiny", "--horizon", "12"]);
+    let o = run(&["bench", "train", "--config", "tiny", "--horizon", "12"]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
 }

@@ -108,12 +108,15 @@ fn expert_data_is_resampled_and_resumable() {
         poses: 32,
         budget: 150.0,
         sensor: diffippo_gpu::sensor::Sensor::default(),
+        team: diffippo_gpu::planner::TeamOpts { total_budget: 120.0, ..Default::default() },
     };
     let entries = write_with(&sp, Some(&expert), &|| {}).unwrap();
     assert_eq!(sp.pending(true), 0);
     let first = d.path().join(entries[1].expert.as_ref().unwrap());
     let t = diffippo_gpu::trajectory::TrajectorySet::read_csv(&first).unwrap();
     assert_eq!(t.trajectories[0].poses.len(), 32);
+    assert!(t.trajectories[0].path_length() <= 120.0 + 1e-6, "the total budget caps the expert");
+    assert!(t.trajectories[0].path_length() > 100.0, "{}", t.trajectories[0].path_length());
     assert!((t.trajectories[0].path_length() - entries[1].expert_length.unwrap()).abs() < 1e-9);
     let steps: Vec<f64> =
         t.trajectories[0].poses.windows(2).map(|w| (w[1].x - w[0].x).hypot(w[1].y - w[0].y)).collect();

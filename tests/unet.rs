@@ -680,3 +680,108 @@ fn network_conv1d_and_its_gradient() {
     check_conv1d_gradient(2, 3, 4, 16, 1, 0, 1);
     check_conv1d_gradient(2, 8, 8, 16, 5, 2, 1);
 }
+
+/// Direct Conv2d (square kernel, zero padding) on the host, the twin of the im2col one.
+#[allow(clippy::too_many_arguments)]
+fn conv2d_direct(x: &[f64], w: &[f64], b: usize, ci: usize, h: usize, wd: usize, co: usize, k: usize, s: usize, p: usize) -> Vec<f64> {
+    let (ho, wo) = ((h + 2 * p - k) / s + 1, (wd + 2 * p - k) / s + 1);
+    let mut out = vec![0.0; b * co * ho * wo];
+    for n in 0..b {
+        for o in 0..co {
+            for oy in 0..ho {
+                for ox in 0..wo {
+                    let mut acc = 0.0;
+                    for c in 0..ci {
+                        for ky in 0..k {
+                            for kx in 0..k {
+                                let (iy, ix) = ((oy * s + ky) as isize - p as isize, (ox * s + kx) as isize - p as isize);
+                                if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < wd {
+                                    acc += x[((n * ci + c) * h + iy as usize) * wd + ix as usize]
+                                        * w[((o * ci + c) * k + ky) * k + kx];
+                                }
+                            }
+                        }
+                    }
+                    out[((n * co + o) * ho + oy) * wo + ox] = acc;
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The im2col op of the trainable network: Conv2d and Conv1d equal direct convolutions, and
+/// the gradients of input and kernel (the op's hand-written col2im backward) match central
+/// finite differences, on fresh random inputs.
+#[test]
+fn im2col_convolutions_and_their_gradients() {
+    use candle_core::{Tensor, Var};
+    use diffippo_gpu::model::unet::im2col;
+    let dev = candle_core::Device::Cpu;
+    let mut rng = ChaCha8Rng::seed_from_u64(rand::random());
+    for &(b, ci, h, wd, co, k, s, p) in
+        &[(2usize, 3usize, 9usize, 8usize, 4usize, 3usize, 2usize, 1usize), (3, 2, 1, 17, 3, 5, 1, 2), (2, 2, 1, 16, 2, 3, 2, 1)]
+    {
+        let xv: Vec<f64> = (0..b * ci * h * wd).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let wv: Vec<f64> = (0..co * ci * k * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let one_d = h == 1;
+        let wv = if one_d { wv[..co * ci * k].to_vec() } else { wv };
+        let x = Var::from_tensor(&Tensor::from_vec(xv.clone(), (b, ci, h, wd), &dev).unwrap()).unwrap();
+        let wshape: Vec<usize> = if one_d { vec![co, ci, k] } else { vec![co, ci, k, k] };
+        let w = Var::from_tensor(&Tensor::from_vec(wv.clone(), wshape.as_slice(), &dev).unwrap()).unwrap();
+        let fwd = |x: &Tensor, w: &Tensor| -> Tensor {
+            if one_d {
+                im2col::conv1d(&x.squeeze(2).unwrap(), w, p, s).unwrap().flatten_all().unwrap()
+            } else {
+                im2col::conv2d(x, w, s, p).unwrap().flatten_all().unwrap()
+            }
+        };
+        let y: Vec<f64> = fwd(x.as_tensor(), w.as_tensor()).to_vec1().unwrap();
+        let want = if one_d {
+            let tout = (wd + 2 * p - k) / s + 1;
+            let mut out = vec![0.0; b * co * tout];
+            for n in 0..b {
+                for o in 0..co {
+                    for t in 0..tout {
+                        let mut acc = 0.0;
+                        for c in 0..ci {
+                            for kx in 0..k {
+                                let i = (t * s + kx) as isize - p as isize;
+                                if i >= 0 && (i as usize) < wd {
+                                    acc += xv[(n * ci + c) * wd + i as usize] * wv[(o * ci + c) * k + kx];
+                                }
+                            }
+                        }
+                        out[(n * co + o) * tout + t] = acc;
+                    }
+                }
+            }
+            out
+        } else {
+            conv2d_direct(&xv, &wv, b, ci, h, wd, co, k, s, p)
+        };
+        assert_eq!(y.len(), want.len());
+        for (a, e) in y.iter().zip(&want) {
+            assert!((a - e).abs() <= 1e-12 + 1e-10 * e.abs(), "forward {a} against direct {e}");
+        }
+        let r: Vec<f64> = (0..y.len()).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let rt = Tensor::from_vec(r.clone(), y.len(), &dev).unwrap();
+        let loss = |x: &Tensor, w: &Tensor| (fwd(x, w) * &rt).unwrap().sum_all().unwrap();
+        let g = loss(x.as_tensor(), w.as_tensor()).backward().unwrap();
+        for (var, vals, is_x) in [(&x, &xv, true), (&w, &wv, false)] {
+            let gv: Vec<f64> = g.get(var.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+            for _ in 0..12 {
+                let i = rng.random_range(0..vals.len());
+                let at = |d: f64| {
+                    let mut v = vals.clone();
+                    v[i] += d;
+                    let t = Tensor::from_vec(v, var.as_tensor().shape(), &dev).unwrap();
+                    let l = if is_x { loss(&t, w.as_tensor()) } else { loss(x.as_tensor(), &t) };
+                    l.to_scalar::<f64>().unwrap()
+                };
+                let fd = (at(1e-6) - at(-1e-6)) / 2e-6;
+                assert!((gv[i] - fd).abs() <= 1e-7 + 1e-6 * fd.abs(), "{} [{i}]: {} against {fd}", if is_x { "dx" } else { "dw" }, gv[i]);
+            }
+        }
+    }
+}

@@ -15,7 +15,9 @@ use crate::trajectory::TrajectorySet;
 
 /// What the report says the run was.
 pub struct About<'a> {
-    pub dataset: &'a Path,
+    pub datasets: &'a [std::path::PathBuf],
+    /// This run's share of the maps (the report and CSV say so).
+    pub shard: Option<crate::dataset::Shard>,
     pub planners: &'a [PlannerName],
     /// Per round, px.
     pub budget: f64,
@@ -46,10 +48,11 @@ pub fn benchmark(engine: Option<&Engine>, spec: &BenchmarkSpec, about: &About, o
     let scorer = engine.map_or_else(|| super::score::CPU_TWIN.to_string(), |e| e.adapter_label());
     let names: Vec<&str> = about.planners.iter().map(|p| p.name()).collect();
     let line = format!(
-        "{} maps from {}, planners {names:?}, K {:?}, budget {} px per round, spacing {} px, seed {}, sensor r_max {} \
+        "{} maps from {}{}, planners {names:?}, K {:?}, budget {} px per round, spacing {} px, seed {}, sensor r_max {} \
          fov {} deg; scored on {scorer}; {} CPU threads; wall time {:.1} s.",
         spec.maps.len(),
-        about.dataset.display(),
+        about.datasets.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", "),
+        about.shard.map_or(String::new(), |s| format!(" (shard {}/{})", s.index, s.count)),
         spec.ks,
         about.budget,
         about.spacing,
@@ -59,6 +62,32 @@ pub fn benchmark(engine: Option<&Engine>, spec: &BenchmarkSpec, about: &About, o
         rayon::current_num_threads(),
         t0.elapsed().as_secs_f64()
     );
-    write_outputs(&rows, &line, out)?;
+    let csv = match about.shard {
+        Some(s) => format!("per_map-{}-of-{}.csv", s.index, s.count),
+        None => "per_map.csv".into(),
+    };
+    write_outputs(&rows, &line, out, &csv)?;
+    Ok(report(&rows, &line))
+}
+
+/// Merges the per-map CSVs of benchmark runs (the shards of one run, or runs on different
+/// datasets) into one per_map.csv, report.md and plots in `out`; returns the report.
+pub fn merge(from: &[std::path::PathBuf], out: &Path) -> Result<String> {
+    let mut rows = crate::eval::benchmark::read_rows(from)?;
+    if rows.is_empty() {
+        return Err(Error::invalid("from", "the folders hold no benchmark rows"));
+    }
+    let before = rows.len();
+    rows.sort_by(|a, b| (&a.kind, &a.map, &a.planner, a.k).cmp(&(&b.kind, &b.map, &b.planner, b.k)));
+    rows.dedup_by(|a, b| (&a.kind, &a.map, &a.planner, a.k) == (&b.kind, &b.map, &b.planner, b.k));
+    if rows.len() != before {
+        tracing::warn!(duplicates = before - rows.len(), "the same (map, planner, K) appears in several inputs; kept one");
+    }
+    let line = format!(
+        "Merged from {}: {} rows.",
+        from.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", "),
+        rows.len()
+    );
+    write_outputs(&rows, &line, out, "per_map.csv")?;
     Ok(report(&rows, &line))
 }

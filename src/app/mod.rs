@@ -9,4 +9,5 @@ pub mod denoise;
 pub mod plan;
 pub mod score;
 pub mod simulate;
+pub mod train;
 pub mod world;

@@ -109,7 +109,9 @@ pub fn team_planner(
 ) -> Result<Box<dyn TeamPlanner>> {
     if name == PlannerName::Diffusion {
         let d = diffusion.ok_or_else(|| Error::invalid("weights", "the diffusion planner needs network weights"))?;
-        return Ok(Box::new(DiffusionPlanner::new(engine.get()?, d.weights.clone(), d.sample.clone(), resample)));
+        let p = DiffusionPlanner::new(engine.get()?, d.weights.clone(), d.sample.clone(), resample)
+            .with_total_budget(classical.total_budget)?;
+        return Ok(Box::new(p));
     }
     Ok(Box::new(Decoupled {
         planner: classical.planner(name)?,

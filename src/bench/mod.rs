@@ -56,9 +56,12 @@ pub struct TrainBenchArgs {
     /// Timed steps (after one untimed); the median is reported.
     #[arg(long, default_value_t = 3)]
     pub steps: usize,
-    /// Use the small test configuration instead of the authors' network (smoke runs).
+    /// Network size: paper (the authors'), small (the shipped planner's), tiny (smoke runs).
+    #[arg(long, value_enum, default_value_t = crate::cli::NetConfig::Paper)]
+    pub config: crate::cli::NetConfig,
+    /// Leave the coverage loss out (the network's own cost alone).
     #[arg(long)]
-    pub tiny: bool,
+    pub no_coverage: bool,
     #[arg(long)]
     pub json: bool,
 }
@@ -79,7 +82,7 @@ pub struct TrainBenchReport {
 
 /// Training steps of the diffusion network on random smooth trajectories and beliefs.
 pub fn train_bench(a: &TrainBenchArgs) -> Result<TrainBenchReport> {
-    use crate::model::unet::{UnetConfig, Weights};
+    use crate::model::unet::Weights;
     use crate::train::{Batch, Trainer};
     if a.batch == 0 || a.horizon < 8 || a.horizon % 8 != 0 || a.size < 16 || a.steps == 0 {
         return Err(Error::invalid(
@@ -87,10 +90,15 @@ pub fn train_bench(a: &TrainBenchArgs) -> Result<TrainBenchReport> {
             "need --batch >= 1, --horizon a multiple of 8, --size >= 16, --steps >= 1",
         ));
     }
-    let cfg = if a.tiny { UnetConfig::tiny() } else { UnetConfig::default() };
+    crate::train::keep_freed_memory();
+    let cfg = a.config.config(a.horizon);
     let weights = Weights::random(&cfg, 0)?;
     let dev = candle_core::Device::Cpu;
-    let mut tr = Trainer::new(&weights, 1e-4, 0, &dev)?;
+    let mut opts = crate::train::TrainOpts { lr: 1e-4, ..Default::default() };
+    if a.no_coverage {
+        opts.loss.coverage = 0.0;
+    }
+    let mut tr = Trainer::new(&weights, opts, &dev)?;
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let (b, t, n) = (a.batch, a.horizon, a.size);
     let mut x0 = Vec::with_capacity(b * t * 4);
@@ -103,7 +111,7 @@ pub fn train_bench(a: &TrainBenchArgs) -> Result<TrainBenchReport> {
         }
     }
     let belief: Vec<f32> = (0..b).flat_map(|i| synthetic::gaussians(n, n, 4, i as u64).data).collect();
-    let batch = Batch::new(&x0, &belief, b, t, n, n, &dev)?;
+    let batch = Batch::new(&cfg, &x0, &belief, b, t, n, n, &dev)?;
     tr.step(&batch)?; // warm-up
     let mut times = Vec::new();
     let mut last = 0.0;

@@ -191,6 +191,11 @@ pub fn dataset(a: &DatasetArgs) -> Result<()> {
             poses: a.expert_poses,
             budget: a.budget,
             sensor: a.sensor.sensor()?,
+            team: crate::planner::TeamOpts {
+                total_budget: classical.total_budget.unwrap_or(f64::INFINITY),
+                refine: classical.refine,
+                gpu: None,
+            },
         }),
         None => None,
     };
@@ -495,9 +500,14 @@ pub fn denoise(gpu: &LazyEngine, a: &DenoiseArgs) -> Result<()> {
 
 #[derive(Args, Debug, Clone)]
 pub struct BenchmarkArgs {
-    /// A dataset folder made by `diffippo-gpu dataset` (all its manifest*.jsonl are read).
+    /// Dataset folders made by `diffippo-gpu dataset` (all their manifest*.jsonl are read);
+    /// Table I has a section per kind of map and one for all.
+    #[arg(long, num_args = 1.., required = true)]
+    pub dataset: Vec<PathBuf>,
+    /// Run only the maps at positions I mod N (of all datasets, in order) and write
+    /// per_map-I-of-N.csv; `benchmark-merge` joins the shards' folders.
     #[arg(long)]
-    pub dataset: PathBuf,
+    pub shard: Option<crate::dataset::Shard>,
     /// Planners, comma-separated: tigris, lawnmower, greedy, diffusion.
     #[arg(long, value_parser = planner_name, value_delimiter = ',', default_value = "tigris,greedy,lawnmower")]
     pub planners: Vec<PlannerName>,
@@ -530,8 +540,14 @@ pub fn benchmark(gpu: &LazyEngine, a: &BenchmarkArgs) -> Result<()> {
     use crate::eval::benchmark::{read_manifests, BenchmarkSpec};
     let sensor = a.sensor.sensor()?;
     let classical = a.opts.classical()?;
-    let mut maps = read_manifests(&a.dataset)?;
+    let mut maps = Vec::new();
+    for d in &a.dataset {
+        maps.extend(read_manifests(d)?);
+    }
     maps.truncate(a.limit.unwrap_or(maps.len()));
+    if let Some(s) = a.shard {
+        maps = maps.into_iter().enumerate().filter(|(i, _)| i % s.count == s.index).map(|(_, m)| m).collect();
+    }
     let refine_gpu = if a.cpu { None } else { app::plan::refine_objective(&classical, a.opts.refine_cpu, gpu)? };
     let mut planners = Vec::new();
     for &p in &a.planners {
@@ -542,8 +558,156 @@ pub fn benchmark(gpu: &LazyEngine, a: &BenchmarkArgs) -> Result<()> {
     }
     let spec = BenchmarkSpec { maps, planners, ks: a.k.clone(), sensor, seed: a.seed };
     let about =
-        app::benchmark::About { dataset: &a.dataset, planners: &a.planners, budget: a.budget, spacing: a.opts.spacing };
+        app::benchmark::About { datasets: &a.dataset, shard: a.shard, planners: &a.planners, budget: a.budget, spacing: a.opts.spacing };
     let engine = engine_unless(gpu, a.cpu)?;
     print!("{}", app::benchmark::benchmark(engine.as_deref(), &spec, &about, &a.out)?);
+    Ok(())
+}
+
+/// Network sizes `train --config` offers.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NetConfig {
+    /// The shipped planner's size (UnetConfig::small).
+    Small,
+    /// The authors' size.
+    Paper,
+    /// A few channels, for tests.
+    Tiny,
+}
+
+impl NetConfig {
+    pub fn config(self, horizon: usize) -> crate::model::unet::UnetConfig {
+        use crate::model::unet::UnetConfig;
+        let c = match self {
+            NetConfig::Small => UnetConfig::small(),
+            NetConfig::Paper => UnetConfig::default(),
+            NetConfig::Tiny => UnetConfig::tiny(),
+        };
+        UnetConfig { horizon, ..c }
+    }
+}
+
+#[derive(Args, Debug)]
+pub struct TrainArgs {
+    /// Directories made by `dataset --expert` (every manifest*.jsonl in each).
+    #[arg(long, num_args = 1.., required = true)]
+    pub dataset: Vec<PathBuf>,
+    /// Where the trained (EMA) weights go, f16 safetensors.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, value_enum, default_value_t = NetConfig::Small)]
+    pub config: NetConfig,
+    /// Poses per trajectory (the experts' count; a multiple of 8).
+    #[arg(long, default_value_t = 144)]
+    pub horizon: usize,
+    /// Total optimiser steps (a resumed run continues up to this).
+    #[arg(long, default_value_t = 4000)]
+    pub steps: u64,
+    #[arg(long, default_value_t = 16)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 2e-4)]
+    pub lr: f64,
+    /// Steps of linear learning-rate warm-up.
+    #[arg(long, default_value_t = 100)]
+    pub warmup: u64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Weight of the coverage loss (lambda_cov).
+    #[arg(long, default_value_t = 0.1)]
+    pub coverage_weight: f64,
+    /// Weight of the smoothness loss (lambda_sm).
+    #[arg(long, default_value_t = 0.05)]
+    pub smooth_weight: f64,
+    /// Continue the run of this checkpoint (settings and network from it).
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
+    /// Checkpoint path (default: OUT with extension .ckpt).
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// Seconds between checkpoints.
+    #[arg(long, default_value_t = 300.0)]
+    pub checkpoint_every: f64,
+    /// Held-out maps (a dataset directory) for validation plans.
+    #[arg(long)]
+    pub val: Option<PathBuf>,
+    /// Validate every N steps (0: only at the end).
+    #[arg(long, default_value_t = 500)]
+    pub val_every: u64,
+    #[arg(long, default_value_t = 8)]
+    pub val_maps: usize,
+    /// Do not rotate and flip samples.
+    #[arg(long)]
+    pub no_augment: bool,
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub sensor: SensorArgs,
+}
+
+pub fn train(gpu: &LazyEngine, a: &TrainArgs) -> Result<()> {
+    use crate::train::{LossWeights, TrainOpts};
+    let config = a.config.config(a.horizon);
+    config.validate()?;
+    if a.horizon % 8 != 0 || a.horizon < 8 {
+        return Err(Error::invalid("horizon", format!("{} is not a positive multiple of 8", a.horizon)));
+    }
+    let opts = TrainOpts {
+        lr: a.lr,
+        warmup: a.warmup,
+        seed: a.seed,
+        sensor: a.sensor.sensor()?,
+        loss: LossWeights { coverage: a.coverage_weight, smooth: a.smooth_weight, ..LossWeights::default() },
+        ..TrainOpts::default()
+    };
+    let engine = if a.val.is_some() { Some(gpu.get()?) } else { None };
+    let spec = app::train::TrainSpec {
+        datasets: a.dataset.clone(),
+        val: a.val.clone(),
+        out: a.out.clone(),
+        config,
+        opts,
+        steps: a.steps,
+        batch: a.batch,
+        resume: a.resume.clone(),
+        checkpoint: a.checkpoint.clone().unwrap_or_else(|| a.out.with_extension("ckpt")),
+        checkpoint_every_s: a.checkpoint_every,
+        val_every: a.val_every,
+        val_maps: a.val_maps,
+        augment: !a.no_augment,
+        init_seed: a.seed,
+    };
+    let r = app::train::train(&spec, engine)?;
+    if a.json {
+        print_json(&r)
+    } else {
+        println!(
+            "trained {} steps ({} samples, {:.0} s, {:.1} samples/s): wrote {}, {}, {}",
+            r.steps, r.samples, r.wall_s, r.samples_per_s, r.out, r.checkpoint, r.plot
+        );
+        if let Some(l) = r.final_losses {
+            println!("final losses: diffusion {:.4}, 1 - J {:.4}, smooth {:.5}", l.diffusion, l.coverage, l.smooth);
+        }
+        if let Some(v) = r.validation {
+            println!(
+                "validation: detection {:.4} at {:.0} px (guided {:.4} at {:.0} px)",
+                v.detection, v.path_length, v.guided_detection, v.guided_path_length
+            );
+        }
+        Ok(())
+    }
+}
+
+#[derive(Args, Debug)]
+pub struct BenchmarkMergeArgs {
+    /// Output folders of `benchmark` runs (their per_map*.csv are read).
+    #[arg(long, num_args = 1.., required = true)]
+    pub from: Vec<PathBuf>,
+    /// Folder for the merged per_map.csv, report.md and plots.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+pub fn benchmark_merge(a: &BenchmarkMergeArgs) -> Result<()> {
+    print!("{}", app::benchmark::merge(&a.from, &a.out)?);
     Ok(())
 }

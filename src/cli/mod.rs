@@ -54,11 +54,15 @@ pub enum Command {
     ClipEmbed(ClipEmbedArgs),
     /// Every planner on every map of a dataset: per-map CSV, Table I/II report, plots.
     Benchmark(BenchmarkArgs),
+    /// Join the per-map results of several `benchmark` runs (e.g. its shards) into one report.
+    BenchmarkMerge(BenchmarkMergeArgs),
     /// Synthetic belief datasets (blobs, scattered Gaussians, mixed) with previews and a manifest.
     Dataset(DatasetArgs),
     /// Procedural satellite view of a town with burning buildings, and its ground truth
     /// (class map, building instances, world.json).
     World(WorldArgs),
+    /// Train the diffusion planner's network on expert data (`dataset --expert`).
+    Train(TrainArgs),
     /// Throughput benchmarks.
     #[command(subcommand)]
     Bench(crate::bench::BenchCommand),
@@ -133,6 +137,8 @@ pub fn run(cli: &Cli) -> Result<()> {
         Command::Simulate(a) => simulate(&gpu, a),
         Command::ClipEmbed(a) => clip_embed(&gpu, a),
         Command::Benchmark(a) => benchmark(&gpu, a),
+        Command::BenchmarkMerge(a) => benchmark_merge(a),
+        Command::Train(a) => train(&gpu, a),
         Command::Bench(b) => crate::bench::run(&gpu, b),
     };
     res.map_err(|e| name_the_flag(e, &cli.command.name()))

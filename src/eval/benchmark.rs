@@ -60,8 +60,8 @@ pub fn read_manifests(dir: &Path) -> Result<Vec<MapRef>> {
     Ok(maps)
 }
 
-/// One (map, planner, K) result.
-#[derive(Debug, Clone, Serialize)]
+/// One (map, planner, K) result (a line of per_map.csv).
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct Row {
     pub map: String,
     pub kind: String,
@@ -185,6 +185,7 @@ pub fn report(rows: &[Row], spec_line: &str) -> String {
             ));
         }
     }
+    s.push_str(PAPER_TABLE_I);
     let teams: Vec<usize> = {
         let mut v: Vec<usize> = rows.iter().map(|r| r.k).filter(|&k| k > 1).collect();
         v.sort();
@@ -209,6 +210,9 @@ pub fn report(rows: &[Row], spec_line: &str) -> String {
             }
         }
     }
+    if rows.iter().any(|r| r.k > 1) {
+        s.push_str(PAPER_TABLE_II);
+    }
     s.push_str(
         "\nNorm. Det. = P_det of the union of the team; Path Len. = total length (px); Expl. Eff. = \
          Norm. Det. / total length; Avg. columns average over the team's trajectories. Planning time is \
@@ -217,8 +221,56 @@ pub fn report(rows: &[Row], spec_line: &str) -> String {
     s
 }
 
-/// Writes `per_map.csv`, `report.md` and the plots into `out`.
-pub fn write_outputs(rows: &[Row], spec_line: &str, out: &Path) -> Result<()> {
+/// The paper's Table I (its "All" is blobs and Gaussians together), printed beside ours.
+const PAPER_TABLE_I: &str = "\nThe paper's Table I, for comparison (its \"All\" is blobs and Gaussians together):\n\n\
+| Dataset | Method | Norm. Det. | Path Len. | Norm. Cov. | Expl. Eff. x 1e4 |\n|---|---|---:|---:|---:|---:|\n\
+| All | Diff-IPPO | 0.8149 | 842.72 | 0.3917 | 9.87 |\n\
+| All | AID (belief map input) | 0.6667 | 746.49 | 0.3790 | 8.92 |\n\
+| All | TIGRIS-inspired | 0.8189 | 841.57 | 0.3090 | 9.95 |\n\
+| Blobs | Diff-IPPO | 0.8595 | 910.75 | 0.4106 | 9.52 |\n\
+| Blobs | AID (belief map input) | 0.7669 | 750.61 | 0.3693 | 10.22 |\n\
+| Blobs | TIGRIS-inspired | 0.7412 | 868.81 | 0.3339 | 8.65 |\n\
+| Gaussians | Diff-IPPO | 0.8655 | 745.02 | 0.3425 | 12.24 |\n\
+| Gaussians | AID (belief map input) | 0.6701 | 742.63 | 0.3437 | 9.02 |\n\
+| Gaussians | TIGRIS-inspired | 0.8881 | 617.98 | 0.2364 | 15.19 |\n";
+
+/// The paper's Table II.
+const PAPER_TABLE_II: &str = "\nThe paper's Table II, for comparison:\n\n\
+| Config | Method | Avg. Norm. Det. | Avg. Path Len. | Norm. Det. | Redundancy | Expl. Eff. x 1e4 |\n|---|---|---:|---:|---:|---:|---:|\n\
+| K = 3 | AID | 0.6301 | 742.09 | 0.8402 | 0.4139 | 8.49 |\n\
+| K = 3 | Diff-IPPO | 0.5750 | 471.64 | 0.9852 | 0.4006 | 12.56 |\n\
+| K = 5 | AID | 0.5510 | 738.51 | 0.9078 | 0.5622 | 7.46 |\n\
+| K = 5 | Diff-IPPO | 0.5692 | 500.71 | 0.9896 | 0.6229 | 11.63 |\n";
+
+/// Reads every `per_map*.csv` of `dirs` (the outputs of `benchmark`, sharded or not).
+pub fn read_rows(dirs: &[std::path::PathBuf]) -> Result<Vec<Row>> {
+    let mut rows = Vec::new();
+    for dir in dirs {
+        let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+            .map_err(|e| Error::io(dir, e))?
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| {
+                p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("per_map") && n.ends_with(".csv"))
+            })
+            .collect();
+        files.sort();
+        if files.is_empty() {
+            return Err(Error::format(dir, "no per_map*.csv (the output folder of `diffippo-gpu benchmark`)"));
+        }
+        for f in files {
+            let mut rd = csv::Reader::from_path(&f).map_err(|e| Error::format(&f, e.to_string()))?;
+            for r in rd.deserialize() {
+                rows.push(r.map_err(|e| Error::format(&f, e.to_string()))?);
+            }
+        }
+    }
+    Ok(rows)
+}
+
+/// Writes the rows as `csv_name` (per_map.csv, or per_map-I-of-N.csv for a shard), and
+/// `report.md` and the plots into `out`.
+pub fn write_outputs(rows: &[Row], spec_line: &str, out: &Path, csv_name: &str) -> Result<()> {
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     let mut csv = String::from("map,kind,planner,k,p_det,path_length,coverage,efficiency,avg_traj_p_det,avg_traj_length,redundancy,planning_s\n");
     for r in rows {
@@ -238,7 +290,7 @@ pub fn write_outputs(rows: &[Row], spec_line: &str, out: &Path) -> Result<()> {
             r.planning_s
         ));
     }
-    atomic_write(&out.join("per_map.csv"), |w| w.write_all(csv.as_bytes()))?;
+    atomic_write(&out.join(csv_name), |w| w.write_all(csv.as_bytes()))?;
     let md = report(rows, spec_line);
     atomic_write(&out.join("report.md"), |w| w.write_all(md.as_bytes()))?;
     let planners: Vec<String> = {

@@ -2,7 +2,7 @@
 //! the team.
 
 pub mod benchmark;
-mod plot;
+pub mod plot;
 
 use serde::Serialize;
 

@@ -1,95 +1,322 @@
 //! Training the diffusion planner's network: the candle network of [`crate::model::unet`]
-//! on Vars, the paper's noise-prediction loss and a smoothness loss on the predicted x0, and
-//! AdamW. Runs wherever candle does (the CPU here; candle's CUDA and Metal devices elsewhere).
-//! The coverage loss, the EMA normalisers, data loading, checkpoints and the `train`
-//! command are still to come (issue 24).
+//! on Vars and the paper's loss L = L_diff + L_cov + L_sm, each term divided by a frozen EMA
+//! normaliser: the noise MSE; the coverage loss 1 - J of the predicted x0 through the paper's
+//! visibility model (its analytic gradient, [`crate::reference::visibility::objective_grad`],
+//! enters the graph as a linear surrogate with the same gradient); and the smoothness of the
+//! predicted x0's positions (velocity, acceleration, jerk). AdamW with its moments kept in
+//! checkpoints, global gradient clipping, an EMA of the weights (what is shipped). Runs
+//! wherever candle does (the CPU here; candle's CUDA and Metal devices elsewhere).
 
-use candle_core::{DType, Device, Tensor, D};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
+pub mod checkpoint;
+pub mod data;
+
+use std::collections::BTreeMap;
+
+use candle_core::{DType, Device, Tensor, Var, D};
+use candle_nn::VarMap;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::model::unet::candle::CandleUnet;
-use crate::model::unet::Weights;
+use crate::model::unet::{UnetConfig, Weights};
 use crate::planner::diffusion::Schedule;
+use crate::reference::visibility::{objective_grad, LocalScratch};
+use crate::sensor::Sensor;
+use crate::trajectory::Pose;
+
+pub use data::{Dataset, Dihedral, HostBatch};
 
 fn ce(e: candle_core::Error) -> Error {
     Error::invalid("training", e.to_string())
 }
 
-/// Expert trajectories in the network's encoding (B, T, 4) and their beliefs (B, 1, H, W).
+/// A batch as tensors: expert trajectories in the network's encoding (B, T, 4), the beliefs
+/// the encoders see (B, 1, h, w), and the full maps the coverage loss scores against.
 pub struct Batch {
     pub x0: Tensor,
     pub belief: Tensor,
+    pub maps: Vec<Vec<f32>>,
+    pub map_size: (usize, usize),
 }
 
 impl Batch {
-    /// A batch from host data: `x0` (B T 4 values), `belief` (B H W values, NaN as 0).
-    pub fn new(x0: &[f32], belief: &[f32], b: usize, t: usize, h: usize, w: usize, dev: &Device) -> Result<Self> {
-        let clean: Vec<f32> = belief.iter().map(|v| if v.is_finite() { *v } else { 0.0 }).collect();
+    /// A batch from host data: `x0` (B T 4 values), `belief` (B H W values, NaN as 0), shown
+    /// to the network as `cfg` asks (box-filtered to its `belief_size`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        cfg: &UnetConfig,
+        x0: &[f32],
+        belief: &[f32],
+        b: usize,
+        t: usize,
+        h: usize,
+        w: usize,
+        dev: &Device,
+    ) -> Result<Self> {
+        if x0.len() != b * t * 4 || belief.len() != b * h * w {
+            return Err(Error::invalid("batch", "sizes do not match B, T, H, W"));
+        }
+        let maps: Vec<Vec<f32>> =
+            belief.chunks(h * w).map(|m| m.iter().map(|v| if v.is_finite() { *v } else { 0.0 }).collect()).collect();
+        let (nh, nw) = cfg.network_dims(h, w);
+        let net: Vec<f32> = maps.iter().flat_map(|m| cfg.network_belief(m, h, w).0).collect();
         Ok(Batch {
             x0: Tensor::from_vec(x0.to_vec(), (b, t, 4), dev).map_err(ce)?,
-            belief: Tensor::from_vec(clean, (b, 1, h, w), dev).map_err(ce)?,
+            belief: Tensor::from_vec(net, (b, 1, nh, nw), dev).map_err(ce)?,
+            maps,
+            map_size: (h, w),
+        })
+    }
+
+    pub fn from_host(h: HostBatch, dev: &Device) -> Result<Self> {
+        Ok(Batch {
+            x0: Tensor::from_vec(h.x0, (h.b, h.t, 4), dev).map_err(ce)?,
+            belief: Tensor::from_vec(h.net_belief, (h.b, 1, h.net_height, h.net_width), dev).map_err(ce)?,
+            maps: h.belief,
+            map_size: (h.height, h.width),
         })
     }
 }
 
-/// The losses of one step.
-#[derive(Debug, Clone, Copy, serde::Serialize)]
+/// The weights of the loss terms (the paper's lambdas and w_v, w_a, w_j).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LossWeights {
+    pub diffusion: f64,
+    pub coverage: f64,
+    pub smooth: f64,
+    pub velocity: f64,
+    pub acceleration: f64,
+    pub jerk: f64,
+}
+
+impl Default for LossWeights {
+    fn default() -> Self {
+        LossWeights { diffusion: 1.0, coverage: 0.1, smooth: 0.05, velocity: 0.1, acceleration: 1.0, jerk: 1.0 }
+    }
+}
+
+/// Optimiser and loss settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainOpts {
+    pub lr: f64,
+    pub weight_decay: f64,
+    /// Learning-rate warm-up, steps (linear from 0).
+    pub warmup: u64,
+    /// Global gradient-norm clip.
+    pub clip: f64,
+    /// Decay of the weights' EMA per step.
+    pub ema_decay: f64,
+    pub loss: LossWeights,
+    /// The normalisers follow each term's EMA for this many steps, then stay frozen.
+    pub norm_steps: u64,
+    pub sensor: Sensor,
+    pub seed: u64,
+}
+
+impl Default for TrainOpts {
+    fn default() -> Self {
+        TrainOpts {
+            lr: 2e-4,
+            weight_decay: 1e-4,
+            warmup: 100,
+            clip: 1.0,
+            ema_decay: 0.995,
+            loss: LossWeights::default(),
+            norm_steps: 200,
+            sensor: Sensor::default(),
+            seed: 0,
+        }
+    }
+}
+
+impl TrainOpts {
+    pub fn validate(&self) -> Result<()> {
+        let pos = |what: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(Error::invalid(what, format!("{v} is not a positive number")))
+            }
+        };
+        pos("lr", self.lr)?;
+        pos("clip", self.clip)?;
+        if !(0.0..1.0).contains(&self.ema_decay) {
+            return Err(Error::invalid("ema_decay", format!("{} is not in [0, 1)", self.ema_decay)));
+        }
+        let l = &self.loss;
+        for (what, v) in [
+            ("diffusion weight", l.diffusion),
+            ("coverage weight", l.coverage),
+            ("smooth weight", l.smooth),
+            ("weight_decay", self.weight_decay),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::invalid(what, format!("{v} is not a non-negative number")));
+            }
+        }
+        self.sensor.validate()
+    }
+}
+
+/// The EMA normalisers of the three terms: each term is divided by its running mean, which
+/// stops changing after `norm_steps` steps (the paper's frozen EMA normalisation).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Normalisers {
+    pub diffusion: f64,
+    pub coverage: f64,
+    pub smooth: f64,
+    pub seen: u64,
+}
+
+impl Normalisers {
+    fn update(&mut self, d: f64, c: f64, s: f64, freeze_after: u64) {
+        if self.seen >= freeze_after {
+            return;
+        }
+        let a = if self.seen == 0 { 1.0 } else { 0.05 };
+        self.diffusion += a * (d - self.diffusion);
+        self.coverage += a * (c - self.coverage);
+        self.smooth += a * (s - self.smooth);
+        self.seen += 1;
+    }
+}
+
+/// The losses of one step (raw terms before normalisation, and the normalised total).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 pub struct Losses {
+    pub step: u64,
     /// Noise MSE.
     pub diffusion: f64,
-    /// Mean squared velocity, acceleration and jerk of the predicted x0's positions.
+    /// Mean 1 - J of the predicted x0s.
+    pub coverage: f64,
+    /// Weighted mean squared velocity, acceleration and jerk of the predicted x0's positions.
     pub smooth: f64,
     pub total: f64,
+    pub grad_norm: f64,
 }
 
-pub struct Trainer {
-    pub net: CandleUnet,
-    pub vars: VarMap,
-    opt: AdamW,
-    schedule: Schedule,
-    rng: ChaCha8Rng,
-    /// Weight of the smoothness loss.
-    pub smooth_weight: f64,
-}
-
-/// Mean of the squared first, second and third differences over time of positions (B, T, 2).
-fn smoothness(p: &Tensor) -> candle_core::Result<Tensor> {
+/// Weighted mean of the squared first, second and third differences over time of positions
+/// (B, T, 2).
+fn smoothness(p: &Tensor, w: &LossWeights) -> candle_core::Result<Tensor> {
     let mut d = p.clone();
     let mut sum = Tensor::zeros((), p.dtype(), p.device())?;
-    for _ in 0..3 {
+    for wt in [w.velocity, w.acceleration, w.jerk] {
         let t = d.dim(1)?;
         d = (d.narrow(1, 1, t - 1)? - d.narrow(1, 0, t - 1)?)?;
-        sum = (sum + d.sqr()?.mean_all()?)?;
+        sum = (sum + (d.sqr()?.mean_all()? * wt)?)?;
     }
     Ok(sum)
 }
 
+/// Mean 1 - J over the batch of encoded trajectories `x0` (B T 4 values) on `maps`, and its
+/// gradient with respect to `x0` (same layout): J and dJ/d(x, y, theta) from the analytic
+/// visibility gradient, taken to the encoding (x/W - 0.5, y/H - 0.5, sin, cos).
+pub fn coverage_loss(x0: &[f32], b: usize, t: usize, maps: &[Vec<f32>], h: usize, w: usize, s: &Sensor) -> (f64, Vec<f32>) {
+    let per: Vec<(f64, Vec<f32>)> = (0..b)
+        .into_par_iter()
+        .map(|i| {
+            let x = &x0[i * t * 4..(i + 1) * t * 4];
+            let poses: Vec<Pose> = x
+                .chunks(4)
+                .map(|c| {
+                    let (cx, cy, sn, cs) = (c[0] as f64, c[1] as f64, c[2] as f64, c[3] as f64);
+                    Pose::new((cx + 0.5) * w as f64, (cy + 0.5) * h as f64, sn.atan2(cs))
+                })
+                .collect();
+            let map: Vec<f64> = maps[i].iter().map(|&v| v as f64).collect();
+            let (j, g) = objective_grad(&map, h, w, &poses, s, &mut LocalScratch::default());
+            let mut grad = vec![0f32; t * 4];
+            for ((o, c), gp) in grad.chunks_mut(4).zip(x.chunks(4)).zip(&g) {
+                let (sn, cs) = (c[2] as f64, c[3] as f64);
+                let r2 = (sn * sn + cs * cs).max(1e-12);
+                // d(1 - J)/d channel, averaged over the batch
+                let k = -1.0 / b as f64;
+                o[0] = (k * gp[0] * w as f64) as f32;
+                o[1] = (k * gp[1] * h as f64) as f32;
+                o[2] = (k * gp[2] * cs / r2) as f32;
+                o[3] = (k * gp[2] * -sn / r2) as f32;
+            }
+            (1.0 - j, grad)
+        })
+        .collect();
+    let loss = per.iter().map(|p| p.0).sum::<f64>() / b as f64;
+    (loss, per.into_iter().flat_map(|p| p.1).collect())
+}
+
+/// AdamW's moments of one parameter.
+struct Moments {
+    m: Tensor,
+    v: Tensor,
+}
+
+pub struct Trainer {
+    pub net: CandleUnet,
+    pub config: UnetConfig,
+    pub opts: TrainOpts,
+    /// Parameters by name (the checkpoint's names).
+    params: BTreeMap<String, Var>,
+    moments: BTreeMap<String, Moments>,
+    ema: BTreeMap<String, Tensor>,
+    pub norm: Normalisers,
+    /// Optimiser steps done.
+    pub step: u64,
+    schedule: Schedule,
+    _vars: VarMap,
+}
+
 impl Trainer {
-    /// AdamW at learning rate `lr` on the network initialised from `weights`.
-    pub fn new(weights: &Weights, lr: f64, seed: u64, dev: &Device) -> Result<Self> {
+    /// A trainer of the network initialised from `weights`.
+    pub fn new(weights: &Weights, opts: TrainOpts, dev: &Device) -> Result<Self> {
+        opts.validate()?;
         let (net, vars) = CandleUnet::trainable(weights, DType::F32, dev)?;
-        let params = ParamsAdamW { lr, weight_decay: 1e-4, ..Default::default() };
-        let opt = AdamW::new(vars.all_vars(), params).map_err(ce)?;
+        let params: BTreeMap<String, Var> = vars
+            .data()
+            .lock()
+            .map_err(|_| Error::invalid("training", "var map lock"))?
+            .iter()
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        let mut moments = BTreeMap::new();
+        let mut ema = BTreeMap::new();
+        for (n, v) in &params {
+            let z = v.as_tensor().zeros_like().map_err(ce)?;
+            moments.insert(n.clone(), Moments { m: z.clone(), v: z });
+            ema.insert(n.clone(), v.as_tensor().copy().map_err(ce)?);
+        }
         let schedule = Schedule::scaled_linear(weights.config.n_timesteps);
-        Ok(Trainer { net, vars, opt, schedule, rng: ChaCha8Rng::seed_from_u64(seed), smooth_weight: 0.1 })
+        Ok(Trainer {
+            net,
+            config: weights.config.clone(),
+            opts,
+            params,
+            moments,
+            ema,
+            norm: Normalisers { diffusion: 1.0, coverage: 1.0, smooth: 1.0, seen: 0 },
+            step: 0,
+            schedule,
+            _vars: vars,
+        })
     }
 
-    /// One optimiser step on `batch`: a random diffusion step and noise per sample, the loss
-    /// of the predicted noise and the smoothness of the predicted x0.
+    /// One optimiser step on `batch`: a random diffusion step and noise per sample, drawn
+    /// from the run's seed and the step number (a resumed run draws what the uninterrupted
+    /// one would have).
     pub fn step(&mut self, batch: &Batch) -> Result<Losses> {
         let (b, t, c) = batch.x0.dims3().map_err(ce)?;
         let n = self.schedule.alphas_cumprod.len();
-        let ks: Vec<usize> = (0..b).map(|_| self.rng.random_range(0..n)).collect();
-        let noise: Vec<f32> = (0..b * t * c).map(|_| gauss(&mut self.rng)).collect();
+        let mut rng = ChaCha8Rng::seed_from_u64(crate::seeds::map_seed(self.opts.seed, self.step as usize));
+        let ks: Vec<usize> = (0..b).map(|_| rng.random_range(0..n)).collect();
+        let noise: Vec<f32> = (0..b * t * c).map(|_| gauss(&mut rng)).collect();
         let eps = Tensor::from_vec(noise, (b, t, c), batch.x0.device()).map_err(ce)?;
         self.step_at(batch, &ks, &eps)
     }
 
-    /// [`Self::step`] at given diffusion steps `ks` (one per sample) and noise `eps` (B, T, 4).
-    pub fn step_at(&mut self, batch: &Batch, ks: &[usize], eps: &Tensor) -> Result<Losses> {
+    /// The loss of `batch` at diffusion steps `ks` (one per sample) and noise `eps` (B, T, 4):
+    /// the raw terms, the normalisers updated with them, and the normalised total as a graph.
+    fn loss(&self, batch: &Batch, ks: &[usize], eps: &Tensor) -> Result<(Losses, Normalisers, Tensor)> {
         let (b, t, _) = batch.x0.dims3().map_err(ce)?;
         if t < 4 {
             return Err(Error::invalid("horizon", "training needs at least 4 poses"));
@@ -104,7 +331,9 @@ impl Trainer {
             Tensor::from_vec(v, (b, 1, 1), dev).map_err(ce)
         };
         let (sab, s1m) = (col(&|a| a.sqrt())?, col(&|a| (1.0 - a).sqrt())?);
-        let run = || -> candle_core::Result<(Tensor, Tensor, Tensor)> {
+        let lw = self.opts.loss;
+        let (h, w) = batch.map_size;
+        let run = || -> candle_core::Result<(Tensor, Tensor, Tensor, Tensor)> {
             let xk = (batch.x0.broadcast_mul(&sab)? + eps.broadcast_mul(&s1m)?)?;
             let emb = self.net.belief_encoder.forward(&batch.belief)?;
             let tokens = self.net.belief_token_encoder.forward(&batch.belief)?;
@@ -113,14 +342,103 @@ impl Trainer {
             let diffusion = (&eps_hat - eps)?.sqr()?.mean_all()?;
             // clipped as the sampler clips it, so the noisiest steps do not dominate
             let x0_hat = (xk - eps_hat.broadcast_mul(&s1m)?)?.broadcast_div(&sab)?.clamp(-1f32, 1f32)?;
-            let smooth = smoothness(&x0_hat.narrow(D::Minus1, 0, 2)?)?;
-            let total = (&diffusion + (&smooth * self.smooth_weight)?)?;
-            Ok((diffusion, smooth, total))
+            let smooth = smoothness(&x0_hat.narrow(D::Minus1, 0, 2)?, &lw)?;
+            Ok((diffusion, smooth, x0_hat, eps_hat))
         };
-        let (diffusion, smooth, total) = run().map_err(ce)?;
-        self.opt.backward_step(&total).map_err(ce)?;
-        let f = |x: &Tensor| x.to_dtype(DType::F64).and_then(|x| x.to_scalar::<f64>()).map_err(ce);
-        Ok(Losses { diffusion: f(&diffusion)?, smooth: f(&smooth)?, total: f(&total)? })
+        let (diffusion, smooth, x0_hat, _) = run().map_err(ce)?;
+        let scalar = |x: &Tensor| x.to_dtype(DType::F64).and_then(|x| x.to_scalar::<f64>()).map_err(ce);
+        let (d, s) = (scalar(&diffusion)?, scalar(&smooth)?);
+        let host: Vec<f32> = x0_hat.flatten_all().and_then(|x| x.to_vec1()).map_err(ce)?;
+        let cov = if lw.coverage > 0.0 { Some(coverage_loss(&host, b, t, &batch.maps, h, w, &self.opts.sensor)) } else { None };
+        let c = cov.as_ref().map_or(0.0, |x| x.0);
+        let mut nm = self.norm;
+        nm.update(d, c, s, self.opts.norm_steps);
+        let nm = &nm;
+        let mut total = ((&diffusion * (lw.diffusion / nm.diffusion.max(1e-12))).map_err(ce)?
+            + (&smooth * (lw.smooth / nm.smooth.max(1e-12))).map_err(ce)?)
+        .map_err(ce)?;
+        if let Some((_, g)) = cov {
+            // sum(G * x0_hat) has the gradient of the coverage loss and G held fixed
+            let gt = Tensor::from_vec(g, (b, t, 4), dev).map_err(ce)?;
+            let surrogate = (x0_hat * gt).and_then(|x| x.sum_all()).map_err(ce)?;
+            total = (total + (surrogate * (lw.coverage / nm.coverage.max(1e-12))).map_err(ce)?).map_err(ce)?;
+        }
+        let value = lw.diffusion * d / nm.diffusion.max(1e-12)
+            + lw.coverage * c / nm.coverage.max(1e-12)
+            + lw.smooth * s / nm.smooth.max(1e-12);
+        let losses = Losses { step: self.step + 1, diffusion: d, coverage: c, smooth: s, total: value, grad_norm: 0.0 };
+        Ok((losses, *nm, total))
+    }
+
+    /// [`Self::step`] at given diffusion steps `ks` (one per sample) and noise `eps` (B, T, 4).
+    pub fn step_at(&mut self, batch: &Batch, ks: &[usize], eps: &Tensor) -> Result<Losses> {
+        let (mut losses, norm, total) = self.loss(batch, ks, eps)?;
+        let grads = total.backward().map_err(ce)?;
+        let mut sq = 0.0f64;
+        let mut gs = Vec::with_capacity(self.params.len());
+        for (name, var) in &self.params {
+            let g = grads.get(var.as_tensor()).ok_or_else(|| {
+                Error::invalid("training", format!("parameter {name} gets no gradient"))
+            })?;
+            sq += g.sqr().and_then(|x| x.sum_all()).and_then(|x| x.to_scalar::<f32>()).map_err(ce)? as f64;
+            gs.push(g.clone());
+        }
+        let grad_norm = sq.sqrt();
+        if !grad_norm.is_finite() {
+            return Err(Error::invalid("training", format!("the gradient is not finite at step {}", self.step)));
+        }
+        let clip = if grad_norm > self.opts.clip { self.opts.clip / grad_norm } else { 1.0 };
+        self.step += 1;
+        let o = &self.opts;
+        let lr = o.lr * (self.step as f64 / o.warmup.max(1) as f64).min(1.0);
+        let (b1, b2, eps_adam) = (0.9f64, 0.999f64, 1e-8);
+        let (c1, c2) = (1.0 - b1.powi(self.step as i32), 1.0 - b2.powi(self.step as i32));
+        let update = |var: &Var, g: &Tensor, mo: &mut Moments, ema: &mut Tensor| -> candle_core::Result<()> {
+            let g = (g * clip)?;
+            mo.m = ((&mo.m * b1)? + (&g * (1.0 - b1))?)?;
+            mo.v = ((&mo.v * b2)? + (g.sqr()? * (1.0 - b2))?)?;
+            let step = ((&mo.m / c1)? / ((&mo.v / c2)?.sqrt()? + eps_adam)?)?;
+            let theta = ((var.as_tensor() * (1.0 - lr * o.weight_decay))? - (step * lr)?)?;
+            var.set(&theta)?;
+            *ema = ((&*ema * o.ema_decay)? + (theta * (1.0 - o.ema_decay))?)?;
+            Ok(())
+        };
+        for ((name, var), g) in self.params.iter().zip(&gs) {
+            let mo = self.moments.get_mut(name).expect("one moment pair per parameter");
+            let ema = self.ema.get_mut(name).expect("one average per parameter");
+            update(var, g, mo, ema).map_err(ce)?;
+        }
+        self.norm = norm;
+        losses.grad_norm = grad_norm;
+        Ok(losses)
+    }
+
+    /// The weights: the EMA (`ema`) or the current parameters.
+    pub fn weights(&self, ema: bool) -> Result<Weights> {
+        let mut tensors = BTreeMap::new();
+        for (n, v) in &self.params {
+            let t = if ema { self.ema[n].clone() } else { v.as_tensor().clone() };
+            let shape = t.dims().to_vec();
+            let data: Vec<f32> =
+                t.flatten_all().and_then(|x| x.to_dtype(DType::F32)).and_then(|x| x.to_vec1()).map_err(ce)?;
+            tensors.insert(n.clone(), crate::model::tensors::Tensor { shape, data });
+        }
+        Ok(Weights { config: self.config.clone(), tensors })
+    }
+}
+
+/// Makes glibc keep freed memory for reuse instead of returning every large block to the
+/// kernel: candle allocates each intermediate tensor afresh, and with glibc's defaults the
+/// page faults of those allocations took a quarter of a training step. Process-wide; called
+/// by the training commands.
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator tunables; called before the training threads
+    // allocate, and valid for any values.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+        libc::mallopt(libc::M_TOP_PAD, 64 << 20);
     }
 }
 

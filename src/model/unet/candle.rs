@@ -602,7 +602,8 @@ impl CandleUnet {
     ) -> Result<Vec<f32>> {
         let run = || -> R<Vec<f32>> {
             let xt = Tensor::from_vec(x.to_vec(), (b, t, self.config.transition_dim), &self.dev)?;
-            let bt = Tensor::from_vec(belief.to_vec(), (1, 1, h, w), &self.dev)?;
+            let (nb, h, w) = self.config.network_belief(belief, h, w);
+            let bt = Tensor::from_vec(nb, (1, 1, h, w), &self.dev)?;
             let emb = self.belief_encoder.forward(&bt)?.repeat((b, 1))?;
             let tokens = self.belief_token_encoder.forward(&bt)?.repeat((b, 1, 1))?;
             self.forward_encoded(&xt, k, &emb, &tokens)?.flatten_all()?.to_dtype(DType::F32)?.to_vec1()
@@ -613,7 +614,8 @@ impl CandleUnet {
     /// The encoders alone, for benchmarking the per-plan part.
     pub fn encode(&self, belief: &[f32], h: usize, w: usize) -> Result<(Tensor, Tensor)> {
         let run = || -> R<(Tensor, Tensor)> {
-            let bt = Tensor::from_vec(belief.to_vec(), (1, 1, h, w), &self.dev)?;
+            let (nb, h, w) = self.config.network_belief(belief, h, w);
+            let bt = Tensor::from_vec(nb, (1, 1, h, w), &self.dev)?;
             Ok((self.belief_encoder.forward(&bt)?, self.belief_token_encoder.forward(&bt)?))
         };
         run().map_err(ce)
@@ -646,52 +648,14 @@ pub fn conv1d(x: &Tensor, w: &Tensor, pad: usize, stride: usize) -> R<Tensor> {
 
 /// [`conv1d`] as im2col and one matmul, whose gradient candle computes right.
 pub fn conv1d_im2col(x: &Tensor, w: &Tensor, pad: usize, stride: usize) -> R<Tensor> {
-    let (b, ci, t) = x.dims3()?;
-    let (co, _, k) = w.dims3()?;
-    let len = t + 2 * pad;
-    let tout = (len - k) / stride + 1;
-    // room for every tap's strided view: tap j reads j + stride u, u < tout
-    let tail = ((k - 1) + stride * tout).saturating_sub(len);
-    let xp = x.pad_with_zeros(2, pad, pad + tail)?;
-    let taps = (0..k)
-        .map(|j| {
-            let v = xp.narrow(2, j, stride * tout)?;
-            if stride == 1 {
-                Ok(v)
-            } else {
-                v.reshape((b, ci, tout, stride))?.narrow(3, 0, 1)?.squeeze(3)
-            }
-        })
-        .collect::<R<Vec<_>>>()?;
-    let cols = Tensor::stack(&taps, 2)?.reshape((b, ci * k, tout))?;
-    w.reshape((co, ci * k))?.broadcast_matmul(&cols)
+    super::im2col::conv1d(x, w, pad, stride)
 }
 
-/// Conv2d 3x3, stride 2, padding 1, as a sum over the nine taps of strided views times the
-/// tap's (Cout, Cin) matrix. candle 0.9.2's own `conv2d` gives wrong results for some
-/// shapes on the CPU (e.g. Cin 8 on an 8 x 8 input with stride 2), so the network does
-/// not use it.
+/// Conv2d 3x3, stride 2, padding 1, as im2col and one matmul. candle 0.9.2's own `conv2d`
+/// gives wrong results for some shapes on the CPU (e.g. Cin 8 on an 8 x 8 input with stride
+/// 2), so the network does not use it.
 pub fn conv2d_3x3_s2(x: &Tensor, w: &Tensor) -> R<Tensor> {
-    let (b, c, h, wd) = x.dims4()?;
-    let co = w.dims4()?.0;
-    let (ho, wo) = ((h - 1) / 2 + 1, (wd - 1) / 2 + 1);
-    let xp = x.pad_with_zeros(2, 1, 2)?.pad_with_zeros(3, 1, 2)?;
-    let mut acc: Option<Tensor> = None;
-    for ky in 0..3 {
-        let rows =
-            xp.narrow(2, (ky / 2) * 2, 2 * ho)?.reshape((b, c, ho, 2, wd + 3))?.narrow(3, ky % 2, 1)?.squeeze(3)?;
-        for kx in 0..3 {
-            let tap =
-                rows.narrow(3, (kx / 2) * 2, 2 * wo)?.reshape((b, c, ho, wo, 2))?.narrow(4, kx % 2, 1)?.squeeze(4)?;
-            let wk = w.narrow(2, ky, 1)?.narrow(3, kx, 1)?.reshape((co, c))?;
-            let y = wk.broadcast_matmul(&tap.reshape((b, c, ho * wo))?)?;
-            acc = Some(match acc {
-                None => y,
-                Some(a) => (a + y)?,
-            });
-        }
-    }
-    acc.expect("nine taps").reshape((b, co, ho, wo))
+    super::im2col::conv2d(x, w, 2, 1)
 }
 
 /// PyTorch's AdaptiveAvgPool2d to (g, g): bins [floor(i In / g), ceil((i + 1) In / g)).

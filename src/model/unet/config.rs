@@ -37,6 +37,9 @@ pub struct UnetConfig {
     pub horizon: usize,
     /// Training diffusion steps of the schedule.
     pub n_timesteps: usize,
+    /// Side the belief is box-filtered down to before the encoders see it (0: the map as it
+    /// comes, the authors' choice). The planner's guidance and scores always use the full map.
+    pub belief_size: usize,
 }
 
 impl Default for UnetConfig {
@@ -57,6 +60,7 @@ impl Default for UnetConfig {
             groups: 8,
             horizon: 144,
             n_timesteps: 150,
+            belief_size: 0,
         }
     }
 }
@@ -87,7 +91,56 @@ impl UnetConfig {
             groups: 4,
             horizon: 16,
             n_timesteps: 150,
+            belief_size: 0,
         }
+    }
+
+    /// The shipped planner's size (`train --config small`): the authors' structure at half
+    /// the width, narrower belief encoders over the belief box-filtered to 128 x 128, and 256
+    /// tokens. Chosen from `bench train` (docs/decisions.md).
+    pub fn small() -> Self {
+        UnetConfig {
+            dim: 32,
+            belief_dim: 128,
+            belief_channels: vec![16, 32, 64],
+            token_channels: vec![16, 32],
+            token_grid: 16,
+            cross_heads: 4,
+            belief_size: 128,
+            ..UnetConfig::default()
+        }
+    }
+
+    /// The size of [`Self::network_belief`] for an `h` x `w` map.
+    pub fn network_dims(&self, h: usize, w: usize) -> (usize, usize) {
+        let side = h.max(w);
+        if self.belief_size == 0 || self.belief_size >= side {
+            return (h, w);
+        }
+        ((h * self.belief_size).div_ceil(side).max(1), (w * self.belief_size).div_ceil(side).max(1))
+    }
+
+    /// The belief as the encoders see it: `weights` (row-major `h` x `w`, removed cells 0)
+    /// box-filtered to `belief_size` on its longer side when that is smaller than the map
+    /// (each output cell the mean of the input cells it covers), else unchanged.
+    pub fn network_belief(&self, weights: &[f32], h: usize, w: usize) -> (Vec<f32>, usize, usize) {
+        let (oh, ow) = self.network_dims(h, w);
+        if (oh, ow) == (h, w) {
+            return (weights.to_vec(), h, w);
+        }
+        let mut out = vec![0f32; oh * ow];
+        for (i, row) in out.chunks_mut(ow).enumerate() {
+            let (y0, y1) = (i * h / oh, ((i + 1) * h / oh).max(i * h / oh + 1));
+            for (j, o) in row.iter_mut().enumerate() {
+                let (x0, x1) = (j * w / ow, ((j + 1) * w / ow).max(j * w / ow + 1));
+                let mut s = 0f64;
+                for y in y0..y1 {
+                    s += weights[y * w + x0..y * w + x1].iter().map(|&v| v as f64).sum::<f64>();
+                }
+                *o = (s / ((y1 - y0) * (x1 - x0)) as f64) as f32;
+            }
+        }
+        (out, oh, ow)
     }
 
     /// Level widths: [transition_dim, dim * m for m in dim_mults].

@@ -241,8 +241,11 @@ pub struct GpuUnet {
     pub config: UnetConfig,
     pub batch: usize,
     pub horizon: usize,
+    /// Size of the belief the encoders run on (the map box-filtered to `belief_size`).
     pub height: usize,
     pub width: usize,
+    /// Size of the map the network was built for.
+    pub full: (usize, usize),
     /// Per plan: belief -> belief embedding and token keys/values, then `cond_table`.
     pub encode: Graph,
     /// Per step: x (+ the step's row of `cond_table`) -> eps.
@@ -289,6 +292,8 @@ impl GpuUnet {
         if height < 2 || width < 2 {
             return Err(Error::invalid("belief", "the map must be at least 2 x 2"));
         }
+        let full = (height, width);
+        let (height, width) = cfg.network_dims(height, width);
         for (what, dh) in [("attn_dim_head", cfg.attn_dim_head), ("cross_dim_head", cfg.cross_dim_head)] {
             if dh > 32 || 64 % dh != 0 {
                 return Err(Error::invalid(
@@ -454,6 +459,7 @@ impl GpuUnet {
             horizon: t,
             height,
             width,
+            full,
             encode,
             step: sb.graph,
             cond_table,
@@ -470,14 +476,18 @@ impl GpuUnet {
     }
 
     /// Uploads the belief (NaN as 0) and runs the encoders; once per plan.
+    /// The belief is the map the network was built for; it is box-filtered to the config's
+    /// `belief_size` here.
     pub fn set_belief(&self, ctx: &GpuContext, kernels: &NnKernels, belief: &[f32]) -> Result<()> {
-        if belief.len() != self.height * self.width {
+        let (fh, fw) = self.full;
+        if belief.len() != fh * fw {
             return Err(Error::invalid(
                 "belief",
-                format!("{} cells given, the network was built for {}", belief.len(), self.height * self.width),
+                format!("{} cells given, the network was built for {}", belief.len(), fh * fw),
             ));
         }
         let clean: Vec<f32> = belief.iter().map(|v| if v.is_finite() { *v } else { 0.0 }).collect();
+        let (clean, _, _) = self.config.network_belief(&clean, fh, fw);
         ctx.queue.write_buffer(&self.belief, 0, bytemuck::cast_slice(&clean));
         ctx.scoped("belief encoders", || {
             let mut enc = ctx.device.create_command_encoder(&Default::default());

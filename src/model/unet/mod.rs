@@ -4,6 +4,7 @@
 pub mod candle;
 mod config;
 pub mod gpu;
+pub mod im2col;
 mod weights;
 
 pub use config::{TensorSpec, UnetConfig};

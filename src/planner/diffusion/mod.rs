@@ -24,13 +24,27 @@ pub struct DiffusionPlanner {
     pub opts: SampleOpts,
     /// Resample outputs to this pose spacing (px), as the benchmark scores classical plans.
     pub resample: Option<f64>,
+    /// Cap on each trajectory's length, px: longer ones are cut, as the classical planners'
+    /// paths are (`--total-budget`).
+    pub total_budget: Option<f64>,
     engine: Arc<Engine>,
     cache: Mutex<Option<((usize, usize, usize), GpuSampler)>>,
 }
 
 impl DiffusionPlanner {
     pub fn new(engine: Arc<Engine>, weights: Weights, opts: SampleOpts, resample: Option<f64>) -> Self {
-        DiffusionPlanner { weights, opts, resample, engine, cache: Mutex::new(None) }
+        DiffusionPlanner { weights, opts, resample, total_budget: None, engine, cache: Mutex::new(None) }
+    }
+
+    /// The planner with each trajectory cut to `cap` px (None: uncut).
+    pub fn with_total_budget(mut self, cap: Option<f64>) -> Result<Self> {
+        if let Some(c) = cap {
+            if !(c.is_finite() && c > 0.0) {
+                return Err(Error::invalid("total_budget", format!("{c} is not a positive length")));
+            }
+        }
+        self.total_budget = cap;
+        Ok(self)
     }
 
     /// Plans and also returns the sampler's timing.
@@ -58,12 +72,16 @@ impl DiffusionPlanner {
         let opts = SampleOpts { seed, ..self.opts.clone() };
         let (mut set, mut timing) = sampler.sample(&self.engine, Some(starts), &opts, None)?;
         timing.encode_s = encode_s;
-        if let Some(sp) = self.resample {
-            for t in &mut set.trajectories {
-                let first = t.poses[0];
-                t.poses = crate::planner::resample_spacing(&t.poses, sp);
-                t.poses[0].theta = first.theta;
+        for t in &mut set.trajectories {
+            let first = t.poses[0];
+            // the cut keeps the network's pose spacing unless outputs are resampled anyway
+            let spacing = self.resample.unwrap_or(t.path_length() / (t.poses.len().max(2) - 1) as f64);
+            match (self.total_budget, self.resample) {
+                (Some(cap), _) if spacing > 0.0 => t.poses = crate::planner::fit_length(&t.poses, cap, spacing),
+                (_, Some(sp)) => t.poses = crate::planner::resample_spacing(&t.poses, sp),
+                _ => continue,
             }
+            t.poses[0].theta = first.theta;
         }
         Ok((set, timing))
     }

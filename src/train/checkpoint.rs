@@ -1,0 +1,131 @@
+//! Training checkpoints: one safetensors file holding the parameters, their EMA and AdamW's
+//! moments (f32, named `param.`, `ema.`, `adam_m.`, `adam_v.` + the module path), with the
+//! network config, the training settings, the step, the normalisers and the run's history in
+//! the metadata. Written atomically, so a kill leaves the previous checkpoint whole.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use candle_core::{DType, Tensor};
+use safetensors::tensor::TensorView;
+use safetensors::{Dtype, SafeTensors};
+use serde::{de::DeserializeOwned, Serialize};
+
+use super::{Normalisers, TrainOpts, Trainer};
+use crate::error::{Error, Result};
+use crate::io::atomic_write;
+use crate::model::unet::UnetConfig;
+
+const KIND: &str = "diffippo-gpu training checkpoint";
+
+fn host(t: &Tensor) -> Result<(Vec<usize>, Vec<u8>)> {
+    let v: Vec<f32> = t
+        .flatten_all()
+        .and_then(|x| x.to_dtype(DType::F32))
+        .and_then(|x| x.to_vec1())
+        .map_err(|e| Error::invalid("checkpoint", e.to_string()))?;
+    Ok((t.dims().to_vec(), v.iter().flat_map(|x| x.to_le_bytes()).collect()))
+}
+
+fn json<T: Serialize>(v: &T) -> String {
+    serde_json::to_string(v).expect("checkpoint metadata serialises")
+}
+
+/// Writes `tr` and `extra` (a JSON value: the run's history and settings) to `path`.
+pub fn save(tr: &Trainer, extra: &serde_json::Value, path: &Path) -> Result<()> {
+    let mut bufs = Vec::new();
+    for (n, v) in &tr.params {
+        bufs.push((format!("param.{n}"), host(v.as_tensor())?));
+        bufs.push((format!("ema.{n}"), host(&tr.ema[n])?));
+        bufs.push((format!("adam_m.{n}"), host(&tr.moments[n].m)?));
+        bufs.push((format!("adam_v.{n}"), host(&tr.moments[n].v)?));
+    }
+    let views: Vec<(String, TensorView)> = bufs
+        .iter()
+        .map(|(n, (s, b))| (n.clone(), TensorView::new(Dtype::F32, s.clone(), b).expect("sizes agree")))
+        .collect();
+    let meta: HashMap<String, String> = [
+        ("kind".to_string(), KIND.to_string()),
+        ("unet_config".into(), json(&tr.config)),
+        ("train_opts".into(), json(&tr.opts)),
+        ("step".into(), tr.step.to_string()),
+        ("norm".into(), json(&tr.norm)),
+        ("run".into(), extra.to_string()),
+    ]
+    .into();
+    let bytes = safetensors::serialize(views, Some(meta))
+        .map_err(|e| Error::invalid("checkpoint", format!("serialising: {e}")))?;
+    atomic_write(path, |w| w.write_all(&bytes))
+}
+
+/// What a checkpoint holds besides the tensors.
+pub struct Header {
+    pub config: UnetConfig,
+    pub opts: TrainOpts,
+    pub step: u64,
+    pub norm: Normalisers,
+    pub run: serde_json::Value,
+}
+
+fn field<T: DeserializeOwned>(meta: &HashMap<String, String>, key: &str, file: &str) -> Result<T> {
+    let v = meta.get(key).ok_or_else(|| Error::format(file, format!("checkpoint metadata lacks {key:?}")))?;
+    serde_json::from_str(v).map_err(|e| Error::format(file, format!("checkpoint metadata {key:?}: {e}")))
+}
+
+/// Reads the header of the checkpoint bytes `bytes` of `file`.
+pub fn header(bytes: &[u8], file: &str) -> Result<Header> {
+    let (_, m) = SafeTensors::read_metadata(bytes)
+        .map_err(|e| Error::format(file, format!("not a safetensors file: {e}")))?;
+    let meta = m.metadata().clone().unwrap_or_default();
+    if meta.get("kind").map(String::as_str) != Some(KIND) {
+        return Err(Error::format(file, "not a training checkpoint (weights are not resumable; pass a .ckpt file)"));
+    }
+    Ok(Header {
+        config: field(&meta, "unet_config", file)?,
+        opts: field(&meta, "train_opts", file)?,
+        step: field(&meta, "step", file)?,
+        norm: field(&meta, "norm", file)?,
+        run: field(&meta, "run", file)?,
+    })
+}
+
+/// Restores parameters, EMA, moments, step and normalisers from the checkpoint at `path`
+/// into `tr` (built for the same config); returns the header.
+pub fn load_into(tr: &mut Trainer, path: &Path) -> Result<Header> {
+    let file = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let h = header(&bytes, &file)?;
+    if h.config != tr.config {
+        return Err(Error::format(&file, "the checkpoint is of another network config"));
+    }
+    let tensors = crate::model::tensors::read_tensors(&bytes, &file)?;
+    let dev = tr.net.device().clone();
+    let get = |name: String, like: &Tensor| -> Result<Tensor> {
+        let t = tensors.get(&name).ok_or_else(|| Error::format(&file, format!("tensor {name} is missing")))?;
+        if t.shape != like.dims() {
+            return Err(Error::format(&file, format!("tensor {name} has shape {:?}, not {:?}", t.shape, like.dims())));
+        }
+        Tensor::from_vec(t.data.clone(), t.shape.as_slice(), &dev)
+            .and_then(|x| x.to_dtype(like.dtype()))
+            .map_err(|e| Error::format(&file, e.to_string()))
+    };
+    for (n, v) in &tr.params {
+        let p = get(format!("param.{n}"), v.as_tensor())?;
+        v.set(&p).map_err(|e| Error::format(&file, e.to_string()))?;
+    }
+    let names: Vec<String> = tr.params.keys().cloned().collect();
+    for n in names {
+        let like = tr.params[&n].as_tensor().clone();
+        let e = get(format!("ema.{n}"), &like)?;
+        let m = get(format!("adam_m.{n}"), &like)?;
+        let v = get(format!("adam_v.{n}"), &like)?;
+        tr.ema.insert(n.clone(), e);
+        let mo = tr.moments.get_mut(&n).expect("one moment pair per parameter");
+        mo.m = m;
+        mo.v = v;
+    }
+    tr.step = h.step;
+    tr.norm = h.norm;
+    tr.opts = h.opts.clone();
+    Ok(h)
+}
