@@ -393,12 +393,15 @@ impl Trainer {
         let lr = o.lr * (self.step as f64 / o.warmup.max(1) as f64).min(1.0);
         let (b1, b2, eps_adam) = (0.9f64, 0.999f64, 1e-8);
         let (c1, c2) = (1.0 - b1.powi(self.step as i32), 1.0 - b2.powi(self.step as i32));
+        // every value here is detached: none of them may keep a graph (and with it every
+        // earlier step's tensors) alive
         let update = |var: &Var, g: &Tensor, mo: &mut Moments, ema: &mut Tensor| -> candle_core::Result<()> {
-            let g = (g * clip)?;
+            let g = (g.detach() * clip)?;
+            let w = var.as_tensor().detach();
             mo.m = ((&mo.m * b1)? + (&g * (1.0 - b1))?)?;
             mo.v = ((&mo.v * b2)? + (g.sqr()? * (1.0 - b2))?)?;
             let step = ((&mo.m / c1)? / ((&mo.v / c2)?.sqrt()? + eps_adam)?)?;
-            let theta = ((var.as_tensor() * (1.0 - lr * o.weight_decay))? - (step * lr)?)?;
+            let theta = ((w * (1.0 - lr * o.weight_decay))? - (step * lr)?)?;
             var.set(&theta)?;
             *ema = ((&*ema * o.ema_decay)? + (theta * (1.0 - o.ema_decay))?)?;
             Ok(())
