@@ -345,3 +345,39 @@ fn bench_gemm_matches_candle_and_refuses_bad_shapes() {
         assert!(stderr(&o).contains("--shapes"), "{bad}: {}", stderr(&o));
     }
 }
+
+/// `--total-budget` caps each diffusion trajectory as it caps the classical planners' paths,
+/// and an impossible cap is refused naming the flag.
+#[test]
+fn diffusion_total_budget_caps_every_trajectory() {
+    if common::gpu().is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let (w, _) = tiny_weights(dir.path(), false);
+    let b = belief(dir.path());
+    let out = dir.path().join("capped.csv");
+    let plan = |extra: &[&str]| {
+        let mut a = vec!["plan", "--planner", "diffusion", "--weights", s(&w), "--belief", s(&b), "--k", "3"];
+        a.extend(["--horizon", "16", "--sampler", "ddim", "--steps", "4", "--seed", "2", "--out", s(&out)]);
+        a.extend(extra);
+        run(&a)
+    };
+    let o = plan(&[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let free = diffippo_gpu::trajectory::TrajectorySet::read_csv(&out).unwrap();
+    let longest = free.trajectories.iter().map(|t| t.path_length()).fold(0.0, f64::max);
+    let cap = longest / 3.0;
+    let o = plan(&["--total-budget", &format!("{cap}")]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let capped = diffippo_gpu::trajectory::TrajectorySet::read_csv(&out).unwrap();
+    assert_eq!(capped.trajectories.len(), 3);
+    for (t, f) in capped.trajectories.iter().zip(&free.trajectories) {
+        assert!(t.path_length() <= cap + 1e-6, "{} > {cap}", t.path_length());
+        assert!(t.path_length() >= 0.9 * cap.min(f.path_length()), "{} cut too short", t.path_length());
+        assert_eq!(t.poses[0], f.poses[0], "the start is kept");
+    }
+    let o = plan(&["--total-budget=-5"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--total-budget"), "{}", stderr(&o));
+}
