@@ -1,0 +1,49 @@
+#!/bin/sh
+# Reproduces the shipped planner, weights/planner-small.safetensors, from nothing: expert
+# data (TIGRIS capped at 850 px, 1600 blob and 1600 Gaussian maps, seeded), then training of
+# the small network (train --config small, 2200 steps of 16), then the manifest entry.
+# About 20 min of data and 80 min of training on a 2-core VM without a GPU (validation plans
+# run on lavapipe). Every stage resumes: rerun the script after a kill and it continues
+# (maps already made are kept, training resumes from its checkpoint).
+#
+#   sh scripts/train.sh            # writes out/train/..., then weights/ and the manifest
+#   SCALE=paper sh scripts/train.sh  # the paper's 22,000 + 20,000 maps (about 5 h of data)
+set -eu
+cd "$(dirname "$0")/.."
+OUT=${OUT:-out/train}
+if [ "${SCALE:-small}" = paper ]; then BLOBS=22000; GAUSS=20000; else BLOBS=1600; GAUSS=1600; fi
+cargo build --release
+B=target/release/diffippo-gpu
+$B dataset --kind blobs --count "$BLOBS" --seed 2401 --out "$OUT/train-blobs" --expert tigris --total-budget 850
+$B dataset --kind gaussians --count "$GAUSS" --seed 2402 --out "$OUT/train-gaussians" --expert tigris --total-budget 850
+$B dataset --kind mixed --count 32 --seed 2403 --out "$OUT/val-mixed"
+W="$OUT/planner-small.safetensors"
+RESUME=""
+if [ -f "$OUT/planner-small.ckpt" ]; then RESUME="--resume $OUT/planner-small.ckpt"; fi
+# shellcheck disable=SC2086
+$B train --dataset "$OUT/train-blobs" "$OUT/train-gaussians" --out "$W" --config small \
+  --steps 2200 --batch 16 --lr 5e-4 --warmup 100 --seed 1 \
+  --val "$OUT/val-mixed" --val-every 500 --val-maps 8 --checkpoint-every 120 --json $RESUME > "$OUT/train-report.json"
+cp "$W" weights/planner-small.safetensors
+cp "$OUT/planner-small.png" weights/planner-small-training.png
+python3 - "$OUT/train-report.json" <<'PY'
+import hashlib, json, sys
+report = json.load(open(sys.argv[1]))
+data = open("weights/planner-small.safetensors", "rb").read()
+manifest = {"files": [{
+    "file": "planner-small.safetensors",
+    "sha256": hashlib.sha256(data).hexdigest(),
+    "bytes": len(data),
+    "parameters": report["n_params"],
+    "dtype": "f16",
+    "config": "small",
+    "made_by": "scripts/train.sh",
+    "card": "MODEL_CARD.md",
+    "steps": report["steps"],
+    "final_losses": report["final_losses"],
+    "validation": report["validation"],
+}]}
+json.dump(manifest, open("weights/manifest.json", "w"), indent=2)
+print(json.dumps(manifest, indent=2))
+PY
+echo "now update weights/MODEL_CARD.md with the numbers above"
