@@ -110,6 +110,12 @@ fn tiny_network_matches_candle() {
 }
 
 #[test]
+fn small_network_on_a_box_filtered_belief_matches_candle() {
+    // the shipped size: its encoders see the 256 x 256 map box-filtered to 128 x 128
+    whole_network(UnetConfig { horizon: 32, ..UnetConfig::small() }, 2, 32, 256, 256);
+}
+
+#[test]
 fn tiny_network_with_winograd_on_its_long_levels_matches_candle() {
     // one trajectory of 144 steps: Winograd (F(3, 5)) pays at T = 144, 72 and 36 but not at 18,
     // so the uploaded weight forms must follow the level of each block

@@ -57,8 +57,8 @@ pub struct TrainBenchArgs {
     #[arg(long, default_value_t = 3)]
     pub steps: usize,
     /// Network size: paper (the authors'), small (the shipped planner's), tiny (smoke runs).
-    #[arg(long, value_enum, default_value_t = crate::cli::NetConfig::Paper)]
-    pub config: crate::cli::NetConfig,
+    #[arg(long, value_enum, default_value_t = crate::train::NetConfig::Paper)]
+    pub config: crate::train::NetConfig,
     /// Leave the coverage loss out (the network's own cost alone).
     #[arg(long)]
     pub no_coverage: bool,

@@ -564,28 +564,7 @@ pub fn benchmark(gpu: &LazyEngine, a: &BenchmarkArgs) -> Result<()> {
     Ok(())
 }
 
-/// Network sizes `train --config` offers.
-#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
-pub enum NetConfig {
-    /// The shipped planner's size (UnetConfig::small).
-    Small,
-    /// The authors' size.
-    Paper,
-    /// A few channels, for tests.
-    Tiny,
-}
-
-impl NetConfig {
-    pub fn config(self, horizon: usize) -> crate::model::unet::UnetConfig {
-        use crate::model::unet::UnetConfig;
-        let c = match self {
-            NetConfig::Small => UnetConfig::small(),
-            NetConfig::Paper => UnetConfig::default(),
-            NetConfig::Tiny => UnetConfig::tiny(),
-        };
-        UnetConfig { horizon, ..c }
-    }
-}
+pub use crate::train::NetConfig;
 
 #[derive(Args, Debug)]
 pub struct TrainArgs {

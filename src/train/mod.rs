@@ -33,6 +33,29 @@ fn ce(e: candle_core::Error) -> Error {
     Error::invalid("training", e.to_string())
 }
 
+/// Network sizes `train --config` offers.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NetConfig {
+    /// The shipped planner's size (UnetConfig::small).
+    Small,
+    /// The authors' size.
+    Paper,
+    /// A few channels, for tests.
+    Tiny,
+}
+
+impl NetConfig {
+    pub fn config(self, horizon: usize) -> crate::model::unet::UnetConfig {
+        use crate::model::unet::UnetConfig;
+        let c = match self {
+            NetConfig::Small => UnetConfig::small(),
+            NetConfig::Paper => UnetConfig::default(),
+            NetConfig::Tiny => UnetConfig::tiny(),
+        };
+        UnetConfig { horizon, ..c }
+    }
+}
+
 /// A batch as tensors: expert trajectories in the network's encoding (B, T, 4), the beliefs
 /// the encoders see (B, 1, h, w), and the full maps the coverage loss scores against.
 pub struct Batch {
