@@ -1,5 +1,5 @@
 #!/bin/sh
-# Reproduces the shipped planner, weights/planner-small.safetensors, from nothing: expert
+# Trains the planner meant to ship as weights/planner-small.safetensors, from nothing: expert
 # data (TIGRIS capped at 850 px, 1600 blob and 1600 Gaussian maps, seeded), then training of
 # the small network (train --config small, 2200 steps of 16), then the manifest entry.
 # About 20 min of data and 80 min of training on a 2-core VM without a GPU (validation plans
@@ -46,4 +46,4 @@ manifest = {"files": [{
 json.dump(manifest, open("weights/manifest.json", "w"), indent=2)
 print(json.dumps(manifest, indent=2))
 PY
-echo "now update weights/MODEL_CARD.md with the numbers above"
+echo "check the validation and benchmark numbers before shipping; then update weights/MODEL_CARD.md"

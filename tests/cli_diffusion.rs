@@ -100,6 +100,16 @@ fn bad_weights_are_refused_naming_the_tensor() {
     let o = run(&["plan", "--planner", "diffusion", "--belief", s(&b), "--k", "1", "--out", s(&out)]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("--weights"), "{}", stderr(&o));
+    // --random-weights plans, and warns that its plans are meaningless
+    if common::gpu().is_some() {
+        let o = run(&["plan", "--planner", "diffusion", "--random-weights", "--belief", s(&b), "--k", "1"]
+            .into_iter()
+            .chain(["--horizon", "16", "--sampler", "ddim", "--steps", "1", "--out", s(&out)])
+            .collect::<Vec<_>>());
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(stderr(&o).contains("meaningless"), "{}", stderr(&o));
+        std::fs::remove_file(&out).unwrap();
+    }
     let base = Weights::random(&UnetConfig::tiny(), 1).unwrap();
     type Edit = Box<dyn Fn(&mut Weights)>;
     let cases: Vec<(&str, Edit)> = vec![

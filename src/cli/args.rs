@@ -73,11 +73,12 @@ pub enum SamplerName {
 /// Settings of the diffusion planner (`plan --planner diffusion`, `benchmark`, `bench plan`).
 #[derive(Args, Debug, Clone)]
 pub struct DiffusionArgs {
-    /// Network weights (safetensors, names = the PyTorch module paths; see tools/convert_checkpoint.py).
+    /// Network weights (safetensors, names = the PyTorch module paths; see
+    /// tools/convert_checkpoint.py), e.g. from `diffippo-gpu train`.
     #[arg(long)]
     pub weights: Option<PathBuf>,
-    /// Use a network of the authors' size with seeded random weights (benchmarks before
-    /// trained weights exist); seeded by --weights-seed.
+    /// Use a network of the authors' size with seeded random weights (throughput benchmarks
+    /// only: its plans are meaningless); seeded by --weights-seed.
     #[arg(long, conflicts_with = "weights")]
     pub random_weights: bool,
     #[arg(long, default_value_t = 0)]
@@ -108,10 +109,14 @@ impl DiffusionArgs {
     pub fn load_weights(&self) -> Result<Weights> {
         match (&self.weights, self.random_weights) {
             (Some(p), _) => Weights::load(p),
-            (None, true) => Weights::random(&UnetConfig::default(), self.weights_seed),
+            (None, true) => {
+                tracing::warn!("--random-weights: an untrained network; its plans are meaningless (throughput only)");
+                Weights::random(&UnetConfig::default(), self.weights_seed)
+            }
             (None, false) => Err(Error::invalid(
                 "--weights",
-                "the diffusion planner needs --weights W.safetensors (or --random-weights for benchmarks)",
+                "the diffusion planner needs --weights W.safetensors (train one with `diffippo-gpu train`; \
+                 --random-weights only for throughput benchmarks)",
             )),
         }
     }
