@@ -213,8 +213,21 @@ fn llvmpipe_gets_two_threads_a_cpu_unless_lp_num_threads_is_set() {
 /// `bench train` runs training steps without any GPU and reports them; bad sizes exit 2.
 #[test]
 fn bench_train_reports_a_step_and_refuses_bad_sizes() {
-    let o =
-        run(&["bench", "train", "--config", "tiny", "--batch", "2", "--horizon", "16", "--size", "32", "--steps", "2", "--json"]);
+    let o = run(&[
+        "bench",
+        "train",
+        "--config",
+        "tiny",
+        "--batch",
+        "2",
+        "--horizon",
+        "16",
+        "--size",
+        "32",
+        "--steps",
+        "2",
+        "--json",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(j["batch"], 2);

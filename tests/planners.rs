@@ -257,3 +257,61 @@ fn plan_command_reports_lengths_and_refuses_bad_starts() {
         assert!(!out.exists(), "{args:?} left output behind");
     }
 }
+
+/// `benchmark --shard I/N` over two dataset folders, then `benchmark-merge`, gives the rows
+/// of the unsharded run (same scores; timings aside) and its report with the paper's tables.
+#[test]
+fn sharded_benchmarks_merge_into_the_whole_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let bin = env!("CARGO_BIN_EXE_diffippo-gpu");
+    let ok = |args: &[&str]| {
+        let o = std::process::Command::new(bin).args(args).output().unwrap();
+        assert!(o.status.success(), "{args:?}: {}", String::from_utf8_lossy(&o.stderr));
+    };
+    let p = |n: &str| dir.path().join(n).display().to_string();
+    ok(&["dataset", "--kind", "blobs", "--count", "3", "--size", "48", "--seed", "4", "--out", &p("blobs")]);
+    ok(&["dataset", "--kind", "mixed", "--count", "2", "--size", "48", "--seed", "5", "--out", &p("mixed")]);
+    let bench = |out: &str, shard: Option<&str>| {
+        let mut a = vec!["benchmark", "--cpu", "--planners", "greedy,lawnmower", "--k", "1,2", "--budget", "100"];
+        let (pb, pm) = (p("blobs"), p("mixed"));
+        a.extend(["--dataset", pb.as_str(), pm.as_str()]);
+        let o = p(out);
+        a.extend(["--out", o.as_str()]);
+        if let Some(s) = shard {
+            a.extend(["--shard", s]);
+        }
+        ok(&a);
+    };
+    bench("whole", None);
+    bench("s0", Some("0/2"));
+    bench("s1", Some("1/2"));
+    assert!(dir.path().join("s1/per_map-1-of-2.csv").is_file());
+    ok(&["benchmark-merge", "--from", &p("s0"), &p("s1"), "--out", &p("merged")]);
+    let rows = |d: &str| -> Vec<String> {
+        let text = std::fs::read_to_string(dir.path().join(d).join("per_map.csv")).unwrap();
+        let mut v: Vec<String> = text.lines().skip(1).map(|l| l.rsplit_once(',').unwrap().0.to_string()).collect(); // drop planning_s
+        v.sort();
+        v
+    };
+    let whole = rows("whole");
+    assert_eq!(whole.len(), 5 * 2 * 2);
+    assert_eq!(rows("merged"), whole);
+    let md = std::fs::read_to_string(dir.path().join("merged/report.md")).unwrap();
+    for want in [
+        "| blobs | greedy",
+        "| mixed | lawnmower",
+        "| all | greedy",
+        "| K = 2 | lawnmower",
+        "The paper's Table I",
+        "| All | Diff-IPPO | 0.8149",
+    ] {
+        assert!(md.contains(want), "merged report lacks {want}:\n{md}");
+    }
+    // a folder without benchmark output is refused by name
+    let o = std::process::Command::new(bin)
+        .args(["benchmark-merge", "--from", &p("blobs"), "--out", &p("m2")])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("per_map"), "{}", String::from_utf8_lossy(&o.stderr));
+}

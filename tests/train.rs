@@ -120,7 +120,13 @@ fn coverage_loss_gradient_matches_finite_differences() {
         };
         let e = 1e-4f32;
         let fd = (at(e) - at(-e)) / (2.0 * e as f64);
-        assert!((g[i] as f64 - fd).abs() <= 2e-4 + 2e-2 * fd.abs(), "channel {} of pose {}: {} against {fd}", i % 4, i / 4, g[i]);
+        assert!(
+            (g[i] as f64 - fd).abs() <= 2e-4 + 2e-2 * fd.abs(),
+            "channel {} of pose {}: {} against {fd}",
+            i % 4,
+            i / 4,
+            g[i]
+        );
     }
 }
 
@@ -142,7 +148,8 @@ fn a_resumed_trainer_continues_exactly() {
     first.step(&b).unwrap();
     let ck = d.path().join("run.ckpt");
     checkpoint::save(&first, &serde_json::json!({}), &ck).unwrap();
-    let mut resumed = Trainer::new(&Weights::random(&UnetConfig::tiny(), 99).unwrap(), TrainOpts::default(), &Device::Cpu).unwrap();
+    let mut resumed =
+        Trainer::new(&Weights::random(&UnetConfig::tiny(), 99).unwrap(), TrainOpts::default(), &Device::Cpu).unwrap();
     let h = checkpoint::load_into(&mut resumed, &ck).unwrap();
     assert_eq!(h.step, 2);
     resumed.step(&b).unwrap();
@@ -180,20 +187,37 @@ fn train_command_resumes_after_a_kill() {
     let data = d.path().join("data");
     let val = d.path().join("val");
     let s = |p: &std::path::Path| p.display().to_string();
-    ok(bin().args(["dataset", "--kind", "blobs", "--count", "6", "--size", "32", "--seed", "3", "--expert", "lawnmower"])
+    ok(bin()
+        .args(["dataset", "--kind", "blobs", "--count", "6", "--size", "32", "--seed", "3", "--expert", "lawnmower"])
         .args(["--expert-poses", "16", "--budget", "120", "--out", &s(&data)]));
     ok(bin().args(["dataset", "--kind", "mixed", "--count", "2", "--size", "32", "--seed", "4", "--out", &s(&val)]));
     let train = |out: &std::path::Path, steps: u64, extra: &[&str]| {
         let mut c = bin();
-        c.args(["train", "--config", "tiny", "--horizon", "16", "--batch", "4", "--lr", "5e-3", "--warmup", "5", "--seed", "5"])
-            .args(["--dataset", &s(&data), "--out", &s(out), "--steps", &steps.to_string(), "--json"])
-            .args(extra);
+        c.args([
+            "train",
+            "--config",
+            "tiny",
+            "--horizon",
+            "16",
+            "--batch",
+            "4",
+            "--lr",
+            "5e-3",
+            "--warmup",
+            "5",
+            "--seed",
+            "5",
+        ])
+        .args(["--dataset", &s(&data), "--out", &s(out), "--steps", &steps.to_string(), "--json"])
+        .args(extra);
         c
     };
     let straight = d.path().join("straight.safetensors");
-    let report: serde_json::Value = serde_json::from_str(&ok(&mut train(&straight, 100, &[
-        "--val", &s(&val), "--val-every", "50", "--val-maps", "2",
-    ])))
+    let report: serde_json::Value = serde_json::from_str(&ok(&mut train(
+        &straight,
+        100,
+        &["--val", &s(&val), "--val-every", "50", "--val-maps", "2"],
+    )))
     .unwrap();
     assert_eq!(report["steps"], 100);
     let v = &report["validation"];
@@ -255,5 +279,9 @@ fn train_command_resumes_after_a_kill() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("--batch"), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(!d.path().join("bad.safetensors").exists());
     let o = train(&d.path().join("bad.safetensors"), 5, &["--resume", &s(&straight)]).output().unwrap();
-    assert!(String::from_utf8_lossy(&o.stderr).contains("not a training checkpoint"), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("not a training checkpoint"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }

@@ -689,7 +689,18 @@ fn network_conv1d_and_its_gradient() {
 
 /// Direct Conv2d (square kernel, zero padding) on the host, the twin of the im2col one.
 #[allow(clippy::too_many_arguments)]
-fn conv2d_direct(x: &[f64], w: &[f64], b: usize, ci: usize, h: usize, wd: usize, co: usize, k: usize, s: usize, p: usize) -> Vec<f64> {
+fn conv2d_direct(
+    x: &[f64],
+    w: &[f64],
+    b: usize,
+    ci: usize,
+    h: usize,
+    wd: usize,
+    co: usize,
+    k: usize,
+    s: usize,
+    p: usize,
+) -> Vec<f64> {
     let (ho, wo) = ((h + 2 * p - k) / s + 1, (wd + 2 * p - k) / s + 1);
     let mut out = vec![0.0; b * co * ho * wo];
     for n in 0..b {
@@ -700,7 +711,8 @@ fn conv2d_direct(x: &[f64], w: &[f64], b: usize, ci: usize, h: usize, wd: usize,
                     for c in 0..ci {
                         for ky in 0..k {
                             for kx in 0..k {
-                                let (iy, ix) = ((oy * s + ky) as isize - p as isize, (ox * s + kx) as isize - p as isize);
+                                let (iy, ix) =
+                                    ((oy * s + ky) as isize - p as isize, (ox * s + kx) as isize - p as isize);
                                 if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < wd {
                                     acc += x[((n * ci + c) * h + iy as usize) * wd + ix as usize]
                                         * w[((o * ci + c) * k + ky) * k + kx];
@@ -725,9 +737,11 @@ fn im2col_convolutions_and_their_gradients() {
     use diffippo_gpu::model::unet::im2col;
     let dev = candle_core::Device::Cpu;
     let mut rng = ChaCha8Rng::seed_from_u64(rand::random());
-    for &(b, ci, h, wd, co, k, s, p) in
-        &[(2usize, 3usize, 9usize, 8usize, 4usize, 3usize, 2usize, 1usize), (3, 2, 1, 17, 3, 5, 1, 2), (2, 2, 1, 16, 2, 3, 2, 1)]
-    {
+    for &(b, ci, h, wd, co, k, s, p) in &[
+        (2usize, 3usize, 9usize, 8usize, 4usize, 3usize, 2usize, 1usize),
+        (3, 2, 1, 17, 3, 5, 1, 2),
+        (2, 2, 1, 16, 2, 3, 2, 1),
+    ] {
         let xv: Vec<f64> = (0..b * ci * h * wd).map(|_| rng.random_range(-1.0..1.0)).collect();
         let wv: Vec<f64> = (0..co * ci * k * k).map(|_| rng.random_range(-1.0..1.0)).collect();
         let one_d = h == 1;
@@ -786,7 +800,12 @@ fn im2col_convolutions_and_their_gradients() {
                     l.to_scalar::<f64>().unwrap()
                 };
                 let fd = (at(1e-6) - at(-1e-6)) / 2e-6;
-                assert!((gv[i] - fd).abs() <= 1e-7 + 1e-6 * fd.abs(), "{} [{i}]: {} against {fd}", if is_x { "dx" } else { "dw" }, gv[i]);
+                assert!(
+                    (gv[i] - fd).abs() <= 1e-7 + 1e-6 * fd.abs(),
+                    "{} [{i}]: {} against {fd}",
+                    if is_x { "dx" } else { "dw" },
+                    gv[i]
+                );
             }
         }
     }

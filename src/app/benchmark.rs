@@ -81,7 +81,10 @@ pub fn merge(from: &[std::path::PathBuf], out: &Path) -> Result<String> {
     rows.sort_by(|a, b| (&a.kind, &a.map, &a.planner, a.k).cmp(&(&b.kind, &b.map, &b.planner, b.k)));
     rows.dedup_by(|a, b| (&a.kind, &a.map, &a.planner, a.k) == (&b.kind, &b.map, &b.planner, b.k));
     if rows.len() != before {
-        tracing::warn!(duplicates = before - rows.len(), "the same (map, planner, K) appears in several inputs; kept one");
+        tracing::warn!(
+            duplicates = before - rows.len(),
+            "the same (map, planner, K) appears in several inputs; kept one"
+        );
     }
     let line = format!(
         "Merged from {}: {} rows.",

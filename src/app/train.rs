@@ -121,7 +121,8 @@ pub fn plot(h: &History, path: &Path) -> Result<()> {
         ("total / 3".to_string(), h.losses.iter().map(|l| (l.step as f64, l.total / 3.0)).collect()),
     ];
     series.push(("val det.".into(), h.validations.iter().map(|v| (v.step as f64, v.detection)).collect()));
-    series.push(("val det. guided".into(), h.validations.iter().map(|v| (v.step as f64, v.guided_detection)).collect()));
+    series
+        .push(("val det. guided".into(), h.validations.iter().map(|v| (v.step as f64, v.guided_detection)).collect()));
     let img = crate::eval::plot::scatter("training: losses and validation detection by step", &series, true);
     crate::io::image::save_png(&image::DynamicImage::ImageRgb8(img), path)
 }
@@ -188,9 +189,7 @@ pub fn train(spec: &TrainSpec, engine: Option<Arc<Engine>>) -> Result<TrainRepor
         _ => Vec::new(),
     };
     let bar = crate::progress::bar(spec.steps, "steps");
-    if let Ok(style) = indicatif::ProgressStyle::with_template(
-        "{bar:30} {pos}/{len} steps [{elapsed} < {eta}] {msg}",
-    ) {
+    if let Ok(style) = indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps [{elapsed} < {eta}] {msg}") {
         bar.set_style(style);
     }
     bar.set_position(tr.step);
@@ -213,7 +212,13 @@ pub fn train(spec: &TrainSpec, engine: Option<Arc<Engine>>) -> Result<TrainRepor
         let w = tr.weights(true)?;
         let (d, l) = validate(e, &w, &val, &val_opts(horizon, false, tr.opts.sensor))?;
         let (gd, gl) = validate(e, &w, &val, &val_opts(horizon, true, tr.opts.sensor))?;
-        Ok(Some(Validation { step: tr.step, detection: d, path_length: l, guided_detection: gd, guided_path_length: gl }))
+        Ok(Some(Validation {
+            step: tr.step,
+            detection: d,
+            path_length: l,
+            guided_detection: gd,
+            guided_path_length: gl,
+        }))
     };
     while tr.step < spec.steps {
         let t0 = Instant::now();

@@ -557,8 +557,13 @@ pub fn benchmark(gpu: &LazyEngine, a: &BenchmarkArgs) -> Result<()> {
         planners.push(app::plan::team_planner(p, &classical, d.as_ref(), a.budget, sensor, resample, gpu, rg)?);
     }
     let spec = BenchmarkSpec { maps, planners, ks: a.k.clone(), sensor, seed: a.seed };
-    let about =
-        app::benchmark::About { datasets: &a.dataset, shard: a.shard, planners: &a.planners, budget: a.budget, spacing: a.opts.spacing };
+    let about = app::benchmark::About {
+        datasets: &a.dataset,
+        shard: a.shard,
+        planners: &a.planners,
+        budget: a.budget,
+        spacing: a.opts.spacing,
+    };
     let engine = engine_unless(gpu, a.cpu)?;
     print!("{}", app::benchmark::benchmark(engine.as_deref(), &spec, &about, &a.out)?);
     Ok(())

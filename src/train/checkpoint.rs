@@ -74,8 +74,8 @@ fn field<T: DeserializeOwned>(meta: &HashMap<String, String>, key: &str, file: &
 
 /// Reads the header of the checkpoint bytes `bytes` of `file`.
 pub fn header(bytes: &[u8], file: &str) -> Result<Header> {
-    let (_, m) = SafeTensors::read_metadata(bytes)
-        .map_err(|e| Error::format(file, format!("not a safetensors file: {e}")))?;
+    let (_, m) =
+        SafeTensors::read_metadata(bytes).map_err(|e| Error::format(file, format!("not a safetensors file: {e}")))?;
     let meta = m.metadata().clone().unwrap_or_default();
     if meta.get("kind").map(String::as_str) != Some(KIND) {
         return Err(Error::format(file, "not a training checkpoint (weights are not resumable; pass a .ckpt file)"));

@@ -174,9 +174,8 @@ impl Dataset {
     /// the same batch, so a resumed run sees the batches the uninterrupted one would have.
     pub fn batch(&self, cfg: &UnetConfig, b: usize, seed: u64, step: u64, augment: bool) -> HostBatch {
         let mut rng = ChaCha8Rng::seed_from_u64(crate::seeds::map_seed(seed ^ 0x5eed_da7a, step as usize));
-        let picks: Vec<(usize, Dihedral)> = (0..b)
-            .map(|_| (rng.random_range(0..self.samples.len()), Dihedral(rng.random_range(0..8u8))))
-            .collect();
+        let picks: Vec<(usize, Dihedral)> =
+            (0..b).map(|_| (rng.random_range(0..self.samples.len()), Dihedral(rng.random_range(0..8u8)))).collect();
         let parts: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)> = picks
             .par_iter()
             .map(|&(i, d)| {

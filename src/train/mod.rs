@@ -237,7 +237,15 @@ fn smoothness(p: &Tensor, w: &LossWeights) -> candle_core::Result<Tensor> {
 /// Mean 1 - J over the batch of encoded trajectories `x0` (B T 4 values) on `maps`, and its
 /// gradient with respect to `x0` (same layout): J and dJ/d(x, y, theta) from the analytic
 /// visibility gradient, taken to the encoding (x/W - 0.5, y/H - 0.5, sin, cos).
-pub fn coverage_loss(x0: &[f32], b: usize, t: usize, maps: &[Vec<f32>], h: usize, w: usize, s: &Sensor) -> (f64, Vec<f32>) {
+pub fn coverage_loss(
+    x0: &[f32],
+    b: usize,
+    t: usize,
+    maps: &[Vec<f32>],
+    h: usize,
+    w: usize,
+    s: &Sensor,
+) -> (f64, Vec<f32>) {
     let per: Vec<(f64, Vec<f32>)> = (0..b)
         .into_par_iter()
         .map(|i| {
@@ -372,7 +380,11 @@ impl Trainer {
         let scalar = |x: &Tensor| x.to_dtype(DType::F64).and_then(|x| x.to_scalar::<f64>()).map_err(ce);
         let (d, s) = (scalar(&diffusion)?, scalar(&smooth)?);
         let host: Vec<f32> = x0_hat.flatten_all().and_then(|x| x.to_vec1()).map_err(ce)?;
-        let cov = if lw.coverage > 0.0 { Some(coverage_loss(&host, b, t, &batch.maps, h, w, &self.opts.sensor)) } else { None };
+        let cov = if lw.coverage > 0.0 {
+            Some(coverage_loss(&host, b, t, &batch.maps, h, w, &self.opts.sensor))
+        } else {
+            None
+        };
         let c = cov.as_ref().map_or(0.0, |x| x.0);
         let mut nm = self.norm;
         nm.update(d, c, s, self.opts.norm_steps);
@@ -400,9 +412,9 @@ impl Trainer {
         let mut sq = 0.0f64;
         let mut gs = Vec::with_capacity(self.params.len());
         for (name, var) in &self.params {
-            let g = grads.get(var.as_tensor()).ok_or_else(|| {
-                Error::invalid("training", format!("parameter {name} gets no gradient"))
-            })?;
+            let g = grads
+                .get(var.as_tensor())
+                .ok_or_else(|| Error::invalid("training", format!("parameter {name} gets no gradient")))?;
             sq += g.sqr().and_then(|x| x.sum_all()).and_then(|x| x.to_scalar::<f32>()).map_err(ce)? as f64;
             gs.push(g.clone());
         }
