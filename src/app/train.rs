@@ -35,8 +35,6 @@ pub struct TrainSpec {
     /// Held-out maps scored at each validation.
     pub val_maps: usize,
     pub augment: bool,
-    /// Initial weights seed.
-    pub init_seed: u64,
 }
 
 /// One validation: mean normalised detection and path length of unguided plans (K = 1) of
@@ -162,7 +160,7 @@ pub fn train(spec: &TrainSpec, engine: Option<Arc<Engine>>) -> Result<TrainRepor
             let file = ck.display().to_string();
             let bytes = std::fs::read(ck).map_err(|e| Error::io(ck, e))?;
             let h = checkpoint::header(&bytes, &file)?;
-            let w = Weights::random(&h.config, spec.init_seed)?;
+            let w = Weights::random(&h.config, h.opts.seed)?;
             let mut tr = Trainer::new(&w, h.opts.clone(), &dev)?;
             let h = checkpoint::load_into(&mut tr, ck)?;
             let hist: History = serde_json::from_value(h.run.clone())
@@ -171,7 +169,7 @@ pub fn train(spec: &TrainSpec, engine: Option<Arc<Engine>>) -> Result<TrainRepor
             (tr, hist, Some(h.step))
         }
         None => {
-            let w = Weights::random(&spec.config, spec.init_seed)?;
+            let w = Weights::random(&spec.config, spec.opts.seed)?;
             (Trainer::new(&w, spec.opts.clone(), &dev)?, History::default(), None)
         }
     };

@@ -658,7 +658,6 @@ pub fn train(gpu: &LazyEngine, a: &TrainArgs) -> Result<()> {
         val_every: a.val_every,
         val_maps: a.val_maps,
         augment: !a.no_augment,
-        init_seed: a.seed,
     };
     let r = app::train::train(&spec, engine)?;
     if a.json {

@@ -29,18 +29,7 @@ pub struct MapRef {
 
 /// Reads every `manifest*.jsonl` of `dir` (shards concatenate), in index order.
 pub fn read_manifests(dir: &Path) -> Result<Vec<MapRef>> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(|e| Error::io(dir, e))?
-        .flatten()
-        .map(|e| e.path())
-        .filter(|p| {
-            p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("manifest") && n.ends_with(".jsonl"))
-        })
-        .collect();
-    files.sort();
-    if files.is_empty() {
-        return Err(Error::format(dir, "no manifest*.jsonl (make one with `diffippo-gpu dataset`)"));
-    }
+    let files = crate::io::shard_files(dir, "manifest", ".jsonl", "make them with `diffippo-gpu dataset`")?;
     let mut maps = Vec::new();
     for f in files {
         let text = std::fs::read_to_string(&f).map_err(|e| Error::io(&f, e))?;
@@ -246,18 +235,7 @@ const PAPER_TABLE_II: &str = "\nThe paper's Table II, for comparison:\n\n\
 pub fn read_rows(dirs: &[std::path::PathBuf]) -> Result<Vec<Row>> {
     let mut rows = Vec::new();
     for dir in dirs {
-        let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-            .map_err(|e| Error::io(dir, e))?
-            .flatten()
-            .map(|e| e.path())
-            .filter(|p| {
-                p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("per_map") && n.ends_with(".csv"))
-            })
-            .collect();
-        files.sort();
-        if files.is_empty() {
-            return Err(Error::format(dir, "no per_map*.csv (the output folder of `diffippo-gpu benchmark`)"));
-        }
+        let files = crate::io::shard_files(dir, "per_map", ".csv", "the output folder of `diffippo-gpu benchmark`")?;
         for f in files {
             let mut rd = csv::Reader::from_path(&f).map_err(|e| Error::format(&f, e.to_string()))?;
             for r in rd.deserialize() {

@@ -8,3 +8,28 @@ pub mod npy;
 pub mod trajectory;
 
 pub use atomic::atomic_write;
+
+/// The files of `dir` whose names start with `prefix` and end with `suffix`, sorted by name
+/// (the manifests of a dataset's shards, the per-map CSVs of benchmark shards); an error
+/// naming `dir` when there are none, saying `what_makes_them`.
+pub fn shard_files(
+    dir: &std::path::Path,
+    prefix: &str,
+    suffix: &str,
+    what_makes_them: &str,
+) -> crate::error::Result<Vec<std::path::PathBuf>> {
+    use crate::error::Error;
+    let mut files: Vec<std::path::PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| Error::io(dir, e))?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with(prefix) && n.ends_with(suffix))
+        })
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        return Err(Error::format(dir, format!("no {prefix}*{suffix} ({what_makes_them})")));
+    }
+    Ok(files)
+}

@@ -2,7 +2,7 @@
 //! `manifest*.jsonl` in each), held in memory, and batches drawn from them by seed and step,
 //! each sample in one of the eight symmetries of the square (map and trajectory together).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -92,31 +92,18 @@ pub struct Dataset {
     pub horizon: usize,
 }
 
-fn manifests(dir: &Path) -> Result<Vec<PathBuf>> {
-    let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
-    let mut out: Vec<PathBuf> = rd
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("manifest") && n.ends_with(".jsonl"))
-        })
-        .collect();
-    out.sort();
-    if out.is_empty() {
-        return Err(Error::invalid(
-            "dataset",
-            format!("{} has no manifest*.jsonl (make it with `diffippo-gpu dataset --expert tigris`)", dir.display()),
-        ));
-    }
-    Ok(out)
-}
-
 impl Dataset {
     /// Loads every map with an expert trajectory of `dirs` (in parallel); each trajectory
     /// must have `horizon` poses. An error names the file.
     pub fn load(dirs: &[PathBuf], horizon: usize) -> Result<Self> {
         let mut items = Vec::new();
         for dir in dirs {
-            for m in manifests(dir)? {
+            for m in crate::io::shard_files(
+                dir,
+                "manifest",
+                ".jsonl",
+                "make them with `diffippo-gpu dataset --expert tigris`",
+            )? {
                 let text = std::fs::read_to_string(&m).map_err(|e| Error::io(&m, e))?;
                 for (n, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
                     let l: Line = serde_json::from_str(line)

@@ -364,7 +364,7 @@ impl Trainer {
         let (sab, s1m) = (col(&|a| a.sqrt())?, col(&|a| (1.0 - a).sqrt())?);
         let lw = self.opts.loss;
         let (h, w) = batch.map_size;
-        let run = || -> candle_core::Result<(Tensor, Tensor, Tensor, Tensor)> {
+        let run = || -> candle_core::Result<(Tensor, Tensor, Tensor)> {
             let xk = (batch.x0.broadcast_mul(&sab)? + eps.broadcast_mul(&s1m)?)?;
             let emb = self.net.belief_encoder.forward(&batch.belief)?;
             let tokens = self.net.belief_token_encoder.forward(&batch.belief)?;
@@ -374,13 +374,14 @@ impl Trainer {
             // clipped as the sampler clips it, so the noisiest steps do not dominate
             let x0_hat = (xk - eps_hat.broadcast_mul(&s1m)?)?.broadcast_div(&sab)?.clamp(-1f32, 1f32)?;
             let smooth = smoothness(&x0_hat.narrow(D::Minus1, 0, 2)?, &lw)?;
-            Ok((diffusion, smooth, x0_hat, eps_hat))
+            Ok((diffusion, smooth, x0_hat))
         };
-        let (diffusion, smooth, x0_hat, _) = run().map_err(ce)?;
+        let (diffusion, smooth, x0_hat) = run().map_err(ce)?;
         let scalar = |x: &Tensor| x.to_dtype(DType::F64).and_then(|x| x.to_scalar::<f64>()).map_err(ce);
         let (d, s) = (scalar(&diffusion)?, scalar(&smooth)?);
-        let host: Vec<f32> = x0_hat.flatten_all().and_then(|x| x.to_vec1()).map_err(ce)?;
+        // the predicted trajectories come to the host only for the coverage term
         let cov = if lw.coverage > 0.0 {
+            let host: Vec<f32> = x0_hat.flatten_all().and_then(|x| x.to_vec1()).map_err(ce)?;
             Some(coverage_loss(&host, b, t, &batch.maps, h, w, &self.opts.sensor))
         } else {
             None
