@@ -810,3 +810,70 @@ fn im2col_convolutions_and_their_gradients() {
         }
     }
 }
+
+#[test]
+fn coordinate_planes_let_the_encoders_tell_where_the_belief_is() {
+    // the authors' encoders (convolutions, a global mean and position-free attention tokens)
+    // cannot tell a blob from the same blob two token cells to the right (away from the
+    // borders); with the coordinate planes they can
+    let s = seed();
+    let (h, w, b, t) = (96, 96, 2, 16);
+    let blob = |x0: usize| -> Vec<f32> {
+        (0..h * w)
+            .map(|i| if (32..48).contains(&(i / w)) && (x0..x0 + 16).contains(&(i % w)) { 1.0 } else { 0.0 })
+            .collect()
+    };
+    let (left, right, none) = (blob(24), blob(56), vec![0.0; h * w]);
+    let mut rng = ChaCha8Rng::seed_from_u64(s);
+    let x = randn(&mut rng, b * t * 4);
+    let dist = |p: &[f32], q: &[f32]| p.iter().zip(q).map(|(u, v)| (u - v).abs()).fold(0f32, f32::max);
+    let mut gaps = Vec::new();
+    for coords in [false, true] {
+        let cfg = UnetConfig { coord_channels: coords, horizon: t, token_grid: 6, ..UnetConfig::tiny() };
+        let (planes, nh, nw) = cfg.network_belief(&left, h, w);
+        assert_eq!((planes.len(), nh, nw), (cfg.belief_planes() * h * w, h, w));
+        if coords {
+            // x then y of each cell's centre, encoded as poses are
+            let (xs, ys) = (&planes[h * w..2 * h * w], &planes[2 * h * w..]);
+            let at = |r: usize, c: usize| (xs[r * w + c], ys[r * w + c]);
+            assert!((at(0, 0).0 - (0.5 / w as f32 - 0.5)).abs() < 1e-6);
+            assert!((at(5, 95).0 - (95.5 / w as f32 - 0.5)).abs() < 1e-6);
+            assert!((at(95, 3).1 - (95.5 / h as f32 - 0.5)).abs() < 1e-6);
+        }
+        let weights = Weights::random(&cfg, s ^ 7).unwrap();
+        assert_eq!(weights.get("belief_encoder.net.0.weight").shape[1], cfg.belief_planes());
+        let net = CandleUnet::new(&weights).unwrap();
+        // how far the encodings and eps move when the blob moves, against how far they move
+        // when it goes
+        let enc = |m: &[f32]| -> (Vec<f32>, Vec<f32>) {
+            let (e, tk) = net.encode(m, h, w).unwrap();
+            (e.flatten_all().unwrap().to_vec1().unwrap(), tk.flatten_all().unwrap().to_vec1().unwrap())
+        };
+        let ((el, tl), (er, tr), (en, tn)) = (enc(&left), enc(&right), enc(&none));
+        let emb_gap = dist(&el, &er) / dist(&el, &en);
+        // the tokens of the moved blob, as a set: each matched to its nearest token
+        let c = tl.len() / 36;
+        let unmatched =
+            tr.chunks(c).map(|q| tl.chunks(c).map(|p| dist(p, q)).fold(f32::MAX, f32::min)).fold(0f32, f32::max)
+                / dist(&tl, &tn);
+        let k = rng.random_range(0..cfg.n_timesteps) as f32;
+        let (a, r, n) = (
+            net.forward(&x, b, t, k, &left, h, w).unwrap(),
+            net.forward(&x, b, t, k, &right, h, w).unwrap(),
+            net.forward(&x, b, t, k, &none, h, w).unwrap(),
+        );
+        let eps_gap = dist(&a, &r) / dist(&a, &n);
+        eprintln!("coordinates {coords}: the blob's move against its removal: embedding {emb_gap}, tokens {unmatched}, eps {eps_gap}");
+        gaps.push((emb_gap, unmatched));
+    }
+    assert!(
+        gaps[0].0 < 1e-3 && gaps[0].1 < 1e-3,
+        "without coordinate planes the encoders saw the blob move: {:?}",
+        gaps[0]
+    );
+    assert!(
+        gaps[1].0 > 0.005 && gaps[1].1 > 0.1,
+        "with coordinate planes the encoders hardly saw the blob move: {:?}",
+        gaps[1]
+    );
+}

@@ -210,7 +210,7 @@ impl Dataset {
 }
 
 /// A batch on the host: encoded expert trajectories (B, T, 4), the network's beliefs
-/// (B, net_height, net_width) and the full maps for the coverage loss.
+/// (B, planes, net_height, net_width) and the full maps for the coverage loss.
 pub struct HostBatch {
     pub b: usize,
     pub t: usize,

@@ -57,7 +57,7 @@ impl NetConfig {
 }
 
 /// A batch as tensors: expert trajectories in the network's encoding (B, T, 4), the beliefs
-/// the encoders see (B, 1, h, w), and the full maps the coverage loss scores against.
+/// the encoders see (B, planes, h, w), and the full maps the coverage loss scores against.
 pub struct Batch {
     pub x0: Tensor,
     pub belief: Tensor,
@@ -88,16 +88,17 @@ impl Batch {
         let net: Vec<f32> = maps.iter().flat_map(|m| cfg.network_belief(m, h, w).0).collect();
         Ok(Batch {
             x0: Tensor::from_vec(x0.to_vec(), (b, t, 4), dev).map_err(ce)?,
-            belief: Tensor::from_vec(net, (b, 1, nh, nw), dev).map_err(ce)?,
+            belief: Tensor::from_vec(net, (b, cfg.belief_planes(), nh, nw), dev).map_err(ce)?,
             maps,
             map_size: (h, w),
         })
     }
 
     pub fn from_host(h: HostBatch, dev: &Device) -> Result<Self> {
+        let planes = h.net_belief.len() / (h.b * h.net_height * h.net_width).max(1);
         Ok(Batch {
             x0: Tensor::from_vec(h.x0, (h.b, h.t, 4), dev).map_err(ce)?,
-            belief: Tensor::from_vec(h.net_belief, (h.b, 1, h.net_height, h.net_width), dev).map_err(ce)?,
+            belief: Tensor::from_vec(h.net_belief, (h.b, planes, h.net_height, h.net_width), dev).map_err(ce)?,
             maps: h.belief,
             map_size: (h.height, h.width),
         })

@@ -293,7 +293,7 @@ pub struct BeliefEncoder {
 
 impl BeliefEncoder {
     fn new(vb: VarBuilder, cfg: &UnetConfig) -> R<Self> {
-        let mut cin = 1;
+        let mut cin = cfg.belief_planes();
         let mut convs = Vec::new();
         for (i, &c) in cfg.belief_channels.iter().enumerate() {
             convs.push(Conv2dMish::new(vb.pp(2 * i), cin, c)?);
@@ -302,7 +302,7 @@ impl BeliefEncoder {
         Ok(BeliefEncoder { convs, out: Linear::new(vb.pp(8), cin, cfg.belief_dim, true)? })
     }
 
-    /// (B, 1, H, W) -> (B, belief_dim).
+    /// (B, planes, H, W) -> (B, belief_dim).
     pub fn forward(&self, belief: &Tensor) -> R<Tensor> {
         let mut h = belief.clone();
         for c in &self.convs {
@@ -321,7 +321,7 @@ pub struct TokenEncoder {
 
 impl TokenEncoder {
     fn new(vb: VarBuilder, cfg: &UnetConfig) -> R<Self> {
-        let mut cin = 1;
+        let mut cin = cfg.belief_planes();
         let mut convs = Vec::new();
         let chans = cfg.token_channels.iter().copied().chain(std::iter::once(cfg.mid_dim()));
         for (i, c) in chans.enumerate() {
@@ -331,7 +331,7 @@ impl TokenEncoder {
         Ok(TokenEncoder { convs, grid: cfg.token_grid })
     }
 
-    /// (B, 1, H, W) -> (B, grid^2, mid) tokens, row-major over the grid.
+    /// (B, planes, H, W) -> (B, grid^2, mid) tokens, row-major over the grid.
     pub fn forward(&self, belief: &Tensor) -> R<Tensor> {
         let mut h = belief.clone();
         for c in &self.convs {
@@ -603,7 +603,7 @@ impl CandleUnet {
         let run = || -> R<Vec<f32>> {
             let xt = Tensor::from_vec(x.to_vec(), (b, t, self.config.transition_dim), &self.dev)?;
             let (nb, h, w) = self.config.network_belief(belief, h, w);
-            let bt = Tensor::from_vec(nb, (1, 1, h, w), &self.dev)?;
+            let bt = Tensor::from_vec(nb, (1, self.config.belief_planes(), h, w), &self.dev)?;
             let emb = self.belief_encoder.forward(&bt)?.repeat((b, 1))?;
             let tokens = self.belief_token_encoder.forward(&bt)?.repeat((b, 1, 1))?;
             self.forward_encoded(&xt, k, &emb, &tokens)?.flatten_all()?.to_dtype(DType::F32)?.to_vec1()
@@ -615,7 +615,7 @@ impl CandleUnet {
     pub fn encode(&self, belief: &[f32], h: usize, w: usize) -> Result<(Tensor, Tensor)> {
         let run = || -> R<(Tensor, Tensor)> {
             let (nb, h, w) = self.config.network_belief(belief, h, w);
-            let bt = Tensor::from_vec(nb, (1, 1, h, w), &self.dev)?;
+            let bt = Tensor::from_vec(nb, (1, self.config.belief_planes(), h, w), &self.dev)?;
             Ok((self.belief_encoder.forward(&bt)?, self.belief_token_encoder.forward(&bt)?))
         };
         run().map_err(ce)

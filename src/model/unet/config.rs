@@ -40,6 +40,11 @@ pub struct UnetConfig {
     /// Side the belief is box-filtered down to before the encoders see it (0: the map as it
     /// comes, the authors' choice). The planner's guidance and scores always use the full map.
     pub belief_size: usize,
+    /// Whether the belief encoders also see two coordinate planes (x and y of each cell's
+    /// centre, encoded as poses are: x/W - 0.5, y/H - 0.5) beside the belief (CoordConv).
+    /// The authors' encoders (false) are convolutions followed by a global average pool and
+    /// position-free attention tokens, so they can tell what a belief holds but hardly where.
+    pub coord_channels: bool,
 }
 
 impl Default for UnetConfig {
@@ -61,6 +66,7 @@ impl Default for UnetConfig {
             horizon: 144,
             n_timesteps: 150,
             belief_size: 0,
+            coord_channels: false,
         }
     }
 }
@@ -92,6 +98,7 @@ impl UnetConfig {
             horizon: 16,
             n_timesteps: 150,
             belief_size: 0,
+            coord_channels: false,
         }
     }
 
@@ -107,11 +114,21 @@ impl UnetConfig {
             token_grid: 16,
             cross_heads: 4,
             belief_size: 128,
+            coord_channels: true,
             ..UnetConfig::default()
         }
     }
 
-    /// The size of [`Self::network_belief`] for an `h` x `w` map.
+    /// Input planes of the belief encoders: the belief, then x and y with `coord_channels`.
+    pub fn belief_planes(&self) -> usize {
+        if self.coord_channels {
+            3
+        } else {
+            1
+        }
+    }
+
+    /// The size of [`Self::network_belief`] for an `h` x `w` map (per plane).
     pub fn network_dims(&self, h: usize, w: usize) -> (usize, usize) {
         let side = h.max(w);
         if self.belief_size == 0 || self.belief_size >= side {
@@ -122,8 +139,20 @@ impl UnetConfig {
 
     /// The belief as the encoders see it: `weights` (row-major `h` x `w`, removed cells 0)
     /// box-filtered to `belief_size` on its longer side when that is smaller than the map
-    /// (each output cell the mean of the input cells it covers), else unchanged.
+    /// (each output cell the mean of the input cells it covers), else unchanged; followed by
+    /// the coordinate planes when the config has them ([`Self::belief_planes`] planes of
+    /// oh x ow, channel-major).
     pub fn network_belief(&self, weights: &[f32], h: usize, w: usize) -> (Vec<f32>, usize, usize) {
+        let (mut out, oh, ow) = self.filtered_belief(weights, h, w);
+        if self.coord_channels {
+            out.reserve(2 * oh * ow);
+            out.extend((0..oh * ow).map(|i| ((i % ow) as f32 + 0.5) / ow as f32 - 0.5));
+            out.extend((0..oh * ow).map(|i| ((i / ow) as f32 + 0.5) / oh as f32 - 0.5));
+        }
+        (out, oh, ow)
+    }
+
+    fn filtered_belief(&self, weights: &[f32], h: usize, w: usize) -> (Vec<f32>, usize, usize) {
         let (oh, ow) = self.network_dims(h, w);
         if (oh, ow) == (h, w) {
             return (weights.to_vec(), h, w);

@@ -316,14 +316,14 @@ impl GpuUnet {
         // one conditioning row per diffusion step: the time embedding of the step and the
         // belief embedding, through time_mlp, context_proj and every block's time_mlp / FiLM
         let steps = cfg.n_timesteps;
-        let belief = scratch(ctx, "belief", height * width);
+        let belief = scratch(ctx, "belief", cfg.belief_planes() * height * width);
         let ctxin = scratch(ctx, "ctxin", steps * (td + bd));
         let kv = scratch(ctx, "kv", tokens * 2 * cfg.cross_heads * cfg.cross_dim_head);
 
         // ---- per-plan encoders ----
         let mut eb = Builder::new(ctx, kernels, &wbufs, 1);
         let conv2d_stack = |eb: &mut Builder, convs: &[tree::Conv2dMish]| {
-            let (mut h, mut hh, mut ww, mut c) = (belief.clone(), height, width, 1);
+            let (mut h, mut hh, mut ww, mut c) = (belief.clone(), height, width, cfg.belief_planes());
             for m in convs {
                 let co = m.weight.dims()[0];
                 let (o, a, bb) = eb.conv2d_mish(&m.path, &h, c, hh, ww, co);
