@@ -107,6 +107,7 @@ fn opts(seed: u64, guidance: f64) -> SampleOpts {
         smooth_scale: 0.0,
         seed,
         sensor: Sensor::default(),
+        guidance_weight: Default::default(),
     }
 }
 
@@ -193,5 +194,22 @@ fn guidance_keeps_j_on_plans_that_once_lost_it() {
     let ctx = &engine;
     for (s, plan) in [(1797342815966625432, 1), (1797303184275639799, 2)] {
         guidance_gain(ctx, s, s + plan..s + plan + 1);
+    }
+}
+
+#[test]
+fn guidance_weights_follow_their_definitions() {
+    use diffippo_gpu::planner::diffusion::GuidanceWeight;
+    let sch = Schedule::scaled_linear(150);
+    for sampler in [Sampler::Ddpm, Sampler::Ddim { steps: 25, eta: 0.0 }] {
+        let steps = sch.steps(sampler);
+        for (i, c) in steps.iter().enumerate() {
+            assert_eq!(GuidanceWeight::Var.factor(0.5, i, c, &sch), 0.5 * c.var);
+            // the authors index abar by the loop counter: about 1 at the noisiest step
+            let a = GuidanceWeight::Authors.factor(0.5, i, c, &sch);
+            assert_eq!(a, 0.5 * sch.alphas_cumprod[i].sqrt());
+            assert!(a > 0.5 * 0.5 && a <= 0.5, "step {i}: {a}");
+            assert!(c.var <= 0.021, "step {i}: var {}", c.var);
+        }
     }
 }

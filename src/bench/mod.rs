@@ -892,6 +892,7 @@ pub fn plan_bench(engine: &Engine, a: &PlanBenchArgs) -> Result<PlanBenchReport>
                     guidance_scale: a.guidance_scale,
                     guidance_every: a.guidance_every,
                     smooth_scale: 0.0,
+                    guidance_weight: Default::default(),
                     seed: a.seed,
                     sensor,
                 };

@@ -70,6 +70,24 @@ pub enum SamplerName {
     Ddim,
 }
 
+/// `--guidance-weight`: how a guided step weights the coverage gradient.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum GuidanceWeightName {
+    /// s * var_t (the DDPM posterior variance, at most 0.02): gentle.
+    Var,
+    /// s * sqrt(abar_i), i the loop index, as the authors' sampler: about s at every step.
+    Authors,
+}
+
+impl From<GuidanceWeightName> for crate::planner::diffusion::GuidanceWeight {
+    fn from(n: GuidanceWeightName) -> Self {
+        match n {
+            GuidanceWeightName::Var => Self::Var,
+            GuidanceWeightName::Authors => Self::Authors,
+        }
+    }
+}
+
 /// Settings of the diffusion planner (`plan --planner diffusion`, `benchmark`, `bench plan`).
 #[derive(Args, Debug, Clone)]
 pub struct DiffusionArgs {
@@ -94,9 +112,13 @@ pub struct DiffusionArgs {
     /// DDIM stochasticity (0 = deterministic).
     #[arg(long, default_value_t = 0.0)]
     pub eta: f64,
-    /// Coverage guidance scale s: a guided step adds s * var_t * dJ/dx_t (0 = off).
+    /// Coverage guidance scale s: a guided step adds s * w_t * dJ/dx_t (0 = off), w_t as
+    /// --guidance-weight says.
     #[arg(long, default_value_t = 0.5)]
     pub guidance_scale: f64,
+    /// Weight w_t of the coverage gradient at a guided step.
+    #[arg(long, value_enum, default_value_t = GuidanceWeightName::Var)]
+    pub guidance_weight: GuidanceWeightName,
     /// Guide every g-th denoising step.
     #[arg(long, default_value_t = 5)]
     pub guidance_every: usize,
@@ -133,6 +155,7 @@ impl DiffusionArgs {
             horizon: self.horizon,
             sampler,
             guidance_scale: self.guidance_scale,
+            guidance_weight: self.guidance_weight.into(),
             guidance_every: self.guidance_every,
             smooth_scale: self.smooth_scale,
             seed,

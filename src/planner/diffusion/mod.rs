@@ -5,7 +5,7 @@ pub mod kernels;
 pub mod sampler;
 pub mod schedule;
 
-pub use sampler::{GpuSampler, PlanTiming, SampleOpts};
+pub use sampler::{GpuSampler, GuidanceWeight, PlanTiming, SampleOpts};
 pub use schedule::{Sampler, Schedule, StepCoefs};
 
 use std::sync::{Arc, Mutex};

@@ -18,13 +18,37 @@ use crate::seeds::seed32;
 use crate::sensor::Sensor;
 use crate::trajectory::{Pose, Trajectory, TrajectorySet};
 
+/// How a guided step weights the coverage gradient (s is `guidance_scale`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum GuidanceWeight {
+    /// s * var_t * dJ/dx_t, var_t the DDPM posterior variance of the step (Diffuser's
+    /// `scale_grad_by_std`; at most 0.02 on the authors' schedule).
+    #[default]
+    Var,
+    /// s * sqrt(abar_i) * dJ/dx_t with i the loop index (0 at the noisiest step), as the
+    /// authors' released sampler does: about s at every step.
+    Authors,
+}
+
+impl GuidanceWeight {
+    /// The factor of dJ/dx_t at the `i`-th reverse step (`coefs`) of a schedule.
+    pub fn factor(self, scale: f64, i: usize, coefs: &StepCoefs, schedule: &Schedule) -> f64 {
+        match self {
+            GuidanceWeight::Var => scale * coefs.var,
+            GuidanceWeight::Authors => scale * schedule.alphas_cumprod[i.min(schedule.len() - 1)].sqrt(),
+        }
+    }
+}
+
 /// Sampling settings (the CLI's flags).
 #[derive(Debug, Clone)]
 pub struct SampleOpts {
     pub horizon: usize,
     pub sampler: Sampler,
-    /// Coverage guidance scale s (0 = off); each guided step adds s * var_t * dJ/dx_t.
+    /// Coverage guidance scale s (0 = off); a guided step adds s w_t dJ/dx_t, with w_t as
+    /// `guidance_weight` says.
     pub guidance_scale: f64,
+    pub guidance_weight: GuidanceWeight,
     /// Guide every g-th step (counted from the first).
     pub guidance_every: usize,
     /// Smoothness guidance weight (0 = off).
@@ -62,6 +86,7 @@ impl Default for SampleOpts {
             horizon: 144,
             sampler: Sampler::Ddpm,
             guidance_scale: 0.5,
+            guidance_weight: GuidanceWeight::Var,
             guidance_every: 5,
             smooth_scale: 0.0,
             seed: 0,
@@ -376,7 +401,11 @@ impl GpuSampler {
                 stream: i as u32 + 1,
                 noise: coefs.sigma > 0.0,
                 starts: None,
-                guidance: if guided { Some((&dummy_grad, opts.guidance_scale * coefs.var)) } else { None },
+                guidance: if guided {
+                    Some((&dummy_grad, opts.guidance_weight.factor(opts.guidance_scale, i, coefs, &self.schedule)))
+                } else {
+                    None
+                },
                 smooth: opts.smooth_scale,
                 width: w as f64,
                 height: h as f64,
@@ -481,7 +510,11 @@ pub fn sample_cpu(
             stream: i as u32 + 1,
             noise: coefs.sigma > 0.0,
             starts: Some(&st),
-            guidance: if guided { Some((&grad, opts.guidance_scale * coefs.var)) } else { None },
+            guidance: if guided {
+                Some((&grad, opts.guidance_weight.factor(opts.guidance_scale, i, coefs, &schedule)))
+            } else {
+                None
+            },
             smooth: opts.smooth_scale,
             width: w as f64,
             height: h as f64,
