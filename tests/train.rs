@@ -278,6 +278,15 @@ fn train_command_resumes_after_a_kill() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("--batch"), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(!d.path().join("bad.safetensors").exists());
+    for bad in ["0", "1", "nan"] {
+        let o = train(&d.path().join("bad.safetensors"), 5, &["--beta-end", bad]).output().unwrap();
+        assert_eq!(o.status.code(), Some(2), "--beta-end {bad}");
+        assert!(String::from_utf8_lossy(&o.stderr).contains("--beta-end"), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    // the schedule a run trains with is kept in its weights
+    let steep = d.path().join("steep.safetensors");
+    ok(&mut train(&steep, 2, &["--beta-end", "0.1"]));
+    assert_eq!(Weights::load(&steep).unwrap().config.beta_end, 0.1);
     let o = train(&d.path().join("bad.safetensors"), 5, &["--resume", &s(&straight)]).output().unwrap();
     assert!(
         String::from_utf8_lossy(&o.stderr).contains("not a training checkpoint"),

@@ -584,6 +584,10 @@ pub struct TrainArgs {
     /// Poses per trajectory (the experts' count; a multiple of 8).
     #[arg(long, default_value_t = 144)]
     pub horizon: usize,
+    /// Last beta of the noise schedule, kept in the weights (0.02, the authors', ends 150
+    /// steps at abar 0.36; 0.1 ends them at 0.006, close to pure noise).
+    #[arg(long, default_value_t = 0.02)]
+    pub beta_end: f64,
     /// Total optimiser steps (a resumed run continues up to this).
     #[arg(long, default_value_t = 4000)]
     pub steps: u64,
@@ -630,7 +634,10 @@ pub struct TrainArgs {
 
 pub fn train(gpu: &LazyEngine, a: &TrainArgs) -> Result<()> {
     use crate::train::{LossWeights, TrainOpts};
-    let config = a.config.config(a.horizon);
+    if !(a.beta_end > 1e-7 && a.beta_end < 1.0) {
+        return Err(Error::invalid("--beta-end", format!("{} must lie in (1e-7, 1)", a.beta_end)));
+    }
+    let config = crate::model::unet::UnetConfig { beta_end: a.beta_end, ..a.config.config(a.horizon) };
     config.validate()?;
     if a.horizon % 8 != 0 || a.horizon < 8 {
         return Err(Error::invalid("horizon", format!("{} is not a positive multiple of 8", a.horizon)));

@@ -318,7 +318,7 @@ impl Trainer {
             moments.insert(n.clone(), Moments { m: z.clone(), v: z });
             ema.insert(n.clone(), v.as_tensor().copy().map_err(ce)?);
         }
-        let schedule = Schedule::scaled_linear(weights.config.n_timesteps);
+        let schedule = Schedule::of(&weights.config);
         Ok(Trainer {
             net,
             config: weights.config.clone(),

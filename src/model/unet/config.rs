@@ -37,6 +37,9 @@ pub struct UnetConfig {
     pub horizon: usize,
     /// Training diffusion steps of the schedule.
     pub n_timesteps: usize,
+    /// Last beta of the "scaled_linear" schedule (the authors': 0.02, with which 150 steps end
+    /// at abar = 0.36, so the noisiest training sample is still 0.60 x0 + 0.80 eps).
+    pub beta_end: f64,
     /// Side the belief is box-filtered down to before the encoders see it (0: the map as it
     /// comes, the authors' choice). The planner's guidance and scores always use the full map.
     pub belief_size: usize,
@@ -65,6 +68,7 @@ impl Default for UnetConfig {
             groups: 8,
             horizon: 144,
             n_timesteps: 150,
+            beta_end: 0.02,
             belief_size: 0,
             coord_channels: false,
         }
@@ -97,6 +101,7 @@ impl UnetConfig {
             groups: 4,
             horizon: 16,
             n_timesteps: 150,
+            beta_end: 0.02,
             belief_size: 0,
             coord_channels: false,
         }
@@ -209,6 +214,9 @@ impl UnetConfig {
         ];
         if all.contains(&0) || self.dim_mults.contains(&0) || self.belief_channels.contains(&0) {
             return bad("every size must be positive".into());
+        }
+        if !(self.beta_end > 1e-7 && self.beta_end < 1.0) {
+            return bad(format!("beta_end {} must lie in (1e-7, 1)", self.beta_end));
         }
         if self.time_dim % 2 != 0 || self.time_dim < 4 {
             return bad(format!("time_dim {} must be even and at least 4", self.time_dim));

@@ -325,7 +325,7 @@ impl GpuSampler {
             step_op,
             x_next,
             starts,
-            schedule: Schedule::scaled_linear(weights.config.n_timesteps),
+            schedule: Schedule::of(&weights.config),
         })
     }
 
@@ -472,7 +472,7 @@ pub fn sample_cpu(
     let (h, w) = (belief.height, belief.width);
     let t0 = std::time::Instant::now();
     let enc = reference.encode(&belief.weights(), h, w)?;
-    let schedule = Schedule::scaled_linear(reference.config.n_timesteps);
+    let schedule = Schedule::of(&reference.config);
     let steps = schedule.steps(opts.sampler);
     let seed = seed32(opts.seed);
     let st: Vec<f32> = starts.iter().flat_map(|p| encode_pose(p, w, h)).collect();

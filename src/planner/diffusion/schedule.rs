@@ -34,9 +34,19 @@ pub struct Schedule {
 }
 
 impl Schedule {
-    /// betas = linspace(sqrt(1e-7), sqrt(0.02), n)^2.
+    /// betas = linspace(sqrt(1e-7), sqrt(0.02), n)^2 (the authors').
     pub fn scaled_linear(n: usize) -> Self {
-        let (a, b) = (1e-7f64.sqrt(), 0.02f64.sqrt());
+        Self::scaled_linear_to(n, 0.02)
+    }
+
+    /// The schedule a network was trained with (its `n_timesteps` and `beta_end`).
+    pub fn of(cfg: &crate::model::unet::UnetConfig) -> Self {
+        Self::scaled_linear_to(cfg.n_timesteps, cfg.beta_end)
+    }
+
+    /// betas = linspace(sqrt(1e-7), sqrt(beta_end), n)^2.
+    pub fn scaled_linear_to(n: usize, beta_end: f64) -> Self {
+        let (a, b) = (1e-7f64.sqrt(), beta_end.sqrt());
         let betas: Vec<f64> = (0..n)
             .map(|i| {
                 let s = if n == 1 { a } else { a + (b - a) * i as f64 / (n - 1) as f64 };
@@ -125,6 +135,29 @@ mod tests {
         assert!((s.betas[149] - 0.02).abs() < 1e-12);
         let prod: f64 = s.betas.iter().map(|b| 1.0 - b).product();
         assert!((s.alphas_cumprod[149] - prod).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_network_carries_its_schedule() {
+        use crate::model::unet::UnetConfig;
+        // the authors' 150 steps end at abar 0.36: the noisiest training sample is still
+        // 0.60 x0 + 0.80 eps, while sampling starts from pure noise
+        let authors = Schedule::of(&UnetConfig::default());
+        assert_eq!(authors.betas, Schedule::scaled_linear(150).betas);
+        assert!((authors.alphas_cumprod[149] - 0.3636).abs() < 1e-3, "{}", authors.alphas_cumprod[149]);
+        let cfg = UnetConfig { beta_end: 0.1, n_timesteps: 150, ..UnetConfig::small() };
+        let s = Schedule::of(&cfg);
+        assert!((s.betas[149] - 0.1).abs() < 1e-12 && (s.betas[0] - 1e-7).abs() < 1e-15);
+        assert!(s.alphas_cumprod[149] < 0.01, "{}", s.alphas_cumprod[149]);
+        // the key travels in the weights' metadata; a file without it is the authors'
+        let back = UnetConfig::from_metadata(&cfg.to_metadata(), "w").unwrap();
+        assert_eq!(back.beta_end, 0.1);
+        let mut meta = cfg.to_metadata();
+        meta.remove("beta_end");
+        assert_eq!(UnetConfig::from_metadata(&meta, "w").unwrap().beta_end, 0.02);
+        meta.insert("beta_end".into(), "1.5".into());
+        let err = UnetConfig::from_metadata(&meta, "w.safetensors").unwrap_err().to_string();
+        assert!(err.contains("beta_end") && err.contains("w.safetensors"), "{err}");
     }
 
     #[test]
