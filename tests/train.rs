@@ -51,6 +51,20 @@ fn a_tiny_network_learns() {
 }
 
 #[test]
+fn a_fresh_trainer_keeps_no_graph_in_its_state() {
+    // the EMA started as copy() of the variables, which records a Copy op: every step then
+    // chained its average onto the earlier ones and a fresh run grew by 90 MB a step
+    let weights = Weights::random(&UnetConfig::tiny(), 2).unwrap();
+    let mut tr = Trainer::new(&weights, TrainOpts { warmup: 1, ..TrainOpts::default() }, &Device::Cpu).unwrap();
+    assert!(tr.state_is_detached(), "before the first step");
+    let b = batch(2);
+    for _ in 0..2 {
+        tr.step(&b).unwrap();
+        assert!(tr.state_is_detached(), "after step {}", tr.step);
+    }
+}
+
+#[test]
 fn training_is_reproducible_for_a_seed() {
     assert_eq!(losses(9, 3, false), losses(9, 3, false));
 }

@@ -316,7 +316,11 @@ impl Trainer {
         for (n, v) in &params {
             let z = v.as_tensor().zeros_like().map_err(ce)?;
             moments.insert(n.clone(), Moments { m: z.clone(), v: z });
-            ema.insert(n.clone(), v.as_tensor().copy().map_err(ce)?);
+            // a deep copy outside the graph: `copy()` of a variable records a Copy op, and every
+            // EMA step after it would then chain onto all the earlier ones (a fresh run grew by
+            // about 90 MB a step and was killed; a resumed one, whose EMA came from the file,
+            // did not)
+            ema.insert(n.clone(), v.as_tensor().detach().copy().map_err(ce)?);
         }
         let schedule = Schedule::of(&weights.config);
         Ok(Trainer {
@@ -440,7 +444,7 @@ impl Trainer {
             let step = ((&mo.m / c1)? / ((&mo.v / c2)?.sqrt()? + eps_adam)?)?;
             let theta = ((w * (1.0 - lr * o.weight_decay))? - (step * lr)?)?;
             var.set(&theta)?;
-            *ema = ((&*ema * o.ema_decay)? + (theta * (1.0 - o.ema_decay))?)?;
+            *ema = ((&*ema * o.ema_decay)? + (theta * (1.0 - o.ema_decay))?)?.detach();
             Ok(())
         };
         for ((name, var), g) in self.params.iter().zip(&gs) {
@@ -451,6 +455,12 @@ impl Trainer {
         self.norm = norm;
         losses.grad_norm = grad_norm;
         Ok(losses)
+    }
+
+    /// Whether the optimiser's state (moments and EMA) is free of backprop graphs, so that no
+    /// step keeps the tensors of earlier steps alive.
+    pub fn state_is_detached(&self) -> bool {
+        self.moments.values().all(|m| !m.m.track_op() && !m.v.track_op()) && self.ema.values().all(|e| !e.track_op())
     }
 
     /// The weights: the EMA (`ema`) or the current parameters.
