@@ -65,6 +65,29 @@ fn a_fresh_trainer_keeps_no_graph_in_its_state() {
 }
 
 #[test]
+fn belief_sensitivity_measures_how_much_the_belief_moves_eps() {
+    use diffippo_gpu::app::train::belief_sensitivity;
+    use diffippo_gpu::map::BeliefMap;
+    let w = Weights::random(&UnetConfig::tiny(), 4).unwrap();
+    let map = |seed: u64| diffippo_gpu::belief::synthetic::gaussians(32, 32, 3, seed);
+    let (a, b) = (map(1), map(2));
+    let same = belief_sensitivity(&w, &[a.clone(), a.clone(), a.clone()], 3).unwrap();
+    assert_eq!(same, 0.0);
+    let differ = belief_sensitivity(&w, &[a.clone(), b.clone()], 3).unwrap();
+    assert!(differ > 0.0 && differ < 1.0, "{differ}");
+    // a network whose context ignores the belief embedding: the encoders feed only the
+    // bottleneck's cross-attention; zero its output too and eps cannot depend on the belief
+    let mut blind = w.clone();
+    for (n, t) in blind.tensors.iter_mut() {
+        if n.starts_with("belief_encoder.net.8") || n.starts_with("mid_cross_attn.to_out") {
+            t.data.iter_mut().for_each(|v| *v = 0.0);
+        }
+    }
+    let none: Vec<BeliefMap> = vec![a, b];
+    assert_eq!(belief_sensitivity(&blind, &none, 3).unwrap(), 0.0);
+}
+
+#[test]
 fn training_is_reproducible_for_a_seed() {
     assert_eq!(losses(9, 3, false), losses(9, 3, false));
 }
@@ -236,6 +259,7 @@ fn train_command_resumes_after_a_kill() {
     assert_eq!(report["steps"], 100);
     let v = &report["validation"];
     assert!(v["detection"].as_f64().unwrap() > 0.0 && v["detection"].as_f64().unwrap() <= 1.0, "{report}");
+    assert!(v["belief_sensitivity"].as_f64().unwrap() > 0.0, "{report}");
     assert!(std::fs::metadata(straight.with_extension("png")).unwrap().len() > 1000);
     // the loss falls: the run's history is in its checkpoint
     let ck = std::fs::read(straight.with_extension("ckpt")).unwrap();

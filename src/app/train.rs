@@ -46,6 +46,10 @@ pub struct Validation {
     pub path_length: f64,
     pub guided_detection: f64,
     pub guided_path_length: f64,
+    /// How much the network's noise prediction depends on the belief
+    /// ([`belief_sensitivity`]); 0 in histories written before it existed.
+    #[serde(default)]
+    pub belief_sensitivity: f64,
 }
 
 /// The run's record (kept in the checkpoint so a resumed run continues it).
@@ -104,6 +108,33 @@ pub fn validate(engine: &Arc<Engine>, w: &Weights, maps: &[BeliefMap], opts: &Sa
         len += set.trajectories.iter().map(|t| t.path_length()).sum::<f64>();
     }
     Ok((det / maps.len() as f64, len / maps.len() as f64))
+}
+
+/// How much the network's prediction depends on the belief: for one seeded noisy sample at
+/// a noisy step (10 below the last), max |eps(map a) - eps(map b)| / max |eps(map a)| over
+/// consecutive pairs of `maps` (same size), averaged. 0 for a network that ignores the
+/// belief (the first trained networks were at about 5e-4). Candle on the CPU.
+pub fn belief_sensitivity(w: &Weights, maps: &[BeliefMap], seed: u64) -> Result<f64> {
+    if maps.len() < 2 {
+        return Ok(0.0);
+    }
+    let net = crate::model::unet::candle::CandleUnet::new(w)?;
+    let t = w.config.horizon;
+    let s = crate::seeds::seed32(seed);
+    let x: Vec<f32> = (0..t * w.config.transition_dim)
+        .map(|i| crate::planner::diffusion::sampler::gauss(s, 0, i as u32) as f32)
+        .collect();
+    let k = w.config.n_timesteps.saturating_sub(10) as f32;
+    let eps: Vec<Vec<f32>> =
+        maps.iter().map(|m| net.forward(&x, 1, t, k, &m.weights(), m.height, m.width)).collect::<Result<_>>()?;
+    let max_abs = |v: &mut dyn Iterator<Item = f32>| v.fold(0f32, |a, b| a.max(b.abs())) as f64;
+    let gaps: Vec<f64> = eps
+        .windows(2)
+        .map(|p| {
+            max_abs(&mut p[0].iter().zip(&p[1]).map(|(a, b)| a - b)) / max_abs(&mut p[0].iter().copied()).max(1e-12)
+        })
+        .collect();
+    Ok(gaps.iter().sum::<f64>() / gaps.len() as f64)
 }
 
 fn val_maps(dir: &Path, n: usize) -> Result<Vec<BeliefMap>> {
@@ -210,12 +241,14 @@ pub fn train(spec: &TrainSpec, engine: Option<Arc<Engine>>) -> Result<TrainRepor
         let w = tr.weights(true)?;
         let (d, l) = validate(e, &w, &val, &val_opts(horizon, false, tr.opts.sensor))?;
         let (gd, gl) = validate(e, &w, &val, &val_opts(horizon, true, tr.opts.sensor))?;
+        let sens = belief_sensitivity(&w, &val[..val.len().min(4)], 11)?;
         Ok(Some(Validation {
             step: tr.step,
             detection: d,
             path_length: l,
             guided_detection: gd,
             guided_path_length: gl,
+            belief_sensitivity: sens,
         }))
     };
     while tr.step < spec.steps {
@@ -246,7 +279,13 @@ pub fn train(spec: &TrainSpec, engine: Option<Arc<Engine>>) -> Result<TrainRepor
         }
         if spec.val_every > 0 && tr.step % spec.val_every == 0 && tr.step < spec.steps {
             if let Some(v) = do_val(&tr)? {
-                tracing::info!(step = v.step, detection = v.detection, guided = v.guided_detection, "validation");
+                tracing::info!(
+                    step = v.step,
+                    detection = v.detection,
+                    guided = v.guided_detection,
+                    belief_sensitivity = v.belief_sensitivity,
+                    "validation"
+                );
                 hist.validations.push(v);
             }
         }
