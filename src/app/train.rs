@@ -127,14 +127,13 @@ pub fn belief_sensitivity(w: &Weights, maps: &[BeliefMap], seed: u64) -> Result<
     let k = w.config.n_timesteps.saturating_sub(10) as f32;
     let eps: Vec<Vec<f32>> =
         maps.iter().map(|m| net.forward(&x, 1, t, k, &m.weights(), m.height, m.width)).collect::<Result<_>>()?;
-    let max_abs = |v: &mut dyn Iterator<Item = f32>| v.fold(0f32, |a, b| a.max(b.abs())) as f64;
-    let gaps: Vec<f64> = eps
-        .windows(2)
-        .map(|p| {
-            max_abs(&mut p[0].iter().zip(&p[1]).map(|(a, b)| a - b)) / max_abs(&mut p[0].iter().copied()).max(1e-12)
-        })
-        .collect();
-    Ok(gaps.iter().sum::<f64>() / gaps.len() as f64)
+    let mut sum = 0.0;
+    for p in eps.windows(2) {
+        let gap = p[0].iter().zip(&p[1]).fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+        let size = p[0].iter().fold(0f32, |m, a| m.max(a.abs()));
+        sum += gap as f64 / (size as f64).max(1e-12);
+    }
+    Ok(sum / (eps.len() - 1) as f64)
 }
 
 fn val_maps(dir: &Path, n: usize) -> Result<Vec<BeliefMap>> {

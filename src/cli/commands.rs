@@ -13,6 +13,7 @@ use crate::error::{Error, Result};
 use crate::gpu::LazyEngine;
 use crate::map::BeliefMap;
 use crate::named::parse;
+use crate::train::NetConfig;
 use crate::trajectory::{Pose, TrajectorySet};
 
 /// The engine, unless `cpu` asks for the CPU twin.
@@ -569,8 +570,6 @@ pub fn benchmark(gpu: &LazyEngine, a: &BenchmarkArgs) -> Result<()> {
     Ok(())
 }
 
-pub use crate::train::NetConfig;
-
 #[derive(Args, Debug)]
 pub struct TrainArgs {
     /// Directories made by `dataset --expert` (every manifest*.jsonl in each).
@@ -633,11 +632,10 @@ pub struct TrainArgs {
 }
 
 pub fn train(gpu: &LazyEngine, a: &TrainArgs) -> Result<()> {
+    use crate::model::unet::UnetConfig;
     use crate::train::{LossWeights, TrainOpts};
-    if !(a.beta_end > 1e-7 && a.beta_end < 1.0) {
-        return Err(Error::invalid("--beta-end", format!("{} must lie in (1e-7, 1)", a.beta_end)));
-    }
-    let config = crate::model::unet::UnetConfig { beta_end: a.beta_end, ..a.config.config(a.horizon) };
+    UnetConfig::check_beta_end(a.beta_end).map_err(|m| Error::invalid("--beta-end", m))?;
+    let config = UnetConfig { beta_end: a.beta_end, ..a.config.config(a.horizon) };
     config.validate()?;
     if a.horizon % 8 != 0 || a.horizon < 8 {
         return Err(Error::invalid("horizon", format!("{} is not a positive multiple of 8", a.horizon)));

@@ -182,6 +182,7 @@ impl Dataset {
             t: self.horizon,
             height: s0.height,
             width: s0.width,
+            planes: cfg.belief_planes(),
             net_height: nh,
             net_width: nw,
             x0: Vec::new(),
@@ -216,6 +217,8 @@ pub struct HostBatch {
     pub t: usize,
     pub height: usize,
     pub width: usize,
+    /// Planes of each network belief (UnetConfig::belief_planes).
+    pub planes: usize,
     pub net_height: usize,
     pub net_width: usize,
     pub x0: Vec<f32>,

@@ -95,10 +95,9 @@ impl Batch {
     }
 
     pub fn from_host(h: HostBatch, dev: &Device) -> Result<Self> {
-        let planes = h.net_belief.len() / (h.b * h.net_height * h.net_width).max(1);
         Ok(Batch {
             x0: Tensor::from_vec(h.x0, (h.b, h.t, 4), dev).map_err(ce)?,
-            belief: Tensor::from_vec(h.net_belief, (h.b, planes, h.net_height, h.net_width), dev).map_err(ce)?,
+            belief: Tensor::from_vec(h.net_belief, (h.b, h.planes, h.net_height, h.net_width), dev).map_err(ce)?,
             maps: h.belief,
             map_size: (h.height, h.width),
         })

@@ -191,6 +191,15 @@ impl UnetConfig {
         self.dim_mults.len() - 1
     }
 
+    /// The range a schedule's last beta may take (the message names the value).
+    pub fn check_beta_end(beta_end: f64) -> std::result::Result<(), String> {
+        if beta_end > 1e-7 && beta_end < 1.0 {
+            Ok(())
+        } else {
+            Err(format!("{beta_end} must lie in (1e-7, 1)"))
+        }
+    }
+
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(Error::invalid("network config", m));
         if self.dim_mults.len() < 2 {
@@ -215,8 +224,8 @@ impl UnetConfig {
         if all.contains(&0) || self.dim_mults.contains(&0) || self.belief_channels.contains(&0) {
             return bad("every size must be positive".into());
         }
-        if !(self.beta_end > 1e-7 && self.beta_end < 1.0) {
-            return bad(format!("beta_end {} must lie in (1e-7, 1)", self.beta_end));
+        if let Err(m) = Self::check_beta_end(self.beta_end) {
+            return bad(format!("beta_end {m}"));
         }
         if self.time_dim % 2 != 0 || self.time_dim < 4 {
             return bad(format!("time_dim {} must be even and at least 4", self.time_dim));
