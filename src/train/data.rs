@@ -106,13 +106,10 @@ impl Dataset {
             )? {
                 let text = std::fs::read_to_string(&m).map_err(|e| Error::io(&m, e))?;
                 for (n, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
-                    let l: Line = serde_json::from_str(line)
-                        .map_err(|e| Error::format(&m.display().to_string(), format!("line {}: {e}", n + 1)))?;
+                    let l: Line =
+                        serde_json::from_str(line).map_err(|e| Error::format(&m, format!("line {}: {e}", n + 1)))?;
                     let expert = l.expert.ok_or_else(|| {
-                        Error::format(
-                            &m.display().to_string(),
-                            format!("line {}: no expert trajectory (make the set with --expert)", n + 1),
-                        )
+                        Error::format(&m, format!("line {}: no expert trajectory (make the set with --expert)", n + 1))
                     })?;
                     items.push((dir.join(l.file), dir.join(expert)));
                 }
@@ -126,13 +123,10 @@ impl Dataset {
             .map(|(map, traj)| -> Result<Sample> {
                 let b = BeliefMap::load(map)?;
                 let set = TrajectorySet::read_csv(traj)?;
-                let first = set
-                    .trajectories
-                    .first()
-                    .ok_or_else(|| Error::format(&traj.display().to_string(), "no trajectory"))?;
+                let first = set.trajectories.first().ok_or_else(|| Error::format(traj, "no trajectory"))?;
                 if first.poses.len() != horizon {
                     return Err(Error::format(
-                        &traj.display().to_string(),
+                        traj,
                         format!("{} poses; the network is trained on {horizon}", first.poses.len()),
                     ));
                 }
@@ -202,7 +196,7 @@ impl Dataset {
         let s0 = &self.samples[0];
         match self.samples.iter().find(|s| (s.height, s.width) != (s0.height, s0.width)) {
             Some(s) => Err(Error::format(
-                &s.source.display().to_string(),
+                &s.source,
                 format!("{} x {}, the other maps are {} x {}", s.height, s.width, s0.height, s0.width),
             )),
             None => Ok(()),
