@@ -116,6 +116,13 @@ fn small_network_on_a_box_filtered_belief_matches_candle() {
 }
 
 #[test]
+fn tiny_network_with_pose_features_matches_candle() {
+    // the pose features read at each pose of the sample (nn_posefeat against PoseMaps), on a
+    // map that is not square so that the two axes cannot be swapped unnoticed
+    whole_network(UnetConfig { pose_grid: 8, ..UnetConfig::tiny() }, 3, 16, 24, 40);
+}
+
+#[test]
 fn tiny_network_with_winograd_on_its_long_levels_matches_candle() {
     // one trajectory of 144 steps: Winograd (F(3, 5)) pays at T = 144, 72 and 36 but not at 18,
     // so the uploaded weight forms must follow the level of each block
@@ -602,7 +609,7 @@ fn candle_network_trains() {
     let loss = |net: &CandleUnet| -> Tensor {
         let emb = net.belief_encoder.forward(&bt).unwrap().repeat((b, 1)).unwrap();
         let tok = net.belief_token_encoder.forward(&bt).unwrap().repeat((b, 1, 1)).unwrap();
-        (net.forward_encoded(&xt, 40.0, &emb, &tok).unwrap() * &rt).unwrap().sum_all().unwrap()
+        (net.forward_encoded(&xt, 40.0, &emb, &tok, None).unwrap() * &rt).unwrap().sum_all().unwrap()
     };
     let grads = loss(&net).backward().unwrap();
     let data = vars64.data().lock().unwrap();
@@ -846,7 +853,8 @@ fn coordinate_planes_let_the_encoders_tell_where_the_belief_is() {
         // how far the encodings and eps move when the blob moves, against how far they move
         // when it goes
         let enc = |m: &[f32]| -> (Vec<f32>, Vec<f32>) {
-            let (e, tk) = net.encode(m, h, w).unwrap();
+            let e = net.encode(m, h, w).unwrap();
+            let (e, tk) = (e.emb, e.tokens);
             (e.flatten_all().unwrap().to_vec1().unwrap(), tk.flatten_all().unwrap().to_vec1().unwrap())
         };
         let ((el, tl), (er, tr), (en, tn)) = (enc(&left), enc(&right), enc(&none));

@@ -252,7 +252,7 @@ pub fn train(spec: &TrainSpec, engine: Option<Arc<Engine>>) -> Result<TrainRepor
     };
     while tr.step < spec.steps {
         let t0 = Instant::now();
-        let batch = Batch::from_host(data.batch(&tr.config, spec.batch, seed, tr.step, spec.augment), &dev)?;
+        let batch = Batch::from_host(&tr.config, data.batch(&tr.config, spec.batch, seed, tr.step, spec.augment), &dev)?;
         let l = tr.step(&batch)?;
         window.push(l);
         let rate = spec.batch as f64 / t0.elapsed().as_secs_f64();

@@ -21,6 +21,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::model::unet::candle::CandleUnet;
+use crate::model::unet::pose::PoseMaps;
 use crate::model::unet::{UnetConfig, Weights};
 use crate::planner::diffusion::Schedule;
 use crate::reference::visibility::{objective_grad, LocalScratch};
@@ -63,6 +64,12 @@ pub struct Batch {
     pub belief: Tensor,
     pub maps: Vec<Vec<f32>>,
     pub map_size: (usize, usize),
+    /// Each map's pose-feature planes (empty when the network has none).
+    pub pose: Vec<PoseMaps>,
+}
+
+fn pose_maps(cfg: &UnetConfig, maps: &[Vec<f32>], h: usize, w: usize) -> Vec<PoseMaps> {
+    maps.par_iter().filter_map(|m| cfg.pose_maps(m, h, w)).collect()
 }
 
 impl Batch {
@@ -89,15 +96,17 @@ impl Batch {
         Ok(Batch {
             x0: Tensor::from_vec(x0.to_vec(), (b, t, 4), dev).map_err(ce)?,
             belief: Tensor::from_vec(net, (b, cfg.belief_planes(), nh, nw), dev).map_err(ce)?,
+            pose: pose_maps(cfg, &maps, h, w),
             maps,
             map_size: (h, w),
         })
     }
 
-    pub fn from_host(h: HostBatch, dev: &Device) -> Result<Self> {
+    pub fn from_host(cfg: &UnetConfig, h: HostBatch, dev: &Device) -> Result<Self> {
         Ok(Batch {
             x0: Tensor::from_vec(h.x0, (h.b, h.t, 4), dev).map_err(ce)?,
             belief: Tensor::from_vec(h.net_belief, (h.b, h.planes, h.net_height, h.net_width), dev).map_err(ce)?,
+            pose: pose_maps(cfg, &h.belief, h.height, h.width),
             maps: h.belief,
             map_size: (h.height, h.width),
         })
@@ -373,7 +382,18 @@ impl Trainer {
             let emb = self.net.belief_encoder.forward(&batch.belief)?;
             let tokens = self.net.belief_token_encoder.forward(&batch.belief)?;
             let kf: Vec<f32> = ks.iter().map(|&k| k as f32).collect();
-            let eps_hat = self.net.forward_steps(&xk, &kf, &emb, &tokens)?;
+            // the pose features are read at the noisy sample's poses, as the sampler reads them
+            let feats = if self.config.pose_grid > 0 {
+                let host: Vec<f32> = xk.flatten_all()?.to_dtype(DType::F32)?.to_vec1()?;
+                let maps: Vec<&PoseMaps> = batch.pose.iter().collect();
+                if maps.len() != b {
+                    candle_core::bail!("{} pose-feature maps for a batch of {b}", maps.len());
+                }
+                self.net.pose_features(&host, b, t, &maps)?
+            } else {
+                None
+            };
+            let eps_hat = self.net.forward_steps(&xk, &kf, &emb, &tokens, feats.as_ref())?;
             let diffusion = (&eps_hat - eps)?.sqr()?.mean_all()?;
             // clipped as the sampler clips it, so the noisiest steps do not dominate
             let x0_hat = (xk - eps_hat.broadcast_mul(&s1m)?)?.broadcast_div(&sab)?.clamp(-1f32, 1f32)?;

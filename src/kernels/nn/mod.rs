@@ -42,9 +42,10 @@ pub enum Kernel {
     DiffInit,
     DiffStep,
     DiffPoses,
+    PoseFeat,
 }
 
-const KERNELS: [(Kernel, &str); 29] = [
+const KERNELS: [(Kernel, &str); 30] = [
     (Kernel::Conv1d, "nn_conv1d"),
     (Kernel::Linear, "nn_linear"),
     (Kernel::GroupNorm, "nn_groupnorm"),
@@ -74,6 +75,7 @@ const KERNELS: [(Kernel, &str); 29] = [
     (Kernel::DiffInit, "diff_init"),
     (Kernel::DiffStep, "diff_step"),
     (Kernel::DiffPoses, "diff_poses"),
+    (Kernel::PoseFeat, "nn_posefeat"),
 ];
 
 impl Kernel {
@@ -106,6 +108,7 @@ impl Kernel {
             Kernel::TimeEmb => c::nn_timeemb::WG,
             Kernel::Embed => c::nn_embed::WG,
             Kernel::Gather => c::nn_gather::WG,
+            Kernel::PoseFeat => c::nn_posefeat::WG,
             Kernel::Crops => c::nn_crops::WG,
             Kernel::SimStep => c::sim_step::WG,
             _ => panic!("{self:?} is not dispatched over a 1-D grid of invocations"),
@@ -346,6 +349,11 @@ impl<'a> Slots<'a> {
     /// nn_crops: the RGB `image` and the windows' `origins`.
     pub fn crops(image: &'a wgpu::Buffer, origins: &'a wgpu::Buffer) -> Self {
         Slots { src: Some(image), wt: Some(origins), ..Default::default() }
+    }
+
+    /// nn_posefeat: the `sample` (B, C, T) and the pose-feature `planes`.
+    pub fn pose_features(sample: &'a wgpu::Buffer, planes: &'a wgpu::Buffer) -> Self {
+        Slots { src: Some(sample), wt: Some(planes), ..Default::default() }
     }
 
     /// nn_gather: the `rows` and the `indices` of those to pick.

@@ -286,6 +286,20 @@ pub struct CropsParams {
     pub _pad2: u32,
 }
 
+/// Keep in sync with `PoseFeatParams` in shaders/nn_posefeat.wgsl.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable)]
+pub struct PoseFeatParams {
+    pub batch: u32,
+    pub t: u32,
+    pub c: u32,
+    pub f: u32,
+    pub gh: u32,
+    pub gw: u32,
+    pub _pad0: u32,
+    pub _pad1: u32,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -311,5 +325,6 @@ mod tests {
         assert_eq!(std::mem::size_of::<EmbedParams>(), wgsl::EmbedParams, "EmbedParams");
         assert_eq!(std::mem::size_of::<GatherParams>(), wgsl::GatherParams, "GatherParams");
         assert_eq!(std::mem::size_of::<CropsParams>(), wgsl::CropsParams, "CropsParams");
+        assert_eq!(std::mem::size_of::<PoseFeatParams>(), wgsl::PoseFeatParams, "PoseFeatParams");
     }
 }

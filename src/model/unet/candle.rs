@@ -13,6 +13,7 @@ use candle_core::{DType, Device, Shape, Tensor, Var, D};
 use candle_nn::var_builder::SimpleBackend;
 use candle_nn::{VarBuilder, VarMap};
 
+use super::pose::{self, PoseMaps};
 use super::{TensorSpec, UnetConfig, Weights};
 use crate::error::{Error, Result};
 
@@ -458,7 +459,8 @@ impl CandleUnet {
         let levels = dims.len() - 1;
         let mut downs = Vec::new();
         for l in 0..levels {
-            let (i, o) = (dims[l], dims[l + 1]);
+            // the first block also reads the pose features, where the config has them
+            let (i, o) = (if l == 0 { cfg.input_dim() } else { dims[l] }, dims[l + 1]);
             let p = vb.pp("downs").pp(l);
             downs.push(Down {
                 rtb0: Rtb::new(p.pp(0), i, o, cfg)?,
@@ -554,15 +556,35 @@ impl CandleUnet {
     }
 
     /// Predicted noise (B, T, 4) for samples x (B, T, 4) at step k, given the belief
-    /// embedding (B, belief_dim) and tokens (B, N, mid) from the encoders.
-    pub fn forward_encoded(&self, x: &Tensor, k: f32, belief_emb: &Tensor, tokens: &Tensor) -> R<Tensor> {
-        self.forward_steps(x, &vec![k; x.dims()[0]], belief_emb, tokens)
+    /// embedding (B, belief_dim), tokens (B, N, mid) from the encoders, and the pose features
+    /// (B, T, pose::COUNT) where the config has them.
+    pub fn forward_encoded(
+        &self,
+        x: &Tensor,
+        k: f32,
+        belief_emb: &Tensor,
+        tokens: &Tensor,
+        feats: Option<&Tensor>,
+    ) -> R<Tensor> {
+        self.forward_steps(x, &vec![k; x.dims()[0]], belief_emb, tokens, feats)
     }
 
     /// [`Self::forward_encoded`] with each sample at its own step `ks[b]` (training).
-    pub fn forward_steps(&self, x: &Tensor, ks: &[f32], belief_emb: &Tensor, tokens: &Tensor) -> R<Tensor> {
+    pub fn forward_steps(
+        &self,
+        x: &Tensor,
+        ks: &[f32],
+        belief_emb: &Tensor,
+        tokens: &Tensor,
+        feats: Option<&Tensor>,
+    ) -> R<Tensor> {
         let emb = self.context(ks, belief_emb)?;
-        let mut h = x.transpose(1, 2)?.contiguous()?;
+        let input = match (self.config.pose_grid > 0, feats) {
+            (false, _) => x.clone(),
+            (true, Some(f)) => Tensor::cat(&[x, &f.to_dtype(x.dtype())?], 2)?,
+            (true, None) => candle_core::bail!("the network reads pose features and none were given"),
+        };
+        let mut h = input.transpose(1, 2)?.contiguous()?;
         let mut skips = Vec::new();
         for d in &self.downs {
             h = d.rtb0.forward(&h, &emb)?;
@@ -589,7 +611,23 @@ impl CandleUnet {
         h.transpose(1, 2)?.contiguous()
     }
 
+    /// The pose features (B, T, COUNT) of samples x (B T 4 values, time-major), sample b read
+    /// from `maps[b]` (or `maps[0]` for all when one is given); None without `pose_grid`.
+    pub fn pose_features(&self, x: &[f32], b: usize, t: usize, maps: &[&PoseMaps]) -> R<Option<Tensor>> {
+        if self.config.pose_grid == 0 {
+            return Ok(None);
+        }
+        let c = self.config.transition_dim;
+        if maps.is_empty() || x.len() != b * t * c {
+            candle_core::bail!("pose features need a map and ({b}, {t}, {c}) values");
+        }
+        let f: Vec<f32> =
+            x.chunks(t * c).enumerate().flat_map(|(i, s)| maps[i.min(maps.len() - 1)].sample(s, c)).collect();
+        Ok(Some(Tensor::from_vec(f, (b, t, pose::COUNT), &self.dev)?))
+    }
+
     /// One network evaluation: x (B, T, 4) flat, belief (H, W) shared by the batch.
+    #[allow(clippy::too_many_arguments)]
     pub fn forward(
         &self,
         x: &[f32],
@@ -600,37 +638,44 @@ impl CandleUnet {
         h: usize,
         w: usize,
     ) -> Result<Vec<f32>> {
-        let run = || -> R<Vec<f32>> {
-            let xt = Tensor::from_vec(x.to_vec(), (b, t, self.config.transition_dim), &self.dev)?;
-            let (nb, h, w) = self.config.network_belief(belief, h, w);
-            let bt = Tensor::from_vec(nb, (1, self.config.belief_planes(), h, w), &self.dev)?;
-            let emb = self.belief_encoder.forward(&bt)?.repeat((b, 1))?;
-            let tokens = self.belief_token_encoder.forward(&bt)?.repeat((b, 1, 1))?;
-            self.forward_encoded(&xt, k, &emb, &tokens)?.flatten_all()?.to_dtype(DType::F32)?.to_vec1()
-        };
-        run().map_err(ce)
+        let enc = self.encode(belief, h, w)?;
+        self.step(x, b, t, k, &enc)
     }
 
-    /// The encoders alone, for benchmarking the per-plan part.
-    pub fn encode(&self, belief: &[f32], h: usize, w: usize) -> Result<(Tensor, Tensor)> {
-        let run = || -> R<(Tensor, Tensor)> {
-            let (nb, h, w) = self.config.network_belief(belief, h, w);
-            let bt = Tensor::from_vec(nb, (1, self.config.belief_planes(), h, w), &self.dev)?;
-            Ok((self.belief_encoder.forward(&bt)?, self.belief_token_encoder.forward(&bt)?))
+    /// The encoders (and the pose-feature planes) of a belief: the per-plan part.
+    pub fn encode(&self, belief: &[f32], h: usize, w: usize) -> Result<Encoded> {
+        let run = || -> R<Encoded> {
+            let (nb, nh, nw) = self.config.network_belief(belief, h, w);
+            let bt = Tensor::from_vec(nb, (1, self.config.belief_planes(), nh, nw), &self.dev)?;
+            Ok(Encoded {
+                emb: self.belief_encoder.forward(&bt)?,
+                tokens: self.belief_token_encoder.forward(&bt)?,
+                pose: self.config.pose_maps(belief, h, w),
+            })
         };
         run().map_err(ce)
     }
 
     /// One step with precomputed encodings (broadcast over the batch).
-    pub fn step(&self, x: &[f32], b: usize, t: usize, k: f32, enc: &(Tensor, Tensor)) -> Result<Vec<f32>> {
+    pub fn step(&self, x: &[f32], b: usize, t: usize, k: f32, enc: &Encoded) -> Result<Vec<f32>> {
         let run = || -> R<Vec<f32>> {
             let xt = Tensor::from_vec(x.to_vec(), (b, t, self.config.transition_dim), &self.dev)?;
-            let emb = enc.0.repeat((b, 1))?;
-            let tokens = enc.1.repeat((b, 1, 1))?;
-            self.forward_encoded(&xt, k, &emb, &tokens)?.flatten_all()?.to_vec1()
+            let emb = enc.emb.repeat((b, 1))?;
+            let tokens = enc.tokens.repeat((b, 1, 1))?;
+            let maps: Vec<&PoseMaps> = enc.pose.iter().collect();
+            let feats = self.pose_features(x, b, t, &maps)?;
+            self.forward_encoded(&xt, k, &emb, &tokens, feats.as_ref())?.flatten_all()?.to_dtype(DType::F32)?.to_vec1()
         };
         run().map_err(ce)
     }
+}
+
+/// What the per-plan part of the network computes from a belief: the belief embedding
+/// (1, belief_dim), the tokens (1, N, mid) and the pose-feature planes (with `pose_grid`).
+pub struct Encoded {
+    pub emb: Tensor,
+    pub tokens: Tensor,
+    pub pose: Option<PoseMaps>,
 }
 
 /// Conv1d of x (B, Cin, T) with w (Cout, Cin, K), zero padding `pad` and `stride`. Where a

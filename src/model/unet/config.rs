@@ -48,6 +48,10 @@ pub struct UnetConfig {
     /// The authors' encoders (false) are convolutions followed by a global average pool and
     /// position-free attention tokens, so they can tell what a belief holds but hardly where.
     pub coord_channels: bool,
+    /// Side of the grid of the pose features (0: none, the authors' network): with it the
+    /// network's input carries, beside each pose, the belief around it and its slope at three
+    /// scales ([`super::pose`]), and the first block takes [`Self::input_dim`] channels.
+    pub pose_grid: usize,
 }
 
 impl Default for UnetConfig {
@@ -71,6 +75,7 @@ impl Default for UnetConfig {
             beta_end: 0.02,
             belief_size: 0,
             coord_channels: false,
+            pose_grid: 0,
         }
     }
 }
@@ -104,6 +109,7 @@ impl UnetConfig {
             beta_end: 0.02,
             belief_size: 0,
             coord_channels: false,
+            pose_grid: 0,
         }
     }
 
@@ -120,6 +126,7 @@ impl UnetConfig {
             cross_heads: 4,
             belief_size: 128,
             coord_channels: true,
+            pose_grid: 64,
             ..UnetConfig::default()
         }
     }
@@ -135,11 +142,18 @@ impl UnetConfig {
 
     /// The size of [`Self::network_belief`] for an `h` x `w` map (per plane).
     pub fn network_dims(&self, h: usize, w: usize) -> (usize, usize) {
-        let side = h.max(w);
-        if self.belief_size == 0 || self.belief_size >= side {
-            return (h, w);
-        }
-        ((h * self.belief_size).div_ceil(side).max(1), (w * self.belief_size).div_ceil(side).max(1))
+        super::pose::reduced_dims(h, w, self.belief_size)
+    }
+
+    /// Channels of the network's input: a pose's, then its pose features when the config has
+    /// them.
+    pub fn input_dim(&self) -> usize {
+        self.transition_dim + if self.pose_grid > 0 { super::pose::COUNT } else { 0 }
+    }
+
+    /// The pose-feature planes of a belief, when the config has them.
+    pub fn pose_maps(&self, weights: &[f32], h: usize, w: usize) -> Option<super::pose::PoseMaps> {
+        (self.pose_grid > 0).then(|| super::pose::PoseMaps::new(weights, h, w, self.pose_grid))
     }
 
     /// The belief as the encoders see it: `weights` (row-major `h` x `w`, removed cells 0)
@@ -159,22 +173,7 @@ impl UnetConfig {
 
     fn filtered_belief(&self, weights: &[f32], h: usize, w: usize) -> (Vec<f32>, usize, usize) {
         let (oh, ow) = self.network_dims(h, w);
-        if (oh, ow) == (h, w) {
-            return (weights.to_vec(), h, w);
-        }
-        let mut out = vec![0f32; oh * ow];
-        for (i, row) in out.chunks_mut(ow).enumerate() {
-            let (y0, y1) = (i * h / oh, ((i + 1) * h / oh).max(i * h / oh + 1));
-            for (j, o) in row.iter_mut().enumerate() {
-                let (x0, x1) = (j * w / ow, ((j + 1) * w / ow).max(j * w / ow + 1));
-                let mut s = 0f64;
-                for y in y0..y1 {
-                    s += weights[y * w + x0..y * w + x1].iter().map(|&v| v as f64).sum::<f64>();
-                }
-                *o = (s / ((y1 - y0) * (x1 - x0)) as f64) as f32;
-            }
-        }
-        (out, oh, ow)
+        (super::pose::box_filter(weights, h, w, oh, ow), oh, ow)
     }
 
     /// Level widths: [transition_dim, dim * m for m in dim_mults].
@@ -226,6 +225,9 @@ impl UnetConfig {
         }
         if let Err(m) = Self::check_beta_end(self.beta_end) {
             return bad(format!("beta_end {m}"));
+        }
+        if self.pose_grid == 1 || self.pose_grid > 4096 {
+            return bad(format!("pose_grid {} must be 0 (none) or 2 to 4096", self.pose_grid));
         }
         if self.time_dim % 2 != 0 || self.time_dim < 4 {
             return bad(format!("time_dim {} must be even and at least 4", self.time_dim));

@@ -259,6 +259,8 @@ pub struct GpuUnet {
     /// Diffusion step of the next evaluation (its row of `cond_table`).
     step_k: std::cell::Cell<usize>,
     pub belief: wgpu::Buffer,
+    /// The pose-feature planes of the belief (with `pose_grid`).
+    pose_planes: Option<wgpu::Buffer>,
     /// Input sample (B, C, T) channels-first.
     pub x: wgpu::Buffer,
     /// Predicted noise (B, C, T) channels-first.
@@ -397,10 +399,31 @@ impl GpuUnet {
         let cond = Cond { buf: scratch(ctx, "cond", cond_rows), row_stride: 0, offsets };
 
         let x = Act { buf: scratch(ctx, "x", b * cfg.transition_dim * t), c: cfg.transition_dim, t };
+        // with pose features, the first op writes the network's input: x and, beside each pose,
+        // its features read from the planes that `set_belief` uploads
+        let pose = (cfg.pose_grid > 0).then(|| {
+            let (gh, gw) = super::pose::reduced_dims(full.0, full.1, cfg.pose_grid);
+            let planes = scratch(ctx, "pose planes", super::pose::COUNT * gh * gw);
+            let cin = cfg.input_dim();
+            let input = Act { buf: scratch(ctx, "x and pose features", b * cin * t), c: cin, t };
+            let prm = PoseFeatParams {
+                batch: u(b),
+                t: u(t),
+                c: u(cfg.transition_dim),
+                f: u(super::pose::COUNT),
+                gh: u(gh),
+                gw: u(gw),
+                ..Default::default()
+            };
+            let grid = [Kernel::PoseFeat.groups(b * cin * t), 1, 1];
+            let slots = Slots::pose_features(&x.buf, &planes);
+            sb.graph.push(ctx, kernels, Kernel::PoseFeat, "pose features", prm, slots, &input.buf, grid);
+            (planes, input)
+        });
         // each activation is released once the last op that reads it is recorded, so later
         // layers reuse its buffer; `kept` marks an h that must outlive its replacement (the
         // input x, and each skip until ups reads it)
-        let mut h = x.clone();
+        let mut h = pose.as_ref().map_or_else(|| x.clone(), |p| p.1.clone());
         let mut kept = true;
         let advance = |sb: &Builder, h: &mut Act, kept: &mut bool, next: Act| {
             let old = std::mem::replace(h, next);
@@ -467,6 +490,7 @@ impl GpuUnet {
             cond_rows,
             step_k: Default::default(),
             belief,
+            pose_planes: pose.map(|p| p.0),
             x: x.buf,
             eps: eps.buf,
             step_scratch_bytes,
@@ -487,6 +511,9 @@ impl GpuUnet {
             ));
         }
         let clean: Vec<f32> = belief.iter().map(|v| if v.is_finite() { *v } else { 0.0 }).collect();
+        if let (Some(buf), Some(maps)) = (&self.pose_planes, self.config.pose_maps(&clean, fh, fw)) {
+            ctx.queue.write_buffer(buf, 0, bytemuck::cast_slice(&maps.data));
+        }
         let (clean, _, _) = self.config.network_belief(&clean, fh, fw);
         ctx.queue.write_buffer(&self.belief, 0, bytemuck::cast_slice(&clean));
         ctx.scoped("belief encoders", || {
@@ -558,7 +585,7 @@ impl GpuUnet {
         let mut f = 0.0;
         let levels = dims.len() - 1;
         for l in 0..levels {
-            let (i, o) = (dims[l], dims[l + 1]);
+            let (i, o) = (if l == 0 { cfg.input_dim() } else { dims[l] }, dims[l + 1]);
             f += rtb(i, o, t) + rtb(o, o, t) + attn(o, t);
             if l + 1 < levels {
                 t /= 2.0;

@@ -5,6 +5,7 @@ pub mod candle;
 mod config;
 pub mod gpu;
 pub mod im2col;
+pub mod pose;
 mod weights;
 
 pub use config::{TensorSpec, UnetConfig};
