@@ -885,3 +885,50 @@ fn coordinate_planes_let_the_encoders_tell_where_the_belief_is() {
         gaps[1]
     );
 }
+
+#[test]
+fn pose_features_tell_each_pose_how_much_belief_is_near_and_which_way() {
+    use diffippo_gpu::model::unet::pose::{PoseMaps, COUNT, SCALES};
+    // one Gaussian blob at cell (x 48, y 16) of a 64 x 64 map, a removed (NaN) cell far away
+    let (h, w) = (64usize, 64usize);
+    let mut map: Vec<f32> = (0..h * w)
+        .map(|i| {
+            let (x, y) = ((i % w) as f32 - 48.0, (i / w) as f32 - 16.0);
+            (-(x * x + y * y) / (2.0 * 16.0)).exp()
+        })
+        .collect();
+    map[60 * w + 2] = f32::NAN;
+    let m = PoseMaps::new(&map, h, w, 32);
+    assert_eq!((m.height, m.width, m.data.len()), (32, 32, COUNT * 32 * 32));
+    assert!(m.data.iter().all(|v| v.is_finite()), "a removed cell made a feature non-finite");
+    // encoded position of map cell (x, y): (x + 0.5) / W - 0.5
+    let enc = |x: f32, y: f32| ((x + 0.5) / w as f32 - 0.5, (y + 0.5) / h as f32 - 0.5);
+    let f = |x: f32, y: f32| {
+        let (cx, cy) = enc(x, y);
+        m.at(cx, cy)
+    };
+    let (centre, far) = (f(48.0, 16.0), f(8.0, 56.0));
+    assert!(centre[0] > 0.7 && far[0] < 1e-3, "value at the blob {} and far from it {}", centre[0], far[0]);
+    for (s, _) in SCALES.iter().enumerate() {
+        let (left, below) = (f(30.0, 16.0), f(48.0, 40.0));
+        // left of the blob the belief grows with x; below it (larger y) it grows towards smaller y
+        assert!(left[3 * s + 1] > 0.0 && left[3 * s + 2].abs() < 0.3 * left[3 * s + 1], "scale {s}: {left:?}");
+        assert!(below[3 * s + 2] < 0.0 && below[3 * s + 1].abs() < 0.3 * below[3 * s + 2].abs(), "scale {s}: {below:?}");
+    }
+    // the widest scale still sees the blob from the far corner, the narrowest does not
+    assert!(far[3 * 2 + 1] > 1e-4 && far[3 * 2 + 2] < -1e-4 && far[1].abs() < 1e-6, "{far:?}");
+    // bilinear between cell centres: halfway between two centres is the mean of the two
+    let cell = |gx: usize, gy: usize| m.at((gx as f32 + 0.5) / 32.0 - 0.5, (gy as f32 + 0.5) / 32.0 - 0.5);
+    let mid = m.at(21.0 / 32.0 - 0.5, 10.5 / 32.0 - 0.5);
+    for i in 0..COUNT {
+        let want = 0.5 * (cell(20, 10)[i] + cell(21, 10)[i]);
+        assert!((mid[i] - want).abs() <= 1e-5 + 1e-4 * want.abs(), "feature {i}: {} against {want}", mid[i]);
+    }
+    // beyond the map the border cell's features
+    assert_eq!(m.at(3.0, -7.0), cell(31, 0));
+    // a sample reads each pose
+    let x = [enc(48.0, 16.0).0, enc(48.0, 16.0).1, 0.0, 1.0, enc(8.0, 56.0).0, enc(8.0, 56.0).1, 1.0, 0.0];
+    let got = m.sample(&x, 4);
+    assert_eq!(&got[..COUNT], &centre[..]);
+    assert_eq!(&got[COUNT..], &far[..]);
+}
