@@ -206,8 +206,8 @@ pub struct PlannerOpts {
     /// TIGRIS: prior probability of presence = belief x this scale (clamped below 1).
     #[arg(long, default_value_t = 1.0)]
     pub prior_scale: f64,
-    /// Cap on each agent's whole path, px (every classical planner; TIGRIS plans rounds until
-    /// it is spent, at most --replans; the diffusion planner ignores it). Default: none.
+    /// Cap on each agent's whole path, px (every planner: TIGRIS plans rounds until it is spent,
+    /// at most --replans; the diffusion planner cuts each sampled path at it). Default: none.
     #[arg(long)]
     pub total_budget: Option<f64>,
     /// TIGRIS reward: entropy (entropy reduction, TIGRIS's) or detection (expected first
