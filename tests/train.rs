@@ -8,6 +8,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 fn batch(seed: u64) -> Batch {
+    batch_for(&UnetConfig::tiny(), seed)
+}
+
+fn batch_for(cfg: &UnetConfig, seed: u64) -> Batch {
     let (b, t, hw) = (4, 16, 32);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut x0 = Vec::new();
@@ -23,16 +27,20 @@ fn batch(seed: u64) -> Batch {
         }
     }
     let belief: Vec<f32> = (0..b * hw * hw).map(|_| rng.random_range(0.0f32..1.0)).collect();
-    Batch::new(&UnetConfig::tiny(), &x0, &belief, b, t, hw, hw, &Device::Cpu).unwrap()
+    Batch::new(cfg, &x0, &belief, b, t, hw, hw, &Device::Cpu).unwrap()
 }
 
 /// Total losses of `steps` AdamW steps on a fixed batch: with `fixed`, at the same diffusion
 /// steps and noise every time (a fixed objective), else freshly drawn.
 fn losses(seed: u64, steps: usize, fixed: bool) -> Vec<f64> {
-    let weights = Weights::random(&UnetConfig::tiny(), seed).unwrap();
+    losses_of(&UnetConfig::tiny(), seed, steps, fixed)
+}
+
+fn losses_of(cfg: &UnetConfig, seed: u64, steps: usize, fixed: bool) -> Vec<f64> {
+    let weights = Weights::random(cfg, seed).unwrap();
     let opts = TrainOpts { lr: 3e-3, seed, warmup: 1, norm_steps: 1, ..TrainOpts::default() };
     let mut tr = Trainer::new(&weights, opts, &Device::Cpu).unwrap();
-    let b = batch(seed);
+    let b = batch_for(cfg, seed);
     let ks = [3, 40, 90, 140];
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 1);
     let noise: Vec<f32> = (0..b.x0.elem_count()).map(|_| rng.random_range(-1.7f32..1.7)).collect();
@@ -48,6 +56,44 @@ fn a_tiny_network_learns() {
     eprintln!("loss: first 8 steps {first:.4}, last 8 {last:.4}");
     assert!(l.iter().all(|v| v.is_finite()), "{l:?}");
     assert!(last < 0.7 * first, "the loss did not fall: {first:.4} -> {last:.4} ({l:?})");
+}
+
+#[test]
+fn a_tiny_network_with_pose_features_learns() {
+    // the trainer reads the pose features at the noisy sample's poses, from each map's planes
+    let cfg = UnetConfig { pose_grid: 8, ..UnetConfig::tiny() };
+    let l = losses_of(&cfg, 6, 40, true);
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let (first, last) = (mean(&l[..8]), mean(&l[32..]));
+    eprintln!("loss with pose features: first 8 steps {first:.4}, last 8 {last:.4}");
+    assert!(last < 0.7 * first, "the loss did not fall: {first:.4} -> {last:.4} ({l:?})");
+}
+
+#[test]
+fn min_snr_weighting_scales_each_sample_by_its_step() {
+    use diffippo_gpu::planner::diffusion::Schedule;
+    use diffippo_gpu::train::LossWeights;
+    let cfg = UnetConfig::tiny();
+    let weights = Weights::random(&cfg, 4).unwrap();
+    let b = batch(4);
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let noise: Vec<f32> = (0..b.x0.elem_count()).map(|_| rng.random_range(-1.7f32..1.7)).collect();
+    let eps = candle_core::Tensor::from_vec(noise, b.x0.shape(), &Device::Cpu).unwrap();
+    let abar = Schedule::of(&cfg).alphas_cumprod;
+    let diffusion = |gamma: f64, k: usize| {
+        let loss = LossWeights { snr_gamma: gamma, ..LossWeights::default() };
+        let mut tr = Trainer::new(&weights, TrainOpts { loss, ..TrainOpts::default() }, &Device::Cpu).unwrap();
+        tr.step_at(&b, &[k; 4], &eps).unwrap().diffusion
+    };
+    for k in [2usize, 60, 149] {
+        let snr = abar[k] / (1.0 - abar[k]);
+        let want = (5.0 / snr).min(1.0) * diffusion(0.0, k);
+        let got = diffusion(5.0, k);
+        assert!((got - want).abs() <= 1e-6 * want, "step {k} (SNR {snr:.3}): {got} against {want}");
+    }
+    // nearly clean steps lose weight, noisy ones keep it
+    assert!(LossWeights { snr_gamma: 5.0, ..LossWeights::default() }.snr_weight(abar[2]) < 0.1);
+    assert_eq!(LossWeights { snr_gamma: 5.0, ..LossWeights::default() }.snr_weight(abar[149]), 1.0);
 }
 
 #[test]

@@ -605,6 +605,10 @@ pub struct TrainArgs {
     /// Weight of the smoothness loss (lambda_sm).
     #[arg(long, default_value_t = 0.05)]
     pub smooth_weight: f64,
+    /// Min-SNR-gamma weighting of the noise loss: each sample's squared error times
+    /// min(1, gamma / SNR), SNR = abar / (1 - abar) of its step (0: the plain MSE, the paper's).
+    #[arg(long, default_value_t = 0.0)]
+    pub snr_gamma: f64,
     /// Continue the run of this checkpoint (settings and network from it).
     #[arg(long)]
     pub resume: Option<PathBuf>,
@@ -645,7 +649,12 @@ pub fn train(gpu: &LazyEngine, a: &TrainArgs) -> Result<()> {
         warmup: a.warmup,
         seed: a.seed,
         sensor: a.sensor.sensor()?,
-        loss: LossWeights { coverage: a.coverage_weight, smooth: a.smooth_weight, ..LossWeights::default() },
+        loss: LossWeights {
+            coverage: a.coverage_weight,
+            smooth: a.smooth_weight,
+            snr_gamma: a.snr_gamma,
+            ..LossWeights::default()
+        },
         ..TrainOpts::default()
     };
     let engine = if a.val.is_some() { Some(gpu.get()?) } else { None };

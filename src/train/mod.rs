@@ -122,11 +122,36 @@ pub struct LossWeights {
     pub velocity: f64,
     pub acceleration: f64,
     pub jerk: f64,
+    /// Min-SNR-gamma weighting of the noise loss (0: off, the plain MSE): each sample's
+    /// squared error times min(1, gamma / SNR), SNR = abar / (1 - abar) at its step. It takes
+    /// weight off the nearly clean steps, whose noise the sample itself shows, and so leaves
+    /// relatively more to the noisy steps, where only the belief tells where the path goes.
+    #[serde(default)]
+    pub snr_gamma: f64,
 }
 
 impl Default for LossWeights {
     fn default() -> Self {
-        LossWeights { diffusion: 1.0, coverage: 0.1, smooth: 0.05, velocity: 0.1, acceleration: 1.0, jerk: 1.0 }
+        LossWeights {
+            diffusion: 1.0,
+            coverage: 0.1,
+            smooth: 0.05,
+            velocity: 0.1,
+            acceleration: 1.0,
+            jerk: 1.0,
+            snr_gamma: 0.0,
+        }
+    }
+}
+
+impl LossWeights {
+    /// The noise loss's weight of a sample at a step of cumulative alpha `abar`.
+    pub fn snr_weight(&self, abar: f64) -> f64 {
+        if self.snr_gamma > 0.0 {
+            (self.snr_gamma * (1.0 - abar) / abar.max(1e-12)).min(1.0)
+        } else {
+            1.0
+        }
     }
 }
 
@@ -183,6 +208,7 @@ impl TrainOpts {
             ("diffusion weight", l.diffusion),
             ("coverage weight", l.coverage),
             ("smooth weight", l.smooth),
+            ("snr_gamma", l.snr_gamma),
             ("weight_decay", self.weight_decay),
         ] {
             if !(v.is_finite() && v >= 0.0) {
@@ -374,8 +400,9 @@ impl Trainer {
             let v: Vec<f32> = ks.iter().map(|&k| f(self.schedule.alphas_cumprod[k]) as f32).collect();
             Tensor::from_vec(v, (b, 1, 1), dev).map_err(ce)
         };
-        let (sab, s1m) = (col(&|a| a.sqrt())?, col(&|a| (1.0 - a).sqrt())?);
         let lw = self.opts.loss;
+        let (sab, s1m) = (col(&|a| a.sqrt())?, col(&|a| (1.0 - a).sqrt())?);
+        let snr_w = col(&|a| lw.snr_weight(a))?;
         let (h, w) = batch.map_size;
         let run = || -> candle_core::Result<(Tensor, Tensor, Tensor)> {
             let xk = (batch.x0.broadcast_mul(&sab)? + eps.broadcast_mul(&s1m)?)?;
@@ -394,7 +421,7 @@ impl Trainer {
                 None
             };
             let eps_hat = self.net.forward_steps(&xk, &kf, &emb, &tokens, feats.as_ref())?;
-            let diffusion = (&eps_hat - eps)?.sqr()?.mean_all()?;
+            let diffusion = (&eps_hat - eps)?.sqr()?.broadcast_mul(&snr_w)?.mean_all()?;
             // clipped as the sampler clips it, so the noisiest steps do not dominate
             let x0_hat = (xk - eps_hat.broadcast_mul(&s1m)?)?.broadcast_div(&sab)?.clamp(-1f32, 1f32)?;
             let smooth = smoothness(&x0_hat.narrow(D::Minus1, 0, 2)?, &lw)?;
