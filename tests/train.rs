@@ -94,6 +94,16 @@ fn min_snr_weighting_scales_each_sample_by_its_step() {
     // nearly clean steps lose weight, noisy ones keep it
     assert!(LossWeights { snr_gamma: 5.0, ..LossWeights::default() }.snr_weight(abar[2]) < 0.1);
     assert_eq!(LossWeights { snr_gamma: 5.0, ..LossWeights::default() }.snr_weight(abar[149]), 1.0);
+    // the v-prediction loss: |eps_hat - eps|^2 / abar
+    let v = |k: usize| {
+        let loss = LossWeights { v_loss: true, ..LossWeights::default() };
+        let mut tr = Trainer::new(&weights, TrainOpts { loss, ..TrainOpts::default() }, &Device::Cpu).unwrap();
+        tr.step_at(&b, &[k; 4], &eps).unwrap().diffusion
+    };
+    for k in [2usize, 149] {
+        let want = diffusion(0.0, k) / abar[k];
+        assert!((v(k) - want).abs() <= 1e-6 * want, "v loss at step {k}: {} against {want}", v(k));
+    }
 }
 
 #[test]
@@ -371,6 +381,30 @@ fn train_command_resumes_after_a_kill() {
     let steep = d.path().join("steep.safetensors");
     ok(&mut train(&steep, 2, &["--beta-end", "0.1"]));
     assert_eq!(Weights::load(&steep).unwrap().config.beta_end, 0.1);
+    // --init starts from given weights: one small step away from them, far from a fresh network
+    let tuned = d.path().join("tuned.safetensors");
+    ok(&mut train(&tuned, 1, &["--init", &s(&straight)]));
+    let fresh = d.path().join("fresh.safetensors");
+    ok(&mut train(&fresh, 1, &[]));
+    let dist = |a: &Weights, b: &Weights| -> f64 {
+        a.tensors
+            .iter()
+            .map(|(n, t)| t.data.iter().zip(&b.tensors[n].data).map(|(x, y)| ((x - y) as f64).powi(2)).sum::<f64>())
+            .sum()
+    };
+    let (st, tu, fr) =
+        (Weights::load(&straight).unwrap(), Weights::load(&tuned).unwrap(), Weights::load(&fresh).unwrap());
+    assert!(
+        dist(&st, &tu) < 1e-3 * dist(&st, &fr),
+        "--init did not start from the weights: {} against {}",
+        dist(&st, &tu),
+        dist(&st, &fr)
+    );
+    // weights of another config are refused, naming the flag, and nothing is written
+    let o = train(&d.path().join("bad.safetensors"), 5, &["--init", &s(&steep)]).output().unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--init"), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!d.path().join("bad.safetensors").exists());
     let o = train(&d.path().join("bad.safetensors"), 5, &["--resume", &s(&straight)]).output().unwrap();
     assert!(
         String::from_utf8_lossy(&o.stderr).contains("not a training checkpoint"),

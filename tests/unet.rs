@@ -913,7 +913,10 @@ fn pose_features_tell_each_pose_how_much_belief_is_near_and_which_way() {
         let (left, below) = (f(30.0, 16.0), f(48.0, 40.0));
         // left of the blob the belief grows with x; below it (larger y) it grows towards smaller y
         assert!(left[3 * s + 1] > 0.0 && left[3 * s + 2].abs() < 0.3 * left[3 * s + 1], "scale {s}: {left:?}");
-        assert!(below[3 * s + 2] < 0.0 && below[3 * s + 1].abs() < 0.3 * below[3 * s + 2].abs(), "scale {s}: {below:?}");
+        assert!(
+            below[3 * s + 2] < 0.0 && below[3 * s + 1].abs() < 0.3 * below[3 * s + 2].abs(),
+            "scale {s}: {below:?}"
+        );
     }
     // the widest scale still sees the blob from the far corner, the narrowest does not
     assert!(far[3 * 2 + 1] > 1e-4 && far[3 * 2 + 2] < -1e-4 && far[1].abs() < 1e-6, "{far:?}");

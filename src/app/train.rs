@@ -27,6 +27,8 @@ pub struct TrainSpec {
     pub steps: u64,
     pub batch: usize,
     pub resume: Option<PathBuf>,
+    /// Weights to start from instead of a random network (fine-tuning).
+    pub init: Option<PathBuf>,
     /// Where checkpoints go (`OUT.ckpt` unless given).
     pub checkpoint: PathBuf,
     pub checkpoint_every_s: f64,
@@ -199,7 +201,25 @@ pub fn train(spec: &TrainSpec, engine: Option<Arc<Engine>>) -> Result<TrainRepor
             (tr, hist, Some(h.step))
         }
         None => {
-            let w = Weights::random(&spec.config, spec.opts.seed)?;
+            let w = match &spec.init {
+                Some(path) => {
+                    let w = Weights::load(path)?;
+                    if w.config != spec.config {
+                        return Err(Error::invalid(
+                            "--init",
+                            format!(
+                                "{}: its network config differs from the one asked for ({:?} against {:?})",
+                                path.display(),
+                                w.config,
+                                spec.config
+                            ),
+                        ));
+                    }
+                    tracing::info!(weights = %path.display(), "starting from given weights");
+                    w
+                }
+                None => Weights::random(&spec.config, spec.opts.seed)?,
+            };
             (Trainer::new(&w, spec.opts.clone(), &dev)?, History::default(), None)
         }
     };
@@ -252,7 +272,8 @@ pub fn train(spec: &TrainSpec, engine: Option<Arc<Engine>>) -> Result<TrainRepor
     };
     while tr.step < spec.steps {
         let t0 = Instant::now();
-        let batch = Batch::from_host(&tr.config, data.batch(&tr.config, spec.batch, seed, tr.step, spec.augment), &dev)?;
+        let batch =
+            Batch::from_host(&tr.config, data.batch(&tr.config, spec.batch, seed, tr.step, spec.augment), &dev)?;
         let l = tr.step(&batch)?;
         window.push(l);
         let rate = spec.batch as f64 / t0.elapsed().as_secs_f64();

@@ -609,6 +609,14 @@ pub struct TrainArgs {
     /// min(1, gamma / SNR), SNR = abar / (1 - abar) of its step (0: the plain MSE, the paper's).
     #[arg(long, default_value_t = 0.0)]
     pub snr_gamma: f64,
+    /// Weight each sample's noise error by 1 / abar (the loss of v-prediction), so that an
+    /// error of the predicted x0 counts about alike at every noise level.
+    #[arg(long)]
+    pub v_loss: bool,
+    /// Start from these weights instead of a seeded random network (fine-tuning; the file's
+    /// config must be the one `--config`, `--horizon` and `--beta-end` give).
+    #[arg(long, conflicts_with = "resume")]
+    pub init: Option<PathBuf>,
     /// Continue the run of this checkpoint (settings and network from it).
     #[arg(long)]
     pub resume: Option<PathBuf>,
@@ -653,6 +661,7 @@ pub fn train(gpu: &LazyEngine, a: &TrainArgs) -> Result<()> {
             coverage: a.coverage_weight,
             smooth: a.smooth_weight,
             snr_gamma: a.snr_gamma,
+            v_loss: a.v_loss,
             ..LossWeights::default()
         },
         ..TrainOpts::default()
@@ -667,6 +676,7 @@ pub fn train(gpu: &LazyEngine, a: &TrainArgs) -> Result<()> {
         steps: a.steps,
         batch: a.batch,
         resume: a.resume.clone(),
+        init: a.init.clone(),
         checkpoint: a.checkpoint.clone().unwrap_or_else(|| a.out.with_extension("ckpt")),
         checkpoint_every_s: a.checkpoint_every,
         val_every: a.val_every,

@@ -128,6 +128,12 @@ pub struct LossWeights {
     /// relatively more to the noisy steps, where only the belief tells where the path goes.
     #[serde(default)]
     pub snr_gamma: f64,
+    /// Weight each sample's noise error by 1 / abar of its step: the loss of v-prediction
+    /// (|v_hat - v|^2 = |eps_hat - eps|^2 / abar), which counts an error of the predicted x0
+    /// at every noise level about alike, where the plain MSE weights it by abar / (1 - abar),
+    /// next to nothing at the noisy steps where only the belief tells where the path goes.
+    #[serde(default)]
+    pub v_loss: bool,
 }
 
 impl Default for LossWeights {
@@ -140,6 +146,7 @@ impl Default for LossWeights {
             acceleration: 1.0,
             jerk: 1.0,
             snr_gamma: 0.0,
+            v_loss: false,
         }
     }
 }
@@ -147,10 +154,12 @@ impl Default for LossWeights {
 impl LossWeights {
     /// The noise loss's weight of a sample at a step of cumulative alpha `abar`.
     pub fn snr_weight(&self, abar: f64) -> f64 {
-        if self.snr_gamma > 0.0 {
-            (self.snr_gamma * (1.0 - abar) / abar.max(1e-12)).min(1.0)
+        let min_snr =
+            if self.snr_gamma > 0.0 { (self.snr_gamma * (1.0 - abar) / abar.max(1e-12)).min(1.0) } else { 1.0 };
+        if self.v_loss {
+            min_snr / abar.max(1e-12)
         } else {
-            1.0
+            min_snr
         }
     }
 }
