@@ -141,6 +141,29 @@ fn plans_are_reproducible_and_keep_their_starts() {
     assert_eq!((timing.steps, timing.guided_steps), (150, 30));
 }
 
+#[test]
+fn plans_of_a_network_on_a_box_filtered_belief_are_in_the_map_frame() {
+    // the small config's encoders see the map box-filtered to 128 x 128: the poses must still
+    // be encoded and decoded in the 256 x 256 map's frame (they were once in the encoders',
+    // which halved every plan and clamped it into the map's upper-left quarter)
+    let Some(engine) = common::engine() else { return };
+    let s = seed();
+    let cfg = UnetConfig { horizon: T, ..UnetConfig::small() };
+    let weights = Weights::random(&cfg, s).unwrap();
+    let belief = synthetic::gaussians(256, 256, 3, s);
+    let smp = GpuSampler::new(&engine, &weights, &belief, 2, T, Sensor::default()).unwrap();
+    assert_eq!((smp.net.height, smp.net.width), (128, 128));
+    let starts = vec![Pose::new(200.0, 230.0, 0.3), Pose::new(250.0, 10.0, -2.0)];
+    let (a, _) = smp.sample(&engine, Some(&starts), &opts(5, 0.5), None).unwrap();
+    for (tr, st) in a.trajectories.iter().zip(&starts) {
+        let p = tr.poses[0];
+        assert!((p.x - st.x).abs() < 1e-2 && (p.y - st.y).abs() < 1e-2, "start {p:?} vs {st:?}");
+    }
+    // the random network's scribbles spread over the whole map, not a quarter of it
+    let far = a.trajectories.iter().flat_map(|t| &t.poses).filter(|q| q.x > 128.0 || q.y > 128.0).count();
+    assert!(far > T, "{far} of {} poses beyond the upper-left quarter", 2 * T);
+}
+
 /// J unguided, at guidance scale 0.05 and at scale 2 of the plans of `seeds` (deterministic
 /// DDIM 25), on a network and belief of seed `s` whose last layer is zero: such a network
 /// predicts eps = 0, so DDIM keeps x0 fixed and guidance alone moves it. To first order a

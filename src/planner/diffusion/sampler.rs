@@ -369,7 +369,9 @@ impl GpuSampler {
     ) -> Result<(TrajectorySet, PlanTiming)> {
         let ctx = &engine.ctx;
         let (k, t, c) = (self.net.batch, self.net.horizon, 4usize);
-        let (w, h) = (self.net.width, self.net.height);
+        // poses are encoded in the map's frame, not in that of the (possibly box-filtered)
+        // belief the encoders see
+        let (h, w) = self.net.full;
         let n = k * c * t;
         if let Some(s) = starts {
             if s.len() != k {
