@@ -1,5 +1,5 @@
 // One reverse diffusion step on (B, C, T), channels (x/W - 0.5, y/H - 0.5, sin, cos):
-// x0 = clip((x - s1m eps) / sab, -1, 1), eps_hat = (x - sab x0) / s1m,
+// x0 = clip((x - s1m eps) / sab) (to the map for positions, [-1, 1] for sin and cos), eps_hat = (x - sab x0) / s1m,
 // x_prev = a x0 + c x + d eps_hat + sigma z, plus on guided steps (DIFF_GUIDANCE) scale *
 // dJ/dx_t, the coverage gradient of the pose (`pose_grad` from vis_grad, dJ/d(x, y, theta) in
 // px) chained through the channel encoding and x0 = (x_t - s1m eps) / sab (eps held fixed);

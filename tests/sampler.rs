@@ -142,6 +142,34 @@ fn plans_are_reproducible_and_keep_their_starts() {
 }
 
 #[test]
+fn x0_is_clipped_to_the_map_for_positions_and_to_one_for_headings() {
+    // one pose whose predicted x0 is 0.8 in every channel: a DDPM step moves x towards
+    // a x0 + c x with x0 = 0.5 for x and y (the map's edge) and 0.8 for sin and cos
+    let st = Schedule::scaled_linear(150).steps(Sampler::Ddpm)[100];
+    let x0 = 0.8f64;
+    let eps = 0.3f64;
+    let xv = st.sqrt_abar * x0 + st.sqrt_one_minus_abar * eps;
+    let inputs = StepInputs {
+        coefs: st,
+        seed: 1,
+        stream: 1,
+        noise: false,
+        starts: None,
+        guidance: None,
+        smooth: 0.0,
+        width: 64.0,
+        height: 64.0,
+    };
+    let got = step_cpu(&[xv as f32; 4], &[eps as f32; 4], 1, 4, 1, &inputs);
+    for (ch, g) in got.iter().enumerate() {
+        let clip = if ch < 2 { 0.5 } else { x0 };
+        let eps_hat = (xv - st.sqrt_abar * clip) / st.sqrt_one_minus_abar;
+        let want = st.a * clip + st.c * xv + st.d * eps_hat;
+        assert!((g - want).abs() < 1e-5, "channel {ch}: {g} against {want}");
+    }
+}
+
+#[test]
 fn plans_of_a_network_on_a_box_filtered_belief_are_in_the_map_frame() {
     // the small config's encoders see the map box-filtered to 128 x 128: the poses must still
     // be encoded and decoded in the 256 x 256 map's frame (they were once in the encoders',

@@ -39,7 +39,9 @@ const DIFF_SMOOTH: u32 = 8u;
 @group(0) @binding(4) var<storage, read> pose_grad: array<f32>;
 @group(0) @binding(5) var<storage, read_write> out: array<f32>;
 
-// The predicted x0 = clip((x_t - s1m eps) / sab, -1, 1) at i.
+// The predicted x0 = (x_t - s1m eps) / sab at i, clipped to the data's range: the map,
+// [-0.5, 0.5], for the position channels 0 and 1, [-1, 1] for the heading's sin and cos.
 fn x0_at(i: u32) -> f32 {
-    return clamp((x_t[i] - prm.sqrt_one_minus_abar * eps[i]) / prm.sqrt_abar, -1.0, 1.0);
+    let lim = select(1.0, 0.5, (i / prm.horizon) % prm.channels < 2u);
+    return clamp((x_t[i] - prm.sqrt_one_minus_abar * eps[i]) / prm.sqrt_abar, -lim, lim);
 }

@@ -23,6 +23,7 @@ use crate::error::{Error, Result};
 use crate::model::unet::candle::CandleUnet;
 use crate::model::unet::pose::PoseMaps;
 use crate::model::unet::{UnetConfig, Weights};
+use crate::planner::diffusion::sampler::x0_limit;
 use crate::planner::diffusion::Schedule;
 use crate::reference::visibility::{objective_grad, LocalScratch};
 use crate::sensor::Sensor;
@@ -396,7 +397,7 @@ impl Trainer {
     /// The loss of `batch` at diffusion steps `ks` (one per sample) and noise `eps` (B, T, 4):
     /// the raw terms, the normalisers updated with them, and the normalised total as a graph.
     fn loss(&self, batch: &Batch, ks: &[usize], eps: &Tensor) -> Result<(Losses, Normalisers, Tensor)> {
-        let (b, t, _) = batch.x0.dims3().map_err(ce)?;
+        let (b, t, c) = batch.x0.dims3().map_err(ce)?;
         if t < 4 {
             return Err(Error::invalid("horizon", "training needs at least 4 poses"));
         }
@@ -432,7 +433,12 @@ impl Trainer {
             let eps_hat = self.net.forward_steps(&xk, &kf, &emb, &tokens, feats.as_ref())?;
             let diffusion = (&eps_hat - eps)?.sqr()?.broadcast_mul(&snr_w)?.mean_all()?;
             // clipped as the sampler clips it, so the noisiest steps do not dominate
-            let x0_hat = (xk - eps_hat.broadcast_mul(&s1m)?)?.broadcast_div(&sab)?.clamp(-1f32, 1f32)?;
+            let lim: Vec<f32> = (0..c).map(|ch| x0_limit(ch) as f32).collect();
+            let hi = Tensor::from_vec(lim, (1, 1, c), dev)?.to_dtype(xk.dtype())?;
+            let x0_hat = (xk - eps_hat.broadcast_mul(&s1m)?)?
+                .broadcast_div(&sab)?
+                .broadcast_minimum(&hi)?
+                .broadcast_maximum(&hi.neg()?)?;
             let smooth = smoothness(&x0_hat.narrow(D::Minus1, 0, 2)?, &lw)?;
             Ok((diffusion, smooth, x0_hat))
         };

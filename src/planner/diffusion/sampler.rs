@@ -136,10 +136,25 @@ pub struct StepInputs<'a> {
     pub height: f64,
 }
 
+/// The range the sampler clips x0's channel `ch` to: the data's, the map ([-0.5, 0.5]) for
+/// the positions, [-1, 1] for the heading's sin and cos. (The authors clip every channel to
+/// [-1, 1], their data's range; clipping positions there let plans run off the map by half
+/// its width, where neither the belief nor the guidance reaches, and stick at its edge.)
+pub fn x0_limit(ch: usize) -> f64 {
+    if ch < 2 {
+        0.5
+    } else {
+        1.0
+    }
+}
+
 /// CPU twin of diff_step.wgsl on (B, C, T) channels-first.
 pub fn step_cpu(x: &[f32], eps: &[f32], b: usize, c: usize, t: usize, s: &StepInputs) -> Vec<f64> {
     let k = &s.coefs;
-    let x0 = |i: usize| ((x[i] as f64 - k.sqrt_one_minus_abar * eps[i] as f64) / k.sqrt_abar).clamp(-1.0, 1.0);
+    let x0 = |i: usize| {
+        let lim = x0_limit((i / t) % c);
+        ((x[i] as f64 - k.sqrt_one_minus_abar * eps[i] as f64) / k.sqrt_abar).clamp(-lim, lim)
+    };
     let accel = |row: usize, si: i64| -> f64 {
         if si < 1 || si > t as i64 - 2 {
             return 0.0;
@@ -207,7 +222,10 @@ pub fn poses_cpu(
     w: f64,
     h: f64,
 ) -> Vec<[f64; 3]> {
-    let x0 = |i: usize| ((x[i] as f64 - coefs.sqrt_one_minus_abar * eps[i] as f64) / coefs.sqrt_abar).clamp(-1.0, 1.0);
+    let x0 = |i: usize| {
+        let lim = x0_limit((i / t) % c);
+        ((x[i] as f64 - coefs.sqrt_one_minus_abar * eps[i] as f64) / coefs.sqrt_abar).clamp(-lim, lim)
+    };
     let mut out = Vec::with_capacity(b * t);
     for bi in 0..b {
         for ti in 0..t {
