@@ -97,9 +97,6 @@ fn bad_weights_are_refused_naming_the_tensor() {
     let plan = |w: &Path| {
         run(&["plan", "--planner", "diffusion", "--weights", s(w), "--belief", s(&b), "--k", "1", "--out", s(&out)])
     };
-    let o = run(&["plan", "--planner", "diffusion", "--belief", s(&b), "--k", "1", "--out", s(&out)]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("--weights"), "{}", stderr(&o));
     // --random-weights plans, and warns that its plans are meaningless
     if common::gpu().is_some() {
         let o = run(&["plan", "--planner", "diffusion", "--random-weights", "--belief", s(&b), "--k", "1"]
@@ -370,6 +367,8 @@ fn diffusion_total_budget_caps_every_trajectory() {
     let plan = |extra: &[&str]| {
         let mut a = vec!["plan", "--planner", "diffusion", "--weights", s(&w), "--belief", s(&b), "--k", "3"];
         a.extend(["--horizon", "16", "--sampler", "ddim", "--steps", "4", "--seed", "2", "--out", s(&out)]);
+        // unguided: the guidance sees the capped trajectories, so guided samples would differ
+        a.extend(["--guidance-scale", "0"]);
         a.extend(extra);
         run(&a)
     };
@@ -384,10 +383,75 @@ fn diffusion_total_budget_caps_every_trajectory() {
     assert_eq!(capped.trajectories.len(), 3);
     for (t, f) in capped.trajectories.iter().zip(&free.trajectories) {
         assert!(t.path_length() <= cap + 1e-6, "{} > {cap}", t.path_length());
-        assert!(t.path_length() >= 0.9 * cap.min(f.path_length()), "{} cut too short", t.path_length());
+        assert!(
+            t.path_length() >= 0.9 * cap.min(f.path_length()),
+            "{} cut too short (cap {cap}, uncut {})",
+            t.path_length(),
+            f.path_length()
+        );
         assert_eq!(t.poses[0], f.poses[0], "the start is kept");
     }
     let o = plan(&["--total-budget=-5"]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("--total-budget"), "{}", stderr(&o));
+}
+
+/// P_det of the union of the trajectories in `t` over belief `b` (the `eval` command).
+fn p_det(b: &Path, t: &Path) -> f64 {
+    let o = run(&["eval", "--belief", s(b), "--trajectories", s(t), "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    j["union"]["p_det"].as_f64().unwrap()
+}
+
+#[test]
+fn the_shipped_planner_matches_its_manifest_and_beats_the_lawnmower() {
+    use diffippo_gpu::model::unet::{SHIPPED_BYTES, SHIPPED_FILE};
+    use sha2::Digest;
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let bytes = std::fs::read(root.join(SHIPPED_FILE)).unwrap();
+    assert!(bytes == SHIPPED_BYTES, "the binary embeds the file in weights/");
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(root.join("weights/manifest.json")).unwrap()).unwrap();
+    let entry = manifest["files"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|f| f["file"] == "planner-small.safetensors")
+        .expect("the manifest lists the planner");
+    let digest: String = sha2::Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
+    assert_eq!(entry["sha256"].as_str().unwrap(), digest);
+    assert_eq!(entry["bytes"].as_u64().unwrap(), bytes.len() as u64);
+    let w = Weights::shipped().unwrap();
+    assert_eq!(w.config, UnetConfig::small(), "the shipped planner is `train --config small`");
+    assert_eq!(entry["parameters"].as_u64().unwrap(), w.n_params() as u64);
+    if common::gpu().is_none() {
+        return;
+    }
+    // fixed maps of seeds none of the training sets uses, one drone from the same start; the
+    // lawnmower flies as far as the diffusion plan may
+    let dir = tempfile::tempdir().unwrap();
+    let b = dir.path().join("blobs.npy");
+    let (d, l) = (dir.path().join("d.csv"), dir.path().join("l.csv"));
+    let plan = |planner: &str, extra: &[&str], out: &Path| {
+        let mut args = vec!["plan", "--planner", planner, "--belief", s(&b), "--k", "1", "--start", "40,40,0"];
+        args.extend(extra);
+        args.extend(["--out", s(out)]);
+        let o = run(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        o
+    };
+    // five fixed maps, so that the margin does not hang on one map and one draw
+    let (mut pd, mut pl) = (0.0, 0.0);
+    for seed in 9001..9006u64 {
+        diffippo_gpu::dataset::generate(diffippo_gpu::dataset::Kind::Mixed, 256, seed).0.save(&b).unwrap();
+        let o = plan("diffusion", &["--seed", "1", "--total-budget", "850"], &d);
+        assert!(stderr(&o).contains("shipped"), "{}", stderr(&o));
+        plan("lawnmower", &["--budget", "850"], &l);
+        let (a, c) = (p_det(&b, &d), p_det(&b, &l));
+        eprintln!("map of seed {seed}: P_det diffusion {a:.4}, lawnmower {c:.4}");
+        (pd, pl) = (pd + a / 5.0, pl + c / 5.0);
+    }
+    eprintln!("P_det over the five maps: shipped diffusion planner {pd:.4}, lawnmower {pl:.4}");
+    assert!(pd > pl, "the shipped planner ({pd}) does not beat the lawnmower ({pl})");
 }

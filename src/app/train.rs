@@ -83,12 +83,15 @@ pub struct TrainReport {
     pub config: UnetConfig,
 }
 
-/// The validation sampler: DDIM, 30 steps, unguided (the network alone) and guided.
+/// The validation sampler: DDIM, 30 steps, unguided (the network alone) and gently guided
+/// (var weighting, scale 0.5: the authors' weighting, `plan`'s default with DDPM, makes DDIM's
+/// 30 steps jitter into paths of some 18,000 px).
 fn val_opts(horizon: usize, guided: bool, sensor: crate::sensor::Sensor) -> SampleOpts {
     SampleOpts {
         horizon,
         sampler: Sampler::Ddim { steps: 30, eta: 0.0 },
         guidance_scale: if guided { 0.5 } else { 0.0 },
+        guidance_weight: crate::planner::diffusion::GuidanceWeight::Var,
         guidance_every: 3,
         seed: 0,
         sensor,

@@ -92,7 +92,8 @@ impl From<GuidanceWeightName> for crate::planner::diffusion::GuidanceWeight {
 #[derive(Args, Debug, Clone)]
 pub struct DiffusionArgs {
     /// Network weights (safetensors, names = the PyTorch module paths; see
-    /// tools/convert_checkpoint.py), e.g. from `diffippo-gpu train`.
+    /// tools/convert_checkpoint.py), e.g. from `diffippo-gpu train` [default: the shipped
+    /// planner, weights/planner-small.safetensors, embedded in the binary].
     #[arg(long)]
     pub weights: Option<PathBuf>,
     /// Use a network of the authors' size with seeded random weights (throughput benchmarks
@@ -113,11 +114,12 @@ pub struct DiffusionArgs {
     #[arg(long, default_value_t = 0.0)]
     pub eta: f64,
     /// Coverage guidance scale s: a guided step adds s * w_t * dJ/dx_t (0 = off), w_t as
-    /// --guidance-weight says.
-    #[arg(long, default_value_t = 0.5)]
+    /// --guidance-weight says. The defaults (authors, 1) are the best of a sweep with the
+    /// shipped planner (BENCHMARKS.md).
+    #[arg(long, default_value_t = 1.0)]
     pub guidance_scale: f64,
     /// Weight w_t of the coverage gradient at a guided step.
-    #[arg(long, value_enum, default_value_t = GuidanceWeightName::Var)]
+    #[arg(long, value_enum, default_value_t = GuidanceWeightName::Authors)]
     pub guidance_weight: GuidanceWeightName,
     /// Guide every g-th denoising step.
     #[arg(long, default_value_t = 5)]
@@ -135,11 +137,10 @@ impl DiffusionArgs {
                 tracing::warn!("--random-weights: an untrained network; its plans are meaningless (throughput only)");
                 Weights::random(&UnetConfig::default(), self.weights_seed)
             }
-            (None, false) => Err(Error::invalid(
-                "--weights",
-                "the diffusion planner needs --weights W.safetensors (train one with `diffippo-gpu train`; \
-                 --random-weights only for throughput benchmarks)",
-            )),
+            (None, false) => {
+                tracing::info!("diffusion planner: the shipped weights ({})", crate::model::unet::SHIPPED_FILE);
+                Weights::shipped()
+            }
         }
     }
 

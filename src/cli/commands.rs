@@ -584,9 +584,10 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 144)]
     pub horizon: usize,
     /// Last beta of the noise schedule, kept in the weights (0.02, the authors', ends 150
-    /// steps at abar 0.36; 0.1 ends them at 0.006, close to pure noise).
-    #[arg(long, default_value_t = 0.02)]
-    pub beta_end: f64,
+    /// steps at abar 0.36; 0.1 ends them at 0.006, close to pure noise). Default: the
+    /// config's (0.1 for small, 0.02 for paper and tiny).
+    #[arg(long)]
+    pub beta_end: Option<f64>,
     /// Total optimiser steps (a resumed run continues up to this).
     #[arg(long, default_value_t = 4000)]
     pub steps: u64,
@@ -646,8 +647,11 @@ pub struct TrainArgs {
 pub fn train(gpu: &LazyEngine, a: &TrainArgs) -> Result<()> {
     use crate::model::unet::UnetConfig;
     use crate::train::{LossWeights, TrainOpts};
-    UnetConfig::check_beta_end(a.beta_end).map_err(|m| Error::invalid("--beta-end", m))?;
-    let config = UnetConfig { beta_end: a.beta_end, ..a.config.config(a.horizon) };
+    let mut config = a.config.config(a.horizon);
+    if let Some(b) = a.beta_end {
+        UnetConfig::check_beta_end(b).map_err(|m| Error::invalid("--beta-end", m))?;
+        config.beta_end = b;
+    }
     config.validate()?;
     if a.horizon % 8 != 0 || a.horizon < 8 {
         return Err(Error::invalid("horizon", format!("{} is not a positive multiple of 8", a.horizon)));

@@ -189,11 +189,32 @@ pub fn fit_length(poses: &[Pose], cap: f64, spacing: f64) -> Vec<Pose> {
     for _ in 0..6 {
         let l = path_length(&out);
         if l <= cap && (l >= 0.999 * cap || c >= full) || l <= 0.0 {
-            break;
+            return out;
         }
         c = (c * cap / l).min(full);
         out = resample_spacing(&cut_at(poses, c), spacing);
     }
+    // the resampled length does not grow smoothly with the cut where poses lie far apart
+    // (a corner more or less), and the proportional steps can miss: bisect for the longest
+    // cut whose resampled path stays within the cap (the cut at the cap itself does, as
+    // chords are no longer than arcs)
+    let fits = |c: f64| path_length(&resample_spacing(&cut_at(poses, c), spacing)) <= cap;
+    let (mut lo, mut hi) = (cap, full);
+    if fits(hi) {
+        lo = hi;
+    }
+    for _ in 0..40 {
+        if hi - lo <= 1e-9 * full {
+            break;
+        }
+        let mid = 0.5 * (lo + hi);
+        if fits(mid) {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    out = resample_spacing(&cut_at(poses, lo), spacing);
     if path_length(&out) > cap {
         out = cut_at(&out, cap);
     }

@@ -114,8 +114,10 @@ impl UnetConfig {
     }
 
     /// The shipped planner's size (`train --config small`): the authors' structure at half
-    /// the width, narrower belief encoders over the belief box-filtered to 128 x 128, and 256
-    /// tokens. Chosen from `bench train` (docs/decisions.md).
+    /// the width, narrower belief encoders over the belief box-filtered to 128 x 128 with
+    /// coordinate planes, 256 tokens, pose features on a 64-cell grid, and a noise schedule
+    /// that ends near pure noise (beta_end 0.1). Sizes chosen from `bench train`
+    /// (docs/decisions.md).
     pub fn small() -> Self {
         UnetConfig {
             dim: 32,
@@ -127,6 +129,7 @@ impl UnetConfig {
             belief_size: 128,
             coord_channels: true,
             pose_grid: 64,
+            beta_end: 0.1,
             ..UnetConfig::default()
         }
     }

@@ -10,4 +10,4 @@ mod weights;
 
 pub use config::{TensorSpec, UnetConfig};
 pub use gpu::GpuUnet;
-pub use weights::Weights;
+pub use weights::{Weights, SHIPPED_BYTES, SHIPPED_FILE};

@@ -20,6 +20,12 @@ pub struct Weights {
     pub tensors: BTreeMap<String, Tensor>,
 }
 
+/// Where the shipped planner lies in the repository.
+pub const SHIPPED_FILE: &str = "weights/planner-small.safetensors";
+
+/// The shipped planner's bytes, as the binary embeds them.
+pub static SHIPPED_BYTES: &[u8] = include_bytes!("../../../weights/planner-small.safetensors");
+
 impl Weights {
     /// The tensor `name`; every name of `config.tensors()` exists once `check` passed.
     pub fn get(&self, name: &str) -> &Tensor {
@@ -66,6 +72,12 @@ impl Weights {
             return Err(Error::format(file, format!("tensor {extra} is not part of the network")));
         }
         Ok(())
+    }
+
+    /// The shipped planner (weights/planner-small.safetensors, embedded in the binary; its
+    /// model card is weights/MODEL_CARD.md and its sha256 is in weights/manifest.json).
+    pub fn shipped() -> Result<Self> {
+        Self::from_bytes(SHIPPED_BYTES, SHIPPED_FILE)
     }
 
     /// Loads `path`; the configuration comes from its metadata (defaults where absent).
