@@ -923,9 +923,10 @@ fn pose_features_tell_each_pose_how_much_belief_is_near_and_which_way() {
     // bilinear between cell centres: halfway between two centres is the mean of the two
     let cell = |gx: usize, gy: usize| m.at((gx as f32 + 0.5) / 32.0 - 0.5, (gy as f32 + 0.5) / 32.0 - 0.5);
     let mid = m.at(21.0 / 32.0 - 0.5, 10.5 / 32.0 - 0.5);
-    for i in 0..COUNT {
-        let want = 0.5 * (cell(20, 10)[i] + cell(21, 10)[i]);
-        assert!((mid[i] - want).abs() <= 1e-5 + 1e-4 * want.abs(), "feature {i}: {} against {want}", mid[i]);
+    let (a, b) = (cell(20, 10), cell(21, 10));
+    for (i, m) in mid.iter().enumerate() {
+        let want = 0.5 * (a[i] + b[i]);
+        assert!((m - want).abs() <= 1e-5 + 1e-4 * want.abs(), "feature {i}: {m} against {want}");
     }
     // beyond the map the border cell's features
     assert_eq!(m.at(3.0, -7.0), cell(31, 0));
