@@ -264,3 +264,21 @@ impl PlannerOpts {
         Ok(c)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Wrap {
+        #[command(flatten)]
+        d: DiffusionArgs,
+    }
+
+    #[test]
+    fn the_diffusion_flags_default_to_the_samplers_defaults() {
+        let got = Wrap::parse_from(["x"]).d.sample_opts(Sensor::default(), 0).unwrap();
+        assert_eq!(format!("{got:?}"), format!("{:?}", SampleOpts::default()));
+    }
+}

@@ -82,11 +82,12 @@ impl SampleOpts {
 
 impl Default for SampleOpts {
     fn default() -> Self {
+        // `plan`'s defaults: the best guidance of a sweep with the shipped planner
         SampleOpts {
             horizon: 144,
             sampler: Sampler::Ddpm,
-            guidance_scale: 0.5,
-            guidance_weight: GuidanceWeight::Var,
+            guidance_scale: 1.0,
+            guidance_weight: GuidanceWeight::Authors,
             guidance_every: 5,
             smooth_scale: 0.0,
             seed: 0,
