@@ -133,3 +133,80 @@ pub fn normalise(v: &mut [f64]) {
         *x = if hi > lo { (*x - lo) / (hi - lo) } else { 0.0 };
     }
 }
+
+// ---- grid filters, shared by the belief pipeline and the network's inputs ----
+
+/// The size a map of h x w takes when its longer side is brought down to `side` (unchanged
+/// when already no longer, or when `side` is 0).
+pub fn reduced_dims(h: usize, w: usize, side: usize) -> (usize, usize) {
+    let long = h.max(w);
+    if side == 0 || side >= long {
+        return (h, w);
+    }
+    ((h * side).div_ceil(long).max(1), (w * side).div_ceil(long).max(1))
+}
+
+/// `weights` (row-major h x w) box-filtered to `oh` x `ow` (each output cell the mean of the
+/// input cells it covers); unchanged where the sizes agree.
+pub fn box_filter(weights: &[f32], h: usize, w: usize, oh: usize, ow: usize) -> Vec<f32> {
+    if (oh, ow) == (h, w) {
+        return weights.to_vec();
+    }
+    let mut out = vec![0f32; oh * ow];
+    for (i, row) in out.chunks_mut(ow).enumerate() {
+        let (y0, y1) = (i * h / oh, ((i + 1) * h / oh).max(i * h / oh + 1));
+        for (j, o) in row.iter_mut().enumerate() {
+            let (x0, x1) = (j * w / ow, ((j + 1) * w / ow).max(j * w / ow + 1));
+            let mut s = 0f64;
+            for y in y0..y1 {
+                s += weights[y * w + x0..y * w + x1].iter().map(|&v| v as f64).sum::<f64>();
+            }
+            *o = (s / ((y1 - y0) * (x1 - x0)) as f64) as f32;
+        }
+    }
+    out
+}
+
+/// What a blur does with the taps that fall beyond the map's edge.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Edge {
+    /// They read the nearest edge cell.
+    Clamp,
+    /// They are left out and the others renormalised, so that borders are not darkened.
+    Drop,
+}
+
+/// One axis (`along_x`, else along y) of a Gaussian blur of width `sigma` cells, taps to
+/// 3 sigma, of a row-major h x w map.
+pub fn gaussian_blur_axis(src: &[f64], h: usize, w: usize, sigma: f64, along_x: bool, edge: Edge) -> Vec<f64> {
+    let r = (3.0 * sigma).ceil() as isize;
+    let taps: Vec<f64> = (-r..=r).map(|d| (-0.5 * (d as f64 / sigma).powi(2)).exp()).collect();
+    let mut out = vec![0f64; h * w];
+    for y in 0..h {
+        for x in 0..w {
+            let (mut s, mut n) = (0f64, 0f64);
+            for (tap, d) in taps.iter().zip(-r..=r) {
+                let (mut yy, mut xx) =
+                    if along_x { (y as isize, x as isize + d) } else { (y as isize + d, x as isize) };
+                let inside = yy >= 0 && xx >= 0 && (yy as usize) < h && (xx as usize) < w;
+                match edge {
+                    Edge::Drop if !inside => continue,
+                    _ => (yy, xx) = (yy.clamp(0, h as isize - 1), xx.clamp(0, w as isize - 1)),
+                }
+                s += tap * src[yy as usize * w + xx as usize];
+                n += tap;
+            }
+            out[y * w + x] = s / n;
+        }
+    }
+    out
+}
+
+/// A separable Gaussian blur of width `sigma` cells (taps to 3 sigma) of a row-major h x w
+/// map; `sigma` <= 0 leaves it as it is.
+pub fn gaussian_blur(src: &[f64], h: usize, w: usize, sigma: f64, edge: Edge) -> Vec<f64> {
+    if sigma <= 0.0 {
+        return src.to_vec();
+    }
+    gaussian_blur_axis(&gaussian_blur_axis(src, h, w, sigma, true, edge), h, w, sigma, false, edge)
+}

@@ -92,8 +92,8 @@ fn min_snr_weighting_scales_each_sample_by_its_step() {
         assert!((got - want).abs() <= 1e-6 * want, "step {k} (SNR {snr:.3}): {got} against {want}");
     }
     // nearly clean steps lose weight, noisy ones keep it
-    assert!(LossWeights { snr_gamma: 5.0, ..LossWeights::default() }.snr_weight(abar[2]) < 0.1);
-    assert_eq!(LossWeights { snr_gamma: 5.0, ..LossWeights::default() }.snr_weight(abar[149]), 1.0);
+    assert!(LossWeights { snr_gamma: 5.0, ..LossWeights::default() }.noise_weight(abar[2]) < 0.1);
+    assert_eq!(LossWeights { snr_gamma: 5.0, ..LossWeights::default() }.noise_weight(abar[149]), 1.0);
     // the v-prediction loss: |eps_hat - eps|^2 / abar
     let v = |k: usize| {
         let loss = LossWeights { v_loss: true, ..LossWeights::default() };

@@ -125,29 +125,7 @@ pub fn aggregate(scores: &[f64], origins: &[(usize, usize)], win: usize, h: usiz
 
 /// Separable Gaussian blur of an n x n map (edges clamped, truncated at 3 sigma).
 pub fn gaussian_smooth(v: &[f64], n: usize, sigma: f64) -> Vec<f64> {
-    if sigma <= 0.0 {
-        return v.to_vec();
-    }
-    let r = (3.0 * sigma).ceil() as i64;
-    let k: Vec<f64> = (-r..=r).map(|d| (-(d * d) as f64 / (2.0 * sigma * sigma)).exp()).collect();
-    let ks: f64 = k.iter().sum();
-    let pass = |src: &[f64], horizontal: bool| -> Vec<f64> {
-        let mut out = vec![0.0; n * n];
-        for i in 0..n {
-            for j in 0..n {
-                let mut acc = 0.0;
-                for (t, w) in k.iter().enumerate() {
-                    let d = t as i64 - r;
-                    let (ii, jj) = if horizontal { (i as i64, j as i64 + d) } else { (i as i64 + d, j as i64) };
-                    let (ii, jj) = (ii.clamp(0, n as i64 - 1) as usize, jj.clamp(0, n as i64 - 1) as usize);
-                    acc += w * src[ii * n + jj];
-                }
-                out[i * n + j] = acc / ks;
-            }
-        }
-        out
-    };
-    pass(&pass(v, true), false)
+    crate::map::gaussian_blur(v, n, n, sigma, crate::map::Edge::Clamp)
 }
 
 /// Otsu's threshold of values in [0, 1] (256 bins): the level maximising the between-class

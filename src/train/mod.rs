@@ -153,8 +153,9 @@ impl Default for LossWeights {
 }
 
 impl LossWeights {
-    /// The noise loss's weight of a sample at a step of cumulative alpha `abar`.
-    pub fn snr_weight(&self, abar: f64) -> f64 {
+    /// The noise loss's weight of a sample at a step of cumulative alpha `abar` (Min-SNR
+    /// and the v-loss, as asked; 1 for the plain MSE).
+    pub fn noise_weight(&self, abar: f64) -> f64 {
         let min_snr =
             if self.snr_gamma > 0.0 { (self.snr_gamma * (1.0 - abar) / abar.max(1e-12)).min(1.0) } else { 1.0 };
         if self.v_loss {
@@ -412,7 +413,7 @@ impl Trainer {
         };
         let lw = self.opts.loss;
         let (sab, s1m) = (col(&|a| a.sqrt())?, col(&|a| (1.0 - a).sqrt())?);
-        let snr_w = col(&|a| lw.snr_weight(a))?;
+        let noise_w = col(&|a| lw.noise_weight(a))?;
         let (h, w) = batch.map_size;
         let run = || -> candle_core::Result<(Tensor, Tensor, Tensor)> {
             let xk = (batch.x0.broadcast_mul(&sab)? + eps.broadcast_mul(&s1m)?)?;
@@ -423,15 +424,12 @@ impl Trainer {
             let feats = if self.config.pose_grid > 0 {
                 let host: Vec<f32> = xk.flatten_all()?.to_dtype(DType::F32)?.to_vec1()?;
                 let maps: Vec<&PoseMaps> = batch.pose.iter().collect();
-                if maps.len() != b {
-                    candle_core::bail!("{} pose-feature maps for a batch of {b}", maps.len());
-                }
                 self.net.pose_features(&host, b, t, &maps)?
             } else {
                 None
             };
             let eps_hat = self.net.forward_steps(&xk, &kf, &emb, &tokens, feats.as_ref())?;
-            let diffusion = (&eps_hat - eps)?.sqr()?.broadcast_mul(&snr_w)?.mean_all()?;
+            let diffusion = (&eps_hat - eps)?.sqr()?.broadcast_mul(&noise_w)?.mean_all()?;
             // clipped as the sampler clips it, so the noisiest steps do not dominate
             let lim: Vec<f32> = (0..c).map(|ch| x0_limit(ch) as f32).collect();
             let hi = Tensor::from_vec(lim, (1, 1, c), dev)?.to_dtype(xk.dtype())?;

@@ -612,17 +612,20 @@ impl CandleUnet {
     }
 
     /// The pose features (B, T, COUNT) of samples x (B T 4 values, time-major), sample b read
-    /// from `maps[b]` (or `maps[0]` for all when one is given); None without `pose_grid`.
+    /// from `maps[b]`, or all from `maps[0]` when one map is given; None without `pose_grid`.
     pub fn pose_features(&self, x: &[f32], b: usize, t: usize, maps: &[&PoseMaps]) -> R<Option<Tensor>> {
         if self.config.pose_grid == 0 {
             return Ok(None);
         }
         let c = self.config.transition_dim;
-        if maps.is_empty() || x.len() != b * t * c {
-            candle_core::bail!("pose features need a map and ({b}, {t}, {c}) values");
+        if !(maps.len() == 1 || maps.len() == b) || x.len() != b * t * c {
+            candle_core::bail!(
+                "pose features need one map or {b}, and ({b}, {t}, {c}) values; {} maps given",
+                maps.len()
+            );
         }
-        let f: Vec<f32> =
-            x.chunks(t * c).enumerate().flat_map(|(i, s)| maps[i.min(maps.len() - 1)].sample(s, c)).collect();
+        let map = |i: usize| if maps.len() == 1 { maps[0] } else { maps[i] };
+        let f: Vec<f32> = x.chunks(t * c).enumerate().flat_map(|(i, s)| map(i).sample(s, c)).collect();
         Ok(Some(Tensor::from_vec(f, (b, t, pose::COUNT), &self.dev)?))
     }
 

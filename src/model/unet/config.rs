@@ -145,7 +145,7 @@ impl UnetConfig {
 
     /// The size of [`Self::network_belief`] for an `h` x `w` map (per plane).
     pub fn network_dims(&self, h: usize, w: usize) -> (usize, usize) {
-        super::pose::reduced_dims(h, w, self.belief_size)
+        crate::map::reduced_dims(h, w, self.belief_size)
     }
 
     /// Channels of the network's input: a pose's, then its pose features when the config has
@@ -176,7 +176,7 @@ impl UnetConfig {
 
     fn filtered_belief(&self, weights: &[f32], h: usize, w: usize) -> (Vec<f32>, usize, usize) {
         let (oh, ow) = self.network_dims(h, w);
-        (super::pose::box_filter(weights, h, w, oh, ow), oh, ow)
+        (crate::map::box_filter(weights, h, w, oh, ow), oh, ow)
     }
 
     /// Level widths: [transition_dim, dim * m for m in dim_mults].

@@ -402,7 +402,7 @@ impl GpuUnet {
         // with pose features, the first op writes the network's input: x and, beside each pose,
         // its features read from the planes that `set_belief` uploads
         let pose = (cfg.pose_grid > 0).then(|| {
-            let (gh, gw) = super::pose::reduced_dims(full.0, full.1, cfg.pose_grid);
+            let (gh, gw) = crate::map::reduced_dims(full.0, full.1, cfg.pose_grid);
             let planes = scratch(ctx, "pose planes", super::pose::COUNT * gh * gw);
             let cin = cfg.input_dim();
             let input = Act { buf: scratch(ctx, "x and pose features", b * cin * t), c: cin, t };

@@ -8,6 +8,8 @@
 //! encoders' global embedding and position-free tokens give only weakly (docs/decisions.md
 //! "Why the network ignores the belief"). The WGSL twin is shaders/nn_posefeat.wgsl.
 
+use crate::map::{box_filter, gaussian_blur_axis, reduced_dims, Edge};
+
 /// Gaussian blur widths, in cells of the pose grid.
 pub const SCALES: [f32; 3] = [1.0, 3.0, 8.0];
 
@@ -25,59 +27,6 @@ pub struct PoseMaps {
     pub data: Vec<f32>,
 }
 
-/// `weights` (row-major h x w) box-filtered to `oh` x `ow` (each output cell the mean of the
-/// input cells it covers); unchanged where the sizes agree.
-pub fn box_filter(weights: &[f32], h: usize, w: usize, oh: usize, ow: usize) -> Vec<f32> {
-    if (oh, ow) == (h, w) {
-        return weights.to_vec();
-    }
-    let mut out = vec![0f32; oh * ow];
-    for (i, row) in out.chunks_mut(ow).enumerate() {
-        let (y0, y1) = (i * h / oh, ((i + 1) * h / oh).max(i * h / oh + 1));
-        for (j, o) in row.iter_mut().enumerate() {
-            let (x0, x1) = (j * w / ow, ((j + 1) * w / ow).max(j * w / ow + 1));
-            let mut s = 0f64;
-            for y in y0..y1 {
-                s += weights[y * w + x0..y * w + x1].iter().map(|&v| v as f64).sum::<f64>();
-            }
-            *o = (s / ((y1 - y0) * (x1 - x0)) as f64) as f32;
-        }
-    }
-    out
-}
-
-/// The size a map of h x w takes when its longer side is brought down to `side` (unchanged
-/// when already no longer, or when `side` is 0).
-pub fn reduced_dims(h: usize, w: usize, side: usize) -> (usize, usize) {
-    let long = h.max(w);
-    if side == 0 || side >= long {
-        return (h, w);
-    }
-    ((h * side).div_ceil(long).max(1), (w * side).div_ceil(long).max(1))
-}
-
-/// One axis of a Gaussian blur of width `sigma` (taps to 3 sigma), the weights renormalised
-/// over the taps inside the map so that borders are not darkened.
-fn blur_axis(src: &[f32], h: usize, w: usize, sigma: f32, along_x: bool) -> Vec<f32> {
-    let r = (3.0 * sigma).ceil() as isize;
-    let taps: Vec<f64> = (-r..=r).map(|d| (-0.5 * (d as f64 / sigma as f64).powi(2)).exp()).collect();
-    let mut out = vec![0f32; h * w];
-    for y in 0..h {
-        for x in 0..w {
-            let (mut s, mut n) = (0f64, 0f64);
-            for (i, d) in (-r..=r).enumerate() {
-                let (yy, xx) = if along_x { (y as isize, x as isize + d) } else { (y as isize + d, x as isize) };
-                if yy >= 0 && xx >= 0 && (yy as usize) < h && (xx as usize) < w {
-                    s += taps[i] * src[yy as usize * w + xx as usize] as f64;
-                    n += taps[i];
-                }
-            }
-            out[y * w + x] = (s / n) as f32;
-        }
-    }
-    out
-}
-
 impl PoseMaps {
     /// The planes of a belief (row-major h x w, removed cells 0) on a grid of `grid` cells
     /// on its longer side.
@@ -91,7 +40,12 @@ impl PoseMaps {
         }
         let mut data = Vec::with_capacity(COUNT * gh * gw);
         for &s in &SCALES {
-            let v = blur_axis(&blur_axis(&base, gh, gw, s, true), gh, gw, s, false);
+            // both passes rounded to f32, as the shipped network's features were made
+            let pass = |src: &[f32], along_x: bool| -> Vec<f32> {
+                let src: Vec<f64> = src.iter().map(|&v| v as f64).collect();
+                gaussian_blur_axis(&src, gh, gw, s as f64, along_x, Edge::Drop).into_iter().map(|v| v as f32).collect()
+            };
+            let v = pass(&pass(&base, true), false);
             let at = |y: usize, x: usize| v[y * gw + x];
             data.extend_from_slice(&v);
             for y in 0..gh {
