@@ -62,6 +62,10 @@ pub struct TrainBenchArgs {
     /// Leave the coverage loss out (the network's own cost alone).
     #[arg(long)]
     pub no_coverage: bool,
+    /// Also time the same steps with candle's stock ops in place of the fused Mish, GroupNorm
+    /// and FiLM ops, alternating step by step, and report the ratio.
+    #[arg(long)]
+    pub stock_ops: bool,
     #[arg(long)]
     pub json: bool,
 }
@@ -78,6 +82,9 @@ pub struct TrainBenchReport {
     pub ms_per_sample: f64,
     pub samples_per_s: f64,
     pub final_loss: f64,
+    /// With `--stock-ops`: the median step with candle's stock ops, and its ratio to `step_ms`.
+    pub stock_step_ms: Option<f64>,
+    pub fused_speedup: Option<f64>,
 }
 
 /// Training steps of the diffusion network on random smooth trajectories and beliefs.
@@ -113,14 +120,30 @@ pub fn train_bench(a: &TrainBenchArgs) -> Result<TrainBenchReport> {
     let belief: Vec<f32> = (0..b).flat_map(|i| synthetic::gaussians(n, n, 4, i as u64).data).collect();
     let batch = Batch::new(&cfg, &x0, &belief, b, t, n, n, &dev)?;
     tr.step(&batch)?; // warm-up
-    let mut times = Vec::new();
+    let stock = crate::model::unet::fused::use_stock_ops;
+    if a.stock_ops {
+        stock(true);
+        let warm = tr.step(&batch);
+        stock(false);
+        warm?;
+    }
+    let (mut times, mut stock_times) = (Vec::new(), Vec::new());
     let mut last = 0.0;
     for _ in 0..a.steps {
         let t0 = Instant::now();
         last = tr.step(&batch)?.total;
         times.push(t0.elapsed().as_secs_f64() * 1e3);
+        if a.stock_ops {
+            stock(true);
+            let t0 = Instant::now();
+            let r = tr.step(&batch);
+            stock(false);
+            r?;
+            stock_times.push(t0.elapsed().as_secs_f64() * 1e3);
+        }
     }
     let step_ms = median(&times);
+    let stock_step_ms = a.stock_ops.then(|| median(&stock_times));
     Ok(TrainBenchReport {
         device: "candle CPU".into(),
         cpu_threads: rayon::current_num_threads(),
@@ -132,6 +155,8 @@ pub fn train_bench(a: &TrainBenchArgs) -> Result<TrainBenchReport> {
         ms_per_sample: step_ms / b as f64,
         samples_per_s: b as f64 * 1e3 / step_ms,
         final_loss: last,
+        stock_step_ms,
+        fused_speedup: stock_step_ms.map(|s| s / step_ms),
     })
 }
 
@@ -1217,6 +1242,12 @@ pub fn run(gpu: &LazyEngine, cmd: &BenchCommand) -> Result<()> {
                 "| {:.0} ms | {:.1} ms | {:.2} | {:.4} |",
                 r.step_ms, r.ms_per_sample, r.samples_per_s, r.final_loss
             );
+            if let (Some(s), Some(x)) = (r.stock_step_ms, r.fused_speedup) {
+                println!(
+                    "candle's stock ops: {s:.0} ms a step, {:.1} ms a sample; the fused ops are {x:.2}x faster",
+                    s / r.batch as f64
+                );
+            }
             Ok(())
         }
         BenchCommand::World(a) => {

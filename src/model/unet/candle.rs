@@ -13,6 +13,7 @@ use candle_core::{DType, Device, Shape, Tensor, Var, D};
 use candle_nn::var_builder::SimpleBackend;
 use candle_nn::{VarBuilder, VarMap};
 
+use super::fused;
 use super::pose::{self, PoseMaps};
 use super::{TensorSpec, UnetConfig, Weights};
 use crate::error::{Error, Result};
@@ -23,11 +24,7 @@ fn ce(e: candle_core::Error) -> Error {
 
 type R<T> = std::result::Result<T, candle_core::Error>;
 
-/// mish(x) = x tanh(softplus(x)), softplus computed without overflow.
-pub fn mish(x: &Tensor) -> R<Tensor> {
-    let sp = (x.relu()? + (x.abs()?.neg()?.exp()? + 1.0)?.log()?)?;
-    x * sp.tanh()?
-}
+pub use super::fused::mish;
 
 /// y = x W^T (+ b) over the last dimension of x.
 pub struct Linear {
@@ -119,13 +116,12 @@ impl GroupNorm {
     }
 
     pub fn forward(&self, x: &Tensor) -> R<Tensor> {
-        let (b, c, t) = x.dims3()?;
-        let xg = x.reshape((b, self.groups, (c / self.groups) * t))?;
-        let mean = xg.mean_keepdim(D::Minus1)?;
-        let xc = xg.broadcast_sub(&mean)?;
-        let var = xc.sqr()?.mean_keepdim(D::Minus1)?;
-        let xn = xc.broadcast_div(&(var + 1e-5)?.sqrt()?)?.reshape((b, c, t))?;
-        xn.broadcast_mul(&self.weight.reshape(((), 1))?)?.broadcast_add(&self.bias.reshape(((), 1))?)
+        fused::group_norm(x, &self.weight, &self.bias, self.groups, false)
+    }
+
+    /// Mish(GroupNorm(x)) as one op.
+    pub fn forward_mish(&self, x: &Tensor) -> R<Tensor> {
+        fused::group_norm(x, &self.weight, &self.bias, self.groups, true)
     }
 }
 
@@ -146,7 +142,7 @@ impl ConvBlock {
     }
 
     pub fn forward(&self, x: &Tensor) -> R<Tensor> {
-        mish(&self.norm.forward(&self.conv.forward(x)?)?)
+        self.norm.forward_mish(&self.conv.forward(x)?)
     }
 }
 
@@ -177,12 +173,8 @@ impl Rtb {
     /// With the context `emb` (B, time_dim).
     pub fn forward(&self, x: &Tensor, emb: &Tensor) -> R<Tensor> {
         let mut h = self.block1.forward(x)?;
-        h = h.broadcast_add(&self.time_mlp.forward(emb)?.unsqueeze(2)?)?;
         let film = self.film.forward(&mish(emb)?)?;
-        let c = h.dims()[1];
-        let gamma = film.narrow(1, 0, c)?.unsqueeze(2)?;
-        let beta = film.narrow(1, c, c)?.unsqueeze(2)?;
-        h = h.broadcast_mul(&(gamma + 1.0)?)?.broadcast_add(&beta)?;
+        h = fused::film(&h, &self.time_mlp.forward(emb)?, &film)?;
         h = self.block2.forward(&h)?;
         match &self.residual {
             Some(r) => h + r.forward(x)?,
@@ -282,7 +274,7 @@ impl Conv2dMish {
     }
 
     pub fn forward(&self, x: &Tensor) -> R<Tensor> {
-        mish(&conv2d_3x3_s2(x, &self.weight)?.broadcast_add(&self.bias.reshape(((), 1, 1))?)?)
+        fused::bias_mish(&conv2d_3x3_s2(x, &self.weight)?, &self.bias)
     }
 }
 

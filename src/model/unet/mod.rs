@@ -3,6 +3,7 @@
 
 pub mod candle;
 mod config;
+pub mod fused;
 pub mod gpu;
 pub mod im2col;
 pub mod pose;
