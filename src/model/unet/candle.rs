@@ -66,11 +66,7 @@ impl Conv1d {
     }
 
     pub fn forward(&self, x: &Tensor) -> R<Tensor> {
-        let y = conv1d(x, &self.weight, self.pad, self.stride)?;
-        match &self.bias {
-            Some(b) => y.broadcast_add(&b.reshape(((), 1))?),
-            None => Ok(y),
-        }
+        conv1d_bias(x, &self.weight, self.bias.as_ref(), self.pad, self.stride)
     }
 }
 
@@ -680,10 +676,20 @@ pub struct Encoded {
 /// network's gradients against finite differences caught it); elsewhere (the reference)
 /// candle's faster `conv1d`, which computes the same values.
 pub fn conv1d(x: &Tensor, w: &Tensor, pad: usize, stride: usize) -> R<Tensor> {
-    if !(x.track_op() || w.track_op()) {
-        return x.conv1d(w, pad, stride, 1, 1);
+    conv1d_bias(x, w, None, pad, stride)
+}
+
+/// [`conv1d`] plus a bias (Cout) where given; with a gradient, one fused op
+/// ([`super::im2col::conv`]).
+pub fn conv1d_bias(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, pad: usize, stride: usize) -> R<Tensor> {
+    if !(x.track_op() || w.track_op() || bias.is_some_and(|b| b.track_op())) {
+        let y = x.conv1d(w, pad, stride, 1, 1)?;
+        return match bias {
+            Some(b) => y.broadcast_add(&b.reshape(((), 1))?),
+            None => Ok(y),
+        };
     }
-    conv1d_im2col(x, w, pad, stride)
+    super::im2col::conv(x, w, bias, super::im2col::Window::one_d(w.dims()[2], stride, pad))
 }
 
 /// [`conv1d`] as im2col and one matmul, whose gradient candle computes right.
@@ -695,7 +701,7 @@ pub fn conv1d_im2col(x: &Tensor, w: &Tensor, pad: usize, stride: usize) -> R<Ten
 /// gives wrong results for some shapes on the CPU (e.g. Cin 8 on an 8 x 8 input with stride
 /// 2), so the network does not use it.
 pub fn conv2d_3x3_s2(x: &Tensor, w: &Tensor) -> R<Tensor> {
-    super::im2col::conv2d(x, w, 2, 1)
+    super::im2col::conv(x, w, None, super::im2col::Window::square(3, 2, 1))
 }
 
 /// PyTorch's AdaptiveAvgPool2d to (g, g): bins [floor(i In / g), ceil((i + 1) In / g)).

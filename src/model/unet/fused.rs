@@ -23,7 +23,7 @@ pub fn use_stock_ops(on: bool) {
 }
 
 /// Whether the fused op serves tensors on `dev`.
-fn fused_on(dev: &candle_core::Device) -> bool {
+pub(crate) fn fused_on(dev: &candle_core::Device) -> bool {
     dev.is_cpu() && !STOCK_OPS.load(std::sync::atomic::Ordering::Relaxed)
 }
 
