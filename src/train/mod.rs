@@ -323,6 +323,69 @@ pub fn coverage_loss(
     (loss, per.into_iter().flat_map(|p| p.1).collect())
 }
 
+/// One AdamW step's constants: learning rate, moment decays, epsilon, bias corrections
+/// 1 - beta^t, the gradient's clipping factor, weight decay and the EMA's decay.
+#[derive(Clone, Copy)]
+struct AdamW {
+    lr: f64,
+    b1: f64,
+    b2: f64,
+    eps: f64,
+    c1: f64,
+    c2: f64,
+    clip: f64,
+    decay: f64,
+    ema: f64,
+}
+
+impl AdamW {
+    /// The update of one parameter, its moments and its EMA as candle tensor ops (any device).
+    /// Every value here is detached: none of them may keep a graph (and with it every earlier
+    /// step's tensors) alive.
+    fn update_tensors(&self, var: &Var, g: &Tensor, mo: &mut Moments, ema: &mut Tensor) -> candle_core::Result<()> {
+        let h = self;
+        let g = (g.detach() * h.clip)?;
+        let w = var.as_tensor().detach();
+        mo.m = ((&mo.m * h.b1)? + (&g * (1.0 - h.b1))?)?;
+        mo.v = ((&mo.v * h.b2)? + (g.sqr()? * (1.0 - h.b2))?)?;
+        let step = ((&mo.m / h.c1)? / ((&mo.v / h.c2)?.sqrt()? + h.eps)?)?;
+        let theta = ((w * (1.0 - h.lr * h.decay))? - (step * h.lr)?)?;
+        var.set(&theta)?;
+        *ema = ((&*ema * h.ema)? + (theta * (1.0 - h.ema))?)?.detach();
+        Ok(())
+    }
+
+    /// The update of one parameter, its moments and its EMA in one pass over host memory
+    /// (the same arithmetic as the tensor-op closure of [`Trainer::step_at`], which made a
+    /// dozen parameter-sized temporaries).
+    fn update_host(&self, var: &Var, g: &Tensor, mo: &mut Moments, ema: &mut Tensor) -> candle_core::Result<()> {
+        let host = |t: &Tensor| t.detach().flatten_all()?.to_vec1::<f32>();
+        let (mut w, g, mut m, mut v, mut e) =
+            (host(var.as_tensor())?, host(g)?, host(&mo.m)?, host(&mo.v)?, host(ema)?);
+        let h = *self;
+        const CHUNK: usize = 1 << 14;
+        w.par_chunks_mut(CHUNK)
+            .zip(g.par_chunks(CHUNK))
+            .zip(m.par_chunks_mut(CHUNK).zip(v.par_chunks_mut(CHUNK)).zip(e.par_chunks_mut(CHUNK)))
+            .for_each(|((w, g), ((m, v), e))| {
+                for i in 0..w.len() {
+                    let gi = g[i] as f64 * h.clip;
+                    let mi = m[i] as f64 * h.b1 + gi * (1.0 - h.b1);
+                    let vi = v[i] as f64 * h.b2 + gi * gi * (1.0 - h.b2);
+                    let step = (mi / h.c1) / ((vi / h.c2).sqrt() + h.eps);
+                    let theta = w[i] as f64 * (1.0 - h.lr * h.decay) - step * h.lr;
+                    (m[i], v[i], w[i]) = (mi as f32, vi as f32, theta as f32);
+                    e[i] = (e[i] as f64 * h.ema + theta * (1.0 - h.ema)) as f32;
+                }
+            });
+        let (shape, dev) = (var.as_tensor().shape().clone(), var.as_tensor().device().clone());
+        let back = |x: Vec<f32>| Tensor::from_vec(x, shape.clone(), &dev);
+        var.set(&back(w)?)?;
+        (mo.m, mo.v, *ema) = (back(m)?, back(v)?, back(e)?);
+        Ok(())
+    }
+}
+
 /// AdamW's moments of one parameter.
 struct Moments {
     m: Tensor,
@@ -493,23 +556,16 @@ impl Trainer {
         let lr = o.lr * (self.step as f64 / o.warmup.max(1) as f64).min(1.0);
         let (b1, b2, eps_adam) = (0.9f64, 0.999f64, 1e-8);
         let (c1, c2) = (1.0 - b1.powi(self.step as i32), 1.0 - b2.powi(self.step as i32));
-        // every value here is detached: none of them may keep a graph (and with it every
-        // earlier step's tensors) alive
-        let update = |var: &Var, g: &Tensor, mo: &mut Moments, ema: &mut Tensor| -> candle_core::Result<()> {
-            let g = (g.detach() * clip)?;
-            let w = var.as_tensor().detach();
-            mo.m = ((&mo.m * b1)? + (&g * (1.0 - b1))?)?;
-            mo.v = ((&mo.v * b2)? + (g.sqr()? * (1.0 - b2))?)?;
-            let step = ((&mo.m / c1)? / ((&mo.v / c2)?.sqrt()? + eps_adam)?)?;
-            let theta = ((w * (1.0 - lr * o.weight_decay))? - (step * lr)?)?;
-            var.set(&theta)?;
-            *ema = ((&*ema * o.ema_decay)? + (theta * (1.0 - o.ema_decay))?)?.detach();
-            Ok(())
-        };
+        let hyper = AdamW { lr, b1, b2, eps: eps_adam, c1, c2, clip, decay: o.weight_decay, ema: o.ema_decay };
+        let fused = crate::model::unet::fused::fused_on(self.net.device());
         for ((name, var), g) in self.params.iter().zip(&gs) {
             let mo = self.moments.get_mut(name).expect("one moment pair per parameter");
             let ema = self.ema.get_mut(name).expect("one average per parameter");
-            update(var, g, mo, ema).map_err(ce)?;
+            if fused {
+                hyper.update_host(var, g, mo, ema).map_err(ce)?;
+            } else {
+                hyper.update_tensors(var, g, mo, ema).map_err(ce)?;
+            }
         }
         self.norm = norm;
         losses.grad_norm = grad_norm;
@@ -555,4 +611,42 @@ pub fn keep_freed_memory() {
 fn gauss(rng: &mut ChaCha8Rng) -> f32 {
     let (u1, u2): (f64, f64) = (rng.random_range(f64::EPSILON..1.0), rng.random());
     ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn adamw_on_the_host_matches_the_tensor_ops() {
+        let dev = Device::Cpu;
+        let mut r = ChaCha8Rng::seed_from_u64(5);
+        let mut rnd = |n: usize, lo: f32, hi: f32| -> Tensor {
+            Tensor::from_vec((0..n).map(|_| r.random_range(lo..hi)).collect::<Vec<f32>>(), (n / 10, 10), &dev).unwrap()
+        };
+        let n = 40_000; // several rayon chunks
+        let (w, g, m, v, e) =
+            (rnd(n, -1.0, 1.0), rnd(n, -3.0, 3.0), rnd(n, -0.1, 0.1), rnd(n, 0.0, 0.2), rnd(n, -1.0, 1.0));
+        let h =
+            AdamW { lr: 3e-3, b1: 0.9, b2: 0.999, eps: 1e-8, c1: 0.19, c2: 0.002, clip: 0.7, decay: 0.01, ema: 0.995 };
+        let run = |host: bool| {
+            let var = Var::from_tensor(&w).unwrap();
+            let mut mo = Moments { m: m.copy().unwrap(), v: v.copy().unwrap() };
+            let mut ema = e.copy().unwrap();
+            if host {
+                h.update_host(&var, &g, &mut mo, &mut ema).unwrap();
+            } else {
+                h.update_tensors(&var, &g, &mut mo, &mut ema).unwrap();
+            }
+            [var.as_tensor().clone(), mo.m, mo.v, ema].map(|t| t.flatten_all().unwrap().to_vec1::<f32>().unwrap())
+        };
+        let (a, b) = (run(true), run(false));
+        for (k, (a, b)) in a.iter().zip(&b).enumerate() {
+            for (i, (x, y)) in a.iter().zip(b).enumerate() {
+                assert!((x - y).abs() <= 1e-6 + 1e-5 * y.abs(), "tensor {k} element {i}: {x} against {y}");
+            }
+        }
+        // and it moved the weights
+        assert!(a[0].iter().zip(w.flatten_all().unwrap().to_vec1::<f32>().unwrap()).any(|(x, y)| (x - y).abs() > 1e-4));
+    }
 }

@@ -36,24 +36,27 @@ impl Window {
         ((h + 2 * self.pad_h - self.kh) / self.stride_h + 1, (w + 2 * self.pad_w - self.kw) / self.stride_w + 1)
     }
 
-    /// Calls `f(column row, output position, input index)` for every in-bounds tap of one
-    /// channel; column rows are (ky, kx) in order, positions row-major.
-    fn taps(&self, h: usize, w: usize, mut f: impl FnMut(usize, usize, usize)) {
+    /// Calls `f(column row, first output position, first input index, count)` for every run
+    /// of in-bounds taps of one channel: output positions q0.. q0 + count read input indices
+    /// i0, i0 + stride_w, ... Column rows are (ky, kx) in order, positions row-major.
+    fn runs(&self, h: usize, w: usize, mut f: impl FnMut(usize, usize, usize, usize)) {
         let (ho, wo) = self.out(h, w);
+        let (sw, pw) = (self.stride_w, self.pad_w);
         for ky in 0..self.kh {
             for kx in 0..self.kw {
                 let r = ky * self.kw + kx;
+                // ix = ox sw + kx - pw must lie in [0, w)
+                let lo = if pw > kx { (pw - kx).div_ceil(sw) } else { 0 };
+                let hi = if w + pw > kx { (w + pw - kx).div_ceil(sw).min(wo) } else { 0 };
+                if lo >= hi {
+                    continue;
+                }
                 for oy in 0..ho {
                     let iy = (oy * self.stride_h + ky) as isize - self.pad_h as isize;
                     if iy < 0 || iy >= h as isize {
                         continue;
                     }
-                    for ox in 0..wo {
-                        let ix = (ox * self.stride_w + kx) as isize - self.pad_w as isize;
-                        if ix >= 0 && ix < w as isize {
-                            f(r, oy * wo + ox, iy as usize * w + ix as usize);
-                        }
-                    }
+                    f(r, oy * wo + lo, iy as usize * w + lo * sw + kx - pw, hi - lo);
                 }
             }
         }
@@ -100,7 +103,17 @@ impl Im2col {
         out.par_chunks_mut(kk * bp).enumerate().for_each(|(c, o)| {
             for b in 0..self.b {
                 let src = &x[(b * self.c + c) * hw..(b * self.c + c + 1) * hw];
-                self.win.taps(self.h, self.w, |r, q, i| o[r * bp + b * p + q] = src[i]);
+                let sw = self.win.stride_w;
+                self.win.runs(self.h, self.w, |r, q0, i0, n| {
+                    let dst = &mut o[r * bp + b * p + q0..r * bp + b * p + q0 + n];
+                    if sw == 1 {
+                        dst.copy_from_slice(&src[i0..i0 + n]);
+                    } else {
+                        for (d, s) in dst.iter_mut().zip(src[i0..].iter().step_by(sw)) {
+                            *d = *s;
+                        }
+                    }
+                });
             }
         });
         out
@@ -113,7 +126,19 @@ impl Im2col {
         out.par_chunks_mut(hw).enumerate().for_each(|(bc, o)| {
             let (b, c) = (bc / self.c, bc % self.c);
             let src = &cols[c * kk * bp..(c + 1) * kk * bp];
-            self.win.taps(self.h, self.w, |r, q, i| o[i] += src[r * bp + b * p + q]);
+            let sw = self.win.stride_w;
+            self.win.runs(self.h, self.w, |r, q0, i0, n| {
+                let from = &src[r * bp + b * p + q0..r * bp + b * p + q0 + n];
+                if sw == 1 {
+                    for (d, s) in o[i0..i0 + n].iter_mut().zip(from) {
+                        *d += *s;
+                    }
+                } else {
+                    for (d, s) in o[i0..].iter_mut().step_by(sw).zip(from) {
+                        *d += *s;
+                    }
+                }
+            });
         });
         out
     }
