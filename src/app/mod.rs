@@ -3,6 +3,7 @@
 
 pub mod belief;
 pub mod benchmark;
+pub mod clip_dataset;
 pub mod dataset;
 pub mod demo;
 pub mod denoise;

@@ -184,7 +184,7 @@ pub fn train(spec: &TrainSpec, engine: Option<Arc<Engine>>) -> Result<TrainRepor
     if spec.steps == 0 {
         return Err(Error::invalid("steps", "must be at least 1"));
     }
-    if !(spec.checkpoint_every_s > 0.0) {
+    if spec.checkpoint_every_s.is_nan() || spec.checkpoint_every_s <= 0.0 {
         return Err(Error::invalid("checkpoint_every", "must be a positive number of seconds"));
     }
     spec.opts.validate()?;

@@ -175,6 +175,16 @@ pub fn threshold_level(v: &[f64], t: Threshold) -> Option<f64> {
 
 /// CPU twin of nn_crops.wgsl for one window: (3, s, s) normalised pixels.
 pub fn crop_cpu(image: &[f32], w_img: usize, x0: usize, y0: usize, win: usize, s: usize) -> Vec<f64> {
+    let mean = [0.48145466, 0.4578275, 0.40821073];
+    let std = [0.26862954, 0.26130258, 0.27577711];
+    let px = resample_window(image, w_img, x0, y0, win, s);
+    px.iter().enumerate().map(|(i, &v)| (v as f64 / 255.0 - mean[i / (s * s)]) / std[i / (s * s)]).collect()
+}
+
+/// The window of side `win` at (x0, y0) of an interleaved RGB image (values 0-255) resampled
+/// to s x s as the crop kernel and CLIP's preprocessing do (bicubic, a = -0.5, widened by
+/// the scale when shrinking, rounded to bytes after each pass): (3, s, s) bytes.
+pub fn resample_window(image: &[f32], w_img: usize, x0: usize, y0: usize, win: usize, s: usize) -> Vec<u8> {
     let cubic = |x: f64| {
         let a = -0.5;
         let t = x.abs();
@@ -186,15 +196,13 @@ pub fn crop_cpu(image: &[f32], w_img: usize, x0: usize, y0: usize, win: usize, s
             0.0
         }
     };
-    let mean = [0.48145466, 0.4578275, 0.40821073];
-    let std = [0.26862954, 0.26130258, 0.27577711];
     let scale = win as f64 / s as f64;
     let fs = scale.max(1.0);
     let support = 2.0 * fs;
     let range = |c: f64| {
         ((c - support + 0.5).floor().max(0.0) as usize, ((c + support + 0.5).floor().min(win as f64)) as usize)
     };
-    let mut out = vec![0.0; 3 * s * s];
+    let mut out = vec![0u8; 3 * s * s];
     for ch in 0..3 {
         for oy in 0..s {
             let cy = (oy as f64 + 0.5) * scale;
@@ -214,8 +222,7 @@ pub fn crop_cpu(image: &[f32], w_img: usize, x0: usize, y0: usize, win: usize, s
                     acc += wy * (row / wx_sum + 0.5).floor().clamp(0.0, 255.0);
                     wy_sum += wy;
                 }
-                let v = (acc / wy_sum + 0.5).floor().clamp(0.0, 255.0);
-                out[(ch * s + oy) * s + ox] = (v / 255.0 - mean[ch]) / std[ch];
+                out[(ch * s + oy) * s + ox] = (acc / wy_sum + 0.5).floor().clamp(0.0, 255.0) as u8;
             }
         }
     }

@@ -203,6 +203,66 @@ pub fn dataset(a: &DatasetArgs) -> Result<()> {
     app::dataset::dataset(&spec, expert.as_ref())
 }
 
+#[derive(Args, Debug)]
+pub struct ClipDatasetArgs {
+    /// Towns in the whole run (all shards together); the styles take turns.
+    #[arg(long)]
+    pub towns: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Side of each town, metres.
+    #[arg(long, default_value_t = 1000.0, allow_negative_numbers = true)]
+    pub size_m: f64,
+    /// Ground sampling distance, metres per pixel.
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
+    pub gsd: f64,
+    /// Window side in pixels of the town image (as `belief --window`).
+    #[arg(long, default_value_t = 224)]
+    pub window: usize,
+    /// Window stride in pixels (as `belief --stride`).
+    #[arg(long, default_value_t = 112)]
+    pub stride: usize,
+    /// Side each window is resampled to (the model's input), pixels.
+    #[arg(long, default_value_t = 64)]
+    pub res: usize,
+    /// Captions written per window.
+    #[arg(long, default_value_t = 4)]
+    pub captions: usize,
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Make only the towns with index = I mod N (one directory serves all shards).
+    #[arg(long)]
+    pub shard: Option<crate::dataset::Shard>,
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn clip_dataset(a: &ClipDatasetArgs) -> Result<()> {
+    use crate::train::clip_data::{ClipDataParams, ClipDataSpec, CAPTION_VERSION};
+    let params = ClipDataParams {
+        caption_version: CAPTION_VERSION,
+        towns: a.towns,
+        seed: a.seed,
+        size_m: a.size_m,
+        gsd: a.gsd,
+        window: a.window,
+        stride: a.stride,
+        res: a.res,
+        captions_per_window: a.captions,
+    };
+    let r = app::clip_dataset::clip_dataset(&ClipDataSpec { params, out: a.out.clone(), shard: a.shard })?;
+    if a.json {
+        return print_json(&r);
+    }
+    println!("{} towns ({} made now), {} windows, {} captions in {}", r.towns, r.made, r.windows, r.captions, r.out);
+    println!("| concept | windows | share |");
+    println!("|---|---:|---:|");
+    for (name, n) in &r.concept_windows {
+        println!("| {name} | {n} | {:.3} |", *n as f64 / r.windows.max(1) as f64);
+    }
+    Ok(())
+}
+
 #[derive(Args, Debug, Clone)]
 pub struct WorldArgs {
     #[arg(long, default_value_t = 0)]

@@ -58,6 +58,9 @@ pub enum Command {
     BenchmarkMerge(BenchmarkMergeArgs),
     /// Synthetic belief datasets (blobs, scattered Gaussians, mixed) with previews and a manifest.
     Dataset(DatasetArgs),
+    /// Windows of procedural towns with captions from their ground truth, to train the
+    /// project's CLIP (`town_*.png` tiles, `town_*.json` truth and captions, `params.json`).
+    ClipDataset(ClipDatasetArgs),
     /// Procedural satellite view of a town with burning buildings, and its ground truth
     /// (class map, building instances, world.json).
     World(WorldArgs),
@@ -131,6 +134,7 @@ pub fn run(cli: &Cli) -> Result<()> {
         Command::Demo(a) => demo(&gpu, a),
         Command::Dataset(a) => dataset(a),
         Command::World(a) => world(a),
+        Command::ClipDataset(a) => clip_dataset(a),
         Command::Plan(a) => plan(&gpu, a),
         Command::Denoise(a) => denoise(&gpu, a),
         Command::Belief(a) => belief(&gpu, a),

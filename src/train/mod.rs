@@ -8,6 +8,7 @@
 //! wherever candle does (the CPU here; candle's CUDA and Metal devices elsewhere).
 
 pub mod checkpoint;
+pub mod clip_data;
 pub mod data;
 
 use std::collections::BTreeMap;
