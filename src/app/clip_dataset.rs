@@ -6,6 +6,10 @@ use serde::Serialize;
 use crate::error::Result;
 use crate::train::clip_data::{load_town, write_town, ClipDataSpec, CONCEPTS};
 
+/// At most this many tokens in the captions' BPE (CLIP's own has 49408; the captions need
+/// far fewer, and the trainer stops when no pair repeats).
+pub const TOKENIZER_VOCAB: usize = 1024;
+
 /// What a run left in its directory (its shard's towns).
 #[derive(Debug, Clone, Serialize)]
 pub struct ClipDataReport {
@@ -17,6 +21,8 @@ pub struct ClipDataReport {
     /// Windows per concept.
     pub concept_windows: Vec<(String, usize)>,
     pub seconds: f64,
+    /// tokenizer.json, once every town of the run is there.
+    pub tokenizer: Option<String>,
 }
 
 pub fn clip_dataset(spec: &ClipDataSpec) -> Result<ClipDataReport> {
@@ -46,6 +52,20 @@ pub fn clip_dataset(spec: &ClipDataSpec) -> Result<ClipDataReport> {
             }
         }
     }
+    // the last shard to finish learns the tokenizer from every caption of the run
+    let all = ClipDataSpec { params: spec.params.clone(), out: spec.out.clone(), shard: None };
+    let tokenizer = spec.out.join("tokenizer.json");
+    let complete = all.indices().into_iter().all(|i| spec.done(i));
+    if complete && !tokenizer.is_file() {
+        let mut texts = Vec::new();
+        for i in all.indices() {
+            let town = load_town(&spec.out, i, &spec.params)?;
+            texts.extend(town.windows.into_iter().flat_map(|w| w.captions.into_iter().map(|c| c.text)));
+        }
+        let json = crate::model::clip::train_bpe(texts.iter(), TOKENIZER_VOCAB)?;
+        crate::io::atomic_write(&tokenizer, |w| w.write_all(json.as_bytes()))?;
+        tracing::info!(path = %tokenizer.display(), captions = texts.len(), "tokenizer learnt from the captions");
+    }
     let seconds = t0.elapsed().as_secs_f64();
     tracing::info!(towns = indices.len(), made = todo.len(), windows, seconds, "clip dataset written");
     Ok(ClipDataReport {
@@ -56,5 +76,6 @@ pub fn clip_dataset(spec: &ClipDataSpec) -> Result<ClipDataReport> {
         captions,
         concept_windows: CONCEPTS.iter().zip(per).map(|(c, n)| (c.name.to_string(), n)).collect(),
         seconds,
+        tokenizer: tokenizer.is_file().then(|| tokenizer.display().to_string()),
     })
 }

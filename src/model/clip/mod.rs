@@ -10,4 +10,4 @@ mod tokenizer;
 pub use config::*;
 pub use gpu::GpuClip;
 pub use paths::{ClipPaths, LayerPaths, TowerPaths};
-pub use tokenizer::{pooled_position, ClipTokenizer};
+pub use tokenizer::{pooled_position, train_bpe, ClipTokenizer};
