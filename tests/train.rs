@@ -212,10 +212,16 @@ fn coverage_loss_gradient_matches_finite_differences() {
             coverage_loss(&v, b, t, &maps, h, w, &s).0
         };
         let e = 1e-4f32;
-        let fd = (at(e) - at(-e)) / (2.0 * e as f64);
+        let (lo, mid, hi) = (at(-e), at(0.0), at(e));
+        let fd = (hi - lo) / (2.0 * e as f64);
+        // the paper's sensor has kinks (|angle| at 0, the range cut): where one lies within e
+        // the analytic gradient is a one-sided slope, so it must lie between the two
+        let (left, right) = ((mid - lo) / e as f64, (hi - mid) / e as f64);
+        let tol = 2e-4 + 2e-2 * fd.abs();
+        let gi = g[i] as f64;
         assert!(
-            (g[i] as f64 - fd).abs() <= 2e-4 + 2e-2 * fd.abs(),
-            "channel {} of pose {}: {} against {fd}",
+            (gi - fd).abs() <= tol || (gi >= left.min(right) - tol && gi <= left.max(right) + tol),
+            "channel {} of pose {}: {} against {fd} (one-sided {left}, {right})",
             i % 4,
             i / 4,
             g[i]

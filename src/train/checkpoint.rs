@@ -34,11 +34,8 @@ fn json<T: Serialize>(v: &T) -> String {
 /// Writes `tr` and `extra` (a JSON value: the run's history and settings) to `path`.
 pub fn save(tr: &Trainer, extra: &serde_json::Value, path: &Path) -> Result<()> {
     let mut bufs = Vec::new();
-    for (n, v) in &tr.params {
-        bufs.push((format!("param.{n}"), host(v.as_tensor())?));
-        bufs.push((format!("ema.{n}"), host(&tr.ema[n])?));
-        bufs.push((format!("adam_m.{n}"), host(&tr.moments[n].m)?));
-        bufs.push((format!("adam_v.{n}"), host(&tr.moments[n].v)?));
+    for (n, t) in tr.opt.state_tensors() {
+        bufs.push((n, host(&t)?));
     }
     let views: Vec<(String, TensorView)> = bufs
         .iter()
@@ -109,21 +106,7 @@ pub fn load_into(tr: &mut Trainer, path: &Path) -> Result<Header> {
             .and_then(|x| x.to_dtype(like.dtype()))
             .map_err(|e| Error::format(&file, e.to_string()))
     };
-    for (n, v) in &tr.params {
-        let p = get(format!("param.{n}"), v.as_tensor())?;
-        v.set(&p).map_err(|e| Error::format(&file, e.to_string()))?;
-    }
-    let names: Vec<String> = tr.params.keys().cloned().collect();
-    for n in names {
-        let like = tr.params[&n].as_tensor().clone();
-        let e = get(format!("ema.{n}"), &like)?;
-        let m = get(format!("adam_m.{n}"), &like)?;
-        let v = get(format!("adam_v.{n}"), &like)?;
-        tr.ema.insert(n.clone(), e);
-        let mo = tr.moments.get_mut(&n).expect("one moment pair per parameter");
-        mo.m = m;
-        mo.v = v;
-    }
+    tr.opt.restore(get)?;
     tr.step = h.step;
     tr.norm = h.norm;
     tr.opts = h.opts.clone();

@@ -10,6 +10,7 @@
 pub mod checkpoint;
 pub mod clip_data;
 pub mod data;
+pub mod optim;
 
 use std::collections::BTreeMap;
 
@@ -31,6 +32,7 @@ use crate::sensor::Sensor;
 use crate::trajectory::Pose;
 
 pub use data::{Dataset, Dihedral, HostBatch};
+use optim::{OptimSettings, Optimizer};
 
 fn ce(e: candle_core::Error) -> Error {
     Error::invalid("training", e.to_string())
@@ -324,83 +326,12 @@ pub fn coverage_loss(
     (loss, per.into_iter().flat_map(|p| p.1).collect())
 }
 
-/// One AdamW step's constants: learning rate, moment decays, epsilon, bias corrections
-/// 1 - beta^t, the gradient's clipping factor, weight decay and the EMA's decay.
-#[derive(Clone, Copy)]
-struct AdamW {
-    lr: f64,
-    b1: f64,
-    b2: f64,
-    eps: f64,
-    c1: f64,
-    c2: f64,
-    clip: f64,
-    decay: f64,
-    ema: f64,
-}
-
-impl AdamW {
-    /// The update of one parameter, its moments and its EMA as candle tensor ops (any device).
-    /// Every value here is detached: none of them may keep a graph (and with it every earlier
-    /// step's tensors) alive.
-    fn update_tensors(&self, var: &Var, g: &Tensor, mo: &mut Moments, ema: &mut Tensor) -> candle_core::Result<()> {
-        let h = self;
-        let g = (g.detach() * h.clip)?;
-        let w = var.as_tensor().detach();
-        mo.m = ((&mo.m * h.b1)? + (&g * (1.0 - h.b1))?)?;
-        mo.v = ((&mo.v * h.b2)? + (g.sqr()? * (1.0 - h.b2))?)?;
-        let step = ((&mo.m / h.c1)? / ((&mo.v / h.c2)?.sqrt()? + h.eps)?)?;
-        let theta = ((w * (1.0 - h.lr * h.decay))? - (step * h.lr)?)?;
-        var.set(&theta)?;
-        *ema = ((&*ema * h.ema)? + (theta * (1.0 - h.ema))?)?.detach();
-        Ok(())
-    }
-
-    /// The update of one parameter, its moments and its EMA in one pass over host memory
-    /// (the same arithmetic as the tensor-op closure of [`Trainer::step_at`], which made a
-    /// dozen parameter-sized temporaries).
-    fn update_host(&self, var: &Var, g: &Tensor, mo: &mut Moments, ema: &mut Tensor) -> candle_core::Result<()> {
-        let host = |t: &Tensor| t.detach().flatten_all()?.to_vec1::<f32>();
-        let (mut w, g, mut m, mut v, mut e) =
-            (host(var.as_tensor())?, host(g)?, host(&mo.m)?, host(&mo.v)?, host(ema)?);
-        let h = *self;
-        const CHUNK: usize = 1 << 14;
-        w.par_chunks_mut(CHUNK)
-            .zip(g.par_chunks(CHUNK))
-            .zip(m.par_chunks_mut(CHUNK).zip(v.par_chunks_mut(CHUNK)).zip(e.par_chunks_mut(CHUNK)))
-            .for_each(|((w, g), ((m, v), e))| {
-                for i in 0..w.len() {
-                    let gi = g[i] as f64 * h.clip;
-                    let mi = m[i] as f64 * h.b1 + gi * (1.0 - h.b1);
-                    let vi = v[i] as f64 * h.b2 + gi * gi * (1.0 - h.b2);
-                    let step = (mi / h.c1) / ((vi / h.c2).sqrt() + h.eps);
-                    let theta = w[i] as f64 * (1.0 - h.lr * h.decay) - step * h.lr;
-                    (m[i], v[i], w[i]) = (mi as f32, vi as f32, theta as f32);
-                    e[i] = (e[i] as f64 * h.ema + theta * (1.0 - h.ema)) as f32;
-                }
-            });
-        let (shape, dev) = (var.as_tensor().shape().clone(), var.as_tensor().device().clone());
-        let back = |x: Vec<f32>| Tensor::from_vec(x, shape.clone(), &dev);
-        var.set(&back(w)?)?;
-        (mo.m, mo.v, *ema) = (back(m)?, back(v)?, back(e)?);
-        Ok(())
-    }
-}
-
-/// AdamW's moments of one parameter.
-struct Moments {
-    m: Tensor,
-    v: Tensor,
-}
-
 pub struct Trainer {
     pub net: CandleUnet,
     pub config: UnetConfig,
     pub opts: TrainOpts,
-    /// Parameters by name (the checkpoint's names).
-    params: BTreeMap<String, Var>,
-    moments: BTreeMap<String, Moments>,
-    ema: BTreeMap<String, Tensor>,
+    /// The parameters by name (the checkpoint's names), their AdamW moments and EMA.
+    pub opt: Optimizer,
     pub norm: Normalisers,
     /// Optimiser steps done.
     pub step: u64,
@@ -420,25 +351,12 @@ impl Trainer {
             .iter()
             .map(|(k, v)| (k.clone(), v.clone()))
             .collect();
-        let mut moments = BTreeMap::new();
-        let mut ema = BTreeMap::new();
-        for (n, v) in &params {
-            let z = v.as_tensor().zeros_like().map_err(ce)?;
-            moments.insert(n.clone(), Moments { m: z.clone(), v: z });
-            // a deep copy outside the graph: `copy()` of a variable records a Copy op, and every
-            // EMA step after it would then chain onto all the earlier ones (a fresh run grew by
-            // about 90 MB a step and was killed; a resumed one, whose EMA came from the file,
-            // did not)
-            ema.insert(n.clone(), v.as_tensor().detach().copy().map_err(ce)?);
-        }
         let schedule = Schedule::of(&weights.config);
         Ok(Trainer {
             net,
             config: weights.config.clone(),
             opts,
-            params,
-            moments,
-            ema,
+            opt: Optimizer::new(params)?,
             norm: Normalisers { diffusion: 1.0, coverage: 1.0, smooth: 1.0, seen: 0 },
             step: 0,
             schedule,
@@ -538,36 +456,17 @@ impl Trainer {
     pub fn step_at(&mut self, batch: &Batch, ks: &[usize], eps: &Tensor) -> Result<Losses> {
         let (mut losses, norm, total) = self.loss(batch, ks, eps)?;
         let grads = total.backward().map_err(ce)?;
-        let mut sq = 0.0f64;
-        let mut gs = Vec::with_capacity(self.params.len());
-        for (name, var) in &self.params {
-            let g = grads
-                .get(var.as_tensor())
-                .ok_or_else(|| Error::invalid("training", format!("parameter {name} gets no gradient")))?;
-            sq += g.sqr().and_then(|x| x.sum_all()).and_then(|x| x.to_scalar::<f32>()).map_err(ce)? as f64;
-            gs.push(g.clone());
-        }
-        let grad_norm = sq.sqrt();
-        if !grad_norm.is_finite() {
-            return Err(Error::invalid("training", format!("the gradient is not finite at step {}", self.step)));
-        }
-        let clip = if grad_norm > self.opts.clip { self.opts.clip / grad_norm } else { 1.0 };
-        self.step += 1;
         let o = &self.opts;
-        let lr = o.lr * (self.step as f64 / o.warmup.max(1) as f64).min(1.0);
-        let (b1, b2, eps_adam) = (0.9f64, 0.999f64, 1e-8);
-        let (c1, c2) = (1.0 - b1.powi(self.step as i32), 1.0 - b2.powi(self.step as i32));
-        let hyper = AdamW { lr, b1, b2, eps: eps_adam, c1, c2, clip, decay: o.weight_decay, ema: o.ema_decay };
-        let fused = crate::model::unet::fused::fused_on(self.net.device());
-        for ((name, var), g) in self.params.iter().zip(&gs) {
-            let mo = self.moments.get_mut(name).expect("one moment pair per parameter");
-            let ema = self.ema.get_mut(name).expect("one average per parameter");
-            if fused {
-                hyper.update_host(var, g, mo, ema).map_err(ce)?;
-            } else {
-                hyper.update_tensors(var, g, mo, ema).map_err(ce)?;
-            }
-        }
+        let settings = OptimSettings {
+            lr: o.lr,
+            warmup: o.warmup,
+            weight_decay: o.weight_decay,
+            clip: o.clip,
+            ema_decay: o.ema_decay,
+        };
+        let host = crate::model::unet::fused::fused_on(self.net.device());
+        let grad_norm = self.opt.apply(&grads, self.step + 1, &settings, host)?;
+        self.step += 1;
         self.norm = norm;
         losses.grad_norm = grad_norm;
         Ok(losses)
@@ -576,14 +475,14 @@ impl Trainer {
     /// Whether the optimiser's state (moments and EMA) is free of backprop graphs, so that no
     /// step keeps the tensors of earlier steps alive.
     pub fn state_is_detached(&self) -> bool {
-        self.moments.values().all(|m| !m.m.track_op() && !m.v.track_op()) && self.ema.values().all(|e| !e.track_op())
+        self.opt.state_is_detached()
     }
 
     /// The weights: the EMA (`ema`) or the current parameters.
     pub fn weights(&self, ema: bool) -> Result<Weights> {
         let mut tensors = BTreeMap::new();
-        for (n, v) in &self.params {
-            let t = if ema { self.ema[n].clone() } else { v.as_tensor().clone() };
+        for (n, v) in &self.opt.params {
+            let t = if ema { self.opt.ema[n].clone() } else { v.as_tensor().clone() };
             let shape = t.dims().to_vec();
             let data: Vec<f32> =
                 t.flatten_all().and_then(|x| x.to_dtype(DType::F32)).and_then(|x| x.to_vec1()).map_err(ce)?;
@@ -616,6 +515,7 @@ fn gauss(rng: &mut ChaCha8Rng) -> f32 {
 
 #[cfg(test)]
 mod tests {
+    use super::optim::{AdamW, Moments};
     use super::*;
 
     #[test]
