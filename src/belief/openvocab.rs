@@ -173,12 +173,14 @@ pub fn threshold_level(v: &[f64], t: Threshold) -> Option<f64> {
     }
 }
 
+/// CLIP's preprocessing: per-channel mean and standard deviation of pixels in [0, 1].
+pub const CLIP_MEAN: [f64; 3] = [0.48145466, 0.4578275, 0.40821073];
+pub const CLIP_STD: [f64; 3] = [0.26862954, 0.26130258, 0.27577711];
+
 /// CPU twin of nn_crops.wgsl for one window: (3, s, s) normalised pixels.
 pub fn crop_cpu(image: &[f32], w_img: usize, x0: usize, y0: usize, win: usize, s: usize) -> Vec<f64> {
-    let mean = [0.48145466, 0.4578275, 0.40821073];
-    let std = [0.26862954, 0.26130258, 0.27577711];
     let px = resample_window(image, w_img, x0, y0, win, s);
-    px.iter().enumerate().map(|(i, &v)| (v as f64 / 255.0 - mean[i / (s * s)]) / std[i / (s * s)]).collect()
+    px.iter().enumerate().map(|(i, &v)| (v as f64 / 255.0 - CLIP_MEAN[i / (s * s)]) / CLIP_STD[i / (s * s)]).collect()
 }
 
 /// The window of side `win` at (x0, y0) of an interleaved RGB image (values 0-255) resampled

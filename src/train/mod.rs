@@ -8,6 +8,7 @@
 //! wherever candle does (the CPU here; candle's CUDA and Metal devices elsewhere).
 
 pub mod checkpoint;
+pub mod clip;
 pub mod clip_data;
 pub mod data;
 pub mod optim;

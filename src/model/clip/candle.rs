@@ -16,40 +16,44 @@ pub struct CandleClip {
     dev: Device,
 }
 
+/// candle-transformers' configuration of `c` (quick_gelu towers only).
+pub fn candle_config(c: &crate::model::clip::ClipConfig) -> Result<ClipConfig> {
+    let (t, v) = (&c.text_config, &c.vision_config);
+    if t.hidden_act != Act::QuickGelu || v.hidden_act != Act::QuickGelu {
+        return Err(Error::invalid("candle CLIP reference", "candle-transformers' CLIP has quick_gelu only"));
+    }
+    Ok(ClipConfig {
+        text_config: text_model::ClipTextConfig {
+            vocab_size: t.vocab_size,
+            embed_dim: t.hidden_size,
+            activation: text_model::Activation::QuickGelu,
+            intermediate_size: t.intermediate_size,
+            max_position_embeddings: t.max_position_embeddings,
+            pad_with: None,
+            num_hidden_layers: t.num_hidden_layers,
+            num_attention_heads: t.num_attention_heads,
+            projection_dim: c.projection_dim,
+        },
+        vision_config: vision_model::ClipVisionConfig {
+            embed_dim: v.hidden_size,
+            activation: text_model::Activation::QuickGelu,
+            intermediate_size: v.intermediate_size,
+            num_hidden_layers: v.num_hidden_layers,
+            num_attention_heads: v.num_attention_heads,
+            projection_dim: c.projection_dim,
+            num_channels: v.num_channels,
+            image_size: v.image_size,
+            patch_size: v.patch_size,
+        },
+        logit_scale_init_value: c.logit_scale_init_value as f32,
+        image_size: v.image_size,
+    })
+}
+
 impl CandleClip {
     pub fn new(w: &ClipWeights) -> Result<Self> {
-        let c = &w.config;
-        let (t, v) = (&c.text_config, &c.vision_config);
-        if t.hidden_act != Act::QuickGelu || v.hidden_act != Act::QuickGelu {
-            return Err(Error::invalid("candle CLIP reference", "candle-transformers' CLIP has quick_gelu only"));
-        }
+        let cfg = candle_config(&w.config)?;
         let dev = Device::Cpu;
-        let cfg = ClipConfig {
-            text_config: text_model::ClipTextConfig {
-                vocab_size: t.vocab_size,
-                embed_dim: t.hidden_size,
-                activation: text_model::Activation::QuickGelu,
-                intermediate_size: t.intermediate_size,
-                max_position_embeddings: t.max_position_embeddings,
-                pad_with: None,
-                num_hidden_layers: t.num_hidden_layers,
-                num_attention_heads: t.num_attention_heads,
-                projection_dim: c.projection_dim,
-            },
-            vision_config: vision_model::ClipVisionConfig {
-                embed_dim: v.hidden_size,
-                activation: text_model::Activation::QuickGelu,
-                intermediate_size: v.intermediate_size,
-                num_hidden_layers: v.num_hidden_layers,
-                num_attention_heads: v.num_attention_heads,
-                projection_dim: c.projection_dim,
-                num_channels: v.num_channels,
-                image_size: v.image_size,
-                patch_size: v.patch_size,
-            },
-            logit_scale_init_value: c.logit_scale_init_value as f32,
-            image_size: v.image_size,
-        };
         let mut map = std::collections::HashMap::new();
         for (n, t) in &w.tensors {
             map.insert(n.clone(), Tensor::from_vec(t.data.clone(), t.shape.as_slice(), &dev).map_err(ce)?);

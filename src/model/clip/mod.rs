@@ -6,6 +6,7 @@ mod config;
 pub mod gpu;
 mod paths;
 mod tokenizer;
+pub mod trainable;
 
 pub use config::*;
 pub use gpu::GpuClip;
