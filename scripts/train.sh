@@ -40,7 +40,7 @@ python3 - "$OUT/train-report.json" <<'PY'
 import hashlib, json, sys
 report = json.load(open(sys.argv[1]))
 data = open("weights/planner-small.safetensors", "rb").read()
-manifest = {"files": [{
+entry = {
     "file": "planner-small.safetensors",
     "sha256": hashlib.sha256(data).hexdigest(),
     "bytes": len(data),
@@ -52,8 +52,10 @@ manifest = {"files": [{
     "steps": {"stage1_plain_loss": 1168, "stage2_v_loss": report["steps"]},
     "final_losses": report["final_losses"],
     "validation": report["validation"],
-}]}
+}
+manifest = json.load(open("weights/manifest.json"))
+manifest["files"] = [f for f in manifest["files"] if f["file"] != entry["file"]] + [entry]
 json.dump(manifest, open("weights/manifest.json", "w"), indent=2)
-print(json.dumps(manifest, indent=2))
+print(json.dumps(entry, indent=2))
 PY
 echo "check the validation and benchmark numbers before shipping; then update weights/MODEL_CARD.md"

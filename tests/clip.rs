@@ -382,19 +382,49 @@ mod cli {
     }
 
     #[test]
-    fn belief_without_a_checkpoint_says_where_to_get_one() {
+    fn belief_with_a_missing_checkpoint_says_where_to_get_one() {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("out");
         let img = dir.path().join("x.png");
         image::RgbImage::new(64, 64).save(&img).unwrap();
-        let o = run(&["belief", "--image", img.to_str().unwrap(), "--query", "fire", "--out", out.to_str().unwrap()]);
+        let missing = dir.path().join("no-such-clip");
+        let o = run(&[
+            "belief",
+            "--image",
+            img.to_str().unwrap(),
+            "--query",
+            "fire",
+            "--clip",
+            missing.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
         assert_eq!(o.status.code(), Some(2));
         let e = String::from_utf8_lossy(&o.stderr);
         assert!(
-            e.contains("--clip") && e.contains("openai/clip-vit-base-patch32") && e.contains("tokenizer.json"),
+            e.contains("no-such-clip/config.json")
+                && e.contains("openai/clip-vit-base-patch32")
+                && e.contains("tokenizer.json")
+                && e.contains("without --clip"),
             "{e}"
         );
         assert!(!out.exists(), "no output without a model");
+    }
+
+    #[test]
+    fn belief_without_a_checkpoint_uses_the_shipped_clip_and_the_default_query() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("out");
+        let img = dir.path().join("x.png");
+        image::RgbImage::from_fn(300, 300, |x, y| image::Rgb([(x % 256) as u8, (y % 256) as u8, 90]))
+            .save(&img)
+            .unwrap();
+        let o = run(&["belief", "--image", img.to_str().unwrap(), "--out", out.to_str().unwrap(), "--json"]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(j["query"], "burning building");
+        assert!(j["clip"].as_str().unwrap().contains("weights/clip-aerial"), "{j}");
+        assert!(out.join("belief.npy").exists());
     }
 
     #[test]
@@ -503,4 +533,75 @@ fn crop_resampling_matches_pil_bicubic() {
     eprintln!("crop resampling vs PIL: {off} of {n} values differ, by at most {worst:.2} levels");
     assert!(worst <= 1.01, "within one 8-bit level of PIL, worst {worst}");
     assert!(off * 20 < n, "at most 5 % of values off by one level ({off} of {n})");
+}
+
+/// The sha256 the manifest records for `file` (a path under weights/).
+fn manifest_sha(file: &str) -> String {
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/weights/manifest.json")).unwrap())
+            .unwrap();
+    m["files"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|f| f["file"] == file)
+        .unwrap_or_else(|| panic!("{file} not in the manifest"))["sha256"]
+        .as_str()
+        .unwrap()
+        .to_string()
+}
+
+#[test]
+fn the_shipped_clip_is_the_file_the_manifest_names_and_loads_in_the_hugging_face_layout() {
+    use diffippo_gpu::model::clip::{SHIPPED_DIR, SHIPPED_SAFETENSORS};
+    use sha2::Digest;
+    let on_disk = std::fs::read(format!("{}/{SHIPPED_DIR}/model.safetensors", env!("CARGO_MANIFEST_DIR"))).unwrap();
+    assert_eq!(on_disk, SHIPPED_SAFETENSORS, "the binary embeds the file in the repository");
+    let sha = format!("{:x}", sha2::Sha256::digest(&on_disk));
+    assert_eq!(sha, manifest_sha("clip-aerial/model.safetensors"));
+    // the directory loads as any Hugging Face checkpoint does, and as the embedded copy
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(SHIPPED_DIR);
+    let (a, _) = diffippo_gpu::app::belief::load_clip(Some(&dir)).unwrap();
+    let (b, tok) = diffippo_gpu::app::belief::load_clip(None).unwrap();
+    assert_eq!(a.tensors.len(), b.tensors.len());
+    assert!(a.tensors.iter().all(|(n, t)| b.tensors[n].data == t.data));
+    assert!(tok.encode("burning building").unwrap().len() == a.config.text_config.max_position_embeddings);
+}
+
+#[test]
+fn the_shipped_clip_believes_the_fire_more_than_the_rest_of_a_town_it_never_saw() {
+    let Some(engine) = common::engine() else { return };
+    let (w, tok) = diffippo_gpu::app::belief::load_clip(None).unwrap();
+    let spec = diffippo_gpu::world::WorldSpec {
+        seed: 4242,
+        size_m: 1000.0,
+        gsd: 1.0,
+        style: diffippo_gpu::world::Style::Suburb,
+        fires: 1,
+    };
+    let world = diffippo_gpu::world::generate(&spec).unwrap();
+    let clip = GpuClip::new(&engine, w).unwrap();
+    let rgb: Vec<f32> = world.rgb.iter().map(|&v| v as f32).collect();
+    let p = diffippo_gpu::belief::openvocab::BeliefParams::default();
+    let (belief, _, _) = diffippo_gpu::belief::openvocab::generate(
+        &engine.ctx,
+        &clip,
+        &tok,
+        &rgb,
+        world.height,
+        world.width,
+        "burning building",
+        &p,
+    )
+    .unwrap();
+    let n = p.size;
+    let fire = &world.meta.fires[0];
+    // the fire's source in cells (grid frame: x east from the left, y south from the top)
+    let m = world.meta.metres_per_px;
+    let col = ((fire.source[0] - world.meta.origin[0]) / m) * n as f64 / world.width as f64;
+    let row = ((world.meta.origin[1] - fire.source[1]) / m) * n as f64 / world.height as f64;
+    let at = belief.data[(row as usize).min(n - 1) * n + (col as usize).min(n - 1)] as f64;
+    let mean = belief.data.iter().map(|&v| v as f64).sum::<f64>() / belief.data.len() as f64;
+    eprintln!("belief at the fire {at:.3}, town mean {mean:.3}");
+    assert!(at > mean + 0.2, "belief at the fire {at:.3} against the town's mean {mean:.3}");
 }

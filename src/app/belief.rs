@@ -11,15 +11,19 @@ use crate::gpu::Engine;
 use crate::io::atomic_write;
 use crate::io::image::{read_rgb, save_png};
 use crate::map::BeliefMap;
-use crate::model::clip::{ClipTokenizer, ClipWeights, GpuClip, CHECKPOINT_HELP};
+use crate::model::clip::{ClipTokenizer, ClipWeights, GpuClip, SHIPPED_DIR, SHIPPED_TOKENIZER};
 
-/// The CLIP checkpoint in `dir`: weights and tokenizer.
+/// The CLIP checkpoint in `dir`, or the shipped one (weights/clip-aerial, embedded in the
+/// binary) without: weights and tokenizer.
 pub fn load_clip(dir: Option<&Path>) -> Result<(ClipWeights, ClipTokenizer)> {
     let Some(dir) = dir else {
-        return Err(Error::invalid(
-            "clip",
-            format!("no CLIP checkpoint given (the project ships none yet); {CHECKPOINT_HELP}"),
-        ));
+        let w = ClipWeights::shipped()?;
+        let tok = ClipTokenizer::from_bytes(
+            SHIPPED_TOKENIZER,
+            &Path::new(SHIPPED_DIR).join("tokenizer.json"),
+            w.config.text_config.max_position_embeddings,
+        )?;
+        return Ok((w, tok));
     };
     let w = ClipWeights::load(dir)?;
     let tok = ClipTokenizer::load(&dir.join("tokenizer.json"), w.config.text_config.max_position_embeddings)?;
@@ -85,7 +89,7 @@ pub fn belief(
         image: image.display().to_string(),
         image_size: [iw, ih],
         query: query.to_string(),
-        clip: clip_dir.map(|c| c.display().to_string()),
+        clip: Some(clip_dir.map_or_else(|| format!("{SHIPPED_DIR} (shipped)"), |c| c.display().to_string())),
         params: p.clone(),
         tau,
         rho,

@@ -11,4 +11,5 @@ pub mod plan;
 pub mod score;
 pub mod simulate;
 pub mod train;
+pub mod train_clip;
 pub mod world;

@@ -29,8 +29,8 @@ pub enum BenchCommand {
     /// N quadrotors flying to setpoints: GPU drone-steps per second and real-time factor,
     /// against the f64 CPU model on one thread and on all cores.
     Sim(SimBenchArgs),
-    /// CLIP towers (ViT-B/32 size, random weights) and a whole belief map: GPU vs
-    /// candle-transformers on the CPU.
+    /// CLIP towers (ViT-B/32 size with random weights, or the shipped CLIP) and a whole
+    /// belief map: GPU vs candle-transformers on the CPU.
     Clip(ClipBenchArgs),
     /// Procedural worlds (`world`): generation and file encoding on all cores and on one
     /// thread, per style, checking the bytes agree.
@@ -41,6 +41,105 @@ pub enum BenchCommand {
     /// One training step (noise and smoothness losses, backward, AdamW) of the diffusion
     /// network in candle on the CPU: ms per sample.
     Train(TrainBenchArgs),
+    /// One training step (SigLIP loss, backward, AdamW) of a project-size CLIP in candle on
+    /// the CPU, and its image tower's forward alone: ms per step and per window.
+    TrainClip(TrainClipBenchArgs),
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct TrainClipBenchArgs {
+    /// Image-caption pairs per step.
+    #[arg(long, default_value_t = 256)]
+    pub batch: usize,
+    /// Width of both towers.
+    #[arg(long, default_value_t = 128)]
+    pub hidden: usize,
+    /// Image tower layers.
+    #[arg(long, default_value_t = 4)]
+    pub layers: usize,
+    /// Text tower layers.
+    #[arg(long, default_value_t = 3)]
+    pub text_layers: usize,
+    #[arg(long, default_value_t = 4)]
+    pub heads: usize,
+    /// Image side, pixels.
+    #[arg(long, default_value_t = 64)]
+    pub res: usize,
+    #[arg(long, default_value_t = 8)]
+    pub patch: usize,
+    /// Text context, tokens.
+    #[arg(long, default_value_t = 16)]
+    pub context: usize,
+    #[arg(long, default_value_t = 1024)]
+    pub vocab: usize,
+    /// Timed steps (after one untimed); the median is reported.
+    #[arg(long, default_value_t = 3)]
+    pub steps: usize,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainClipBenchReport {
+    pub device: String,
+    pub cpu_threads: usize,
+    pub size: crate::train::clip::ClipSize,
+    pub n_params: usize,
+    pub batch: usize,
+    pub step_ms: f64,
+    pub ms_per_pair: f64,
+    /// The image tower's forward alone (no gradient), per window.
+    pub image_forward_ms_per_window: f64,
+}
+
+/// CLIP training steps on random windows and token ids.
+pub fn train_clip_bench(a: &TrainClipBenchArgs) -> Result<TrainClipBenchReport> {
+    use crate::train::clip::{ClipBatch, ClipSize, ClipTrainer};
+    if a.batch < 2 || a.steps == 0 || a.vocab < 4 {
+        return Err(Error::invalid("bench train-clip", "need --batch >= 2, --steps >= 1, --vocab >= 4"));
+    }
+    crate::train::keep_freed_memory();
+    let size = ClipSize {
+        hidden: a.hidden,
+        layers: a.layers,
+        text_layers: a.text_layers,
+        heads: a.heads,
+        res: a.res,
+        patch: a.patch,
+        context: a.context,
+        projection: a.hidden,
+    };
+    let cfg = size.config(a.vocab)?;
+    let w = crate::model::clip::ClipWeights::random(cfg, 0)?;
+    let n_params = w.tensors.values().map(|t| t.data.len()).sum();
+    let settings =
+        crate::train::optim::OptimSettings { lr: 1e-4, warmup: 1, weight_decay: 0.0, clip: 1.0, ema_decay: 0.999 };
+    let mut tr = ClipTrainer::new(&w, settings, true)?;
+    let batch = ClipBatch::random(a.batch, a.res, a.context, a.vocab, 1)?;
+    tr.step(&batch)?;
+    let mut times = Vec::new();
+    for _ in 0..a.steps {
+        let t0 = Instant::now();
+        tr.step(&batch)?;
+        times.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    let mut fwd = Vec::new();
+    for _ in 0..a.steps {
+        let t0 = Instant::now();
+        tr.image_features_detached(&batch.pixels)?;
+        fwd.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    let step_ms = median(&times);
+    Ok(TrainClipBenchReport {
+        device: "candle CPU".into(),
+        cpu_threads: rayon::current_num_threads(),
+        size,
+        n_params,
+        batch: a.batch,
+        step_ms,
+        ms_per_pair: step_ms / a.batch as f64,
+        image_forward_ms_per_window: median(&fwd) / a.batch as f64,
+    })
 }
 
 #[derive(Args, Debug, Clone)]
@@ -433,6 +532,9 @@ pub fn sim_bench(engine: &Engine, a: &SimBenchArgs) -> Result<(String, Vec<SimBe
 
 #[derive(Args, Debug, Clone)]
 pub struct ClipBenchArgs {
+    /// Which CLIP: vit-b32 (ViT-B/32 size, random weights) or shipped (weights/clip-aerial).
+    #[arg(long, value_enum, default_value_t = ClipBenchModel::VitB32)]
+    pub model: ClipBenchModel,
     /// Windows per vision batch.
     #[arg(long, default_value_t = 16)]
     pub batch: usize,
@@ -448,8 +550,16 @@ pub struct ClipBenchArgs {
     pub profile: bool,
 }
 
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum ClipBenchModel {
+    VitB32,
+    Shipped,
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct ClipBenchReport {
+    pub model: ClipBenchModel,
+    pub image_size: usize,
     pub adapter: String,
     pub gemm_path: String,
     pub cpu_threads: usize,
@@ -494,11 +604,21 @@ pub fn clip_bench(engine: &Engine, a: &ClipBenchArgs) -> Result<ClipBenchReport>
         return Err(Error::invalid("bench clip", "--batch must be positive and --image 0 or at least 224"));
     }
     let ctx = &engine.ctx;
-    let w = ClipWeights::random(ClipConfig::default(), 0)?;
+    let (w, shipped_tok) = match a.model {
+        ClipBenchModel::VitB32 => (ClipWeights::random(ClipConfig::default(), 0)?, None),
+        ClipBenchModel::Shipped => {
+            let (w, tok) = crate::app::belief::load_clip(None)?;
+            (w, Some(tok))
+        }
+    };
     let n_params = w.tensors.values().map(|t| t.data.len()).sum();
     let reference = CandleClip::new(&w)?;
+    let (s, ctx_len, vocab) = (
+        w.config.vision_config.image_size,
+        w.config.text_config.max_position_embeddings,
+        w.config.text_config.vocab_size as u32,
+    );
     let clip = GpuClip::new(engine, w)?;
-    let s = 224;
     let b = a.batch;
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let pixels: Vec<f32> = (0..b * 3 * s * s).map(|_| rng.random_range(-1.5f32..1.5)).collect();
@@ -510,11 +630,13 @@ pub fn clip_bench(engine: &Engine, a: &ClipBenchArgs) -> Result<ClipBenchReport>
     }
     let cpu_vision_ms = median_ms(|| reference.image_features(&pixels, b, 3, s).map(|_| ()), a.repeats.min(2))?;
     let nt = 4;
-    let ids: Vec<u32> = (0..nt * 77).map(|i| if i % 77 == 10 { 49407 } else { (i as u32 * 7919) % 49000 }).collect();
-    let ttower = clip.text(ctx, nt, 77)?;
+    let ids: Vec<u32> = (0..nt * ctx_len)
+        .map(|i| if i % ctx_len == ctx_len.min(11) - 1 { vocab - 1 } else { (i as u32 * 7919) % (vocab - 1) })
+        .collect();
+    let ttower = clip.text(ctx, nt, ctx_len)?;
     clip.embed_texts(ctx, &ttower, &ids)?;
     let gpu_text_ms = median_ms(|| clip.embed_texts(ctx, &ttower, &ids).map(|_| ()), a.repeats)?;
-    let cpu_text_ms = median_ms(|| reference.text_features(&ids, nt, 77).map(|_| ()), a.repeats.min(2))?;
+    let cpu_text_ms = median_ms(|| reference.text_features(&ids, nt, ctx_len).map(|_| ()), a.repeats.min(2))?;
     let (mut windows, mut gpu_belief_s, mut belief_timings) = (0, None, None);
     if a.image > 0 {
         use crate::belief::openvocab::{generate, windows as wins, BeliefParams};
@@ -523,7 +645,10 @@ pub fn clip_bench(engine: &Engine, a: &ClipBenchArgs) -> Result<ClipBenchReport>
         // built in, so that an installed binary runs it too
         let tok_json = include_bytes!("../../assets/tokenizer/tiny_clip_tokenizer.json");
         let tok_name = std::path::Path::new("the built-in tiny_clip_tokenizer.json");
-        let tok = crate::model::clip::ClipTokenizer::from_bytes(tok_json, tok_name, 77)?;
+        let tok = match shipped_tok {
+            Some(t) => t,
+            None => crate::model::clip::ClipTokenizer::from_bytes(tok_json, tok_name, 77)?,
+        };
         let p = BeliefParams { batch: b, ..Default::default() };
         windows = wins(n, n, p.window, p.stride).len();
         let t0 = Instant::now();
@@ -532,6 +657,8 @@ pub fn clip_bench(engine: &Engine, a: &ClipBenchArgs) -> Result<ClipBenchReport>
         belief_timings = Some(timings);
     }
     Ok(ClipBenchReport {
+        model: a.model,
+        image_size: s,
         adapter: ctx.adapter_label(),
         gemm_path: format!("{:?}", crate::kernels::nn::GemmPath::for_adapter(ctx)),
         cpu_threads: rayon::current_num_threads(),
@@ -1227,6 +1354,20 @@ pub fn run(gpu: &LazyEngine, cmd: &BenchCommand) -> Result<()> {
             }
             Ok(())
         }
+        BenchCommand::TrainClip(a) => {
+            let r = train_clip_bench(a)?;
+            if a.json {
+                return json_out(&r);
+            }
+            println!(
+                "{} on {} threads, {} parameters ({:?}), batch {}, median of {} steps",
+                r.device, r.cpu_threads, r.n_params, r.size, r.batch, a.steps
+            );
+            println!("| step | per pair | image forward per window |");
+            println!("|---:|---:|---:|");
+            println!("| {:.0} ms | {:.2} ms | {:.3} ms |", r.step_ms, r.ms_per_pair, r.image_forward_ms_per_window);
+            Ok(())
+        }
         BenchCommand::Train(a) => {
             let r = train_bench(a)?;
             if a.json {
@@ -1314,15 +1455,20 @@ pub fn run(gpu: &LazyEngine, cmd: &BenchCommand) -> Result<()> {
             if a.json {
                 return json_out(&r);
             }
+            let what = match r.model {
+                ClipBenchModel::VitB32 => "ViT-B/32-size CLIP (random weights)",
+                ClipBenchModel::Shipped => "the shipped CLIP (weights/clip-aerial)",
+            };
             println!(
-                "adapter {} ({} GEMM), {} CPU threads, ViT-B/32-size CLIP ({} parameters, random)",
+                "adapter {} ({} GEMM), {} CPU threads, {what}, {} parameters",
                 r.adapter, r.gemm_path, r.cpu_threads, r.n_params
             );
             println!("| part | GPU | candle | candle/GPU |");
             println!("|---|---:|---:|---:|");
             println!(
-                "| vision tower, {} crops of 224 | {:.0} ms ({:.1} crops/s) | {:.0} ms ({:.1} crops/s) | {:.2}x |",
+                "| vision tower, {} crops of {} | {:.0} ms ({:.1} crops/s) | {:.0} ms ({:.1} crops/s) | {:.2}x |",
                 r.batch,
+                r.image_size,
                 r.gpu_vision_ms,
                 r.gpu_crops_per_s,
                 r.cpu_vision_ms,
@@ -1330,7 +1476,7 @@ pub fn run(gpu: &LazyEngine, cmd: &BenchCommand) -> Result<()> {
                 r.cpu_vision_ms / r.gpu_vision_ms
             );
             println!(
-                "| text tower, 4 x 77 tokens | {:.0} ms | {:.0} ms | {:.2}x |",
+                "| text tower, 4 prompts | {:.0} ms | {:.0} ms | {:.2}x |",
                 r.gpu_text_ms,
                 r.cpu_text_ms,
                 r.cpu_text_ms / r.gpu_text_ms

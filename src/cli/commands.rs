@@ -433,12 +433,30 @@ pub struct BeliefArgs {
     /// RGB image (PNG or JPEG).
     #[arg(long)]
     pub image: PathBuf,
-    /// What to look for, e.g. "burning building".
-    #[arg(long)]
+    /// What to look for.
+    #[arg(long, default_value = "burning building")]
     pub query: String,
-    /// CLIP checkpoint directory (config.json, model.safetensors, tokenizer.json).
+    /// CLIP checkpoint directory in the Hugging Face layout (config.json, model.safetensors,
+    /// tokenizer.json); default: the shipped weights/clip-aerial, embedded in the binary.
     #[arg(long)]
     pub clip: Option<PathBuf>,
+    #[command(flatten)]
+    pub map: BeliefMapArgs,
+    /// Level of the binary mask (mask.png: belief >= tau).
+    #[arg(long, default_value_t = 0.5)]
+    pub tau: f64,
+    /// Overlay blending (overlay.png).
+    #[arg(long, default_value_t = 0.5)]
+    pub rho: f64,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// How a belief map is made from CLIP's window scores (`belief`, `eval-clip`).
+#[derive(Args, Debug, Clone)]
+pub struct BeliefMapArgs {
     /// Window side and stride in image pixels.
     #[arg(long, default_value_t = 224)]
     pub window: usize,
@@ -453,12 +471,6 @@ pub struct BeliefArgs {
     /// Side of the belief map in cells.
     #[arg(long, default_value_t = 256)]
     pub size: usize,
-    /// Level of the binary mask (mask.png: belief >= tau).
-    #[arg(long, default_value_t = 0.5)]
-    pub tau: f64,
-    /// Overlay blending (overlay.png).
-    #[arg(long, default_value_t = 0.5)]
-    pub rho: f64,
     /// Prompt template with {} for the query (repeat to average several).
     #[arg(long)]
     pub template: Vec<String>,
@@ -468,25 +480,28 @@ pub struct BeliefArgs {
     /// Windows per GPU batch, at most (the windows run in batches of equal size).
     #[arg(long, default_value_t = 16)]
     pub batch: usize,
-    #[arg(long)]
-    pub out: PathBuf,
-    #[arg(long)]
-    pub json: bool,
+}
+
+impl BeliefMapArgs {
+    pub fn params(&self) -> Result<crate::belief::openvocab::BeliefParams> {
+        use crate::belief::openvocab::BeliefParams;
+        let templates =
+            if self.template.is_empty() { BeliefParams::default().templates } else { self.template.clone() };
+        Ok(BeliefParams {
+            window: self.window,
+            stride: self.stride,
+            sigma: self.sigma,
+            threshold: self.threshold,
+            size: self.size,
+            templates,
+            negatives: self.negative.clone(),
+            batch: self.batch,
+        })
+    }
 }
 
 pub fn belief(gpu: &LazyEngine, a: &BeliefArgs) -> Result<()> {
-    use crate::belief::openvocab::BeliefParams;
-    let templates = if a.template.is_empty() { BeliefParams::default().templates } else { a.template.clone() };
-    let p = BeliefParams {
-        window: a.window,
-        stride: a.stride,
-        sigma: a.sigma,
-        threshold: a.threshold,
-        size: a.size,
-        templates,
-        negatives: a.negative.clone(),
-        batch: a.batch,
-    };
+    let p = a.map.params()?;
     let (b, r) = app::belief::belief(&*gpu.get()?, a.clip.as_deref(), &a.image, &a.query, &p, a.tau, a.rho, &a.out)?;
     if a.json {
         return print_json(&r);
@@ -504,6 +519,7 @@ pub fn belief(gpu: &LazyEngine, a: &BeliefArgs) -> Result<()> {
 
 #[derive(Args, Debug, Clone)]
 pub struct ClipEmbedArgs {
+    /// CLIP checkpoint directory (default: the shipped weights/clip-aerial).
     #[arg(long)]
     pub clip: Option<PathBuf>,
     /// Image to embed (repeat); the centred square is resized to the model's input.
@@ -780,5 +796,207 @@ pub struct BenchmarkMergeArgs {
 
 pub fn benchmark_merge(a: &BenchmarkMergeArgs) -> Result<()> {
     print!("{}", app::benchmark::merge(&a.from, &a.out)?);
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct TrainClipArgs {
+    /// A `clip-dataset` directory with all its towns and its tokenizer.json.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Held-out windows (another `clip-dataset` directory) scored at intervals.
+    #[arg(long)]
+    pub val: Option<PathBuf>,
+    /// The model directory to write (config.json, f16 model.safetensors, tokenizer.json,
+    /// training.json, training.png), replaced whole at the end.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Total optimiser steps (a resumed run continues up to this).
+    #[arg(long, default_value_t = 1500)]
+    pub steps: u64,
+    /// Image-caption pairs per step.
+    #[arg(long, default_value_t = 256)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    /// Steps of linear learning-rate warm-up.
+    #[arg(long, default_value_t = 50)]
+    pub warmup: u64,
+    #[arg(long, default_value_t = 0.05)]
+    pub weight_decay: f64,
+    /// Decay of the EMA of the weights (what is written).
+    #[arg(long, default_value_t = 0.99)]
+    pub ema_decay: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Share of each batch drawn from the windows with a fire (0: uniform; about 13 % of
+    /// the windows of 1000 m towns with 1-3 fires have one).
+    #[arg(long, default_value_t = 0.0)]
+    pub fire_share: f64,
+    /// Width of both towers.
+    #[arg(long, default_value_t = 128)]
+    pub hidden: usize,
+    /// Image tower layers.
+    #[arg(long, default_value_t = 4)]
+    pub layers: usize,
+    /// Text tower layers.
+    #[arg(long, default_value_t = 2)]
+    pub text_layers: usize,
+    #[arg(long, default_value_t = 4)]
+    pub heads: usize,
+    /// Patch side, pixels of the model's input (the input side is the data's --res).
+    #[arg(long, default_value_t = 8)]
+    pub patch: usize,
+    /// Text context, tokens.
+    #[arg(long, default_value_t = 16)]
+    pub context: usize,
+    /// Continue the run of this checkpoint (sizes and settings from it).
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
+    /// Checkpoint path (default: OUT.ckpt beside the model directory).
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// Seconds between checkpoints.
+    #[arg(long, default_value_t = 300.0)]
+    pub checkpoint_every: f64,
+    /// Score the held-out windows every N steps (0: only at the end).
+    #[arg(long, default_value_t = 100)]
+    pub val_every: u64,
+    #[arg(long, default_value_t = 1024)]
+    pub val_windows: usize,
+    /// Held-out towns whose belief maps the finished model is scored on (GPU; 0: none).
+    #[arg(long, default_value_t = 5)]
+    pub eval_towns: usize,
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn train_clip(gpu: &LazyEngine, a: &TrainClipArgs) -> Result<()> {
+    use crate::train::clip::ClipSize;
+    use crate::train::optim::OptimSettings;
+    let data_params = crate::train::clip_data::ClipDataParams::read(&a.data)?;
+    let run = app::train_clip::ClipRun {
+        size: ClipSize {
+            hidden: a.hidden,
+            layers: a.layers,
+            text_layers: a.text_layers,
+            heads: a.heads,
+            res: data_params.res,
+            patch: a.patch,
+            context: a.context,
+            projection: a.hidden,
+        },
+        settings: OptimSettings {
+            lr: a.lr,
+            warmup: a.warmup,
+            weight_decay: a.weight_decay,
+            clip: 1.0,
+            ema_decay: a.ema_decay,
+        },
+        batch: a.batch,
+        seed: a.seed,
+        fire_share: a.fire_share,
+    };
+    for (what, v) in [("lr", a.lr), ("weight_decay", a.weight_decay), ("ema_decay", a.ema_decay)] {
+        if !(v.is_finite() && v >= 0.0) || (what == "ema_decay" && v >= 1.0) {
+            return Err(Error::invalid(what, format!("{v} is out of range")));
+        }
+    }
+    let engine = if a.eval_towns > 0 { gpu.get().ok() } else { None };
+    let out_name = a.out.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_else(|| "clip".into());
+    let spec = app::train_clip::TrainClipSpec {
+        data: a.data.clone(),
+        val: a.val.clone(),
+        out: a.out.clone(),
+        checkpoint: a.checkpoint.clone().unwrap_or_else(|| a.out.with_file_name(format!("{out_name}.ckpt"))),
+        resume: a.resume.clone(),
+        run,
+        steps: a.steps,
+        val_every: a.val_every,
+        val_windows: a.val_windows,
+        checkpoint_every_s: a.checkpoint_every,
+        eval_towns: a.eval_towns,
+    };
+    let r = app::train_clip::train_clip(&spec, engine.as_deref())?;
+    if a.json {
+        return print_json(&r);
+    }
+    println!(
+        "trained {} steps ({} windows, {} parameters, {:.0} s, {:.0} pairs/s): wrote {} and {}",
+        r.steps, r.windows, r.n_params, r.wall_s, r.pairs_per_s, r.out, r.checkpoint
+    );
+    if let Some(v) = r.validation {
+        println!(
+            "held-out windows: top-1 {:.3}, concept AUC {:.3}, fire AUC {:.3} ('a house on fire' {:.3})",
+            v.top1, v.mean_concept_auc, v.fire_auc, v.house_on_fire_auc
+        );
+    }
+    if let Some(b) = &r.belief {
+        print_belief_eval(b);
+    }
+    Ok(())
+}
+
+fn print_belief_eval(b: &app::train_clip::BeliefEval) {
+    println!("| query | target | mean AUC | towns with the target in the top 5 % | per town |");
+    println!("|---|---|---:|---:|---|");
+    for q in &b.queries {
+        let per: Vec<String> = q.towns.iter().map(|t| format!("{:.3}", t.auc)).collect();
+        println!(
+            "| {} | {} | {:.3} | {} of {} | {} |",
+            q.query,
+            q.target,
+            q.mean_auc,
+            q.top5_towns,
+            q.towns.len(),
+            per.join(" ")
+        );
+    }
+    println!("mean belief map: {:.2} s", b.mean_belief_s);
+}
+
+#[derive(Args, Debug)]
+pub struct EvalClipArgs {
+    /// CLIP checkpoint directory (default: the shipped weights/clip-aerial).
+    #[arg(long)]
+    pub clip: Option<PathBuf>,
+    /// Held-out towns (world seeds 900001 on, the styles in turn, one fire each).
+    #[arg(long, default_value_t = 5)]
+    pub towns: usize,
+    /// Queries as QUERY=TARGET, TARGET "fire" or a class name (default: the four).
+    #[arg(long, num_args = 1..)]
+    pub query: Vec<String>,
+    #[command(flatten)]
+    pub belief: BeliefMapArgs,
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn eval_clip(gpu: &LazyEngine, a: &EvalClipArgs) -> Result<()> {
+    use app::train_clip::{belief_eval, default_queries, held_out_towns, QueryTarget};
+    let queries = if a.query.is_empty() {
+        default_queries()
+    } else {
+        a.query
+            .iter()
+            .map(|q| {
+                let (query, target) =
+                    q.rsplit_once('=').ok_or_else(|| Error::invalid("query", format!("{q:?} is not QUERY=TARGET")))?;
+                Ok(QueryTarget { query: query.to_string(), target: target.to_string() })
+            })
+            .collect::<Result<Vec<_>>>()?
+    };
+    if a.towns == 0 {
+        return Err(Error::invalid("towns", "must be at least 1"));
+    }
+    let (w, tok) = app::belief::load_clip(a.clip.as_deref())?;
+    let p = a.belief.params()?;
+    let engine = gpu.get()?;
+    let r = belief_eval(&engine, &w, &tok, &held_out_towns(a.towns), &queries, &p)?;
+    if a.json {
+        return print_json(&r);
+    }
+    println!("templates {:?}, negatives {:?}, {} x {} cells", r.templates, r.negatives, r.cells, r.cells);
+    print_belief_eval(&r);
     Ok(())
 }

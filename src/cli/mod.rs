@@ -66,6 +66,12 @@ pub enum Command {
     World(WorldArgs),
     /// Train the diffusion planner's network on expert data (`dataset --expert`).
     Train(TrainArgs),
+    /// Train the project's CLIP on `clip-dataset` windows (SigLIP loss), writing a Hugging
+    /// Face-layout model directory that `belief` and `clip-embed` read.
+    TrainClip(TrainClipArgs),
+    /// Belief maps of held-out procedural towns scored against their ground truth (AUC of
+    /// the target's cells, whether the target is in the top 5 %), per query.
+    EvalClip(EvalClipArgs),
     /// Throughput benchmarks.
     #[command(subcommand)]
     Bench(crate::bench::BenchCommand),
@@ -143,6 +149,8 @@ pub fn run(cli: &Cli) -> Result<()> {
         Command::Benchmark(a) => benchmark(&gpu, a),
         Command::BenchmarkMerge(a) => benchmark_merge(a),
         Command::Train(a) => train(&gpu, a),
+        Command::TrainClip(a) => train_clip(&gpu, a),
+        Command::EvalClip(a) => eval_clip(&gpu, a),
         Command::Bench(b) => crate::bench::run(&gpu, b),
     };
     res.map_err(|e| name_the_flag(e, &cli.command.name()))

@@ -6,6 +6,31 @@ pub mod plot;
 
 use serde::Serialize;
 
+/// The area under the ROC curve of scores `pos` (positives) against `neg`: the probability
+/// that a random positive scores above a random negative, ties counting a half (the
+/// Mann-Whitney statistic). NaN where either side is empty.
+pub fn auc(pos: &[f64], neg: &[f64]) -> f64 {
+    if pos.is_empty() || neg.is_empty() {
+        return f64::NAN;
+    }
+    let mut all: Vec<(f64, bool)> = pos.iter().map(|&v| (v, true)).chain(neg.iter().map(|&v| (v, false))).collect();
+    all.sort_by(|a, b| a.0.total_cmp(&b.0));
+    // sum of the positives' ranks (1-based), tied runs sharing their mean rank
+    let mut rank_sum = 0.0;
+    let mut i = 0;
+    while i < all.len() {
+        let mut j = i;
+        while j < all.len() && all[j].0 == all[i].0 {
+            j += 1;
+        }
+        let mean_rank = (i + 1 + j) as f64 / 2.0;
+        rank_sum += mean_rank * all[i..j].iter().filter(|x| x.1).count() as f64;
+        i = j;
+    }
+    let (np, nn) = (pos.len() as f64, neg.len() as f64);
+    (rank_sum - np * (np + 1.0) / 2.0) / (np * nn)
+}
+
 use crate::reference::visibility::VisSums;
 use crate::sensor::Sensor;
 use crate::trajectory::TrajectorySet;
@@ -132,5 +157,20 @@ impl Metrics {
             u.p_det, u.coverage, u.v_total, u.v_redundant, u.redundancy, u.objective
         ));
         out
+    }
+}
+
+#[cfg(test)]
+mod auc_tests {
+    use super::auc;
+
+    #[test]
+    fn auc_counts_ordered_pairs_and_ties_as_a_half() {
+        assert_eq!(auc(&[3.0, 4.0], &[1.0, 2.0]), 1.0);
+        assert_eq!(auc(&[1.0, 2.0], &[3.0, 4.0]), 0.0);
+        // pairs: (2,1) win, (2,3) loss, (5,1) win, (5,3) win -> 3 of 4
+        assert_eq!(auc(&[2.0, 5.0], &[1.0, 3.0]), 0.75);
+        assert_eq!(auc(&[1.0], &[1.0, 1.0]), 0.5);
+        assert!(auc(&[], &[1.0]).is_nan());
     }
 }

@@ -27,20 +27,61 @@ fn host(t: &Tensor) -> Result<(Vec<usize>, Vec<u8>)> {
     Ok((t.dims().to_vec(), v.iter().flat_map(|x| x.to_le_bytes()).collect()))
 }
 
-fn json<T: Serialize>(v: &T) -> String {
+pub fn json<T: Serialize>(v: &T) -> String {
     serde_json::to_string(v).expect("checkpoint metadata serialises")
 }
 
-/// Writes `tr` and `extra` (a JSON value: the run's history and settings) to `path`.
-pub fn save(tr: &Trainer, extra: &serde_json::Value, path: &Path) -> Result<()> {
+/// Writes named f32 state tensors and string metadata to `path` as safetensors, atomically
+/// (the one checkpoint writer of every trainer).
+pub fn write_state(state: Vec<(String, Tensor)>, meta: HashMap<String, String>, path: &Path) -> Result<()> {
     let mut bufs = Vec::new();
-    for (n, t) in tr.opt.state_tensors() {
+    for (n, t) in state {
         bufs.push((n, host(&t)?));
     }
     let views: Vec<(String, TensorView)> = bufs
         .iter()
         .map(|(n, (s, b))| (n.clone(), TensorView::new(Dtype::F32, s.clone(), b).expect("sizes agree")))
         .collect();
+    let bytes = safetensors::serialize(views, Some(meta))
+        .map_err(|e| Error::invalid("checkpoint", format!("serialising: {e}")))?;
+    atomic_write(path, |w| w.write_all(&bytes))
+}
+
+/// The metadata of checkpoint bytes of `file`, checked to be of `kind`.
+pub fn read_meta(bytes: &[u8], file: &str, kind: &str) -> Result<HashMap<String, String>> {
+    let (_, m) =
+        SafeTensors::read_metadata(bytes).map_err(|e| Error::format(file, format!("not a safetensors file: {e}")))?;
+    let meta = m.metadata().clone().unwrap_or_default();
+    if meta.get("kind").map(String::as_str) != Some(kind) {
+        return Err(Error::format(
+            file,
+            format!("not a {kind} (weights are not resumable; pass the checkpoint a training run wrote)"),
+        ));
+    }
+    Ok(meta)
+}
+
+/// A function giving, by name, the tensor of checkpoint bytes `bytes` of `file` shaped as
+/// `like`, on `dev` (for [`super::optim::Optimizer::restore`]).
+pub fn tensor_source<'a>(
+    bytes: &[u8],
+    file: &'a str,
+    dev: &'a candle_core::Device,
+) -> Result<impl Fn(String, &Tensor) -> Result<Tensor> + 'a> {
+    let tensors = crate::model::tensors::read_tensors(bytes, file)?;
+    Ok(move |name: String, like: &Tensor| -> Result<Tensor> {
+        let t = tensors.get(&name).ok_or_else(|| Error::format(file, format!("tensor {name} is missing")))?;
+        if t.shape != like.dims() {
+            return Err(Error::format(file, format!("tensor {name} has shape {:?}, not {:?}", t.shape, like.dims())));
+        }
+        Tensor::from_vec(t.data.clone(), t.shape.as_slice(), dev)
+            .and_then(|x| x.to_dtype(like.dtype()))
+            .map_err(|e| Error::format(file, e.to_string()))
+    })
+}
+
+/// Writes `tr` and `extra` (a JSON value: the run's history and settings) to `path`.
+pub fn save(tr: &Trainer, extra: &serde_json::Value, path: &Path) -> Result<()> {
     let meta: HashMap<String, String> = [
         ("kind".to_string(), KIND.to_string()),
         ("unet_config".into(), json(&tr.config)),
@@ -50,9 +91,7 @@ pub fn save(tr: &Trainer, extra: &serde_json::Value, path: &Path) -> Result<()> 
         ("run".into(), extra.to_string()),
     ]
     .into();
-    let bytes = safetensors::serialize(views, Some(meta))
-        .map_err(|e| Error::invalid("checkpoint", format!("serialising: {e}")))?;
-    atomic_write(path, |w| w.write_all(&bytes))
+    write_state(tr.opt.state_tensors(), meta, path)
 }
 
 /// What a checkpoint holds besides the tensors.
@@ -64,19 +103,14 @@ pub struct Header {
     pub run: serde_json::Value,
 }
 
-fn field<T: DeserializeOwned>(meta: &HashMap<String, String>, key: &str, file: &str) -> Result<T> {
+pub fn field<T: DeserializeOwned>(meta: &HashMap<String, String>, key: &str, file: &str) -> Result<T> {
     let v = meta.get(key).ok_or_else(|| Error::format(file, format!("checkpoint metadata lacks {key:?}")))?;
     serde_json::from_str(v).map_err(|e| Error::format(file, format!("checkpoint metadata {key:?}: {e}")))
 }
 
 /// Reads the header of the checkpoint bytes `bytes` of `file`.
 pub fn header(bytes: &[u8], file: &str) -> Result<Header> {
-    let (_, m) =
-        SafeTensors::read_metadata(bytes).map_err(|e| Error::format(file, format!("not a safetensors file: {e}")))?;
-    let meta = m.metadata().clone().unwrap_or_default();
-    if meta.get("kind").map(String::as_str) != Some(KIND) {
-        return Err(Error::format(file, "not a training checkpoint (weights are not resumable; pass a .ckpt file)"));
-    }
+    let meta = read_meta(bytes, file, KIND)?;
     Ok(Header {
         config: field(&meta, "unet_config", file)?,
         opts: field(&meta, "train_opts", file)?,
@@ -95,17 +129,8 @@ pub fn load_into(tr: &mut Trainer, path: &Path) -> Result<Header> {
     if h.config != tr.config {
         return Err(Error::format(&file, "the checkpoint is of another network config"));
     }
-    let tensors = crate::model::tensors::read_tensors(&bytes, &file)?;
     let dev = tr.net.device().clone();
-    let get = |name: String, like: &Tensor| -> Result<Tensor> {
-        let t = tensors.get(&name).ok_or_else(|| Error::format(&file, format!("tensor {name} is missing")))?;
-        if t.shape != like.dims() {
-            return Err(Error::format(&file, format!("tensor {name} has shape {:?}, not {:?}", t.shape, like.dims())));
-        }
-        Tensor::from_vec(t.data.clone(), t.shape.as_slice(), &dev)
-            .and_then(|x| x.to_dtype(like.dtype()))
-            .map_err(|e| Error::format(&file, e.to_string()))
-    };
+    let get = tensor_source(&bytes, &file, &dev)?;
     tr.opt.restore(get)?;
     tr.step = h.step;
     tr.norm = h.norm;

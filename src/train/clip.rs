@@ -13,6 +13,7 @@ use std::path::Path;
 use candle_core::{DType, Device, Tensor, Var, D};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 
 use super::clip_data::{load_town, positive, ClipDataParams, ClipDataSpec};
 use super::optim::{OptimSettings, Optimizer};
@@ -41,13 +42,13 @@ pub struct ClipSample {
 pub struct ClipData {
     pub params: ClipDataParams,
     pub samples: Vec<ClipSample>,
+    /// Indices of the windows with a fire (batches may draw them more often).
+    pub fire: Vec<usize>,
 }
 
 impl ClipData {
     pub fn load(dir: &Path) -> Result<Self> {
-        let path = dir.join("params.json");
-        let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
-        let params: ClipDataParams = serde_json::from_str(&text).map_err(|e| Error::format(&path, e.to_string()))?;
+        let params = ClipDataParams::read(dir)?;
         let spec = ClipDataSpec { params: params.clone(), out: dir.to_path_buf(), shard: None };
         let mut samples = Vec::new();
         for i in spec.indices() {
@@ -61,7 +62,9 @@ impl ClipData {
         if samples.is_empty() {
             return Err(Error::invalid("dataset", format!("{} has no windows", dir.display())));
         }
-        Ok(ClipData { params, samples })
+        let bit = 1u32 << super::clip_data::concept("fire").expect("the fire concept exists");
+        let fire = (0..samples.len()).filter(|&i| samples[i].concepts & bit != 0).collect();
+        Ok(ClipData { params, samples, fire })
     }
 }
 
@@ -100,14 +103,19 @@ pub struct ClipBatch {
 }
 
 impl ClipBatch {
-    /// `b` windows drawn from `data` by `seed` and `step`, one caption each, each window in a
-    /// random symmetry.
-    pub fn draw(data: &ClipData, tok: &ClipTokenizer, b: usize, seed: u64, step: u64) -> Result<Self> {
+    /// `b` windows drawn from `data` by `seed` and `step` (a window with a fire with
+    /// probability `fire_share` where the data have any, else uniformly), one caption each,
+    /// each window in a random symmetry.
+    pub fn draw(data: &ClipData, tok: &ClipTokenizer, b: usize, seed: u64, step: u64, fire_share: f64) -> Result<Self> {
         let mut rng = ChaCha8Rng::seed_from_u64(crate::seeds::map_seed(seed, step as usize));
         let s = data.params.res;
         let (mut px, mut ids, mut win, mut cap) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for _ in 0..b {
-            let w = &data.samples[rng.random_range(0..data.samples.len())];
+            let w = if !data.fire.is_empty() && rng.random_bool(fire_share.clamp(0.0, 1.0)) {
+                &data.samples[data.fire[rng.random_range(0..data.fire.len())]]
+            } else {
+                &data.samples[rng.random_range(0..data.samples.len())]
+            };
             let (text, concepts) = &w.captions[rng.random_range(0..w.captions.len())];
             let t = dihedral(&w.pixels, s, rng.random_range(0..8u8));
             px.extend(t.iter().enumerate().map(|(i, &v)| {
@@ -137,6 +145,23 @@ impl ClipBatch {
     }
 }
 
+impl ClipBatch {
+    /// Random pixels and token ids (benchmarks): labels on the diagonal only.
+    pub fn random(b: usize, res: usize, context: usize, vocab: usize, seed: u64) -> Result<Self> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let dev = Device::Cpu;
+        let px: Vec<f32> = (0..b * 3 * res * res).map(|_| rng.random_range(-2f32..2.0)).collect();
+        let ids: Vec<u32> = (0..b * context).map(|_| rng.random_range(0..vocab as u32)).collect();
+        let labels: Vec<f32> = (0..b * b).map(|i| if i / b == i % b { 1.0 } else { -1.0 }).collect();
+        Ok(ClipBatch {
+            pixels: Tensor::from_vec(px, (b, 3, res, res), &dev).map_err(ce)?,
+            ids: Tensor::from_vec(ids, (b, context), &dev).map_err(ce)?,
+            labels: Tensor::from_vec(labels, (b, b), &dev).map_err(ce)?,
+            off_diagonal_positives: 0.0,
+        })
+    }
+}
+
 /// log(1 + e^x) without overflow.
 fn softplus(x: &Tensor) -> candle_core::Result<Tensor> {
     x.relu()? + (x.abs()?.neg()?.exp()? + 1.0)?.log()?
@@ -156,6 +181,58 @@ pub fn siglip_loss(
     let cos = unit(img)?.matmul(&unit(txt)?.t()?)?;
     let logits = cos.broadcast_mul(&log_scale.exp()?)?.broadcast_add(bias)?;
     softplus(&(labels * logits)?.neg()?)?.sum(D::Minus1)?.mean_all()
+}
+
+/// The sizes of a project CLIP: a ViT image tower and a text tower of the same width, both
+/// pre-norm transformers as in Hugging Face's CLIPModel.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ClipSize {
+    /// Width of both towers.
+    pub hidden: usize,
+    /// Transformer layers of the image tower.
+    pub layers: usize,
+    /// Transformer layers of the text tower.
+    pub text_layers: usize,
+    pub heads: usize,
+    /// Input side of the image tower (windows are resampled to it), pixels.
+    pub res: usize,
+    pub patch: usize,
+    /// Token context of the text tower.
+    pub context: usize,
+    /// Width of the shared embedding.
+    pub projection: usize,
+}
+
+impl ClipSize {
+    /// The Hugging Face config.json of this size with a tokenizer of `vocab` tokens.
+    pub fn config_json(&self, vocab: usize) -> serde_json::Value {
+        serde_json::json!({
+            "architectures": ["CLIPModel"],
+            "model_type": "clip",
+            "projection_dim": self.projection,
+            "logit_scale_init_value": LOG_SCALE_INIT,
+            "text_config": {
+                "model_type": "clip_text_model",
+                "vocab_size": vocab, "hidden_size": self.hidden, "intermediate_size": 4 * self.hidden,
+                "num_hidden_layers": self.text_layers, "num_attention_heads": self.heads,
+                "max_position_embeddings": self.context, "hidden_act": "quick_gelu", "layer_norm_eps": 1e-5,
+                "bos_token_id": vocab - 2, "eos_token_id": vocab - 1, "pad_token_id": vocab - 1
+            },
+            "vision_config": {
+                "model_type": "clip_vision_model",
+                "hidden_size": self.hidden, "intermediate_size": 4 * self.hidden,
+                "num_hidden_layers": self.layers, "num_attention_heads": self.heads, "num_channels": 3,
+                "image_size": self.res, "patch_size": self.patch, "hidden_act": "quick_gelu", "layer_norm_eps": 1e-5
+            }
+        })
+    }
+
+    pub fn config(&self, vocab: usize) -> Result<ClipConfig> {
+        let c: ClipConfig =
+            serde_json::from_value(self.config_json(vocab)).map_err(|e| Error::invalid("CLIP size", e.to_string()))?;
+        c.validate("CLIP size")?;
+        Ok(c)
+    }
 }
 
 /// The CLIP being trained, its SigLIP temperature and bias, and the optimiser.
@@ -215,6 +292,18 @@ impl ClipTrainer {
         siglip_loss(&img, &txt, &scale.reshape(1).map_err(ce)?, bias, &batch.labels).map_err(ce)
     }
 
+    /// The model with the EMA of the weights (what is shipped), outside any graph.
+    pub fn ema_model(&self) -> Result<TrainableClip> {
+        let map: std::collections::HashMap<String, Tensor> =
+            self.opt.ema.iter().map(|(n, t)| (n.clone(), t.clone())).collect();
+        TrainableClip::new(candle_nn::VarBuilder::from_tensors(map, DType::F32, &Device::Cpu), &self.config).map_err(ce)
+    }
+
+    /// Image features of `pixels` from the current parameters, outside the graph.
+    pub fn image_features_detached(&self, pixels: &Tensor) -> Result<Tensor> {
+        self.clip.image_features(pixels).map(|t| t.detach()).map_err(ce)
+    }
+
     /// One optimiser step; returns the loss before it and the gradient norm.
     pub fn step(&mut self, batch: &ClipBatch) -> Result<(f64, f64)> {
         let loss = self.loss(batch)?;
@@ -236,6 +325,87 @@ impl ClipTrainer {
         }
         Ok(ClipWeights { config: self.config.clone(), tensors, dir: Default::default() })
     }
+}
+
+/// Held-out scores of a CLIP on windows: concept retrieval and fire ranking.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
+pub struct WindowEval {
+    pub step: u64,
+    pub windows: usize,
+    /// Share of windows whose best-matching concept prompt names one of their concepts.
+    pub top1: f64,
+    /// Mean over concepts (with positives and negatives) of the AUC of its prompt's score
+    /// ranking the windows that have it above those that do not.
+    pub mean_concept_auc: f64,
+    /// AUC of "a burning building" ranking the windows with a fire above the rest.
+    pub fire_auc: f64,
+    /// The same for "a house on fire", a phrasing no caption uses.
+    pub house_on_fire_auc: f64,
+}
+
+/// The prompt a concept is scored with in evaluation.
+pub fn concept_prompt(i: usize) -> String {
+    format!("an aerial photo of {}", super::clip_data::CONCEPTS[i].phrasings[0])
+}
+
+/// Unit rows of (N, D) features.
+fn unit_rows(x: &Tensor) -> candle_core::Result<Vec<Vec<f32>>> {
+    x.broadcast_div(&x.sqr()?.sum_keepdim(D::Minus1)?.sqrt()?)?.to_vec2()
+}
+
+/// [`WindowEval`] of `clip` on the first `max_windows` windows of `data` (as they are: no
+/// symmetry).
+pub fn evaluate(clip: &TrainableClip, tok: &ClipTokenizer, data: &ClipData, max_windows: usize) -> Result<WindowEval> {
+    use super::clip_data::CONCEPTS;
+    let n = data.samples.len().min(max_windows.max(1));
+    let s = data.params.res;
+    let dev = Device::Cpu;
+    let mut img = Vec::with_capacity(n);
+    for chunk in data.samples[..n].chunks(64) {
+        let px: Vec<f32> = chunk
+            .iter()
+            .flat_map(|w| {
+                w.pixels.iter().enumerate().map(|(i, &v)| {
+                    let ch = i / (s * s);
+                    ((v as f64 / 255.0 - CLIP_MEAN[ch]) / CLIP_STD[ch]) as f32
+                })
+            })
+            .collect();
+        let t = Tensor::from_vec(px, (chunk.len(), 3, s, s), &dev).map_err(ce)?;
+        img.extend(unit_rows(&clip.image_features(&t).map_err(ce)?.detach()).map_err(ce)?);
+    }
+    let mut prompts: Vec<String> = (0..CONCEPTS.len()).map(concept_prompt).collect();
+    prompts.push("an aerial photo of a burning building".into());
+    prompts.push("an aerial photo of a house on fire".into());
+    let ids: Vec<u32> = prompts.iter().map(|p| tok.encode(p)).collect::<Result<Vec<_>>>()?.concat();
+    let ids = Tensor::from_vec(ids, (prompts.len(), tok.context), &dev).map_err(ce)?;
+    let txt = unit_rows(&clip.text_features(&ids).map_err(ce)?.detach()).map_err(ce)?;
+    let score = |i: usize, p: usize| -> f64 { img[i].iter().zip(&txt[p]).map(|(a, b)| (a * b) as f64).sum() };
+    let has = |i: usize, c: usize| data.samples[i].concepts & (1 << c) != 0;
+    let auc_of = |p: usize, c: usize| {
+        let (pos, neg): (Vec<usize>, Vec<usize>) = (0..n).partition(|&i| has(i, c));
+        crate::eval::auc(
+            &pos.iter().map(|&i| score(i, p)).collect::<Vec<_>>(),
+            &neg.iter().map(|&i| score(i, p)).collect::<Vec<_>>(),
+        )
+    };
+    let top1 = (0..n)
+        .filter(|&i| {
+            let best = (0..CONCEPTS.len()).max_by(|&a, &b| score(i, a).total_cmp(&score(i, b))).unwrap_or(0);
+            has(i, best)
+        })
+        .count() as f64
+        / n as f64;
+    let aucs: Vec<f64> = (0..CONCEPTS.len()).map(|c| auc_of(c, c)).filter(|a| a.is_finite()).collect();
+    let fire = super::clip_data::concept("fire").expect("the fire concept exists");
+    Ok(WindowEval {
+        step: 0,
+        windows: n,
+        top1,
+        mean_concept_auc: aucs.iter().sum::<f64>() / aucs.len().max(1) as f64,
+        fire_auc: auc_of(CONCEPTS.len(), fire),
+        house_on_fire_auc: auc_of(CONCEPTS.len() + 1, fire),
+    })
 }
 
 #[cfg(test)]
@@ -327,10 +497,10 @@ mod learning {
         .unwrap();
         let settings = OptimSettings { lr: 3e-3, warmup: 5, weight_decay: 1e-4, clip: 1.0, ema_decay: 0.9 };
         let mut tr = ClipTrainer::new(&ClipWeights::random(cfg, 3).unwrap(), settings, true).unwrap();
-        let probe = ClipBatch::draw(&data, &tok, 27, 99, 0).unwrap();
+        let probe = ClipBatch::draw(&data, &tok, 27, 99, 0, 0.0).unwrap();
         let (loss0, margin0) = (tr.loss(&probe).unwrap().to_scalar::<f32>().unwrap(), margin(&tr, &probe));
         for step in 0..60 {
-            let b = ClipBatch::draw(&data, &tok, 16, 1, step).unwrap();
+            let b = ClipBatch::draw(&data, &tok, 16, 1, step, 0.1).unwrap();
             let (l, g) = tr.step(&b).unwrap();
             assert!(l.is_finite() && g.is_finite());
         }

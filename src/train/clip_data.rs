@@ -291,6 +291,15 @@ pub fn town_recipe(seed: u64, index: usize) -> (u64, Style, usize) {
     (s, style, 1 + (s % 3) as usize)
 }
 
+impl ClipDataParams {
+    /// The params.json of a `clip-dataset` directory.
+    pub fn read(dir: &Path) -> Result<Self> {
+        let path = dir.join("params.json");
+        let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+        serde_json::from_str(&text).map_err(|e| Error::format(&path, e.to_string()))
+    }
+}
+
 impl ClipDataSpec {
     pub fn validate(&self) -> Result<()> {
         let p = &self.params;

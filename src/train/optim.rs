@@ -15,7 +15,7 @@ fn ce(e: candle_core::Error) -> Error {
 }
 
 /// What one step needs besides the gradients.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct OptimSettings {
     pub lr: f64,
     pub warmup: u64,

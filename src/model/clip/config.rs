@@ -131,6 +131,15 @@ impl ClipConfig {
     }
 }
 
+/// Where the shipped CLIP lies in the repository (its model card is MODEL_CARD.md there, its
+/// sha256 in weights/manifest.json).
+pub const SHIPPED_DIR: &str = "weights/clip-aerial";
+
+/// The shipped CLIP's files, as the binary embeds them.
+pub static SHIPPED_CONFIG: &[u8] = include_bytes!("../../../weights/clip-aerial/config.json");
+pub static SHIPPED_SAFETENSORS: &[u8] = include_bytes!("../../../weights/clip-aerial/model.safetensors");
+pub static SHIPPED_TOKENIZER: &[u8] = include_bytes!("../../../weights/clip-aerial/tokenizer.json");
+
 /// A CLIP checkpoint: its configuration and every tensor as f32.
 #[derive(Debug, Clone)]
 pub struct ClipWeights {
@@ -144,22 +153,29 @@ pub const CHECKPOINT_HELP: &str = "a CLIP checkpoint is a directory laid out lik
     openai/clip-vit-base-patch32: config.json, model.safetensors and tokenizer.json (download them \
     from https://huggingface.co/openai/clip-vit-base-patch32 on a machine with internet access, or \
     save any transformers CLIPModel with save_pretrained(safe_serialization=True) plus its \
-    CLIPProcessor's tokenizer)";
+    CLIPProcessor's tokenizer); without --clip the shipped weights/clip-aerial is used";
 
 impl ClipWeights {
     /// Reads config.json and model.safetensors from `dir`, checking every tensor.
     pub fn load(dir: &Path) -> Result<Self> {
         let cfg_path = dir.join("config.json");
-        let text = std::fs::read_to_string(&cfg_path)
+        let text = std::fs::read(&cfg_path)
             .map_err(|e| Error::format(&cfg_path, format!("cannot read the CLIP config ({e}); {CHECKPOINT_HELP}")))?;
-        let config: ClipConfig =
-            serde_json::from_str(&text).map_err(|e| Error::format(&cfg_path, format!("not a CLIPConfig: {e}")))?;
-        config.validate(&cfg_path.display().to_string())?;
         let st_path = dir.join("model.safetensors");
         let bytes = std::fs::read(&st_path)
             .map_err(|e| Error::format(&st_path, format!("cannot read the CLIP weights ({e}); {CHECKPOINT_HELP}")))?;
-        let file = st_path.display().to_string();
-        let raw = crate::model::tensors::read_tensors(&bytes, &file)?;
+        Self::from_bytes(&text, &bytes, dir)
+    }
+
+    /// The checkpoint of config.json bytes `config_json` and model.safetensors bytes
+    /// `safetensors`, as if read from `dir` (for errors).
+    pub fn from_bytes(config_json: &[u8], safetensors: &[u8], dir: &Path) -> Result<Self> {
+        let cfg_path = dir.join("config.json");
+        let config: ClipConfig = serde_json::from_slice(config_json)
+            .map_err(|e| Error::format(&cfg_path, format!("not a CLIPConfig: {e}")))?;
+        config.validate(&cfg_path.display().to_string())?;
+        let file = dir.join("model.safetensors").display().to_string();
+        let raw = crate::model::tensors::read_tensors(safetensors, &file)?;
         let mut tensors = BTreeMap::new();
         for (name, shape) in config.tensors() {
             let t = raw
@@ -178,6 +194,11 @@ impl ClipWeights {
             tensors.insert(name, t.clone());
         }
         Ok(ClipWeights { config, tensors, dir: dir.to_path_buf() })
+    }
+
+    /// The shipped CLIP (weights/clip-aerial, embedded in the binary).
+    pub fn shipped() -> Result<Self> {
+        Self::from_bytes(SHIPPED_CONFIG, SHIPPED_SAFETENSORS, Path::new(SHIPPED_DIR))
     }
 
     pub fn get(&self, name: &str) -> &Tensor {
@@ -213,19 +234,29 @@ impl ClipWeights {
 
     /// Writes config.json and model.safetensors (f32) into `dir`.
     pub fn save(&self, dir: &Path, config_json: &serde_json::Value) -> Result<()> {
+        self.save_as(dir, config_json, false)
+    }
+
+    /// Writes config.json and model.safetensors, in f16 where `f16`, into `dir`.
+    pub fn save_as(&self, dir: &Path, config_json: &serde_json::Value, f16: bool) -> Result<()> {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        let dtype = if f16 { safetensors::Dtype::F16 } else { safetensors::Dtype::F32 };
         let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = self
             .tensors
             .iter()
-            .map(|(n, t)| (n.clone(), t.shape.clone(), t.data.iter().flat_map(|v| v.to_le_bytes()).collect()))
+            .map(|(n, t)| {
+                let b = if f16 {
+                    t.data.iter().flat_map(|v| half::f16::from_f32(*v).to_le_bytes()).collect()
+                } else {
+                    t.data.iter().flat_map(|v| v.to_le_bytes()).collect()
+                };
+                (n.clone(), t.shape.clone(), b)
+            })
             .collect();
         let views: Vec<(String, safetensors::tensor::TensorView)> = bytes
             .iter()
             .map(|(n, s, b)| {
-                (
-                    n.clone(),
-                    safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b).expect("sizes agree"),
-                )
+                (n.clone(), safetensors::tensor::TensorView::new(dtype, s.clone(), b).expect("sizes agree"))
             })
             .collect();
         let st = safetensors::serialize(views, None).map_err(|e| Error::invalid("CLIP weights", e.to_string()))?;
