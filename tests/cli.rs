@@ -235,3 +235,33 @@ fn bench_train_reports_a_step_and_refuses_bad_sizes() {
     let o = run(&["bench", "train", "--config", "tiny", "--horizon", "12"]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
 }
+
+#[test]
+fn completions_and_man_pages_come_from_the_clap_definitions() {
+    for shell in ["bash", "zsh", "fish"] {
+        let o = run(&["completions", shell]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let s = String::from_utf8_lossy(&o.stdout);
+        assert!(s.contains("train-clip") && s.contains("total-budget"), "{shell} completion lacks commands or flags");
+    }
+    assert_eq!(run(&["completions", "tcsh"]).status.code(), Some(2));
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("man1");
+    let o = run(&["man", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let top = std::fs::read_to_string(out.join("diffippo-gpu.1")).unwrap();
+    assert!(top.starts_with(".ie") || top.contains(".TH"), "a roff page");
+    let plan = std::fs::read_to_string(out.join("diffippo-gpu-plan.1")).unwrap();
+    assert!(plan.contains("total\\-budget"), "plan's page documents its flags");
+    assert!(std::fs::read_dir(&out).unwrap().all(|e| !e.unwrap().file_name().to_string_lossy().starts_with('.')));
+}
+
+#[test]
+fn logs_carry_no_colour_codes_in_a_pipe() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = run(&["world", "--size-m", "100", "--belief-size", "0", "--out", dir.path().join("w").to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(e.contains("world written"), "{e}");
+    assert!(!e.contains('\u{1b}'), "ANSI escapes in a pipe: {e:?}");
+}

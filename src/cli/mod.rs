@@ -75,6 +75,43 @@ pub enum Command {
     /// Throughput benchmarks.
     #[command(subcommand)]
     Bench(crate::bench::BenchCommand),
+    /// Print a shell completion script (e.g. `diffippo-gpu completions bash >
+    /// ~/.local/share/bash-completion/completions/diffippo-gpu`).
+    Completions {
+        /// bash, zsh, fish, powershell or elvish.
+        #[arg(value_enum)]
+        shell: clap_complete::Shell,
+    },
+    /// Write the manual pages (diffippo-gpu.1 and one per command) into a directory (e.g.
+    /// `diffippo-gpu man --out ~/.local/share/man/man1`).
+    Man {
+        #[arg(long)]
+        out: std::path::PathBuf,
+    },
+}
+
+/// Writes the man pages of the whole command line into `out`, all or none.
+fn man_pages(out: &std::path::Path) -> Result<()> {
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    let tmp = out.join(format!(".man.tmp{}", std::process::id()));
+    std::fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    let made = clap_mangen::generate_to(Cli::command(), &tmp).map_err(|e| Error::io(&tmp, e));
+    let moved = made.and_then(|_| {
+        let entries = std::fs::read_dir(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        let mut names = Vec::new();
+        for e in entries {
+            let e = e.map_err(|e| Error::io(&tmp, e))?;
+            names.push(e.file_name());
+        }
+        for n in &names {
+            std::fs::rename(tmp.join(n), out.join(n)).map_err(|e| Error::io(out.join(n), e))?;
+        }
+        Ok(names.len())
+    });
+    let _ = std::fs::remove_dir_all(&tmp);
+    let n = moved?;
+    println!("wrote {n} manual pages to {}", out.display());
+    Ok(())
 }
 
 pub(crate) fn print_json<T: serde::Serialize>(v: &T) -> Result<()> {
@@ -152,6 +189,17 @@ pub fn run(cli: &Cli) -> Result<()> {
         Command::TrainClip(a) => train_clip(&gpu, a),
         Command::EvalClip(a) => eval_clip(&gpu, a),
         Command::Bench(b) => crate::bench::run(&gpu, b),
+        Command::Completions { shell } => {
+            let mut script = Vec::new();
+            clap_complete::generate(*shell, &mut Cli::command(), "diffippo-gpu", &mut script);
+            use std::io::Write;
+            // a closed pipe (`| head`) is the reader's choice, not an error
+            match std::io::stdout().write_all(&script) {
+                Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(Error::io("stdout", e)),
+                _ => Ok(()),
+            }
+        }
+        Command::Man { out } => man_pages(out),
     };
     res.map_err(|e| name_the_flag(e, &cli.command.name()))
 }
