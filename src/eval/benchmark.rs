@@ -250,25 +250,13 @@ pub fn read_rows(dirs: &[std::path::PathBuf]) -> Result<Vec<Row>> {
 /// `report.md` and the plots into `out`.
 pub fn write_outputs(rows: &[Row], spec_line: &str, out: &Path, csv_name: &str) -> Result<()> {
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
-    let mut csv = String::from("map,kind,planner,k,p_det,path_length,coverage,efficiency,avg_traj_p_det,avg_traj_length,redundancy,planning_s\n");
-    for r in rows {
-        csv.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{}\n",
-            r.map,
-            r.kind,
-            r.planner,
-            r.k,
-            r.p_det,
-            r.path_length,
-            r.coverage,
-            r.efficiency,
-            r.avg_traj_p_det,
-            r.avg_traj_length,
-            r.redundancy,
-            r.planning_s
-        ));
-    }
-    atomic_write(&out.join(csv_name), |w| w.write_all(csv.as_bytes()))?;
+    crate::io::atomic_write(&out.join(csv_name), |w| {
+        let mut wr = csv::Writer::from_writer(w);
+        for r in rows {
+            wr.serialize(r)?;
+        }
+        wr.flush()
+    })?;
     let md = report(rows, spec_line);
     atomic_write(&out.join("report.md"), |w| w.write_all(md.as_bytes()))?;
     let planners: Vec<String> = {
@@ -315,4 +303,36 @@ pub fn write_outputs(rows: &[Row], spec_line: &str, out: &Path, csv_name: &str) 
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod csv_tests {
+    use super::*;
+
+    #[test]
+    fn per_map_rows_with_commas_and_quotes_in_names_read_back_as_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let row = |map: &str, k| Row {
+            map: map.into(),
+            kind: "blobs".into(),
+            planner: "tigris".into(),
+            k,
+            p_det: 0.25,
+            path_length: 850.5,
+            coverage: 0.5,
+            efficiency: 0.25 / 850.5,
+            avg_traj_p_det: 0.2,
+            avg_traj_length: 425.25,
+            redundancy: 0.1,
+            planning_s: 1.5,
+        };
+        let rows = vec![row("maps/a,b \"quoted\".npy", 1), row("plain.npy", 3)];
+        write_outputs(&rows, "test", dir.path(), "per_map.csv").unwrap();
+        let back = read_rows(&[dir.path().to_path_buf()]).unwrap();
+        assert_eq!(back.len(), 2);
+        assert_eq!(back[0].map, rows[0].map);
+        assert_eq!((back[1].k, back[1].path_length, back[1].efficiency), (3, 850.5, 0.25 / 850.5));
+        let text = std::fs::read_to_string(dir.path().join("per_map.csv")).unwrap();
+        assert!(text.starts_with("map,kind,planner,k,p_det"), "{text}");
+    }
 }

@@ -4,7 +4,6 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use super::atomic_write;
 use crate::error::{Error, Result};
 
 pub const HEADER: &str = "traj,time,x,y,z,vx,vy,vz,roll,pitch,yaw,f1,f2,f3,f4";
@@ -22,28 +21,18 @@ pub struct Row {
 
 /// Writes `rows` (in the order given) atomically.
 pub fn write(path: &Path, rows: impl IntoIterator<Item = Row>) -> Result<()> {
-    let mut csv = format!("{HEADER}\n");
-    for r in rows {
-        csv.push_str(&format!(
-            "{},{:.3},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4}\n",
-            r.traj,
-            r.time,
-            r.p[0],
-            r.p[1],
-            r.p[2],
-            r.v[0],
-            r.v[1],
-            r.v[2],
-            r.euler[0],
-            r.euler[1],
-            r.euler[2],
-            r.cmd[0],
-            r.cmd[1],
-            r.cmd[2],
-            r.cmd[3]
-        ));
-    }
-    atomic_write(path, |w| w.write_all(csv.as_bytes()))
+    let header: Vec<&str> = HEADER.split(',').collect();
+    super::write_csv(
+        path,
+        &header,
+        rows.into_iter().map(|r| {
+            let mut f = vec![r.traj.to_string(), format!("{:.3}", r.time)];
+            f.extend(r.p.iter().chain(&r.v).map(|x| format!("{x:.4}")));
+            f.extend(r.euler.iter().map(|x| format!("{x:.5}")));
+            f.extend(r.cmd.iter().map(|x| format!("{x:.4}")));
+            f
+        }),
+    )
 }
 
 /// The flown positions back in grid px (`metres_per_px`, `origin` = the world position of cell

@@ -9,6 +9,24 @@ pub mod trajectory;
 
 pub use atomic::atomic_write;
 
+/// Writes a CSV atomically with the `csv` crate (fields quoted where they need it): the
+/// header, then one record per row.
+pub fn write_csv<R, I>(path: &std::path::Path, header: &[&str], rows: R) -> crate::error::Result<()>
+where
+    R: IntoIterator<Item = I>,
+    I: IntoIterator,
+    I::Item: AsRef<[u8]>,
+{
+    atomic_write(path, |w| {
+        let mut wr = csv::Writer::from_writer(w);
+        wr.write_record(header)?;
+        for r in rows {
+            wr.write_record(r)?;
+        }
+        wr.flush()
+    })
+}
+
 /// The files of `dir` whose names start with `prefix` and end with `suffix`, sorted by name
 /// (the manifests of a dataset's shards, the per-map CSVs of benchmark shards); an error
 /// naming `dir` when there are none, saying `what_makes_them`.

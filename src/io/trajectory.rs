@@ -3,9 +3,10 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use super::atomic_write;
 use crate::error::{Error, Result};
 use crate::trajectory::{Pose, Trajectory, TrajectorySet};
+
+const HEADER: [&str; 5] = ["traj", "t", "x", "y", "theta"];
 
 impl TrajectorySet {
     /// Reads `traj,t,x,y,theta` (extra columns are ignored; rows in any order). Every
@@ -81,19 +82,25 @@ impl TrajectorySet {
         Ok(TrajectorySet { trajectories })
     }
 
+    fn records(&self) -> impl Iterator<Item = [String; 5]> + '_ {
+        self.trajectories.iter().flat_map(|tr| {
+            tr.poses.iter().enumerate().map(move |(t, p)| {
+                [tr.id.to_string(), t.to_string(), p.x.to_string(), p.y.to_string(), p.theta.to_string()]
+            })
+        })
+    }
+
     pub fn to_csv(&self) -> String {
-        let mut s = String::from("traj,t,x,y,theta\n");
-        for tr in &self.trajectories {
-            for (t, p) in tr.poses.iter().enumerate() {
-                s.push_str(&format!("{},{},{},{},{}\n", tr.id, t, p.x, p.y, p.theta));
-            }
+        let mut wr = csv::Writer::from_writer(Vec::new());
+        let _ = wr.write_record(HEADER);
+        for r in self.records() {
+            let _ = wr.write_record(&r);
         }
-        s
+        String::from_utf8(wr.into_inner().unwrap_or_default()).unwrap_or_default()
     }
 
     /// Writes the CSV atomically (temporary file, then rename).
     pub fn write_csv(&self, path: &Path) -> Result<()> {
-        let text = self.to_csv();
-        atomic_write(path, |w| w.write_all(text.as_bytes()))
+        super::write_csv(path, &HEADER, self.records())
     }
 }
