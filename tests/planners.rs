@@ -245,7 +245,7 @@ fn plan_command_reports_lengths_and_refuses_bad_starts() {
     std::fs::remove_file(&out).unwrap();
     for (args, want) in [
         (vec!["--planner", "tigris", "--start", "100,5,0"], "outside"),
-        (vec!["--planner", "lawnmower", "--k", "2", "--start", "5,5,0"], "--start"),
+        (vec!["--planner", "lawnmower", "--k", "3", "--start", "5,5,0", "--start", "6,6,0"], "--start"),
         (vec!["--planner", "greedy", "--budget=-4"], "--budget"),
         (vec!["--planner", "tigris", "--reward-fraction", "0"], "--reward-fraction"),
         (vec!["--planner", "tigris", "--total-budget=-5"], "--total-budget"),
@@ -256,6 +256,48 @@ fn plan_command_reports_lengths_and_refuses_bad_starts() {
         assert!(String::from_utf8_lossy(&o.stderr).contains(want), "{args:?}: {}", String::from_utf8_lossy(&o.stderr));
         assert!(!out.exists(), "{args:?} left output behind");
     }
+}
+
+#[test]
+fn a_lawnmower_team_from_one_home_splits_the_map_into_strips() {
+    let (belief, _) = generate(Kind::Blobs, 96, 5);
+    let s = Sensor { r_max: 8.0, ..Sensor::default() };
+    let home = [Pose::new(2.0, 2.0, 0.0); 3];
+    let lm = Lawnmower { bbox: false, spacing: 4.0 };
+    let team = plan_team(&lm, &belief, &home, 2000.0, 4.0, s, 1).unwrap();
+    let poses: Vec<Vec<Pose>> = team.trajectories.iter().map(|t| t.poses.clone()).collect();
+    for (n, p) in poses.iter().enumerate() {
+        // past the transit from home, agent n stays in strip n (32 px wide)
+        let sweep = &p[p.len() / 4..];
+        let inside =
+            sweep.iter().filter(|q| q.x >= n as f64 * 32.0 - 1.0 && q.x <= (n + 1) as f64 * 32.0 + 1.0).count();
+        assert!(inside as f64 > 0.95 * sweep.len() as f64, "agent {n}: {inside} of {} poses in its strip", sweep.len());
+    }
+    let sums = twin::forward(&belief, &poses, &s).sums;
+    let v_total: f64 = sums.per_traj.iter().map(|p| p.1).sum();
+    let redundancy = (v_total - sums.union_v).max(0.0) / v_total;
+    assert!(redundancy < 0.2, "redundancy {redundancy} (the same lanes thrice give about 0.64)");
+}
+
+#[test]
+fn plan_gives_every_drone_of_the_team_the_one_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let (b, _) = generate(Kind::Gaussians, 64, 4);
+    let bp = dir.path().join("b.npy");
+    b.save(&bp).unwrap();
+    let out = dir.path().join("t.csv");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_diffippo-gpu"))
+        .args(["plan", "--belief", bp.to_str().unwrap(), "--out", out.to_str().unwrap(), "--planner", "lawnmower"])
+        .args(["--k", "3", "--start", "5,6,0.5", "--budget", "300"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let t = diffippo_gpu::trajectory::TrajectorySet::read_csv(&out).unwrap();
+    assert_eq!(t.len(), 3);
+    for tr in &t.trajectories {
+        assert_eq!((tr.poses[0].x, tr.poses[0].y), (5.0, 6.0));
+    }
+    assert!(t.trajectories[0].poses != t.trajectories[1].poses, "the drones do not fly one path");
 }
 
 /// `benchmark --shard I/N` over two dataset folders, then `benchmark-merge`, gives the rows

@@ -147,8 +147,8 @@ pub fn refine_objective(classical: &Classical, on_cpu: bool, engine: &LazyEngine
     }
 }
 
-/// The start poses of a team of `k`: `given` (one per agent), or seeded random starts in the
-/// upper-left quarter when none are given.
+/// The start poses of a team of `k`: `given` (one per agent, or one home pose that every
+/// agent starts from), or seeded random starts in the upper-left quarter when none are given.
 pub fn starts(belief: &BeliefMap, k: usize, given: &[Pose], seed: u64) -> Result<Vec<Pose>> {
     if k == 0 {
         return Err(Error::invalid("k", "must be at least 1"));
@@ -157,8 +157,13 @@ pub fn starts(belief: &BeliefMap, k: usize, given: &[Pose], seed: u64) -> Result
         Ok(crate::planner::random_starts(belief.height, belief.width, k, seed))
     } else if given.len() == k {
         Ok(given.to_vec())
+    } else if given.len() == 1 {
+        Ok(vec![given[0]; k])
     } else {
-        Err(Error::invalid("start", format!("{} start poses for a team of {k}", given.len())))
+        Err(Error::invalid(
+            "start",
+            format!("{} start poses for a team of {k} (give one for all, or one each)", given.len()),
+        ))
     }
 }
 

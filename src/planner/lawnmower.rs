@@ -46,9 +46,10 @@ fn sweep(x0: f64, x1: f64, y0: f64, y1: f64, spacing: f64, from_bottom: bool) ->
     wp
 }
 
-/// Single-agent lawnmower: from the start pose to the nearest corner of the region, then a
-/// boustrophedon over it with lanes one sensor footprint (2 r_max sin(fov / 2)) apart, cut at
-/// the budget.
+/// Lawnmower: from the start pose to the nearest corner of the region, then a boustrophedon
+/// over it with lanes one sensor footprint (2 r_max sin(fov / 2)) apart, cut at the budget.
+/// In a team of k the region is cut into k vertical strips of equal width and agent n sweeps
+/// strip n, so that a team splits the area instead of flying the same lanes.
 pub struct Lawnmower {
     /// Sweep only the bounding box of the cells holding belief (>= 5 % of the maximum).
     pub bbox: bool,
@@ -77,6 +78,11 @@ impl Planner for Lawnmower {
                 }
                 (x0, y0, x1, y1) = (a as f64, b as f64, c as f64, d as f64);
             }
+        }
+        if inp.team > 1 {
+            let strip = (x1 - x0) / inp.team as f64;
+            let a = inp.agent.min(inp.team - 1) as f64;
+            (x0, x1) = (x0 + a * strip, x0 + (a + 1.0) * strip);
         }
         // lanes half a footprint inside the region's edges (where it is wide enough)
         let inset = |lo: f64, hi: f64| {

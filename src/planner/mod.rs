@@ -35,6 +35,10 @@ pub struct PlanInput<'a> {
     /// Cap on the whole path's length, px (infinite: none); plan_team cuts to it.
     pub total_budget: f64,
     pub sensor: Sensor,
+    /// This agent's index in its team and the team's size (planners that split the area
+    /// between agents, as the lawnmower does, use them; the rest plan on `belief`).
+    pub agent: usize,
+    pub team: usize,
 }
 
 /// A single-agent planner. Deterministic for a given `rng` state.
@@ -158,6 +162,8 @@ pub fn plan_team_with(
             budget,
             total_budget: team.total_budget,
             sensor,
+            agent: n,
+            team: starts.len(),
         };
         let raw = planner.plan(&input, &mut rng);
         let mut poses = if team.total_budget.is_finite() {
