@@ -60,21 +60,25 @@ pub struct TrainClipBenchArgs {
     /// Text tower layers.
     #[arg(long, default_value_t = 3)]
     pub text_layers: usize,
+    /// Attention heads of both towers.
     #[arg(long, default_value_t = 4)]
     pub heads: usize,
     /// Image side, pixels.
     #[arg(long, default_value_t = 64)]
     pub res: usize,
+    /// Patch side, pixels.
     #[arg(long, default_value_t = 8)]
     pub patch: usize,
     /// Text context, tokens.
     #[arg(long, default_value_t = 16)]
     pub context: usize,
+    /// Tokenizer vocabulary size.
     #[arg(long, default_value_t = 1024)]
     pub vocab: usize,
     /// Timed steps (after one untimed); the median is reported.
     #[arg(long, default_value_t = 3)]
     pub steps: usize,
+    /// Print the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
 }
@@ -147,6 +151,7 @@ pub struct TrainBenchArgs {
     /// Samples per step.
     #[arg(long, default_value_t = 16)]
     pub batch: usize,
+    /// Poses per trajectory (a multiple of 8).
     #[arg(long, default_value_t = 144)]
     pub horizon: usize,
     /// Belief map size (square).
@@ -165,6 +170,7 @@ pub struct TrainBenchArgs {
     /// and FiLM ops, alternating step by step, and report the ratio.
     #[arg(long)]
     pub stock_ops: bool,
+    /// Print the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
 }
@@ -267,6 +273,7 @@ pub struct GemmBenchArgs {
     /// Timed runs per shape and side (the best is reported).
     #[arg(long, default_value_t = 9)]
     pub repeats: usize,
+    /// Print the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
 }
@@ -368,17 +375,22 @@ fn gemm_bench(engine: &Engine, a: &GemmBenchArgs) -> Result<(String, String, Vec
 
 #[derive(Args, Debug, Clone)]
 pub struct WorldBenchArgs {
+    /// Side of the square world, metres.
     #[arg(long, default_value_t = 1000.0)]
     pub size_m: f64,
+    /// Ground sampling distance, metres per pixel.
     #[arg(long, default_value_t = 1.0)]
     pub gsd: f64,
+    /// Town styles to time, comma-separated (1 dense, 2 suburb, 3 industrial).
     #[arg(long, value_delimiter = ',', default_values_t = vec![1u8, 2, 3])]
     pub styles: Vec<u8>,
+    /// Seed: the same seed on the same adapter gives the same output.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Runs per measurement (the median is reported).
     #[arg(long, default_value_t = 5)]
     pub repeat: usize,
+    /// Print the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
 }
@@ -433,11 +445,13 @@ fn world_bench(a: &WorldBenchArgs) -> Result<Vec<WorldBenchRow>> {
 
 #[derive(Args, Debug, Clone)]
 pub struct SimBenchArgs {
+    /// Quadrotor counts to time, comma-separated.
     #[arg(long, value_delimiter = ',', default_values_t = vec![1, 64, 1024, 16384])]
     pub drones: Vec<usize>,
     /// Simulated seconds per run.
     #[arg(long, default_value_t = 10.0)]
     pub seconds: f64,
+    /// Integration step, s.
     #[arg(long, default_value_t = 0.002)]
     pub dt: f64,
     /// RK4 steps per dispatch (the log interval).
@@ -446,6 +460,7 @@ pub struct SimBenchArgs {
     /// CPU runs simulate this many seconds and are scaled (they are slow for many drones).
     #[arg(long, default_value_t = 1.0)]
     pub cpu_seconds: f64,
+    /// Print the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
 }
@@ -541,8 +556,10 @@ pub struct ClipBenchArgs {
     /// Side of the synthetic image of the whole-belief timing (0 = skip it).
     #[arg(long, default_value_t = 1000)]
     pub image: usize,
+    /// Timed repetitions (the median is reported).
     #[arg(long, default_value_t = 3)]
     pub repeats: usize,
+    /// Print the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
     /// Also time every kernel of one vision-tower run on its own (stderr).
@@ -686,15 +703,19 @@ pub struct UnetBenchArgs {
     /// Batch sizes (trajectories per plan).
     #[arg(long, value_delimiter = ',', default_values_t = vec![1, 5, 16])]
     pub k: Vec<usize>,
+    /// Poses per trajectory (a multiple of 8).
     #[arg(long, default_value_t = 144)]
     pub horizon: usize,
     /// Belief map size (square).
     #[arg(long, default_value_t = 256)]
     pub size: usize,
+    /// Timed repetitions (the median is reported).
     #[arg(long, default_value_t = 5)]
     pub repeats: usize,
+    /// Timed repetitions of the CPU reference.
     #[arg(long, default_value_t = 2)]
     pub cpu_repeats: usize,
+    /// Print the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
     /// Also time every kernel of one evaluation on its own (stderr).
@@ -765,15 +786,19 @@ pub struct PlanBenchArgs {
     /// Use the small test configuration instead of the authors' network (smoke runs).
     #[arg(long)]
     pub tiny: bool,
+    /// Trajectories per plan (team size).
     #[arg(long, value_delimiter = ',', default_values_t = vec![1, 3, 5, 16])]
     pub k: Vec<usize>,
+    /// Poses per trajectory (a multiple of 8).
     #[arg(long, value_delimiter = ',', default_values_t = vec![64, 144])]
     pub horizon: Vec<usize>,
+    /// Belief map side, cells (square).
     #[arg(long, default_value_t = 256)]
     pub size: usize,
     /// Coverage guidance scale and period of every plan.
     #[arg(long, default_value_t = 0.5)]
     pub guidance_scale: f64,
+    /// Apply the coverage guidance every N denoising steps.
     #[arg(long, default_value_t = 5)]
     pub guidance_every: usize,
     /// Steps of the CPU reference actually run per plan; its plan time is extrapolated to the
@@ -783,8 +808,10 @@ pub struct PlanBenchArgs {
     /// Skip the CPU reference.
     #[arg(long)]
     pub no_cpu: bool,
+    /// Seed: the same seed on the same adapter gives the same output.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Print the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
 }
@@ -1107,8 +1134,10 @@ pub struct VisBenchArgs {
     /// rounds, and each speedup is the median of the rounds' ratios.
     #[arg(long, default_value_t = 5)]
     pub cpu_repeats: usize,
+    /// Seed: the same seed on the same adapter gives the same output.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Print the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
     /// Also time each kernel on its own (one submit per dispatch), printed to stderr.

@@ -100,11 +100,13 @@ pub struct DiffusionArgs {
     /// only: its plans are meaningless); seeded by --weights-seed.
     #[arg(long, conflicts_with = "weights")]
     pub random_weights: bool,
+    /// Seed of the random weights (with --random-weights).
     #[arg(long, default_value_t = 0)]
     pub weights_seed: u64,
     /// Poses per trajectory (a multiple of 8).
     #[arg(long, default_value_t = 144)]
     pub horizon: usize,
+    /// Sampler: ddpm (the paper's 150 steps) or ddim (fewer steps, --steps).
     #[arg(long, value_enum, default_value_t = SamplerName::Ddpm)]
     pub sampler: SamplerName,
     /// DDIM steps (DDPM always walks every training step).
@@ -179,60 +181,64 @@ impl DiffusionArgs {
 #[derive(Args, Debug, Clone)]
 pub struct PlannerOpts {
     /// TIGRIS planning rounds.
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, help_heading = "TIGRIS", default_value_t = 4)]
     pub replans: usize,
     /// TIGRIS tree iterations per round.
-    #[arg(long, default_value_t = 400)]
+    #[arg(long, help_heading = "TIGRIS", default_value_t = 400)]
     pub iterations: usize,
     /// Switch off TIGRIS's Near-set expansion / pruning / closed nodes / smoothing.
-    #[arg(long)]
+    #[arg(long, help_heading = "TIGRIS")]
     pub no_near: bool,
-    #[arg(long)]
+    /// Switch off TIGRIS's pruning.
+    #[arg(long, help_heading = "TIGRIS")]
     pub no_prune: bool,
-    #[arg(long)]
+    /// Switch off TIGRIS's closed nodes.
+    #[arg(long, help_heading = "TIGRIS")]
     pub no_closed: bool,
-    #[arg(long)]
+    /// Switch off TIGRIS's path smoothing.
+    #[arg(long, help_heading = "TIGRIS")]
     pub no_smooth: bool,
     /// TIGRIS Near set: radius (px) and how many of the nearest open nodes are extended.
-    #[arg(long, default_value_t = 12.0)]
+    #[arg(long, help_heading = "TIGRIS", default_value_t = 12.0)]
     pub near_radius: f64,
-    #[arg(long, default_value_t = 3)]
+    /// TIGRIS Near set: how many of the nearest open nodes are extended.
+    #[arg(long, help_heading = "TIGRIS", default_value_t = 3)]
     pub near_max: usize,
     /// TIGRIS pruning radius, px.
-    #[arg(long, default_value_t = 4.0)]
+    #[arg(long, help_heading = "TIGRIS", default_value_t = 4.0)]
     pub prune_radius: f64,
     /// TIGRIS: take the shortest branch reaching this fraction of the best branch's reward.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, help_heading = "TIGRIS", default_value_t = 1.0)]
     pub reward_fraction: f64,
     /// TIGRIS: prior probability of presence = belief x this scale (clamped below 1).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, help_heading = "TIGRIS", default_value_t = 1.0)]
     pub prior_scale: f64,
     /// Cap on each agent's whole path, px (every planner: TIGRIS plans rounds until it is spent,
     /// at most --replans; the diffusion planner cuts each sampled path at it). Default: none.
-    #[arg(long)]
+    #[arg(long, help_heading = "Budget")]
     pub total_budget: Option<f64>,
     /// TIGRIS reward: entropy (entropy reduction, TIGRIS's) or detection (expected first
     /// detections).
-    #[arg(long, value_parser = parse::<TigrisReward>, default_value = "entropy")]
+    #[arg(long, help_heading = "TIGRIS", value_parser = parse::<TigrisReward>, default_value = "entropy")]
     pub reward: TigrisReward,
     /// Lawnmower over the bounding box of the belief mass instead of the whole map.
-    #[arg(long)]
+    #[arg(long, help_heading = "Lawnmower")]
     pub bbox: bool,
     /// Pose spacing of every output trajectory, px.
-    #[arg(long, default_value_t = 6.0)]
+    #[arg(long, help_heading = "Output", default_value_t = 6.0)]
     pub spacing: f64,
     /// Coverage-gradient refinement of every classical plan: Adam iterations (0 = off; the
     /// diffusion planner has its own guidance and ignores it).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, help_heading = "Refinement", default_value_t = 0)]
     pub refine: usize,
     /// Adam step of the refinement, px (1 measured better than 0.5 and as good as 1.5).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, help_heading = "Refinement", default_value_t = 1.0)]
     pub refine_step: f64,
     /// Refinement: headings are optimised too instead of following the path.
-    #[arg(long)]
+    #[arg(long, help_heading = "Refinement")]
     pub refine_heading: bool,
     /// Refinement on the CPU (the f64 twin) instead of the GPU's visibility kernels.
-    #[arg(long)]
+    #[arg(long, help_heading = "Refinement")]
     pub refine_cpu: bool,
 }
 

@@ -61,11 +61,13 @@ pub fn eval(gpu: &LazyEngine, a: &EvalArgs) -> Result<()> {
 
 #[derive(Args, Debug)]
 pub struct RenderArgs {
+    /// Belief map (.npy, H x W, NaN = removed cells).
     #[arg(long)]
     pub belief: PathBuf,
     /// RGB image to blend the belief over (resized to the belief's size).
     #[arg(long)]
     pub image: Option<PathBuf>,
+    /// Trajectories (CSV traj,t,x,y,theta in the grid frame).
     #[arg(long)]
     pub trajectories: PathBuf,
     /// Output PNG.
@@ -78,12 +80,15 @@ pub struct RenderArgs {
     /// --metres-per-px and --origin the flight used.
     #[arg(long)]
     pub flown: Option<PathBuf>,
-    #[arg(long)]
+    /// Metres per pixel of the grid the flight used.
+    #[arg(long, visible_alias = "gsd")]
     pub metres_per_px: Option<f64>,
+    /// World position (east, north) of grid cell (0, 0), metres.
     #[arg(long, value_parser = parse_xy, default_value = "0,0")]
     pub origin: [f64; 2],
     #[command(flatten)]
     pub sensor: SensorArgs,
+    /// Run on the f64 CPU twin instead of the GPU.
     #[arg(long)]
     pub cpu: bool,
 }
@@ -119,18 +124,21 @@ pub struct DemoArgs {
     /// Output directory.
     #[arg(long, default_value = "out/demo")]
     pub out: PathBuf,
+    /// Seed: the same seed on the same adapter gives the same output.
     #[arg(long, default_value_t = 7)]
     pub seed: u64,
-    /// Map size (square).
-    #[arg(long, default_value_t = 256)]
+    /// Belief map side, cells (square).
+    #[arg(long = "belief-size", visible_alias = "size", default_value_t = 256)]
     pub size: usize,
-    /// Team size.
-    #[arg(long, default_value_t = 3)]
+    /// Drones in the team.
+    #[arg(long = "drones", visible_alias = "k", default_value_t = 3)]
     pub k: usize,
     #[command(flatten)]
     pub sensor: SensorArgs,
+    /// Print the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Run on the f64 CPU twin instead of the GPU.
     #[arg(long)]
     pub cpu: bool,
 }
@@ -156,10 +164,13 @@ pub struct DatasetArgs {
     /// Number of maps in the whole run (all shards together).
     #[arg(long)]
     pub count: usize,
-    #[arg(long, default_value_t = 256)]
+    /// Side of each map, cells.
+    #[arg(long = "belief-size", visible_alias = "size", default_value_t = 256)]
     pub size: usize,
-    #[arg(long)]
+    /// Seed of the whole run (map i draws from it and i).
+    #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Output path.
     #[arg(long)]
     pub out: PathBuf,
     /// Make only the maps with index = I mod N; manifests of all shards concatenate.
@@ -208,13 +219,14 @@ pub struct ClipDatasetArgs {
     /// Towns in the whole run (all shards together); the styles take turns.
     #[arg(long)]
     pub towns: usize,
+    /// Seed: the same seed on the same adapter gives the same output.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Side of each town, metres.
     #[arg(long, default_value_t = 1000.0, allow_negative_numbers = true)]
     pub size_m: f64,
-    /// Ground sampling distance, metres per pixel.
-    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
+    /// Ground sampling distance, metres per pixel of the image.
+    #[arg(long = "metres-per-px", visible_alias = "gsd", default_value_t = 1.0, allow_negative_numbers = true)]
     pub gsd: f64,
     /// Window side in pixels of the town image (as `belief --window`).
     #[arg(long, default_value_t = 224)]
@@ -228,11 +240,13 @@ pub struct ClipDatasetArgs {
     /// Captions written per window.
     #[arg(long, default_value_t = 4)]
     pub captions: usize,
+    /// Output path.
     #[arg(long)]
     pub out: PathBuf,
     /// Make only the towns with index = I mod N (one directory serves all shards).
     #[arg(long)]
     pub shard: Option<crate::dataset::Shard>,
+    /// Print the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
 }
@@ -265,13 +279,14 @@ pub fn clip_dataset(a: &ClipDatasetArgs) -> Result<()> {
 
 #[derive(Args, Debug, Clone)]
 pub struct WorldArgs {
+    /// Seed: the same seed on the same adapter gives the same output.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Side of the square world, metres.
     #[arg(long, default_value_t = 1000.0, allow_negative_numbers = true)]
     pub size_m: f64,
-    /// Ground sampling distance, metres per pixel.
-    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
+    /// Ground sampling distance, metres per pixel of the image.
+    #[arg(long = "metres-per-px", visible_alias = "gsd", default_value_t = 1.0, allow_negative_numbers = true)]
     pub gsd: f64,
     /// Town style: 1 dense centre, 2 suburb, 3 industrial.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=3))]
@@ -315,6 +330,7 @@ pub struct PlanArgs {
     /// tigris, lawnmower, greedy or diffusion.
     #[arg(long, value_parser = planner_name)]
     pub planner: PlannerName,
+    /// Belief map (.npy, H x W, NaN = removed cells).
     #[arg(long)]
     pub belief: PathBuf,
     /// Start pose `x,y,theta` (grid frame, radians); give one per agent. Without: seeded
@@ -322,22 +338,25 @@ pub struct PlanArgs {
     #[arg(long, value_parser = parse_pose)]
     pub start: Vec<Pose>,
     /// Path-length budget of one planning round, px (TIGRIS plans --replans rounds).
-    #[arg(long, default_value_t = 500.0)]
+    #[arg(long, help_heading = "Budget", default_value_t = 500.0)]
     pub budget: f64,
     #[command(flatten)]
     pub opts: PlannerOpts,
-    #[command(flatten)]
+    #[command(flatten, next_help_heading = "Diffusion")]
     pub diffusion: DiffusionArgs,
-    /// Team size.
-    #[arg(long, default_value_t = 1)]
+    /// Drones in the team.
+    #[arg(long = "drones", visible_alias = "k", default_value_t = 1)]
     pub k: usize,
+    /// Seed of the random starts, the sampler and the planners' draws.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    #[command(flatten)]
+    #[command(flatten, next_help_heading = "Sensor")]
     pub sensor: SensorArgs,
-    #[arg(long)]
+    /// Where the trajectories go (CSV traj,t,x,y,theta).
+    #[arg(long, help_heading = "Output")]
     pub out: PathBuf,
-    #[arg(long)]
+    /// Print the report as JSON on stdout.
+    #[arg(long, help_heading = "Output")]
     pub json: bool,
 }
 
@@ -372,7 +391,7 @@ pub struct SimulateArgs {
     #[arg(long)]
     pub trajectories: PathBuf,
     /// Metres per pixel of the grid.
-    #[arg(long)]
+    #[arg(long, visible_alias = "gsd")]
     pub metres_per_px: f64,
     /// World position (east, north) of grid cell (0, 0), metres.
     #[arg(long, value_parser = parse_xy, default_value = "0,0")]
@@ -383,6 +402,7 @@ pub struct SimulateArgs {
     /// Cruise speed and acceleration of the reference, m/s and m/s^2.
     #[arg(long, default_value_t = 5.0)]
     pub speed: f64,
+    /// Acceleration limit of the setpoint generator, m/s^2.
     #[arg(long, default_value_t = 2.0)]
     pub accel: f64,
     /// Integration step, s.
@@ -397,8 +417,10 @@ pub struct SimulateArgs {
     /// Time limit, s (default: the longest reference plus 5 s).
     #[arg(long)]
     pub max_time: Option<f64>,
+    /// Output path.
     #[arg(long)]
     pub out: PathBuf,
+    /// Print the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
 }
@@ -448,8 +470,10 @@ pub struct BeliefArgs {
     /// Overlay blending (overlay.png).
     #[arg(long, default_value_t = 0.5)]
     pub rho: f64,
+    /// Output path.
     #[arg(long)]
     pub out: PathBuf,
+    /// Print the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
 }
@@ -460,6 +484,7 @@ pub struct BeliefMapArgs {
     /// Window side and stride in image pixels.
     #[arg(long, default_value_t = 224)]
     pub window: usize,
+    /// Window stride in image pixels.
     #[arg(long, default_value_t = 112)]
     pub stride: usize,
     /// Gaussian smoothing in cells (0 = none).
@@ -469,7 +494,7 @@ pub struct BeliefMapArgs {
     #[arg(long, default_value = "none")]
     pub threshold: crate::belief::openvocab::Threshold,
     /// Side of the belief map in cells.
-    #[arg(long, default_value_t = 256)]
+    #[arg(long = "belief-size", visible_alias = "size", default_value_t = 256)]
     pub size: usize,
     /// Prompt template with {} for the query (repeat to average several).
     #[arg(long)]
@@ -528,6 +553,7 @@ pub struct ClipEmbedArgs {
     /// Text to embed (repeat).
     #[arg(long)]
     pub text: Vec<String>,
+    /// Print the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
 }
@@ -588,8 +614,8 @@ pub struct BenchmarkArgs {
     /// Planners, comma-separated: tigris, lawnmower, greedy, diffusion.
     #[arg(long, value_parser = planner_name, value_delimiter = ',', default_value = "tigris,greedy,lawnmower")]
     pub planners: Vec<PlannerName>,
-    /// Team sizes.
-    #[arg(long, value_delimiter = ',', default_values_t = vec![1])]
+    /// Team sizes (drones), comma-separated.
+    #[arg(long = "drones", visible_alias = "k", value_delimiter = ',', default_values_t = vec![1])]
     pub k: Vec<usize>,
     /// Use the first N maps only.
     #[arg(long)]
@@ -597,6 +623,7 @@ pub struct BenchmarkArgs {
     /// Path-length budget of one planning round, px.
     #[arg(long, default_value_t = 500.0)]
     pub budget: f64,
+    /// Seed: the same seed on the same adapter gives the same output.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     #[command(flatten)]
@@ -654,6 +681,7 @@ pub struct TrainArgs {
     /// Where the trained (EMA) weights go, f16 safetensors.
     #[arg(long)]
     pub out: PathBuf,
+    /// Network size: small (the shipped planner), paper (the authors'), tiny (smoke runs).
     #[arg(long, value_enum, default_value_t = NetConfig::Small)]
     pub config: NetConfig,
     /// Poses per trajectory (the experts' count; a multiple of 8).
@@ -667,13 +695,16 @@ pub struct TrainArgs {
     /// Total optimiser steps (a resumed run continues up to this).
     #[arg(long, default_value_t = 4000)]
     pub steps: u64,
+    /// Samples per optimiser step.
     #[arg(long, default_value_t = 16)]
     pub batch: usize,
+    /// Peak learning rate (AdamW).
     #[arg(long, default_value_t = 2e-4)]
     pub lr: f64,
     /// Steps of linear learning-rate warm-up.
     #[arg(long, default_value_t = 100)]
     pub warmup: u64,
+    /// Seed: the same seed on the same adapter gives the same output.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Weight of the coverage loss (lambda_cov).
@@ -709,11 +740,13 @@ pub struct TrainArgs {
     /// Validate every N steps (0: only at the end).
     #[arg(long, default_value_t = 500)]
     pub val_every: u64,
+    /// Held-out maps planned at each validation.
     #[arg(long, default_value_t = 8)]
     pub val_maps: usize,
     /// Do not rotate and flip samples.
     #[arg(long)]
     pub no_augment: bool,
+    /// Print the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
     #[command(flatten)]
@@ -817,16 +850,19 @@ pub struct TrainClipArgs {
     /// Image-caption pairs per step.
     #[arg(long, default_value_t = 256)]
     pub batch: usize,
+    /// Peak learning rate (AdamW).
     #[arg(long, default_value_t = 1e-3)]
     pub lr: f64,
     /// Steps of linear learning-rate warm-up.
     #[arg(long, default_value_t = 50)]
     pub warmup: u64,
+    /// AdamW decoupled weight decay.
     #[arg(long, default_value_t = 0.05)]
     pub weight_decay: f64,
     /// Decay of the EMA of the weights (what is written).
     #[arg(long, default_value_t = 0.99)]
     pub ema_decay: f64,
+    /// Seed: the same seed on the same adapter gives the same output.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Share of each batch drawn from the windows with a fire (0: uniform; about 13 % of
@@ -842,6 +878,7 @@ pub struct TrainClipArgs {
     /// Text tower layers.
     #[arg(long, default_value_t = 2)]
     pub text_layers: usize,
+    /// Attention heads of both towers.
     #[arg(long, default_value_t = 4)]
     pub heads: usize,
     /// Patch side, pixels of the model's input (the input side is the data's --res).
@@ -862,11 +899,13 @@ pub struct TrainClipArgs {
     /// Score the held-out windows every N steps (0: only at the end).
     #[arg(long, default_value_t = 100)]
     pub val_every: u64,
+    /// Held-out windows scored at each validation.
     #[arg(long, default_value_t = 1024)]
     pub val_windows: usize,
     /// Held-out towns whose belief maps the finished model is scored on (GPU; 0: none).
     #[arg(long, default_value_t = 5)]
     pub eval_towns: usize,
+    /// Print the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
 }
@@ -968,6 +1007,7 @@ pub struct EvalClipArgs {
     pub query: Vec<String>,
     #[command(flatten)]
     pub belief: BeliefMapArgs,
+    /// Print the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
 }

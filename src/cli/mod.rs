@@ -30,6 +30,7 @@ pub struct Cli {
 pub enum Command {
     /// List every GPU adapter with backend, type and the limits that matter.
     Info {
+        /// Print the report as JSON on stdout.
         #[arg(long)]
         json: bool,
     },
@@ -85,6 +86,7 @@ pub enum Command {
     /// Write the manual pages (diffippo-gpu.1 and one per command) into a directory (e.g.
     /// `diffippo-gpu man --out ~/.local/share/man/man1`).
     Man {
+        /// Output path.
         #[arg(long)]
         out: std::path::PathBuf,
     },
@@ -202,4 +204,33 @@ pub fn run(cli: &Cli) -> Result<()> {
         Command::Man { out } => man_pages(out),
     };
     res.map_err(|e| name_the_flag(e, &cli.command.name()))
+}
+
+#[cfg(test)]
+mod help_tests {
+    use super::Cli;
+    use clap::CommandFactory;
+
+    /// Every flag of every command, with the commands' path.
+    fn walk(cmd: &clap::Command, path: String, out: &mut Vec<(String, String, bool)>) {
+        for a in cmd.get_arguments() {
+            let id = a.get_id().as_str().to_string();
+            if id == "help" || id == "version" {
+                continue;
+            }
+            out.push((path.clone(), id, a.get_help().is_some() || a.get_long_help().is_some()));
+        }
+        for s in cmd.get_subcommands() {
+            walk(s, format!("{path} {}", s.get_name()), out);
+        }
+    }
+
+    #[test]
+    fn every_flag_of_every_command_has_help_text() {
+        let mut all = Vec::new();
+        walk(&Cli::command(), "diffippo-gpu".into(), &mut all);
+        let missing: Vec<String> = all.iter().filter(|a| !a.2).map(|a| format!("{}: --{}", a.0, a.1)).collect();
+        assert!(all.len() > 200, "{} flags", all.len());
+        assert!(missing.is_empty(), "{} flags without help:\n{}", missing.len(), missing.join("\n"));
+    }
 }
