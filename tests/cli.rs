@@ -265,3 +265,54 @@ fn logs_carry_no_colour_codes_in_a_pipe() {
     assert!(e.contains("world written"), "{e}");
     assert!(!e.contains('\u{1b}'), "ANSI escapes in a pipe: {e:?}");
 }
+
+#[test]
+fn dataset_render_and_benchmark_report_as_json_and_the_old_flag_names_still_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dir.path().join("ds");
+    // --size and --k are the old names of --belief-size and --drones
+    let o =
+        run(&["dataset", "--kind", "blobs", "--count", "2", "--size", "32", "--out", ds.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!((j["maps"].as_u64(), j["made"].as_u64()), (Some(2), Some(2)), "{j}");
+    let out = dir.path().join("bench");
+    let o = run(&[
+        "benchmark",
+        "--dataset",
+        ds.to_str().unwrap(),
+        "--planners",
+        "lawnmower",
+        "--k",
+        "1,2",
+        "--budget",
+        "60",
+        "--cpu",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let rows = j["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 4, "2 maps x 2 team sizes: {j}");
+    assert!(rows.iter().all(|r| r["p_det"].as_f64().is_some_and(|p| (0.0..=1.0).contains(&p))));
+    demo(dir.path());
+    let png = dir.path().join("r.png");
+    let o = run(&[
+        "render",
+        "--belief",
+        dir.path().join("belief.npy").to_str().unwrap(),
+        "--trajectories",
+        dir.path().join("trajectories.csv").to_str().unwrap(),
+        "--out",
+        png.to_str().unwrap(),
+        "--cpu",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(j["trajectories"].as_u64(), Some(2));
+    assert!(j["union_p_det"].as_f64().is_some_and(|p| p > 0.0 && p <= 1.0), "{j}");
+    assert!(png.exists());
+}

@@ -4,7 +4,18 @@ use crate::dataset::{write_with, DatasetSpec, Expert};
 use crate::error::{Error, Result};
 
 /// Makes the maps of `spec` still missing (with `expert` trajectories when given).
-pub fn dataset(spec: &DatasetSpec, expert: Option<&Expert>) -> Result<()> {
+/// What a dataset run wrote (`dataset --json`).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct DatasetReport {
+    pub out: String,
+    pub manifest: String,
+    pub maps: usize,
+    /// Maps made by this run (the rest were there and kept).
+    pub made: usize,
+    pub seconds: f64,
+}
+
+pub fn dataset(spec: &DatasetSpec, expert: Option<&Expert>) -> Result<DatasetReport> {
     spec.validate()?;
     if expert.is_some_and(|e| e.poses < 2) {
         return Err(Error::invalid("expert_poses", "need at least 2"));
@@ -27,5 +38,11 @@ pub fn dataset(spec: &DatasetSpec, expert: Option<&Expert>) -> Result<()> {
         manifest = %spec.manifest_path().display(),
         "dataset written"
     );
-    Ok(())
+    Ok(DatasetReport {
+        out: spec.out.display().to_string(),
+        manifest: spec.manifest_path().display().to_string(),
+        maps: entries.len(),
+        made: todo,
+        seconds: secs,
+    })
 }

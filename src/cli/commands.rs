@@ -91,6 +91,9 @@ pub struct RenderArgs {
     /// Run on the f64 CPU twin instead of the GPU.
     #[arg(long)]
     pub cpu: bool,
+    /// Print what was drawn as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
 }
 
 pub fn render(gpu: &LazyEngine, a: &RenderArgs) -> Result<()> {
@@ -105,7 +108,7 @@ pub fn render(gpu: &LazyEngine, a: &RenderArgs) -> Result<()> {
         }
     };
     let engine = engine_unless(gpu, a.cpu)?;
-    app::score::render(
+    let sums = app::score::render(
         engine.as_deref(),
         &belief,
         a.image.as_deref(),
@@ -116,6 +119,16 @@ pub fn render(gpu: &LazyEngine, a: &RenderArgs) -> Result<()> {
         &a.out,
     )?;
     tracing::info!(out = %a.out.display(), "rendered");
+    if a.json {
+        return print_json(&serde_json::json!({
+            "out": a.out.display().to_string(),
+            "belief": [belief.height, belief.width],
+            "trajectories": trajs.len(),
+            "flown": flown.as_ref().map(|f| f.len()),
+            "union_p_det": if sums.belief > 0.0 { sums.union_bv / sums.belief } else { 0.0 },
+            "objective_j": sums.objective(),
+        }));
+    }
     Ok(())
 }
 
@@ -190,6 +203,9 @@ pub struct DatasetArgs {
     pub opts: PlannerOpts,
     #[command(flatten)]
     pub sensor: SensorArgs,
+    /// Print a summary as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
 }
 
 pub fn dataset(a: &DatasetArgs) -> Result<()> {
@@ -211,7 +227,11 @@ pub fn dataset(a: &DatasetArgs) -> Result<()> {
         }),
         None => None,
     };
-    app::dataset::dataset(&spec, expert.as_ref())
+    let r = app::dataset::dataset(&spec, expert.as_ref())?;
+    if a.json {
+        print_json(&r)?;
+    }
+    Ok(())
 }
 
 #[derive(Args, Debug)]
@@ -638,6 +658,9 @@ pub struct BenchmarkArgs {
     /// Report folder: per_map.csv, report.md, PNG plots.
     #[arg(long)]
     pub out: PathBuf,
+    /// Print the per-map rows as JSON on stdout instead of the report.
+    #[arg(long)]
+    pub json: bool,
 }
 
 pub fn benchmark(gpu: &LazyEngine, a: &BenchmarkArgs) -> Result<()> {
@@ -669,7 +692,12 @@ pub fn benchmark(gpu: &LazyEngine, a: &BenchmarkArgs) -> Result<()> {
         spacing: a.opts.spacing,
     };
     let engine = engine_unless(gpu, a.cpu)?;
-    print!("{}", app::benchmark::benchmark(engine.as_deref(), &spec, &about, &a.out)?);
+    let report = app::benchmark::benchmark(engine.as_deref(), &spec, &about, &a.out)?;
+    if a.json {
+        let rows = crate::eval::benchmark::read_rows(std::slice::from_ref(&a.out))?;
+        return print_json(&serde_json::json!({ "out": a.out.display().to_string(), "rows": rows }));
+    }
+    print!("{report}");
     Ok(())
 }
 
