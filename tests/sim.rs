@@ -316,6 +316,15 @@ fn simulate_flies_a_planned_csv() {
         let planned = d["path_length_planned_m"].as_f64().unwrap();
         assert!(flown > 0.8 * planned && flown < 1.5 * planned, "{d}");
     }
+    // without --json: the per-drone summary the README promises
+    let o = std::process::Command::new(bin)
+        .args(["simulate", "--trajectories", plan.to_str().unwrap(), "--metres-per-px", "1.0", "--altitude", "10"])
+        .args(["--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let plain = String::from_utf8_lossy(&o.stdout);
+    assert!(plain.contains("| drone | flight time") && plain.lines().filter(|l| l.ends_with("| yes |")).count() == 2, "{plain}");
     let text = std::fs::read_to_string(&out).unwrap();
     assert!(text.starts_with("traj,time,x,y,z,vx,vy,vz,roll,pitch,yaw,f1,f2,f3,f4\n"));
     let last0 = text.lines().rfind(|l| l.starts_with("0,")).unwrap();

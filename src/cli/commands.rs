@@ -467,6 +467,19 @@ pub fn simulate(gpu: &LazyEngine, a: &SimulateArgs) -> Result<()> {
         return print_json(&r);
     }
     println!("{} drones flown for {:.1} s in {:.2} s -> {}", r.drones, r.simulated_s, r.wall_s, a.out.display());
+    println!("| drone | flight time | flown | planned | largest tracking error | completed |");
+    println!("|---:|---:|---:|---:|---:|---|");
+    for d in &r.per_drone {
+        println!(
+            "| {} | {:.1} s | {:.1} m | {:.1} m | {:.2} m | {} |",
+            d.traj,
+            d.flight_time_s,
+            d.path_length_flown_m,
+            d.path_length_planned_m,
+            d.max_tracking_error_m,
+            if d.completed { "yes" } else { "no" }
+        );
+    }
     Ok(())
 }
 
