@@ -27,6 +27,7 @@ pub mod sensor;
 pub mod sim;
 pub mod train;
 pub mod trajectory;
+pub mod units;
 pub mod world;
 
 pub use error::{Error, Result};

@@ -316,3 +316,49 @@ fn dataset_render_and_benchmark_report_as_json_and_the_old_flag_names_still_work
     assert!(j["union_p_det"].as_f64().is_some_and(|p| p > 0.0 && p <= 1.0), "{j}");
     assert!(png.exists());
 }
+
+#[test]
+fn plan_takes_the_sensor_budgets_and_home_in_metres_where_the_grid_has_a_scale() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = dir.path().join("w");
+    let o = run(&["world", "--seed", "3", "--size-m", "200", "--belief-size", "100", "--out", w.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let belief = w.join("belief_buildings.npy");
+    let out = dir.path().join("t.csv");
+    let args = |extra: &[&str]| -> Vec<String> {
+        let mut v: Vec<String> =
+            ["plan", "--planner", "lawnmower", "--belief", belief.to_str().unwrap(), "--drones", "2"]
+                .iter()
+                .map(|s| s.to_string())
+                .collect();
+        v.extend(["--out".to_string(), out.to_str().unwrap().to_string(), "--json".to_string()]);
+        v.extend(extra.iter().map(|s| s.to_string()));
+        v
+    };
+    let go = |extra: &[&str]| bin().args(args(extra)).output().unwrap();
+    // 2 m cells: 50 m of range is 25 px; home (21, 179) m is cell (10, 10)
+    let o = go(&["--world", w.to_str().unwrap(), "--range-m", "50", "--total-budget-m", "300", "--home", "21,179"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(j["scale"]["metres_per_px"], 2.0);
+    assert_eq!(j["sensor_r_max_px"], 25.0);
+    let lm: Vec<f64> = j["lengths_m"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    assert!(lm.iter().all(|&l| l > 200.0 && l <= 300.0 + 1e-6), "{lm:?}");
+    let t = diffippo_gpu::trajectory::TrajectorySet::read_csv(&out).unwrap();
+    for tr in &t.trajectories {
+        assert!((tr.poses[0].x - 10.0).abs() < 1e-9 && (tr.poses[0].y - 10.0).abs() < 1e-9);
+    }
+    // --flight-time at --speed is the same cap
+    let o = go(&["--metres-per-px", "2", "--flight-time", "60", "--speed", "5"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(j["lengths_m"].as_array().unwrap().iter().all(|l| l.as_f64().unwrap() <= 300.0 + 1e-6), "{j}");
+    std::fs::remove_file(&out).unwrap();
+    // metres without a scale: refused, naming the flag, nothing written
+    for (flag, v) in [("--range-m", "50"), ("--budget-m", "100"), ("--home", "1,2")] {
+        let o = go(&[flag, v]);
+        assert_eq!(o.status.code(), Some(2), "{flag}");
+        assert!(stderr(&o).contains(flag) && stderr(&o).contains("scale"), "{flag}: {}", stderr(&o));
+        assert!(!out.exists());
+    }
+}

@@ -324,7 +324,10 @@ fn simulate_flies_a_planned_csv() {
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let plain = String::from_utf8_lossy(&o.stdout);
-    assert!(plain.contains("| drone | flight time") && plain.lines().filter(|l| l.ends_with("| yes |")).count() == 2, "{plain}");
+    assert!(
+        plain.contains("| drone | flight time") && plain.lines().filter(|l| l.ends_with("| yes |")).count() == 2,
+        "{plain}"
+    );
     let text = std::fs::read_to_string(&out).unwrap();
     assert!(text.starts_with("traj,time,x,y,z,vx,vy,vz,roll,pitch,yaw,f1,f2,f3,f4\n"));
     let last0 = text.lines().rfind(|l| l.starts_with("0,")).unwrap();

@@ -175,6 +175,13 @@ pub struct PlanReport {
     pub budget_per_round: f64,
     pub total_length: f64,
     pub lengths: Vec<f64>,
+    /// With a grid scale: the lengths in metres, and the scale.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lengths_m: Option<Vec<f64>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scale: Option<crate::units::GridScale>,
+    /// The sensor range used, px.
+    pub sensor_r_max_px: f64,
     pub planning_seconds: f64,
     pub out: String,
 }
@@ -201,6 +208,9 @@ pub fn plan(
         budget_per_round: budget,
         total_length: lengths.iter().sum(),
         lengths,
+        lengths_m: None,
+        scale: None,
+        sensor_r_max_px: 0.0,
         planning_seconds,
         out: out.display().to_string(),
     })

@@ -28,13 +28,61 @@ pub struct SensorArgs {
     /// Angle sharpness k_theta.
     #[arg(long, default_value_t = 5.0)]
     pub k_theta: f64,
+    /// Sensor range in metres (instead of --r-max; needs the grid's scale: --world or
+    /// --metres-per-px).
+    #[arg(long, conflicts_with = "r_max")]
+    pub range_m: Option<f64>,
 }
 
 impl SensorArgs {
+    /// The sensor in px; `--range-m` is refused (this command has no grid scale).
     pub fn sensor(&self) -> Result<Sensor> {
-        let s = Sensor { r_max: self.r_max, fov_deg: self.fov_deg, k_r: self.k_r, k_theta: self.k_theta };
+        self.sensor_at(None)
+    }
+
+    /// The sensor in px of a grid of `scale` (`--range-m` converted with it).
+    pub fn sensor_at(&self, scale: Option<&crate::units::GridScale>) -> Result<Sensor> {
+        let r_max = match (self.range_m, scale) {
+            (None, _) => self.r_max,
+            (Some(m), Some(s)) if m.is_finite() && m > 0.0 => s.px(m),
+            (Some(m), Some(_)) => return Err(Error::invalid("range_m", format!("{m} is not a positive length"))),
+            (Some(_), None) => {
+                return Err(Error::invalid(
+                    "range_m",
+                    "metres need the grid's scale (--world DIR or --metres-per-px); without one give --r-max in px",
+                ))
+            }
+        };
+        let s = Sensor { r_max, fov_deg: self.fov_deg, k_r: self.k_r, k_theta: self.k_theta };
         s.validate()?;
         Ok(s)
+    }
+}
+
+/// The metric scale of the belief grid: from a world directory or given.
+#[derive(Args, Debug, Clone)]
+pub struct ScaleArgs {
+    /// World directory (world.json) the belief map was made from (by `world` or by `belief`
+    /// over its rgb.png): the grid's metres per cell and origin come from it.
+    #[arg(long, conflicts_with = "metres_per_px")]
+    pub world: Option<PathBuf>,
+    /// Metres per cell of the belief grid (with --origin): lengths and poses in metres.
+    #[arg(long, visible_alias = "gsd")]
+    pub metres_per_px: Option<f64>,
+    /// ENU metres (east, north) of the centre of cell (0, 0), with --metres-per-px.
+    #[arg(long, value_parser = parse_xy, default_value = "0,0")]
+    pub origin: [f64; 2],
+}
+
+impl ScaleArgs {
+    /// The scale of a `width` x `height` belief grid, if one is given.
+    pub fn scale(&self, width: usize, height: usize) -> Result<Option<crate::units::GridScale>> {
+        use crate::units::GridScale;
+        match (&self.world, self.metres_per_px) {
+            (Some(dir), _) => GridScale::of_world(dir, width, height).map(Some),
+            (None, Some(m)) => GridScale::new(m, self.origin).map(Some),
+            (None, None) => Ok(None),
+        }
     }
 }
 

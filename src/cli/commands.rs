@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use super::args::{parse_pose, parse_xy, planner_name, DiffusionArgs, PlannerOpts, SensorArgs};
+use super::args::{parse_pose, parse_xy, planner_name, DiffusionArgs, PlannerOpts, ScaleArgs, SensorArgs};
 use super::print_json;
 use crate::app;
 use crate::app::plan::PlannerName;
@@ -360,6 +360,26 @@ pub struct PlanArgs {
     /// Path-length budget of one planning round, px (TIGRIS plans --replans rounds).
     #[arg(long, help_heading = "Budget", default_value_t = 500.0)]
     pub budget: f64,
+    /// The same in metres (needs the grid's scale).
+    #[arg(long, help_heading = "Budget", conflicts_with = "budget")]
+    pub budget_m: Option<f64>,
+    /// Cap on each drone's whole path in metres (instead of --total-budget; needs the
+    /// grid's scale).
+    #[arg(long, help_heading = "Budget", conflicts_with_all = ["total_budget", "flight_time"])]
+    pub total_budget_m: Option<f64>,
+    /// Cap on each drone's whole path as flight time at --speed, seconds (needs the grid's
+    /// scale).
+    #[arg(long, help_heading = "Budget", conflicts_with = "total_budget")]
+    pub flight_time: Option<f64>,
+    /// Cruise speed for --flight-time, m/s.
+    #[arg(long, help_heading = "Budget", default_value_t = 5.0)]
+    pub speed: f64,
+    /// Home of every drone in ENU metres, east,north[,heading] (heading in radians
+    /// counter-clockwise from east; needs the grid's scale).
+    #[arg(long, value_parser = parse_home, conflicts_with = "start")]
+    pub home: Option<[f64; 3]>,
+    #[command(flatten, next_help_heading = "Scale")]
+    pub scale: ScaleArgs,
     #[command(flatten)]
     pub opts: PlannerOpts,
     #[command(flatten, next_help_heading = "Diffusion")]
@@ -380,16 +400,69 @@ pub struct PlanArgs {
     pub json: bool,
 }
 
+/// `east,north` or `east,north,heading`.
+fn parse_home(s: &str) -> std::result::Result<[f64; 3], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|t| t.trim().parse::<f64>().map_err(|_| format!("{t:?} is not a number")))
+        .collect::<std::result::Result<_, _>>()?;
+    match v[..] {
+        [e, n] if e.is_finite() && n.is_finite() => Ok([e, n, 0.0]),
+        [e, n, h] if v.iter().all(|c| c.is_finite()) => Ok([e, n, h]),
+        _ => Err(format!("{s:?} is not east,north[,heading]")),
+    }
+}
+
+/// A length flag in metres converted to px with `scale`, which it needs.
+fn metres_to_px(flag: &str, v: Option<f64>, scale: Option<&crate::units::GridScale>) -> Result<Option<f64>> {
+    match (v, scale) {
+        (None, _) => Ok(None),
+        (Some(m), Some(s)) if m.is_finite() && m > 0.0 => Ok(Some(s.px(m))),
+        (Some(m), Some(_)) => Err(Error::invalid(flag, format!("{m} is not a positive length"))),
+        (Some(_), None) => Err(Error::invalid(flag, "metres need the grid's scale (--world DIR or --metres-per-px)")),
+    }
+}
+
 pub fn plan(gpu: &LazyEngine, a: &PlanArgs) -> Result<()> {
-    let sensor = a.sensor.sensor()?;
     let belief = BeliefMap::load(&a.belief)?;
-    let classical = a.opts.classical()?;
-    let starts = app::plan::starts(&belief, a.k, &a.start, a.seed)?;
+    let scale = a.scale.scale(belief.width, belief.height)?;
+    let sensor = a.sensor.sensor_at(scale.as_ref())?;
+    let mut classical = a.opts.classical()?;
+    let budget = metres_to_px("budget_m", a.budget_m, scale.as_ref())?.unwrap_or(a.budget);
+    let flight = match a.flight_time {
+        Some(t) if !(t.is_finite() && t > 0.0) => {
+            return Err(Error::invalid("flight_time", format!("{t} is not a positive time")))
+        }
+        Some(_) if !(a.speed.is_finite() && a.speed > 0.0) => {
+            return Err(Error::invalid("speed", format!("{} is not a positive speed", a.speed)))
+        }
+        Some(t) => Some(t * a.speed),
+        None => None,
+    };
+    if let Some(px) = metres_to_px("total_budget_m", a.total_budget_m, scale.as_ref())? {
+        classical.total_budget = Some(px);
+    }
+    if let Some(px) = metres_to_px("flight_time", flight, scale.as_ref())? {
+        classical.total_budget = Some(px);
+    }
+    let given: Vec<Pose> = match (a.home, &scale) {
+        (Some([e, n, h]), Some(s)) => vec![s.to_grid(e, n, h)],
+        (Some(_), None) => {
+            return Err(Error::invalid("home", "metres need the grid's scale (--world DIR or --metres-per-px)"))
+        }
+        (None, _) => a.start.clone(),
+    };
+    let starts = app::plan::starts(&belief, a.k, &given, a.seed)?;
     let diffusion = a.diffusion.for_planner(a.planner, sensor)?;
     let refine_gpu = app::plan::refine_objective(&classical, a.opts.refine_cpu, gpu)?;
     let planner =
-        app::plan::team_planner(a.planner, &classical, diffusion.as_ref(), a.budget, sensor, None, gpu, refine_gpu)?;
-    let r = app::plan::plan(planner.as_ref(), a.planner, &belief, &starts, a.seed, a.budget, &a.out)?;
+        app::plan::team_planner(a.planner, &classical, diffusion.as_ref(), budget, sensor, None, gpu, refine_gpu)?;
+    let mut r = app::plan::plan(planner.as_ref(), a.planner, &belief, &starts, a.seed, budget, &a.out)?;
+    if let Some(s) = scale {
+        r.lengths_m = Some(r.lengths.iter().map(|&l| s.metres(l)).collect());
+        r.scale = Some(s);
+    }
+    r.sensor_r_max_px = sensor.r_max;
     if a.json {
         return print_json(&r);
     }
@@ -402,6 +475,10 @@ pub fn plan(gpu: &LazyEngine, a: &PlanArgs) -> Result<()> {
         r.planning_seconds,
         a.out.display()
     );
+    if let Some(m) = &r.lengths_m {
+        let m: Vec<String> = m.iter().map(|l| format!("{l:.0} m")).collect();
+        println!("path lengths {}", m.join(", "));
+    }
     Ok(())
 }
 

@@ -4,7 +4,7 @@
 mod args;
 mod commands;
 
-pub use args::{DiffusionArgs, PlannerOpts, SensorArgs};
+pub use args::{DiffusionArgs, PlannerOpts, ScaleArgs, SensorArgs};
 pub use commands::*;
 
 use clap::{CommandFactory, Parser, Subcommand};
