@@ -83,3 +83,31 @@ fn trajectory_colours_are_distinct() {
         }
     }
 }
+
+#[test]
+fn benchmark_plot_matches_snapshot() {
+    use diffippo_gpu::eval::plot::{image, mean_ci, Plot, Series};
+    let per_k = |base: f64| -> Vec<(f64, (f64, (f64, f64)))> {
+        [1.0, 3.0, 5.0]
+            .iter()
+            .map(|&k| (k, mean_ci(&[base + 0.08 * k, base + 0.1 * k, base + 0.05 * k + 0.03])))
+            .collect()
+    };
+    let series = |name: &str, base: f64| {
+        let s = per_k(base);
+        Series {
+            name: name.into(),
+            points: s.iter().map(|(k, (m, _))| (*k, *m)).collect(),
+            intervals: Some(s.iter().map(|(_, (_, i))| *i).collect()),
+            line: true,
+        }
+    };
+    let plot = Plot {
+        title: "Team detection by team size (mean over maps, 95 % interval)".into(),
+        x_label: "drones".into(),
+        y_label: "union P_det".into(),
+        series: vec![series("tigris", 0.3), series("lawnmower", 0.1)],
+        integer_x: true,
+    };
+    snapshot("plot_detection_vs_drones.png", &image(&plot, 1.0).unwrap());
+}

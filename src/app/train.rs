@@ -156,8 +156,17 @@ pub fn plot(h: &History, path: &Path) -> Result<()> {
     series.push(("val det.".into(), h.validations.iter().map(|v| (v.step as f64, v.detection)).collect()));
     series
         .push(("val det. guided".into(), h.validations.iter().map(|v| (v.step as f64, v.guided_detection)).collect()));
-    let img = crate::eval::plot::scatter("training: losses and validation detection by step", &series, true);
-    crate::io::image::save_png(&image::DynamicImage::ImageRgb8(img), path)
+    let plot = crate::eval::plot::Plot {
+        title: "Planner training: losses and validation detection".into(),
+        x_label: "optimiser step".into(),
+        y_label: "value".into(),
+        series: series
+            .into_iter()
+            .map(|(name, points)| crate::eval::plot::Series { name, points, intervals: None, line: true })
+            .collect(),
+        integer_x: false,
+    };
+    crate::eval::plot::save(&plot, path, crate::eval::plot::Format::Png, 1.0).map(|_| ())
 }
 
 /// Mean of a window of losses.

@@ -100,8 +100,17 @@ pub fn plot(h: &ClipHistory, path: &Path) -> Result<()> {
         ("val concept AUC".into(), h.validations.iter().map(|v| (v.step as f64, v.mean_concept_auc)).collect()),
         ("val fire AUC".into(), h.validations.iter().map(|v| (v.step as f64, v.fire_auc)).collect()),
     ];
-    let img = crate::eval::plot::scatter("CLIP training: loss and held-out windows by step", &series, true);
-    crate::io::image::save_png(&image::DynamicImage::ImageRgb8(img), path)
+    let plot = crate::eval::plot::Plot {
+        title: "CLIP training: loss and held-out windows".into(),
+        x_label: "optimiser step".into(),
+        y_label: "value".into(),
+        series: series
+            .into_iter()
+            .map(|(name, points)| crate::eval::plot::Series { name, points, intervals: None, line: true })
+            .collect(),
+        integer_x: false,
+    };
+    crate::eval::plot::save(&plot, path, crate::eval::plot::Format::Png, 1.0).map(|_| ())
 }
 
 /// Writes the files of a model directory into a fresh sibling of `out` and renames it over

@@ -265,16 +265,28 @@ pub fn write_outputs(rows: &[Row], spec_line: &str, out: &Path, csv_name: &str) 
         v.dedup();
         v
     };
+    use super::plot::{mean_ci, save, Format, Plot, Series};
     // detection against path length, one colour per planner (K = 1)
-    let series: Vec<(String, Vec<(f64, f64)>)> = planners
+    let series: Vec<Series> = planners
         .iter()
-        .map(|p| {
-            (p.clone(), rows.iter().filter(|r| &r.planner == p && r.k == 1).map(|r| (r.path_length, r.p_det)).collect())
+        .map(|p| Series {
+            name: p.clone(),
+            points: rows.iter().filter(|r| &r.planner == p && r.k == 1).map(|r| (r.path_length, r.p_det)).collect(),
+            intervals: None,
+            line: false,
         })
         .collect();
-    if series.iter().any(|s| !s.1.is_empty()) {
-        let img = super::plot::scatter("detection vs path length", &series, false);
-        crate::io::image::save_png(&image::DynamicImage::ImageRgb8(img), &out.join("detection_vs_length.png"))?;
+    if series.iter().any(|s| !s.points.is_empty()) {
+        let plot = Plot {
+            title: "Detection against path length (one drone, one point per map)".into(),
+            x_label: "path length, px".into(),
+            y_label: "P_det".into(),
+            series,
+            integer_x: false,
+        };
+        for f in [Format::Png, Format::Svg] {
+            save(&plot, &out.join("detection_vs_length"), f, 1.0)?;
+        }
     }
     let ks: Vec<usize> = {
         let mut v: Vec<usize> = rows.iter().map(|r| r.k).collect();
@@ -283,23 +295,40 @@ pub fn write_outputs(rows: &[Row], spec_line: &str, out: &Path, csv_name: &str) 
         v
     };
     if ks.len() > 1 {
-        for (file, title, f) in [
-            ("detection_vs_k.png", "detection vs k", (|r: &Row| r.p_det) as fn(&Row) -> f64),
-            ("redundancy_vs_k.png", "redundancy vs k", |r: &Row| r.redundancy),
+        for (file, title, y, f) in [
+            (
+                "detection_vs_k",
+                "Team detection by team size (mean over maps, 95 % interval)",
+                "union P_det",
+                (|r: &Row| r.p_det) as fn(&Row) -> f64,
+            ),
+            ("redundancy_vs_k", "Redundancy by team size (mean over maps, 95 % interval)", "redundancy", |r: &Row| {
+                r.redundancy
+            }),
         ] {
-            let series: Vec<(String, Vec<(f64, f64)>)> = planners
+            let series: Vec<Series> = planners
                 .iter()
                 .map(|p| {
-                    (
-                        p.clone(),
-                        ks.iter()
-                            .map(|&k| (k as f64, mean(rows.iter().filter(|r| &r.planner == p && r.k == k).map(f))))
-                            .collect(),
-                    )
+                    let stats: Vec<(f64, (f64, (f64, f64)))> = ks
+                        .iter()
+                        .map(|&k| {
+                            let v: Vec<f64> = rows.iter().filter(|r| &r.planner == p && r.k == k).map(f).collect();
+                            (k as f64, mean_ci(&v))
+                        })
+                        .collect();
+                    Series {
+                        name: p.clone(),
+                        points: stats.iter().map(|(k, (m, _))| (*k, *m)).collect(),
+                        intervals: Some(stats.iter().map(|(_, (_, i))| *i).collect()),
+                        line: true,
+                    }
                 })
                 .collect();
-            let img = super::plot::scatter(title, &series, true);
-            crate::io::image::save_png(&image::DynamicImage::ImageRgb8(img), &out.join(file))?;
+            let plot =
+                Plot { title: title.into(), x_label: "drones".into(), y_label: y.into(), series, integer_x: true };
+            for fmt in [Format::Png, Format::Svg] {
+                save(&plot, &out.join(file), fmt, 1.0)?;
+            }
         }
     }
     Ok(())
