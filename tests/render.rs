@@ -87,7 +87,8 @@ fn trajectory_colours_are_distinct() {
 #[test]
 fn benchmark_plot_matches_snapshot() {
     use diffippo_gpu::eval::plot::{image, mean_ci, Plot, Series};
-    let per_k = |base: f64| -> Vec<(f64, (f64, (f64, f64)))> {
+    type MeanCi = (f64, (f64, f64));
+    let per_k = |base: f64| -> Vec<(f64, MeanCi)> {
         [1.0, 3.0, 5.0]
             .iter()
             .map(|&k| (k, mean_ci(&[base + 0.08 * k, base + 0.1 * k, base + 0.05 * k + 0.03])))
