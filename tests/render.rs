@@ -57,6 +57,8 @@ fn render(with_image: bool) -> image::RgbImage {
         visibility: &vis,
         trajectories: &trajs,
         overlay: with_image.then_some((&rgb, 0.6)),
+        metres_per_px: Some(3.9),
+        scale: 1.0,
     })
     .unwrap()
 }

@@ -26,7 +26,17 @@ pub fn demo(engine: Option<&Engine>, size: usize, k: usize, seed: u64, sensor: S
     belief.save(&out.join("belief.npy"))?;
     belief.save(&out.join("belief.png"))?;
     trajs.write_csv(&out.join("trajectories.csv"))?;
-    let sums = super::score::render(engine, &belief, None, 0.5, &trajs, None, sensor, &out.join("render.png"))?;
+    let sums = super::score::render(
+        engine,
+        &belief,
+        None,
+        0.5,
+        &trajs,
+        None,
+        sensor,
+        super::score::Look::default(),
+        &out.join("render.png"),
+    )?;
     let m = Metrics::from_sums(&sums, &trajs, &sensor, belief.height, belief.width);
     let json = serde_json::to_string_pretty(&m).map_err(|e| Error::invalid("json", e.to_string()))?;
     atomic_write(&out.join("metrics.json"), |w| w.write_all(json.as_bytes()))?;

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use crate::error::{Error, Result};
 use crate::gpu::Engine;
-use crate::io::image::{read_rgb_resized, save_png};
+use crate::io::image::save_png;
 use crate::kernels::visibility::{run_visibility, VisRequest, VisibilityKernels};
 use crate::map::BeliefMap;
 use crate::reference::visibility::VisSums;
@@ -48,6 +48,21 @@ pub fn score(
     Ok(Scored { sums, union_map: out.union_map, scorer: engine.adapter_label() })
 }
 
+/// How a render looks beyond its data.
+#[derive(Debug, Clone, Copy)]
+pub struct Look {
+    /// Metres per grid cell (a scale bar and north arrow).
+    pub metres_per_px: Option<f64>,
+    /// Size factor of the figure.
+    pub scale: f64,
+}
+
+impl Default for Look {
+    fn default() -> Self {
+        Look { metres_per_px: None, scale: 1.0 }
+    }
+}
+
 /// Renders belief | visibility | belief left with the planned `trajs` (and the `flown` paths,
 /// grid px, over them) to the PNG `out`; the belief is blended over `image` by `rho` when given.
 pub fn render(
@@ -58,12 +73,13 @@ pub fn render(
     trajs: &TrajectorySet,
     flown: Option<&[Vec<(f64, f64)>]>,
     sensor: Sensor,
+    look: Look,
     out: &Path,
 ) -> Result<VisSums> {
     if !(0.0..=1.0).contains(&rho) {
         return Err(Error::invalid("rho", format!("{rho} is not in [0, 1]")));
     }
-    let rgb = image.map(|p| read_rgb_resized(p, belief.width, belief.height)).transpose()?;
+    let rgb = image.map(crate::io::image::read_rgb).transpose()?;
     let scored = score(engine, belief, trajs, sensor, true)?;
     let img = render_panels(&RenderInput {
         height: belief.height,
@@ -73,6 +89,8 @@ pub fn render(
         trajectories: trajs,
         overlay: rgb.as_ref().map(|i| (i, rho)),
         flown,
+        metres_per_px: look.metres_per_px,
+        scale: look.scale,
     })?;
     save_png(&image::DynamicImage::ImageRgb8(img), out)?;
     Ok(scored.sums)

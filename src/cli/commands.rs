@@ -80,7 +80,8 @@ pub struct RenderArgs {
     /// --metres-per-px and --origin the flight used.
     #[arg(long)]
     pub flown: Option<PathBuf>,
-    /// Metres per pixel of the grid the flight used.
+    /// Metres per cell of the grid (the flight's, with --flown): a scale bar and a north
+    /// arrow are drawn.
     #[arg(long, visible_alias = "gsd")]
     pub metres_per_px: Option<f64>,
     /// World position (east, north) of grid cell (0, 0), metres.
@@ -91,6 +92,10 @@ pub struct RenderArgs {
     /// Run on the f64 CPU twin instead of the GPU.
     #[arg(long)]
     pub cpu: bool,
+    /// Size factor of the figure (1: panels of 256-1024 px, at the image's resolution with
+    /// --image).
+    #[arg(long, default_value_t = 1.0)]
+    pub scale: f64,
     /// Print what was drawn as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -116,6 +121,7 @@ pub fn render(gpu: &LazyEngine, a: &RenderArgs) -> Result<()> {
         &trajs,
         flown.as_deref(),
         sensor,
+        app::score::Look { metres_per_px: a.metres_per_px, scale: a.scale },
         &a.out,
     )?;
     tracing::info!(out = %a.out.display(), "rendered");

@@ -165,8 +165,17 @@ fn name_the_flag(e: Error, command: &str) -> Error {
     let cmd = Cli::command();
     let flag = cmd
         .find_subcommand(command)
-        .and_then(|c| c.get_arguments().find(|a| a.get_id().as_str() == what).and_then(|a| a.get_long()))
-        .map(|l| format!("--{l}"));
+        .and_then(|c| c.get_arguments().find(|a| a.get_id().as_str() == what))
+        .and_then(|a| {
+            let long = a.get_long()?;
+            let aliases: Vec<String> =
+                a.get_visible_aliases().unwrap_or_default().iter().map(|x| format!("--{x}")).collect();
+            Some(if aliases.is_empty() {
+                format!("--{long}")
+            } else {
+                format!("--{long} (alias {})", aliases.join(", "))
+            })
+        });
     Error::Invalid { what: flag.unwrap_or(what), msg }
 }
 

@@ -11,8 +11,7 @@ use plotters::prelude::*;
 use crate::error::{Error, Result};
 use crate::render::traj_colour;
 
-/// DejaVu Sans (Bitstream Vera / DejaVu licence: assets/fonts/LICENSE-DejaVu.txt).
-static FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
+use crate::render::FONT;
 const FAMILY: &str = "sans-serif";
 
 fn register_font() {
