@@ -373,6 +373,25 @@ fn simulate_flies_a_planned_csv() {
         .output()
         .unwrap();
     assert_eq!(o.status.code(), Some(2), "--flown without --metres-per-px is refused");
+    // eval scores what was flown as it scores the plan: close to the plan's detection
+    let score = |what: &[&str]| -> f64 {
+        let o = std::process::Command::new(bin)
+            .args(["eval", "--belief", belief.to_str().unwrap(), "--cpu", "--json"])
+            .args(what)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{what:?}: {}", String::from_utf8_lossy(&o.stderr));
+        let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        j["union"]["p_det"].as_f64().unwrap()
+    };
+    let planned = score(&["--trajectories", plan.to_str().unwrap()]);
+    let flown = score(&["--flown", out.to_str().unwrap(), "--metres-per-px", "1.0"]);
+    assert!(planned > 0.0 && flown > 0.5 * planned && flown < 2.0 * planned + 0.05, "planned {planned}, flown {flown}");
+    let o = std::process::Command::new(bin)
+        .args(["eval", "--belief", belief.to_str().unwrap(), "--cpu", "--flown", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2), "eval --flown without a scale is refused");
     // bad flags: exit 2, nothing written
     let out2 = dir.path().join("bad.csv");
     let o = std::process::Command::new(bin)

@@ -31,8 +31,14 @@ pub struct EvalArgs {
     #[arg(long)]
     pub belief: PathBuf,
     /// Trajectories CSV (traj,t,x,y,theta).
+    #[arg(long, required_unless_present = "flown", conflicts_with = "flown")]
+    pub trajectories: Option<PathBuf>,
+    /// Score what was flown instead: a flight log of `simulate` (needs the grid's scale,
+    /// --world or --metres-per-px with --origin, to put it on the belief's grid).
     #[arg(long)]
-    pub trajectories: PathBuf,
+    pub flown: Option<PathBuf>,
+    #[command(flatten)]
+    pub scale: ScaleArgs,
     #[command(flatten)]
     pub sensor: SensorArgs,
     /// Machine-readable output on stdout.
@@ -44,9 +50,17 @@ pub struct EvalArgs {
 }
 
 pub fn eval(gpu: &LazyEngine, a: &EvalArgs) -> Result<()> {
-    let sensor = a.sensor.sensor()?;
     let belief = BeliefMap::load(&a.belief)?;
-    let trajs = TrajectorySet::read_csv(&a.trajectories)?;
+    let scale = a.scale.scale(belief.width, belief.height)?;
+    let sensor = a.sensor.sensor_at(scale.as_ref())?;
+    let trajs = match (&a.trajectories, &a.flown, &scale) {
+        (Some(t), _, _) => TrajectorySet::read_csv(t)?,
+        (None, Some(f), Some(s)) => crate::io::flight_log::read_flown_poses(f, s)?,
+        (None, Some(_), None) => {
+            return Err(Error::invalid("flown", "a flight log is in metres: give --world DIR or --metres-per-px"))
+        }
+        (None, None, _) => return Err(Error::invalid("trajectories", "give --trajectories or --flown")),
+    };
     let engine = engine_unless(gpu, a.cpu)?;
     let s = app::score::score(engine.as_deref(), &belief, &trajs, sensor, false)?;
     tracing::info!(adapter = %s.scorer, "evaluated");

@@ -38,21 +38,50 @@ pub fn write(path: &Path, rows: impl IntoIterator<Item = Row>) -> Result<()> {
 /// The flown positions back in grid px (`metres_per_px`, `origin` = the world position of cell
 /// (0, 0)), one path per trajectory id, in id order.
 pub fn read_flown(path: &Path, metres_per_px: f64, origin: [f64; 2]) -> Result<Vec<Vec<(f64, f64)>>> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-    let mut lines = text.lines();
-    let header = lines.next().unwrap_or("");
-    if !header.starts_with("traj,time,x,y,z") {
-        return Err(Error::format(path, "not a flown-states CSV from `simulate` (header traj,time,x,y,z,...)"));
+    let scale = crate::units::GridScale::new(metres_per_px, origin)?;
+    Ok(read_flown_poses(path, &scale)?
+        .trajectories
+        .into_iter()
+        .map(|t| t.poses.iter().map(|p| (p.x, p.y)).collect())
+        .collect())
+}
+
+/// The flown states as grid poses (position and yaw; ENU yaw is counter-clockwise from east,
+/// the grid's theta clockwise from +x, since y points down), one trajectory per id, so that
+/// what was flown is scored as a plan is (`eval --flown`).
+pub fn read_flown_poses(path: &Path, scale: &crate::units::GridScale) -> Result<crate::trajectory::TrajectorySet> {
+    use crate::trajectory::{Pose, Trajectory, TrajectorySet};
+    let not_log = || Error::format(path, "not a flown-states CSV from `simulate` (header traj,time,x,y,z,...,yaw,...)");
+    let mut rd = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .from_path(path)
+        .map_err(|e| Error::format(path, e.to_string()))?;
+    let header = rd.headers().map_err(|e| Error::format(path, e.to_string()))?.clone();
+    let col = |name: &str| header.iter().position(|h| h == name);
+    let (Some(ci), Some(cx), Some(cy)) = (col("traj"), col("x"), col("y")) else { return Err(not_log()) };
+    if col("time").is_none() {
+        return Err(not_log());
     }
-    let mut by: BTreeMap<u64, Vec<(f64, f64)>> = Default::default();
-    for (n, l) in lines.enumerate() {
-        let f: Vec<&str> = l.split(',').collect();
-        let parse = |i: usize| f.get(i).and_then(|v| v.trim().parse::<f64>().ok()).filter(|v| v.is_finite());
-        let (Some(id), Some(x), Some(y)) = (f.first().and_then(|v| v.trim().parse::<u64>().ok()), parse(2), parse(3))
-        else {
-            return Err(Error::format(path, format!("line {}: expected traj,time,x,y,...", n + 2)));
+    let cyaw = col("yaw");
+    let mut by: BTreeMap<u32, Vec<Pose>> = Default::default();
+    for (n, rec) in rd.records().enumerate() {
+        let line = n + 2;
+        let rec = rec.map_err(|e| Error::format(path, format!("line {line}: {e}")))?;
+        let num = |i: usize, what: &str| -> Result<f64> {
+            rec.get(i)
+                .and_then(|v| v.parse::<f64>().ok())
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| Error::format(path, format!("line {line}: {what} is not a finite number")))
         };
-        by.entry(id).or_default().push(((x - origin[0]) / metres_per_px, (origin[1] - y) / metres_per_px));
+        let id: u32 = rec
+            .get(ci)
+            .and_then(|v| v.parse().ok())
+            .ok_or_else(|| Error::format(path, format!("line {line}: traj is not an id")))?;
+        let yaw = match cyaw {
+            Some(c) => num(c, "yaw")?,
+            None => 0.0,
+        };
+        by.entry(id).or_default().push(scale.to_grid(num(cx, "x")?, num(cy, "y")?, yaw));
     }
-    Ok(by.into_values().collect())
+    Ok(TrajectorySet::new(by.into_iter().map(|(id, poses)| Trajectory { id, poses }).collect()))
 }
