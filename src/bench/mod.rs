@@ -268,7 +268,7 @@ pub fn train_bench(a: &TrainBenchArgs) -> Result<TrainBenchReport> {
 #[derive(Args, Debug, Clone)]
 pub struct GemmBenchArgs {
     /// Shapes as ROWSxINxOUT (y = x W^T, x rows x in, W out x in), comma-separated.
-    #[arg(long, value_delimiter = ',', default_values_t = vec!["800x768x3072".to_string(), "720x1280x256".to_string(), "720x768x128".to_string()])]
+    #[arg(long, value_delimiter = ',', default_value = "800x768x3072,720x1280x256,720x768x128")]
     pub shapes: Vec<String>,
     /// Timed runs per shape and side (the best is reported).
     #[arg(long, default_value_t = 9)]
@@ -382,7 +382,7 @@ pub struct WorldBenchArgs {
     #[arg(long, default_value_t = 1.0)]
     pub gsd: f64,
     /// Town styles to time, comma-separated (1 dense, 2 suburb, 3 industrial).
-    #[arg(long, value_delimiter = ',', default_values_t = vec![1u8, 2, 3])]
+    #[arg(long, value_delimiter = ',', default_value = "1,2,3")]
     pub styles: Vec<u8>,
     /// Seed: the same seed on the same adapter gives the same output.
     #[arg(long, default_value_t = 0)]
@@ -446,7 +446,7 @@ fn world_bench(a: &WorldBenchArgs) -> Result<Vec<WorldBenchRow>> {
 #[derive(Args, Debug, Clone)]
 pub struct SimBenchArgs {
     /// Quadrotor counts to time, comma-separated.
-    #[arg(long, value_delimiter = ',', default_values_t = vec![1, 64, 1024, 16384])]
+    #[arg(long, value_delimiter = ',', default_value = "1,64,1024,16384")]
     pub drones: Vec<usize>,
     /// Simulated seconds per run.
     #[arg(long, default_value_t = 10.0)]
@@ -701,7 +701,7 @@ pub struct UnetBenchArgs {
     #[arg(long)]
     pub tiny: bool,
     /// Batch sizes (trajectories per plan).
-    #[arg(long, value_delimiter = ',', default_values_t = vec![1, 5, 16])]
+    #[arg(long, value_delimiter = ',', default_value = "1,5,16")]
     pub k: Vec<usize>,
     /// Poses per trajectory (a multiple of 8).
     #[arg(long, default_value_t = 144)]
@@ -787,10 +787,10 @@ pub struct PlanBenchArgs {
     #[arg(long)]
     pub tiny: bool,
     /// Trajectories per plan (team size).
-    #[arg(long, value_delimiter = ',', default_values_t = vec![1, 3, 5, 16])]
+    #[arg(long, value_delimiter = ',', default_value = "1,3,5,16")]
     pub k: Vec<usize>,
     /// Poses per trajectory (a multiple of 8).
-    #[arg(long, value_delimiter = ',', default_values_t = vec![64, 144])]
+    #[arg(long, value_delimiter = ',', default_value = "64,144")]
     pub horizon: Vec<usize>,
     /// Belief map side, cells (square).
     #[arg(long, default_value_t = 256)]
@@ -1125,7 +1125,7 @@ pub struct VisBenchArgs {
     #[arg(long, default_value_t = 144)]
     pub t: usize,
     /// Team sizes to measure.
-    #[arg(long, value_delimiter = ',', default_values_t = vec![1, 5, 64])]
+    #[arg(long, value_delimiter = ',', default_value = "1,5,64")]
     pub k: Vec<usize>,
     /// Timed GPU repetitions (median reported), spread over the twin's rounds.
     #[arg(long, default_value_t = 10)]

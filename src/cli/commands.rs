@@ -745,7 +745,7 @@ pub struct BenchmarkArgs {
     #[arg(long, value_parser = planner_name, value_delimiter = ',', default_value = "tigris,greedy,lawnmower")]
     pub planners: Vec<PlannerName>,
     /// Team sizes (drones), comma-separated.
-    #[arg(long = "drones", visible_alias = "k", value_delimiter = ',', default_values_t = vec![1])]
+    #[arg(long = "drones", visible_alias = "k", value_delimiter = ',', default_value = "1")]
     pub k: Vec<usize>,
     /// Use the first N maps only.
     #[arg(long)]

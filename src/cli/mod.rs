@@ -234,6 +234,25 @@ mod help_tests {
         }
     }
 
+    /// List defaults are shown as they must be typed (`1,3,5`, not `1 3 5`).
+    #[test]
+    fn list_defaults_are_shown_comma_separated() {
+        fn walk(cmd: &clap::Command, bad: &mut Vec<String>) {
+            for a in cmd.get_arguments() {
+                if a.get_value_delimiter() == Some(',') && a.get_default_values().len() > 1 {
+                    bad.push(format!("{} --{}", cmd.get_name(), a.get_id()));
+                }
+            }
+            cmd.get_subcommands().for_each(|s| walk(s, bad));
+        }
+        let mut bad = Vec::new();
+        walk(&Cli::command(), &mut bad);
+        assert!(bad.is_empty(), "list defaults shown space-separated: {bad:?}");
+        let mut c = Cli::command();
+        let help = c.find_subcommand_mut("benchmark").unwrap().render_long_help().to_string();
+        assert!(help.contains("[default: tigris,greedy,lawnmower]"), "{help}");
+    }
+
     #[test]
     fn every_flag_of_every_command_has_help_text() {
         let mut all = Vec::new();
