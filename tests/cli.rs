@@ -362,3 +362,60 @@ fn plan_takes_the_sensor_budgets_and_home_in_metres_where_the_grid_has_a_scale()
         assert!(!out.exists());
     }
 }
+
+#[test]
+fn simulate_and_render_read_the_grid_scale_from_the_world() {
+    if common::gpu().is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let w = dir.path().join("w");
+    let o = run(&["world", "--seed", "5", "--size-m", "200", "--belief-size", "100", "--out", w.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let plan = dir.path().join("plan.csv");
+    std::fs::write(&plan, "traj,t,x,y,theta\n0,0,10,10,0\n0,1,20,10,0\n").unwrap();
+    let flown = dir.path().join("flown.csv");
+    let o = run(&[
+        "simulate",
+        "--trajectories",
+        plan.to_str().unwrap(),
+        "--world",
+        w.to_str().unwrap(),
+        "--belief-size",
+        "100",
+        "--altitude",
+        "10",
+        "--out",
+        flown.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    // 2 m cells; the first cell's centre is 1 m in from the west and north edges
+    assert_eq!(j["metres_per_px"], 2.0);
+    assert_eq!((j["origin"][0].as_f64(), j["origin"][1].as_f64()), (Some(1.0), Some(199.0)), "{j}");
+    let png = dir.path().join("r.png");
+    let o = run(&[
+        "render",
+        "--belief",
+        w.join("belief_buildings.npy").to_str().unwrap(),
+        "--trajectories",
+        plan.to_str().unwrap(),
+        "--flown",
+        flown.to_str().unwrap(),
+        "--world",
+        w.to_str().unwrap(),
+        "--image",
+        w.join("rgb.png").to_str().unwrap(),
+        "--cpu",
+        "--out",
+        png.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let img = image::open(&png).unwrap();
+    assert!(img.width() > 3 * 256, "the 200 px image is shown at panels of at least 256 px");
+    let o = run(&["simulate", "--trajectories", plan.to_str().unwrap(), "--out", flown.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--world"), "{}", stderr(&o));
+}

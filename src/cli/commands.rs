@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use super::args::{parse_pose, parse_xy, planner_name, DiffusionArgs, PlannerOpts, ScaleArgs, SensorArgs};
+use super::args::{parse_pose, planner_name, DiffusionArgs, PlannerOpts, ScaleArgs, SensorArgs};
 use super::print_json;
 use crate::app;
 use crate::app::plan::PlannerName;
@@ -94,13 +94,10 @@ pub struct RenderArgs {
     /// --metres-per-px and --origin the flight used.
     #[arg(long)]
     pub flown: Option<PathBuf>,
-    /// Metres per cell of the grid (the flight's, with --flown): a scale bar and a north
-    /// arrow are drawn.
-    #[arg(long, visible_alias = "gsd")]
-    pub metres_per_px: Option<f64>,
-    /// World position (east, north) of grid cell (0, 0), metres.
-    #[arg(long, value_parser = parse_xy, default_value = "0,0")]
-    pub origin: [f64; 2],
+    /// The grid's scale (the flight's, with --flown): a scale bar and a north arrow are
+    /// drawn.
+    #[command(flatten)]
+    pub grid: ScaleArgs,
     #[command(flatten)]
     pub sensor: SensorArgs,
     /// Run on the f64 CPU twin instead of the GPU.
@@ -119,9 +116,10 @@ pub fn render(gpu: &LazyEngine, a: &RenderArgs) -> Result<()> {
     let sensor = a.sensor.sensor()?;
     let belief = BeliefMap::load(&a.belief)?;
     let trajs = TrajectorySet::read_csv(&a.trajectories)?;
-    let flown = match (&a.flown, a.metres_per_px) {
+    let scale = a.grid.scale(belief.width, belief.height)?;
+    let flown = match (&a.flown, scale) {
         (None, _) => None,
-        (Some(f), Some(m)) if m.is_finite() && m > 0.0 => Some(crate::io::flight_log::read_flown(f, m, a.origin)?),
+        (Some(f), Some(s)) => Some(crate::io::flight_log::read_flown(f, s.metres_per_px, s.origin)?),
         (Some(_), _) => {
             return Err(Error::invalid("--metres-per-px", "--flown needs the positive metres per pixel of the flight"))
         }
@@ -135,7 +133,7 @@ pub fn render(gpu: &LazyEngine, a: &RenderArgs) -> Result<()> {
         &trajs,
         flown.as_deref(),
         sensor,
-        app::score::Look { metres_per_px: a.metres_per_px, scale: a.scale },
+        app::score::Look { metres_per_px: scale.map(|s| s.metres_per_px), scale: a.scale },
         &a.out,
     )?;
     tracing::info!(out = %a.out.display(), "rendered");
@@ -507,12 +505,11 @@ pub struct SimulateArgs {
     /// Planned trajectories (CSV traj,t,x,y,theta in the grid frame).
     #[arg(long)]
     pub trajectories: PathBuf,
-    /// Metres per pixel of the grid.
-    #[arg(long, visible_alias = "gsd")]
-    pub metres_per_px: f64,
-    /// World position (east, north) of grid cell (0, 0), metres.
-    #[arg(long, value_parser = parse_xy, default_value = "0,0")]
-    pub origin: [f64; 2],
+    #[command(flatten)]
+    pub scale: ScaleArgs,
+    /// Cells per side of the grid the plan is on (with --world: its metres per cell).
+    #[arg(long, default_value_t = 256)]
+    pub belief_size: usize,
     /// Flight altitude, m.
     #[arg(long, default_value_t = 30.0)]
     pub altitude: f64,
@@ -543,13 +540,19 @@ pub struct SimulateArgs {
 }
 
 pub fn simulate(gpu: &LazyEngine, a: &SimulateArgs) -> Result<()> {
+    let scale = a.scale.scale(a.belief_size, a.belief_size)?.ok_or_else(|| {
+        Error::invalid(
+            "metres_per_px",
+            "the plan's grid needs a scale: --world DIR or --metres-per-px M [--origin x,y]",
+        )
+    })?;
     let airframe = match &a.airframe {
         Some(p) => crate::sim::Airframe::load(p)?,
         None => crate::sim::Airframe::default(),
     };
     let flight = app::simulate::Flight {
-        metres_per_px: a.metres_per_px,
-        origin: a.origin,
+        metres_per_px: scale.metres_per_px,
+        origin: scale.origin,
         altitude: a.altitude,
         speed: a.speed,
         accel: a.accel,
