@@ -37,6 +37,9 @@ pub struct EvalArgs {
     /// --world or --metres-per-px with --origin, to put it on the belief's grid).
     #[arg(long)]
     pub flown: Option<PathBuf>,
+    /// Pose spacing the flown paths are resampled at, px (the planners' --spacing).
+    #[arg(long, default_value_t = 6.0)]
+    pub flown_spacing: f64,
     #[command(flatten)]
     pub scale: ScaleArgs,
     #[command(flatten)]
@@ -55,7 +58,23 @@ pub fn eval(gpu: &LazyEngine, a: &EvalArgs) -> Result<()> {
     let sensor = a.sensor.sensor_at(scale.as_ref())?;
     let trajs = match (&a.trajectories, &a.flown, &scale) {
         (Some(t), _, _) => TrajectorySet::read_csv(t)?,
-        (None, Some(f), Some(s)) => crate::io::flight_log::read_flown_poses(f, s)?,
+        (None, Some(f), Some(s)) => {
+            // the flight log's 10 Hz states resampled at the planners' pose spacing, so that the
+            // soft union over poses scores a flown path as it scores a planned one
+            if !(a.flown_spacing.is_finite() && a.flown_spacing > 0.0) {
+                return Err(Error::invalid("flown_spacing", format!("{} is not a positive length", a.flown_spacing)));
+            }
+            let log = crate::io::flight_log::read_flown_poses(f, s)?;
+            let resampled = log
+                .trajectories
+                .into_iter()
+                .map(|t| crate::trajectory::Trajectory {
+                    id: t.id,
+                    poses: crate::planner::resample_spacing(&t.poses, a.flown_spacing),
+                })
+                .collect();
+            TrajectorySet::new(resampled)
+        }
         (None, Some(_), None) => {
             return Err(Error::invalid("flown", "a flight log is in metres: give --world DIR or --metres-per-px"))
         }
@@ -113,10 +132,10 @@ pub struct RenderArgs {
 }
 
 pub fn render(gpu: &LazyEngine, a: &RenderArgs) -> Result<()> {
-    let sensor = a.sensor.sensor()?;
     let belief = BeliefMap::load(&a.belief)?;
     let trajs = TrajectorySet::read_csv(&a.trajectories)?;
     let scale = a.grid.scale(belief.width, belief.height)?;
+    let sensor = a.sensor.sensor_at(scale.as_ref())?;
     let flown = match (&a.flown, scale) {
         (None, _) => None,
         (Some(f), Some(s)) => Some(crate::io::flight_log::read_flown(f, s.metres_per_px, s.origin)?),
