@@ -291,8 +291,16 @@ fn dataset_render_and_benchmark_report_as_json_and_the_old_flag_names_still_work
         "--out",
         out.to_str().unwrap(),
         "--json",
+        "--format",
+        "svg",
+        "--plot-scale",
+        "2",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
+    // the plots in the one format asked for, at twice the size
+    assert!(!out.join("detection_vs_k.png").exists());
+    let svg = std::fs::read_to_string(out.join("detection_vs_k.svg")).unwrap();
+    assert!(svg.starts_with("<svg width=\"1440\" height=\"960\""), "{}", &svg[..80]);
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     let rows = j["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 4, "2 maps x 2 team sizes: {j}");

@@ -22,6 +22,7 @@ pub struct About<'a> {
     /// Per round, px.
     pub budget: f64,
     pub spacing: f64,
+    pub figures: crate::eval::plot::Figures,
 }
 
 /// Runs `spec`, scoring on `engine` (None: the CPU twin), writes per_map.csv, report.md and
@@ -66,13 +67,13 @@ pub fn benchmark(engine: Option<&Engine>, spec: &BenchmarkSpec, about: &About, o
         Some(s) => format!("per_map-{}-of-{}.csv", s.index, s.count),
         None => "per_map.csv".into(),
     };
-    write_outputs(&rows, &line, out, &csv)?;
+    write_outputs(&rows, &line, out, &csv, &about.figures)?;
     Ok(report(&rows, &line))
 }
 
 /// Merges the per-map CSVs of benchmark runs (the shards of one run, or runs on different
 /// datasets) into one per_map.csv, report.md and plots in `out`; returns the report.
-pub fn merge(from: &[std::path::PathBuf], out: &Path) -> Result<String> {
+pub fn merge(from: &[std::path::PathBuf], out: &Path, figures: &crate::eval::plot::Figures) -> Result<String> {
     let mut rows = crate::eval::benchmark::read_rows(from)?;
     if rows.is_empty() {
         return Err(Error::invalid("from", "the folders hold no benchmark rows"));
@@ -91,6 +92,6 @@ pub fn merge(from: &[std::path::PathBuf], out: &Path) -> Result<String> {
         from.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", "),
         rows.len()
     );
-    write_outputs(&rows, &line, out, "per_map.csv")?;
+    write_outputs(&rows, &line, out, "per_map.csv", figures)?;
     Ok(report(&rows, &line))
 }

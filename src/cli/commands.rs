@@ -793,6 +793,28 @@ pub struct BenchmarkArgs {
     /// Print the per-map rows as JSON on stdout instead of the report.
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub figures: FigureArgs,
+}
+
+/// How a report's plots are written.
+#[derive(Args, Debug, Clone)]
+pub struct FigureArgs {
+    /// Formats of the plots, comma-separated: png, svg.
+    #[arg(long = "format", value_enum, value_delimiter = ',', default_value = "png,svg")]
+    pub formats: Vec<crate::eval::plot::Format>,
+    /// Size factor of the plots (1: 720 x 480 px).
+    #[arg(long = "plot-scale", default_value_t = 1.0)]
+    pub scale: f64,
+}
+
+impl FigureArgs {
+    pub fn figures(&self) -> Result<crate::eval::plot::Figures> {
+        if !(self.scale.is_finite() && (0.25..=8.0).contains(&self.scale)) {
+            return Err(Error::invalid("scale", format!("{} is not in [0.25, 8]", self.scale)));
+        }
+        Ok(crate::eval::plot::Figures { formats: self.formats.clone(), scale: self.scale })
+    }
 }
 
 pub fn benchmark(gpu: &LazyEngine, a: &BenchmarkArgs) -> Result<()> {
@@ -822,6 +844,7 @@ pub fn benchmark(gpu: &LazyEngine, a: &BenchmarkArgs) -> Result<()> {
         planners: &a.planners,
         budget: a.budget,
         spacing: a.opts.spacing,
+        figures: a.figures.figures()?,
     };
     let engine = engine_unless(gpu, a.cpu)?;
     let report = app::benchmark::benchmark(engine.as_deref(), &spec, &about, &a.out)?;
@@ -985,10 +1008,12 @@ pub struct BenchmarkMergeArgs {
     /// Folder for the merged per_map.csv, report.md and plots.
     #[arg(long)]
     pub out: PathBuf,
+    #[command(flatten)]
+    pub figures: FigureArgs,
 }
 
 pub fn benchmark_merge(a: &BenchmarkMergeArgs) -> Result<()> {
-    print!("{}", app::benchmark::merge(&a.from, &a.out)?);
+    print!("{}", app::benchmark::merge(&a.from, &a.out, &a.figures.figures()?)?);
     Ok(())
 }
 

@@ -248,7 +248,13 @@ pub fn read_rows(dirs: &[std::path::PathBuf]) -> Result<Vec<Row>> {
 
 /// Writes the rows as `csv_name` (per_map.csv, or per_map-I-of-N.csv for a shard), and
 /// `report.md` and the plots into `out`.
-pub fn write_outputs(rows: &[Row], spec_line: &str, out: &Path, csv_name: &str) -> Result<()> {
+pub fn write_outputs(
+    rows: &[Row],
+    spec_line: &str,
+    out: &Path,
+    csv_name: &str,
+    figures: &super::plot::Figures,
+) -> Result<()> {
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     crate::io::atomic_write(&out.join(csv_name), |w| {
         let mut wr = csv::Writer::from_writer(w);
@@ -265,7 +271,7 @@ pub fn write_outputs(rows: &[Row], spec_line: &str, out: &Path, csv_name: &str) 
         v.dedup();
         v
     };
-    use super::plot::{mean_ci, save, Format, Plot, Series};
+    use super::plot::{mean_ci, Plot, Series};
     // detection against path length, one colour per planner (K = 1)
     let series: Vec<Series> = planners
         .iter()
@@ -284,9 +290,7 @@ pub fn write_outputs(rows: &[Row], spec_line: &str, out: &Path, csv_name: &str) 
             series,
             integer_x: false,
         };
-        for f in [Format::Png, Format::Svg] {
-            save(&plot, &out.join("detection_vs_length"), f, 1.0)?;
-        }
+        figures.save(&plot, &out.join("detection_vs_length"))?;
     }
     let ks: Vec<usize> = {
         let mut v: Vec<usize> = rows.iter().map(|r| r.k).collect();
@@ -326,9 +330,7 @@ pub fn write_outputs(rows: &[Row], spec_line: &str, out: &Path, csv_name: &str) 
                 .collect();
             let plot =
                 Plot { title: title.into(), x_label: "drones".into(), y_label: y.into(), series, integer_x: true };
-            for fmt in [Format::Png, Format::Svg] {
-                save(&plot, &out.join(file), fmt, 1.0)?;
-            }
+            figures.save(&plot, &out.join(file))?;
         }
     }
     Ok(())
@@ -356,7 +358,7 @@ mod csv_tests {
             planning_s: 1.5,
         };
         let rows = vec![row("maps/a,b \"quoted\".npy", 1), row("plain.npy", 3)];
-        write_outputs(&rows, "test", dir.path(), "per_map.csv").unwrap();
+        write_outputs(&rows, "test", dir.path(), "per_map.csv", &Default::default()).unwrap();
         let back = read_rows(&[dir.path().to_path_buf()]).unwrap();
         assert_eq!(back.len(), 2);
         assert_eq!(back[0].map, rows[0].map);

@@ -38,6 +38,29 @@ impl Format {
     }
 }
 
+/// Which files a report's figures are written as.
+#[derive(Debug, Clone)]
+pub struct Figures {
+    pub formats: Vec<Format>,
+    pub scale: f64,
+}
+
+impl Default for Figures {
+    fn default() -> Self {
+        Figures { formats: vec![Format::Png, Format::Svg], scale: 1.0 }
+    }
+}
+
+impl Figures {
+    /// Writes `p` as `stem` with each format's extension.
+    pub fn save(&self, p: &Plot, stem: &Path) -> Result<()> {
+        for &f in &self.formats {
+            save(p, stem, f, self.scale)?;
+        }
+        Ok(())
+    }
+}
+
 /// One named series: points, and optionally an interval (low, high) of y per point.
 #[derive(Debug, Clone)]
 pub struct Series {
