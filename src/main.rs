@@ -22,9 +22,8 @@ fn main() {
         .with_ansi(ansi)
         .init();
     if let Err(e) = run(&cli) {
-        let err = anyhow::Error::from(e);
-        eprintln!("error: {err:#}");
-        let code = err.downcast_ref::<diffippo_gpu::Error>().map(|e| e.exit_code()).unwrap_or(1);
-        std::process::exit(code);
+        // the message already carries its cause (an I/O error's text): printed once
+        eprintln!("error: {e}");
+        std::process::exit(e.exit_code());
     }
 }

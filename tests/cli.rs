@@ -427,3 +427,44 @@ fn simulate_and_render_read_the_grid_scale_from_the_world() {
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("--world"), "{}", stderr(&o));
 }
+
+#[test]
+fn small_faults_get_one_clear_error_naming_the_flag() {
+    let dir = tempfile::tempdir().unwrap();
+    let img = dir.path().join("x.png");
+    image::RgbImage::new(300, 300).save(&img).unwrap();
+    let b = dir.path().join("b.npy");
+    diffippo_gpu::belief::synthetic::gaussians(32, 32, 2, 1).save(&b).unwrap();
+    let out = dir.path().join("out");
+    let o_s = out.to_str().unwrap();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (vec!["belief", "--image", img.to_str().unwrap(), "--template", "nothing here", "--out", o_s], "--template"),
+        (
+            vec![
+                "plan",
+                "--planner",
+                "diffusion",
+                "--belief",
+                b.to_str().unwrap(),
+                "--sampler",
+                "ddim",
+                "--steps",
+                "1000",
+                "--out",
+                o_s,
+            ],
+            "--steps",
+        ),
+        (vec!["dataset", "--kind", "blobs", "--count", "1", "--expert", "diffusion", "--out", o_s], "classical"),
+        (vec!["world", "--belief-size", "1", "--out", o_s], "--belief-size"),
+    ];
+    for (args, want) in cases {
+        let o = run(&args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(want), "{args:?}: {}", stderr(&o));
+        assert!(!out.exists(), "{args:?} wrote output");
+    }
+    let o = run(&["eval", "--cpu", "--belief", "/no/such.npy", "--trajectories", "/no/t.csv"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert_eq!(stderr(&o).matches("No such file or directory").count(), 1, "the cause once: {}", stderr(&o));
+}

@@ -221,7 +221,20 @@ impl DiffusionArgs {
         if name != PlannerName::Diffusion {
             return Ok(None);
         }
-        Ok(Some(Diffusion { weights: self.load_weights()?, sample: self.sample_opts(sensor, 0)? }))
+        let weights = self.load_weights()?;
+        let sample = self.sample_opts(sensor, 0)?;
+        let trained = weights.config.n_timesteps;
+        if let Sampler::Ddim { steps, .. } = sample.sampler {
+            if steps > trained {
+                return Err(Error::invalid(
+                    "--steps",
+                    format!(
+                        "{steps} DDIM steps, but the network was trained on {trained} noise levels (at most {trained})"
+                    ),
+                ));
+            }
+        }
+        Ok(Some(Diffusion { weights, sample }))
     }
 }
 

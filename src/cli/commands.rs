@@ -228,7 +228,7 @@ pub struct DatasetArgs {
     pub shard: Option<crate::dataset::Shard>,
     /// Also store each map's expert trajectory from this planner (training data): tigris,
     /// lawnmower or greedy.
-    #[arg(long, value_parser = planner_name)]
+    #[arg(long, value_parser = classical_planner_name)]
     pub expert: Option<PlannerName>,
     /// Poses per expert trajectory (arc-length resampled).
     #[arg(long, default_value_t = 144)]
@@ -375,6 +375,9 @@ impl WorldArgs {
 }
 
 pub fn world(a: &WorldArgs) -> Result<()> {
+    if a.belief_size == 1 {
+        return Err(Error::invalid("belief_size", "a belief map needs at least 2 x 2 cells (0 writes none)"));
+    }
     let r = app::world::world(&a.spec()?, a.belief_size, a.gallery, &a.out)?;
     if a.json {
         print_json(&r)?;
@@ -435,6 +438,14 @@ pub struct PlanArgs {
     /// Print the report as JSON on stdout.
     #[arg(long, help_heading = "Output")]
     pub json: bool,
+}
+
+/// A classical planner's name (an expert of `dataset`): not the diffusion planner.
+fn classical_planner_name(s: &str) -> std::result::Result<PlannerName, String> {
+    match planner_name(s)? {
+        PlannerName::Diffusion => Err("the expert is a classical planner: tigris, lawnmower or greedy".into()),
+        p => Ok(p),
+    }
 }
 
 /// `east,north` or `east,north,heading`.
@@ -664,6 +675,9 @@ impl BeliefMapArgs {
         use crate::belief::openvocab::BeliefParams;
         let templates =
             if self.template.is_empty() { BeliefParams::default().templates } else { self.template.clone() };
+        if let Some(t) = templates.iter().find(|t| !t.contains("{}")) {
+            return Err(Error::invalid("template", format!("{t:?} has no {{}} where the query goes")));
+        }
         Ok(BeliefParams {
             window: self.window,
             stride: self.stride,
