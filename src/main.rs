@@ -5,6 +5,12 @@ fn main() {
     // first, while this is the only thread
     diffippo_gpu::gpu::default_llvmpipe_threads();
     let cli = Cli::parse();
+    // Ctrl-C or a SIGTERM: no temporary file is left behind, exit 130 as shells expect
+    let _ = ctrlc::set_handler(|| {
+        diffippo_gpu::io::remove_temporaries();
+        eprintln!("interrupted");
+        std::process::exit(130);
+    });
     let default = match cli.verbose {
         0 => "warn,diffippo_gpu=info",
         1 => "info,diffippo_gpu=debug",

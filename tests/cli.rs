@@ -468,3 +468,34 @@ fn small_faults_get_one_clear_error_naming_the_flag() {
     assert_eq!(o.status.code(), Some(2));
     assert_eq!(stderr(&o).matches("No such file or directory").count(), 1, "the cause once: {}", stderr(&o));
 }
+
+#[test]
+fn an_interrupt_leaves_no_temporary_file_and_exits_130() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ds");
+    let mut child = bin()
+        .args(["dataset", "--kind", "gaussians", "--count", "100000", "--belief-size", "128", "--out"])
+        .arg(&out)
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // wait until maps are being written, then interrupt
+    let t0 = std::time::Instant::now();
+    while t0.elapsed().as_secs() < 20 && std::fs::read_dir(out.join("maps")).map_or(0, |d| d.count()) < 3 {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let st = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(st.success());
+    let code = child.wait().unwrap().code();
+    assert_eq!(code, Some(130));
+    let mut left = Vec::new();
+    for d in [out.clone(), out.join("maps"), out.join("previews")] {
+        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            let n = e.file_name().to_string_lossy().to_string();
+            if n.starts_with(".tmp") {
+                left.push(n);
+            }
+        }
+    }
+    assert!(left.is_empty(), "temporary files left: {left:?}");
+}

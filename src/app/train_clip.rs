@@ -129,19 +129,20 @@ fn write_model_dir(out: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Resul
     }
     let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
-    let tmp = parent.join(format!(".model.tmp{}", std::process::id()));
-    if tmp.exists() {
-        std::fs::remove_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
-    }
-    std::fs::create_dir(&tmp).map_err(|e| Error::io(&tmp, e))?;
-    if let Err(e) = write(&tmp) {
+    let tmp = crate::io::temporary_in(parent);
+    let res = (|| {
+        std::fs::create_dir(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        write(&tmp)?;
+        if out.exists() {
+            std::fs::remove_dir_all(out).map_err(|e| Error::io(out, e))?;
+        }
+        std::fs::rename(&tmp, out).map_err(|e| Error::io(out, e))
+    })();
+    if res.is_err() {
         let _ = std::fs::remove_dir_all(&tmp);
-        return Err(e);
     }
-    if out.exists() {
-        std::fs::remove_dir_all(out).map_err(|e| Error::io(out, e))?;
-    }
-    std::fs::rename(&tmp, out).map_err(|e| Error::io(out, e))
+    crate::io::release(&tmp);
+    res
 }
 
 /// Runs (or resumes) a CLIP training; `engine` (if any) scores the finished model's belief

@@ -95,7 +95,7 @@ pub enum Command {
 /// Writes the man pages of the whole command line into `out`, all or none.
 fn man_pages(out: &std::path::Path) -> Result<()> {
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
-    let tmp = out.join(format!(".man.tmp{}", std::process::id()));
+    let tmp = crate::io::temporary_in(out);
     std::fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
     let made = clap_mangen::generate_to(Cli::command(), &tmp).map_err(|e| Error::io(&tmp, e));
     let moved = made.and_then(|_| {
@@ -111,6 +111,7 @@ fn man_pages(out: &std::path::Path) -> Result<()> {
         Ok(names.len())
     });
     let _ = std::fs::remove_dir_all(&tmp);
+    crate::io::release(&tmp);
     let n = moved?;
     println!("wrote {n} manual pages to {}", out.display());
     Ok(())

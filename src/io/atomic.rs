@@ -1,9 +1,54 @@
-//! Atomic file writes: a temporary file beside the target, renamed into place.
+//! Atomic file writes: a temporary file beside the target, renamed into place. Every
+//! temporary path is registered while it exists, so that an interrupt (SIGINT, SIGTERM)
+//! removes what a killed write leaves (`remove_temporaries`, called by the binary's handler).
 
+use std::collections::HashSet;
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Mutex;
 
 use crate::error::{Error, Result};
+
+static TEMPORARIES: Mutex<Option<HashSet<PathBuf>>> = Mutex::new(None);
+static COUNTER: AtomicU64 = AtomicU64::new(0);
+
+/// A fresh temporary path in `dir`: short (`.tmp-PID-N`), so that a target name as long as the
+/// file system allows still has a temporary beside it. Registered until [`release`].
+pub fn temporary_in(dir: &Path) -> PathBuf {
+    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+    let p = dir.join(format!(".tmp-{}-{n}", std::process::id()));
+    if let Ok(mut g) = TEMPORARIES.lock() {
+        g.get_or_insert_with(HashSet::new).insert(p.clone());
+    }
+    p
+}
+
+/// `p` is no longer a temporary (renamed into place or removed).
+pub fn release(p: &Path) {
+    if let Ok(mut g) = TEMPORARIES.lock() {
+        if let Some(s) = g.as_mut() {
+            s.remove(p);
+        }
+    }
+}
+
+/// Removes every registered temporary file or directory (an interrupt's cleanup); returns
+/// how many there were.
+pub fn remove_temporaries() -> usize {
+    let all: Vec<PathBuf> = match TEMPORARIES.lock() {
+        Ok(mut g) => g.take().map(|s| s.into_iter().collect()).unwrap_or_default(),
+        Err(_) => return 0,
+    };
+    for p in &all {
+        if p.is_dir() {
+            let _ = std::fs::remove_dir_all(p);
+        } else {
+            let _ = std::fs::remove_file(p);
+        }
+    }
+    all.len()
+}
 
 /// Writes `path` by filling a temporary file beside it and renaming it into place.
 pub fn atomic_write(path: &Path, fill: impl FnOnce(&mut dyn Write) -> std::io::Result<()>) -> Result<()> {
@@ -11,8 +56,10 @@ pub fn atomic_write(path: &Path, fill: impl FnOnce(&mut dyn Write) -> std::io::R
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),
     };
-    let name = path.file_name().ok_or_else(|| Error::invalid(path.display().to_string(), "not a file path"))?;
-    let tmp = dir.join(format!(".{}.tmp{}", name.to_string_lossy(), std::process::id()));
+    if path.file_name().is_none() {
+        return Err(Error::invalid(path.display().to_string(), "not a file path"));
+    }
+    let tmp = temporary_in(dir);
     let res = (|| {
         let f = std::fs::File::create(&tmp)?;
         let mut w = std::io::BufWriter::new(f);
@@ -21,9 +68,31 @@ pub fn atomic_write(path: &Path, fill: impl FnOnce(&mut dyn Write) -> std::io::R
         w.into_inner().map_err(|e| e.into_error())?.sync_all()?;
         std::fs::rename(&tmp, path)
     })();
-    if let Err(e) = res {
+    if res.is_err() {
         let _ = std::fs::remove_file(&tmp);
-        return Err(Error::io(path, e));
     }
-    Ok(())
+    release(&tmp);
+    res.map_err(|e| Error::io(path, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn temporaries_are_short_and_an_interrupt_removes_what_is_left() {
+        let dir = tempfile::tempdir().unwrap();
+        let long = dir.path().join("x".repeat(250));
+        atomic_write(&long, |w| w.write_all(b"ok")).unwrap();
+        assert_eq!(std::fs::read(&long).unwrap(), b"ok");
+        let left = temporary_in(dir.path());
+        std::fs::write(&left, b"partial").unwrap();
+        let d = temporary_in(dir.path());
+        std::fs::create_dir(&d).unwrap();
+        assert!(remove_temporaries() >= 2);
+        assert!(!left.exists() && !d.exists());
+        let names: Vec<String> =
+            std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into()).collect();
+        assert_eq!(names, vec!["x".repeat(250)]);
+    }
 }
