@@ -80,7 +80,7 @@ impl Default for BeliefParams {
             sigma: 1.0,
             threshold: Threshold::None,
             size: 256,
-            templates: vec!["a satellite photo of a {}.".into()],
+            templates: vec!["an aerial photo of {}".into()],
             negatives: Vec::new(),
             batch: 16,
         }
