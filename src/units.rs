@@ -82,26 +82,25 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_world_grid_matches_the_truth_belief_and_poses_round_trip() {
+    fn a_world_grid_has_the_truth_belief_s_scale_and_poses_round_trip() {
+        // world.json of the default 1 km town: 1000 px at 1 m/px, pixel (0, 0) centred at
+        // (0.5, 999.5); its 256-cell truth belief has 3.90625 m cells centred from
+        // (1.953125, 998.046875)
         let dir = tempfile::tempdir().unwrap();
-        let spec =
-            crate::world::WorldSpec { seed: 1, size_m: 200.0, gsd: 0.5, style: crate::world::Style::Suburb, fires: 1 };
-        crate::world::generate(&spec).unwrap().with_truth_belief(100).write(dir.path()).unwrap();
-        let s = GridScale::of_world(dir.path(), 100, 100).unwrap();
-        let j: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(dir.path().join("world.json")).unwrap()).unwrap();
-        let t = &j["belief_buildings"];
-        assert!((s.metres_per_px - t["metres_per_px"].as_f64().unwrap()).abs() < 1e-12);
-        assert!((s.origin[0] - t["origin"][0].as_f64().unwrap()).abs() < 1e-9);
-        assert!((s.origin[1] - t["origin"][1].as_f64().unwrap()).abs() < 1e-9);
-        assert_eq!(s.metres_per_px, 2.0);
+        let j = serde_json::json!({"width": 1000, "height": 1000, "metres_per_px": 1.0, "origin": [0.5, 999.5]});
+        std::fs::write(dir.path().join("world.json"), j.to_string()).unwrap();
+        let s = GridScale::of_world(dir.path(), 256, 256).unwrap();
+        assert_eq!((s.metres_per_px, s.origin), (3.90625, [1.953125, 998.046875]));
+        let full = GridScale::of_world(dir.path(), 1000, 1000).unwrap();
+        assert_eq!((full.metres_per_px, full.origin), (1.0, [0.5, 999.5]));
         // north-east of the first cell's centre is right of it and up the image
-        let p = s.to_grid(s.origin[0] + 20.0, s.origin[1] + 10.0, std::f64::consts::FRAC_PI_2);
+        let p = s.to_grid(s.origin[0] + 39.0625, s.origin[1] + 19.53125, std::f64::consts::FRAC_PI_2);
         assert_eq!((p.x, p.y), (10.0, -5.0));
         assert!((p.theta + std::f64::consts::FRAC_PI_2).abs() < 1e-12, "north is -y in the grid frame");
         let back = s.to_enu(p);
-        assert!((back[0] - s.origin[0] - 20.0).abs() < 1e-9 && (back[1] - s.origin[1] - 10.0).abs() < 1e-9);
+        assert!((back[0] - s.origin[0] - 39.0625).abs() < 1e-9 && (back[1] - s.origin[1] - 19.53125).abs() < 1e-9);
         assert!(GridScale::of_world(dir.path(), 100, 50).is_err(), "non-square cells");
         assert!(GridScale::new(0.0, [0.0, 0.0]).is_err());
+        assert!(GridScale::of_world(&dir.path().join("none"), 10, 10).is_err());
     }
 }

@@ -580,7 +580,7 @@ mod tests {
         assert_eq!(h["history"]["validations"].as_array().map(|v| v.len()), Some(1));
         // a weights file is not a checkpoint
         let e = train_clip(&spec(&data, &b, 9, Some(a.join("model.safetensors"))), None).err().unwrap();
-        assert!(e.to_string().contains("not a diffippo-gpu CLIP training checkpoint"), "{e}");
+        assert!(e.to_string().contains("not a training checkpoint of this kind (diffippo-gpu CLIP"), "{e}");
     }
 
     #[test]
@@ -609,5 +609,73 @@ mod tests {
         assert!(target_cells(&world, "unicorn", 64).is_err());
         let roads = target_cells(&world, "road", 64).unwrap();
         assert!(roads.iter().any(|&r| r));
+    }
+}
+
+#[cfg(test)]
+mod learning {
+    use crate::model::clip::{ClipConfig, ClipTokenizer, ClipWeights};
+    use crate::train::clip::*;
+    use crate::train::clip_data::{ClipDataParams, ClipDataSpec, CAPTION_VERSION};
+    use crate::train::optim::OptimSettings;
+    use candle_core::Tensor;
+
+    /// Mean cosine of the positive pairs of `batch` minus that of its negatives.
+    fn margin(tr: &ClipTrainer, batch: &ClipBatch) -> f64 {
+        let unit = |x: Tensor| x.broadcast_div(&x.sqr().unwrap().sum_keepdim(1).unwrap().sqrt().unwrap()).unwrap();
+        let img = unit(tr.clip.image_features(&batch.pixels).unwrap());
+        let txt = unit(tr.clip.text_features(&batch.ids).unwrap());
+        let cos: Vec<f32> = img.matmul(&txt.t().unwrap()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let lab: Vec<f32> = batch.labels.flatten_all().unwrap().to_vec1().unwrap();
+        let mean = |sign: f32| {
+            let v: Vec<f64> = cos.iter().zip(&lab).filter(|(_, &l)| l == sign).map(|(&c, _)| c as f64).collect();
+            v.iter().sum::<f64>() / v.len().max(1) as f64
+        };
+        mean(1.0) - mean(-1.0)
+    }
+
+    #[test]
+    fn a_tiny_clip_learns_to_match_windows_and_captions() {
+        let dir = tempfile::tempdir().unwrap();
+        let params = ClipDataParams {
+            caption_version: CAPTION_VERSION,
+            towns: 3,
+            seed: 11,
+            size_m: 400.0,
+            gsd: 1.0,
+            window: 224,
+            stride: 112,
+            res: 16,
+            captions_per_window: 4,
+        };
+        let spec = ClipDataSpec { params, out: dir.path().to_path_buf(), shard: None };
+        crate::app::clip_dataset::clip_dataset(&spec).unwrap();
+        let data = ClipData::load(dir.path()).unwrap();
+        assert_eq!(data.samples.len(), 3 * 9);
+        let tok = ClipTokenizer::load(&dir.path().join("tokenizer.json"), 16).unwrap();
+        let vocab = tok.inner().get_vocab_size(true);
+        let cfg: ClipConfig = serde_json::from_value(serde_json::json!({
+            "projection_dim": 32,
+            "text_config": {"vocab_size": vocab, "hidden_size": 32, "intermediate_size": 64, "num_hidden_layers": 1,
+                            "num_attention_heads": 2, "max_position_embeddings": 16},
+            "vision_config": {"hidden_size": 32, "intermediate_size": 64, "num_hidden_layers": 1,
+                              "num_attention_heads": 2, "image_size": 16, "patch_size": 8}
+        }))
+        .unwrap();
+        let settings = OptimSettings { lr: 3e-3, warmup: 5, weight_decay: 1e-4, clip: 1.0, ema_decay: 0.9 };
+        let mut tr = ClipTrainer::new(&ClipWeights::random(cfg, 3).unwrap(), settings, true).unwrap();
+        let probe = ClipBatch::draw(&data, &tok, 27, 99, 0, 0.0).unwrap();
+        let (loss0, margin0) = (tr.loss(&probe).unwrap().to_scalar::<f32>().unwrap(), margin(&tr, &probe));
+        for step in 0..60 {
+            let b = ClipBatch::draw(&data, &tok, 16, 1, step, 0.1).unwrap();
+            let (l, g) = tr.step(&b).unwrap();
+            assert!(l.is_finite() && g.is_finite());
+        }
+        let (loss1, margin1) = (tr.loss(&probe).unwrap().to_scalar::<f32>().unwrap(), margin(&tr, &probe));
+        assert!(loss1 < 0.5 * loss0, "loss {loss0} -> {loss1}");
+        assert!(margin1 > margin0 + 0.05 && margin1 > 0.05, "positive-negative cosine margin {margin0} -> {margin1}");
+        assert!(tr.opt.state_is_detached());
+        let w = tr.weights(true).unwrap();
+        assert!(w.tensors.contains_key("logit_bias") && w.tensors.contains_key("text_projection.weight"));
     }
 }

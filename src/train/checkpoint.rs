@@ -55,7 +55,7 @@ pub fn read_meta(bytes: &[u8], file: &str, kind: &str) -> Result<HashMap<String,
     if meta.get("kind").map(String::as_str) != Some(kind) {
         return Err(Error::format(
             file,
-            format!("not a {kind} (weights are not resumable; pass the checkpoint a training run wrote)"),
+            format!("not a training checkpoint of this kind ({kind}); weights are not resumable: pass the .ckpt a training run wrote"),
         ));
     }
     Ok(meta)
