@@ -499,3 +499,34 @@ fn an_interrupt_leaves_no_temporary_file_and_exits_130() {
     }
     assert!(left.is_empty(), "temporary files left: {left:?}");
 }
+
+#[test]
+fn render_simulate_and_denoise_check_out_before_computing() {
+    let dir = tempfile::tempdir().unwrap();
+    demo(dir.path());
+    let b = dir.path().join("belief.npy");
+    let t = dir.path().join("trajectories.csv");
+    let nowhere = dir.path().join("no/such/dir/x.png");
+    let folder = dir.path().to_str().unwrap().to_string();
+    for out in [nowhere.to_str().unwrap().to_string(), folder] {
+        for args in [
+            vec!["render", "--cpu", "--belief", b.to_str().unwrap(), "--trajectories", t.to_str().unwrap()],
+            vec!["simulate", "--trajectories", t.to_str().unwrap(), "--metres-per-px", "1"],
+            vec![
+                "denoise",
+                "--weights",
+                "/no/w.safetensors",
+                "--belief",
+                b.to_str().unwrap(),
+                "--sample",
+                "/no/x.npy",
+                "--step",
+                "3",
+            ],
+        ] {
+            let o = run(&[&args[..], &["--out", &out]].concat());
+            assert_eq!(o.status.code(), Some(2), "{args:?} --out {out}: {}", stderr(&o));
+            assert!(stderr(&o).contains("--out"), "{args:?}: {}", stderr(&o));
+        }
+    }
+}

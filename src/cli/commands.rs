@@ -131,7 +131,21 @@ pub struct RenderArgs {
     pub json: bool,
 }
 
+/// Checks, before any work, that an output file can be written where `--out` says: its
+/// folder exists and it is not itself a folder.
+fn check_out_file(path: &std::path::Path) -> Result<()> {
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+    if !dir.is_dir() {
+        return Err(Error::invalid("out", format!("{}: the folder {} does not exist", path.display(), dir.display())));
+    }
+    if path.is_dir() {
+        return Err(Error::invalid("out", format!("{} is a folder, not a file", path.display())));
+    }
+    Ok(())
+}
+
 pub fn render(gpu: &LazyEngine, a: &RenderArgs) -> Result<()> {
+    check_out_file(&a.out)?;
     let belief = BeliefMap::load(&a.belief)?;
     let trajs = TrajectorySet::read_csv(&a.trajectories)?;
     let scale = a.grid.scale(belief.width, belief.height)?;
@@ -570,6 +584,7 @@ pub struct SimulateArgs {
 }
 
 pub fn simulate(gpu: &LazyEngine, a: &SimulateArgs) -> Result<()> {
+    check_out_file(&a.out)?;
     let scale = a.scale.scale(a.belief_size, a.belief_size)?.ok_or_else(|| {
         Error::invalid(
             "metres_per_px",
@@ -760,6 +775,7 @@ pub struct DenoiseArgs {
 }
 
 pub fn denoise(gpu: &LazyEngine, a: &DenoiseArgs) -> Result<()> {
+    check_out_file(&a.out)?;
     let weights = crate::model::unet::Weights::load(&a.weights)?;
     let belief = BeliefMap::load(&a.belief)?;
     let shape = app::denoise::denoise(&*gpu.get()?, &weights, &belief, &a.sample, a.step, &a.out)?;
