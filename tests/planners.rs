@@ -357,3 +357,21 @@ fn sharded_benchmarks_merge_into_the_whole_run() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("per_map"), "{}", String::from_utf8_lossy(&o.stderr));
 }
+
+#[test]
+fn plan_on_a_one_row_map_draws_starts_inside_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let data: Vec<f32> = (0..64).map(|i| (i as f32 / 63.0).sin().abs()).collect();
+    let b = diffippo_gpu::map::BeliefMap::new(1, 64, data, std::path::Path::new("thin")).unwrap();
+    let bp = dir.path().join("thin.npy");
+    b.save(&bp).unwrap();
+    let out = dir.path().join("t.csv");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_diffippo-gpu"))
+        .args(["plan", "--planner", "greedy", "--belief", bp.to_str().unwrap(), "--budget", "30", "--drones", "2"])
+        .args(["--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let t = diffippo_gpu::trajectory::TrajectorySet::read_csv(&out).unwrap();
+    assert!(t.trajectories.iter().all(|tr| tr.poses[0].y == 0.0 && tr.poses[0].x <= 63.0));
+}

@@ -96,9 +96,10 @@ pub fn random_starts(height: usize, width: usize, k: usize, seed: u64) -> Vec<Po
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5157_4152_5453);
     (0..k)
         .map(|_| {
+            // within the map however thin it is (a 1 x 64 map has only row 0)
             Pose::new(
-                rng.random_range(0.0..(width as f64 / 2.0).max(1.0)),
-                rng.random_range(0.0..(height as f64 / 2.0).max(1.0)),
+                rng.random_range(0.0..(width as f64 / 2.0).max(1.0)).min(width.saturating_sub(1) as f64),
+                rng.random_range(0.0..(height as f64 / 2.0).max(1.0)).min(height.saturating_sub(1) as f64),
                 rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
             )
         })
