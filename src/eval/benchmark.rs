@@ -46,6 +46,14 @@ pub fn read_manifests(dir: &Path) -> Result<Vec<MapRef>> {
         }
     }
     maps.sort_by_key(|m| (m.kind.clone(), m.index));
+    // a map listed twice (a repeated line, or both manifest.jsonl and its shards' manifests
+    // in one folder) is one map: scored once
+    let before = maps.len();
+    let mut seen = std::collections::HashSet::new();
+    maps.retain(|m| seen.insert(m.path.clone()));
+    if maps.len() < before {
+        tracing::warn!(dir = %dir.display(), duplicates = before - maps.len(), "maps listed more than once are scored once");
+    }
     Ok(maps)
 }
 
@@ -339,6 +347,18 @@ pub fn write_outputs(
 #[cfg(test)]
 mod csv_tests {
     use super::*;
+
+    #[test]
+    fn a_map_listed_twice_or_in_both_manifest_forms_is_one_map() {
+        let dir = tempfile::tempdir().unwrap();
+        let line = |i: usize| format!("{{\"file\": \"maps/m{i}.npy\", \"kind\": \"blobs\", \"index\": {i}}}\n");
+        std::fs::write(dir.path().join("manifest.jsonl"), format!("{}{}{}", line(0), line(1), line(1))).unwrap();
+        std::fs::write(dir.path().join("manifest-0-of-2.jsonl"), line(0)).unwrap();
+        std::fs::write(dir.path().join("manifest-1-of-2.jsonl"), format!("{}{}", line(1), line(2))).unwrap();
+        let maps = read_manifests(dir.path()).unwrap();
+        let names: Vec<&str> = maps.iter().map(|m| m.name.as_str()).collect();
+        assert_eq!(names, ["m0", "m1", "m2"]);
+    }
 
     #[test]
     fn per_map_rows_with_commas_and_quotes_in_names_read_back_as_written() {
