@@ -68,10 +68,11 @@ pub fn read_flown_poses(path: &Path, scale: &crate::units::GridScale) -> Result<
         let line = n + 2;
         let rec = rec.map_err(|e| Error::format(path, format!("line {line}: {e}")))?;
         let num = |i: usize, what: &str| -> Result<f64> {
-            rec.get(i)
-                .and_then(|v| v.parse::<f64>().ok())
+            let raw = rec.get(i).unwrap_or("");
+            raw.parse::<f64>()
+                .ok()
                 .filter(|v| v.is_finite())
-                .ok_or_else(|| Error::format(path, format!("line {line}: {what} is not a finite number")))
+                .ok_or_else(|| Error::format(path, format!("line {line}: {what} is {raw:?}, not a finite number")))
         };
         let id: u32 = rec
             .get(ci)
@@ -84,4 +85,27 @@ pub fn read_flown_poses(path: &Path, scale: &crate::units::GridScale) -> Result<
         by.entry(id).or_default().push(scale.to_grid(num(cx, "x")?, num(cy, "y")?, yaw));
     }
     Ok(TrajectorySet::new(by.into_iter().map(|(id, poses)| Trajectory { id, poses }).collect()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_bad_value_in_a_flight_log_is_named_with_its_line_and_column() {
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("flown.csv");
+        std::fs::write(
+            &f,
+            format!("{HEADER}\n0,0.0,1,2,30,0,0,0,0,0,0.5,1,1,1,1\n0,0.1,NaN,2,30,0,0,0,0,0,0.5,1,1,1,1\n"),
+        )
+        .unwrap();
+        let s = crate::units::GridScale::new(1.0, [0.0, 10.0]).unwrap();
+        let e = read_flown_poses(&f, &s).unwrap_err().to_string();
+        assert!(e.contains("line 3: x is \"NaN\""), "{e}");
+        std::fs::write(&f, format!("{HEADER}\n0,0.0,1,2,30,0,0,0,0,0,0.5,1,1,1,1\n")).unwrap();
+        let t = read_flown_poses(&f, &s).unwrap();
+        let p = t.trajectories[0].poses[0];
+        assert_eq!((p.x, p.y, p.theta), (1.0, 8.0, -0.5));
+    }
 }
