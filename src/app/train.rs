@@ -156,17 +156,7 @@ pub fn plot(h: &History, path: &Path) -> Result<()> {
     series.push(("val det.".into(), h.validations.iter().map(|v| (v.step as f64, v.detection)).collect()));
     series
         .push(("val det. guided".into(), h.validations.iter().map(|v| (v.step as f64, v.guided_detection)).collect()));
-    let plot = crate::eval::plot::Plot {
-        title: "Planner training: losses and validation detection".into(),
-        x_label: "optimiser step".into(),
-        y_label: "value".into(),
-        series: series
-            .into_iter()
-            .map(|(name, points)| crate::eval::plot::Series { name, points, intervals: None, line: true })
-            .collect(),
-        integer_x: false,
-    };
-    crate::eval::plot::save(&plot, path, crate::eval::plot::Format::Png, 1.0).map(|_| ())
+    crate::eval::plot::save_curves("Planner training: losses and validation detection", series, path)
 }
 
 /// Mean of a window of losses.
@@ -249,9 +239,6 @@ pub fn train(spec: &TrainSpec, engine: Option<Arc<Engine>>) -> Result<TrainRepor
         _ => Vec::new(),
     };
     let bar = crate::progress::bar(spec.steps, "steps");
-    if let Ok(style) = indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps [{elapsed} < {eta}] {msg}") {
-        bar.set_style(style);
-    }
     bar.set_position(tr.step);
     let run_t0 = Instant::now();
     let wall_before = hist.wall_s;

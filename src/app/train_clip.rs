@@ -47,7 +47,7 @@ pub struct ClipRun {
     pub fire_share: f64,
 }
 
-#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
 pub struct ClipLossPoint {
     pub step: u64,
     pub loss: f64,
@@ -100,17 +100,7 @@ pub fn plot(h: &ClipHistory, path: &Path) -> Result<()> {
         ("val concept AUC".into(), h.validations.iter().map(|v| (v.step as f64, v.mean_concept_auc)).collect()),
         ("val fire AUC".into(), h.validations.iter().map(|v| (v.step as f64, v.fire_auc)).collect()),
     ];
-    let plot = crate::eval::plot::Plot {
-        title: "CLIP training: loss and held-out windows".into(),
-        x_label: "optimiser step".into(),
-        y_label: "value".into(),
-        series: series
-            .into_iter()
-            .map(|(name, points)| crate::eval::plot::Series { name, points, intervals: None, line: true })
-            .collect(),
-        integer_x: false,
-    };
-    crate::eval::plot::save(&plot, path, crate::eval::plot::Format::Png, 1.0).map(|_| ())
+    crate::eval::plot::save_curves("CLIP training: loss and held-out windows", series, path)
 }
 
 /// Writes the files of a model directory into a fresh sibling of `out` and renames it over
@@ -222,9 +212,6 @@ pub fn train_clip(spec: &TrainClipSpec, engine: Option<&Engine>) -> Result<Train
         None => None,
     };
     let bar = crate::progress::bar(spec.steps, "steps");
-    if let Ok(style) = indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps [{elapsed} < {eta}] {msg}") {
-        bar.set_style(style);
-    }
     bar.set_position(tr.step);
     let run_t0 = Instant::now();
     let wall_before = hist.wall_s;
@@ -240,7 +227,7 @@ pub fn train_clip(spec: &TrainClipSpec, engine: Option<&Engine>) -> Result<Train
         e.step = tr.step;
         Ok(Some(e))
     };
-    let (mut sum, mut count) = (ClipLossPoint { step: 0, loss: 0.0, grad_norm: 0.0, off_diagonal_positives: 0.0 }, 0);
+    let (mut sum, mut count) = (ClipLossPoint::default(), 0);
     while tr.step < spec.steps {
         let t0 = Instant::now();
         let batch = ClipBatch::draw(&data, &tok, run.batch, run.seed, tr.step, run.fire_share)?;
@@ -267,7 +254,7 @@ pub fn train_clip(spec: &TrainClipSpec, engine: Option<&Engine>) -> Result<Train
                 tracing::info!(step = m.step, loss = m.loss, grad_norm = m.grad_norm, pairs_per_s = rate, "loss");
             }
             hist.losses.push(m);
-            sum = ClipLossPoint { step: 0, loss: 0.0, grad_norm: 0.0, off_diagonal_positives: 0.0 };
+            sum = ClipLossPoint::default();
             count = 0;
         }
         if spec.val_every > 0 && tr.step % spec.val_every == 0 && tr.step < spec.steps {

@@ -276,6 +276,18 @@ pub fn save(p: &Plot, path: &Path, format: Format, scale: f64) -> Result<std::pa
     Ok(path)
 }
 
+/// Training curves (name, (step, value) points) as a PNG at `path`: one line each.
+pub fn save_curves(title: &str, curves: Vec<(String, Vec<(f64, f64)>)>, path: &Path) -> Result<()> {
+    let plot = Plot {
+        title: title.into(),
+        x_label: "optimiser step".into(),
+        y_label: "value".into(),
+        series: curves.into_iter().map(|(name, points)| Series { name, points, intervals: None, line: true }).collect(),
+        integer_x: false,
+    };
+    save(&plot, path, Format::Png, 1.0).map(|_| ())
+}
+
 /// Mean and the normal 95 % confidence interval of the mean of `v` (the interval is the
 /// mean itself for fewer than two values).
 pub fn mean_ci(v: &[f64]) -> (f64, (f64, f64)) {

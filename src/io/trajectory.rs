@@ -90,15 +90,6 @@ impl TrajectorySet {
         })
     }
 
-    pub fn to_csv(&self) -> String {
-        let mut wr = csv::Writer::from_writer(Vec::new());
-        let _ = wr.write_record(HEADER);
-        for r in self.records() {
-            let _ = wr.write_record(&r);
-        }
-        String::from_utf8(wr.into_inner().unwrap_or_default()).unwrap_or_default()
-    }
-
     /// Writes the CSV atomically (temporary file, then rename).
     pub fn write_csv(&self, path: &Path) -> Result<()> {
         super::write_csv(path, &HEADER, self.records())
