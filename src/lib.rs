@@ -12,6 +12,8 @@ pub mod cli;
 pub mod dataset;
 pub mod error;
 pub mod eval;
+pub mod export;
+pub mod geo;
 pub mod gpu;
 pub mod io;
 pub mod kernels;
