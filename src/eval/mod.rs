@@ -2,6 +2,7 @@
 //! the team.
 
 pub mod benchmark;
+pub mod detect;
 pub mod plot;
 
 use serde::Serialize;
