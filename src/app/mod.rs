@@ -8,6 +8,7 @@ pub mod dataset;
 pub mod demo;
 pub mod denoise;
 pub mod plan;
+pub mod run;
 pub mod score;
 pub mod simulate;
 pub mod train;

@@ -341,15 +341,14 @@ pub fn default_queries() -> Vec<QueryTarget> {
 /// Held-out towns: world seeds 900001 on (no `clip-dataset` run draws a seed this way), the
 /// styles in turn, one fire each.
 pub fn held_out_towns(n: usize) -> Vec<WorldSpec> {
-    (0..n)
-        .map(|i| WorldSpec {
-            seed: 900_001 + i as u64,
-            size_m: 1000.0,
-            gsd: 1.0,
-            style: Style::from_number(1 + (i % 3) as u8).expect("styles 1-3"),
-            fires: 1,
-        })
-        .collect()
+    (0..n).map(|i| held_out_town(900_001 + i as u64)).collect()
+}
+
+/// The town of world seed `seed` as [`held_out_towns`] makes it: 1 km at 1 m/px, style by
+/// seed (900001 dense centre, 900002 suburb, 900003 industrial, ...), one fire.
+pub fn held_out_town(seed: u64) -> WorldSpec {
+    let style = 1 + (seed.wrapping_sub(900_001) % 3) as u8;
+    WorldSpec { seed, size_m: 1000.0, gsd: 1.0, style: Style::from_number(style).expect("styles 1-3"), fires: 1 }
 }
 
 #[derive(Debug, Clone, Serialize)]

@@ -1255,3 +1255,243 @@ pub fn eval_clip(gpu: &LazyEngine, a: &EvalClipArgs) -> Result<()> {
     print_belief_eval(&r);
     Ok(())
 }
+
+/// The default scene of `run` when neither --world nor --image is given: a procedural town
+/// whose seed no training used (the held-out towns of BENCHMARKS.md are 900001-900005).
+pub const DEFAULT_TOWN_SEED: u64 = 900001;
+
+#[derive(Args, Debug, Clone)]
+pub struct RunArgs {
+    /// World directory (`world` output: rgb.png, world.json with the burning building).
+    #[arg(long, help_heading = "Scene", conflicts_with = "image")]
+    pub world: Option<PathBuf>,
+    /// Aerial image (PNG, JPEG or GeoTIFF), georeferenced by its GeoTIFF tags or a world file
+    /// beside it (.pgw/.jgw/.tfw/.wld), or placed with --origin-latlon and --metres-per-px.
+    #[arg(long, help_heading = "Scene")]
+    pub image: Option<PathBuf>,
+    /// Without --world or --image: the procedural town of this seed, generated into the
+    /// output's world/ folder.
+    #[arg(long, help_heading = "Scene", default_value_t = DEFAULT_TOWN_SEED)]
+    pub town_seed: u64,
+    /// Latitude,longitude (degrees, WGS84) of the local frame's (0, 0): world.json's origin
+    /// corner, or an image's lower-left corner [default for a world: 47.3769,8.5417].
+    #[arg(long, help_heading = "Scene", value_parser = crate::geo::parse_latlon)]
+    pub origin_latlon: Option<[f64; 2]>,
+    /// CRS of the image's world file: wgs84, utm:ZONE{n|s} (or epsg:4326 / 326ZZ / 327ZZ), or
+    /// local (metres from --origin-latlon); a GeoTIFF's own GeoKeys are used without it.
+    #[arg(long, help_heading = "Scene")]
+    pub crs: Option<crate::geo::Crs>,
+    /// Metres per pixel of an image with no georeference (with --origin-latlon).
+    #[arg(long, help_heading = "Scene", visible_alias = "gsd")]
+    pub metres_per_px: Option<f64>,
+    /// Target position east,north in metres of the scene's frame (repeat for several);
+    /// default for a world: its burning buildings.
+    #[arg(long, help_heading = "Scene", value_parser = super::args::parse_xy)]
+    pub target: Vec<[f64; 2]>,
+    /// What to look for.
+    #[arg(long, help_heading = "Belief", default_value = "burning building")]
+    pub query: String,
+    /// CLIP checkpoint directory in the Hugging Face layout; default: the shipped one.
+    #[arg(long, help_heading = "Belief")]
+    pub clip: Option<PathBuf>,
+    #[command(flatten)]
+    pub map: BeliefMapArgs,
+    /// Team sizes, comma-separated: each is flown --runs times.
+    #[arg(long, help_heading = "Mission", value_delimiter = ',', default_value = "1,3,5", visible_alias = "k")]
+    pub drones: Vec<usize>,
+    /// Planner: diffusion, tigris, greedy or lawnmower.
+    #[arg(long, help_heading = "Mission", value_parser = planner_name, default_value = "diffusion")]
+    pub planner: PlannerName,
+    /// Home of every drone, east,north in metres of the scene's frame [default: a seeded home
+    /// per run inside the map].
+    #[arg(long, help_heading = "Mission", value_parser = super::args::parse_xy, conflicts_with = "home_latlon")]
+    pub home: Option<[f64; 2]>,
+    /// Home of every drone as latitude,longitude (degrees).
+    #[arg(long, help_heading = "Mission", value_parser = crate::geo::parse_latlon)]
+    pub home_latlon: Option<[f64; 2]>,
+    /// Monte Carlo runs per team size (seeded homes and sampler seeds).
+    #[arg(long, help_heading = "Mission", default_value_t = 3)]
+    pub runs: usize,
+    /// Seed: the same seed on the same adapter gives the same output.
+    #[arg(long, help_heading = "Mission", default_value_t = 0)]
+    pub seed: u64,
+    /// Flight time of each drone's battery, s (a straight flight home from the far corner
+    /// of the map is kept in reserve).
+    #[arg(long, help_heading = "Mission", default_value_t = 1200.0)]
+    pub flight_time: f64,
+    /// Path of one planning round per drone, m [default: the paper's, 850 cells of its 256-cell
+    /// map alone and 500 in a team, scaled to the map].
+    #[arg(long, help_heading = "Mission")]
+    pub round_m: Option<f64>,
+    /// Planning rounds at most (a team replans after each round without a detection).
+    #[arg(long, help_heading = "Mission", default_value_t = 8)]
+    pub max_rounds: usize,
+    /// Flight altitude above home, m.
+    #[arg(long, help_heading = "Flight", default_value_t = 40.0)]
+    pub altitude: f64,
+    /// Cruise speed, m/s.
+    #[arg(long, help_heading = "Flight", default_value_t = 5.0)]
+    pub speed: f64,
+    /// Acceleration of the reference, m/s^2.
+    #[arg(long, help_heading = "Flight", default_value_t = 2.0)]
+    pub accel: f64,
+    /// Integration step of the simulation, s.
+    #[arg(long, help_heading = "Flight", default_value_t = 0.005)]
+    pub dt: f64,
+    /// Logged states per second.
+    #[arg(long, help_heading = "Flight", default_value_t = 10.0)]
+    pub log_hz: f64,
+    /// Airframe TOML (assets/airframe.toml documents the default).
+    #[arg(long, help_heading = "Flight")]
+    pub airframe: Option<PathBuf>,
+    /// Camera ground range, m (the planner's sensor range on the map's cells).
+    #[arg(long, help_heading = "Camera", default_value_t = 100.0)]
+    pub range: f64,
+    /// Camera field of view, degrees, around the drone's heading.
+    #[arg(long, help_heading = "Camera", default_value_t = 60.0)]
+    pub camera_fov: f64,
+    /// Seconds the target must stay in view to count as found.
+    #[arg(long, help_heading = "Camera", default_value_t = 1.0)]
+    pub dwell: f64,
+    /// Range sharpness k_r of the planner's sensor.
+    #[arg(long, help_heading = "Camera", default_value_t = 1.0)]
+    pub k_r: f64,
+    /// Angle sharpness k_theta of the planner's sensor.
+    #[arg(long, help_heading = "Camera", default_value_t = 5.0)]
+    pub k_theta: f64,
+    #[command(flatten)]
+    pub opts: PlannerOpts,
+    #[command(flatten)]
+    pub diffusion: DiffusionArgs,
+    /// Waypoint spacing of the QGroundControl plans, m.
+    #[arg(long, help_heading = "Output", default_value_t = 25.0)]
+    pub waypoint_spacing: f64,
+    /// Output directory (written whole at the end; an earlier output there is replaced).
+    #[arg(long, help_heading = "Output")]
+    pub out: PathBuf,
+    /// Print the summary as JSON on stdout.
+    #[arg(long, help_heading = "Output")]
+    pub json: bool,
+}
+
+pub fn run_mission(gpu: &LazyEngine, a: &RunArgs) -> Result<()> {
+    use crate::app::run::{Scene, Settings};
+    if a.out.file_name().is_none() {
+        return Err(Error::invalid("out", format!("{} is not a directory name", a.out.display())));
+    }
+    let mut generated = None;
+    let scene = match (&a.world, &a.image) {
+        (Some(w), _) => Scene::from_world(w, a.origin_latlon, &a.target)?,
+        (None, Some(i)) => Scene::from_image(i, a.crs, a.origin_latlon, a.metres_per_px, &a.target)?,
+        (None, None) => {
+            // the default town, kept beside the output until the mission is written
+            let spec = crate::app::train_clip::held_out_town(a.town_seed);
+            let dir = crate::io::temporary_dir_for(&a.out.with_extension("world-tmp"))?;
+            crate::world::generate(&spec)?.with_truth_belief(0).write(&dir)?;
+            let s = Scene::from_world(&dir, a.origin_latlon, &a.target);
+            generated = Some(dir);
+            match s {
+                Ok(s) => s,
+                Err(e) => {
+                    crate::io::discard_dir(generated.as_ref().unwrap());
+                    return Err(e);
+                }
+            }
+        }
+    };
+    let georef = scene.georef;
+    let home = match (a.home, a.home_latlon) {
+        (Some(h), _) => Some(h),
+        (None, Some([lat, lon])) => Some(georef.frame.from_latlon(lat, lon)?),
+        (None, None) => None,
+    };
+    let airframe = match &a.airframe {
+        Some(p) => crate::sim::Airframe::load(p)?,
+        None => crate::sim::Airframe::default(),
+    };
+    let settings = Settings {
+        query: a.query.clone(),
+        clip: a.clip.clone(),
+        belief: a.map.params()?,
+        teams: a.drones.clone(),
+        planner: a.planner,
+        classical: a.opts.classical()?,
+        diffusion: a.diffusion.for_planner(a.planner, crate::sensor::Sensor::default())?,
+        home,
+        altitude: a.altitude,
+        speed: a.speed,
+        accel: a.accel,
+        dt: a.dt,
+        log_hz: a.log_hz,
+        camera: crate::eval::detect::Camera {
+            range_m: a.range,
+            fov_deg: a.camera_fov,
+            dwell_s: a.dwell,
+            min_alt_m: 0.5 * a.altitude,
+        },
+        k_r: a.k_r,
+        k_theta: a.k_theta,
+        flight_time_s: a.flight_time,
+        round_m: a.round_m,
+        max_rounds: a.max_rounds,
+        runs: a.runs,
+        seed: a.seed,
+        airframe,
+        waypoint_spacing_m: a.waypoint_spacing,
+    };
+    let res = app::run::run(gpu, &scene, &settings, &a.out, crate::progress::interactive() && !a.json);
+    let res = res.and_then(|r| {
+        if let Some(dir) = &generated {
+            let dst = a.out.join("world");
+            std::fs::rename(dir, &dst).map_err(|e| Error::io(&dst, e))?;
+            crate::io::release(dir);
+        }
+        Ok(r)
+    });
+    if let Some(dir) = &generated {
+        if dir.exists() {
+            crate::io::discard_dir(dir);
+        }
+    }
+    let r = res?;
+    if a.json {
+        return print_json(&r);
+    }
+    println!(
+        "\"{}\" on {} ({} m cells), {}: {} -> {}",
+        r.query,
+        r.world,
+        r.metres_per_cell,
+        crate::named::Named::name(r.planner),
+        r.target_source,
+        a.out.display()
+    );
+    println!(
+        "| drones | runs | found | first detection mean | median | min | max | flight time mean | P_det | redundancy |"
+    );
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for t in &r.teams {
+        let s = |v: &Option<crate::app::run::Stats>, f: &dyn Fn(&crate::app::run::Stats) -> f64, unit: &str| {
+            v.as_ref().map_or("-".to_string(), |x| format!("{:.1}{unit}", f(x)))
+        };
+        let d = &t.first_detection_s.stats;
+        println!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            t.drones,
+            t.runs,
+            t.found,
+            s(d, &|x| x.mean, " s"),
+            s(d, &|x| x.median, " s"),
+            s(d, &|x| x.min, " s"),
+            s(d, &|x| x.max, " s"),
+            s(&t.flight_time_s, &|x| x.mean, " s"),
+            t.p_det.as_ref().map_or("-".into(), |x| format!("{:.3}", x.mean)),
+            t.redundancy.as_ref().map_or("-".into(), |x| format!("{:.3}", x.mean)),
+        );
+    }
+    println!(
+        "belief {:.1} s, planning {:.1} s, simulation {:.1} s, total {:.1} s on {}",
+        r.belief_s, r.planning_s, r.simulation_s, r.wall_s, r.adapter
+    );
+    Ok(())
+}

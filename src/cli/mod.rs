@@ -41,6 +41,10 @@ pub enum Command {
     /// Synthetic belief map + lawnmower team, evaluated and rendered (the main job until the
     /// full pipeline lands).
     Demo(DemoArgs),
+    /// The search mission end to end: belief map of the query over a town or a georeferenced
+    /// image, teams planned from one home, flown by simulated quadrotors, first-detection
+    /// times, QGroundControl plans, GeoJSON and renders.
+    Run(RunArgs),
     /// Plan trajectories: the diffusion planner or a classical one (TIGRIS, lawnmower, greedy).
     Plan(PlanArgs),
     /// One network evaluation (predicted noise) on a given sample, to check a converted
@@ -191,6 +195,7 @@ pub fn run(cli: &Cli) -> Result<()> {
         Command::World(a) => world(a),
         Command::ClipDataset(a) => clip_dataset(a),
         Command::Plan(a) => plan(&gpu, a),
+        Command::Run(a) => run_mission(&gpu, a),
         Command::Denoise(a) => denoise(&gpu, a),
         Command::Belief(a) => belief(&gpu, a),
         Command::Simulate(a) => simulate(&gpu, a),

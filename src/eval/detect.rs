@@ -47,7 +47,8 @@ impl Camera {
         if d < 1e-9 {
             return true;
         }
-        let off = (dy.atan2(dx) - s.yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+        let off =
+            (dy.atan2(dx) - s.yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
         off.abs() <= (self.fov_deg / 2.0).to_radians()
     }
 
@@ -84,13 +85,18 @@ mod tests {
         // 100 m range where the bearing is inside +-30 deg of east: at x = -sqrt(100^2 - 30^2)
         // = -95.39 the bearing is 17.5 deg, so in view from t = (500 - 95.39) / 5 = 80.92 s;
         // samples every 0.1 s: first inside at t = 81.0, dwell complete at t = 82.0
-        let track: Vec<Sample> =
-            (0..3000).map(|i| i as f64 * 0.1).map(|t| Sample { t, p: [-500.0 + 5.0 * t, 0.0, 40.0], yaw: 0.0 }).collect();
+        let track: Vec<Sample> = (0..3000)
+            .map(|i| i as f64 * 0.1)
+            .map(|t| Sample { t, p: [-500.0 + 5.0 * t, 0.0, 40.0], yaw: 0.0 })
+            .collect();
         let d = cam().first_detection(&track, &[[0.0, 30.0]]).unwrap();
         assert!((d.time_s - 82.0).abs() < 1e-9, "{d:?}");
         assert!((d.at[0] - (-90.0)).abs() < 1e-6);
         // flying west (yaw pi) away from it, from 100 m west of it: never
-        let away: Vec<Sample> = track.iter().map(|s| Sample { p: [-100.0 - 5.0 * s.t, 0.0, 40.0], yaw: std::f64::consts::PI, ..*s }).collect();
+        let away: Vec<Sample> = track
+            .iter()
+            .map(|s| Sample { p: [-100.0 - 5.0 * s.t, 0.0, 40.0], yaw: std::f64::consts::PI, ..*s })
+            .collect();
         assert_eq!(cam().first_detection(&away, &[[0.0, 30.0]]), None);
         // a glimpse shorter than the dwell is not a detection
         let brief: Vec<Sample> = (0..6).map(|i| Sample { t: i as f64 * 0.2, p: [0.0, 0.0, 40.0], yaw: 0.0 }).collect();

@@ -75,6 +75,74 @@ pub fn atomic_write(path: &Path, fill: impl FnOnce(&mut dyn Write) -> std::io::R
     res.map_err(|e| Error::io(path, e))
 }
 
+/// A fresh, registered temporary directory beside `out` (same file system, so that
+/// [`commit_dir`] is a rename), for a command whose outputs appear all together or not at all.
+pub fn temporary_dir_for(out: &Path) -> Result<PathBuf> {
+    if out.file_name().is_none() {
+        return Err(Error::invalid("out", format!("{} is not a directory name", out.display())));
+    }
+    let parent = match out.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+    if out.exists() && !is_replaceable(out) {
+        return Err(Error::invalid(
+            "out",
+            format!(
+                "{} exists and is not an earlier output of this command (no summary.json): not replaced",
+                out.display()
+            ),
+        ));
+    }
+    let tmp = temporary_in(parent);
+    std::fs::create_dir(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    Ok(tmp)
+}
+
+/// An empty directory, or one holding an earlier output (its summary.json).
+fn is_replaceable(out: &Path) -> bool {
+    out.is_dir()
+        && (out.join("summary.json").is_file()
+            || std::fs::read_dir(out).map(|mut d| d.next().is_none()).unwrap_or(false))
+}
+
+/// Moves the finished temporary directory `tmp` to `out`, replacing an earlier output there.
+pub fn commit_dir(tmp: &Path, out: &Path) -> Result<()> {
+    let res = (|| {
+        if out.exists() {
+            if !is_replaceable(out) {
+                return Err(Error::invalid(
+                    "out",
+                    format!("{} appeared meanwhile and is not an earlier output", out.display()),
+                ));
+            }
+            let old = temporary_in(tmp.parent().unwrap_or(Path::new(".")));
+            std::fs::rename(out, &old).map_err(|e| Error::io(out, e))?;
+            let r = std::fs::rename(tmp, out).map_err(|e| Error::io(out, e));
+            if r.is_err() {
+                let _ = std::fs::rename(&old, out);
+            } else {
+                let _ = std::fs::remove_dir_all(&old);
+            }
+            release(&old);
+            return r;
+        }
+        std::fs::rename(tmp, out).map_err(|e| Error::io(out, e))
+    })();
+    if res.is_err() {
+        discard_dir(tmp);
+    }
+    release(tmp);
+    res
+}
+
+/// Removes an unfinished temporary directory.
+pub fn discard_dir(tmp: &Path) {
+    let _ = std::fs::remove_dir_all(tmp);
+    release(tmp);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -94,5 +162,27 @@ mod tests {
         let names: Vec<String> =
             std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into()).collect();
         assert_eq!(names, vec!["x".repeat(250)]);
+    }
+
+    #[test]
+    fn a_directory_output_replaces_an_earlier_one_and_nothing_else() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("mission");
+        let t = temporary_dir_for(&out).unwrap();
+        std::fs::write(t.join("summary.json"), b"1").unwrap();
+        commit_dir(&t, &out).unwrap();
+        assert_eq!(std::fs::read(out.join("summary.json")).unwrap(), b"1");
+        let t = temporary_dir_for(&out).unwrap();
+        std::fs::write(t.join("summary.json"), b"2").unwrap();
+        commit_dir(&t, &out).unwrap();
+        assert_eq!(std::fs::read(out.join("summary.json")).unwrap(), b"2");
+        let other = dir.path().join("photos");
+        std::fs::create_dir(&other).unwrap();
+        std::fs::write(other.join("a.jpg"), b"x").unwrap();
+        assert!(temporary_dir_for(&other).is_err());
+        let t = temporary_dir_for(&out).unwrap();
+        discard_dir(&t);
+        let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(left.len(), 2, "{left:?}");
     }
 }

@@ -5,6 +5,7 @@
 //! resolution, I = (1 - rho) I/255 + rho phi(B).
 
 mod draw;
+pub mod mission;
 
 use image::{Rgb, RgbImage};
 
