@@ -208,6 +208,9 @@ pub struct Settings {
     pub airframe: Airframe,
     /// Waypoint spacing of the QGroundControl plans, m.
     pub waypoint_spacing_m: f64,
+    /// Directories moved into the output (under the given names) before it appears, e.g.
+    /// the town generated for the mission.
+    pub include: Vec<(PathBuf, String)>,
 }
 
 impl Settings {
@@ -434,6 +437,11 @@ pub fn run(engine: &LazyEngine, scene: &Scene, s: &Settings, out: &Path, progres
             summary.out = out.display().to_string();
             summary.wall_s = t_all.elapsed().as_secs_f64();
             write_json(&tmp.join("summary.json"), &summary)?;
+            for (dir, name) in &s.include {
+                let dst = tmp.join(name);
+                std::fs::rename(dir, &dst).map_err(|e| Error::io(&dst, e))?;
+                crate::io::release(dir);
+            }
             crate::io::commit_dir(&tmp, out)?;
             Ok(summary)
         }
@@ -526,8 +534,6 @@ fn run_into(
             refine_gpu.clone(),
         )?);
     }
-    // the farthest a drone can be from home on the map: kept in reserve for the way back
-    let diag_m = grid.metres(((n - 1) as f64) * std::f64::consts::SQRT_2);
     let lift_at = Lift { metres_per_px: grid.metres_per_px, origin: grid.origin, altitude: s.altitude };
     let (mut planning_s, mut simulation_s) = (0.0, 0.0);
     bar.set_length((jobs.len() * 2) as u64);
@@ -541,9 +547,20 @@ fn run_into(
         let mut batch: Vec<(usize, Vec<Vec<Pose>>)> = Vec::new();
         for &j in &active {
             let job = &mut jobs[j];
-            let left_m = (s.flight_time_s - job.time_s - 10.0) * s.speed - diag_m;
-            let budget_px = round_px[job.team].min(grid.px(left_m));
-            if budget_px < 2.0 * sensor.r_max {
+            // battery left as path, a margin kept for climbing, landing and speeding up
+            let left_px = grid.px((s.flight_time_s - job.time_s - RESERVE_S) * s.speed);
+            let budget_px = round_px[job.team].min(left_px);
+            let home_px = job.poses.iter().map(|p| (p.x - job.home.x).hypot(p.y - job.home.y)).fold(0.0, f64::max);
+            if left_px - home_px < 2.0 * sensor.r_max {
+                if round == 0 {
+                    return Err(Error::invalid(
+                        "flight_time",
+                        format!(
+                            "{} s of battery leave no time to search ({RESERVE_S} s are kept for take-off and landing)",
+                            s.flight_time_s
+                        ),
+                    ));
+                }
                 job.ended = Some("battery");
                 bar.inc(2);
                 continue;
@@ -551,7 +568,12 @@ fn run_into(
             let map = BeliefMap { height: n, width: n, data: job.belief.iter().map(|&v| v as f32).collect() };
             let seed = crate::seeds::map_seed(s.seed, job.run * 1000 + round * 64 + job.k);
             let set = planners[job.team].plan(&map, &job.poses, seed)?;
-            let paths: Vec<Vec<Pose>> = set.trajectories.iter().map(|t| cut_at(&t.poses, budget_px)).collect();
+            // each path ends where the way home still fits the battery
+            let paths: Vec<Vec<Pose>> = set
+                .trajectories
+                .iter()
+                .map(|t| cut_for_return(&cut_at(&t.poses, budget_px), left_px, job.home))
+                .collect();
             if round == 0 {
                 let set0 = TrajectorySet::new(
                     paths.iter().enumerate().map(|(i, p)| Trajectory { id: i as u32, poses: p.clone() }).collect(),
@@ -709,6 +731,27 @@ fn run_into(
         wall_s: t_all.elapsed().as_secs_f64(),
         out: String::new(),
     })
+}
+
+/// Seconds of every drone's battery kept beyond the path and the way home: the climb after
+/// take-off, speeding up and slowing down, the landing.
+pub const RESERVE_S: f64 = 30.0;
+
+/// The longest prefix of `poses` after which the straight way back to `home` still fits in
+/// `left` (path length so far plus the distance home), at least the first pose.
+pub fn cut_for_return(poses: &[Pose], left: f64, home: Pose) -> Vec<Pose> {
+    let mut out = Vec::with_capacity(poses.len());
+    let mut used = 0.0;
+    for (k, p) in poses.iter().enumerate() {
+        if k > 0 {
+            used += (p.x - poses[k - 1].x).hypot(p.y - poses[k - 1].y);
+        }
+        if k > 0 && used + (p.x - home.x).hypot(p.y - home.y) > left {
+            break;
+        }
+        out.push(*p);
+    }
+    out
 }
 
 /// Flown samples respaced to one every `spacing` px of path, as grid poses.

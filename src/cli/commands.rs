@@ -659,12 +659,13 @@ pub struct BeliefArgs {
 /// How a belief map is made from CLIP's window scores (`belief`, `eval-clip`).
 #[derive(Args, Debug, Clone)]
 pub struct BeliefMapArgs {
-    /// Window side and stride in image pixels.
-    #[arg(long, default_value_t = 224)]
-    pub window: usize,
-    /// Window stride in image pixels.
-    #[arg(long, default_value_t = 112)]
-    pub stride: usize,
+    /// Window side in image pixels [default: 224, the paper's; `run`: 112, measured to find
+    /// the fire sooner (BENCHMARKS.md)].
+    #[arg(long)]
+    pub window: Option<usize>,
+    /// Window stride in image pixels [default: half the window].
+    #[arg(long)]
+    pub stride: Option<usize>,
     /// Gaussian smoothing in cells (0 = none).
     #[arg(long, default_value_t = 1.0)]
     pub sigma: f64,
@@ -686,16 +687,24 @@ pub struct BeliefMapArgs {
 }
 
 impl BeliefMapArgs {
+    /// The settings, with the paper's 224 px windows unless given.
     pub fn params(&self) -> Result<crate::belief::openvocab::BeliefParams> {
+        self.params_with_window(224)
+    }
+
+    /// The settings, with windows of `window` px (stride half of it) unless given.
+    pub fn params_with_window(&self, window: usize) -> Result<crate::belief::openvocab::BeliefParams> {
         use crate::belief::openvocab::BeliefParams;
+        let window = self.window.unwrap_or(window);
+        let stride = self.stride.unwrap_or(window / 2);
         let templates =
             if self.template.is_empty() { BeliefParams::default().templates } else { self.template.clone() };
         if let Some(t) = templates.iter().find(|t| !t.contains("{}")) {
             return Err(Error::invalid("template", format!("{t:?} has no {{}} where the query goes")));
         }
         Ok(BeliefParams {
-            window: self.window,
-            stride: self.stride,
+            window,
+            stride,
             sigma: self.sigma,
             threshold: self.threshold,
             size: self.size,
@@ -1260,6 +1269,10 @@ pub fn eval_clip(gpu: &LazyEngine, a: &EvalClipArgs) -> Result<()> {
 /// whose seed no training used (the held-out towns of BENCHMARKS.md are 900001-900005).
 pub const DEFAULT_TOWN_SEED: u64 = 900001;
 
+/// `run`'s belief windows, px: with the shipped CLIP, 112 px windows at stride 56 found the
+/// fire in every run of the held-out towns where the paper's 224 missed some (BENCHMARKS.md).
+pub const RUN_WINDOW: usize = 112;
+
 #[derive(Args, Debug, Clone)]
 pub struct RunArgs {
     /// World directory (`world` output: rgb.png, world.json with the burning building).
@@ -1275,7 +1288,7 @@ pub struct RunArgs {
     pub town_seed: u64,
     /// Latitude,longitude (degrees, WGS84) of the local frame's (0, 0): world.json's origin
     /// corner, or an image's lower-left corner [default for a world: 47.3769,8.5417].
-    #[arg(long, help_heading = "Scene", value_parser = crate::geo::parse_latlon)]
+    #[arg(long, help_heading = "Scene", value_parser = crate::geo::parse_latlon, allow_hyphen_values = true)]
     pub origin_latlon: Option<[f64; 2]>,
     /// CRS of the image's world file: wgs84, utm:ZONE{n|s} (or epsg:4326 / 326ZZ / 327ZZ), or
     /// local (metres from --origin-latlon); a GeoTIFF's own GeoKeys are used without it.
@@ -1286,7 +1299,7 @@ pub struct RunArgs {
     pub metres_per_px: Option<f64>,
     /// Target position east,north in metres of the scene's frame (repeat for several);
     /// default for a world: its burning buildings.
-    #[arg(long, help_heading = "Scene", value_parser = super::args::parse_xy)]
+    #[arg(long, help_heading = "Scene", value_parser = super::args::parse_xy, allow_hyphen_values = true)]
     pub target: Vec<[f64; 2]>,
     /// What to look for.
     #[arg(long, help_heading = "Belief", default_value = "burning building")]
@@ -1299,15 +1312,16 @@ pub struct RunArgs {
     /// Team sizes, comma-separated: each is flown --runs times.
     #[arg(long, help_heading = "Mission", value_delimiter = ',', default_value = "1,3,5", visible_alias = "k")]
     pub drones: Vec<usize>,
-    /// Planner: diffusion, tigris, greedy or lawnmower.
-    #[arg(long, help_heading = "Mission", value_parser = planner_name, default_value = "diffusion")]
+    /// Planner: greedy, tigris, diffusion or lawnmower (greedy found the fire soonest in the
+    /// held-out towns, BENCHMARKS.md).
+    #[arg(long, help_heading = "Mission", value_parser = planner_name, default_value = "greedy")]
     pub planner: PlannerName,
     /// Home of every drone, east,north in metres of the scene's frame [default: a seeded home
     /// per run inside the map].
-    #[arg(long, help_heading = "Mission", value_parser = super::args::parse_xy, conflicts_with = "home_latlon")]
+    #[arg(long, help_heading = "Mission", value_parser = super::args::parse_xy, conflicts_with = "home_latlon", allow_hyphen_values = true)]
     pub home: Option<[f64; 2]>,
     /// Home of every drone as latitude,longitude (degrees).
-    #[arg(long, help_heading = "Mission", value_parser = crate::geo::parse_latlon)]
+    #[arg(long, help_heading = "Mission", value_parser = crate::geo::parse_latlon, allow_hyphen_values = true)]
     pub home_latlon: Option<[f64; 2]>,
     /// Monte Carlo runs per team size (seeded homes and sampler seeds).
     #[arg(long, help_heading = "Mission", default_value_t = 3)]
@@ -1386,9 +1400,14 @@ pub fn run_mission(gpu: &LazyEngine, a: &RunArgs) -> Result<()> {
         (None, None) => {
             // the default town, kept beside the output until the mission is written
             let spec = crate::app::train_clip::held_out_town(a.town_seed);
-            let dir = crate::io::temporary_dir_for(&a.out.with_extension("world-tmp"))?;
+            let parent = a.out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+            std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+            let dir = crate::io::temporary_in(parent);
             crate::world::generate(&spec)?.with_truth_belief(0).write(&dir)?;
-            let s = Scene::from_world(&dir, a.origin_latlon, &a.target);
+            let s = Scene::from_world(&dir, a.origin_latlon, &a.target).map(|mut s| {
+                s.label = format!("town of seed {} (world/)", a.town_seed);
+                s
+            });
             generated = Some(dir);
             match s {
                 Ok(s) => s,
@@ -1412,7 +1431,7 @@ pub fn run_mission(gpu: &LazyEngine, a: &RunArgs) -> Result<()> {
     let settings = Settings {
         query: a.query.clone(),
         clip: a.clip.clone(),
-        belief: a.map.params()?,
+        belief: a.map.params_with_window(RUN_WINDOW)?,
         teams: a.drones.clone(),
         planner: a.planner,
         classical: a.opts.classical()?,
@@ -1438,16 +1457,9 @@ pub fn run_mission(gpu: &LazyEngine, a: &RunArgs) -> Result<()> {
         seed: a.seed,
         airframe,
         waypoint_spacing_m: a.waypoint_spacing,
+        include: generated.iter().map(|d| (d.clone(), "world".to_string())).collect(),
     };
     let res = app::run::run(gpu, &scene, &settings, &a.out, crate::progress::interactive() && !a.json);
-    let res = res.and_then(|r| {
-        if let Some(dir) = &generated {
-            let dst = a.out.join("world");
-            std::fs::rename(dir, &dst).map_err(|e| Error::io(&dst, e))?;
-            crate::io::release(dir);
-        }
-        Ok(r)
-    });
     if let Some(dir) = &generated {
         if dir.exists() {
             crate::io::discard_dir(dir);
