@@ -7,7 +7,9 @@
 // cumulative length, 3 spare), `paths`, 8 f32 per drone (first vertex, vertex count, length,
 // cruise speed, acceleration, acceleration time, cruise time, spare). `airframe`: mass, arm,
 // Jx, Jy, Jz, c = torque/thrust coefficient, min, max thrust, motor tau, kp(3), kv(3), kr(3),
-// kw(3), max_accel, max_speed.
+// kw(3), max_accel, max_speed, drag. `wind`, 8 f32 per drone: mean air velocity east, north
+// (m/s), gust amplitudes east, north, gust frequencies (Hz) and phases: held over each step,
+// it pushes the drone by drag / mass * (wind - v).
 
 // keep in sync with SimParams in src/sim/gpu.rs
 struct SimParams {
@@ -25,7 +27,8 @@ const SIM_PATHS: u32 = 1u;
 @group(0) @binding(2) var<storage, read> paths: array<f32>;
 @group(0) @binding(3) var<storage, read> setpoints: array<f32>;
 @group(0) @binding(4) var<storage, read> airframe: array<f32>;
-@group(0) @binding(5) var<storage, read_write> states: array<f32>;
+@group(0) @binding(5) var<storage, read> wind: array<f32>;
+@group(0) @binding(6) var<storage, read_write> states: array<f32>;
 
 const G: f32 = 9.81;
 
@@ -173,7 +176,18 @@ fn control(s: St, sp: Sp) -> vec4<f32> {
     return clamp(thrusts(thrust, tau), vec4<f32>(af(6u)), vec4<f32>(af(7u)));
 }
 
-fn deriv(s: St, cmd: vec4<f32>) -> St {
+// The air velocity at drone i at time t (twin: Wind::at).
+fn wind_at(i: u32, t: f32) -> vec3<f32> {
+    let o = i * 8u;
+    let tau = 6.283185307179586;
+    return vec3<f32>(
+        wind[o] + wind[o + 2u] * sin(tau * wind[o + 4u] * t + wind[o + 6u]),
+        wind[o + 1u] + wind[o + 3u] * sin(tau * wind[o + 5u] * t + wind[o + 7u]),
+        0.0,
+    );
+}
+
+fn deriv(s: St, cmd: vec4<f32>, air: vec3<f32>) -> St {
     let m = af(0u);
     let tau_m = af(8u);
     var f = cmd;
@@ -185,7 +199,7 @@ fn deriv(s: St, cmd: vec4<f32>) -> St {
     let t = f.x + f.y + f.z + f.w;
     let tq = vec3<f32>(d * (f.x + f.y - f.z - f.w), d * (-f.x + f.y + f.z - f.w), c * (f.x - f.y + f.z - f.w));
     let r = rot(s.e);
-    let acc = r[2] * (t / m) - vec3<f32>(0.0, 0.0, G);
+    let acc = r[2] * (t / m) - vec3<f32>(0.0, 0.0, G) + af(23u) / m * (air - s.v);
     let sf = sin(s.e.x);
     let cf = cos(s.e.x);
     let ct = cos(s.e.y);
@@ -233,10 +247,11 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             sp = path_setpoint(i, f32(steps) * dt, &seg);
         }
         cmd = control(s, sp);
-        let k1 = deriv(s, cmd);
-        let k2 = deriv(axpy(s, k1, 0.5 * dt), cmd);
-        let k3 = deriv(axpy(s, k2, 0.5 * dt), cmd);
-        let k4 = deriv(axpy(s, k3, dt), cmd);
+        let air = wind_at(i, f32(steps) * dt);
+        let k1 = deriv(s, cmd, air);
+        let k2 = deriv(axpy(s, k1, 0.5 * dt), cmd, air);
+        let k3 = deriv(axpy(s, k2, 0.5 * dt), cmd, air);
+        let k4 = deriv(axpy(s, k3, dt), cmd, air);
         s = St(
             s.p + dt / 6.0 * (k1.p + 2.0 * k2.p + 2.0 * k3.p + k4.p),
             s.v + dt / 6.0 * (k1.v + 2.0 * k2.v + 2.0 * k3.v + k4.v),

@@ -436,3 +436,50 @@ fn long_frames_are_split_into_dispatches() {
         assert!((a.p[i] - b.p[i]).abs() < 1e-3, "position {i}: {} vs {}", a.p[i], b.p[i]);
     }
 }
+
+#[test]
+fn wind_pushes_as_the_f64_twin_says_and_the_controller_holds_against_it() {
+    // 16 drones holding a point in seeded winds (mean up to 6 m/s, gusts up to 3 m/s at
+    // 0.05-0.5 Hz), 30 s at 5 ms. Stated: GPU within 5 mm of the twin all along; in a steady
+    // 5 m/s east wind the position loop settles downwind by drag w / (kp m) = 0.3 * 5 / 9 =
+    // 0.167 m (no integral term), and not sideways.
+    use diffippo_gpu::sim::gpu::{unpack, GpuSim, STATE_LEN};
+    use diffippo_gpu::sim::{fly_in, Wind};
+    use rand::{Rng, SeedableRng};
+    let Some(engine) = common::engine() else { return };
+    let ctx = &engine.ctx;
+    let af = Airframe::default();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let hover = af.mass * GRAVITY / 4.0;
+    let n = 16;
+    let mut winds: Vec<Wind> = (0..n)
+        .map(|_| Wind {
+            mean: [rng.random_range(-6.0..6.0), rng.random_range(-6.0..6.0)],
+            gust: [rng.random_range(0.0..3.0), rng.random_range(0.0..3.0)],
+            freq_hz: [rng.random_range(0.05..0.5), rng.random_range(0.05..0.5)],
+            phase: [rng.random_range(0.0..6.0), rng.random_range(0.0..6.0)],
+        })
+        .collect();
+    winds[0] = Wind { mean: [5.0, 0.0], ..Wind::default() };
+    let states: Vec<State> =
+        (0..n).map(|d| State { p: [d as f64 * 10.0, 0.0, 30.0], motors: [hover; 4], ..Default::default() }).collect();
+    let sps: Vec<Setpoint> = states.iter().map(|s| Setpoint { p: s.p, ..Default::default() }).collect();
+    let (dt, sub, frames) = (0.005, 100, 60);
+    let sim = GpuSim::new_in(&engine, &af, &states, &sps, &winds, dt, sub).unwrap();
+    let log = sim.run(ctx, frames, true).unwrap();
+    let mut worst = 0.0f64;
+    for d in 0..n {
+        let sp = sps[d];
+        let cpu = fly_in(&af, states[d], frames as f64 * sub as f64 * dt, dt, sub, move |_| sp, &winds[d]);
+        for f in 0..frames {
+            let (g, _) = unpack(&log[f][d * STATE_LEN..(d + 1) * STATE_LEN]);
+            for i in 0..3 {
+                worst = worst.max((g.p[i] - cpu[f + 1].1.p[i]).abs());
+            }
+        }
+    }
+    assert!(worst < 5e-3, "GPU vs CPU in wind: {worst} m");
+    let (g, _) = unpack(&log[frames - 1][..STATE_LEN]);
+    let off = [g.p[0] - sps[0].p[0], g.p[1] - sps[0].p[1]];
+    assert!((off[0] - 0.3 * 5.0 / (6.0 * 1.5)).abs() < 0.02 && off[1].abs() < 0.01, "steady offset {off:?}");
+}

@@ -27,7 +27,7 @@ use crate::planner::{cut_at, TeamPlanner};
 use crate::sensor::Sensor;
 use crate::sim::gpu::{unpack, GpuSim, STATE_LEN};
 use crate::sim::path::{lift, Lift, PathRef};
-use crate::sim::Airframe;
+use crate::sim::{Airframe, Wind};
 use crate::trajectory::{path_length, Pose, Trajectory, TrajectorySet};
 use crate::units::GridScale;
 
@@ -206,6 +206,8 @@ pub struct Settings {
     pub runs: usize,
     pub seed: u64,
     pub airframe: Airframe,
+    /// Strongest mean wind of a run, m/s (each run draws its wind, gusts up to half of it).
+    pub wind_m_s: f64,
     /// Waypoint spacing of the QGroundControl plans, m.
     pub waypoint_spacing_m: f64,
     /// Directories moved into the output (under the given names) before it appears, e.g.
@@ -225,6 +227,7 @@ impl Settings {
             ("flight_time", self.flight_time_s),
             ("waypoint_spacing", self.waypoint_spacing_m),
             ("round_m", self.round_m.unwrap_or(1.0)),
+            ("wind", self.wind_m_s + 1.0),
         ];
         for (flag, v) in pos {
             if !(v.is_finite() && v > 0.0) {
@@ -253,6 +256,12 @@ impl Settings {
             return Err(Error::invalid(
                 "log_hz",
                 format!("{} Hz logs more often than the {} s step", self.log_hz, self.dt),
+            ));
+        }
+        if self.wind_m_s > 15.0 {
+            return Err(Error::invalid(
+                "wind",
+                format!("{} m/s: beyond 15 m/s a small quadrotor does not fly", self.wind_m_s),
             ));
         }
         if self.query.trim().is_empty() {
@@ -298,6 +307,9 @@ pub struct RunResult {
     pub run: usize,
     /// Home, ENU m.
     pub home: [f64; 2],
+    /// The run's wind: mean air velocity east, north (m/s) and gust amplitudes.
+    pub wind: [f64; 2],
+    pub gusts: [f64; 2],
     pub found: bool,
     pub first_detection_s: Option<f64>,
     /// Which drone (1-based) found it, and where it was.
@@ -375,6 +387,7 @@ struct Job {
     k: usize,
     run: usize,
     home: Pose,
+    wind: Wind,
     belief: Vec<f64>,
     poses: Vec<Pose>,
     airborne: bool,
@@ -419,6 +432,22 @@ fn home_pose(grid: &GridScale, n: usize, given: Option<[f64; 2]>, seed: u64, run
     };
     let th = if (c - x).hypot(c - y) > 1e-9 { (c - y).atan2(c - x) } else { 0.0 };
     Ok(Pose::new(x, y, th))
+}
+
+/// The wind of run `run`: a mean from any direction at up to `max` m/s, gusts on each axis
+/// up to half of it at 0.02-0.2 Hz, the same for every team size (the same weather).
+fn run_wind(max: f64, seed: u64, run: usize) -> Wind {
+    if max <= 0.0 {
+        return Wind::default();
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(crate::seeds::map_seed(seed ^ 0x5749_4e44, run));
+    let (speed, dir): (f64, f64) = (rng.random_range(0.0..max), rng.random_range(0.0..std::f64::consts::TAU));
+    Wind {
+        mean: [speed * dir.cos(), speed * dir.sin()],
+        gust: [rng.random_range(0.0..max / 2.0), rng.random_range(0.0..max / 2.0)],
+        freq_hz: [rng.random_range(0.02..0.2), rng.random_range(0.02..0.2)],
+        phase: [rng.random_range(0.0..std::f64::consts::TAU), rng.random_range(0.0..std::f64::consts::TAU)],
+    }
 }
 
 /// The paper's round length per drone on its 256-cell map, in cells of a `size` map.
@@ -493,6 +522,7 @@ fn run_into(
                 k,
                 run,
                 home,
+                wind: run_wind(s.wind_m_s, s.seed, run),
                 belief: belief.weights().into_iter().map(f64::from).collect(),
                 poses: vec![home; k],
                 airborne: false,
@@ -596,9 +626,10 @@ fn run_into(
             batch.iter().map(|b| b.1.len()).sum::<usize>()
         ));
         let t_sim = std::time::Instant::now();
-        let mut refs = Vec::new();
+        let (mut refs, mut winds) = (Vec::new(), Vec::new());
         for (j, paths) in &batch {
             for p in paths {
+                winds.push(jobs[*j].wind);
                 let mut v = lift(&Trajectory { id: 0, poses: p.clone() }, &lift_at);
                 if jobs[*j].airborne {
                     v.remove(0);
@@ -606,7 +637,7 @@ fn run_into(
                 refs.push(PathRef::new(v, s.speed, s.accel));
             }
         }
-        let frames = fly(&eng, s, &refs)?;
+        let frames = fly(&eng, s, &refs, &winds)?;
         simulation_s += t_sim.elapsed().as_secs_f64();
         // detection, time, belief left, next starts
         let frame_dt = frames.frame_dt;
@@ -775,12 +806,12 @@ struct Flown {
 /// Flies `refs` together from rest at their first vertices until the longest is done (plus
 /// 2 s), logging at `s.log_hz`; the GPU runs it in chunks so that memory stays bounded by
 /// the log itself.
-fn fly(eng: &Arc<Engine>, s: &Settings, refs: &[PathRef]) -> Result<Flown> {
+fn fly(eng: &Arc<Engine>, s: &Settings, refs: &[PathRef], winds: &[Wind]) -> Result<Flown> {
     let sub = ((1.0 / (s.log_hz * s.dt)).round() as usize).max(1);
     let frame_dt = sub as f64 * s.dt;
     let longest = refs.iter().map(|p| p.profile.duration()).fold(0.0, f64::max) + 2.0;
     let frames = (longest / frame_dt).ceil() as usize;
-    let sim = GpuSim::with_paths(eng, &s.airframe, refs, s.dt, sub)?;
+    let sim = GpuSim::with_paths_in(eng, &s.airframe, refs, winds, s.dt, sub)?;
     let mut log = Vec::with_capacity(frames);
     let chunk = 600;
     let mut done = 0;
@@ -805,6 +836,8 @@ fn run_result(j: &Job, grid: &GridScale) -> RunResult {
     RunResult {
         run: j.run,
         home: [e[0], e[1]],
+        wind: j.wind.mean,
+        gusts: j.wind.gust,
         found: j.found.is_some(),
         first_detection_s: j.found.map(|(d, _)| d.time_s),
         found_by: j.found.map(|(_, i)| i + 1),

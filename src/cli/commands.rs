@@ -1323,8 +1323,8 @@ pub struct RunArgs {
     /// Home of every drone as latitude,longitude (degrees).
     #[arg(long, help_heading = "Mission", value_parser = crate::geo::parse_latlon, allow_hyphen_values = true)]
     pub home_latlon: Option<[f64; 2]>,
-    /// Monte Carlo runs per team size (seeded homes and sampler seeds).
-    #[arg(long, help_heading = "Mission", default_value_t = 3)]
+    /// Monte Carlo runs per team size (seeded homes, sampler seeds and wind), five as the paper.
+    #[arg(long, help_heading = "Mission", default_value_t = 5)]
     pub runs: usize,
     /// Seed: the same seed on the same adapter gives the same output.
     #[arg(long, help_heading = "Mission", default_value_t = 0)]
@@ -1358,6 +1358,10 @@ pub struct RunArgs {
     /// Airframe TOML (assets/airframe.toml documents the default).
     #[arg(long, help_heading = "Flight")]
     pub airframe: Option<PathBuf>,
+    /// Strongest mean wind, m/s: each run draws a wind from any direction up to it, with gusts
+    /// up to half of it (0: still air).
+    #[arg(long, help_heading = "Flight", default_value_t = 3.0)]
+    pub wind: f64,
     /// Camera ground range, m (the planner's sensor range on the map's cells).
     #[arg(long, help_heading = "Camera", default_value_t = 100.0)]
     pub range: f64,
@@ -1456,6 +1460,7 @@ pub fn run_mission(gpu: &LazyEngine, a: &RunArgs) -> Result<()> {
         runs: a.runs,
         seed: a.seed,
         airframe,
+        wind_m_s: a.wind,
         waypoint_spacing_m: a.waypoint_spacing,
         include: generated.iter().map(|d| (d.clone(), "world".to_string())).collect(),
     };

@@ -3,7 +3,7 @@
 //! command encoder and one submit.
 
 use super::path::PathRef;
-use super::{Airframe, Setpoint, State};
+use super::{Airframe, Setpoint, State, Wind};
 use crate::error::{Error, Result};
 use crate::gpu::shaders::consts::sim_step::{SIM_FIXED, SIM_PATHS, WG};
 use crate::gpu::{read_buffer, storage_buffer, upload, workgroups, Dispatch, Engine, Family, GpuContext, KernelSet};
@@ -33,7 +33,7 @@ impl KernelSet for SimKernels {
     type Options = ();
 
     fn build(ctx: &GpuContext, _: &()) -> Result<Self> {
-        let family = ctx.scoped("building kernel sim_step", || Family::new(ctx, "sim", 4, &["sim_step"]))?;
+        let family = ctx.scoped("building kernel sim_step", || Family::new(ctx, "sim", 5, &["sim_step"]))?;
         Ok(SimKernels { family })
     }
 }
@@ -87,7 +87,7 @@ fn airframe_words(af: &Airframe) -> Vec<f32> {
     for g in [af.kp, af.kv, af.kr, af.kw] {
         v.extend(g);
     }
-    v.extend([af.max_accel, af.max_speed]);
+    v.extend([af.max_accel, af.max_speed, af.drag]);
     v.into_iter().map(|x| x as f32).collect()
 }
 
@@ -124,16 +124,52 @@ impl GpuSim {
         if states.len() != setpoints.len() {
             return Err(Error::invalid("drones", "one setpoint per drone"));
         }
-        Self::build(engine, af, states, Goal::Fixed(setpoints), dt, substeps)
+        Self::build(engine, af, states, Goal::Fixed(setpoints), &[], dt, substeps)
     }
 
     /// Drones following their paths, from rest at each path's first vertex.
     pub fn with_paths(engine: &Engine, af: &Airframe, paths: &[PathRef], dt: f64, substeps: usize) -> Result<Self> {
-        let states: Vec<State> = paths.iter().map(|p| start_state(af, p)).collect();
-        Self::build(engine, af, &states, Goal::Paths(paths), dt, substeps)
+        Self::with_paths_in(engine, af, paths, &[], dt, substeps)
     }
 
-    fn build(engine: &Engine, af: &Airframe, states: &[State], goal: Goal, dt: f64, substeps: usize) -> Result<Self> {
+    /// [`GpuSim::with_paths`] with one wind per drone (empty: still air).
+    pub fn with_paths_in(
+        engine: &Engine,
+        af: &Airframe,
+        paths: &[PathRef],
+        winds: &[Wind],
+        dt: f64,
+        substeps: usize,
+    ) -> Result<Self> {
+        let states: Vec<State> = paths.iter().map(|p| start_state(af, p)).collect();
+        Self::build(engine, af, &states, Goal::Paths(paths), winds, dt, substeps)
+    }
+
+    /// [`GpuSim::new`] with one wind per drone (empty: still air).
+    pub fn new_in(
+        engine: &Engine,
+        af: &Airframe,
+        states: &[State],
+        setpoints: &[Setpoint],
+        winds: &[Wind],
+        dt: f64,
+        substeps: usize,
+    ) -> Result<Self> {
+        if states.len() != setpoints.len() {
+            return Err(Error::invalid("drones", "one setpoint per drone"));
+        }
+        Self::build(engine, af, states, Goal::Fixed(setpoints), winds, dt, substeps)
+    }
+
+    fn build(
+        engine: &Engine,
+        af: &Airframe,
+        states: &[State],
+        goal: Goal,
+        winds: &[Wind],
+        dt: f64,
+        substeps: usize,
+    ) -> Result<Self> {
         let ctx = &engine.ctx;
         af.validate()?;
         if states.is_empty() {
@@ -180,6 +216,13 @@ impl GpuSim {
         let vb = upload(ctx, "path vertices", &verts);
         let ib = upload(ctx, "paths", &info);
         let afb = upload(ctx, "airframe", &airframe_words(af));
+        if !winds.is_empty() && winds.len() != n {
+            return Err(Error::invalid("wind", format!("{} winds for {n} drones", winds.len())));
+        }
+        let still = [Wind::default()];
+        let words: Vec<f32> =
+            (0..n).flat_map(|d| if winds.is_empty() { still[0].words() } else { winds[d].words() }).collect();
+        let wb = upload(ctx, "wind", &words);
         // A frame of `substeps` steps is cut into dispatches of at most MAX_STEPS_PER_DISPATCH:
         // llvmpipe stops any invocation's loops after 65535 iterations in all, silently.
         let groups = [workgroups(n, WG), 1, 1];
@@ -187,7 +230,7 @@ impl GpuSim {
             .into_iter()
             .map(|steps| {
                 let params = SimParams { drones: n as u32, substeps: steps as u32, dt: dt as f32, mode };
-                let inputs = [Some(&vb), Some(&ib), Some(&spb), Some(&afb)];
+                let inputs = [Some(&vb), Some(&ib), Some(&spb), Some(&afb), Some(&wb)];
                 kernels.family.dispatch(ctx, 0, "sim_step", &params, &inputs, &state, groups)
             })
             .collect();

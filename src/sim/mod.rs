@@ -44,6 +44,37 @@ pub struct Airframe {
     /// Largest commanded speed relative to the setpoint's, m/s (big position errors are
     /// flown at this speed instead of piling up velocity and overshooting).
     pub max_speed: f64,
+    /// Linear aerodynamic drag, N per m/s of velocity relative to the air: the wind's push
+    /// is drag / mass * (wind - v).
+    pub drag: f64,
+}
+
+/// The wind at a drone: a mean air velocity and one sinusoidal gust per horizontal axis
+/// (ENU, m/s), held over each integration step.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Wind {
+    pub mean: [f64; 2],
+    pub gust: [f64; 2],
+    pub freq_hz: [f64; 2],
+    pub phase: [f64; 2],
+}
+
+impl Wind {
+    /// Air velocity at time t, m/s.
+    pub fn at(&self, t: f64) -> [f64; 3] {
+        let tau = std::f64::consts::TAU;
+        [
+            self.mean[0] + self.gust[0] * (tau * self.freq_hz[0] * t + self.phase[0]).sin(),
+            self.mean[1] + self.gust[1] * (tau * self.freq_hz[1] * t + self.phase[1]).sin(),
+            0.0,
+        ]
+    }
+
+    /// The 8 words of the shader's `wind` buffer.
+    pub fn words(&self) -> [f32; 8] {
+        let w = [self.mean, self.gust, self.freq_hz, self.phase];
+        [w[0][0], w[0][1], w[1][0], w[1][1], w[2][0], w[2][1], w[3][0], w[3][1]].map(|x| x as f32)
+    }
 }
 
 impl Default for Airframe {
@@ -63,6 +94,7 @@ impl Default for Airframe {
             kw: [0.45, 0.45, 0.2],
             max_accel: 6.0,
             max_speed: 6.0,
+            drag: 0.3,
         }
     }
 }
@@ -88,6 +120,7 @@ impl Airframe {
             self.motor_tau,
             self.max_accel,
             self.max_speed,
+            self.drag,
         ];
         if all
             .iter()
@@ -119,8 +152,8 @@ impl Airframe {
         if 4.0 * self.max_thrust <= self.mass * GRAVITY {
             return bad(format!("4 x {} N of thrust cannot lift {} kg", self.max_thrust, self.mass));
         }
-        if self.motor_tau < 0.0 || self.max_accel <= 0.0 || self.max_speed <= 0.0 {
-            return bad("motor_tau must be >= 0, max_accel and max_speed > 0".into());
+        if self.motor_tau < 0.0 || self.max_accel <= 0.0 || self.max_speed <= 0.0 || self.drag < 0.0 {
+            return bad("motor_tau and drag must be >= 0, max_accel and max_speed > 0".into());
         }
         if self.kv.iter().any(|&k| k <= 0.0) {
             return bad(format!("velocity gains {:?} must be positive", self.kv));
@@ -247,14 +280,24 @@ pub fn control(af: &Airframe, s: &State, sp: &Setpoint) -> [f64; 4] {
     af.motor_thrusts(thrust, tau).map(|f| f.clamp(af.min_thrust, af.max_thrust))
 }
 
-/// Time derivative of the state under motor commands `cmd` (thrusts, N).
+/// Time derivative of the state under motor commands `cmd` (thrusts, N) in still air.
 pub fn derivative(af: &Airframe, s: &State, cmd: &[f64; 4]) -> State {
+    derivative_in(af, s, cmd, [0.0; 3])
+}
+
+/// Time derivative of the state under motor commands `cmd` in air moving at `air` (m/s).
+pub fn derivative_in(af: &Airframe, s: &State, cmd: &[f64; 4], air: [f64; 3]) -> State {
     let f = if af.motor_tau > 0.0 { s.motors } else { *cmd };
     let a = af.allocation();
     let out: [f64; 4] = [0, 1, 2, 3].map(|i| (0..4).map(|k| a[i][k] * f[k]).sum());
     let r = rot(s.euler);
     let fw = mv(&r, [0.0, 0.0, out[0]]);
-    let acc = [fw[0] / af.mass, fw[1] / af.mass, fw[2] / af.mass - GRAVITY];
+    let k = af.drag / af.mass;
+    let acc = [
+        fw[0] / af.mass + k * (air[0] - s.v[0]),
+        fw[1] / af.mass + k * (air[1] - s.v[1]),
+        fw[2] / af.mass - GRAVITY + k * (air[2] - s.v[2]),
+    ];
     let (sf, cf) = s.euler[0].sin_cos();
     let ct = s.euler[1].cos();
     let tt = s.euler[1].tan();
@@ -280,12 +323,17 @@ fn axpy(s: &State, k: &State, h: f64) -> State {
     }
 }
 
-/// One RK4 step of `dt` with the commands held.
+/// One RK4 step of `dt` with the commands held, in still air.
 pub fn rk4(af: &Airframe, s: &State, cmd: &[f64; 4], dt: f64) -> State {
-    let k1 = derivative(af, s, cmd);
-    let k2 = derivative(af, &axpy(s, &k1, dt / 2.0), cmd);
-    let k3 = derivative(af, &axpy(s, &k2, dt / 2.0), cmd);
-    let k4 = derivative(af, &axpy(s, &k3, dt), cmd);
+    rk4_in(af, s, cmd, dt, [0.0; 3])
+}
+
+/// One RK4 step of `dt` with the commands and the air velocity `air` held.
+pub fn rk4_in(af: &Airframe, s: &State, cmd: &[f64; 4], dt: f64, air: [f64; 3]) -> State {
+    let k1 = derivative_in(af, s, cmd, air);
+    let k2 = derivative_in(af, &axpy(s, &k1, dt / 2.0), cmd, air);
+    let k3 = derivative_in(af, &axpy(s, &k2, dt / 2.0), cmd, air);
+    let k4 = derivative_in(af, &axpy(s, &k3, dt), cmd, air);
     let mut out = *s;
     let comb = |a: f64, b: f64, c: f64, d: f64| (a + 2.0 * b + 2.0 * c + d) / 6.0;
     for i in 0..3 {
@@ -310,6 +358,19 @@ pub fn fly(
     log_every: usize,
     setpoint: impl Fn(f64) -> Setpoint,
 ) -> Vec<(f64, State, [f64; 4])> {
+    fly_in(af, s0, seconds, dt, log_every, setpoint, &Wind::default())
+}
+
+/// [`fly`] in `wind` (evaluated at each step's start and held over it, as the shader does).
+pub fn fly_in(
+    af: &Airframe,
+    s0: State,
+    seconds: f64,
+    dt: f64,
+    log_every: usize,
+    setpoint: impl Fn(f64) -> Setpoint,
+    wind: &Wind,
+) -> Vec<(f64, State, [f64; 4])> {
     let steps = (seconds / dt).round() as usize;
     let mut s = s0;
     let mut log = Vec::with_capacity(steps / log_every.max(1) + 1);
@@ -319,7 +380,7 @@ pub fn fly(
         if k % log_every.max(1) == 0 {
             log.push((t, s, cmd));
         }
-        s = rk4(af, &s, &cmd, dt);
+        s = rk4_in(af, &s, &cmd, dt, wind.at(t));
     }
     log.push((steps as f64 * dt, s, control(af, &s, &setpoint(steps as f64 * dt))));
     log
