@@ -7,7 +7,6 @@
 //! GeoJSON, renders) are written into a temporary directory renamed into place at the end.
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
 use image::RgbImage;
 use rand::{Rng, SeedableRng};
@@ -20,7 +19,7 @@ use crate::error::{Error, Result};
 use crate::eval::detect::{Camera, Detection, Sample};
 use crate::eval::Metrics;
 use crate::geo::{Frame, ImageGeoref};
-use crate::gpu::{Engine, LazyEngine};
+use crate::gpu::LazyEngine;
 use crate::io::flight_log;
 use crate::map::BeliefMap;
 use crate::planner::{cut_at, TeamPlanner};
@@ -67,9 +66,9 @@ struct WorldJson {
 }
 
 impl Scene {
-    /// A procedural world (`world` output): its image, scale and fires; its local frame at
-    /// `origin` (latitude, longitude of world.json's (0, 0)); `targets` replace the fires.
-    pub fn from_world(dir: &Path, origin: Option<[f64; 2]>, targets: &[[f64; 2]]) -> Result<Self> {
+    /// A procedural world (`world` output): its image, scale and fires (the targets); its
+    /// local frame at `origin` (latitude, longitude of world.json's (0, 0)).
+    pub fn from_world(dir: &Path, origin: Option<[f64; 2]>) -> Result<Self> {
         let path = dir.join("world.json");
         let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
         let w: WorldJson =
@@ -97,28 +96,28 @@ impl Scene {
             DEFAULT_ORIGIN_LATLON
         });
         let georef = ImageGeoref { pixels: GridScale::new(w.metres_per_px, w.origin)?, frame: Frame::at(lat, lon)? };
-        let (targets, target_source) = if targets.is_empty() {
-            if w.fires.is_empty() {
-                return Err(Error::format(&path, "this world has no burning building to find: make one with `world --fires 1`, or give --target east,north"));
-            }
-            let names: Vec<String> = w.fires.iter().map(|f| format!("building {}", f.building)).collect();
-            (w.fires.iter().map(|f| f.source).collect(), format!("world.json fire ({})", names.join(", ")))
-        } else {
-            (targets.to_vec(), "--target".to_string())
-        };
-        let s = Scene { label: dir.display().to_string(), image, georef, targets, target_source };
-        s.check_targets()?;
-        Ok(s)
+        let names: Vec<String> = w.fires.iter().map(|f| format!("building {}", f.building)).collect();
+        Ok(Scene {
+            label: dir.display().to_string(),
+            image,
+            georef,
+            targets: w.fires.iter().map(|f| f.source).collect(),
+            target_source: if names.is_empty() {
+                format!("{}: this world has no burning building to find: make one with `world --fires 1`, or give --target east,north", path.display())
+            } else {
+                format!("world.json fire ({})", names.join(", "))
+            },
+        })
     }
 
     /// An image georeferenced by its GeoTIFF tags or world file (in `crs`), or placed by
-    /// `origin` with `metres_per_px` when it has neither; `targets` in ENU metres of its frame.
+    /// `origin` with `metres_per_px` when it has neither; no targets (an image has no ground
+    /// truth: the caller gives them).
     pub fn from_image(
         path: &Path,
         crs: Option<crate::geo::Crs>,
         origin: Option<[f64; 2]>,
         metres_per_px: Option<f64>,
-        targets: &[[f64; 2]],
     ) -> Result<Self> {
         let image = crate::io::image::read_rgb(path)?;
         let (w, h) = (image.width() as usize, image.height() as usize);
@@ -140,18 +139,13 @@ impl Scene {
                 }
             },
         };
-        if targets.is_empty() {
-            return Err(Error::invalid("target", "an image has no ground truth: give --target east,north (ENU metres of its frame) for the detection times"));
-        }
-        let s = Scene {
+        Ok(Scene {
             label: path.display().to_string(),
             image,
             georef,
-            targets: targets.to_vec(),
-            target_source: "--target".into(),
-        };
-        s.check_targets()?;
-        Ok(s)
+            targets: Vec::new(),
+            target_source: "an image has no ground truth: give --target east,north (metres of its frame) or --target-latlon LAT,LON".into(),
+        })
     }
 
     /// ENU extent of the image: [west, south, east, north].
@@ -163,7 +157,12 @@ impl Scene {
         [left, top - h * m, left + w * m, top]
     }
 
-    fn check_targets(&self) -> Result<()> {
+    /// At least one target, every one inside the image (an empty list's error is in
+    /// `target_source`).
+    pub fn check_targets(&self) -> Result<()> {
+        if self.targets.is_empty() {
+            return Err(Error::invalid("target", self.target_source.clone()));
+        }
         let [x0, y0, x1, y1] = self.extent();
         for t in &self.targets {
             if !(t[0] >= x0 && t[0] <= x1 && t[1] >= y0 && t[1] <= y1) {
@@ -210,6 +209,8 @@ pub struct Settings {
     pub wind_m_s: f64,
     /// Waypoint spacing of the QGroundControl plans, m.
     pub waypoint_spacing_m: f64,
+    /// Also write an animated GIF of run 0's flight per team size.
+    pub gif: bool,
     /// Directories moved into the output (under the given names) before it appears, e.g.
     /// the town generated for the mission.
     pub include: Vec<(PathBuf, String)>,
@@ -395,6 +396,7 @@ struct Job {
     rounds: usize,
     planned: Vec<Vec<Pose>>,
     flown: Vec<Vec<Sample>>,
+    length_m: Vec<f64>,
     found: Option<(Detection, usize)>,
     ended: Option<&'static str>,
     p_det: f64,
@@ -458,6 +460,7 @@ fn paper_round_px(k: usize, size: usize) -> f64 {
 /// Runs the mission and writes its outputs to `out` (all together, or nothing).
 pub fn run(engine: &LazyEngine, scene: &Scene, s: &Settings, out: &Path, progress: bool) -> Result<Summary> {
     s.validate()?;
+    scene.check_targets()?;
     let t_all = std::time::Instant::now();
     let tmp = crate::io::temporary_dir_for(out)?;
     let res = run_into(engine, scene, s, &tmp, progress, t_all);
@@ -530,6 +533,7 @@ fn run_into(
                 rounds: 0,
                 planned: vec![Vec::new(); k],
                 flown: vec![Vec::new(); k],
+                length_m: vec![0.0; k],
                 found: None,
                 ended: None,
                 p_det: 0.0,
@@ -637,61 +641,94 @@ fn run_into(
                 refs.push(PathRef::new(v, s.speed, s.accel));
             }
         }
-        let frames = fly(&eng, s, &refs, &winds)?;
-        simulation_s += t_sim.elapsed().as_secs_f64();
-        // detection, time, belief left, next starts
-        let frame_dt = frames.frame_dt;
+        // the teams of this round: their drones' range in the batch and how many frames
+        // their round lasts (the slowest drone's path plus 1 s)
+        let sub = ((1.0 / (s.log_hz * s.dt)).round() as usize).max(1);
+        let frame_dt = sub as f64 * s.dt;
+        let mut teams_now = Vec::with_capacity(batch.len());
         let mut d0 = 0;
-        for (j, paths) in batch {
-            let job = &mut jobs[j];
+        for (j, paths) in &batch {
             let k = paths.len();
             let dur = (d0..d0 + k).map(|d| refs[d].profile.duration()).fold(0.0, f64::max) + 1.0;
-            let upto = ((dur / frame_dt).ceil() as usize).min(frames.log.len());
-            let mut best: Option<(Detection, usize)> = None;
-            for (i, path) in paths.iter().enumerate() {
-                let d = d0 + i;
-                let track: Vec<Sample> = frames.log[..upto]
-                    .iter()
-                    .enumerate()
-                    .map(|(f, fr)| {
+            let keep = jobs[*j].run == 0;
+            teams_now.push(RoundTeam {
+                job: *j,
+                d0,
+                k,
+                frames: (dur / frame_dt).ceil() as usize,
+                found: None,
+                drones: (0..k).map(|_| DroneRound::new(scene.targets.len(), keep)).collect(),
+            });
+            d0 += k;
+        }
+        let frames = teams_now.iter().map(|t| t.frames).max().unwrap_or(0);
+        let sim = GpuSim::with_paths_in(&eng, &s.airframe, &refs, &winds, s.dt, sub)?;
+        // the log read back in chunks of at most LOG_CHUNK_BYTES, each frame streamed into
+        // the teams' detection, path length, seen poses and tracks
+        let chunk = (LOG_CHUNK_BYTES / (refs.len() * STATE_LEN * 4)).clamp(1, 600);
+        let mut done = 0;
+        while done < frames && teams_now.iter().any(|t| t.found.is_none() && done < t.frames) {
+            let m = chunk.min(frames - done);
+            let log = sim.run(&eng.ctx, m, true)?;
+            for (fi, fr) in log.iter().enumerate() {
+                let f = done + fi;
+                for t in teams_now.iter_mut().filter(|t| t.found.is_none() && f < t.frames) {
+                    let t0 = jobs[t.job].time_s;
+                    for i in 0..t.k {
+                        let d = t.d0 + i;
                         let (st, _) = unpack(&fr[d * STATE_LEN..(d + 1) * STATE_LEN]);
-                        Sample { t: job.time_s + (f + 1) as f64 * frame_dt, p: st.p, yaw: st.euler[2] }
-                    })
-                    .collect();
-                if let Some(det) = s.camera.first_detection(&track, &scene.targets) {
-                    if best.is_none_or(|(b, _)| det.time_s < b.time_s) {
-                        best = Some((det, i));
+                        if !st.p.iter().chain(&st.v).all(|x| x.is_finite()) {
+                            return Err(Error::Gpu(format!(
+                                "a drone diverged in the simulation (run {}, drone {})",
+                                jobs[t.job].run,
+                                i + 1
+                            )));
+                        }
+                        let x = Sample { t: t0 + (f + 1) as f64 * frame_dt, p: st.p, yaw: st.euler[2] };
+                        let dr = &mut t.drones[i];
+                        dr.push(&x, &grid, s.classical.spacing);
+                        if let Some(det) = s.camera.step(&mut dr.since, &x, &scene.targets) {
+                            if t.found.is_none() {
+                                t.found = Some((det, i));
+                            }
+                        }
                     }
                 }
+            }
+            done += m;
+        }
+        drop(sim);
+        simulation_s += t_sim.elapsed().as_secs_f64();
+        // time, belief left, next starts
+        for (t, (_, paths)) in teams_now.into_iter().zip(batch) {
+            let job = &mut jobs[t.job];
+            for (i, (path, dr)) in paths.iter().zip(t.drones).enumerate() {
                 let mut pl = path.clone();
                 if !job.planned[i].is_empty() {
                     pl.remove(0);
                 }
                 job.planned[i].extend(pl);
                 // the belief left after what this drone saw, at the plans' pose spacing
-                let seen = respace(&track, &grid, s.classical.spacing);
-                crate::reference::visibility::observe(&mut job.belief, n, n, &seen, &sensor);
-                if let Some(last) = track.last() {
+                crate::reference::visibility::observe(&mut job.belief, n, n, &dr.seen, &sensor);
+                if let Some(last) = dr.last {
                     let p = grid.to_grid(last.p[0], last.p[1], last.yaw);
                     job.poses[i] = Pose::new(p.x.clamp(0.0, (n - 1) as f64), p.y.clamp(0.0, (n - 1) as f64), p.theta);
                 }
-                job.flown[i].extend(track);
+                job.length_m[i] += dr.length_m;
+                if let Some(track) = dr.track {
+                    job.flown[i].extend(track);
+                }
             }
-            d0 += k;
             job.rounds += 1;
             job.airborne = true;
-            match best {
+            match t.found {
                 Some((det, i)) => {
-                    // the flight ends at the detection; later states are dropped
-                    for f in &mut job.flown {
-                        f.retain(|x| x.t <= det.time_s);
-                    }
                     job.time_s = det.time_s;
                     job.found = Some((det, i));
                     job.ended = Some("found");
                     bar.inc(2);
                 }
-                None => job.time_s += dur,
+                None => job.time_s += t.frames as f64 * frame_dt,
             }
         }
     }
@@ -785,50 +822,55 @@ pub fn cut_for_return(poses: &[Pose], left: f64, home: Pose) -> Vec<Pose> {
     out
 }
 
-/// Flown samples respaced to one every `spacing` px of path, as grid poses.
-fn respace(track: &[Sample], grid: &GridScale, spacing: f64) -> Vec<Pose> {
-    let mut out: Vec<Pose> = Vec::new();
-    for s in track {
-        let p = grid.to_grid(s.p[0], s.p[1], s.yaw);
-        match out.last() {
-            Some(q) if (p.x - q.x).hypot(p.y - q.y) < spacing => {}
-            _ => out.push(p),
-        }
-    }
-    out
+/// Bytes of flight log read back from the GPU at a time: memory stays bounded however many
+/// drones fly for however long.
+const LOG_CHUNK_BYTES: usize = 64 << 20;
+
+/// One team's drones in one round.
+struct RoundTeam {
+    job: usize,
+    d0: usize,
+    k: usize,
+    frames: usize,
+    found: Option<(Detection, usize)>,
+    drones: Vec<DroneRound>,
 }
 
-struct Flown {
-    log: Vec<Vec<f32>>,
-    frame_dt: f64,
+/// What one drone's round leaves, accumulated frame by frame.
+struct DroneRound {
+    since: Vec<Option<f64>>,
+    seen: Vec<Pose>,
+    last: Option<Sample>,
+    length_m: f64,
+    /// The whole track, kept for the runs whose files are written (run 0).
+    track: Option<Vec<Sample>>,
 }
 
-/// Flies `refs` together from rest at their first vertices until the longest is done (plus
-/// 2 s), logging at `s.log_hz`; the GPU runs it in chunks so that memory stays bounded by
-/// the log itself.
-fn fly(eng: &Arc<Engine>, s: &Settings, refs: &[PathRef], winds: &[Wind]) -> Result<Flown> {
-    let sub = ((1.0 / (s.log_hz * s.dt)).round() as usize).max(1);
-    let frame_dt = sub as f64 * s.dt;
-    let longest = refs.iter().map(|p| p.profile.duration()).fold(0.0, f64::max) + 2.0;
-    let frames = (longest / frame_dt).ceil() as usize;
-    let sim = GpuSim::with_paths_in(eng, &s.airframe, refs, winds, s.dt, sub)?;
-    let mut log = Vec::with_capacity(frames);
-    let chunk = 600;
-    let mut done = 0;
-    while done < frames {
-        let m = chunk.min(frames - done);
-        log.extend(sim.run(&eng.ctx, m, true)?);
-        done += m;
-    }
-    for (d, _) in refs.iter().enumerate() {
-        if let Some(last) = log.last() {
-            let v = &last[d * STATE_LEN..(d + 1) * STATE_LEN];
-            if v[..12].iter().any(|x| !x.is_finite()) {
-                return Err(Error::Gpu(format!("drone {d} diverged in the simulation (non-finite state)")));
-            }
+impl DroneRound {
+    fn new(targets: usize, keep: bool) -> Self {
+        DroneRound {
+            since: vec![None; targets],
+            seen: Vec::new(),
+            last: None,
+            length_m: 0.0,
+            track: keep.then(Vec::new),
         }
     }
-    Ok(Flown { log, frame_dt })
+
+    /// One flown state: path length, the pose seen (one every `spacing` cells), the track.
+    fn push(&mut self, x: &Sample, grid: &GridScale, spacing: f64) {
+        if let Some(q) = self.last {
+            self.length_m += ((x.p[0] - q.p[0]).powi(2) + (x.p[1] - q.p[1]).powi(2) + (x.p[2] - q.p[2]).powi(2)).sqrt();
+        }
+        let p = grid.to_grid(x.p[0], x.p[1], x.yaw);
+        if self.seen.last().is_none_or(|q| (p.x - q.x).hypot(p.y - q.y) >= spacing) {
+            self.seen.push(p);
+        }
+        self.last = Some(*x);
+        if let Some(t) = &mut self.track {
+            t.push(*x);
+        }
+    }
 }
 
 fn run_result(j: &Job, grid: &GridScale) -> RunResult {
@@ -844,15 +886,7 @@ fn run_result(j: &Job, grid: &GridScale) -> RunResult {
         detection: j.found.map(|(d, _)| d),
         rounds: j.rounds,
         flight_time_s: j.time_s,
-        path_length_m: j
-            .flown
-            .iter()
-            .map(|f| {
-                f.windows(2)
-                    .map(|w| (w[1].p[0] - w[0].p[0]).hypot(w[1].p[1] - w[0].p[1]).hypot(w[1].p[2] - w[0].p[2]))
-                    .sum()
-            })
-            .collect(),
+        path_length_m: j.length_m.clone(),
         p_det: j.p_det,
         redundancy: j.redundancy,
         ended: j.ended.unwrap_or("rounds"),
@@ -893,6 +927,23 @@ fn write_runs_csv(path: &Path, teams: &[TeamSummary]) -> Result<()> {
         })
     });
     crate::io::write_csv(path, &header, rows)
+}
+
+/// Frames and side (px) of flight.gif: 50 frames of 320 px are about 4 MB for a 1 km town.
+const GIF_FRAMES: usize = 50;
+const GIF_SIDE: u32 = 320;
+
+/// Writes animation frames as a looping GIF (8 frames a second), atomically.
+fn write_gif(path: &Path, frames: Vec<RgbImage>) -> Result<()> {
+    crate::io::atomic_write(path, |w| {
+        let mut enc = image::codecs::gif::GifEncoder::new_with_speed(w, 10);
+        enc.set_repeat(image::codecs::gif::Repeat::Infinite).map_err(std::io::Error::other)?;
+        let frames = frames.into_iter().map(|f| {
+            let rgba = image::DynamicImage::ImageRgb8(f).to_rgba8();
+            image::Frame::from_parts(rgba, 0, 0, image::Delay::from_numer_denom_ms(125, 1))
+        });
+        enc.encode_frames(frames).map_err(std::io::Error::other)
+    })
 }
 
 /// Run 0's files of one team size: planned and flown paths, a QGroundControl plan per
@@ -979,13 +1030,14 @@ fn write_team_files(
     }
     crate::export::geojson::write(&dir.join("mission.geojson"), features)?;
     files.push("mission.geojson".to_string());
-    let png = crate::render::mission::render(&crate::render::mission::MissionView {
+    let flown_xy: Vec<Vec<[f64; 2]>> = job.flown.iter().map(|f| f.iter().map(|x| [x.p[0], x.p[1]]).collect()).collect();
+    let view = crate::render::mission::MissionView {
         image: &scene.image,
         belief,
         grid: *grid,
         image_scale: scene.georef.pixels,
         planned: &job.planned,
-        flown: &job.flown.iter().map(|f| f.iter().map(|x| [x.p[0], x.p[1]]).collect()).collect::<Vec<_>>(),
+        flown: &flown_xy,
         home: [home_enu[0], home_enu[1]],
         targets: &scene.targets,
         detection: job.found.map(|(d, i)| ([d.at[0], d.at[1]], i)),
@@ -1000,8 +1052,17 @@ fn write_team_files(
                 None => "not found".to_string(),
             }
         ),
-    })?;
+    };
+    let png = crate::render::mission::render(&view)?;
     crate::io::image::save_png(&image::DynamicImage::ImageRgb8(png), &dir.join("render.png"))?;
     files.push("render.png".to_string());
+    if s.gif {
+        let tracks: Vec<crate::render::mission::Track> =
+            job.flown.iter().map(|f| f.iter().map(|x| (x.t, [x.p[0], x.p[1]], x.yaw)).collect()).collect();
+        let frames =
+            crate::render::mission::animate(&view, &tracks, s.camera.range_m, s.camera.fov_deg, GIF_FRAMES, GIF_SIDE)?;
+        write_gif(&dir.join("flight.gif"), frames)?;
+        files.push("flight.gif".to_string());
+    }
     Ok(files)
 }

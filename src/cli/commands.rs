@@ -1301,6 +1301,9 @@ pub struct RunArgs {
     /// default for a world: its burning buildings.
     #[arg(long, help_heading = "Scene", value_parser = super::args::parse_xy, allow_hyphen_values = true)]
     pub target: Vec<[f64; 2]>,
+    /// Target position as latitude,longitude in degrees (repeat for several).
+    #[arg(long, help_heading = "Scene", value_parser = crate::geo::parse_latlon, allow_hyphen_values = true)]
+    pub target_latlon: Vec<[f64; 2]>,
     /// What to look for.
     #[arg(long, help_heading = "Belief", default_value = "burning building")]
     pub query: String,
@@ -1387,6 +1390,10 @@ pub struct RunArgs {
     /// Output directory (written whole at the end; an earlier output there is replaced).
     #[arg(long, help_heading = "Output")]
     pub out: PathBuf,
+    /// Also write flight.gif per team size: run 0's drones moving, the belief cleared where
+    /// their cameras have looked.
+    #[arg(long, help_heading = "Output")]
+    pub gif: bool,
     /// Print the summary as JSON on stdout.
     #[arg(long, help_heading = "Output")]
     pub json: bool,
@@ -1398,31 +1405,46 @@ pub fn run_mission(gpu: &LazyEngine, a: &RunArgs) -> Result<()> {
         return Err(Error::invalid("out", format!("{} is not a directory name", a.out.display())));
     }
     let mut generated = None;
-    let scene = match (&a.world, &a.image) {
-        (Some(w), _) => Scene::from_world(w, a.origin_latlon, &a.target)?,
-        (None, Some(i)) => Scene::from_image(i, a.crs, a.origin_latlon, a.metres_per_px, &a.target)?,
+    let mut scene = match (&a.world, &a.image) {
+        (Some(w), _) => Scene::from_world(w, a.origin_latlon)?,
+        (None, Some(i)) => Scene::from_image(i, a.crs, a.origin_latlon, a.metres_per_px)?,
         (None, None) => {
-            // the default town, kept beside the output until the mission is written
+            // the default town, moved into the output when the mission is written
             let spec = crate::app::train_clip::held_out_town(a.town_seed);
             let parent = a.out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
             std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
             let dir = crate::io::temporary_in(parent);
-            crate::world::generate(&spec)?.with_truth_belief(0).write(&dir)?;
-            let s = Scene::from_world(&dir, a.origin_latlon, &a.target).map(|mut s| {
-                s.label = format!("town of seed {} (world/)", a.town_seed);
-                s
-            });
-            generated = Some(dir);
+            generated = Some(dir.clone());
+            let s = crate::world::generate(&spec)
+                .and_then(|w| w.with_truth_belief(0).write(&dir))
+                .and_then(|_| Scene::from_world(&dir, a.origin_latlon));
             match s {
-                Ok(s) => s,
+                Ok(mut s) => {
+                    s.label = format!("town of seed {} (world/)", a.town_seed);
+                    s
+                }
                 Err(e) => {
-                    crate::io::discard_dir(generated.as_ref().unwrap());
+                    crate::io::discard_dir(&dir);
                     return Err(e);
                 }
             }
         }
     };
     let georef = scene.georef;
+    if !a.target.is_empty() || !a.target_latlon.is_empty() {
+        let mut t = a.target.clone();
+        for [lat, lon] in &a.target_latlon {
+            t.push(georef.frame.from_latlon(*lat, *lon)?);
+        }
+        scene.targets = t;
+        scene.target_source = "--target".into();
+    }
+    if let Err(e) = scene.check_targets() {
+        if let Some(d) = &generated {
+            crate::io::discard_dir(d);
+        }
+        return Err(e);
+    }
     let home = match (a.home, a.home_latlon) {
         (Some(h), _) => Some(h),
         (None, Some([lat, lon])) => Some(georef.frame.from_latlon(lat, lon)?),
@@ -1461,6 +1483,7 @@ pub fn run_mission(gpu: &LazyEngine, a: &RunArgs) -> Result<()> {
         seed: a.seed,
         airframe,
         wind_m_s: a.wind,
+        gif: a.gif,
         waypoint_spacing_m: a.waypoint_spacing,
         include: generated.iter().map(|d| (d.clone(), "world".to_string())).collect(),
     };

@@ -38,8 +38,8 @@ pub enum Command {
     Eval(EvalArgs),
     /// Render belief | visibility | belief left, with the trajectories, to a PNG.
     Render(RenderArgs),
-    /// Synthetic belief map + lawnmower team, evaluated and rendered (the main job until the
-    /// full pipeline lands).
+    /// Synthetic belief map + lawnmower team, evaluated and rendered (a quick check of an
+    /// adapter; `run` is the mission).
     Demo(DemoArgs),
     /// The search mission end to end: belief map of the query over a town or a georeferenced
     /// image, teams planned from one home, flown by simulated quadrotors, first-detection

@@ -55,16 +55,20 @@ impl Camera {
     /// The first detection of any of `targets` along `track` (in time order).
     pub fn first_detection(&self, track: &[Sample], targets: &[[f64; 2]]) -> Option<Detection> {
         let mut since: Vec<Option<f64>> = vec![None; targets.len()];
-        for s in track {
-            for (k, &tg) in targets.iter().enumerate() {
-                if self.sees(s, tg) {
-                    let t0 = *since[k].get_or_insert(s.t);
-                    if s.t - t0 >= self.dwell_s - 1e-9 {
-                        return Some(Detection { time_s: s.t, target: k, at: s.p });
-                    }
-                } else {
-                    since[k] = None;
+        track.iter().find_map(|s| self.step(&mut since, s, targets))
+    }
+
+    /// One state of a track flown in time order: `since` (one per target, None to start)
+    /// holds when each target came into view; returns the detection this state completes.
+    pub fn step(&self, since: &mut [Option<f64>], s: &Sample, targets: &[[f64; 2]]) -> Option<Detection> {
+        for (k, &tg) in targets.iter().enumerate() {
+            if self.sees(s, tg) {
+                let t0 = *since[k].get_or_insert(s.t);
+                if s.t - t0 >= self.dwell_s - 1e-9 {
+                    return Some(Detection { time_s: s.t, target: k, at: s.p });
                 }
+            } else {
+                since[k] = None;
             }
         }
         None

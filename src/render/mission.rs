@@ -134,3 +134,101 @@ pub fn render(v: &MissionView) -> Result<RgbImage> {
     c.text(x, row2, font, "first detection", BLACK);
     Ok(c.into_image())
 }
+
+/// One drone's flown states for the animation: time (s), ENU position, ENU yaw.
+pub type Track = Vec<(f64, [f64; 2], f64)>;
+
+/// The flight as animation frames: the belief over the image at `side` px, every drone's
+/// trail and position at `frames` instants over the mission, the cells its camera has seen
+/// (ground range `range_m`, field of view `fov_deg`) cleared of the belief as it flies.
+pub fn animate(
+    v: &MissionView,
+    tracks: &[Track],
+    range_m: f64,
+    fov_deg: f64,
+    frames: usize,
+    side: u32,
+) -> Result<Vec<RgbImage>> {
+    let (iw, ih) = (v.image.width(), v.image.height());
+    if iw == 0 || ih == 0 || frames == 0 || side < 32 {
+        return Err(Error::invalid("gif", "an empty image, no frames or a side under 32 px"));
+    }
+    let scale = side as f64 / iw.max(ih) as f64;
+    let (pw, ph) = (((iw as f64) * scale).round().max(1.0) as u32, ((ih as f64) * scale).round().max(1.0) as u32);
+    let (bh, bw) = (v.belief.height, v.belief.width);
+    let bmax = v.belief.data.iter().copied().filter(|x| !x.is_nan()).fold(0.0f32, f32::max);
+    let norm = if bmax > 1.0 { bmax as f64 } else { 1.0 };
+    let m_img = v.image_scale.metres_per_px;
+    let (left, top) = (v.image_scale.origin[0] - m_img / 2.0, v.image_scale.origin[1] + m_img / 2.0);
+    // per output pixel: the image's colour and its belief cell
+    let mut base = Vec::with_capacity((pw * ph) as usize);
+    for py in 0..ph {
+        let iy = ((py as f64 / scale) as u32).min(ih - 1);
+        for px in 0..pw {
+            let ix = ((px as f64 / scale) as u32).min(iw - 1);
+            let g = v.grid.to_grid(left + (ix as f64 + 0.5) * m_img, top - (iy as f64 + 0.5) * m_img, 0.0);
+            let cell = g.y.round().clamp(0.0, (bh - 1) as f64) as usize * bw
+                + g.x.round().clamp(0.0, (bw - 1) as f64) as usize;
+            base.push((v.image.get_pixel(ix, iy).0, cell));
+        }
+    }
+    let end = tracks.iter().filter_map(|t| t.last().map(|s| s.0)).fold(0.0, f64::max);
+    let to_px = |e: f64, n: f64| ((e - left) / m_img * scale, (top - n) / m_img * scale);
+    let half = (fov_deg / 2.0).to_radians();
+    let r_cells = v.grid.px(range_m);
+    let mut seen = vec![false; bh * bw];
+    let mut next = vec![0usize; tracks.len()];
+    let u = (side as f64 / 512.0).clamp(0.5, 2.0);
+    let mut out = Vec::with_capacity(frames);
+    for f in 0..frames {
+        let t = end * (f + 1) as f64 / frames as f64;
+        // the cells seen up to t
+        for (d, tr) in tracks.iter().enumerate() {
+            while next[d] < tr.len() && tr[next[d]].0 <= t {
+                let (_, p, yaw) = tr[next[d]];
+                let g = v.grid.to_grid(p[0], p[1], yaw);
+                let (i0, i1) =
+                    ((g.y - r_cells).floor().max(0.0) as usize, ((g.y + r_cells).ceil() as usize).min(bh - 1));
+                let (j0, j1) =
+                    ((g.x - r_cells).floor().max(0.0) as usize, ((g.x + r_cells).ceil() as usize).min(bw - 1));
+                for i in i0..=i1 {
+                    for j in j0..=j1 {
+                        let (dx, dy) = (j as f64 - g.x, i as f64 - g.y);
+                        let off = (dy.atan2(dx) - g.theta + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                            - std::f64::consts::PI;
+                        if dx.hypot(dy) <= r_cells && off.abs() <= half {
+                            seen[i * bw + j] = true;
+                        }
+                    }
+                }
+                next[d] += 1;
+            }
+        }
+        let mut c = Canvas::new(pw, ph, WHITE);
+        for (k, &(px, cell)) in base.iter().enumerate() {
+            let b = if seen[cell] { f32::NAN } else { v.belief.data[cell] };
+            c.put(k as u32 % pw, k as u32 / pw, overlay_pixel(px, b, norm, 0.5));
+        }
+        for (d, tr) in tracks.iter().enumerate() {
+            let pts: Vec<(f64, f64)> = tr[..next[d]].iter().step_by(5).map(|s| to_px(s.1[0], s.1[1])).collect();
+            c.polyline(&pts, 1.5 * u, traj_colour(d));
+            if let Some(s) = tr[..next[d]].last() {
+                let p = to_px(s.1[0], s.1[1]);
+                c.disc(p, 5.0 * u, WHITE);
+                c.disc(p, 3.5 * u, traj_colour(d));
+            }
+        }
+        for tg in v.targets {
+            let p = to_px(tg[0], tg[1]);
+            c.disc(p, 4.5 * u, WHITE);
+            c.disc(p, 3.5 * u, TARGET);
+        }
+        let h = to_px(v.home[0], v.home[1]);
+        c.square(h, 4.0 * u, BLACK);
+        let label = format!("t = {t:.0} s");
+        c.rect(2.0 * u, 2.0 * u, c.text_width(13.0 * u, &label) + 8.0 * u, 19.0 * u, BLACK);
+        c.text(6.0 * u, 4.0 * u, 13.0 * u, &label, WHITE);
+        out.push(c.into_image());
+    }
+    Ok(out)
+}
