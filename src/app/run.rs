@@ -389,7 +389,8 @@ struct Job {
     run: usize,
     home: Pose,
     wind: Wind,
-    belief: Vec<f64>,
+    /// The belief left, f32 as maps are (thousands of runs each hold one).
+    belief: Vec<f32>,
     poses: Vec<Pose>,
     airborne: bool,
     time_s: f64,
@@ -526,7 +527,7 @@ fn run_into(
                 run,
                 home,
                 wind: run_wind(s.wind_m_s, s.seed, run),
-                belief: belief.weights().into_iter().map(f64::from).collect(),
+                belief: belief.weights(),
                 poses: vec![home; k],
                 airborne: false,
                 time_s: 0.0,
@@ -578,12 +579,12 @@ fn run_into(
         }
         bar.set_message(format!("round {}: planning {} teams", round + 1, active.len()));
         let t_plan = std::time::Instant::now();
-        let mut batch: Vec<(usize, Vec<Vec<Pose>>)> = Vec::new();
+        // which teams fly another round, and how far (battery left as path, a margin kept
+        // for climbing, landing and speeding up)
+        let mut todo = Vec::new();
         for &j in &active {
             let job = &mut jobs[j];
-            // battery left as path, a margin kept for climbing, landing and speeding up
             let left_px = grid.px((s.flight_time_s - job.time_s - RESERVE_S) * s.speed);
-            let budget_px = round_px[job.team].min(left_px);
             let home_px = job.poses.iter().map(|p| (p.x - job.home.x).hypot(p.y - job.home.y)).fold(0.0, f64::max);
             if left_px - home_px < 2.0 * sensor.r_max {
                 if round == 0 {
@@ -599,23 +600,42 @@ fn run_into(
                 bar.inc(2);
                 continue;
             }
-            let map = BeliefMap { height: n, width: n, data: job.belief.iter().map(|&v| v as f32).collect() };
-            let seed = crate::seeds::map_seed(s.seed, job.run * 1000 + round * 64 + job.k);
-            let set = planners[job.team].plan(&map, &job.poses, seed)?;
-            // each path ends where the way home still fits the battery
-            let paths: Vec<Vec<Pose>> = set
-                .trajectories
-                .iter()
-                .map(|t| cut_for_return(&cut_at(&t.poses, budget_px), left_px, job.home))
-                .collect();
-            if round == 0 {
-                let set0 = TrajectorySet::new(
-                    paths.iter().enumerate().map(|(i, p)| Trajectory { id: i as u32, poses: p.clone() }).collect(),
-                );
-                let sc = crate::app::score::score(None, &belief, &set0, sensor, false)?;
-                let m = Metrics::from_sums(&sc.sums, &set0, &sensor, n, n);
-                job.p_det = m.union.p_det;
-                job.redundancy = m.union.redundancy;
+            todo.push((j, round_px[job.team].min(left_px), left_px));
+        }
+        // the teams plan on their own beliefs, independently: in parallel, each from its seed
+        use rayon::prelude::*;
+        let planned: Vec<Result<(usize, Vec<Vec<Pose>>, Option<(f64, f64)>)>> = todo
+            .par_iter()
+            .map(|&(j, budget_px, left_px)| {
+                let job = &jobs[j];
+                let map = BeliefMap { height: n, width: n, data: job.belief.clone() };
+                let seed = crate::seeds::map_seed(s.seed, job.run * 1000 + round * 64 + job.k);
+                let set = planners[job.team].plan(&map, &job.poses, seed)?;
+                // each path ends where the way home still fits the battery
+                let paths: Vec<Vec<Pose>> = set
+                    .trajectories
+                    .iter()
+                    .map(|t| cut_for_return(&cut_at(&t.poses, budget_px), left_px, job.home))
+                    .collect();
+                let scored = if round == 0 {
+                    let set0 = TrajectorySet::new(
+                        paths.iter().enumerate().map(|(i, p)| Trajectory { id: i as u32, poses: p.clone() }).collect(),
+                    );
+                    let sc = crate::app::score::score(None, &belief, &set0, sensor, false)?;
+                    let m = Metrics::from_sums(&sc.sums, &set0, &sensor, n, n);
+                    Some((m.union.p_det, m.union.redundancy))
+                } else {
+                    None
+                };
+                Ok((j, paths, scored))
+            })
+            .collect();
+        let mut batch: Vec<(usize, Vec<Vec<Pose>>)> = Vec::with_capacity(planned.len());
+        for r in planned {
+            let (j, paths, scored) = r?;
+            if let Some((p_det, red)) = scored {
+                jobs[j].p_det = p_det;
+                jobs[j].redundancy = red;
             }
             batch.push((j, paths));
         }
@@ -709,7 +729,9 @@ fn run_into(
                 }
                 job.planned[i].extend(pl);
                 // the belief left after what this drone saw, at the plans' pose spacing
-                crate::reference::visibility::observe(&mut job.belief, n, n, &dr.seen, &sensor);
+                let mut left: Vec<f64> = job.belief.iter().map(|&v| v as f64).collect();
+                crate::reference::visibility::observe(&mut left, n, n, &dr.seen, &sensor);
+                job.belief = left.into_iter().map(|v| v as f32).collect();
                 if let Some(last) = dr.last {
                     let p = grid.to_grid(last.p[0], last.p[1], last.yaw);
                     job.poses[i] = Pose::new(p.x.clamp(0.0, (n - 1) as f64), p.y.clamp(0.0, (n - 1) as f64), p.theta);
