@@ -258,6 +258,30 @@ fn a_target_under_the_home_is_found_as_the_drone_climbs_through_half_its_altitud
 }
 
 #[test]
+fn shards_of_a_monte_carlo_concatenate_into_the_whole() {
+    if common::gpu().is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let w = town(dir.path(), 1);
+    let rows = |extra: &[&str], name: &str, csv: &str| -> Vec<String> {
+        let out = dir.path().join(name);
+        let base = ["run", "--world", w.to_str().unwrap(), "--belief-size", "64", "--drones", "1", "--runs", "3"];
+        let o =
+            run(&[&base[..], extra, &["--round-m", "400", "--max-rounds", "2", "--out", out.to_str().unwrap()]]
+                .concat());
+        assert!(o.status.success(), "{}", stderr(&o));
+        std::fs::read_to_string(out.join(csv)).unwrap().lines().skip(1).map(String::from).collect()
+    };
+    let whole = rows(&[], "whole", "runs.csv");
+    let mut parts = rows(&["--shard", "0/2"], "s0", "runs-0-of-2.csv");
+    parts.extend(rows(&["--shard", "1/2"], "s1", "runs-1-of-2.csv"));
+    assert_eq!(parts.len(), 3);
+    parts.sort_by_key(|r| r.split(',').nth(1).unwrap().parse::<usize>().unwrap());
+    assert_eq!(parts, whole);
+}
+
+#[test]
 fn bad_inputs_get_clear_errors_and_no_output() {
     let dir = tempfile::tempdir().unwrap();
     let no_fire = town(dir.path(), 0);

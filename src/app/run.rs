@@ -211,6 +211,9 @@ pub struct Settings {
     pub waypoint_spacing_m: f64,
     /// Also write an animated GIF of run 0's flight per team size.
     pub gif: bool,
+    /// Fly only the runs r with r mod N = I (`--shard I/N`): shards of one Monte Carlo on
+    /// several machines, whose runs-I-of-N.csv concatenate into the whole.
+    pub shard: Option<crate::dataset::Shard>,
     /// Directories moved into the output (under the given names) before it appears, e.g.
     /// the town generated for the mission.
     pub include: Vec<(PathBuf, String)>,
@@ -373,6 +376,8 @@ pub struct Summary {
     pub round_m: Vec<(usize, f64)>,
     pub sensor: SensorReport,
     pub seed: u64,
+    /// `I/N` when only a shard of the runs was flown.
+    pub shard: Option<String>,
     pub teams: Vec<TeamSummary>,
     pub adapter: String,
     pub belief_s: f64,
@@ -519,7 +524,7 @@ fn run_into(
     // 2. jobs: every team size x run
     let mut jobs = Vec::new();
     for (ti, &k) in s.teams.iter().enumerate() {
-        for run in 0..s.runs {
+        for run in (0..s.runs).filter(|r| s.shard.is_none_or(|sh| r % sh.count == sh.index)) {
             let home = home_pose(&grid, n, s.home, s.seed, run)?;
             jobs.push(Job {
                 team: ti,
@@ -542,6 +547,11 @@ fn run_into(
             });
         }
     }
+    if jobs.is_empty() {
+        return Err(Error::invalid("shard", format!("no run of the {} falls in this shard", s.runs)));
+    }
+    // the files are those of the first run flown here (run 0 unsharded)
+    let first_run = jobs[0].run;
     // one planner per team size, each with its round length
     let round_px: Vec<f64> = s
         .teams
@@ -670,7 +680,7 @@ fn run_into(
         for (j, paths) in &batch {
             let k = paths.len();
             let dur = (d0..d0 + k).map(|d| refs[d].profile.duration()).fold(0.0, f64::max) + 1.0;
-            let keep = jobs[*j].run == 0;
+            let keep = jobs[*j].run == first_run;
             teams_now.push(RoundTeam {
                 job: *j,
                 d0,
@@ -787,7 +797,11 @@ fn run_into(
             files,
         });
     }
-    write_runs_csv(&dir.join("runs.csv"), &teams)?;
+    let runs_csv = match s.shard {
+        Some(sh) => format!("runs-{}-of-{}.csv", sh.index, sh.count),
+        None => "runs.csv".to_string(),
+    };
+    write_runs_csv(&dir.join(runs_csv), &teams)?;
     let frame = scene.georef.frame;
     let targets_latlon = scene.targets.iter().map(|t| frame.to_latlon(t[0], t[1])).collect::<Result<_>>()?;
     Ok(Summary {
@@ -813,6 +827,7 @@ fn run_into(
             k_theta: s.k_theta,
         },
         seed: s.seed,
+        shard: s.shard.map(|sh| format!("{}/{}", sh.index, sh.count)),
         teams,
         adapter: eng.adapter_label(),
         belief_s,

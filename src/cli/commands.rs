@@ -1332,6 +1332,10 @@ pub struct RunArgs {
     /// Seed: the same seed on the same adapter gives the same output.
     #[arg(long, help_heading = "Mission", default_value_t = 0)]
     pub seed: u64,
+    /// Fly only this shard of the runs, I/N (runs r with r mod N = I), for a Slurm array or an
+    /// indexed Job: each shard's runs-I-of-N.csv concatenate into the whole Monte Carlo.
+    #[arg(long, help_heading = "Mission")]
+    pub shard: Option<crate::dataset::Shard>,
     /// Flight time of each drone's battery, s (a straight flight home from the far corner
     /// of the map is kept in reserve).
     #[arg(long, help_heading = "Mission", default_value_t = 1200.0)]
@@ -1484,6 +1488,7 @@ pub fn run_mission(gpu: &LazyEngine, a: &RunArgs) -> Result<()> {
         airframe,
         wind_m_s: a.wind,
         gif: a.gif,
+        shard: a.shard,
         waypoint_spacing_m: a.waypoint_spacing,
         include: generated.iter().map(|d| (d.clone(), "world".to_string())).collect(),
     };
