@@ -385,3 +385,42 @@ fn many_poses_around_every_cell() {
         assert!(e.to_string().contains("65535"), "{e}");
     }
 }
+
+#[test]
+fn beliefs_near_f32s_largest_and_huge_headings_score_as_on_the_twin() {
+    // issue 28: a belief near 3e38 overflowed the GPU's f32 sums (P_det NaN) and headings of
+    // 1e9 or 1e30 rad lost every digit in f32. Stated: union P_det, per-trajectory P_det and
+    // coverage within 1e-4 of the twin's on fresh random inputs.
+    use diffippo_gpu::kernels::visibility::run_visibility;
+    use diffippo_gpu::trajectory::{Trajectory, TrajectorySet};
+    let Some(g) = setup() else { return };
+    let seed = fresh_seed();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (h, w) = (48, 40);
+    let mut belief = random_belief(&mut rng, h, w, 0.1);
+    let top = belief.data.iter().copied().filter(|v| v.is_finite()).fold(0.0f32, f32::max);
+    for v in &mut belief.data {
+        *v = *v / top * 3.0e38;
+    }
+    let mut trajs = random_trajs(&mut rng, h, w, 3, 20, 2.0);
+    for (k, t) in trajs.iter_mut().enumerate() {
+        for p in t.iter_mut() {
+            p.theta += [1e9, 1e30, -7e12][k];
+        }
+    }
+    let sensor = Sensor::default();
+    let set = TrajectorySet::new(trajs.iter().enumerate().map(|(i, p)| Trajectory { id: i as u32, poses: p.clone() }).collect());
+    let out = run_visibility(&g.ctx, &g.kernels, &belief, &set, sensor, VisRequest::default()).unwrap();
+    let s = out.sums.unwrap();
+    let f = twin::forward(&belief, &trajs, &sensor);
+    let got: Vec<f64> = [s.union_bv / s.belief, s.union_v]
+        .into_iter()
+        .chain(s.per_traj.iter().flat_map(|t| [t.0 / s.belief, t.1]))
+        .collect();
+    let want: Vec<f64> = [f.sums.union_bv / f.sums.belief, f.sums.union_v]
+        .into_iter()
+        .chain(f.sums.per_traj.iter().flat_map(|t| [t.0 / f.sums.belief, t.1]))
+        .collect();
+    assert!(got.iter().all(|v| v.is_finite()), "seed {seed}: {got:?}");
+    assert_close(&format!("seed {seed}: P_det and coverage sums"), &got, &want, 1e-4, 1e-3);
+}

@@ -995,6 +995,11 @@ fn write_team_files(
 ) -> Result<Vec<String>> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let mut files = Vec::new();
+    // the belief this team left in run 0
+    let left = BeliefMap { height: belief.height, width: belief.width, data: job.belief.clone() };
+    left.save_npy(&dir.join("belief_left.npy"))?;
+    left.save_png(&dir.join("belief_left.png"))?;
+    files.extend(["belief_left.npy".to_string(), "belief_left.png".to_string()]);
     let planned = TrajectorySet::new(
         job.planned.iter().enumerate().map(|(i, p)| Trajectory { id: i as u32, poses: p.clone() }).collect(),
     );

@@ -1370,10 +1370,10 @@ pub struct RunArgs {
     #[arg(long, help_heading = "Flight", default_value_t = 3.0)]
     pub wind: f64,
     /// Camera ground range, m (the planner's sensor range on the map's cells).
-    #[arg(long, help_heading = "Camera", default_value_t = 100.0)]
+    #[arg(long, help_heading = "Camera", default_value_t = 100.0, visible_alias = "range-m")]
     pub range: f64,
     /// Camera field of view, degrees, around the drone's heading.
-    #[arg(long, help_heading = "Camera", default_value_t = 60.0)]
+    #[arg(long, help_heading = "Camera", default_value_t = 60.0, visible_alias = "fov-deg")]
     pub camera_fov: f64,
     /// Seconds the target must stay in view to count as found.
     #[arg(long, help_heading = "Camera", default_value_t = 1.0)]

@@ -471,7 +471,10 @@ impl VisibilityPlan {
         }
         let mut data = Vec::with_capacity(poses.len() * 4);
         for p in poses {
-            data.extend_from_slice(&[p.x as f32, p.y as f32, p.theta as f32, 0.0]);
+            // the heading reduced to (-pi, pi] in f64 through its sine and cosine, as the twin
+            // sees it: 1e9 or 1e30 radians would lose every digit in f32
+            let th = p.theta.sin().atan2(p.theta.cos());
+            data.extend_from_slice(&[p.x as f32, p.y as f32, th as f32, 0.0]);
         }
         // raw poses live in the second half; vis_poses prepares the first
         ctx.queue.write_buffer(&self.poses, self.n_poses as u64 * 16, bytemuck::cast_slice(&data));
@@ -686,11 +689,35 @@ pub fn run_visibility(
     req: VisRequest,
 ) -> Result<VisOutput> {
     let lengths: Vec<usize> = trajs.trajectories.iter().map(|t| t.poses.len()).collect();
+    // f32 sums of a belief with values near f32's largest overflow: the GPU sees the belief
+    // divided by its largest value and the belief-weighted sums are scaled back in f64 (every
+    // metric but J's epsilon is a ratio of them, unchanged by the scale)
+    let top = belief.data.iter().copied().filter(|v| v.is_finite()).fold(0.0f32, f32::max) as f64;
+    let scale = if top > BELIEF_SCALE_ABOVE { top } else { 1.0 };
+    let scaled;
+    let belief = if scale != 1.0 {
+        let data = belief.data.iter().map(|&v| (v as f64 / scale) as f32).collect();
+        scaled = BeliefMap { height: belief.height, width: belief.width, data };
+        &scaled
+    } else {
+        belief
+    };
     let plan = VisibilityPlan::new(ctx, kernels, belief, &lengths, sensor, None)?;
     let poses: Vec<Pose> = trajs.trajectories.iter().flat_map(|t| t.poses.iter().copied()).collect();
     plan.set_poses(ctx, &poses)?;
-    plan.execute(ctx, kernels, req)
+    let mut out = plan.execute(ctx, kernels, req)?;
+    if let Some(s) = &mut out.sums {
+        for t in &mut s.per_traj {
+            t.0 *= scale;
+        }
+        s.union_bv *= scale;
+        s.belief *= scale;
+    }
+    Ok(out)
 }
+
+/// Beliefs whose largest value is above this are scaled to at most 1 for the GPU's f32 sums.
+pub const BELIEF_SCALE_ABOVE: f64 = 1e6;
 
 #[cfg(test)]
 mod tests {
