@@ -483,3 +483,114 @@ fn wind_pushes_as_the_f64_twin_says_and_the_controller_holds_against_it() {
     let off = [g.p[0] - sps[0].p[0], g.p[1] - sps[0].p[1]];
     assert!((off[0] - 0.3 * 5.0 / (6.0 * 1.5)).abs() < 0.02 && off[1].abs() < 0.01, "steady offset {off:?}");
 }
+
+/// Issue 28: the step the sampled controller stays stable at. At the bound a 10 m step with
+/// a yaw turn settles (within 0.1 m after 12 s, tilt never past 0.6 rad); at 3 times it
+/// (past the attitude loop's Jury bound, twice the bound, where a limit cycle starts) the
+/// same flight is lost, as `divergence` says.
+#[test]
+fn the_stable_step_bound_separates_settling_from_diverging_flights() {
+    use diffippo_gpu::sim::divergence;
+    for af in [Airframe::default(), Airframe { motor_tau: 0.02, ..Airframe::default() }] {
+        let h = af.max_stable_dt();
+        assert!(h > 0.01 && h < 0.2, "{h}");
+        let sp = Setpoint { p: [10.0, 0.0, 30.0], yaw: 1.0, ..Default::default() };
+        let s0 = State { p: [0.0, 0.0, 30.0], motors: [af.mass * GRAVITY / 4.0; 4], ..Default::default() };
+        let log = fly(&af, s0, 12.0, h, 1, move |_| sp);
+        let tilt = log.iter().map(|(_, s, _)| s.euler[0].abs().max(s.euler[1].abs())).fold(0.0, f64::max);
+        let last = log.last().unwrap().1;
+        let err = (0..3).map(|i| (last.p[i] - sp.p[i]).abs()).fold(0.0, f64::max);
+        assert!(err < 0.1 && tilt < 0.6, "dt {h}: error {err} m, tilt {tilt} rad");
+        assert!(log.iter().all(|(_, s, _)| divergence(s, Some(sp.p)).is_none()));
+        let bad = fly(&af, s0, 12.0, 3.0 * h, 1, move |_| sp);
+        assert!(
+            bad.iter().any(|(_, s, _)| divergence(s, Some(sp.p)).is_some()),
+            "dt {} should be lost: {:?}",
+            3.0 * h,
+            bad.last().unwrap().1
+        );
+    }
+    let undamped = Airframe { kw: [0.0, 0.45, 0.2], ..Airframe::default() };
+    assert_eq!(undamped.max_stable_dt(), 0.0);
+    let lost = State { euler: [0.0, 1.6, 0.0], ..Default::default() };
+    assert!(divergence(&lost, None).unwrap().contains("tilted"));
+    let nan = State { v: [f64::NAN, 0.0, 0.0], ..Default::default() };
+    assert!(divergence(&nan, None).unwrap().contains("not finite"));
+    let far = State { p: [0.0, 0.0, -101.0], ..Default::default() };
+    assert!(divergence(&far, Some([0.0; 3])).unwrap().contains("101 m"));
+    assert!(divergence(&far, None).is_none());
+}
+
+/// Issue 28 points 1 and 2: `simulate` on hostile input. Off-map poses, a huge scale, a
+/// crawl of a speed and a tiny step are refused before anything flies (exit 2, the flag
+/// named, no file); a step the controller cannot keep stable is refused naming --dt; a drone
+/// that cannot keep up is reported lost (exit 2, no log); a huge --max-time ends when every
+/// drone has held its end for 5 s; a log longer than one read-back chunk (600 frames) runs
+/// on without a gap, every drone at every logged instant in time order.
+#[test]
+fn simulate_bounds_its_flights_and_reports_lost_drones() {
+    if common::gpu().is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let p = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
+    std::fs::write(p("ok.csv"), "traj,t,x,y,theta\n0,0,10,10,0\n0,1,40,10,0\n0,2,40,40,1e30\n1,0,20,20,0\n1,1,60,20,0\n")
+        .unwrap();
+    std::fs::write(p("off.csv"), "traj,t,x,y,theta\n0,0,1e6,-1e6,0\n0,1,1e7,5,0\n").unwrap();
+    std::fs::write(p("long.csv"), "traj,t,x,y,theta\n0,0,0,0,0\n0,1,400,0,0\n").unwrap();
+    std::fs::write(p("slow.toml"), "max_accel = 0.05\n").unwrap();
+    let bin = env!("CARGO_BIN_EXE_diffippo-gpu");
+    let sim = |args: &[&str], out: &str| {
+        let o = std::process::Command::new(bin)
+            .arg("simulate")
+            .args(args)
+            .args(["--out", &p(out), "--json"])
+            .output()
+            .unwrap();
+        (o.status.code(), String::from_utf8_lossy(&o.stderr).to_string(), String::from_utf8_lossy(&o.stdout).to_string())
+    };
+    let refused: [(&[&str], &str); 6] = [
+        (&["--trajectories", &p("off.csv"), "--metres-per-px", "2"], "--trajectories"),
+        (&["--trajectories", &p("ok.csv"), "--metres-per-px", "1e300"], "--trajectories"),
+        (&["--trajectories", &p("ok.csv"), "--metres-per-px", "2", "--speed", "0.001"], "--dt"),
+        (&["--trajectories", &p("ok.csv"), "--metres-per-px", "2", "--dt", "1e-9"], "steps a drone"),
+        (&["--trajectories", &p("ok.csv"), "--metres-per-px", "2", "--dt", "0.5"], "stays stable"),
+        (
+            &["--trajectories", &p("long.csv"), "--metres-per-px", "2", "--speed", "20", "--accel", "5", "--airframe", &p("slow.toml")],
+            "was lost",
+        ),
+    ];
+    for (i, (args, says)) in refused.iter().enumerate() {
+        let out = format!("bad{i}.csv");
+        let (code, err, _) = sim(args, &out);
+        assert_eq!(code, Some(2), "{args:?}: {err}");
+        assert!(err.contains(says), "{args:?}: {err}");
+        assert!(!dir.path().join(&out).exists(), "{args:?} left a log");
+        assert!(std::fs::read_dir(dir.path()).unwrap().all(|e| !e.unwrap().file_name().to_string_lossy().starts_with(".tmp")));
+    }
+    let (code, err, json) = sim(&["--trajectories", &p("long.csv"), "--metres-per-px", "2", "--max-time", "1e12"], "f.csv");
+    assert_eq!(code, Some(0), "{err}");
+    let j: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let longest = j["per_drone"].as_array().unwrap().iter().map(|d| d["flight_time_s"].as_f64().unwrap()).fold(0.0, f64::max);
+    let simulated = j["simulated_s"].as_f64().unwrap();
+    assert!(simulated >= longest + 5.0 && simulated < longest + 5.2, "{simulated} vs {longest}");
+    assert!(simulated / 0.1 > 600.0, "the log must cross a read-back chunk");
+    let text = std::fs::read_to_string(p("f.csv")).unwrap();
+    let rows: Vec<(u32, f64)> = text
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let mut f = l.split(',');
+            (f.next().unwrap().parse().unwrap(), f.next().unwrap().parse().unwrap())
+        })
+        .collect();
+    assert_eq!(rows.len(), (simulated / 0.1).round() as usize);
+    for (k, r) in rows.iter().enumerate() {
+        assert!(r.0 == 0 && (r.1 - (k + 1) as f64 * 0.1).abs() < 1e-6, "row {k}: {r:?}");
+    }
+    let (code, err, _) = sim(&["--trajectories", &p("ok.csv"), "--metres-per-px", "2"], "two.csv");
+    assert_eq!(code, Some(0), "{err}");
+    let text = std::fs::read_to_string(p("two.csv")).unwrap();
+    let ids: Vec<&str> = text.lines().skip(1).take(6).map(|l| &l[..2]).collect();
+    assert_eq!(ids, ["0,", "1,", "0,", "1,", "0,", "1,"], "every drone at each instant");
+}

@@ -693,9 +693,9 @@ fn run_into(
         }
         let frames = teams_now.iter().map(|t| t.frames).max().unwrap_or(0);
         let sim = GpuSim::with_paths_in(&eng, &s.airframe, &refs, &winds, s.dt, sub)?;
-        // the log read back in chunks of at most LOG_CHUNK_BYTES, each frame streamed into
+        // the log read back in chunks of at most sim::gpu::LOG_CHUNK_BYTES, each frame streamed into
         // the teams' detection, path length, seen poses and tracks
-        let chunk = (LOG_CHUNK_BYTES / (refs.len() * STATE_LEN * 4)).clamp(1, 600);
+        let chunk = crate::sim::gpu::chunk_frames(refs.len());
         let mut done = 0;
         while done < frames && teams_now.iter().any(|t| t.found.is_none() && done < t.frames) {
             let m = chunk.min(frames - done);
@@ -707,12 +707,15 @@ fn run_into(
                     for i in 0..t.k {
                         let d = t.d0 + i;
                         let (st, _) = unpack(&fr[d * STATE_LEN..(d + 1) * STATE_LEN]);
-                        if !st.p.iter().chain(&st.v).all(|x| x.is_finite()) {
-                            return Err(Error::Gpu(format!(
-                                "a drone diverged in the simulation (run {}, drone {})",
-                                jobs[t.job].run,
-                                i + 1
-                            )));
+                        if let Some(why) = crate::sim::divergence(&st, None) {
+                            return Err(Error::invalid(
+                                "simulation",
+                                format!(
+                                    "drone {} of run {} diverged ({why}): try a smaller --dt or another airframe",
+                                    i + 1,
+                                    jobs[t.job].run
+                                ),
+                            ));
                         }
                         let x = Sample { t: t0 + (f + 1) as f64 * frame_dt, p: st.p, yaw: st.euler[2] };
                         let dr = &mut t.drones[i];
@@ -858,10 +861,6 @@ pub fn cut_for_return(poses: &[Pose], left: f64, home: Pose) -> Vec<Pose> {
     }
     out
 }
-
-/// Bytes of flight log read back from the GPU at a time: memory stays bounded however many
-/// drones fly for however long.
-const LOG_CHUNK_BYTES: usize = 64 << 20;
 
 /// One team's drones in one round.
 struct RoundTeam {

@@ -62,8 +62,31 @@ fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
 
-/// Flies `set` as `f` says and writes the flight log to `out`.
+/// Lifted paths may reach this far from the frame's origin, m: positions are f32 on the GPU
+/// (8 mm steps at 100 km); a mission's frame is local.
+pub const MAX_EXTENT_M: f64 = 100_000.0;
+/// Integration steps a drone may fly at most (a day at the default 2 ms step is 4.3e7).
+pub const MAX_STEPS: f64 = 5e7;
+/// A drone's flight is done this long after its reference reaches the path's end, s.
+pub const SETTLE_S: f64 = 5.0;
+
+/// Flies `set` as `f` says and writes the flight log to `out` as it flies: rows in time
+/// order, every drone at each logged instant, read back from the GPU in bounded chunks
+/// (memory does not grow with the flight's length). The flight ends when every drone has
+/// held its path's end for [`SETTLE_S`], or at `max_time`. A diverged drone (see
+/// [`crate::sim::divergence`]) is an error and leaves no log.
 pub fn simulate(engine: &Engine, set: &TrajectorySet, f: &Flight, out: &Path) -> Result<FlightReport> {
+    simulate_with(engine, set, f, out, &indicatif::ProgressBar::hidden())
+}
+
+/// [`simulate`] reporting simulated seconds on `bar`.
+pub fn simulate_with(
+    engine: &Engine,
+    set: &TrajectorySet,
+    f: &Flight,
+    out: &Path,
+    bar: &indicatif::ProgressBar,
+) -> Result<FlightReport> {
     let positive = [
         ("metres_per_px", f.metres_per_px),
         ("altitude", f.altitude),
@@ -78,50 +101,112 @@ pub fn simulate(engine: &Engine, set: &TrajectorySet, f: &Flight, out: &Path) ->
             return Err(Error::invalid(what, format!("{v} is not a positive number")));
         }
     }
+    if set.trajectories.is_empty() {
+        return Err(Error::invalid("trajectories", "no trajectory to fly"));
+    }
     let l = Lift { metres_per_px: f.metres_per_px, origin: f.origin, altitude: f.altitude };
-    let paths: Vec<PathRef> = set.trajectories.iter().map(|t| PathRef::new(lift(t, &l), f.speed, f.accel)).collect();
+    let mut paths = Vec::with_capacity(set.trajectories.len());
+    for t in &set.trajectories {
+        let verts = lift(t, &l);
+        if let Some(v) = verts.iter().find(|v| !v[..3].iter().all(|x| x.is_finite() && x.abs() <= MAX_EXTENT_M)) {
+            return Err(Error::invalid(
+                "trajectories",
+                format!(
+                    "trajectory {} reaches ({:.3e}, {:.3e}, {:.3e}) m, beyond the {MAX_EXTENT_M} m from the \
+                     origin the simulation flies in: check --metres-per-px, --origin and the poses",
+                    t.id, v[0], v[1], v[2]
+                ),
+            ));
+        }
+        paths.push(PathRef::new(verts, f.speed, f.accel));
+    }
     let sub = ((1.0 / (f.log_hz * f.dt)).round() as usize).max(1);
+    let frame_s = sub as f64 * f.dt;
     let longest = paths.iter().map(|p| p.profile.duration()).fold(0.0, f64::max);
-    let limit = f.max_time.unwrap_or(longest + 5.0);
-    let frames = ((limit / (sub as f64 * f.dt)).ceil() as usize).max(1);
+    let limit = f.max_time.unwrap_or(f64::INFINITY).min(longest + SETTLE_S);
+    let steps = limit / f.dt;
+    if steps > MAX_STEPS {
+        return Err(Error::invalid(
+            "dt",
+            format!(
+                "{limit:.0} s of flight at --dt {} is {steps:.2e} steps a drone, past the {MAX_STEPS:.0e} allowed: \
+                 a larger --dt, a higher --speed or a shorter plan (--max-time)",
+                f.dt
+            ),
+        ));
+    }
+    let frames = ((limit / frame_s).ceil() as usize).max(1);
     let t0 = std::time::Instant::now();
     let sim = GpuSim::with_paths(engine, &f.airframe, &paths, f.dt, sub)?;
-    let log = sim.run(&engine.ctx, frames, true)?;
-    let wall_s = t0.elapsed().as_secs_f64();
-    let time = |frame: usize| (frame + 1) as f64 * sub as f64 * f.dt;
-    let mut per_drone = Vec::new();
-    for (d, (t, p)) in set.trajectories.iter().zip(&paths).enumerate() {
-        let (mut len, mut worst, mut prev) = (0.0, 0.0f64, None::<[f64; 3]>);
-        for (fi, frame) in log.iter().enumerate() {
-            let (s, _) = unpack(&frame[d * STATE_LEN..(d + 1) * STATE_LEN]);
-            if let Some(q) = prev {
-                len += dist(s.p, q);
+    let n = paths.len();
+    let ids: Vec<u32> = set.trajectories.iter().map(|t| t.id).collect();
+    let (mut len, mut worst) = (vec![0.0f64; n], vec![0.0f64; n]);
+    let mut prev: Vec<Option<[f64; 3]>> = vec![None; n];
+    let mut segs = vec![0usize; n];
+    let chunk = crate::sim::gpu::chunk_frames(n);
+    bar.set_length(frames as u64);
+    let mut failure = None;
+    let written = flight_log::write_with(out, |w| {
+        let mut done = 0;
+        while done < frames {
+            let m = chunk.min(frames - done);
+            let log = sim.run(&engine.ctx, m, true).map_err(|e| failure.insert(e).to_string()).map_err(std::io::Error::other)?;
+            for (fi, frame) in log.iter().enumerate() {
+                let time = (done + fi + 1) as f64 * frame_s;
+                for d in 0..n {
+                    let (s, cmd) = unpack(&frame[d * STATE_LEN..(d + 1) * STATE_LEN]);
+                    let goal = paths[d].setpoint(time, &mut segs[d]).p;
+                    if let Some(why) = crate::sim::divergence(&s, Some(goal)) {
+                        let e = Error::invalid(
+                            "simulation",
+                            format!(
+                                "drone {} (trajectory {}) was lost at t = {time:.2} s: {why}; this airframe cannot \
+                                 fly this path at --dt {} and this --speed (no log written)",
+                                d + 1,
+                                ids[d],
+                                f.dt
+                            ),
+                        );
+                        return Err(std::io::Error::other(failure.insert(e).to_string()));
+                    }
+                    if let Some(q) = prev[d] {
+                        len[d] += dist(s.p, q);
+                    }
+                    prev[d] = Some(s.p);
+                    worst[d] = worst[d].max(dist(s.p, goal));
+                    w(flight_log::Row { traj: ids[d], time, p: s.p, v: s.v, euler: s.euler, cmd })?;
+                }
             }
-            prev = Some(s.p);
-            worst = worst.max(dist(s.p, p.setpoint_at(time(fi)).p));
+            done += m;
+            bar.set_position(done as u64);
         }
-        per_drone.push(DroneSummary {
+        Ok(())
+    });
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    written?;
+    bar.finish_and_clear();
+    let wall_s = t0.elapsed().as_secs_f64();
+    let per_drone = set
+        .trajectories
+        .iter()
+        .zip(&paths)
+        .enumerate()
+        .map(|(d, (t, p))| DroneSummary {
             traj: t.id,
             flight_time_s: p.profile.duration().min(limit),
-            path_length_flown_m: len,
+            path_length_flown_m: len[d],
             path_length_planned_m: p.profile.len,
-            max_tracking_error_m: worst,
+            max_tracking_error_m: worst[d],
             completed: p.profile.duration() <= limit,
-        });
-    }
-    // rows drone by drone, each in time order
-    let rows = set.trajectories.iter().enumerate().flat_map(|(d, t)| {
-        log.iter().enumerate().map(move |(fi, frame)| {
-            let (s, cmd) = unpack(&frame[d * STATE_LEN..(d + 1) * STATE_LEN]);
-            flight_log::Row { traj: t.id, time: time(fi), p: s.p, v: s.v, euler: s.euler, cmd }
         })
-    });
-    flight_log::write(out, rows)?;
+        .collect();
     Ok(FlightReport {
-        drones: paths.len(),
+        drones: n,
         dt: f.dt,
         log_hz: f.log_hz,
-        simulated_s: frames as f64 * sub as f64 * f.dt,
+        simulated_s: frames as f64 * frame_s,
         wall_s,
         metres_per_px: f.metres_per_px,
         origin: f.origin,

@@ -572,7 +572,8 @@ pub struct SimulateArgs {
     /// Logged states per second.
     #[arg(long, default_value_t = 10.0)]
     pub log_hz: f64,
-    /// Time limit, s (default: the longest reference plus 5 s).
+    /// Time limit, s; the flight ends sooner, when every drone has held its path's end for
+    /// 5 s.
     #[arg(long)]
     pub max_time: Option<f64>,
     /// Output path.
@@ -607,7 +608,8 @@ pub fn simulate(gpu: &LazyEngine, a: &SimulateArgs) -> Result<()> {
         airframe,
     };
     let set = TrajectorySet::read_csv(&a.trajectories)?;
-    let r = app::simulate::simulate(&*gpu.get()?, &set, &flight, &a.out)?;
+    let bar = crate::progress::bar(0, "frames");
+    let r = app::simulate::simulate_with(&*gpu.get()?, &set, &flight, &a.out, &bar)?;
     if a.json {
         return print_json(&r);
     }

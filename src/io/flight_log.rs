@@ -19,20 +19,31 @@ pub struct Row {
     pub cmd: [f64; 4],
 }
 
+fn fields(r: &Row) -> Vec<String> {
+    let mut f = vec![r.traj.to_string(), format!("{:.3}", r.time)];
+    f.extend(r.p.iter().chain(&r.v).map(|x| format!("{x:.4}")));
+    f.extend(r.euler.iter().map(|x| format!("{x:.5}")));
+    f.extend(r.cmd.iter().map(|x| format!("{x:.4}")));
+    f
+}
+
 /// Writes `rows` (in the order given) atomically.
 pub fn write(path: &Path, rows: impl IntoIterator<Item = Row>) -> Result<()> {
-    let header: Vec<&str> = HEADER.split(',').collect();
-    super::write_csv(
-        path,
-        &header,
-        rows.into_iter().map(|r| {
-            let mut f = vec![r.traj.to_string(), format!("{:.3}", r.time)];
-            f.extend(r.p.iter().chain(&r.v).map(|x| format!("{x:.4}")));
-            f.extend(r.euler.iter().map(|x| format!("{x:.5}")));
-            f.extend(r.cmd.iter().map(|x| format!("{x:.4}")));
-            f
-        }),
-    )
+    write_with(path, |w| rows.into_iter().try_for_each(w))
+}
+
+/// Writes a log atomically from `fill`, which hands each row to the writer it is given as it
+/// comes (a flight streamed from the GPU); an error from `fill` leaves no file.
+pub fn write_with(
+    path: &Path,
+    fill: impl FnOnce(&mut dyn FnMut(Row) -> std::io::Result<()>) -> std::io::Result<()>,
+) -> Result<()> {
+    super::atomic::atomic_write(path, |out| {
+        let mut wr = csv::Writer::from_writer(out);
+        wr.write_record(HEADER.split(','))?;
+        fill(&mut |r: Row| wr.write_record(fields(&r)).map_err(std::io::Error::from))?;
+        wr.flush()
+    })
 }
 
 /// The flown positions back in grid px (`metres_per_px`, `origin` = the world position of cell

@@ -102,6 +102,16 @@ pub fn dispatch_chunks(substeps: usize) -> Vec<usize> {
     (0..d).map(|i| substeps / d + usize::from(i < substeps % d)).collect()
 }
 
+/// Flight logs are read back from the GPU in chunks of at most this many bytes (plus one
+/// frame), so that memory stays bounded however long the flight.
+pub const LOG_CHUNK_BYTES: usize = 64 << 20;
+
+/// Frames of `drones` states per chunk of [`LOG_CHUNK_BYTES`] (at least 1, at most 600 so
+/// that one command encoder stays small).
+pub fn chunk_frames(drones: usize) -> usize {
+    (LOG_CHUNK_BYTES / (drones.max(1) * STATE_LEN * 4)).clamp(1, 600)
+}
+
 pub struct GpuSim {
     kernels: std::sync::Arc<SimKernels>,
     dispatches: Vec<Dispatch>,
@@ -177,6 +187,16 @@ impl GpuSim {
         }
         if !(dt > 0.0 && dt.is_finite()) || substeps == 0 {
             return Err(Error::invalid("dt", "the step must be positive and substeps at least 1"));
+        }
+        let stable = af.max_stable_dt();
+        if dt > stable {
+            return Err(Error::invalid(
+                "dt",
+                format!(
+                    "a step of {dt} s is past what this airframe's controller stays stable at ({stable:.4} s: \
+                     its commands are held over each step); use a smaller --dt"
+                ),
+            ));
         }
         let n = states.len();
         if (n * STATE_LEN * 4) as u64 > ctx.max_binding() {

@@ -161,6 +161,37 @@ impl Airframe {
         Ok(())
     }
 
+    /// The largest integration step this airframe's controller stays stable at, s. The
+    /// controller's commands are held over each step, so each loop is a sampled one: an
+    /// attitude axis (angle and rate, gains kr and kw on inertia J, the torque held over h)
+    /// has the characteristic polynomial z^2 - (2 - bh - ah^2/2) z + (1 - bh + ah^2/2) with
+    /// a = kr/J, b = kw/J, whose roots lie in the unit circle (Jury) iff h < 2/b and
+    /// h < 2b/a; the position loop (kp, kv) is the same form. RK4 on the motors' lag keeps
+    /// stable for h < 2.78 tau. Half the smallest of these bounds is returned (the loops
+    /// are coupled and saturate; half the margin keeps them well damped). 0 when a loop
+    /// has no damping at all.
+    pub fn max_stable_dt(&self) -> f64 {
+        let mut h = f64::INFINITY;
+        let mut pair = |a: f64, b: f64| {
+            if b <= 0.0 {
+                h = 0.0;
+                return;
+            }
+            h = h.min(2.0 / b);
+            if a > 0.0 {
+                h = h.min(2.0 * b / a);
+            }
+        };
+        for i in 0..3 {
+            pair(self.kr[i] / self.inertia[i], self.kw[i] / self.inertia[i]);
+            pair(self.kp[i], self.kv[i]);
+        }
+        if self.motor_tau > 0.0 {
+            h = h.min(2.78 * self.motor_tau);
+        }
+        0.5 * h
+    }
+
     /// Allocation: [T, tau_x, tau_y, tau_z] = A f for motor thrusts f. Motors at 45, 135,
     /// 225, 315 degrees, spinning +, -, +, - (yaw torque sign).
     pub fn allocation(&self) -> [[f64; 4]; 4] {
@@ -177,6 +208,31 @@ impl Airframe {
             (t / 4.0, tau[0] / (4.0 * d), tau[1] / (4.0 * d), if c > 0.0 { tau[2] / (4.0 * c) } else { 0.0 });
         [a + bx - by + bz, a + bx + by - bz, a - bx + by + bz, a - bx - by - bz]
     }
+}
+
+/// A flown state is lost beyond this distance from its setpoint, m.
+pub const LOST_TRACKING_M: f64 = 100.0;
+/// ... or beyond this roll or pitch, rad (the controller never commands more than
+/// atan(max_accel / g); past 1.5 rad the drone is falling or tumbling).
+pub const LOST_TILT_RAD: f64 = 1.5;
+
+/// Why a flown state shows a diverged simulation (a non-finite value, a tumble, or a
+/// tracking error past [`LOST_TRACKING_M`] from `setpoint`, when given), or None.
+pub fn divergence(s: &State, setpoint: Option<[f64; 3]>) -> Option<String> {
+    if !s.p.iter().chain(&s.v).chain(&s.euler).chain(&s.w).all(|x| x.is_finite()) {
+        return Some("its state is not finite".into());
+    }
+    let tilt = s.euler[0].abs().max(s.euler[1].abs());
+    if tilt > LOST_TILT_RAD {
+        return Some(format!("it tilted {tilt:.2} rad (past {LOST_TILT_RAD})"));
+    }
+    if let Some(q) = setpoint {
+        let e = ((s.p[0] - q[0]).powi(2) + (s.p[1] - q[1]).powi(2) + (s.p[2] - q[2]).powi(2)).sqrt();
+        if e > LOST_TRACKING_M {
+            return Some(format!("it is {e:.0} m from its setpoint (past {LOST_TRACKING_M} m)"));
+        }
+    }
+    None
 }
 
 /// p, v, Euler angles (phi, theta, psi), body rates, motor thrusts (used when motor_tau > 0).

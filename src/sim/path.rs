@@ -21,10 +21,12 @@ pub fn lift(t: &Trajectory, l: &Lift) -> Vec<[f64; 4]> {
     let w = |x: f64, y: f64| [l.origin[0] + x * l.metres_per_px, l.origin[1] - y * l.metres_per_px];
     let first = t.poses[0];
     let g = w(first.x, first.y);
-    let mut v = vec![[g[0], g[1], 0.0, -first.theta]];
+    // yaw = -theta reduced to (-pi, pi] in f64 (the GPU holds it in f32)
+    let yaw = |th: f64| (-th).sin().atan2((-th).cos());
+    let mut v = vec![[g[0], g[1], 0.0, yaw(first.theta)]];
     for p in &t.poses {
         let q = w(p.x, p.y);
-        v.push([q[0], q[1], l.altitude, -p.theta]);
+        v.push([q[0], q[1], l.altitude, yaw(p.theta)]);
     }
     v
 }
