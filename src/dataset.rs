@@ -149,6 +149,119 @@ pub struct Expert {
     pub sensor: crate::sensor::Sensor,
     /// The whole path's cap and refinement (refined on the CPU twin: maps run in parallel).
     pub team: crate::planner::TeamOpts,
+    /// The planner's own settings as the caller describes them (recorded, so that a resume
+    /// with other planner flags is refused).
+    pub settings: String,
+}
+
+impl Expert {
+    /// What `dataset.json` records of this expert.
+    fn record(&self) -> serde_json::Value {
+        json!({
+            "planner": self.planner.name(),
+            "poses": self.poses,
+            "budget": self.budget,
+            "total_budget": if self.team.total_budget.is_finite() { json!(self.team.total_budget) } else { json!(null) },
+            "refine": format!("{:?}", self.team.refine),
+            "sensor": self.sensor,
+            "settings": self.settings,
+        })
+    }
+}
+
+/// The file beside the manifests recording what a dataset directory was made with.
+pub const RECORD: &str = "dataset.json";
+
+/// The flag each recorded parameter comes from, for the message that refuses a resume.
+const RECORD_FLAGS: &[(&str, &str)] = &[
+    ("kind", "--kind"),
+    ("count", "--count"),
+    ("size", "--size"),
+    ("seed", "--seed"),
+    ("expert", "--expert"),
+    ("planner", "--expert"),
+    ("poses", "--expert-poses"),
+    ("budget", "--budget"),
+    ("total_budget", "--total-budget"),
+    ("refine", "the --refine flags"),
+    ("sensor", "the sensor flags (--r-max, --fov-deg, --k-r, --k-theta)"),
+    ("settings", "the planner's flags"),
+];
+
+fn record_of(spec: &DatasetSpec, expert: Option<&Expert>) -> serde_json::Value {
+    json!({
+        "version": 1,
+        "kind": spec.kind,
+        "count": spec.count,
+        "size": spec.size,
+        "seed": spec.seed,
+        "expert": expert.map(|e| e.record()),
+    })
+}
+
+/// The first recorded parameter where `had` and `want` differ, as "(flag, had, want)".
+fn first_difference(had: &serde_json::Value, want: &serde_json::Value) -> Option<(String, String, String)> {
+    for (key, flag) in RECORD_FLAGS {
+        let (a, b) = (had.get(*key), want.get(*key));
+        let (a, b) = match (a, b) {
+            (Some(a), Some(b)) if a.is_object() && b.is_object() && *key == "expert" => {
+                if let Some(d) = first_difference(a, b) {
+                    return Some(d);
+                }
+                continue;
+            }
+            (a, b) => (a.cloned().unwrap_or_default(), b.cloned().unwrap_or_default()),
+        };
+        if a != b {
+            let show = |v: &serde_json::Value| if v.is_null() { "none".to_string() } else { v.to_string() };
+            return Some((flag.to_string(), show(&a), show(&b)));
+        }
+    }
+    (had != want).then(|| ("the dataset's parameters".into(), had.to_string(), want.to_string()))
+}
+
+/// Records `spec` and `expert` in `dataset.json`, or, when the directory has one, checks
+/// that this run's parameters are the recorded ones (a resume into a directory made with
+/// other ones is refused, naming the first differing flag).
+fn claim(spec: &DatasetSpec, expert: Option<&Expert>) -> Result<()> {
+    let path = spec.out.join(RECORD);
+    let want = record_of(spec, expert);
+    let check = |text: &str| -> Result<()> {
+        let had: serde_json::Value =
+            serde_json::from_str(text).map_err(|e| Error::format(&path, format!("not a dataset record: {e}")))?;
+        if let Some((flag, a, b)) = first_difference(&had, &want) {
+            return Err(Error::invalid(
+                "out",
+                format!(
+                    "{} was made with {flag} = {a}, not {b}: resume with the same parameters or use another --out",
+                    spec.out.display()
+                ),
+            ));
+        }
+        Ok(())
+    };
+    match std::fs::read_to_string(&path) {
+        Ok(text) => check(&text),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            let maps = spec.out.join("maps");
+            if std::fs::read_dir(&maps).map(|mut d| d.next().is_some()).unwrap_or(false) {
+                return Err(Error::invalid(
+                    "out",
+                    format!(
+                        "{} holds maps but no {RECORD} (made by hand or by an older version): \
+                         its parameters are unknown, so it is not resumed; use another --out",
+                        spec.out.display()
+                    ),
+                ));
+            }
+            let text = serde_json::to_string_pretty(&want).map_err(|e| Error::invalid("dataset", e.to_string()))?;
+            atomic_write(&path, |w| w.write_all(text.as_bytes()))?;
+            // a shard started at the same moment with other parameters: one record wins
+            let now = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+            check(&now)
+        }
+        Err(e) => Err(Error::io(&path, e)),
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -173,6 +286,24 @@ impl DatasetSpec {
         have(format!("maps/{name}.npy"))
             && have(format!("previews/{name}.png"))
             && (!expert || have(format!("experts/{name}.csv")))
+    }
+
+    /// Whether map `i`'s files are whole and right: the map equal to `map` (regenerated from
+    /// its seed), the preview a PNG of the preview's size, the expert a trajectory of
+    /// `poses` poses. Anything else (a truncated or foreign file) is made again.
+    fn intact(&self, i: usize, map: &BeliefMap, poses: Option<usize>) -> bool {
+        let name = self.map_name(i);
+        let at = |p: String| self.out.join(p);
+        let same_map = BeliefMap::load(&at(format!("maps/{name}.npy")))
+            .is_ok_and(|b| b.height == map.height && b.width == map.width && b.data == map.data);
+        let side = 128u32.min(map.width as u32);
+        let preview_ok = image::image_dimensions(at(format!("previews/{name}.png"))).is_ok_and(|d| d == (side, side))
+            && crate::io::image::decode(&at(format!("previews/{name}.png"))).is_ok();
+        let expert_ok = poses.is_none_or(|n| {
+            crate::trajectory::TrajectorySet::read_csv(&at(format!("experts/{name}.csv")))
+                .is_ok_and(|t| t.trajectories.len() == 1 && t.trajectories[0].poses.len() == n)
+        });
+        same_map && preview_ok && expert_ok
     }
 
     pub fn validate(&self) -> Result<()> {
@@ -228,6 +359,8 @@ pub fn write_with(spec: &DatasetSpec, expert: Option<&Expert>, progress: &(dyn F
     if expert.is_some() {
         dirs.push(spec.out.join("experts"));
     }
+    std::fs::create_dir_all(&spec.out).map_err(|e| Error::io(&spec.out, e))?;
+    claim(spec, expert)?;
     for d in dirs {
         std::fs::create_dir_all(&d).map_err(|e| Error::io(&d, e))?;
     }
@@ -240,7 +373,7 @@ pub fn write_with(spec: &DatasetSpec, expert: Option<&Expert>, progress: &(dyn F
             let name = spec.map_name(i);
             let file = format!("maps/{name}.npy");
             let prev = format!("previews/{name}.png");
-            let skip = spec.done(i, expert.is_some());
+            let skip = spec.done(i, expert.is_some()) && spec.intact(i, &b, expert.map(|x| x.poses));
             if !skip {
                 b.save_npy(&spec.out.join(&file))?;
                 preview(&b, &spec.out.join(&prev))?;

@@ -109,6 +109,7 @@ fn expert_data_is_resampled_and_resumable() {
         budget: 150.0,
         sensor: diffippo_gpu::sensor::Sensor::default(),
         team: diffippo_gpu::planner::TeamOpts { total_budget: 120.0, ..Default::default() },
+        settings: "iterations 60, replans 2".into(),
     };
     let entries = write_with(&sp, Some(&expert), &|| {}).unwrap();
     assert_eq!(sp.pending(true), 0);
@@ -137,4 +138,70 @@ fn expert_data_is_resampled_and_resumable() {
     assert_eq!(std::fs::read(&first).unwrap(), before, "the same seed must give the same expert");
     assert_eq!(std::fs::metadata(&untouched).unwrap().modified().unwrap(), mtime, "finished maps are skipped");
     assert_eq!(sp.pending(true), 0);
+}
+
+/// Issue 28 point 3: a resume with other parameters is refused naming the flag (the
+/// directory untouched), a truncated or foreign map is made again, and a directory with maps
+/// but no record is not adopted.
+#[test]
+fn resume_checks_parameters_and_every_file() {
+    use diffippo_gpu::dataset::{write_with, Expert, RECORD};
+    use diffippo_gpu::planner::{Greedy, Planner};
+    let d = tempfile::tempdir().unwrap();
+    let sp = spec(Kind::Blobs, 3, d.path(), None);
+    write(&sp, &|| {}).unwrap();
+    let record = std::fs::read_to_string(d.path().join(RECORD)).unwrap();
+    assert!(record.contains("\"size\": 64") && record.contains("\"seed\": 42"), "{record}");
+    let snapshot = files(d.path());
+    let other = |f: &dyn Fn(&mut DatasetSpec)| {
+        let mut s = sp.clone();
+        f(&mut s);
+        write(&s, &|| {}).unwrap_err().to_string()
+    };
+    for (e, flag) in [
+        (other(&|s| s.size = 32), "--size = 64, not 32"),
+        (other(&|s| s.seed = 7), "--seed = 42, not 7"),
+        (other(&|s| s.kind = Kind::Gaussians), "--kind = \"blobs\", not \"gaussians\""),
+        (other(&|s| s.count = 5), "--count = 3, not 5"),
+    ] {
+        assert!(e.contains(flag), "{e}");
+    }
+    let greedy = |poses: usize, settings: &str| Expert {
+        planner: Box::new(Greedy::default()) as Box<dyn Planner>,
+        poses,
+        budget: 100.0,
+        sensor: diffippo_gpu::sensor::Sensor::default(),
+        team: Default::default(),
+        settings: settings.into(),
+    };
+    let e = write_with(&sp, Some(&greedy(16, "a")), &|| {}).unwrap_err().to_string();
+    assert!(e.contains("--expert = none"), "{e}");
+    assert_eq!(files(d.path()), snapshot, "a refused resume changes nothing");
+    // a truncated map and a foreign (valid but different) one are made again
+    let m1 = d.path().join("maps/blobs_000001.npy");
+    let bytes = std::fs::read(&m1).unwrap();
+    std::fs::write(&m1, &bytes[..bytes.len() / 2]).unwrap();
+    generate(Kind::Blobs, 64, 999).0.save_npy(&d.path().join("maps/blobs_000002.npy")).unwrap();
+    assert_eq!(sp.pending(false), 0, "the files exist");
+    write(&sp, &|| {}).unwrap();
+    assert_eq!(files(d.path()), snapshot, "damaged maps are made again, byte for byte");
+    // the expert's own parameters are recorded too
+    let e2 = tempfile::tempdir().unwrap();
+    let se = spec(Kind::Blobs, 2, e2.path(), None);
+    write_with(&se, Some(&greedy(16, "a")), &|| {}).unwrap();
+    let e = write_with(&se, Some(&greedy(24, "a")), &|| {}).unwrap_err().to_string();
+    assert!(e.contains("--expert-poses = 16, not 24"), "{e}");
+    let e = write_with(&se, Some(&greedy(16, "b")), &|| {}).unwrap_err().to_string();
+    assert!(e.contains("planner's flags"), "{e}");
+    // a short expert file is made again
+    let x = e2.path().join("experts/blobs_000000.csv");
+    let good = std::fs::read(&x).unwrap();
+    let text = String::from_utf8(good.clone()).unwrap();
+    std::fs::write(&x, text.lines().take(5).collect::<Vec<_>>().join("\n")).unwrap();
+    write_with(&se, Some(&greedy(16, "a")), &|| {}).unwrap();
+    assert_eq!(std::fs::read(&x).unwrap(), good);
+    // maps without a record are not adopted
+    std::fs::remove_file(d.path().join(RECORD)).unwrap();
+    let e = write(&sp, &|| {}).unwrap_err().to_string();
+    assert!(e.contains("no dataset.json"), "{e}");
 }

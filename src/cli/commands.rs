@@ -275,6 +275,7 @@ pub fn dataset(a: &DatasetArgs) -> Result<()> {
                 refine: classical.refine,
                 gpu: None,
             },
+            settings: format!("{:?} bbox {} spacing {}", classical.tigris, classical.bbox, classical.spacing),
         }),
         None => None,
     };
