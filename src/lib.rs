@@ -17,6 +17,7 @@ pub mod geo;
 pub mod gpu;
 pub mod io;
 pub mod kernels;
+pub mod limits;
 pub mod map;
 pub mod model;
 pub mod named;

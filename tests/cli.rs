@@ -530,3 +530,90 @@ fn render_simulate_and_denoise_check_out_before_computing() {
         }
     }
 }
+
+/// Issue 28 point 4: sizes and counts past what the machine or the adapter can hold exit 2
+/// naming the flag and the limit, before anything big is allocated (each of these used to
+/// abort on a failed allocation, rc 134, or run for ever).
+#[test]
+fn oversized_flags_are_refused_naming_the_flag_and_the_limit() {
+    let d = tempfile::tempdir().unwrap();
+    let belief = d.path().join("b.npy");
+    diffippo_gpu::belief::synthetic::gaussians(64, 64, 2, 1).save(&belief).unwrap();
+    let b = belief.to_str().unwrap();
+    let out = |n: &str| d.path().join(n).to_str().unwrap().to_string();
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (
+            vec!["plan", "--planner", "lawnmower", "--belief", b, "--spacing", "1e-9", "--out", &out("p.csv")]
+                .into_iter()
+                .map(String::from)
+                .collect(),
+            "--spacing: ",
+        ),
+        (
+            vec!["belief", "--image", "x.png", "--size", "100000", "--out", &out("bb")]
+                .into_iter()
+                .map(String::from)
+                .collect(),
+            "not in 1..=8192",
+        ),
+        (
+            vec!["belief", "--image", "x.png", "--sigma", "1e9", "--out", &out("bc")]
+                .into_iter()
+                .map(String::from)
+                .collect(),
+            "'--sigma <SIGMA>': 1000000000 is not in 0..=8192",
+        ),
+        (
+            vec![
+                "dataset",
+                "--kind",
+                "blobs",
+                "--count",
+                "1",
+                "--expert",
+                "greedy",
+                "--expert-poses",
+                "1000000000",
+                "--out",
+                &out("ds"),
+            ]
+            .into_iter()
+            .map(String::from)
+            .collect(),
+            "not in 2..=1048576",
+        ),
+        (
+            vec!["world", "--belief-size", "100000", "--out", &out("w")].into_iter().map(String::from).collect(),
+            "not in 0..=8192",
+        ),
+        (
+            vec!["bench", "visibility", "--size", "100000"].into_iter().map(String::from).collect(),
+            "--size <SIZE>': 100000 is not in 1..=8192",
+        ),
+        (vec!["bench", "sim", "--drones", "100000000"].into_iter().map(String::from).collect(), "not in 1..=16777216"),
+        (
+            vec!["bench", "sim", "--seconds", "1e9"].into_iter().map(String::from).collect(),
+            "--seconds: 1000000000 s at --dt 0.002 is 5.00e11 steps",
+        ),
+        (
+            vec!["bench", "gemm", "--shapes", "100000x100000x100000"].into_iter().map(String::from).collect(),
+            "--shapes: the 100000x100000x100000 GEMM would need",
+        ),
+        (
+            vec!["run", "--drones", "1,100000", "--out", &out("m")].into_iter().map(String::from).collect(),
+            "not in 1..=1024",
+        ),
+        (
+            vec!["run", "--runs", "100000000000", "--out", &out("m")].into_iter().map(String::from).collect(),
+            "not in 1..=10000000",
+        ),
+    ];
+    for (args, says) in cases {
+        let args: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
+        let o = run(&args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(says), "{args:?}: {}", stderr(&o));
+    }
+    let left: Vec<_> = std::fs::read_dir(d.path()).unwrap().flatten().map(|e| e.file_name()).collect();
+    assert_eq!(left.len(), 1, "only the belief: {left:?}");
+}

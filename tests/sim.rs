@@ -534,8 +534,11 @@ fn simulate_bounds_its_flights_and_reports_lost_drones() {
     }
     let dir = tempfile::tempdir().unwrap();
     let p = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
-    std::fs::write(p("ok.csv"), "traj,t,x,y,theta\n0,0,10,10,0\n0,1,40,10,0\n0,2,40,40,1e30\n1,0,20,20,0\n1,1,60,20,0\n")
-        .unwrap();
+    std::fs::write(
+        p("ok.csv"),
+        "traj,t,x,y,theta\n0,0,10,10,0\n0,1,40,10,0\n0,2,40,40,1e30\n1,0,20,20,0\n1,1,60,20,0\n",
+    )
+    .unwrap();
     std::fs::write(p("off.csv"), "traj,t,x,y,theta\n0,0,1e6,-1e6,0\n0,1,1e7,5,0\n").unwrap();
     std::fs::write(p("long.csv"), "traj,t,x,y,theta\n0,0,0,0,0\n0,1,400,0,0\n").unwrap();
     std::fs::write(p("slow.toml"), "max_accel = 0.05\n").unwrap();
@@ -547,7 +550,11 @@ fn simulate_bounds_its_flights_and_reports_lost_drones() {
             .args(["--out", &p(out), "--json"])
             .output()
             .unwrap();
-        (o.status.code(), String::from_utf8_lossy(&o.stderr).to_string(), String::from_utf8_lossy(&o.stdout).to_string())
+        (
+            o.status.code(),
+            String::from_utf8_lossy(&o.stderr).to_string(),
+            String::from_utf8_lossy(&o.stdout).to_string(),
+        )
     };
     let refused: [(&[&str], &str); 6] = [
         (&["--trajectories", &p("off.csv"), "--metres-per-px", "2"], "--trajectories"),
@@ -556,7 +563,18 @@ fn simulate_bounds_its_flights_and_reports_lost_drones() {
         (&["--trajectories", &p("ok.csv"), "--metres-per-px", "2", "--dt", "1e-9"], "steps a drone"),
         (&["--trajectories", &p("ok.csv"), "--metres-per-px", "2", "--dt", "0.5"], "stays stable"),
         (
-            &["--trajectories", &p("long.csv"), "--metres-per-px", "2", "--speed", "20", "--accel", "5", "--airframe", &p("slow.toml")],
+            &[
+                "--trajectories",
+                &p("long.csv"),
+                "--metres-per-px",
+                "2",
+                "--speed",
+                "20",
+                "--accel",
+                "5",
+                "--airframe",
+                &p("slow.toml"),
+            ],
             "was lost",
         ),
     ];
@@ -566,12 +584,18 @@ fn simulate_bounds_its_flights_and_reports_lost_drones() {
         assert_eq!(code, Some(2), "{args:?}: {err}");
         assert!(err.contains(says), "{args:?}: {err}");
         assert!(!dir.path().join(&out).exists(), "{args:?} left a log");
-        assert!(std::fs::read_dir(dir.path()).unwrap().all(|e| !e.unwrap().file_name().to_string_lossy().starts_with(".tmp")));
+        assert!(std::fs::read_dir(dir.path()).unwrap().all(|e| !e
+            .unwrap()
+            .file_name()
+            .to_string_lossy()
+            .starts_with(".tmp")));
     }
-    let (code, err, json) = sim(&["--trajectories", &p("long.csv"), "--metres-per-px", "2", "--max-time", "1e12"], "f.csv");
+    let (code, err, json) =
+        sim(&["--trajectories", &p("long.csv"), "--metres-per-px", "2", "--max-time", "1e12"], "f.csv");
     assert_eq!(code, Some(0), "{err}");
     let j: serde_json::Value = serde_json::from_str(&json).unwrap();
-    let longest = j["per_drone"].as_array().unwrap().iter().map(|d| d["flight_time_s"].as_f64().unwrap()).fold(0.0, f64::max);
+    let longest =
+        j["per_drone"].as_array().unwrap().iter().map(|d| d["flight_time_s"].as_f64().unwrap()).fold(0.0, f64::max);
     let simulated = j["simulated_s"].as_f64().unwrap();
     assert!(simulated >= longest + 5.0 && simulated < longest + 5.2, "{simulated} vs {longest}");
     assert!(simulated / 0.1 > 600.0, "the log must cross a read-back chunk");

@@ -409,7 +409,9 @@ fn beliefs_near_f32s_largest_and_huge_headings_score_as_on_the_twin() {
         }
     }
     let sensor = Sensor::default();
-    let set = TrajectorySet::new(trajs.iter().enumerate().map(|(i, p)| Trajectory { id: i as u32, poses: p.clone() }).collect());
+    let set = TrajectorySet::new(
+        trajs.iter().enumerate().map(|(i, p)| Trajectory { id: i as u32, poses: p.clone() }).collect(),
+    );
     let out = run_visibility(&g.ctx, &g.kernels, &belief, &set, sensor, VisRequest::default()).unwrap();
     let s = out.sums.unwrap();
     let f = twin::forward(&belief, &trajs, &sensor);

@@ -66,7 +66,7 @@ fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
 /// (8 mm steps at 100 km); a mission's frame is local.
 pub const MAX_EXTENT_M: f64 = 100_000.0;
 /// Integration steps a drone may fly at most (a day at the default 2 ms step is 4.3e7).
-pub const MAX_STEPS: f64 = 5e7;
+pub use crate::limits::MAX_SIM_STEPS as MAX_STEPS;
 /// A drone's flight is done this long after its reference reaches the path's end, s.
 pub const SETTLE_S: f64 = 5.0;
 
@@ -150,7 +150,10 @@ pub fn simulate_with(
         let mut done = 0;
         while done < frames {
             let m = chunk.min(frames - done);
-            let log = sim.run(&engine.ctx, m, true).map_err(|e| failure.insert(e).to_string()).map_err(std::io::Error::other)?;
+            let log = sim
+                .run(&engine.ctx, m, true)
+                .map_err(|e| failure.insert(e).to_string())
+                .map_err(std::io::Error::other)?;
             for (fi, frame) in log.iter().enumerate() {
                 let time = (done + fi + 1) as f64 * frame_s;
                 for d in 0..n {

@@ -49,7 +49,7 @@ pub enum BenchCommand {
 #[derive(Args, Debug, Clone)]
 pub struct TrainClipBenchArgs {
     /// Image-caption pairs per step.
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = 256, value_parser = crate::limits::parse::batch)]
     pub batch: usize,
     /// Width of both towers.
     #[arg(long, default_value_t = 128)]
@@ -149,13 +149,13 @@ pub fn train_clip_bench(a: &TrainClipBenchArgs) -> Result<TrainClipBenchReport> 
 #[derive(Args, Debug, Clone)]
 pub struct TrainBenchArgs {
     /// Samples per step.
-    #[arg(long, default_value_t = 16)]
+    #[arg(long, default_value_t = 16, value_parser = crate::limits::parse::batch)]
     pub batch: usize,
     /// Poses per trajectory (a multiple of 8).
-    #[arg(long, default_value_t = 144)]
+    #[arg(long, default_value_t = 144, value_parser = crate::limits::parse::horizon)]
     pub horizon: usize,
     /// Belief map size (square).
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = 256, value_parser = crate::limits::parse::grid_side)]
     pub size: usize,
     /// Timed steps (after one untimed); the median is reported.
     #[arg(long, default_value_t = 3)]
@@ -312,6 +312,15 @@ fn gemm_bench(engine: &Engine, a: &GemmBenchArgs) -> Result<(String, String, Vec
     }
     let shapes = a.shapes.iter().map(|s| parse_shape(s)).collect::<Result<Vec<_>>>()?;
     let ctx = &engine.ctx;
+    for &(r, i, o) in &shapes {
+        let what = format!("the {r}x{i}x{o} GEMM");
+        for n in [r as f64 * i as f64, o as f64 * i as f64, r as f64 * o as f64] {
+            crate::limits::gpu_bytes("shapes", 4.0 * n, ctx.max_binding(), &what)?;
+        }
+        // x, w and y on the host, twice over (candle's copies)
+        let all = (r as f64 * i as f64 + o as f64 * i as f64 + r as f64 * o as f64) * 4.0 * 3.0;
+        crate::limits::host_bytes("shapes", all, &what)?;
+    }
     let kernels = NnKernels::new(ctx)?;
     let path = format!("{:?}{}", kernels.gemm, if kernels.subgroups { " (subgroups)" } else { "" });
     let dev = candle_core::Device::Cpu;
@@ -446,7 +455,7 @@ fn world_bench(a: &WorldBenchArgs) -> Result<Vec<WorldBenchRow>> {
 #[derive(Args, Debug, Clone)]
 pub struct SimBenchArgs {
     /// Quadrotor counts to time, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "1,64,1024,16384")]
+    #[arg(long, value_delimiter = ',', default_value = "1,64,1024,16384", value_parser = crate::limits::parse::drones)]
     pub drones: Vec<usize>,
     /// Simulated seconds per run.
     #[arg(long, default_value_t = 10.0)]
@@ -492,7 +501,24 @@ pub fn sim_bench(engine: &Engine, a: &SimBenchArgs) -> Result<(String, Vec<SimBe
     {
         return Err(Error::invalid("bench sim", "drones, seconds, dt, substeps and cpu-seconds must be positive"));
     }
+    let steps = a.seconds / a.dt;
+    if steps > crate::limits::MAX_SIM_STEPS {
+        return Err(Error::invalid(
+            "seconds",
+            format!(
+                "{} s at --dt {} is {steps:.2e} steps, past the {:.0e} a drone may take",
+                a.seconds,
+                a.dt,
+                crate::limits::MAX_SIM_STEPS
+            ),
+        ));
+    }
     let ctx = &engine.ctx;
+    for &n in &a.drones {
+        let states = n as f64 * (crate::sim::gpu::STATE_LEN * 4) as f64;
+        crate::limits::gpu_bytes("drones", states, ctx.max_binding(), &format!("{n} drones' states"))?;
+        crate::limits::host_bytes("drones", n as f64 * 400.0, &format!("{n} drones' states and setpoints"))?;
+    }
     let af = Airframe::default();
     let mut rows = Vec::new();
     for &n in &a.drones {
@@ -551,10 +577,10 @@ pub struct ClipBenchArgs {
     #[arg(long, value_enum, default_value_t = ClipBenchModel::VitB32)]
     pub model: ClipBenchModel,
     /// Windows per vision batch.
-    #[arg(long, default_value_t = 16)]
+    #[arg(long, default_value_t = 16, value_parser = crate::limits::parse::batch)]
     pub batch: usize,
     /// Side of the synthetic image of the whole-belief timing (0 = skip it).
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = 1000, value_parser = crate::limits::parse::image_side_or_none)]
     pub image: usize,
     /// Timed repetitions (the median is reported).
     #[arg(long, default_value_t = 3)]
@@ -701,13 +727,13 @@ pub struct UnetBenchArgs {
     #[arg(long)]
     pub tiny: bool,
     /// Batch sizes (trajectories per plan).
-    #[arg(long, value_delimiter = ',', default_value = "1,5,16")]
+    #[arg(long, value_delimiter = ',', default_value = "1,5,16", value_parser = crate::limits::parse::team)]
     pub k: Vec<usize>,
     /// Poses per trajectory (a multiple of 8).
-    #[arg(long, default_value_t = 144)]
+    #[arg(long, default_value_t = 144, value_parser = crate::limits::parse::horizon)]
     pub horizon: usize,
     /// Belief map size (square).
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = 256, value_parser = crate::limits::parse::grid_side)]
     pub size: usize,
     /// Timed repetitions (the median is reported).
     #[arg(long, default_value_t = 5)]
@@ -787,13 +813,13 @@ pub struct PlanBenchArgs {
     #[arg(long)]
     pub tiny: bool,
     /// Trajectories per plan (team size).
-    #[arg(long, value_delimiter = ',', default_value = "1,3,5,16")]
+    #[arg(long, value_delimiter = ',', default_value = "1,3,5,16", value_parser = crate::limits::parse::team)]
     pub k: Vec<usize>,
     /// Poses per trajectory (a multiple of 8).
-    #[arg(long, value_delimiter = ',', default_value = "64,144")]
+    #[arg(long, value_delimiter = ',', default_value = "64,144", value_parser = crate::limits::parse::horizon)]
     pub horizon: Vec<usize>,
     /// Belief map side, cells (square).
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = 256, value_parser = crate::limits::parse::grid_side)]
     pub size: usize,
     /// Coverage guidance scale and period of every plan.
     #[arg(long, default_value_t = 0.5)]
@@ -1119,13 +1145,13 @@ pub fn plan_bench(engine: &Engine, a: &PlanBenchArgs) -> Result<PlanBenchReport>
 #[derive(Args, Debug, Clone)]
 pub struct VisBenchArgs {
     /// Map size (square).
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = 256, value_parser = crate::limits::parse::grid_side)]
     pub size: usize,
     /// Poses per trajectory.
-    #[arg(long, default_value_t = 144)]
+    #[arg(long, default_value_t = 144, value_parser = crate::limits::parse::poses)]
     pub t: usize,
     /// Team sizes to measure.
-    #[arg(long, value_delimiter = ',', default_value = "1,5,64")]
+    #[arg(long, value_delimiter = ',', default_value = "1,5,64", value_parser = crate::limits::parse::team)]
     pub k: Vec<usize>,
     /// Timed GPU repetitions (median reported), spread over the twin's rounds.
     #[arg(long, default_value_t = 10)]

@@ -152,7 +152,7 @@ pub struct DiffusionArgs {
     #[arg(long, default_value_t = 0)]
     pub weights_seed: u64,
     /// Poses per trajectory (a multiple of 8).
-    #[arg(long, default_value_t = 144)]
+    #[arg(long, default_value_t = 144, value_parser = crate::limits::parse::horizon)]
     pub horizon: usize,
     /// Sampler: ddpm (the paper's 150 steps) or ddim (fewer steps, --steps).
     #[arg(long, value_enum, default_value_t = SamplerName::Ddpm)]

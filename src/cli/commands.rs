@@ -192,10 +192,10 @@ pub struct DemoArgs {
     #[arg(long, default_value_t = 7)]
     pub seed: u64,
     /// Belief map side, cells (square).
-    #[arg(long = "belief-size", visible_alias = "size", default_value_t = 256)]
+    #[arg(long = "belief-size", visible_alias = "size", default_value_t = 256, value_parser = crate::limits::parse::grid_side)]
     pub size: usize,
     /// Drones in the team.
-    #[arg(long = "drones", visible_alias = "k", default_value_t = 3)]
+    #[arg(long = "drones", visible_alias = "k", default_value_t = 3, value_parser = crate::limits::parse::team)]
     pub k: usize,
     #[command(flatten)]
     pub sensor: SensorArgs,
@@ -226,10 +226,10 @@ pub struct DatasetArgs {
     #[arg(long, value_parser = parse::<crate::dataset::Kind>)]
     pub kind: crate::dataset::Kind,
     /// Number of maps in the whole run (all shards together).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::limits::parse::count)]
     pub count: usize,
     /// Side of each map, cells.
-    #[arg(long = "belief-size", visible_alias = "size", default_value_t = 256)]
+    #[arg(long = "belief-size", visible_alias = "size", default_value_t = 256, value_parser = crate::limits::parse::grid_side)]
     pub size: usize,
     /// Seed of the whole run (map i draws from it and i).
     #[arg(long, default_value_t = 0)]
@@ -245,7 +245,7 @@ pub struct DatasetArgs {
     #[arg(long, value_parser = classical_planner_name)]
     pub expert: Option<PlannerName>,
     /// Poses per expert trajectory (arc-length resampled).
-    #[arg(long, default_value_t = 144)]
+    #[arg(long, default_value_t = 144, value_parser = crate::limits::parse::poses)]
     pub expert_poses: usize,
     /// Path-length budget of one planning round of the expert, px.
     #[arg(long, default_value_t = 500.0)]
@@ -289,7 +289,7 @@ pub fn dataset(a: &DatasetArgs) -> Result<()> {
 #[derive(Args, Debug)]
 pub struct ClipDatasetArgs {
     /// Towns in the whole run (all shards together); the styles take turns.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::limits::parse::count)]
     pub towns: usize,
     /// Seed: the same seed on the same adapter gives the same output.
     #[arg(long, default_value_t = 0)]
@@ -364,7 +364,7 @@ pub struct WorldArgs {
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=3))]
     pub style: u8,
     /// Burning buildings.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = crate::limits::parse::count)]
     pub fires: usize,
     /// Output directory (rgb.png, classes.png, instances.png, world.json).
     #[arg(long)]
@@ -374,7 +374,7 @@ pub struct WorldArgs {
     pub gallery: bool,
     /// Cells per side of belief_buildings.npy, the ground-truth belief for "building"
     /// (share of each cell covered by footprints); 0 writes none.
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = 256, value_parser = crate::limits::parse::grid_side_or_none)]
     pub belief_size: usize,
     /// Print a summary as JSON on stdout.
     #[arg(long)]
@@ -553,7 +553,7 @@ pub struct SimulateArgs {
     #[command(flatten)]
     pub scale: ScaleArgs,
     /// Cells per side of the grid the plan is on (with --world: its metres per cell).
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = 256, value_parser = crate::limits::parse::grid_side)]
     pub belief_size: usize,
     /// Flight altitude, m.
     #[arg(long, default_value_t = 30.0)]
@@ -670,13 +670,13 @@ pub struct BeliefMapArgs {
     #[arg(long)]
     pub stride: Option<usize>,
     /// Gaussian smoothing in cells (0 = none).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = crate::limits::parse::sigma)]
     pub sigma: f64,
     /// Cell removal: none, fixed:K, percentile:P or otsu (removed cells are NaN).
     #[arg(long, default_value = "none")]
     pub threshold: crate::belief::openvocab::Threshold,
     /// Side of the belief map in cells.
-    #[arg(long = "belief-size", visible_alias = "size", default_value_t = 256)]
+    #[arg(long = "belief-size", visible_alias = "size", default_value_t = 256, value_parser = crate::limits::parse::grid_side)]
     pub size: usize,
     /// Prompt template with {} for the query (repeat to average several).
     #[arg(long)]
@@ -910,7 +910,7 @@ pub struct TrainArgs {
     #[arg(long, value_enum, default_value_t = NetConfig::Small)]
     pub config: NetConfig,
     /// Poses per trajectory (the experts' count; a multiple of 8).
-    #[arg(long, default_value_t = 144)]
+    #[arg(long, default_value_t = 144, value_parser = crate::limits::parse::horizon)]
     pub horizon: usize,
     /// Last beta of the noise schedule, kept in the weights (0.02, the authors', ends 150
     /// steps at abar 0.36; 0.1 ends them at 0.006, close to pure noise). Default: the
@@ -1227,7 +1227,7 @@ pub struct EvalClipArgs {
     #[arg(long)]
     pub clip: Option<PathBuf>,
     /// Held-out towns (world seeds 900001 on, the styles in turn, one fire each).
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, value_parser = crate::limits::parse::count)]
     pub towns: usize,
     /// Queries as QUERY=TARGET, TARGET "fire" or a class name (default: the four).
     #[arg(long, num_args = 1..)]
@@ -1316,7 +1316,7 @@ pub struct RunArgs {
     #[command(flatten)]
     pub map: BeliefMapArgs,
     /// Team sizes, comma-separated: each is flown --runs times.
-    #[arg(long, help_heading = "Mission", value_delimiter = ',', default_value = "1,3,5", visible_alias = "k")]
+    #[arg(long, help_heading = "Mission", value_delimiter = ',', default_value = "1,3,5", visible_alias = "k", value_parser = crate::limits::parse::team)]
     pub drones: Vec<usize>,
     /// Planner: greedy, tigris, diffusion or lawnmower (greedy found the fire soonest in the
     /// held-out towns, BENCHMARKS.md).
@@ -1330,7 +1330,7 @@ pub struct RunArgs {
     #[arg(long, help_heading = "Mission", value_parser = crate::geo::parse_latlon, allow_hyphen_values = true)]
     pub home_latlon: Option<[f64; 2]>,
     /// Monte Carlo runs per team size (seeded homes, sampler seeds and wind), five as the paper.
-    #[arg(long, help_heading = "Mission", default_value_t = 5)]
+    #[arg(long, help_heading = "Mission", default_value_t = 5, value_parser = crate::limits::parse::count)]
     pub runs: usize,
     /// Seed: the same seed on the same adapter gives the same output.
     #[arg(long, help_heading = "Mission", default_value_t = 0)]

@@ -168,19 +168,16 @@ impl Command {
 fn name_the_flag(e: Error, command: &str) -> Error {
     let Error::Invalid { what, msg } = e else { return e };
     let cmd = Cli::command();
-    let flag = cmd
-        .find_subcommand(command)
-        .and_then(|c| c.get_arguments().find(|a| a.get_id().as_str() == what))
-        .and_then(|a| {
-            let long = a.get_long()?;
-            let aliases: Vec<String> =
-                a.get_visible_aliases().unwrap_or_default().iter().map(|x| format!("--{x}")).collect();
-            Some(if aliases.is_empty() {
-                format!("--{long}")
-            } else {
-                format!("--{long} (alias {})", aliases.join(", "))
-            })
-        });
+    // the command's own flags first, then its subcommands' (`bench sim --drones`)
+    fn find<'a>(c: &'a clap::Command, id: &str) -> Option<&'a clap::Arg> {
+        c.get_arguments().find(|a| a.get_id().as_str() == id).or_else(|| c.get_subcommands().find_map(|s| find(s, id)))
+    }
+    let flag = cmd.find_subcommand(command).and_then(|c| find(c, &what)).and_then(|a| {
+        let long = a.get_long()?;
+        let aliases: Vec<String> =
+            a.get_visible_aliases().unwrap_or_default().iter().map(|x| format!("--{x}")).collect();
+        Some(if aliases.is_empty() { format!("--{long}") } else { format!("--{long} (alias {})", aliases.join(", ")) })
+    });
     Error::Invalid { what: flag.unwrap_or(what), msg }
 }
 

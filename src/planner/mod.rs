@@ -146,6 +146,12 @@ pub fn plan_team_with(
         return Err(Error::invalid("budget", format!("{budget} is not a positive length")));
     }
     let (h, w) = (belief.height, belief.width);
+    // the poses a path at this spacing holds: the budget's, or a lawnmower's whole sweep
+    // (lanes `spacing` apart over the map) before it is cut
+    crate::limits::poses_at_spacing("spacing", budget.min(team.total_budget), spacing)?;
+    if planner.name() == "lawnmower" {
+        crate::limits::poses_at_spacing("spacing", (h * w) as f64 / spacing + (h + w) as f64, spacing)?;
+    }
     for (n, s) in starts.iter().enumerate() {
         if !(s.x >= 0.0 && s.y >= 0.0 && s.x <= (w - 1) as f64 && s.y <= (h - 1) as f64 && s.theta.is_finite()) {
             return Err(Error::invalid("start", format!("start {n} ({}, {}) is outside the {w} x {h} map", s.x, s.y)));
