@@ -455,3 +455,69 @@ fn the_shipped_planner_matches_its_manifest_and_beats_the_lawnmower() {
     eprintln!("P_det over the five maps: shipped diffusion planner {pd:.4}, lawnmower {pl:.4}");
     assert!(pd > pl, "the shipped planner ({pd}) does not beat the lawnmower ({pl})");
 }
+
+/// Issue 28 point 5: diffusion inputs past the adapter's limits exit 2 naming the flag or
+/// the file (they exited 4 with a bare "GPU error: Validation Error"): a horizon past the
+/// bound, a map or a batch whose buffers pass one binding, a weight file declaring 1e6
+/// diffusion steps. The context stays usable after a refusal.
+#[test]
+fn diffusion_inputs_past_the_adapters_limits_are_refused_naming_the_flag() {
+    let Some(ctx) = common::gpu() else { return };
+    let d = tempfile::tempdir().unwrap();
+    let b = belief(d.path());
+    let out = d.path().join("p.csv");
+    let plan = |extra: &[&str]| {
+        let mut a = vec!["plan", "--planner", "diffusion", "--sampler", "ddim", "--steps", "2", "--out", s(&out)];
+        a.extend_from_slice(extra);
+        run(&a)
+    };
+    let o = plan(&["--random-weights", "--belief", s(&b), "--horizon", "1048576"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--horizon") && stderr(&o).contains("16384"), "{}", stderr(&o));
+    // the paper network's belief encoder on a 2048 x 2048 map needs 288 MiB of im2col and
+    // 64 trajectories of 16384 poses a 256 MiB activation: past lavapipe's 128 MiB binding
+    let side = 2048;
+    let big = d.path().join("big.npy");
+    diffippo_gpu::belief::synthetic::gaussians(side, side, 3, 2).save(&big).unwrap();
+    let binding = ctx.max_binding();
+    if binding < 288 << 20 {
+        let o = plan(&["--random-weights", "--belief", s(&big)]);
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+        assert!(stderr(&o).contains("--belief: a 2048 x 2048 map needs a"), "{}", stderr(&o));
+    }
+    if binding < 256 << 20 {
+        let o = plan(&["--random-weights", "--belief", s(&b), "--horizon", "16384", "--k", "64"]);
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+        assert!(stderr(&o).contains("--horizon: 64 trajectories of 16384 poses"), "{}", stderr(&o));
+    }
+    assert!(!out.exists());
+    // a weight file whose metadata declares a million diffusion steps
+    let (w, _) = tiny_weights(d.path(), false);
+    let bytes = std::fs::read(&w).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let mut header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    header["__metadata__"]["n_timesteps"] = serde_json::json!("1000000");
+    let mut text = serde_json::to_string(&header).unwrap();
+    while text.len() % 8 != 0 {
+        text.push(' ');
+    }
+    let mut edited = (text.len() as u64).to_le_bytes().to_vec();
+    edited.extend_from_slice(text.as_bytes());
+    edited.extend_from_slice(&bytes[8 + n..]);
+    let bad = d.path().join("million.safetensors");
+    std::fs::write(&bad, edited).unwrap();
+    let o = plan(&["--weights", s(&bad), "--belief", s(&b)]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("million.safetensors") && stderr(&o).contains("n_timesteps 1000000"), "{}", stderr(&o));
+    // in one process: a refused network leaves the context able to build the next one
+    use diffippo_gpu::kernels::nn::NnKernels;
+    use diffippo_gpu::model::unet::gpu::GpuUnet;
+    let kernels = NnKernels::new(&ctx).unwrap();
+    let paper = Weights::random(&UnetConfig::default(), 1).unwrap();
+    if binding < 288 << 20 {
+        let e = GpuUnet::new(&ctx, &kernels, &paper, 1, 144, side, side).err().expect("refused");
+        assert!(e.to_string().contains("belief"), "{e}");
+    }
+    GpuUnet::new(&ctx, &kernels, &paper, 1, 144, 64, 64).unwrap();
+    ctx.check().unwrap();
+}

@@ -5,7 +5,17 @@ use crate::error::{Error, Result};
 use super::GpuContext;
 
 /// A storage buffer of at least `size` bytes (wgpu refuses zero-sized bindings).
+/// A storage buffer of `size` bytes. A size past one binding of the adapter is never asked
+/// of the device (a validation error would poison it): a 16-byte placeholder is made and the
+/// size noted, for [`GpuContext::check`] or the caller's [`GpuContext::take_oversize`] to
+/// report as bad input.
 pub fn storage_buffer(ctx: &GpuContext, label: &str, size: u64) -> wgpu::Buffer {
+    let size = if size > ctx.max_binding() {
+        ctx.note_oversize(label, size);
+        16
+    } else {
+        size
+    };
     ctx.device.create_buffer(&wgpu::BufferDescriptor {
         label: Some(label),
         size: size.max(16).next_multiple_of(4),

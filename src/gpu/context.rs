@@ -39,6 +39,9 @@ pub struct GpuContext {
     pub limits: wgpu::Limits,
     /// First error captured outside an error scope, or the device-lost reason.
     errors: Arc<Mutex<Option<String>>>,
+    /// The first buffer asked for past one binding (label, bytes): made as a placeholder
+    /// instead, and reported by [`GpuContext::take_oversize`] / [`GpuContext::check`].
+    oversize: Arc<Mutex<Option<(String, u64)>>>,
 }
 
 fn rank(t: wgpu::DeviceType) -> u8 {
@@ -221,10 +224,38 @@ impl GpuContext {
             }
         });
         tracing::debug!(adapter = %info.name, backend = ?info.backend, "opened GPU device");
-        Ok(GpuContext { device, queue, info, limits, errors })
+        Ok(GpuContext { device, queue, info, limits, errors, oversize: Default::default() })
     }
 
     /// Largest storage buffer binding, in bytes.
+    /// Notes that a buffer `label` of `bytes` was asked for past one binding (the caller
+    /// makes a placeholder instead); the first such stays until taken.
+    pub fn note_oversize(&self, label: &str, bytes: u64) {
+        let mut g = self.oversize.lock().unwrap_or_else(|p| p.into_inner());
+        if g.is_none() {
+            *g = Some((label.to_string(), bytes));
+        }
+    }
+
+    /// The first buffer asked for past one binding since the last call (label, bytes).
+    pub fn take_oversize(&self) -> Option<(String, u64)> {
+        self.oversize.lock().unwrap_or_else(|p| p.into_inner()).take()
+    }
+
+    /// The error for an oversized buffer, naming `what` (a flag or file) as the cause.
+    pub fn oversize_error(&self, what: &str, label: &str, bytes: u64) -> Error {
+        let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
+        Error::invalid(
+            what,
+            format!(
+                "needs a {:.1} MiB GPU buffer ({label}), past the {:.1} MiB one binding of {} may hold",
+                mib(bytes),
+                mib(self.max_binding()),
+                self.info.name
+            ),
+        )
+    }
+
     pub fn max_binding(&self) -> u64 {
         self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size)
     }
@@ -249,6 +280,9 @@ impl GpuContext {
 
     /// Reports an error captured outside a scope, or device loss.
     pub fn check(&self) -> Result<()> {
+        if let Some((label, bytes)) = self.take_oversize() {
+            return Err(self.oversize_error("input", &label, bytes));
+        }
         let g = self.errors.lock().unwrap_or_else(|p| p.into_inner());
         match &*g {
             Some(e) => Err(Error::Gpu(e.clone())),

@@ -226,6 +226,9 @@ impl UnetConfig {
         if all.contains(&0) || self.dim_mults.contains(&0) || self.belief_channels.contains(&0) {
             return bad("every size must be positive".into());
         }
+        if self.n_timesteps > MAX_TIMESTEPS {
+            return bad(format!("n_timesteps {} is past the {MAX_TIMESTEPS} a sampler walks", self.n_timesteps));
+        }
         if let Err(m) = Self::check_beta_end(self.beta_end) {
             return bad(format!("beta_end {m}"));
         }
@@ -272,3 +275,6 @@ impl UnetConfig {
         v.as_object().unwrap().iter().map(|(k, v)| (k.clone(), v.to_string())).collect()
     }
 }
+
+/// Most diffusion steps a network may declare (the paper trains 150; DDPM walks every one).
+pub const MAX_TIMESTEPS: usize = 10_000;
