@@ -617,3 +617,54 @@ fn oversized_flags_are_refused_naming_the_flag_and_the_limit() {
     let left: Vec<_> = std::fs::read_dir(d.path()).unwrap().flatten().map(|e| e.file_name()).collect();
     assert_eq!(left.len(), 1, "only the belief: {left:?}");
 }
+
+/// Issue 28 point 7: a multi-file command's outputs appear together or not at all. `demo`
+/// without an adapter (exit 3) writes nothing at all where it used to leave belief.npy,
+/// belief.png and trajectories.csv; a world interrupted while it is written leaves neither
+/// its files nor a temporary; a successful run into a directory that holds other files
+/// keeps them and replaces its own.
+#[test]
+fn multi_file_outputs_appear_together_or_not_at_all() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("demo");
+    let o = bin()
+        .args(["demo", "--size", "64", "--k", "2", "--out", out.to_str().unwrap()])
+        .env("VK_ICD_FILENAMES", "/nonexistent.json")
+        .env("VK_DRIVER_FILES", "/nonexistent.json")
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+    assert!(!out.exists(), "demo without an adapter wrote {:?}", std::fs::read_dir(&out).map(|d| d.count()));
+    let names = |p: &Path| -> Vec<String> {
+        let mut v: Vec<String> =
+            std::fs::read_dir(p).unwrap().flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+        v.sort();
+        v
+    };
+    assert!(names(d.path()).is_empty(), "{:?}", names(d.path()));
+    // into a directory with a file of the user's: kept, the outputs beside it
+    std::fs::create_dir(&out).unwrap();
+    std::fs::write(out.join("notes.txt"), "mine").unwrap();
+    let o = run(&["demo", "--cpu", "--size", "64", "--k", "2", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(
+        names(&out),
+        ["belief.npy", "belief.png", "metrics.json", "notes.txt", "render.png", "trajectories.csv"],
+        "demo's files and the user's"
+    );
+    assert_eq!(std::fs::read_to_string(out.join("notes.txt")).unwrap(), "mine");
+    // a big world interrupted midway
+    let w = d.path().join("town");
+    let mut child = bin()
+        .args(["world", "--seed", "5", "--size-m", "8000", "--out", w.to_str().unwrap()])
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1000));
+    let st = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(st.success());
+    let code = child.wait().unwrap().code();
+    assert_eq!(code, Some(130), "the world must still be being made after 1 s (make it bigger)");
+    assert!(!w.exists(), "an interrupted world left {:?}", names(&w));
+    assert_eq!(names(d.path()), ["demo"], "no temporary left");
+}

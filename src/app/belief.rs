@@ -74,32 +74,34 @@ pub fn belief(
     let t0 = std::time::Instant::now();
     let (belief, _scores, timings) = generate(&engine.ctx, &clip, &tok, &rgb, ih, iw, query, p)?;
     let total_s = t0.elapsed().as_secs_f64();
-    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
-    belief.save_npy(&out.join("belief.npy"))?;
-    belief.save_png(&out.join("belief.png"))?;
-    let n = belief.height;
-    let mask = image::GrayImage::from_fn(n as u32, n as u32, |x, y| {
-        let v = belief.data[y as usize * n + x as usize];
-        image::Luma([if v as f64 >= tau { 255 } else { 0 }])
-    });
-    save_png(&image::DynamicImage::ImageLuma8(mask), &out.join("mask.png"))?;
-    let ov = crate::render::overlay_image(&img, &belief.data, n, n, rho);
-    save_png(&image::DynamicImage::ImageRgb8(ov), &out.join("overlay.png"))?;
-    let report = BeliefReport {
-        image: image.display().to_string(),
-        image_size: [iw, ih],
-        query: query.to_string(),
-        clip: Some(clip_dir.map_or_else(|| format!("{SHIPPED_DIR} (shipped)"), |c| c.display().to_string())),
-        params: p.clone(),
-        tau,
-        rho,
-        removed_cells: belief.data.iter().filter(|v| v.is_nan()).count(),
-        timings,
-        total_s,
-        adapter: engine.adapter_label(),
-    };
-    let text = serde_json::to_string_pretty(&report).map_err(|e| Error::invalid("json", e.to_string()))?;
-    atomic_write(&out.join("belief.json"), |w| w.write_all(text.as_bytes()))?;
+    let report = crate::io::staged(out, |out| {
+        belief.save_npy(&out.join("belief.npy"))?;
+        belief.save_png(&out.join("belief.png"))?;
+        let n = belief.height;
+        let mask = image::GrayImage::from_fn(n as u32, n as u32, |x, y| {
+            let v = belief.data[y as usize * n + x as usize];
+            image::Luma([if v as f64 >= tau { 255 } else { 0 }])
+        });
+        save_png(&image::DynamicImage::ImageLuma8(mask), &out.join("mask.png"))?;
+        let ov = crate::render::overlay_image(&img, &belief.data, n, n, rho);
+        save_png(&image::DynamicImage::ImageRgb8(ov), &out.join("overlay.png"))?;
+        let report = BeliefReport {
+            image: image.display().to_string(),
+            image_size: [iw, ih],
+            query: query.to_string(),
+            clip: Some(clip_dir.map_or_else(|| format!("{SHIPPED_DIR} (shipped)"), |c| c.display().to_string())),
+            params: p.clone(),
+            tau,
+            rho,
+            removed_cells: belief.data.iter().filter(|v| v.is_nan()).count(),
+            timings,
+            total_s,
+            adapter: engine.adapter_label(),
+        };
+        let text = serde_json::to_string_pretty(&report).map_err(|e| Error::invalid("json", e.to_string()))?;
+        atomic_write(&out.join("belief.json"), |w| w.write_all(text.as_bytes()))?;
+        Ok(report)
+    })?;
     Ok((belief, report))
 }
 

@@ -67,7 +67,7 @@ pub fn benchmark(engine: Option<&Engine>, spec: &BenchmarkSpec, about: &About, o
         Some(s) => format!("per_map-{}-of-{}.csv", s.index, s.count),
         None => "per_map.csv".into(),
     };
-    write_outputs(&rows, &line, out, &csv, &about.figures)?;
+    crate::io::staged(out, |out| write_outputs(&rows, &line, out, &csv, &about.figures))?;
     Ok(report(&rows, &line))
 }
 
@@ -92,6 +92,6 @@ pub fn merge(from: &[std::path::PathBuf], out: &Path, figures: &crate::eval::plo
         from.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", "),
         rows.len()
     );
-    write_outputs(&rows, &line, out, "per_map.csv", figures)?;
+    crate::io::staged(out, |out| write_outputs(&rows, &line, out, "per_map.csv", figures))?;
     Ok(report(&rows, &line))
 }

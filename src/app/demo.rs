@@ -18,7 +18,10 @@ pub fn demo(engine: Option<&Engine>, size: usize, k: usize, seed: u64, sensor: S
     if k == 0 || k > size / 4 {
         return Err(Error::invalid("k", format!("{k} agents do not fit a {size} px map")));
     }
-    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    crate::io::staged(out, |out| demo_into(engine, size, k, seed, sensor, out))
+}
+
+fn demo_into(engine: Option<&Engine>, size: usize, k: usize, seed: u64, sensor: Sensor, out: &Path) -> Result<Metrics> {
     let belief = crate::belief::synthetic::gaussians(size, size, 6, seed);
     // Lanes as far apart as the sector's width at full range: 2 r_max sin(fov / 2).
     let spacing = (2.0 * sensor.r_max * sensor.half_fov().sin()).max(2.0);

@@ -38,10 +38,13 @@ pub fn world(spec: &WorldSpec, belief_size: usize, with_gallery: bool, out: &Pat
     let world = generate_with(spec, &|| bar.inc(1))?.with_truth_belief(belief_size);
     bar.finish_and_clear();
     let generate_s = t0.elapsed().as_secs_f64();
-    world.write(out)?;
-    if with_gallery {
-        save_png(&image::DynamicImage::ImageRgb8(gallery(&world, spec.seed)), &out.join("gallery.png"))?;
-    }
+    crate::io::staged(out, |dir| {
+        world.write(dir)?;
+        if with_gallery {
+            save_png(&image::DynamicImage::ImageRgb8(gallery(&world, spec.seed)), &dir.join("gallery.png"))?;
+        }
+        Ok(())
+    })?;
     let m = &world.meta;
     tracing::info!(seconds = generate_s, buildings = m.buildings.len(), burning = ?m.burning, out = %out.display(), "world written");
     Ok(WorldReport {

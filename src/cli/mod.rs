@@ -98,25 +98,10 @@ pub enum Command {
 
 /// Writes the man pages of the whole command line into `out`, all or none.
 fn man_pages(out: &std::path::Path) -> Result<()> {
-    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
-    let tmp = crate::io::temporary_in(out);
-    std::fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
-    let made = clap_mangen::generate_to(Cli::command(), &tmp).map_err(|e| Error::io(&tmp, e));
-    let moved = made.and_then(|_| {
-        let entries = std::fs::read_dir(&tmp).map_err(|e| Error::io(&tmp, e))?;
-        let mut names = Vec::new();
-        for e in entries {
-            let e = e.map_err(|e| Error::io(&tmp, e))?;
-            names.push(e.file_name());
-        }
-        for n in &names {
-            std::fs::rename(tmp.join(n), out.join(n)).map_err(|e| Error::io(out.join(n), e))?;
-        }
-        Ok(names.len())
-    });
-    let _ = std::fs::remove_dir_all(&tmp);
-    crate::io::release(&tmp);
-    let n = moved?;
+    let n = crate::io::staged(out, |tmp| {
+        clap_mangen::generate_to(Cli::command(), tmp).map_err(|e| Error::io(tmp, e))?;
+        Ok(std::fs::read_dir(tmp).map_err(|e| Error::io(tmp, e))?.count())
+    })?;
     println!("wrote {n} manual pages to {}", out.display());
     Ok(())
 }

@@ -137,6 +137,51 @@ pub fn commit_dir(tmp: &Path, out: &Path) -> Result<()> {
     res
 }
 
+/// Runs `write` on a fresh hidden directory beside `out` and, when it succeeds, moves every
+/// file it wrote into `out` (made if missing; same-named files replaced, others kept): a
+/// multi-file command's outputs appear together or, on any error or interrupt, not at all.
+pub fn staged<T>(out: &Path, write: impl FnOnce(&Path) -> Result<T>) -> Result<T> {
+    if out.file_name().is_none() {
+        return Err(Error::invalid("out", format!("{} is not a directory name", out.display())));
+    }
+    if out.exists() && !out.is_dir() {
+        return Err(Error::invalid("out", format!("{} exists and is not a directory", out.display())));
+    }
+    let parent = match out.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+    let tmp = temporary_in(parent);
+    std::fs::create_dir(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    let res = write(&tmp).and_then(|v| {
+        std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+        move_into(&tmp, out)?;
+        Ok(v)
+    });
+    discard_dir(&tmp);
+    res
+}
+
+/// Moves the entries of `from` into `to`: files and new directories by rename, directories
+/// that exist in `to` entry by entry.
+fn move_into(from: &Path, to: &Path) -> Result<()> {
+    let entries = std::fs::read_dir(from).map_err(|e| Error::io(from, e))?;
+    for e in entries {
+        let e = e.map_err(|e| Error::io(from, e))?;
+        let (src, dst) = (e.path(), to.join(e.file_name()));
+        if src.is_dir() && dst.is_dir() {
+            move_into(&src, &dst)?;
+        } else {
+            if dst.is_dir() {
+                std::fs::remove_dir_all(&dst).map_err(|e| Error::io(&dst, e))?;
+            }
+            std::fs::rename(&src, &dst).map_err(|e| Error::io(&dst, e))?;
+        }
+    }
+    Ok(())
+}
+
 /// Removes an unfinished temporary directory.
 pub fn discard_dir(tmp: &Path) {
     let _ = std::fs::remove_dir_all(tmp);

@@ -7,7 +7,9 @@ pub mod image;
 pub mod npy;
 pub mod trajectory;
 
-pub use atomic::{atomic_write, commit_dir, discard_dir, release, remove_temporaries, temporary_dir_for, temporary_in};
+pub use atomic::{
+    atomic_write, commit_dir, discard_dir, release, remove_temporaries, staged, temporary_dir_for, temporary_in,
+};
 
 /// Writes a CSV atomically with the `csv` crate (fields quoted where they need it): the
 /// header, then one record per row.
