@@ -426,3 +426,58 @@ fn beliefs_near_f32s_largest_and_huge_headings_score_as_on_the_twin() {
     assert!(got.iter().all(|v| v.is_finite()), "seed {seed}: {got:?}");
     assert_close(&format!("seed {seed}: P_det and coverage sums"), &got, &want, 1e-4, 1e-3);
 }
+
+/// Issue 28 point 10: a property test that random finite inputs score the same on the GPU
+/// and the twin: maps of any shape from 1 x 1 to 40 x 40, beliefs scaled anywhere from 1e-30
+/// to 1e30 with cells removed, teams of 1 to 4, poses inside and far outside the map, and
+/// headings offset by up to 1e15 rad. Stated: union P_det and coverage, and each
+/// trajectory's, within 1e-4 + 1e-3 relative of the twin's. Fresh cases every run
+/// (proptest's random seed; a failure prints the case), FUZZ_CASES of them (default 24).
+#[test]
+fn random_finite_inputs_score_the_same_on_the_gpu_and_the_twin() {
+    use diffippo_gpu::kernels::visibility::run_visibility;
+    use diffippo_gpu::trajectory::{Trajectory, TrajectorySet};
+    use proptest::prelude::*;
+    use proptest::test_runner::{Config, FileFailurePersistence, TestRunner};
+    let Some(g) = setup() else { return };
+    let cases = std::env::var("FUZZ_CASES").ok().and_then(|s| s.parse().ok()).unwrap_or(64);
+    let mut runner = TestRunner::new(Config {
+        cases,
+        failure_persistence: Some(Box::new(FileFailurePersistence::Off)),
+        ..Config::default()
+    });
+    let case =
+        (any::<u64>(), 1usize..40, 1usize..40, 1usize..5, 1usize..24, -30i32..30, 0i32..15, 0.0f64..0.3, 0.0f64..200.0);
+    runner
+        .run(&case, |(seed, h, w, k, t, scale, turns, removed, margin)| {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let mut belief = random_belief(&mut rng, h, w, removed);
+            let s = 10f32.powi(scale);
+            belief.data.iter_mut().for_each(|v| *v *= s);
+            let mut trajs = random_trajs(&mut rng, h, w, k, t, margin);
+            let offset = 10f64.powi(turns) * std::f64::consts::TAU;
+            trajs.iter_mut().flatten().for_each(|p| p.theta += offset);
+            let sensor = Sensor::default();
+            let set = TrajectorySet::new(
+                trajs.iter().enumerate().map(|(i, p)| Trajectory { id: i as u32, poses: p.clone() }).collect(),
+            );
+            let out = run_visibility(&g.ctx, &g.kernels, &belief, &set, sensor, VisRequest::default()).unwrap();
+            let gs = out.sums.unwrap();
+            let f = twin::forward(&belief, &trajs, &sensor);
+            let ratio = |a: f64, b: f64| if b > 0.0 { a / b } else { 0.0 };
+            let got: Vec<f64> = [ratio(gs.union_bv, gs.belief), gs.union_v]
+                .into_iter()
+                .chain(gs.per_traj.iter().flat_map(|p| [ratio(p.0, gs.belief), p.1]))
+                .collect();
+            let want: Vec<f64> = [ratio(f.sums.union_bv, f.sums.belief), f.sums.union_v]
+                .into_iter()
+                .chain(f.sums.per_traj.iter().flat_map(|p| [ratio(p.0, f.sums.belief), p.1]))
+                .collect();
+            prop_assert!(got.iter().all(|v| v.is_finite()), "{:?}", got);
+            for (a, b) in got.iter().zip(&want) {
+                prop_assert!((a - b).abs() <= 1e-4 + 1e-3 * b.abs(), "GPU {:?} vs twin {:?}", got, want);
+            }
+            Ok(())
+        })
+        .unwrap();
+}
