@@ -432,7 +432,7 @@ fn beliefs_near_f32s_largest_and_huge_headings_score_as_on_the_twin() {
 /// to 1e30 with cells removed, teams of 1 to 4, poses inside and far outside the map, and
 /// headings offset by up to 1e15 rad. Stated: union P_det and coverage, and each
 /// trajectory's, within 1e-4 + 1e-3 relative of the twin's. Fresh cases every run
-/// (proptest's random seed; a failure prints the case), FUZZ_CASES of them (default 24).
+/// (proptest's random seed; a failure prints the case), FUZZ_CASES of them (default 64).
 #[test]
 fn random_finite_inputs_score_the_same_on_the_gpu_and_the_twin() {
     use diffippo_gpu::kernels::visibility::run_visibility;
