@@ -1,7 +1,8 @@
 //! A soak (issue 28 point 11): the work `run` repeats, round after round, in one process:
 //! a diffusion plan of a team on the shipped weights, its score on the GPU, and a GPU flight
 //! of the team. After a warm-up, 40 more rounds must not grow the resident memory by more
-//! than 24 MiB (a leak of one plan's buffers, about 5 MiB a round here, would add 200 MiB).
+//! than 24 MiB (llvmpipe's buffers live in host memory, so a round that leaked its network
+//! activations, sampler state, score or flight buffers would show in VmRSS).
 
 mod common;
 
