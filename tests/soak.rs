@@ -53,6 +53,10 @@ fn repeated_plans_scores_and_flights_in_one_process_do_not_grow() {
     }
     let after = rss_kib();
     let grown = after.saturating_sub(before) as f64 / 1024.0;
-    eprintln!("resident memory: {:.0} MiB after the warm-up, {:.0} MiB after 40 more rounds", before as f64 / 1024.0, after as f64 / 1024.0);
+    eprintln!(
+        "resident memory: {:.0} MiB after the warm-up, {:.0} MiB after 40 more rounds",
+        before as f64 / 1024.0,
+        after as f64 / 1024.0
+    );
     assert!(grown < 24.0, "40 rounds grew resident memory by {grown:.1} MiB");
 }

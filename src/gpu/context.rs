@@ -242,18 +242,20 @@ impl GpuContext {
         self.oversize.lock().unwrap_or_else(|p| p.into_inner()).take()
     }
 
-    /// The error for an oversized buffer, naming `what` (a flag or file) as the cause.
-    pub fn oversize_error(&self, what: &str, label: &str, bytes: u64) -> Error {
+    /// An error naming `what` (a flag or file) when a buffer past one binding was asked for
+    /// since the last check: "`context` needs a N MiB GPU buffer (label), past ...; `advice`".
+    pub fn check_oversize(&self, what: &str, context: &str, advice: &str) -> Result<()> {
+        let Some((label, bytes)) = self.take_oversize() else { return Ok(()) };
         let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
-        Error::invalid(
+        Err(Error::invalid(
             what,
             format!(
-                "needs a {:.1} MiB GPU buffer ({label}), past the {:.1} MiB one binding of {} may hold",
+                "{context} needs a {:.1} MiB GPU buffer ({label}), past the {:.1} MiB one binding of {} may hold; {advice}",
                 mib(bytes),
                 mib(self.max_binding()),
                 self.info.name
             ),
-        )
+        ))
     }
 
     pub fn max_binding(&self) -> u64 {
@@ -280,9 +282,7 @@ impl GpuContext {
 
     /// Reports an error captured outside a scope, or device loss.
     pub fn check(&self) -> Result<()> {
-        if let Some((label, bytes)) = self.take_oversize() {
-            return Err(self.oversize_error("input", &label, bytes));
-        }
+        self.check_oversize("input", "the input", "give smaller inputs")?;
         let g = self.errors.lock().unwrap_or_else(|p| p.into_inner());
         match &*g {
             Some(e) => Err(Error::Gpu(e.clone())),

@@ -392,18 +392,7 @@ impl GpuUnet {
             None,
         );
         let encode = eb.graph;
-        if let Some((label, bytes)) = ctx.take_oversize() {
-            let e = ctx.oversize_error("belief", &label, bytes);
-            return Err(Error::invalid(
-                "belief",
-                format!(
-                    "a {} x {} map {}: give a smaller map",
-                    full.0,
-                    full.1,
-                    e.to_string().trim_start_matches("belief: ")
-                ),
-            ));
-        }
+        ctx.check_oversize("belief", &format!("a {} x {} map", full.0, full.1), "give a smaller map")?;
 
         // ---- per-step network ----
         let mut sb = Builder::new(ctx, kernels, &wbufs, b);
@@ -487,16 +476,11 @@ impl GpuUnet {
         sb.release(h);
         let (step_scratch_bytes, step_act_bytes) = (sb.scratch_bytes(), sb.act_bytes());
         tracing::debug!(step_scratch_bytes, ?step_act_bytes, "per-step buffers");
-        if let Some((label, bytes)) = ctx.take_oversize() {
-            let e = ctx.oversize_error("horizon", &label, bytes);
-            return Err(Error::invalid(
-                "horizon",
-                format!(
-                    "{b} trajectories of {t} poses: {}; plan fewer drones or a shorter horizon",
-                    e.to_string().trim_start_matches("horizon: ")
-                ),
-            ));
-        }
+        ctx.check_oversize(
+            "horizon",
+            &format!("{b} trajectories of {t} poses"),
+            "plan fewer drones or a shorter horizon",
+        )?;
         ctx.check()?;
         Ok(GpuUnet {
             config: w.config.clone(),
