@@ -256,6 +256,13 @@ impl Settings {
         if self.dt > 0.01 {
             return Err(Error::invalid("dt", format!("{} s: the integrator is kept stable up to 0.01 s", self.dt)));
         }
+        let stable = self.airframe.max_stable_dt();
+        if self.dt > stable {
+            return Err(Error::invalid(
+                "dt",
+                format!("{} s is past the {stable:.4} s this airframe's controller stays stable at", self.dt),
+            ));
+        }
         if self.log_hz * self.dt > 1.0 {
             return Err(Error::invalid(
                 "log_hz",
