@@ -155,7 +155,7 @@ pub struct Expert {
 }
 
 impl Expert {
-    /// What `dataset.json` records of this expert.
+    /// What the dataset record (`dataset-KIND.json`) keeps of this expert.
     fn record(&self) -> serde_json::Value {
         json!({
             "planner": self.planner.name(),
@@ -169,8 +169,12 @@ impl Expert {
     }
 }
 
-/// The file beside the manifests recording what a dataset directory was made with.
-pub const RECORD: &str = "dataset.json";
+/// The file beside the manifests recording what a dataset directory's maps of `kind` were
+/// made with (`dataset-blobs.json`): kinds have their own map names, so one directory may
+/// hold several, each with its own record.
+pub fn record_name(kind: Kind) -> String {
+    format!("dataset-{}.json", kind.name())
+}
 
 /// The flag each recorded parameter comes from, for the message that refuses a resume.
 const RECORD_FLAGS: &[(&str, &str)] = &[
@@ -220,11 +224,12 @@ fn first_difference(had: &serde_json::Value, want: &serde_json::Value) -> Option
     (had != want).then(|| ("the dataset's parameters".into(), had.to_string(), want.to_string()))
 }
 
-/// Records `spec` and `expert` in `dataset.json`, or, when the directory has one, checks
+/// Records `spec` and `expert` in `dataset-KIND.json`, or, when the directory has one, checks
 /// that this run's parameters are the recorded ones (a resume into a directory made with
 /// other ones is refused, naming the first differing flag).
 fn claim(spec: &DatasetSpec, expert: Option<&Expert>) -> Result<()> {
-    let path = spec.out.join(RECORD);
+    let name = record_name(spec.kind);
+    let path = spec.out.join(&name);
     let want = record_of(spec, expert);
     let check = |text: &str| -> Result<()> {
         let had: serde_json::Value =
@@ -244,13 +249,18 @@ fn claim(spec: &DatasetSpec, expert: Option<&Expert>) -> Result<()> {
         Ok(text) => check(&text),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
             let maps = spec.out.join("maps");
-            if std::fs::read_dir(&maps).map(|mut d| d.next().is_some()).unwrap_or(false) {
+            let prefix = format!("{}_", spec.kind.name());
+            let has_maps = std::fs::read_dir(&maps)
+                .map(|d| d.flatten().any(|e| e.file_name().to_string_lossy().starts_with(&prefix)))
+                .unwrap_or(false);
+            if has_maps {
                 return Err(Error::invalid(
                     "out",
                     format!(
-                        "{} holds maps but no {RECORD} (made by hand or by an older version): \
-                         its parameters are unknown, so it is not resumed; use another --out",
-                        spec.out.display()
+                        "{} holds {} maps but no {name} (made by hand or by an older version): \
+                         their parameters are unknown, so they are not resumed; use another --out",
+                        spec.out.display(),
+                        spec.kind.name()
                     ),
                 ));
             }

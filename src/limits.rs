@@ -156,6 +156,11 @@ pub mod parse {
         ranged(s, 1, MAX_COUNT)
     }
 
+    /// A count that may be 0, 0..=[`MAX_COUNT`].
+    pub fn count_or_none(s: &str) -> std::result::Result<usize, String> {
+        ranged(s, 0, MAX_COUNT)
+    }
+
     /// A Gaussian smoothing in cells, 0..=[`MAX_SIGMA`].
     pub fn sigma(s: &str) -> std::result::Result<f64, String> {
         let v: f64 = s.trim().parse().map_err(|_| format!("{s:?} is not a number"))?;

@@ -145,12 +145,12 @@ fn expert_data_is_resampled_and_resumable() {
 /// but no record is not adopted.
 #[test]
 fn resume_checks_parameters_and_every_file() {
-    use diffippo_gpu::dataset::{write_with, Expert, RECORD};
+    use diffippo_gpu::dataset::{record_name, write_with, Expert};
     use diffippo_gpu::planner::{Greedy, Planner};
     let d = tempfile::tempdir().unwrap();
     let sp = spec(Kind::Blobs, 3, d.path(), None);
     write(&sp, &|| {}).unwrap();
-    let record = std::fs::read_to_string(d.path().join(RECORD)).unwrap();
+    let record = std::fs::read_to_string(d.path().join(record_name(Kind::Blobs))).unwrap();
     assert!(record.contains("\"size\": 64") && record.contains("\"seed\": 42"), "{record}");
     let snapshot = files(d.path());
     let other = |f: &dyn Fn(&mut DatasetSpec)| {
@@ -161,7 +161,6 @@ fn resume_checks_parameters_and_every_file() {
     for (e, flag) in [
         (other(&|s| s.size = 32), "--size = 64, not 32"),
         (other(&|s| s.seed = 7), "--seed = 42, not 7"),
-        (other(&|s| s.kind = Kind::Gaussians), "--kind = \"blobs\", not \"gaussians\""),
         (other(&|s| s.count = 5), "--count = 3, not 5"),
     ] {
         assert!(e.contains(flag), "{e}");
@@ -201,7 +200,9 @@ fn resume_checks_parameters_and_every_file() {
     write_with(&se, Some(&greedy(16, "a")), &|| {}).unwrap();
     assert_eq!(std::fs::read(&x).unwrap(), good);
     // maps without a record are not adopted
-    std::fs::remove_file(d.path().join(RECORD)).unwrap();
+    std::fs::remove_file(d.path().join(record_name(Kind::Blobs))).unwrap();
     let e = write(&sp, &|| {}).unwrap_err().to_string();
-    assert!(e.contains("no dataset.json"), "{e}");
+    assert!(e.contains("holds blobs maps but no dataset-blobs.json"), "{e}");
+    // another kind beside them has its own record
+    write(&spec(Kind::Gaussians, 2, d.path(), None), &|| {}).unwrap();
 }

@@ -364,7 +364,7 @@ pub struct WorldArgs {
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=3))]
     pub style: u8,
     /// Burning buildings.
-    #[arg(long, default_value_t = 1, value_parser = crate::limits::parse::count)]
+    #[arg(long, default_value_t = 1, value_parser = crate::limits::parse::count_or_none)]
     pub fires: usize,
     /// Output directory (rgb.png, classes.png, instances.png, world.json).
     #[arg(long)]
