@@ -42,19 +42,45 @@ impl GridScale {
             .as_array()
             .and_then(|a| Some([a.first()?.as_f64()?, a.get(1)?.as_f64()?]))
             .ok_or_else(|| Error::format(&path, "world.json lacks origin [east, north]"))?;
+        Self::new(m, o)?.over_image(w_px, h_px, width, height, "world")
+    }
+
+    /// The scale of a `width` x `height` cell grid laid over a whole image of `w_px` x `h_px`
+    /// pixels whose pixels have this scale (`what` names the image in errors).
+    pub fn over_image(&self, w_px: f64, h_px: f64, width: usize, height: usize, what: &str) -> Result<Self> {
+        let (m, o) = (self.metres_per_px, self.origin);
         if width == 0 || height == 0 {
             return Err(Error::invalid("belief", "an empty grid has no scale"));
         }
         let (cw, ch) = (w_px * m / width as f64, h_px * m / height as f64);
         if (cw - ch).abs() > 1e-9 * cw.max(ch) {
             return Err(Error::invalid(
-                "world",
-                format!("a {width} x {height} grid over the {w_px} x {h_px} px world has non-square cells"),
+                what,
+                format!("a {width} x {height} grid over the {w_px} x {h_px} px image has non-square cells"),
             ));
         }
         // the image's top-left corner, then the first cell's centre
         let (left, top) = (o[0] - m / 2.0, o[1] + m / 2.0);
         Self::new(cw, [left + cw / 2.0, top - cw / 2.0])
+    }
+
+    /// The scale of a `width` x `height` cell grid laid over the whole of a georeferenced
+    /// image (GeoTIFF tags or a world file beside it), in the image's local metres (UTM:
+    /// metres from its lower-left corner).
+    pub fn of_georeferenced(image: &Path, crs: Option<crate::geo::Crs>, width: usize, height: usize) -> Result<Self> {
+        let (w, h) = image::image_dimensions(image).map_err(|e| Error::format(image, e.to_string()))?;
+        // a local CRS needs a latitude/longitude only for its frame, which no grid uses
+        let (g, _) =
+            crate::geo::georef_of_image(image, w as usize, h as usize, crs, Some([0.0, 0.0]))?.ok_or_else(|| {
+                Error::invalid(
+                    "georef",
+                    format!(
+                        "{} has no georeference (no GeoTIFF tags, no .pgw/.jgw/.tfw world file beside it)",
+                        image.display()
+                    ),
+                )
+            })?;
+        g.pixels.over_image(w as f64, h as f64, width, height, "georef")
     }
 
     pub fn px(&self, metres: f64) -> f64 {

@@ -668,3 +668,59 @@ fn multi_file_outputs_appear_together_or_not_at_all() {
     assert!(!w.exists(), "an interrupted world left {:?}", names(&w));
     assert_eq!(names(d.path()), ["demo"], "no temporary left");
 }
+
+/// Issue 26 point 2: a georeferenced image gives the grid its scale (`--georef`, as `run
+/// --image` reads it): a 200 x 100 px PNG of 2 m pixels with a UTM world file under a
+/// 100 x 50 cell belief makes 4 m cells, so `--range-m 100` is 25 cells and the scores equal
+/// those with `--metres-per-px 4`; a grid that would have non-square cells, an image without
+/// a georeference and a world file without a CRS are refused naming the flag.
+#[test]
+fn a_georeferenced_image_gives_the_grid_its_scale() {
+    let d = tempfile::tempdir().unwrap();
+    let img = d.path().join("geo.png");
+    image::RgbImage::from_fn(200, 100, |x, y| image::Rgb([x as u8, (2 * y) as u8, 90])).save(&img).unwrap();
+    std::fs::write(d.path().join("geo.pgw"), "2\n0\n0\n-2\n500001\n5199999\n").unwrap();
+    let belief = d.path().join("b.npy");
+    diffippo_gpu::belief::synthetic::gaussians(50, 100, 3, 2).save(&belief).unwrap();
+    let square = d.path().join("sq.npy");
+    diffippo_gpu::belief::synthetic::gaussians(64, 64, 3, 2).save(&square).unwrap();
+    let plan = d.path().join("t.csv");
+    std::fs::write(&plan, "traj,t,x,y,theta\n0,0,5,5,0\n0,1,30,5,0\n0,2,30,20,1.57\n").unwrap();
+    let eval = |b: &Path, extra: &[&str]| {
+        let mut a = vec![
+            "eval",
+            "--belief",
+            b.to_str().unwrap(),
+            "--trajectories",
+            plan.to_str().unwrap(),
+            "--range-m",
+            "100",
+            "--json",
+        ];
+        a.extend_from_slice(extra);
+        run(&a)
+    };
+    let g = eval(&belief, &["--georef", img.to_str().unwrap(), "--crs", "utm:33n"]);
+    assert!(g.status.success(), "{}", stderr(&g));
+    let m = eval(&belief, &["--metres-per-px", "4"]);
+    assert!(m.status.success(), "{}", stderr(&m));
+    let (gj, mj): (serde_json::Value, serde_json::Value) =
+        (serde_json::from_slice(&g.stdout).unwrap(), serde_json::from_slice(&m.stdout).unwrap());
+    assert_eq!(gj["sensor"]["r_max"], 25.0);
+    assert_eq!(gj, mj);
+    let o = eval(&square, &["--georef", img.to_str().unwrap(), "--crs", "utm:33n"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("--georef: a 64 x 64 grid over the 200 x 100 px image has non-square cells"),
+        "{}",
+        stderr(&o)
+    );
+    let o = eval(&belief, &["--georef", img.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--crs"), "{}", stderr(&o));
+    let bare = d.path().join("bare.png");
+    std::fs::copy(&img, &bare).unwrap();
+    let o = eval(&belief, &["--georef", bare.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--georef") && stderr(&o).contains("no georeference"), "{}", stderr(&o));
+}

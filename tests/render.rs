@@ -114,3 +114,59 @@ fn benchmark_plot_matches_snapshot() {
     };
     snapshot("plot_detection_vs_drones.png", &image(&plot, 1.0).unwrap());
 }
+
+/// The SVG figure (`render --format svg`): its vector part (paths, markers, text, legend,
+/// scale bar, clips) matches the snapshot assets/snapshots/render_panels.svg, its raster
+/// layer is the PNG render's maps (the same pixels wherever no vector is drawn), and every
+/// clip it references is defined.
+#[test]
+fn svg_render_matches_snapshot_and_the_png() {
+    use base64::Engine as _;
+    let (belief, trajs) = scene();
+    let t: Vec<Vec<Pose>> = trajs.trajectories.iter().map(|t| t.poses.clone()).collect();
+    let vis: Vec<f32> =
+        twin::forward(&belief, &t, &Sensor::default()).union_map().into_iter().map(|v| v as f32).collect();
+    let input = RenderInput {
+        flown: None,
+        height: belief.height,
+        width: belief.width,
+        belief: &belief.data,
+        visibility: &vis,
+        trajectories: &trajs,
+        overlay: None,
+        metres_per_px: Some(3.9),
+        scale: 1.0,
+    };
+    let svg = diffippo_gpu::render::render_panels_svg(&input).unwrap();
+    let png = render_panels(&input).unwrap();
+    let start = svg.find("base64,").expect("an embedded raster") + 7;
+    let end = start + svg[start..].find('"').unwrap();
+    let raster = image::load_from_memory(&base64::engine::general_purpose::STANDARD.decode(&svg[start..end]).unwrap())
+        .unwrap()
+        .to_rgb8();
+    assert_eq!(raster.dimensions(), png.dimensions());
+    let same = raster.pixels().zip(png.pixels()).filter(|(a, b)| a == b).count();
+    let total = (png.width() * png.height()) as usize;
+    assert!(same * 100 >= total * 80, "only {same} of {total} raster pixels are the PNG's");
+    assert_ne!(raster, png, "the vectors are not in the raster layer");
+    for k in 0.. {
+        let url = format!("url(#clip{k})");
+        if !svg.contains(&url) {
+            break;
+        }
+        assert!(svg.contains(&format!("<clipPath id=\"clip{k}\">")), "{url} undefined");
+    }
+    for label in [">drone 1<", ">drone 2<", ">100 m<", ">belief left after observation<", ">removed cells<", ">N<"] {
+        assert!(svg.contains(label), "no {label} in the SVG");
+    }
+    assert!(svg.matches("<polyline").count() >= 6, "each drone's path in each panel");
+    let vectors = format!("{}{}", &svg[..start], &svg[end..]);
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/snapshots/render_panels.svg");
+    if std::env::var("DIFFIPPO_UPDATE_SNAPSHOTS").is_ok_and(|v| v == "1") {
+        std::fs::write(&path, &vectors).unwrap();
+        return;
+    }
+    let want = std::fs::read_to_string(&path)
+        .unwrap_or_else(|e| panic!("{}: {e} (DIFFIPPO_UPDATE_SNAPSHOTS=1 writes it)", path.display()));
+    assert_eq!(vectors, want, "the SVG's vector part changed (DIFFIPPO_UPDATE_SNAPSHOTS=1 rewrites the snapshot)");
+}

@@ -55,11 +55,12 @@ pub struct Look {
     pub metres_per_px: Option<f64>,
     /// Size factor of the figure.
     pub scale: f64,
+    pub format: crate::eval::plot::Format,
 }
 
 impl Default for Look {
     fn default() -> Self {
-        Look { metres_per_px: None, scale: 1.0 }
+        Look { metres_per_px: None, scale: 1.0, format: crate::eval::plot::Format::Png }
     }
 }
 
@@ -81,7 +82,7 @@ pub fn render(
     }
     let rgb = image.map(crate::io::image::read_rgb).transpose()?;
     let scored = score(engine, belief, trajs, sensor, true)?;
-    let img = render_panels(&RenderInput {
+    let input = RenderInput {
         height: belief.height,
         width: belief.width,
         belief: &belief.data,
@@ -91,7 +92,13 @@ pub fn render(
         flown,
         metres_per_px: look.metres_per_px,
         scale: look.scale,
-    })?;
-    save_png(&image::DynamicImage::ImageRgb8(img), out)?;
+    };
+    match look.format {
+        crate::eval::plot::Format::Png => save_png(&image::DynamicImage::ImageRgb8(render_panels(&input)?), out)?,
+        crate::eval::plot::Format::Svg => {
+            let svg = crate::render::render_panels_svg(&input)?;
+            crate::io::atomic_write(out, |w| w.write_all(svg.as_bytes()))?;
+        }
+    }
     Ok(scored.sums)
 }

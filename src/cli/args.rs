@@ -64,8 +64,17 @@ impl SensorArgs {
 pub struct ScaleArgs {
     /// World directory (world.json) the belief map was made from (by `world` or by `belief`
     /// over its rgb.png): the grid's metres per cell and origin come from it.
-    #[arg(long, conflicts_with = "metres_per_px")]
+    #[arg(long, conflicts_with_all = ["metres_per_px", "georef"])]
     pub world: Option<PathBuf>,
+    /// A georeferenced image the belief grid covers (GeoTIFF tags, or a .pgw/.jgw/.tfw world
+    /// file beside it, as `run --image` reads): the grid's metres per cell and origin come
+    /// from it.
+    #[arg(long, conflicts_with = "metres_per_px")]
+    pub georef: Option<PathBuf>,
+    /// CRS of --georef's world file (wgs84, utm:ZONE{n|s}, EPSG:326ZZ, local); a GeoTIFF
+    /// names its own.
+    #[arg(long, requires = "georef", value_parser = |s: &str| s.parse::<crate::geo::Crs>())]
+    pub crs: Option<crate::geo::Crs>,
     /// Metres per cell of the belief grid (with --origin): lengths and poses in metres.
     #[arg(long, visible_alias = "gsd")]
     pub metres_per_px: Option<f64>,
@@ -78,6 +87,9 @@ impl ScaleArgs {
     /// The scale of a `width` x `height` belief grid, if one is given.
     pub fn scale(&self, width: usize, height: usize) -> Result<Option<crate::units::GridScale>> {
         use crate::units::GridScale;
+        if let Some(img) = &self.georef {
+            return GridScale::of_georeferenced(img, self.crs, width, height).map(Some);
+        }
         match (&self.world, self.metres_per_px) {
             (Some(dir), _) => GridScale::of_world(dir, width, height).map(Some),
             (None, Some(m)) => GridScale::new(m, self.origin).map(Some),

@@ -103,9 +103,13 @@ pub struct RenderArgs {
     /// Trajectories (CSV traj,t,x,y,theta in the grid frame).
     #[arg(long)]
     pub trajectories: PathBuf,
-    /// Output PNG.
+    /// Output figure (PNG or SVG, as --format says).
     #[arg(long)]
     pub out: PathBuf,
+    /// Figure format: png, or svg (the maps one embedded raster, paths, markers, text and
+    /// legend as vectors) [default: svg when --out ends in .svg, else png].
+    #[arg(long, value_enum)]
+    pub format: Option<crate::eval::plot::Format>,
     /// Blending strength of the belief over --image, in [0, 1].
     #[arg(long, default_value_t = 0.5)]
     pub rho: f64,
@@ -145,7 +149,10 @@ fn check_out_file(path: &std::path::Path) -> Result<()> {
 }
 
 pub fn render(gpu: &LazyEngine, a: &RenderArgs) -> Result<()> {
+    use crate::eval::plot::Format;
     check_out_file(&a.out)?;
+    let svg_name = a.out.extension().is_some_and(|e| e.eq_ignore_ascii_case("svg"));
+    let format = a.format.unwrap_or(if svg_name { Format::Svg } else { Format::Png });
     let belief = BeliefMap::load(&a.belief)?;
     let trajs = TrajectorySet::read_csv(&a.trajectories)?;
     let scale = a.grid.scale(belief.width, belief.height)?;
@@ -166,13 +173,14 @@ pub fn render(gpu: &LazyEngine, a: &RenderArgs) -> Result<()> {
         &trajs,
         flown.as_deref(),
         sensor,
-        app::score::Look { metres_per_px: scale.map(|s| s.metres_per_px), scale: a.scale },
+        app::score::Look { metres_per_px: scale.map(|s| s.metres_per_px), scale: a.scale, format },
         &a.out,
     )?;
-    tracing::info!(out = %a.out.display(), "rendered");
+    tracing::info!(out = %a.out.display(), ?format, "rendered");
     if a.json {
         return print_json(&serde_json::json!({
             "out": a.out.display().to_string(),
+            "format": format,
             "belief": [belief.height, belief.width],
             "trajectories": trajs.len(),
             "flown": flown.as_ref().map(|f| f.len()),

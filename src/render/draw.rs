@@ -15,6 +15,26 @@ pub struct Canvas {
     clip: Option<Mask>,
     clip_rect: (u32, u32, u32, u32),
     font: Option<FontRef<'static>>,
+    /// In SVG mode ([`Canvas::new_svg`]) the vector ops (lines, shapes, text) are kept as
+    /// SVG elements instead of being rasterised; `put` still paints the raster layer.
+    svg: Option<Svg>,
+}
+
+/// The vector layer of an SVG canvas: elements in drawing order and the clip rectangles.
+#[derive(Default)]
+struct Svg {
+    body: String,
+    clips: Vec<(u32, u32, u32, u32)>,
+    /// Index of the clip in force, if any.
+    clip: Option<usize>,
+}
+
+fn hex(c: [u8; 3]) -> String {
+    format!("#{:02x}{:02x}{:02x}", c[0], c[1], c[2])
+}
+
+fn xml_escape(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
 
 fn paint(c: [u8; 3]) -> Paint<'static> {
@@ -29,7 +49,25 @@ impl Canvas {
         let mut pix = Pixmap::new(w.max(1), h.max(1)).expect("a positive canvas size");
         pix.fill(tiny_skia::Color::from_rgba8(bg[0], bg[1], bg[2], 255));
         let (w, h) = (pix.width(), pix.height());
-        Canvas { pix, clip: None, clip_rect: (0, 0, w, h), font: FontRef::try_from_slice(FONT).ok() }
+        Canvas { pix, clip: None, clip_rect: (0, 0, w, h), font: FontRef::try_from_slice(FONT).ok(), svg: None }
+    }
+
+    /// A canvas whose vector ops become SVG elements over its raster layer ([`Canvas::into_svg`]).
+    pub fn new_svg(w: u32, h: u32, bg: [u8; 3]) -> Self {
+        Canvas { svg: Some(Svg::default()), ..Canvas::new(w, h, bg) }
+    }
+
+    /// In SVG mode: records `element` (its attributes end with the clip in force); true when
+    /// recorded, so that the caller does not rasterise it.
+    fn record(&mut self, element: impl FnOnce() -> String) -> bool {
+        let Some(svg) = &mut self.svg else { return false };
+        let mut e = element();
+        if let Some(k) = svg.clip {
+            e = e.replacen(' ', &format!(" clip-path=\"url(#clip{k})\" "), 1);
+        }
+        svg.body.push_str(&e);
+        svg.body.push('\n');
+        true
     }
 
     pub fn width(&self) -> u32 {
@@ -44,6 +82,10 @@ impl Canvas {
     pub fn set_clip(&mut self, x0: u32, y0: u32, x1: u32, y1: u32) {
         let (x1, y1) = (x1.min(self.width()), y1.min(self.height()));
         self.clip_rect = (x0, y0, x1, y1);
+        if let Some(svg) = &mut self.svg {
+            svg.clips.push((x0, y0, x1, y1));
+            svg.clip = Some(svg.clips.len() - 1);
+        }
         let mut m = Mask::new(self.width(), self.height()).expect("canvas size");
         if let Some(r) = Rect::from_ltrb(x0 as f32, y0 as f32, x1 as f32, y1 as f32) {
             m.fill_path(&PathBuilder::from_rect(r), FillRule::Winding, false, Transform::identity());
@@ -52,6 +94,9 @@ impl Canvas {
     }
 
     pub fn clear_clip(&mut self) {
+        if let Some(svg) = &mut self.svg {
+            svg.clip = None;
+        }
         self.clip = None;
         self.clip_rect = (0, 0, self.width(), self.height());
     }
@@ -97,6 +142,17 @@ impl Canvas {
         if ok.len() < 2 {
             return;
         }
+        let recorded = self.record(|| {
+            let pts: Vec<String> = ok.iter().map(|p| format!("{:.2},{:.2}", p.0, p.1)).collect();
+            format!(
+                "<polyline points=\"{}\" fill=\"none\" stroke=\"{}\" stroke-width=\"{thick:.2}\" stroke-linecap=\"round\" stroke-linejoin=\"round\"/>",
+                pts.join(" "),
+                hex(c)
+            )
+        });
+        if recorded {
+            return;
+        }
         let mut pb = PathBuilder::new();
         pb.move_to(ok[0].0 as f32, ok[0].1 as f32);
         for p in &ok[1..] {
@@ -106,6 +162,9 @@ impl Canvas {
     }
 
     pub fn disc(&mut self, (cx, cy): (f64, f64), r: f64, c: [u8; 3]) {
+        if self.record(|| format!("<circle cx=\"{cx:.2}\" cy=\"{cy:.2}\" r=\"{r:.2}\" fill=\"{}\"/>", hex(c))) {
+            return;
+        }
         let mut pb = PathBuilder::new();
         pb.push_circle(cx as f32, cy as f32, r as f32);
         self.fill(pb, c);
@@ -117,6 +176,11 @@ impl Canvas {
     }
 
     pub fn rect(&mut self, x: f64, y: f64, w: f64, h: f64, c: [u8; 3]) {
+        let svg =
+            || format!("<rect x=\"{x:.2}\" y=\"{y:.2}\" width=\"{w:.2}\" height=\"{h:.2}\" fill=\"{}\"/>", hex(c));
+        if self.record(svg) {
+            return;
+        }
         if let Some(r) = Rect::from_xywh(x as f32, y as f32, w as f32, h as f32) {
             self.fill_path(&PathBuilder::from_rect(r), c);
         }
@@ -124,6 +188,21 @@ impl Canvas {
 
     /// A filled triangle.
     pub fn triangle(&mut self, a: (f64, f64), b: (f64, f64), t: (f64, f64), c: [u8; 3]) {
+        let svg = || {
+            format!(
+                "<polygon points=\"{:.2},{:.2} {:.2},{:.2} {:.2},{:.2}\" fill=\"{}\"/>",
+                a.0,
+                a.1,
+                b.0,
+                b.1,
+                t.0,
+                t.1,
+                hex(c)
+            )
+        };
+        if self.record(svg) {
+            return;
+        }
         let mut pb = PathBuilder::new();
         pb.move_to(a.0 as f32, a.1 as f32);
         pb.line_to(b.0 as f32, b.1 as f32);
@@ -154,6 +233,17 @@ impl Canvas {
         let Some(font) = self.font.clone() else { return 0.0 };
         let f = font.as_scaled(PxScale::from(size as f32));
         let base = y as f32 + f.ascent();
+        let width = self.text_width(size, text);
+        let svg = || {
+            format!(
+                "<text x=\"{x:.2}\" y=\"{base:.2}\" font-family=\"DejaVu Sans, Verdana, sans-serif\" font-size=\"{size:.2}\" fill=\"{}\">{}</text>",
+                hex(c),
+                xml_escape(text)
+            )
+        };
+        if self.record(svg) {
+            return width;
+        }
         let mut pen = x as f32;
         let mut prev = None;
         let (cx0, cy0, cx1, cy1) = self.clip_rect;
@@ -184,6 +274,37 @@ impl Canvas {
             prev = Some(id);
         }
         (pen - x as f32) as f64
+    }
+
+    /// The SVG of a canvas made by [`Canvas::new_svg`]: the raster layer (maps, colour bar,
+    /// background) as an embedded PNG, then every vector element in drawing order, clipped
+    /// as drawn. A raster canvas gives its pixels as the one image.
+    pub fn into_svg(self) -> crate::error::Result<String> {
+        use base64::Engine as _;
+        let (w, h) = (self.width(), self.height());
+        let svg = self.svg.as_ref().map(|s| (s.body.clone(), s.clips.clone())).unwrap_or_default();
+        let mut png = Vec::new();
+        image::DynamicImage::ImageRgb8(self.into_image())
+            .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+            .map_err(|e| crate::error::Error::invalid("svg", format!("encoding the raster layer: {e}")))?;
+        let mut out = format!(
+            "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" viewBox=\"0 0 {w} {h}\">\n<defs>\n"
+        );
+        for (k, (x0, y0, x1, y1)) in svg.1.iter().enumerate() {
+            out.push_str(&format!(
+                "<clipPath id=\"clip{k}\"><rect x=\"{x0}\" y=\"{y0}\" width=\"{}\" height=\"{}\"/></clipPath>\n",
+                x1.saturating_sub(*x0),
+                y1.saturating_sub(*y0)
+            ));
+        }
+        out.push_str("</defs>\n");
+        out.push_str(&format!(
+            "<image x=\"0\" y=\"0\" width=\"{w}\" height=\"{h}\" image-rendering=\"pixelated\" href=\"data:image/png;base64,{}\"/>\n",
+            base64::engine::general_purpose::STANDARD.encode(&png)
+        ));
+        out.push_str(&svg.0);
+        out.push_str("</svg>\n");
+        Ok(out)
     }
 
     pub fn into_image(self) -> RgbImage {

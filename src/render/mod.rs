@@ -100,6 +100,16 @@ const WHITE: [u8; 3] = [255, 255, 255];
 /// Renders the three panels side by side, a labelled colour bar, a legend of the drones and
 /// markers, and (with a scale) a scale bar in metres and a north arrow.
 pub fn render_panels(inp: &RenderInput) -> Result<RgbImage> {
+    Ok(draw_panels(inp, false)?.into_image())
+}
+
+/// [`render_panels`] as SVG: the maps as one embedded raster, the paths, markers, text, scale
+/// bar and legend as vector elements (text in DejaVu Sans, laid out with its metrics).
+pub fn render_panels_svg(inp: &RenderInput) -> Result<String> {
+    draw_panels(inp, true)?.into_svg()
+}
+
+fn draw_panels(inp: &RenderInput, svg: bool) -> Result<Canvas> {
     let (h, w) = (inp.height, inp.width);
     if inp.belief.len() != h * w || inp.visibility.len() != h * w {
         return Err(Error::invalid("render", "belief / visibility sizes do not match the map"));
@@ -119,7 +129,7 @@ pub fn render_panels(inp: &RenderInput) -> Result<RgbImage> {
     let bar_w = (90.0 * u) as u32;
     let legend_h = (font * 1.9) as u32;
     let (iw, ih) = (margin + 3 * (pw + margin) + bar_w, title_h + ph + 2 * margin + legend_h);
-    let mut canvas = Canvas::new(iw, ih, WHITE);
+    let mut canvas = if svg { Canvas::new_svg(iw, ih, WHITE) } else { Canvas::new(iw, ih, WHITE) };
     let any_removed = inp.belief.iter().any(|v| v.is_nan());
     // the image's pixel under output pixel (px, py) of a panel
     let image_px = |img: &RgbImage, px: u32, py: u32| {
@@ -183,7 +193,7 @@ pub fn render_panels(inp: &RenderInput) -> Result<RgbImage> {
     }
     colour_bar(&mut canvas, margin + 3 * (pw + margin), y0, ph, norm, font, u);
     legend(&mut canvas, inp, margin, y0 + ph + margin, font, u, any_removed && inp.overlay.is_none());
-    Ok(canvas.into_image())
+    Ok(canvas)
 }
 
 /// A scale bar in metres (`m_per_out_px` metres per output pixel) at the panel's lower
