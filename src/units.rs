@@ -64,25 +64,6 @@ impl GridScale {
         Self::new(cw, [left + cw / 2.0, top - cw / 2.0])
     }
 
-    /// The scale of a `width` x `height` cell grid laid over the whole of a georeferenced
-    /// image (GeoTIFF tags or a world file beside it), in the image's local metres (UTM:
-    /// metres from its lower-left corner).
-    pub fn of_georeferenced(image: &Path, crs: Option<crate::geo::Crs>, width: usize, height: usize) -> Result<Self> {
-        let (w, h) = image::image_dimensions(image).map_err(|e| Error::format(image, e.to_string()))?;
-        // a local CRS needs a latitude/longitude only for its frame, which no grid uses
-        let (g, _) =
-            crate::geo::georef_of_image(image, w as usize, h as usize, crs, Some([0.0, 0.0]))?.ok_or_else(|| {
-                Error::invalid(
-                    "georef",
-                    format!(
-                        "{} has no georeference (no GeoTIFF tags, no .pgw/.jgw/.tfw world file beside it)",
-                        image.display()
-                    ),
-                )
-            })?;
-        g.pixels.over_image(w as f64, h as f64, width, height, "georef")
-    }
-
     pub fn px(&self, metres: f64) -> f64 {
         metres / self.metres_per_px
     }

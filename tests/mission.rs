@@ -71,7 +71,7 @@ fn a_mission_writes_every_file_with_its_schema() {
     let w = town(dir.path(), 1);
     let out = dir.path().join("mission");
     let args = quick(w.to_str().unwrap(), out.to_str().unwrap());
-    let o = run(&[&args[..], &["--origin-latlon", "47.0,8.0"]].concat());
+    let o = run(&[&args[..], &["--origin-latlon", "47.0,8.0", "--svg"]].concat());
     assert!(o.status.success(), "{}", stderr(&o));
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     let on_disk: serde_json::Value =
@@ -109,9 +109,24 @@ fn a_mission_writes_every_file_with_its_schema() {
         (corners.iter().map(|c| c[1]).fold(180.0, f64::min), corners.iter().map(|c| c[1]).fold(-180.0, f64::max));
     for k in [1, 2] {
         let d = out.join(format!("k{k}"));
-        for f in ["planned.csv", "flown.csv", "mission.geojson", "render.png"] {
+        for f in [
+            "planned.csv",
+            "flown.csv",
+            "mission.geojson",
+            "render.png",
+            "render.svg",
+            "belief_left.npy",
+            "belief_left.png",
+        ] {
             assert!(d.join(f).is_file(), "k{k}/{f}");
         }
+        let svg = std::fs::read_to_string(d.join("render.svg")).unwrap();
+        assert!(
+            svg.contains("<svg") && svg.contains("data:image/png;base64,") && svg.matches("<polyline").count() >= k,
+            "k{k}/render.svg"
+        );
+        let left = diffippo_gpu::map::BeliefMap::load(&d.join("belief_left.npy")).unwrap();
+        assert_eq!((left.height, left.width), (64, 64), "the belief left is on the mission's grid");
         // the planned paths read back as trajectories, the flown states as a flight log
         let planned = diffippo_gpu::trajectory::TrajectorySet::read_csv(&d.join("planned.csv")).unwrap();
         assert_eq!(planned.len(), k);

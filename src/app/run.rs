@@ -211,6 +211,8 @@ pub struct Settings {
     pub waypoint_spacing_m: f64,
     /// Also write an animated GIF of run 0's flight per team size.
     pub gif: bool,
+    /// Also render.svg of each team.
+    pub svg: bool,
     /// Fly only the runs r with r mod N = I (`--shard I/N`): shards of one Monte Carlo on
     /// several machines, whose runs-I-of-N.csv concatenate into the whole.
     pub shard: Option<crate::dataset::Shard>,
@@ -1104,6 +1106,11 @@ fn write_team_files(
     let png = crate::render::mission::render(&view)?;
     crate::io::image::save_png(&image::DynamicImage::ImageRgb8(png), &dir.join("render.png"))?;
     files.push("render.png".to_string());
+    if s.svg {
+        let svg = crate::render::mission::render_svg(&view)?;
+        crate::io::atomic_write(&dir.join("render.svg"), |w| w.write_all(svg.as_bytes()))?;
+        files.push("render.svg".to_string());
+    }
     if s.gif {
         let tracks: Vec<crate::render::mission::Track> =
             job.flown.iter().map(|f| f.iter().map(|x| (x.t, [x.p[0], x.p[1]], x.yaw)).collect()).collect();

@@ -88,7 +88,7 @@ impl ScaleArgs {
     pub fn scale(&self, width: usize, height: usize) -> Result<Option<crate::units::GridScale>> {
         use crate::units::GridScale;
         if let Some(img) = &self.georef {
-            return GridScale::of_georeferenced(img, self.crs, width, height).map(Some);
+            return crate::geo::grid_over_image(img, self.crs, width, height).map(Some);
         }
         match (&self.world, self.metres_per_px) {
             (Some(dir), _) => GridScale::of_world(dir, width, height).map(Some),

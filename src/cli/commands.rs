@@ -1409,6 +1409,9 @@ pub struct RunArgs {
     /// their cameras have looked.
     #[arg(long, help_heading = "Output")]
     pub gif: bool,
+    /// Also write render.svg per team size (the mission render with vector paths and text).
+    #[arg(long, help_heading = "Output")]
+    pub svg: bool,
     /// Print the summary as JSON on stdout.
     #[arg(long, help_heading = "Output")]
     pub json: bool,
@@ -1499,6 +1502,7 @@ pub fn run_mission(gpu: &LazyEngine, a: &RunArgs) -> Result<()> {
         airframe,
         wind_m_s: a.wind,
         gif: a.gif,
+        svg: a.svg,
         shard: a.shard,
         waypoint_spacing_m: a.waypoint_spacing,
         include: generated.iter().map(|d| (d.clone(), "world".to_string())).collect(),

@@ -31,6 +31,15 @@ pub struct MissionView<'a> {
 const TARGET: [u8; 3] = [230, 20, 20];
 
 pub fn render(v: &MissionView) -> Result<RgbImage> {
+    Ok(draw(v, false)?.into_image())
+}
+
+/// [`render`] as SVG: the image and belief one embedded raster, the rest vectors.
+pub fn render_svg(v: &MissionView) -> Result<String> {
+    draw(v, true)?.into_svg()
+}
+
+fn draw(v: &MissionView, svg: bool) -> Result<Canvas> {
     let (iw, ih) = (v.image.width(), v.image.height());
     if iw == 0 || ih == 0 || v.belief.data.len() != v.belief.height * v.belief.width {
         return Err(Error::invalid("render", "empty image or a belief that does not match its size"));
@@ -44,7 +53,8 @@ pub fn render(v: &MissionView) -> Result<RgbImage> {
     let title_h = (font * 1.8) as u32;
     let bar_w = (90.0 * u) as u32;
     let legend_h = (font * 1.9) as u32 * 2;
-    let mut c = Canvas::new(margin * 2 + pw + bar_w, title_h + ph + 2 * margin + legend_h, WHITE);
+    let (cw, ch) = (margin * 2 + pw + bar_w, title_h + ph + 2 * margin + legend_h);
+    let mut c = if svg { Canvas::new_svg(cw, ch, WHITE) } else { Canvas::new(cw, ch, WHITE) };
     let (bh, bw) = (v.belief.height, v.belief.width);
     let bmax = v.belief.data.iter().copied().filter(|x| !x.is_nan()).fold(0.0f32, f32::max);
     let norm = if bmax > 1.0 { bmax as f64 } else { 1.0 };
@@ -132,7 +142,7 @@ pub fn render(v: &MissionView) -> Result<RgbImage> {
     c.triangle((x, mid + 5.0 * u), (x + 12.0 * u, mid + 5.0 * u), (x + 6.0 * u, mid - 6.0 * u), BLACK);
     x += 16.0 * u;
     c.text(x, row2, font, "first detection", BLACK);
-    Ok(c.into_image())
+    Ok(c)
 }
 
 /// One drone's flown states for the animation: time (s), ENU position, ENU yaw.
