@@ -198,7 +198,7 @@ fn a_mission_writes_every_file_with_its_schema() {
     // the same seed gives the same mission
     let out2 = dir.path().join("again");
     let args = quick(w.to_str().unwrap(), out2.to_str().unwrap());
-    let o2 = run(&[&args[..], &["--origin-latlon", "47.0,8.0"]].concat());
+    let o2 = run(&[&args[..], &["--origin-latlon", "47.0,8.0", "--svg"]].concat());
     assert!(o2.status.success(), "{}", stderr(&o2));
     let j2: serde_json::Value = serde_json::from_slice(&o2.stdout).unwrap();
     assert_eq!(j["teams"], j2["teams"]);
