@@ -43,24 +43,28 @@ fn scene() -> (diffippo_gpu::map::BeliefMap, TrajectorySet) {
     (belief, TrajectorySet::new(vec![line(0, 15.0, 0.13), line(1, 50.0, 0.13)]))
 }
 
-fn render(with_image: bool) -> image::RgbImage {
+/// The scene's render input (the image under the overlay panel when given), handed to `f`.
+fn with_input<T>(overlay: Option<(&image::RgbImage, f64)>, f: impl FnOnce(&RenderInput) -> T) -> T {
     let (belief, trajs) = scene();
     let t: Vec<Vec<Pose>> = trajs.trajectories.iter().map(|t| t.poses.clone()).collect();
     let vis: Vec<f32> =
         twin::forward(&belief, &t, &Sensor::default()).union_map().into_iter().map(|v| v as f32).collect();
-    let rgb = image::RgbImage::from_fn(96, 72, |x, y| image::Rgb([(x * 2) as u8, (y * 3) as u8, 90]));
-    render_panels(&RenderInput {
+    f(&RenderInput {
         flown: None,
         height: belief.height,
         width: belief.width,
         belief: &belief.data,
         visibility: &vis,
         trajectories: &trajs,
-        overlay: with_image.then_some((&rgb, 0.6)),
+        overlay,
         metres_per_px: Some(3.9),
         scale: 1.0,
     })
-    .unwrap()
+}
+
+fn render(with_image: bool) -> image::RgbImage {
+    let rgb = image::RgbImage::from_fn(96, 72, |x, y| image::Rgb([(x * 2) as u8, (y * 3) as u8, 90]));
+    with_input(with_image.then_some((&rgb, 0.6)), |input| render_panels(input).unwrap())
 }
 
 #[test]
@@ -122,23 +126,9 @@ fn benchmark_plot_matches_snapshot() {
 #[test]
 fn svg_render_matches_snapshot_and_the_png() {
     use base64::Engine as _;
-    let (belief, trajs) = scene();
-    let t: Vec<Vec<Pose>> = trajs.trajectories.iter().map(|t| t.poses.clone()).collect();
-    let vis: Vec<f32> =
-        twin::forward(&belief, &t, &Sensor::default()).union_map().into_iter().map(|v| v as f32).collect();
-    let input = RenderInput {
-        flown: None,
-        height: belief.height,
-        width: belief.width,
-        belief: &belief.data,
-        visibility: &vis,
-        trajectories: &trajs,
-        overlay: None,
-        metres_per_px: Some(3.9),
-        scale: 1.0,
-    };
-    let svg = diffippo_gpu::render::render_panels_svg(&input).unwrap();
-    let png = render_panels(&input).unwrap();
+    let (svg, png) = with_input(None, |input| {
+        (diffippo_gpu::render::render_panels_svg(input).unwrap(), render_panels(input).unwrap())
+    });
     let start = svg.find("base64,").expect("an embedded raster") + 7;
     let end = start + svg[start..].find('"').unwrap();
     let raster = image::load_from_memory(&base64::engine::general_purpose::STANDARD.decode(&svg[start..end]).unwrap())
