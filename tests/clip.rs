@@ -6,6 +6,7 @@ use diffippo_gpu::gpu::GpuContext;
 use diffippo_gpu::kernels::nn::{GemmPath, NnKernels};
 use diffippo_gpu::model::clip::candle::CandleClip;
 use diffippo_gpu::model::clip::gpu::GpuClip;
+use diffippo_gpu::model::clip::trainable::TrainableClip;
 use diffippo_gpu::model::clip::{ClipConfig, ClipWeights};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -74,6 +75,18 @@ fn towers_match_on(ctx: &GpuContext, reference: &CandleClip, gpu: GpuClip, rng: 
     let got = gpu.embed_images(ctx, &tower, &pixels).unwrap();
     let want = reference.image_features(&pixels, b, 3, 32).unwrap();
     common::assert_close("image embeddings", &f64s(&got), &f64s(&want), 1e-4, 1e-4);
+    assert!(gpu.read_dense(ctx, &tower).is_err(), "a plain tower has no dense head");
+    // the dense head (every token through the last layer's value path) against its twin, and
+    // the same class embeddings from the tower that carries it
+    let tower = gpu.vision_dense(ctx, b).unwrap();
+    let got = gpu.embed_images(ctx, &tower, &pixels).unwrap();
+    common::assert_close("image embeddings, dense tower", &f64s(&got), &f64s(&want), 1e-4, 1e-4);
+    let dense = gpu.read_dense(ctx, &tower).unwrap();
+    let twin = TrainableClip::from_weights(&gpu.weights).unwrap();
+    let x = candle_core::Tensor::from_vec(pixels.clone(), (b, 3, 32, 32), &candle_core::Device::Cpu).unwrap();
+    let want_dense: Vec<f32> = twin.value_features(&x).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+    assert_eq!(dense.len(), b * 17 * 32);
+    common::assert_close("dense embeddings", &f64s(&dense), &f64s(&want_dense), 1e-4, 1e-4);
     // the layers share their buffers: a second batch through the same tower owes nothing to
     // the first
     let pixels: Vec<f32> = (0..b * 3 * 32 * 32).map(|_| rng.random_range(-2.0f32..2.0)).collect();
@@ -262,6 +275,42 @@ mod generator {
         assert!(a[8].is_nan(), "uncovered cells have no score");
         let o = openvocab::aggregate(&[1.0, 3.0], &[(0, 0), (1, 0)], 3, 3, 4, 4);
         assert_eq!(o[1], 2.0, "a cell under both windows averages them");
+        // squares at fractional positions against the plain definition, on random squares
+        let mut rng = ChaCha8Rng::seed_from_u64(seed());
+        for _ in 0..20 {
+            let (h, w, n) = (rng.random_range(5..120usize), rng.random_range(5..120usize), rng.random_range(2..40usize));
+            let sq: Vec<[f64; 3]> = (0..rng.random_range(1..30))
+                .map(|_| [rng.random_range(-10.0..w as f64), rng.random_range(-10.0..h as f64), rng.random_range(0.5..60.0)])
+                .collect();
+            let sc: Vec<f64> = sq.iter().map(|_| rng.random_range(-1.0..1.0)).collect();
+            let got = openvocab::aggregate_squares(&sc, &sq, h, w, n);
+            for i in 0..n {
+                for j in 0..n {
+                    let (cy, cx) = ((i as f64 + 0.5) * h as f64 / n as f64, (j as f64 + 0.5) * w as f64 / n as f64);
+                    let inside: Vec<f64> = sq
+                        .iter()
+                        .zip(&sc)
+                        .filter(|([x, y, s], _)| cx >= *x && cx < x + s && cy >= *y && cy < y + s)
+                        .map(|(_, &v)| v)
+                        .collect();
+                    let want = inside.iter().sum::<f64>() / inside.len() as f64;
+                    let g = got[i * n + j];
+                    assert!(if inside.is_empty() { g.is_nan() } else { (g - want).abs() < 1e-12 }, "cell {i},{j}");
+                }
+            }
+        }
+        // a window's patches tile it row-major, as the tower orders its patch tokens
+        let p: Vec<[f64; 3]> = openvocab::patch_squares(10, 20, 112, 8).collect();
+        assert_eq!((p.len(), p[0], p[1], p[8], p[63]), (64, [10.0, 20.0, 14.0], [24.0, 20.0, 14.0], [10.0, 34.0, 14.0], [108.0, 118.0, 14.0]));
+        // standardising: mean 0, deviation 1 over the finite cells; NaN stays
+        let mut v = vec![1.0, 2.0, f64::NAN, 3.0, 6.0];
+        openvocab::standardise(&mut v);
+        let f: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+        assert!(v[2].is_nan() && f.iter().sum::<f64>().abs() < 1e-12);
+        assert!((f.iter().map(|x| x * x).sum::<f64>() / 4.0 - 1.0).abs() < 1e-12);
+        let mut flat = vec![2.0; 4];
+        openvocab::standardise(&mut flat);
+        assert_eq!(flat, vec![0.0; 4]);
         // Otsu splits a bimodal sample between its modes
         let v: Vec<f64> = (0..200)
             .map(|i| if i % 2 == 0 { 0.2 + (i % 7) as f64 * 0.01 } else { 0.8 - (i % 5) as f64 * 0.01 })
@@ -334,6 +383,14 @@ mod generator {
         let (b3, s3, _) = openvocab::generate(&ctx, &gpu, &tok, &rgb, h, w, "burning building", &p2).unwrap();
         assert!(s3.iter().all(|s| (0.0..=1.0).contains(s)), "with negatives scores are probabilities");
         assert!(b3.data.iter().all(|v| !v.is_nan()));
+        // the dense map: the same window scores, another map, in [0, 1], reproducible
+        let pd = BeliefParams { dense: 0.5, ..p.clone() };
+        let (b4, s4, _) = openvocab::generate(&ctx, &gpu, &tok, &rgb, h, w, "burning building", &pd).unwrap();
+        common::assert_close("window scores with the dense head", &s4, &scores, 1e-5, 1e-5);
+        assert_ne!(format!("{:?}", b4.data), format!("{:?}", b.data));
+        assert!(b4.data.iter().filter(|v| !v.is_nan()).all(|&v| (0.0..=1.0).contains(&v)));
+        let (b5, ..) = openvocab::generate(&ctx, &gpu, &tok, &rgb, h, w, "burning building", &pd).unwrap();
+        assert_eq!(format!("{:?}", b4.data), format!("{:?}", b5.data));
     }
 }
 
@@ -379,6 +436,10 @@ mod cli {
         let t = &j["belief_timings"];
         assert_eq!((t["windows"].as_u64(), t["batch"].as_u64()), (Some(4), Some(2)), "{j}");
         assert!(t["windows_s"].as_f64().unwrap() > 0.0 && t["text_s"].as_f64().unwrap() > 0.0);
+        // belief's defaults: 112 px windows at stride 56, 5 x 5 of them, in batches of two
+        let t = &j["default_belief_timings"];
+        assert_eq!((t["windows"].as_u64(), t["batch"].as_u64()), (Some(25), Some(2)), "{j}");
+        assert!(j["gpu_vision_dense_ms"].as_f64().is_some_and(|v| v > 0.0));
     }
 
     #[test]
@@ -604,4 +665,28 @@ fn the_shipped_clip_believes_the_fire_more_than_the_rest_of_a_town_it_never_saw(
     let mean = belief.data.iter().map(|&v| v as f64).sum::<f64>() / belief.data.len() as f64;
     eprintln!("belief at the fire {at:.3}, town mean {mean:.3}");
     assert!(at > mean + 0.2, "belief at the fire {at:.3} against the town's mean {mean:.3}");
+}
+
+#[test]
+fn the_dense_map_places_a_road_better_than_the_window_mean() {
+    use diffippo_gpu::app::train_clip::{belief_eval, QueryTarget};
+    use diffippo_gpu::belief::openvocab::BeliefParams;
+    let Some(engine) = common::engine() else { return };
+    let (w, tok) = diffippo_gpu::app::belief::load_clip(None).unwrap();
+    // a town no training drew (the held-out seeds are 9000xx, training 25 and 26)
+    let spec = diffippo_gpu::world::WorldSpec {
+        seed: 4243,
+        size_m: 560.0,
+        gsd: 1.0,
+        style: diffippo_gpu::world::Style::Dense,
+        fires: 1,
+    };
+    let q = [QueryTarget { query: "a road".into(), target: "road".into() }];
+    let auc = |dense: f64| {
+        let p = BeliefParams { window: 112, stride: 56, size: 128, dense, ..Default::default() };
+        belief_eval(&engine, &w, &tok, &[spec], &q, &p).unwrap().queries[0].mean_auc
+    };
+    let (mean, dense) = (auc(0.0), auc(0.5));
+    eprintln!("road AUC: window mean {mean:.3}, with the dense map {dense:.3}");
+    assert!(dense > mean + 0.05 && dense > 0.8, "road AUC {dense:.3} with the dense map, {mean:.3} without");
 }

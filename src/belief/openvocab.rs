@@ -54,6 +54,12 @@ impl std::str::FromStr for Threshold {
     }
 }
 
+/// `belief`'s and `eval-clip`'s windows and dense weight (BeliefParams' defaults are the
+/// paper's 224 px windows and no dense map): with the shipped CLIP these meet every target of
+/// issue 25 on the held-out towns (BENCHMARKS.md).
+pub const BELIEF_WINDOW: usize = 112;
+pub const BELIEF_DENSE: f64 = 0.5;
+
 #[derive(Debug, Clone, Serialize)]
 pub struct BeliefParams {
     pub window: usize,
@@ -70,6 +76,10 @@ pub struct BeliefParams {
     pub negatives: Vec<String>,
     /// Windows per GPU batch, at most (the windows run in batches of equal size).
     pub batch: usize,
+    /// Weight of the dense map: with w > 0 the belief is z(window map) + w z(patch map), the
+    /// patch map scoring every patch token of every window through the last layer's value
+    /// path (MaskCLIP) and z standardising a map over its cells; 0 is the paper's window mean.
+    pub dense: f64,
 }
 
 impl Default for BeliefParams {
@@ -83,6 +93,7 @@ impl Default for BeliefParams {
             templates: vec!["an aerial photo of {}".into()],
             negatives: Vec::new(),
             batch: 16,
+            dense: 0.0,
         }
     }
 }
@@ -103,24 +114,50 @@ pub fn windows(h: usize, w: usize, win: usize, stride: usize) -> Vec<(usize, usi
 
 /// Mean score of the windows covering each cell centre of an n x n grid over the image.
 pub fn aggregate(scores: &[f64], origins: &[(usize, usize)], win: usize, h: usize, w: usize, n: usize) -> Vec<f64> {
+    let squares: Vec<[f64; 3]> = origins.iter().map(|&(x, y)| [x as f64, y as f64, win as f64]).collect();
+    aggregate_squares(scores, &squares, h, w, n)
+}
+
+/// Mean score of the squares [x, x + side) x [y, y + side) (image pixels) covering each cell
+/// centre of an n x n grid over the image; NaN where none does.
+pub fn aggregate_squares(scores: &[f64], squares: &[[f64; 3]], h: usize, w: usize, n: usize) -> Vec<f64> {
     let mut sum = vec![0.0; n * n];
     let mut cnt = vec![0usize; n * n];
-    for (&s, &(x0, y0)) in scores.iter().zip(origins) {
-        for i in 0..n {
-            let cy = (i as f64 + 0.5) * h as f64 / n as f64;
-            if cy < y0 as f64 || cy >= (y0 + win) as f64 {
-                continue;
-            }
-            for j in 0..n {
-                let cx = (j as f64 + 0.5) * w as f64 / n as f64;
-                if cx >= x0 as f64 && cx < (x0 + win) as f64 {
-                    sum[i * n + j] += s;
-                    cnt[i * n + j] += 1;
-                }
+    // the cells whose centre c(k) = (k + 0.5) len / n lies in [lo, hi)
+    let cells = |lo: f64, hi: f64, len: usize| {
+        let centre = move |k: usize| (k as f64 + 0.5) * len as f64 / n as f64;
+        let first = ((lo * n as f64 / len as f64 - 0.5).floor().max(0.0) as usize).min(n);
+        let last = ((hi * n as f64 / len as f64 + 0.5).ceil().max(0.0) as usize).min(n);
+        (first..last).filter(move |&k| centre(k) >= lo && centre(k) < hi)
+    };
+    for (&s, &[x0, y0, side]) in scores.iter().zip(squares) {
+        for i in cells(y0, y0 + side, h) {
+            for j in cells(x0, x0 + side, w) {
+                sum[i * n + j] += s;
+                cnt[i * n + j] += 1;
             }
         }
     }
     sum.iter().zip(&cnt).map(|(s, &c)| if c > 0 { s / c as f64 } else { f64::NAN }).collect()
+}
+
+/// The patch squares of a window of side `win` at (x0, y0) cut into g x g patches, row-major
+/// as the vision tower orders its patch tokens.
+pub fn patch_squares(x0: usize, y0: usize, win: usize, g: usize) -> impl Iterator<Item = [f64; 3]> {
+    let side = win as f64 / g as f64;
+    (0..g * g).map(move |k| [x0 as f64 + (k % g) as f64 * side, y0 as f64 + (k / g) as f64 * side, side])
+}
+
+/// (v - mean) / standard deviation over the finite values (NaN stays NaN; a constant map
+/// becomes 0).
+pub fn standardise(v: &mut [f64]) {
+    let finite: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    if finite.is_empty() {
+        return;
+    }
+    let m = finite.iter().sum::<f64>() / finite.len() as f64;
+    let sd = (finite.iter().map(|x| (x - m).powi(2)).sum::<f64>() / finite.len() as f64).sqrt();
+    v.iter_mut().for_each(|x| *x = if sd > 0.0 { (*x - m) / sd } else { 0.0 * *x });
 }
 
 /// Separable Gaussian blur of an n x n map (edges clamped, truncated at 3 sigma).
@@ -333,33 +370,55 @@ pub fn generate(
     // batches of equal size, at most p.batch: 49 windows run as 4 x 13, not 4 x 16 with 15
     // padding crops in the last
     let b = origins.len().div_ceil(origins.len().div_ceil(p.batch));
-    let tower = clip.vision(ctx, b)?;
+    let dense = p.dense > 0.0;
+    let tower = if dense { clip.vision_dense(ctx, b)? } else { clip.vision(ctx, b)? };
     let obuf = crate::gpu::scratch(ctx, "origins", 2 * b);
     let crops = clip.crops(ctx, &image, h, w, p.window, &obuf, &tower);
+    // the query's cosine, or its softmax probability against the negatives
+    let score = |emb: &[f32]| {
+        let mut e = emb.to_vec();
+        unit(&mut e);
+        let cos: Vec<f64> = temb.iter().map(|t| t.iter().zip(&e).map(|(a, b)| (*a as f64) * (*b as f64)).sum()).collect();
+        if cos.len() == 1 {
+            cos[0]
+        } else {
+            let m = cos.iter().fold(f64::NEG_INFINITY, |a, &c| a.max(c));
+            let z: f64 = cos.iter().map(|c| ((c - m) * scale).exp()).sum();
+            ((cos[0] - m) * scale).exp() / z
+        }
+    };
+    let g = clip.weights.config.vision_config.image_size / clip.weights.config.vision_config.patch_size;
+    let mut patch_scores = Vec::new();
+    let mut squares = Vec::new();
     for chunk in origins.chunks(b) {
         let mut o: Vec<f32> = chunk.iter().flat_map(|&(x, y)| [x as f32, y as f32]).collect();
         o.resize(2 * b, 0.0);
         ctx.queue.write_buffer(&obuf, 0, bytemuck::cast_slice(&o));
-        let emb = clip.embed_crops(ctx, &crops, &tower)?;
-        for k in 0..chunk.len() {
-            let mut e = emb[k * pd..(k + 1) * pd].to_vec();
-            unit(&mut e);
-            let cos: Vec<f64> =
-                temb.iter().map(|t| t.iter().zip(&e).map(|(a, b)| (*a as f64) * (*b as f64)).sum()).collect();
-            let s = if cos.len() == 1 {
-                cos[0]
-            } else {
-                let m = cos.iter().fold(f64::NEG_INFINITY, |a, &c| a.max(c));
-                let z: f64 = cos.iter().map(|c| ((c - m) * scale).exp()).sum();
-                ((cos[0] - m) * scale).exp() / z
-            };
-            scores.push(s);
+        let (emb, tokens) = if dense {
+            clip.embed_crops_dense(ctx, &crops, &tower)?
+        } else {
+            (clip.embed_crops(ctx, &crops, &tower)?, Vec::new())
+        };
+        for (k, &(x0, y0)) in chunk.iter().enumerate() {
+            scores.push(score(&emb[k * pd..(k + 1) * pd]));
+            if dense {
+                // the window's patch tokens follow its class token
+                let first = k * tower.seq + 1;
+                patch_scores.extend((first..first + g * g).map(|r| score(&tokens[r * pd..(r + 1) * pd])));
+                squares.extend(patch_squares(x0, y0, p.window, g));
+            }
         }
     }
     let windows_s = t1.elapsed().as_secs_f64();
     let t2 = Instant::now();
     let n = p.size;
     let mut map = aggregate(&scores, &origins, p.window, h, w, n);
+    if dense {
+        let mut fine = aggregate_squares(&patch_scores, &squares, h, w, n);
+        standardise(&mut map);
+        standardise(&mut fine);
+        map.iter_mut().zip(&fine).for_each(|(m, f)| *m += p.dense * f);
+    }
     normalise(&mut map);
     let mut map = gaussian_smooth(&map, n, p.sigma);
     normalise(&mut map);

@@ -621,6 +621,11 @@ pub struct ClipBenchReport {
     pub gpu_belief_s: Option<f64>,
     /// The belief map's parts: text encodings, windows (crops and vision tower), post-processing.
     pub belief_timings: Option<crate::belief::openvocab::BeliefTimings>,
+    /// The vision tower with its dense head (every patch token through the value path).
+    pub gpu_vision_dense_ms: f64,
+    /// The same image's belief map with `belief`'s defaults (112 px windows, dense map 0.5).
+    pub default_belief_s: Option<f64>,
+    pub default_belief_timings: Option<crate::belief::openvocab::BeliefTimings>,
 }
 
 /// Times every dispatch of `graph` on its own (one submit each) and prints the sums per
@@ -672,6 +677,11 @@ pub fn clip_bench(engine: &Engine, a: &ClipBenchArgs) -> Result<ClipBenchReport>
         print_profile(&format!("vision tower, {b} crops"), &tower.graph, ctx, clip.kernels())?;
     }
     let cpu_vision_ms = median_ms(|| reference.image_features(&pixels, b, 3, s).map(|_| ()), a.repeats.min(2))?;
+    let dense_tower = clip.vision_dense(ctx, b)?;
+    let dense_run = || clip.embed_images(ctx, &dense_tower, &pixels).and_then(|_| clip.read_dense(ctx, &dense_tower));
+    dense_run()?;
+    let gpu_vision_dense_ms = median_ms(|| dense_run().map(|_| ()), a.repeats)?;
+    drop(dense_tower);
     let nt = 4;
     let ids: Vec<u32> = (0..nt * ctx_len)
         .map(|i| if i % ctx_len == ctx_len.min(11) - 1 { vocab - 1 } else { (i as u32 * 7919) % (vocab - 1) })
@@ -681,6 +691,7 @@ pub fn clip_bench(engine: &Engine, a: &ClipBenchArgs) -> Result<ClipBenchReport>
     let gpu_text_ms = median_ms(|| clip.embed_texts(ctx, &ttower, &ids).map(|_| ()), a.repeats)?;
     let cpu_text_ms = median_ms(|| reference.text_features(&ids, nt, ctx_len).map(|_| ()), a.repeats.min(2))?;
     let (mut windows, mut gpu_belief_s, mut belief_timings) = (0, None, None);
+    let (mut default_belief_s, mut default_belief_timings) = (None, None);
     if a.image > 0 {
         use crate::belief::openvocab::{generate, windows as wins, BeliefParams};
         let n = a.image;
@@ -698,6 +709,12 @@ pub fn clip_bench(engine: &Engine, a: &ClipBenchArgs) -> Result<ClipBenchReport>
         let (_, _, timings) = generate(ctx, &clip, &tok, &rgb, n, n, "burning building", &p)?;
         gpu_belief_s = Some(t0.elapsed().as_secs_f64());
         belief_timings = Some(timings);
+        let window = crate::belief::openvocab::BELIEF_WINDOW;
+        let p = BeliefParams { window, stride: window / 2, dense: crate::belief::openvocab::BELIEF_DENSE, ..p };
+        let t0 = Instant::now();
+        let (_, _, timings) = generate(ctx, &clip, &tok, &rgb, n, n, "burning building", &p)?;
+        default_belief_s = Some(t0.elapsed().as_secs_f64());
+        default_belief_timings = Some(timings);
     }
     Ok(ClipBenchReport {
         model: a.model,
@@ -718,6 +735,9 @@ pub fn clip_bench(engine: &Engine, a: &ClipBenchArgs) -> Result<ClipBenchReport>
         belief_windows: windows,
         gpu_belief_s,
         belief_timings,
+        gpu_vision_dense_ms,
+        default_belief_s,
+        default_belief_timings,
     })
 }
 
@@ -1541,11 +1561,22 @@ pub fn run(gpu: &LazyEngine, cmd: &BenchCommand) -> Result<()> {
                 r.batch,
                 r.vision_scratch_bytes as f64 / (1 << 20) as f64
             );
-            if let (Some(s), Some(t)) = (r.gpu_belief_s, &r.belief_timings) {
-                println!(
-                    "| belief map of a {0} x {0} image, {1} windows: text {2:.2} s, windows {3:.2} s, post-processing {4:.2} s | {s:.1} s | - | - |",
-                    r.belief_image, r.belief_windows, t.text_s, t.windows_s, t.post_s
-                );
+            println!(
+                "| vision tower with the dense head, {} crops | {:.0} ms ({:.2}x the plain tower) | - | - |",
+                r.batch,
+                r.gpu_vision_dense_ms,
+                r.gpu_vision_dense_ms / r.gpu_vision_ms
+            );
+            for (what, s, t) in [
+                ("the paper's 224 px windows", r.gpu_belief_s, &r.belief_timings),
+                ("belief's defaults (112 px windows, dense 0.5)", r.default_belief_s, &r.default_belief_timings),
+            ] {
+                if let (Some(s), Some(t)) = (s, t) {
+                    println!(
+                        "| belief map of a {0} x {0} image, {what}, {1} windows: text {2:.2} s, windows {3:.2} s, post-processing {4:.2} s | {s:.1} s | - | - |",
+                        r.belief_image, t.windows, t.text_s, t.windows_s, t.post_s
+                    );
+                }
             }
             Ok(())
         }

@@ -8,6 +8,7 @@ use clap::Args;
 use super::args::{parse_pose, planner_name, DiffusionArgs, PlannerOpts, ScaleArgs, SensorArgs};
 use super::print_json;
 use crate::app;
+use crate::belief::openvocab::{BELIEF_DENSE, BELIEF_WINDOW};
 use crate::app::plan::PlannerName;
 use crate::error::{Error, Result};
 use crate::gpu::LazyEngine;
@@ -670,8 +671,8 @@ pub struct BeliefArgs {
 /// How a belief map is made from CLIP's window scores (`belief`, `eval-clip`).
 #[derive(Args, Debug, Clone)]
 pub struct BeliefMapArgs {
-    /// Window side in image pixels [default: 224, the paper's; `run`: 112, measured to find
-    /// the fire sooner (BENCHMARKS.md)].
+    /// Window side in image pixels [default: 112, measured on held-out towns (BENCHMARKS.md);
+    /// the paper's is 224].
     #[arg(long)]
     pub window: Option<usize>,
     /// Window stride in image pixels [default: half the window].
@@ -695,16 +696,30 @@ pub struct BeliefMapArgs {
     /// Windows per GPU batch, at most (the windows run in batches of equal size).
     #[arg(long, default_value_t = 16)]
     pub batch: usize,
+    /// Weight of the dense (per-patch) map added to the window map, both standardised; 0 is
+    /// the paper's window mean [default: 0.5; `run`: 0, the fire's best (BENCHMARKS.md)].
+    #[arg(long, value_parser = parse_dense_weight)]
+    pub dense: Option<f64>,
 }
 
+fn parse_dense_weight(s: &str) -> std::result::Result<f64, String> {
+    let w: f64 = s.trim().parse().map_err(|_| format!("{s:?} is not a number"))?;
+    if !(0.0..=100.0).contains(&w) {
+        return Err(format!("{w} is not in 0..=100"));
+    }
+    Ok(w)
+}
+
+
 impl BeliefMapArgs {
-    /// The settings, with the paper's 224 px windows unless given.
+    /// The settings, with `belief`'s defaults unless given.
     pub fn params(&self) -> Result<crate::belief::openvocab::BeliefParams> {
-        self.params_with_window(224)
+        self.params_with(BELIEF_WINDOW, BELIEF_DENSE)
     }
 
-    /// The settings, with windows of `window` px (stride half of it) unless given.
-    pub fn params_with_window(&self, window: usize) -> Result<crate::belief::openvocab::BeliefParams> {
+    /// The settings, with windows of `window` px (stride half of it) and a dense weight of
+    /// `dense` unless given.
+    pub fn params_with(&self, window: usize, dense: f64) -> Result<crate::belief::openvocab::BeliefParams> {
         use crate::belief::openvocab::BeliefParams;
         let window = self.window.unwrap_or(window);
         let stride = self.stride.unwrap_or(window / 2);
@@ -722,6 +737,7 @@ impl BeliefMapArgs {
             templates,
             negatives: self.negative.clone(),
             batch: self.batch,
+            dense: self.dense.unwrap_or(dense),
         })
     }
 }
@@ -1475,7 +1491,7 @@ pub fn run_mission(gpu: &LazyEngine, a: &RunArgs) -> Result<()> {
     let settings = Settings {
         query: a.query.clone(),
         clip: a.clip.clone(),
-        belief: a.map.params_with_window(RUN_WINDOW)?,
+        belief: a.map.params_with(RUN_WINDOW, 0.0)?,
         teams: a.drones.clone(),
         planner: a.planner,
         classical: a.opts.classical()?,

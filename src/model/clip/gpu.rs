@@ -24,7 +24,10 @@ fn upload_clip(
     gemm: GemmPath,
 ) -> Result<HashMap<String, wgpu::Buffer>> {
     let layers: Vec<&LayerPaths> = paths.text.layers.iter().chain(&paths.vision.layers).collect();
-    let fused = fuse_qkv(w, &layers);
+    let mut fused = fuse_qkv(w, &layers);
+    if let Some(last) = paths.vision.layers.last() {
+        fused.extend(value_head(w, last));
+    }
     let parts: std::collections::HashSet<String> = layers
         .iter()
         .flat_map(|l| [&l.q_proj, &l.k_proj, &l.v_proj])
@@ -71,6 +74,31 @@ fn fuse_qkv(w: &ClipWeights, layers: &[&LayerPaths]) -> Vec<(String, Tensor)> {
     out
 }
 
+/// The vision tower's dense head: the last layer's value path, out_proj(v_proj(x)), as one
+/// linear layer (weight W_out W_v, bias W_out b_v + b_out) on that layer's normed input.
+pub const VALUE_HEAD: &str = "vision_model.value_head";
+
+fn value_head(w: &ClipWeights, last: &LayerPaths) -> Vec<(String, Tensor)> {
+    let get = |p: &str, part: &str| &w.tensors[&format!("{p}.{part}")];
+    let (wv, bv, wo, bo) = (get(&last.v_proj, "weight"), get(&last.v_proj, "bias"), get(&last.out_proj, "weight"), get(&last.out_proj, "bias"));
+    let d = bv.data.len();
+    let mut weight = vec![0f32; d * d];
+    let mut bias = bo.data.clone();
+    for i in 0..d {
+        for k in 0..d {
+            let a = wo.data[i * d + k] as f64;
+            for j in 0..d {
+                weight[i * d + j] += (a * wv.data[k * d + j] as f64) as f32;
+            }
+            bias[i] += (a * bv.data[k] as f64) as f32;
+        }
+    }
+    vec![
+        (format!("{VALUE_HEAD}.weight"), Tensor { shape: vec![d, d], data: weight }),
+        (format!("{VALUE_HEAD}.bias"), Tensor { shape: vec![d], data: bias }),
+    ]
+}
+
 /// One tower's recorded graph for a fixed batch.
 pub struct Tower {
     pub graph: Graph,
@@ -80,6 +108,9 @@ pub struct Tower {
     pub pool_idx: wgpu::Buffer,
     /// Output (B, projection_dim), not normalised.
     pub out: wgpu::Buffer,
+    /// The vision tower built with [`GpuClip::vision_dense`]: every token's projected value
+    /// path (B L, projection_dim), the class token's rows included, not normalised.
+    pub dense: Option<wgpu::Buffer>,
     pub batch: usize,
     pub seq: usize,
     /// Bytes of the tower's activation and scratch buffers (weights not counted).
@@ -193,6 +224,7 @@ impl GpuClip {
         eps: f64,
         causal: bool,
         pool: Option<&wgpu::Buffer>,
+        dense: Option<&wgpu::Buffer>,
     ) -> (wgpu::Buffer, bool) {
         let rows = batch * seq;
         let ctx = bl.ctx;
@@ -226,6 +258,10 @@ impl GpuClip {
         for (l, lp) in tower.layers.iter().enumerate() {
             let p = &lp.path;
             bl.layer_norm_rows_into(&lp.layer_norm1, &h, rows, d, eps, &normed);
+            if let (Some(out), true) = (dense, l + 1 == layers) {
+                // read before the layer's MLP reuses `normed`
+                bl.linear(VALUE_HEAD, &normed, rows, 1, [d, 0, 1], d, d, out, [d, 0, 1], 0, EPI_BIAS, None);
+            }
             bl.linear(&lp.qkv_proj, &normed, rows, 1, [d, 0, 1], d, 3 * d, &qkv, [3 * d, 0, 1], 0, EPI_BIAS, None);
             if let (Some(idx), true) = (pool, l + 1 == layers) {
                 let qp = bl.scratch("pooled qkv", batch * 3 * d);
@@ -296,6 +332,17 @@ impl GpuClip {
 
     /// The vision tower for `batch` images of (C, S, S), CLIP-normalised pixels.
     pub fn vision(&self, ctx: &GpuContext, batch: usize) -> Result<Tower> {
+        self.vision_with(ctx, batch, false)
+    }
+
+    /// The vision tower that also gives every patch token's embedding through the last
+    /// layer's value path (MaskCLIP's dense features: the attention, the residual and the MLP
+    /// of the last layer left out), then the final norm and projection: [`Tower::dense`].
+    pub fn vision_dense(&self, ctx: &GpuContext, batch: usize) -> Result<Tower> {
+        self.vision_with(ctx, batch, true)
+    }
+
+    fn vision_with(&self, ctx: &GpuContext, batch: usize, dense: bool) -> Result<Tower> {
         let cfg = &self.weights.config;
         let v = &cfg.vision_config;
         let mut bl = Builder::new(ctx, &self.kernels, &self.bufs, batch);
@@ -330,6 +377,7 @@ impl GpuClip {
         // the class token of each image
         let idx: Vec<f32> = (0..batch).map(|b| (b * seq) as f32).collect();
         let pool_idx = upload(ctx, "pool idx", &idx);
+        let values = dense.then(|| bl.scratch("values", batch * seq * d));
         let (h, pooled) = self.encoder(
             &mut bl,
             &self.paths.vision,
@@ -343,14 +391,24 @@ impl GpuClip {
             eps,
             false,
             Some(&pool_idx),
+            values.as_ref(),
         );
         let out = self.pool_project(&mut bl, &h, (!pooled).then_some(&pool_idx), batch, d, &self.paths.vision, eps);
+        let dense = values.map(|v| {
+            let rows = batch * seq;
+            let normed = bl.layer_norm_rows(&self.paths.vision.final_norm, &v, rows, d, eps);
+            let pd = cfg.projection_dim;
+            let out = bl.scratch("dense embedding", rows * pd);
+            bl.linear(self.paths.vision.projection, &normed, rows, 1, [d, 0, 1], d, pd, &out, [pd, 0, 1], 0, 0, None);
+            out
+        });
         let scratch_bytes = bl.scratch_bytes();
         Ok(Tower {
             graph: bl.graph,
             input: pixels,
             pool_idx,
             out,
+            dense,
             batch,
             seq,
             scratch_bytes,
@@ -387,11 +445,22 @@ impl GpuClip {
             eps,
             true,
             None,
+            None,
         );
         let pool_idx = bl.scratch("pool idx", batch);
         let out = self.pool_project(&mut bl, &h, Some(&pool_idx), batch, d, &self.paths.text, eps);
         let scratch_bytes = bl.scratch_bytes();
-        Ok(Tower { graph: bl.graph, input: ids, pool_idx, out, batch, seq, scratch_bytes, pooled_last_layer: false })
+        Ok(Tower {
+            graph: bl.graph,
+            input: ids,
+            pool_idx,
+            out,
+            dense: None,
+            batch,
+            seq,
+            scratch_bytes,
+            pooled_last_layer: false,
+        })
     }
 
     /// The final norm and projection of the pooled rows: h[idx] where `idx` is given, else h
@@ -461,6 +530,19 @@ impl GpuClip {
             ctx.queue.submit([enc.finish()]);
         })?;
         self.run(ctx, tower)
+    }
+
+    /// As [`Self::embed_crops`], with the dense embeddings of a [`Self::vision_dense`] tower:
+    /// (B, projection_dim) and (B L, projection_dim).
+    pub fn embed_crops_dense(&self, ctx: &GpuContext, crops: &Graph, tower: &Tower) -> Result<(Vec<f32>, Vec<f32>)> {
+        let cls = self.embed_crops(ctx, crops, tower)?;
+        Ok((cls, self.read_dense(ctx, tower)?))
+    }
+
+    /// The dense embeddings (B L, projection_dim) of the tower's last run.
+    pub fn read_dense(&self, ctx: &GpuContext, tower: &Tower) -> Result<Vec<f32>> {
+        let dense = tower.dense.as_ref().ok_or_else(|| Error::invalid("clip", "the tower was built without its dense head"))?;
+        download(ctx, dense, tower.batch * tower.seq * self.weights.config.projection_dim)
     }
 
     /// Reads the vision tower's input back (tests of the crop kernel).

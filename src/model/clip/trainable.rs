@@ -171,6 +171,16 @@ impl TrainableClip {
         })
     }
 
+    /// The model of `w`'s tensors, on the CPU, outside any graph.
+    pub fn from_weights(w: &super::ClipWeights) -> R<Self> {
+        let dev = candle_core::Device::Cpu;
+        let mut map = std::collections::HashMap::new();
+        for (n, t) in &w.tensors {
+            map.insert(n.clone(), Tensor::from_vec(t.data.clone(), t.shape.as_slice(), &dev)?);
+        }
+        Self::new(VarBuilder::from_tensors(map, DType::F32, &dev), &w.config)
+    }
+
     /// Projected text features (B, projection_dim) of token ids (B, L), pooled at each row's
     /// largest id (the end token).
     pub fn text_features(&self, ids: &Tensor) -> R<Tensor> {
@@ -190,20 +200,44 @@ impl TrainableClip {
         self.text_projection.forward(&pooled)
     }
 
-    /// Projected image features (B, projection_dim) of normalised pixels (B, C, S, S).
-    pub fn image_features(&self, pixels: &Tensor) -> R<Tensor> {
+    /// The vision tower's input tokens (B, 1 + patches, D): the class embedding, then the
+    /// patch embeddings, plus the position embeddings.
+    fn vision_tokens(&self, pixels: &Tensor) -> R<Tensor> {
         let p = self.patch_size;
         let e = conv(pixels, &self.patch, None, Window::square(p, p, 0))?; // (B, D, S/p, S/p)
         let (b, d, gh, gw) = e.dims4()?;
         let patches = e.reshape((b, d, gh * gw))?.transpose(1, 2)?;
         let cls = self.class_embedding.reshape((1, 1, d))?.broadcast_as((b, 1, d))?;
-        let x = Tensor::cat(&[&cls, &patches], 1)?.broadcast_add(&self.vision_position.unsqueeze(0)?)?;
+        Tensor::cat(&[&cls, &patches], 1)?.broadcast_add(&self.vision_position.unsqueeze(0)?)
+    }
+
+    /// Projected image features (B, projection_dim) of normalised pixels (B, C, S, S).
+    pub fn image_features(&self, pixels: &Tensor) -> R<Tensor> {
+        let x = self.vision_tokens(pixels)?;
         let mut x = self.pre_ln.forward(&x.contiguous()?)?;
         for layer in &self.vision_layers {
             x = layer.forward(&x, None)?;
         }
         let pooled = self.post_ln.forward(&x.narrow(1, 0, 1)?.squeeze(1)?.contiguous()?)?;
         self.visual_projection.forward(&pooled)
+    }
+
+    /// Dense features (B, L, projection_dim) of every token, the class token first: the last
+    /// layer's value path alone, out_proj(v_proj(layer_norm1(x))) (MaskCLIP: no attention,
+    /// residual or MLP there), then the final norm and projection. The twin of the GPU
+    /// tower's dense head.
+    pub fn value_features(&self, pixels: &Tensor) -> R<Tensor> {
+        let x = self.vision_tokens(pixels)?;
+        let n = self.vision_layers.len();
+        let mut x = self.pre_ln.forward(&x.contiguous()?)?;
+        for layer in &self.vision_layers[..n - 1] {
+            x = layer.forward(&x, None)?;
+        }
+        let last = &self.vision_layers[n - 1];
+        let v = last.out.forward(&last.v.forward(&last.ln1.forward(&x)?)?)?;
+        let (b, l, d) = v.dims3()?;
+        let t = self.post_ln.forward(&v.reshape((b * l, d))?)?;
+        self.visual_projection.forward(&t)?.reshape((b, l, ()))
     }
 }
 
