@@ -7,7 +7,7 @@ fn main() {
     let cli = Cli::parse();
     // Ctrl-C or a SIGTERM: no temporary file is left behind, exit 130 as shells expect
     let _ = ctrlc::set_handler(|| {
-        diffippo_gpu::io::remove_temporaries();
+        diffippo_gpu::io::remove_temporaries_for_exit();
         eprintln!("interrupted");
         std::process::exit(130);
     });

@@ -119,9 +119,8 @@ fn write_model_dir(out: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Resul
     }
     let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
-    let tmp = crate::io::temporary_in(parent);
+    let tmp = crate::io::temporary_dir_in(parent)?;
     let res = (|| {
-        std::fs::create_dir(&tmp).map_err(|e| Error::io(&tmp, e))?;
         write(&tmp)?;
         if out.exists() {
             std::fs::remove_dir_all(out).map_err(|e| Error::io(out, e))?;

@@ -1447,7 +1447,7 @@ pub fn run_mission(gpu: &LazyEngine, a: &RunArgs) -> Result<()> {
             let spec = crate::app::train_clip::held_out_town(a.town_seed);
             let parent = a.out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
             std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
-            let dir = crate::io::temporary_in(parent);
+            let dir = crate::io::temporary_dir_in(parent)?;
             generated = Some(dir.clone());
             let s = crate::world::generate(&spec)
                 .and_then(|w| w.with_truth_belief(0).write(&dir))

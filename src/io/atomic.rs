@@ -24,6 +24,29 @@ pub fn temporary_in(dir: &Path) -> PathBuf {
     p
 }
 
+/// A fresh temporary path in `dir` made by `make` (a file created, a directory made) while
+/// the registry is locked, so that an interrupt's cleanup, which holds that lock until the
+/// process exits, sees every temporary that exists and none appears after it.
+fn temporary_made<T>(dir: &Path, make: impl FnOnce(&Path) -> std::io::Result<T>) -> std::io::Result<(PathBuf, T)> {
+    let mut g = TEMPORARIES.lock().map_err(|_| std::io::Error::other("the temporary-file registry is poisoned"))?;
+    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+    let p = dir.join(format!(".tmp-{}-{n}", std::process::id()));
+    let made = make(&p)?;
+    g.get_or_insert_with(HashSet::new).insert(p.clone());
+    Ok((p, made))
+}
+
+/// A fresh temporary file in `dir`, created and registered (see [`temporary_in`]).
+pub fn temporary_file_in(dir: &Path) -> std::io::Result<(PathBuf, std::fs::File)> {
+    temporary_made(dir, |p| std::fs::File::create(p))
+}
+
+/// A fresh temporary directory in `dir`, made and registered (see [`temporary_in`]); errors
+/// name `dir`.
+pub fn temporary_dir_in(dir: &Path) -> Result<PathBuf> {
+    temporary_made(dir, |p| std::fs::create_dir(p)).map(|(p, ())| p).map_err(|e| Error::io(dir, e))
+}
+
 /// `p` is no longer a temporary (renamed into place or removed).
 pub fn release(p: &Path) {
     if let Ok(mut g) = TEMPORARIES.lock() {
@@ -50,6 +73,23 @@ pub fn remove_temporaries() -> usize {
     all.len()
 }
 
+/// An interrupt's cleanup: removes every registered temporary and keeps the registry locked,
+/// so that no thread makes another before the process exits (call only on the way out).
+pub fn remove_temporaries_for_exit() {
+    let guard = match TEMPORARIES.lock() {
+        Ok(g) => g,
+        Err(p) => p.into_inner(),
+    };
+    for p in guard.iter().flatten() {
+        if p.is_dir() {
+            let _ = std::fs::remove_dir_all(p);
+        } else {
+            let _ = std::fs::remove_file(p);
+        }
+    }
+    std::mem::forget(guard);
+}
+
 /// Writes `path` by filling a temporary file beside it and renaming it into place.
 pub fn atomic_write(path: &Path, fill: impl FnOnce(&mut dyn Write) -> std::io::Result<()>) -> Result<()> {
     let dir = match path.parent() {
@@ -59,9 +99,8 @@ pub fn atomic_write(path: &Path, fill: impl FnOnce(&mut dyn Write) -> std::io::R
     if path.file_name().is_none() {
         return Err(Error::invalid(path.display().to_string(), "not a file path"));
     }
-    let tmp = temporary_in(dir);
+    let (tmp, f) = temporary_file_in(dir).map_err(|e| Error::io(path, e))?;
     let res = (|| {
-        let f = std::fs::File::create(&tmp)?;
         let mut w = std::io::BufWriter::new(f);
         fill(&mut w)?;
         w.flush()?;
@@ -95,9 +134,7 @@ pub fn temporary_dir_for(out: &Path) -> Result<PathBuf> {
             ),
         ));
     }
-    let tmp = temporary_in(parent);
-    std::fs::create_dir(&tmp).map_err(|e| Error::io(&tmp, e))?;
-    Ok(tmp)
+    temporary_dir_in(parent)
 }
 
 /// An empty directory, or one holding an earlier output (its summary.json).
@@ -152,8 +189,7 @@ pub fn staged<T>(out: &Path, write: impl FnOnce(&Path) -> Result<T>) -> Result<T
         _ => Path::new("."),
     };
     std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
-    let tmp = temporary_in(parent);
-    std::fs::create_dir(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    let tmp = temporary_dir_in(parent)?;
     let res = write(&tmp).and_then(|v| {
         std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
         move_into(&tmp, out)?;
