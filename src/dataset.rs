@@ -332,11 +332,13 @@ impl DatasetSpec {
         (s.index..self.count).step_by(s.count).collect()
     }
 
-    /// Manifest path: `manifest.jsonl`, or `manifest-I-of-N.jsonl` for a shard.
+    /// Manifest path: `manifest-KIND.jsonl`, or `manifest-KIND-I-of-N.jsonl` for a shard, so
+    /// that kinds share a folder as their maps and records do.
     pub fn manifest_path(&self) -> PathBuf {
+        let kind = self.kind.name();
         match self.shard {
-            None => self.out.join("manifest.jsonl"),
-            Some(s) => self.out.join(format!("manifest-{}-of-{}.jsonl", s.index, s.count)),
+            None => self.out.join(format!("manifest-{kind}.jsonl")),
+            Some(s) => self.out.join(format!("manifest-{kind}-{}-of-{}.jsonl", s.index, s.count)),
         }
     }
 

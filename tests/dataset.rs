@@ -55,8 +55,8 @@ fn same_seed_same_bytes_and_shards_merge() {
     write(&spec(Kind::Mixed, 7, b.path(), None), &|| {}).unwrap();
     assert_eq!(files(a.path()), files(b.path()));
     assert_eq!(
-        std::fs::read(a.path().join("manifest.jsonl")).unwrap(),
-        std::fs::read(b.path().join("manifest.jsonl")).unwrap()
+        std::fs::read(a.path().join("manifest-mixed.jsonl")).unwrap(),
+        std::fs::read(b.path().join("manifest-mixed.jsonl")).unwrap()
     );
 
     // three shards in one folder: the same maps, and manifests that concatenate to the whole
@@ -70,7 +70,7 @@ fn same_seed_same_bytes_and_shards_merge() {
         }
     }
     let whole: BTreeSet<String> =
-        std::fs::read_to_string(a.path().join("manifest.jsonl")).unwrap().lines().map(str::to_string).collect();
+        std::fs::read_to_string(a.path().join("manifest-mixed.jsonl")).unwrap().lines().map(str::to_string).collect();
     assert_eq!(lines, whole);
     assert_eq!(files(a.path()), files(c.path()));
     // the manifest points at loadable maps

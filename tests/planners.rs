@@ -172,9 +172,10 @@ fn benchmark_report_on_a_tiny_dataset_has_every_column() {
             .output()
             .unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        // a second kind in the same folder: rename its shard manifest so both are read
-        std::fs::rename(data.join("manifest-0-of-1.jsonl"), data.join(format!("manifest-{kind}.jsonl"))).unwrap();
+        // a second kind in the same folder keeps the first's manifest
+        assert!(data.join(format!("manifest-{kind}-0-of-1.jsonl")).is_file());
     }
+    assert!(data.join("manifest-blobs-0-of-1.jsonl").is_file());
     let o = std::process::Command::new(bin)
         .args([
             "benchmark",
