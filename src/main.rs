@@ -4,6 +4,7 @@ use diffippo_gpu::cli::{run, Cli};
 fn main() {
     // first, while this is the only thread
     diffippo_gpu::gpu::default_llvmpipe_threads();
+    diffippo_gpu::gpu::default_runtime_dir();
     let cli = Cli::parse();
     // Ctrl-C or a SIGTERM: no temporary file is left behind, exit 130 as shells expect
     let _ = ctrlc::set_handler(|| {

@@ -724,3 +724,21 @@ fn a_georeferenced_image_gives_the_grid_its_scale() {
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("--georef") && stderr(&o).contains("no georeference"), "{}", stderr(&o));
 }
+
+#[test]
+fn a_gpu_command_without_a_runtime_dir_prints_no_driver_noise() {
+    if common::gpu().is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    demo(dir.path());
+    let (b, t) = (dir.path().join("belief.npy"), dir.path().join("trajectories.csv"));
+    // as on a server or in CI: no XDG_RUNTIME_DIR, where Mesa's Wayland probe complains
+    let o = bin()
+        .env_remove("XDG_RUNTIME_DIR")
+        .args(["eval", "--belief", b.to_str().unwrap(), "--trajectories", t.to_str().unwrap(), "--json"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("XDG_RUNTIME_DIR"), "driver noise on stderr: {}", stderr(&o));
+}

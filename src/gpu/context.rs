@@ -31,6 +31,31 @@ pub fn default_llvmpipe_threads() {
     }
 }
 
+/// Gives the process a private `XDG_RUNTIME_DIR` (`$TMPDIR/diffippo-gpu-runtime-UID`, mode
+/// 0700) when none is set, as on a server or in CI: Mesa's Wayland probe otherwise prints
+/// "error: XDG_RUNTIME_DIR is invalid or not set in the environment." twice on every command
+/// that opens an adapter, which reads as a failure of a run that succeeded. No display is
+/// used; the directory stays empty. Like [`default_llvmpipe_threads`], call it before any
+/// other thread exists.
+pub fn default_runtime_dir() {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::fs::{DirBuilderExt, MetadataExt, PermissionsExt};
+        if std::env::var_os("XDG_RUNTIME_DIR").is_some_and(|v| !v.is_empty()) {
+            return;
+        }
+        let Ok(uid) = std::fs::metadata("/proc/self").map(|m| m.uid()) else { return };
+        let dir = std::env::temp_dir().join(format!("diffippo-gpu-runtime-{uid}"));
+        let _ = std::fs::DirBuilder::new().mode(0o700).create(&dir);
+        // only a directory of ours that nobody else can read
+        let ours = std::fs::symlink_metadata(&dir)
+            .is_ok_and(|m| m.is_dir() && m.uid() == uid && m.permissions().mode() & 0o077 == 0);
+        if ours {
+            std::env::set_var("XDG_RUNTIME_DIR", &dir);
+        }
+    }
+}
+
 /// A device and queue plus what we learnt about the adapter.
 pub struct GpuContext {
     pub device: wgpu::Device,
