@@ -396,6 +396,43 @@ fn diffusion_total_budget_caps_every_trajectory() {
     assert!(stderr(&o).contains("--total-budget"), "{}", stderr(&o));
 }
 
+#[test]
+fn refinement_polishes_a_diffusion_team_and_keeps_its_starts_and_lengths() {
+    if common::gpu().is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let (w, _) = tiny_weights(dir.path(), false);
+    let b = belief(dir.path());
+    let plan = |name: &str, extra: &[&str]| {
+        let out = dir.path().join(name);
+        let mut a = vec!["plan", "--planner", "diffusion", "--weights", s(&w), "--belief", s(&b), "--k", "2"];
+        a.extend(["--horizon", "16", "--sampler", "ddim", "--steps", "4", "--seed", "3", "--out", s(&out)]);
+        a.extend(extra);
+        let o = run(&a);
+        assert!(o.status.success(), "{}", stderr(&o));
+        out
+    };
+    let raw = plan("raw.csv", &[]);
+    let refined = plan("refined.csv", &["--refine", "30"]);
+    let (r, f) = (
+        diffippo_gpu::trajectory::TrajectorySet::read_csv(&raw).unwrap(),
+        diffippo_gpu::trajectory::TrajectorySet::read_csv(&refined).unwrap(),
+    );
+    assert_eq!(r.trajectories.len(), f.trajectories.len());
+    let mut moved = false;
+    for (a, b) in r.trajectories.iter().zip(&f.trajectories) {
+        assert_eq!(a.poses.len(), b.poses.len());
+        assert_eq!((a.poses[0].x, a.poses[0].y), (b.poses[0].x, b.poses[0].y), "the start is kept");
+        // refinement keeps each segment's length (where the map's edge does not cut it)
+        assert!(b.path_length() <= a.path_length() + 1e-3, "{} > {}", b.path_length(), a.path_length());
+        moved |= a.poses.iter().zip(&b.poses).any(|(p, q)| (p.x - q.x).abs() + (p.y - q.y).abs() > 1e-3);
+    }
+    assert!(moved, "refinement moved nothing");
+    let (pr, pf) = (p_det(&b, &raw), p_det(&b, &refined));
+    assert!(pf > pr, "refined team P_det {pf} not above the sampled one's {pr}");
+}
+
 /// P_det of the union of the trajectories in `t` over belief `b` (the `eval` command).
 fn p_det(b: &Path, t: &Path) -> f64 {
     let o = run(&["eval", "--belief", s(b), "--trajectories", s(t), "--json"]);

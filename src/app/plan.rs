@@ -110,7 +110,8 @@ pub fn team_planner(
     if name == PlannerName::Diffusion {
         let d = diffusion.ok_or_else(|| Error::invalid("weights", "the diffusion planner needs network weights"))?;
         let p = DiffusionPlanner::new(engine.get()?, d.weights.clone(), d.sample.clone(), resample)
-            .with_total_budget(classical.total_budget)?;
+            .with_total_budget(classical.total_budget)?
+            .with_refine(classical.refine, refine_gpu);
         return Ok(Box::new(p));
     }
     Ok(Box::new(Decoupled {

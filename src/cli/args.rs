@@ -300,8 +300,9 @@ pub struct PlannerOpts {
     /// Pose spacing of every output trajectory, px.
     #[arg(long, help_heading = "Output", default_value_t = 6.0)]
     pub spacing: f64,
-    /// Coverage-gradient refinement of every classical plan: Adam iterations (0 = off; the
-    /// diffusion planner has its own guidance and ignores it).
+    /// Coverage-gradient refinement of every plan, drone after drone on the belief the
+    /// earlier ones left: Adam iterations (0 = off; the diffusion planner's sampled team is
+    /// refined after its guidance).
     #[arg(long, help_heading = "Refinement", default_value_t = 0)]
     pub refine: usize,
     /// Adam step of the refinement, px (1 measured better than 0.5 and as good as 1.5).

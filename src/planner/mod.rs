@@ -179,14 +179,30 @@ pub fn plan_team_with(
             resample_spacing(&raw, spacing)
         };
         poses[0].theta = start.theta;
-        let poses = match &team.gpu {
-            Some(g) => refine::refine_gpu(&poses, &remaining, h, w, &sensor, &team.refine, g)?,
-            None => refine::refine(&poses, &remaining, h, w, &sensor, &team.refine),
-        };
-        observe(&mut remaining, h, w, &poses, &sensor);
+        let poses = refine_and_observe(&poses, &mut remaining, h, w, &sensor, &team.refine, team.gpu.as_deref())?;
         out.push(Trajectory { id: n as u32, poses });
     }
     Ok(TrajectorySet::new(out))
+}
+
+/// One drone's path refined by `r` on the belief the earlier drones left (`remaining`, J and
+/// its gradient from `gpu`, or the f64 twin without one), then what it sees taken out of
+/// `remaining`.
+pub fn refine_and_observe(
+    poses: &[Pose],
+    remaining: &mut [f64],
+    h: usize,
+    w: usize,
+    sensor: &Sensor,
+    r: &Refine,
+    gpu: Option<&refine::GpuObjective>,
+) -> Result<Vec<Pose>> {
+    let poses = match gpu {
+        Some(g) => refine::refine_gpu(poses, remaining, h, w, sensor, r, g)?,
+        None => refine::refine(poses, remaining, h, w, sensor, r),
+    };
+    observe(remaining, h, w, &poses, sensor);
+    Ok(poses)
 }
 
 /// `poses` cut and resampled every `spacing` px so that the result is as long as `cap` (or as

@@ -27,13 +27,34 @@ pub struct DiffusionPlanner {
     /// Cap on each trajectory's length, px: longer ones are cut, as the classical planners'
     /// paths are (`--total-budget`).
     pub total_budget: Option<f64>,
+    /// Coverage-gradient refinement of the sampled team, drone after drone on the belief the
+    /// earlier drones left (`--refine`, as for the classical planners; off by default).
+    pub refine: crate::planner::Refine,
+    refine_gpu: Option<Arc<crate::planner::refine::GpuObjective>>,
     engine: Arc<Engine>,
     cache: Mutex<Option<((usize, usize, usize), GpuSampler)>>,
 }
 
 impl DiffusionPlanner {
     pub fn new(engine: Arc<Engine>, weights: Weights, opts: SampleOpts, resample: Option<f64>) -> Self {
-        DiffusionPlanner { weights, opts, resample, total_budget: None, engine, cache: Mutex::new(None) }
+        DiffusionPlanner {
+            weights,
+            opts,
+            resample,
+            total_budget: None,
+            refine: crate::planner::Refine::default(),
+            refine_gpu: None,
+            engine,
+            cache: Mutex::new(None),
+        }
+    }
+
+    /// The planner with its sampled plans refined by `r` (J and its gradient from `gpu`, or
+    /// the f64 twin without one).
+    pub fn with_refine(mut self, r: crate::planner::Refine, gpu: Option<Arc<crate::planner::refine::GpuObjective>>) -> Self {
+        self.refine = r;
+        self.refine_gpu = gpu;
+        self
     }
 
     /// The planner with each trajectory cut to `cap` px (None: uncut).
@@ -82,6 +103,20 @@ impl DiffusionPlanner {
                 _ => continue,
             }
             t.poses[0].theta = first.theta;
+        }
+        if self.refine.iterations > 0 {
+            let mut remaining: Vec<f64> = belief.weights().into_iter().map(f64::from).collect();
+            for t in &mut set.trajectories {
+                t.poses = crate::planner::refine_and_observe(
+                    &t.poses,
+                    &mut remaining,
+                    belief.height,
+                    belief.width,
+                    &self.opts.sensor,
+                    &self.refine,
+                    self.refine_gpu.as_deref(),
+                )?;
+            }
         }
         Ok((set, timing))
     }
