@@ -278,9 +278,12 @@ mod generator {
         // squares at fractional positions against the plain definition, on random squares
         let mut rng = ChaCha8Rng::seed_from_u64(seed());
         for _ in 0..20 {
-            let (h, w, n) = (rng.random_range(5..120usize), rng.random_range(5..120usize), rng.random_range(2..40usize));
+            let (h, w, n) =
+                (rng.random_range(5..120usize), rng.random_range(5..120usize), rng.random_range(2..40usize));
             let sq: Vec<[f64; 3]> = (0..rng.random_range(1..30))
-                .map(|_| [rng.random_range(-10.0..w as f64), rng.random_range(-10.0..h as f64), rng.random_range(0.5..60.0)])
+                .map(|_| {
+                    [rng.random_range(-10.0..w as f64), rng.random_range(-10.0..h as f64), rng.random_range(0.5..60.0)]
+                })
                 .collect();
             let sc: Vec<f64> = sq.iter().map(|_| rng.random_range(-1.0..1.0)).collect();
             let got = openvocab::aggregate_squares(&sc, &sq, h, w, n);
@@ -301,7 +304,10 @@ mod generator {
         }
         // a window's patches tile it row-major, as the tower orders its patch tokens
         let p: Vec<[f64; 3]> = openvocab::patch_squares(10, 20, 112, 8).collect();
-        assert_eq!((p.len(), p[0], p[1], p[8], p[63]), (64, [10.0, 20.0, 14.0], [24.0, 20.0, 14.0], [10.0, 34.0, 14.0], [108.0, 118.0, 14.0]));
+        assert_eq!(
+            (p.len(), p[0], p[1], p[8], p[63]),
+            (64, [10.0, 20.0, 14.0], [24.0, 20.0, 14.0], [10.0, 34.0, 14.0], [108.0, 118.0, 14.0])
+        );
         // standardising: mean 0, deviation 1 over the finite cells; NaN stays
         let mut v = vec![1.0, 2.0, f64::NAN, 3.0, 6.0];
         openvocab::standardise(&mut v);

@@ -378,7 +378,8 @@ pub fn generate(
     let score = |emb: &[f32]| {
         let mut e = emb.to_vec();
         unit(&mut e);
-        let cos: Vec<f64> = temb.iter().map(|t| t.iter().zip(&e).map(|(a, b)| (*a as f64) * (*b as f64)).sum()).collect();
+        let cos: Vec<f64> =
+            temb.iter().map(|t| t.iter().zip(&e).map(|(a, b)| (*a as f64) * (*b as f64)).sum()).collect();
         if cos.len() == 1 {
             cos[0]
         } else {

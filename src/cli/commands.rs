@@ -8,8 +8,8 @@ use clap::Args;
 use super::args::{parse_pose, planner_name, DiffusionArgs, PlannerOpts, ScaleArgs, SensorArgs};
 use super::print_json;
 use crate::app;
-use crate::belief::openvocab::{BELIEF_DENSE, BELIEF_WINDOW};
 use crate::app::plan::PlannerName;
+use crate::belief::openvocab::{BELIEF_DENSE, BELIEF_WINDOW};
 use crate::error::{Error, Result};
 use crate::gpu::LazyEngine;
 use crate::map::BeliefMap;
@@ -709,7 +709,6 @@ fn parse_dense_weight(s: &str) -> std::result::Result<f64, String> {
     }
     Ok(w)
 }
-
 
 impl BeliefMapArgs {
     /// The settings, with `belief`'s defaults unless given.

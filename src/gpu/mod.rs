@@ -7,7 +7,8 @@ mod family;
 
 pub use buffers::{download, read_buffer, scratch, storage_buffer, uniform_buffer, upload};
 pub use context::{
-    adapter_report, compile, default_llvmpipe_threads, default_runtime_dir, AdapterReport, GpuContext, ADAPTER_ENV, LLVMPIPE_THREADS_ENV,
+    adapter_report, compile, default_llvmpipe_threads, default_runtime_dir, AdapterReport, GpuContext, ADAPTER_ENV,
+    LLVMPIPE_THREADS_ENV,
 };
 pub use engine::{Engine, KernelSet, LazyEngine};
 pub use family::{workgroups, Dispatch, Family};

@@ -8,8 +8,8 @@ pub mod npy;
 pub mod trajectory;
 
 pub use atomic::{
-    atomic_write, commit_dir, discard_dir, release, remove_temporaries, remove_temporaries_for_exit, staged, temporary_dir_for,
-    temporary_dir_in, temporary_file_in, temporary_in,
+    atomic_write, commit_dir, discard_dir, release, remove_temporaries, remove_temporaries_for_exit, staged,
+    temporary_dir_for, temporary_dir_in, temporary_file_in, temporary_in,
 };
 
 /// Writes a CSV atomically with the `csv` crate (fields quoted where they need it): the

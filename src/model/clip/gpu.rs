@@ -80,7 +80,12 @@ pub const VALUE_HEAD: &str = "vision_model.value_head";
 
 fn value_head(w: &ClipWeights, last: &LayerPaths) -> Vec<(String, Tensor)> {
     let get = |p: &str, part: &str| &w.tensors[&format!("{p}.{part}")];
-    let (wv, bv, wo, bo) = (get(&last.v_proj, "weight"), get(&last.v_proj, "bias"), get(&last.out_proj, "weight"), get(&last.out_proj, "bias"));
+    let (wv, bv, wo, bo) = (
+        get(&last.v_proj, "weight"),
+        get(&last.v_proj, "bias"),
+        get(&last.out_proj, "weight"),
+        get(&last.out_proj, "bias"),
+    );
     let d = bv.data.len();
     let mut weight = vec![0f32; d * d];
     let mut bias = bo.data.clone();
@@ -541,7 +546,8 @@ impl GpuClip {
 
     /// The dense embeddings (B L, projection_dim) of the tower's last run.
     pub fn read_dense(&self, ctx: &GpuContext, tower: &Tower) -> Result<Vec<f32>> {
-        let dense = tower.dense.as_ref().ok_or_else(|| Error::invalid("clip", "the tower was built without its dense head"))?;
+        let dense =
+            tower.dense.as_ref().ok_or_else(|| Error::invalid("clip", "the tower was built without its dense head"))?;
         download(ctx, dense, tower.batch * tower.seq * self.weights.config.projection_dim)
     }
 

@@ -51,7 +51,11 @@ impl DiffusionPlanner {
 
     /// The planner with its sampled plans refined by `r` (J and its gradient from `gpu`, or
     /// the f64 twin without one).
-    pub fn with_refine(mut self, r: crate::planner::Refine, gpu: Option<Arc<crate::planner::refine::GpuObjective>>) -> Self {
+    pub fn with_refine(
+        mut self,
+        r: crate::planner::Refine,
+        gpu: Option<Arc<crate::planner::refine::GpuObjective>>,
+    ) -> Self {
         self.refine = r;
         self.refine_gpu = gpu;
         self
