@@ -418,3 +418,18 @@ fn train_command_resumes_after_a_kill() {
         String::from_utf8_lossy(&o.stderr)
     );
 }
+
+#[test]
+fn maps_listed_twice_are_one_sample() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    ok(bin()
+        .args(["dataset", "--kind", "blobs", "--count", "3", "--size", "32", "--seed", "3", "--expert", "lawnmower"])
+        .args(["--expert-poses", "16", "--budget", "120", "--out", data.to_str().unwrap()]));
+    let one = diffippo_gpu::train::data::Dataset::load(std::slice::from_ref(&data), 16).unwrap();
+    assert_eq!(one.samples.len(), 3);
+    // the whole manifest beside a shard's copy of it, and the folder given twice
+    std::fs::copy(data.join("manifest-blobs.jsonl"), data.join("manifest-blobs-0-of-1.jsonl")).unwrap();
+    let twice = diffippo_gpu::train::data::Dataset::load(&[data.clone(), data.clone()], 16).unwrap();
+    assert_eq!(twice.samples.len(), 3);
+}

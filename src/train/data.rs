@@ -115,6 +115,14 @@ impl Dataset {
                 }
             }
         }
+        // a map listed twice (a repeated line, a kind's whole manifest beside its shards'
+        // lists, or a directory given twice) is one sample, as the benchmark scores it once
+        let before = items.len();
+        let mut seen = std::collections::HashSet::new();
+        items.retain(|(map, _)| seen.insert(map.clone()));
+        if items.len() < before {
+            tracing::warn!(duplicates = before - items.len(), "maps listed more than once are trained on once");
+        }
         if items.is_empty() {
             return Err(Error::invalid("dataset", "the training directories hold no maps"));
         }
