@@ -92,7 +92,7 @@ impl Default for BeliefParams {
             size: 256,
             templates: vec!["an aerial photo of {}".into()],
             negatives: Vec::new(),
-            batch: 16,
+            batch: 64,
             dense: 0.0,
         }
     }

@@ -693,8 +693,9 @@ pub struct BeliefMapArgs {
     /// Negative query (repeat); scores become the query's softmax probability against them.
     #[arg(long)]
     pub negative: Vec<String>,
-    /// Windows per GPU batch, at most (the windows run in batches of equal size).
-    #[arg(long, default_value_t = 16)]
+    /// Windows per GPU batch, at most (the windows run in batches of equal size; 64 made the
+    /// default 289-window map 0.86x as long as 16 on llvmpipe, BENCHMARKS.md).
+    #[arg(long, default_value_t = 64)]
     pub batch: usize,
     /// Weight of the dense (per-patch) map added to the window map, both standardised; 0 is
     /// the paper's window mean [default: 0.5; `run`: 0, the fire's best (BENCHMARKS.md)].
