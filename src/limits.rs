@@ -161,12 +161,21 @@ pub mod parse {
         ranged(s, 0, MAX_COUNT)
     }
 
-    /// A Gaussian smoothing in cells, 0..=[`MAX_SIGMA`].
-    pub fn sigma(s: &str) -> std::result::Result<f64, String> {
+    fn ranged_f64(s: &str, lo: f64, hi: f64, unit: &str) -> std::result::Result<f64, String> {
         let v: f64 = s.trim().parse().map_err(|_| format!("{s:?} is not a number"))?;
-        if !(0.0..=MAX_SIGMA).contains(&v) {
-            return Err(format!("{v} is not in 0..={MAX_SIGMA} cells"));
+        if !(lo..=hi).contains(&v) {
+            return Err(format!("{v} is not in {lo}..={hi}{unit}"));
         }
         Ok(v)
+    }
+
+    /// A Gaussian smoothing in cells, 0..=[`MAX_SIGMA`].
+    pub fn sigma(s: &str) -> std::result::Result<f64, String> {
+        ranged_f64(s, 0.0, MAX_SIGMA, " cells")
+    }
+
+    /// The belief's dense-map weight, 0..=100.
+    pub fn dense_weight(s: &str) -> std::result::Result<f64, String> {
+        ranged_f64(s, 0.0, 100.0, "")
     }
 }

@@ -564,6 +564,13 @@ fn oversized_flags_are_refused_naming_the_flag_and_the_limit() {
             "'--sigma <SIGMA>': 1000000000 is not in 0..=8192",
         ),
         (
+            vec!["belief", "--image", "x.png", "--dense", "200", "--out", &out("bd")]
+                .into_iter()
+                .map(String::from)
+                .collect(),
+            "'--dense <DENSE>': 200 is not in 0..=100",
+        ),
+        (
             vec![
                 "dataset",
                 "--kind",

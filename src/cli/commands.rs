@@ -699,16 +699,8 @@ pub struct BeliefMapArgs {
     pub batch: usize,
     /// Weight of the dense (per-patch) map added to the window map, both standardised; 0 is
     /// the paper's window mean [default: 0.5; `run`: 0, the fire's best (BENCHMARKS.md)].
-    #[arg(long, value_parser = parse_dense_weight)]
+    #[arg(long, value_parser = crate::limits::parse::dense_weight)]
     pub dense: Option<f64>,
-}
-
-fn parse_dense_weight(s: &str) -> std::result::Result<f64, String> {
-    let w: f64 = s.trim().parse().map_err(|_| format!("{s:?} is not a number"))?;
-    if !(0.0..=100.0).contains(&w) {
-        return Err(format!("{w} is not in 0..=100"));
-    }
-    Ok(w)
 }
 
 impl BeliefMapArgs {

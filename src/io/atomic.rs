@@ -63,14 +63,18 @@ pub fn remove_temporaries() -> usize {
         Ok(mut g) => g.take().map(|s| s.into_iter().collect()).unwrap_or_default(),
         Err(_) => return 0,
     };
-    for p in &all {
+    remove_paths(&all);
+    all.len()
+}
+
+fn remove_paths<'a>(paths: impl IntoIterator<Item = &'a PathBuf>) {
+    for p in paths {
         if p.is_dir() {
             let _ = std::fs::remove_dir_all(p);
         } else {
             let _ = std::fs::remove_file(p);
         }
     }
-    all.len()
 }
 
 /// An interrupt's cleanup: removes every registered temporary and keeps the registry locked,
@@ -80,13 +84,7 @@ pub fn remove_temporaries_for_exit() {
         Ok(g) => g,
         Err(p) => p.into_inner(),
     };
-    for p in guard.iter().flatten() {
-        if p.is_dir() {
-            let _ = std::fs::remove_dir_all(p);
-        } else {
-            let _ = std::fs::remove_file(p);
-        }
-    }
+    remove_paths(guard.iter().flatten());
     std::mem::forget(guard);
 }
 

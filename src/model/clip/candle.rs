@@ -11,6 +11,11 @@ fn ce(e: candle_core::Error) -> Error {
     Error::invalid("candle CLIP reference", e.to_string())
 }
 
+/// `w`'s tensors as candle tensors on `dev`, by name (what a `VarBuilder::from_tensors` takes).
+pub fn candle_tensors(w: &ClipWeights, dev: &Device) -> candle_core::Result<std::collections::HashMap<String, Tensor>> {
+    w.tensors.iter().map(|(n, t)| Ok((n.clone(), Tensor::from_vec(t.data.clone(), t.shape.as_slice(), dev)?))).collect()
+}
+
 pub struct CandleClip {
     model: ClipModel,
     dev: Device,
@@ -54,11 +59,7 @@ impl CandleClip {
     pub fn new(w: &ClipWeights) -> Result<Self> {
         let cfg = candle_config(&w.config)?;
         let dev = Device::Cpu;
-        let mut map = std::collections::HashMap::new();
-        for (n, t) in &w.tensors {
-            map.insert(n.clone(), Tensor::from_vec(t.data.clone(), t.shape.as_slice(), &dev).map_err(ce)?);
-        }
-        let vb = candle_nn::VarBuilder::from_tensors(map, DType::F32, &dev);
+        let vb = candle_nn::VarBuilder::from_tensors(candle_tensors(w, &dev).map_err(ce)?, DType::F32, &dev);
         let model = ClipModel::new(vb, &cfg).map_err(ce)?;
         Ok(CandleClip { model, dev })
     }

@@ -26,7 +26,7 @@ fn upload_clip(
     let layers: Vec<&LayerPaths> = paths.text.layers.iter().chain(&paths.vision.layers).collect();
     let mut fused = fuse_qkv(w, &layers);
     if let Some(last) = paths.vision.layers.last() {
-        fused.extend(value_head(w, last));
+        fused.extend(value_head(w, last)?);
     }
     let parts: std::collections::HashSet<String> = layers
         .iter()
@@ -78,30 +78,25 @@ fn fuse_qkv(w: &ClipWeights, layers: &[&LayerPaths]) -> Vec<(String, Tensor)> {
 /// linear layer (weight W_out W_v, bias W_out b_v + b_out) on that layer's normed input.
 pub const VALUE_HEAD: &str = "vision_model.value_head";
 
-fn value_head(w: &ClipWeights, last: &LayerPaths) -> Vec<(String, Tensor)> {
-    let get = |p: &str, part: &str| &w.tensors[&format!("{p}.{part}")];
-    let (wv, bv, wo, bo) = (
-        get(&last.v_proj, "weight"),
-        get(&last.v_proj, "bias"),
-        get(&last.out_proj, "weight"),
-        get(&last.out_proj, "bias"),
-    );
-    let d = bv.data.len();
-    let mut weight = vec![0f32; d * d];
-    let mut bias = bo.data.clone();
-    for i in 0..d {
-        for k in 0..d {
-            let a = wo.data[i * d + k] as f64;
-            for j in 0..d {
-                weight[i * d + j] += (a * wv.data[k * d + j] as f64) as f32;
-            }
-            bias[i] += (a * bv.data[k] as f64) as f32;
-        }
-    }
-    vec![
-        (format!("{VALUE_HEAD}.weight"), Tensor { shape: vec![d, d], data: weight }),
-        (format!("{VALUE_HEAD}.bias"), Tensor { shape: vec![d], data: bias }),
-    ]
+fn value_head(w: &ClipWeights, last: &LayerPaths) -> Result<Vec<(String, Tensor)>> {
+    let dev = candle_core::Device::Cpu;
+    let ce = |e: candle_core::Error| Error::invalid("clip", format!("folding the value head: {e}"));
+    let get = |p: &str, part: &str| {
+        let t = &w.tensors[&format!("{p}.{part}")];
+        candle_core::Tensor::from_vec(t.data.clone(), t.shape.as_slice(), &dev).map_err(ce)
+    };
+    let (wv, bv) = (get(&last.v_proj, "weight")?, get(&last.v_proj, "bias")?);
+    let (wo, bo) = (get(&last.out_proj, "weight")?, get(&last.out_proj, "bias")?);
+    let d = bv.dim(0).map_err(ce)?;
+    // out_proj(v_proj(x)) = W_out (W_v x + b_v) + b_out
+    let weight = wo.matmul(&wv).map_err(ce)?;
+    let bias =
+        (wo.matmul(&bv.reshape((d, 1)).map_err(ce)?).map_err(ce)?.flatten_all().map_err(ce)? + bo).map_err(ce)?;
+    let data = |t: candle_core::Tensor| t.flatten_all().and_then(|t| t.to_vec1::<f32>()).map_err(ce);
+    Ok(vec![
+        (format!("{VALUE_HEAD}.weight"), Tensor { shape: vec![d, d], data: data(weight)? }),
+        (format!("{VALUE_HEAD}.bias"), Tensor { shape: vec![d], data: data(bias)? }),
+    ])
 }
 
 /// One tower's recorded graph for a fixed batch.

@@ -174,11 +174,7 @@ impl TrainableClip {
     /// The model of `w`'s tensors, on the CPU, outside any graph.
     pub fn from_weights(w: &super::ClipWeights) -> R<Self> {
         let dev = candle_core::Device::Cpu;
-        let mut map = std::collections::HashMap::new();
-        for (n, t) in &w.tensors {
-            map.insert(n.clone(), Tensor::from_vec(t.data.clone(), t.shape.as_slice(), &dev)?);
-        }
-        Self::new(VarBuilder::from_tensors(map, DType::F32, &dev), &w.config)
+        Self::new(VarBuilder::from_tensors(super::candle::candle_tensors(w, &dev)?, DType::F32, &dev), &w.config)
     }
 
     /// Projected text features (B, projection_dim) of token ids (B, L), pooled at each row's
