@@ -17,6 +17,9 @@ pub const MAX_HORIZON: usize = 16384;
 pub const MAX_DRONES: usize = 1 << 24;
 /// Largest team (drones planned together).
 pub const MAX_TEAM: usize = 1024;
+/// Most candidate teams one diffusion plan samples (`--candidates`; sampled one after
+/// another, so time, not memory, bounds it).
+pub const MAX_CANDIDATES: usize = 1024;
 /// Largest batch of a GPU pass (windows, maps, trajectories).
 pub const MAX_BATCH: usize = 65536;
 /// Largest count of maps, towns or runs one command makes.
@@ -129,6 +132,11 @@ pub mod parse {
     /// A batch of windows, maps or trajectories, 1..=[`MAX_BATCH`].
     pub fn batch(s: &str) -> std::result::Result<usize, String> {
         ranged(s, 1, MAX_BATCH)
+    }
+
+    /// Candidate teams of one diffusion plan, 1..=[`MAX_CANDIDATES`].
+    pub fn candidates(s: &str) -> std::result::Result<usize, String> {
+        ranged(s, 1, MAX_CANDIDATES)
     }
 
     /// An image side or 0 (none), 0..=16384 pixels.

@@ -511,6 +511,11 @@ fn diffusion_inputs_past_the_adapters_limits_are_refused_naming_the_flag() {
     let o = plan(&["--random-weights", "--belief", s(&b), "--horizon", "1048576"]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("--horizon") && stderr(&o).contains("16384"), "{}", stderr(&o));
+    for n in ["0", "1025"] {
+        let o = plan(&["--random-weights", "--belief", s(&b), "--candidates", n]);
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+        assert!(stderr(&o).contains("--candidates") && stderr(&o).contains("1..=1024"), "{}", stderr(&o));
+    }
     // the paper network's belief encoder on a 2048 x 2048 map needs 288 MiB of im2col and
     // 64 trajectories of 16384 poses a 256 MiB activation: past lavapipe's 128 MiB binding
     let side = 2048;

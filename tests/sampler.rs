@@ -264,3 +264,37 @@ fn guidance_weights_follow_their_definitions() {
         }
     }
 }
+
+#[test]
+fn candidates_keep_the_team_of_highest_j_among_their_seeds() {
+    use diffippo_gpu::planner::diffusion::{candidate_seed, DiffusionPlanner};
+    use diffippo_gpu::planner::TeamPlanner;
+    let Some(engine) = common::engine() else { return };
+    let s = seed();
+    let engine = std::sync::Arc::new(engine);
+    let weights = Weights::random(&UnetConfig::tiny(), s).unwrap();
+    let belief = synthetic::gaussians(SIZE, SIZE, 3, s);
+    let starts = vec![Pose::new(5.0, 6.0, 0.3), Pose::new(20.0, 10.0, -2.0)];
+    let planner = |n: usize| {
+        DiffusionPlanner::new(engine.clone(), weights.clone(), opts(0, 0.5), None)
+            .with_total_budget(Some(60.0))
+            .unwrap()
+            .with_candidates(n)
+            .unwrap()
+    };
+    let one = planner(1);
+    let j = |t: &diffippo_gpu::trajectory::TrajectorySet| {
+        let p: Vec<Vec<Pose>> = t.trajectories.iter().map(|t| t.poses.clone()).collect();
+        objective(&belief, &p, &Sensor::default())
+    };
+    let singles: Vec<_> = (0..4).map(|c| one.plan(&belief, &starts, candidate_seed(7, c)).unwrap()).collect();
+    let js: Vec<f64> = singles.iter().map(&j).collect();
+    assert_eq!(candidate_seed(7, 0), 7, "the first candidate is the plain plan");
+    assert!(js.windows(2).any(|w| w[0] != w[1]), "candidates' seeds give other teams: {js:?}");
+    let best = (0..4).fold(0, |b, c| if js[c] > js[b] { c } else { b });
+    let (four, timing) = planner(4).plan_timed(&belief, &starts, 7).unwrap();
+    assert_eq!(four.trajectories, singles[best].trajectories, "J of the candidates {js:?}");
+    assert!(j(&four) >= js[0]);
+    assert_eq!(timing.steps, 40, "four samplings of 10 steps");
+    assert!(planner(1).with_candidates(0).is_err());
+}

@@ -91,6 +91,8 @@ impl Classical {
 pub struct Diffusion {
     pub weights: Weights,
     pub sample: SampleOpts,
+    /// Teams sampled per plan; the best by J is kept (1: one sample).
+    pub candidates: usize,
 }
 
 /// The team planner `name`: classical planners decoupled agent by agent with `sensor`
@@ -111,7 +113,8 @@ pub fn team_planner(
         let d = diffusion.ok_or_else(|| Error::invalid("weights", "the diffusion planner needs network weights"))?;
         let p = DiffusionPlanner::new(engine.get()?, d.weights.clone(), d.sample.clone(), resample)
             .with_total_budget(classical.total_budget)?
-            .with_refine(classical.refine, refine_gpu);
+            .with_refine(classical.refine, refine_gpu)
+            .with_candidates(d.candidates)?;
         return Ok(Box::new(p));
     }
     Ok(Box::new(Decoupled {

@@ -573,6 +573,7 @@ fn run_into(
     let diffusion = s.diffusion.as_ref().map(|d| Diffusion {
         weights: d.weights.clone(),
         sample: crate::planner::diffusion::SampleOpts { sensor, ..d.sample.clone() },
+        candidates: d.candidates,
     });
     for &r in &round_px {
         let mut c = s.classical.clone();

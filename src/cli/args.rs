@@ -189,6 +189,11 @@ pub struct DiffusionArgs {
     /// Smoothness guidance weight on the squared second differences of positions (0 = off).
     #[arg(long, default_value_t = 0.0)]
     pub smooth_scale: f64,
+    /// Teams sampled per plan, each from its own seed (the first from the plan's): the one
+    /// whose union objective J on the belief is highest is kept (before --refine). 1 = the
+    /// paper's single sample; N costs N samplings.
+    #[arg(long, default_value_t = 1, value_parser = crate::limits::parse::candidates)]
+    pub candidates: usize,
 }
 
 impl DiffusionArgs {
@@ -246,7 +251,7 @@ impl DiffusionArgs {
                 ));
             }
         }
-        Ok(Some(Diffusion { weights, sample }))
+        Ok(Some(Diffusion { weights, sample, candidates: self.candidates }))
     }
 }
 

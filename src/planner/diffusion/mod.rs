@@ -30,6 +30,9 @@ pub struct DiffusionPlanner {
     /// Coverage-gradient refinement of the sampled team, drone after drone on the belief the
     /// earlier drones left (`--refine`, as for the classical planners; off by default).
     pub refine: crate::planner::Refine,
+    /// Teams sampled per plan (seeds [`candidate_seed`]); the one with the highest union J on
+    /// the belief, after the `total_budget` cut, is kept and then refined (`--candidates`).
+    pub candidates: usize,
     refine_gpu: Option<Arc<crate::planner::refine::GpuObjective>>,
     engine: Arc<Engine>,
     cache: Mutex<Option<((usize, usize, usize), GpuSampler)>>,
@@ -43,6 +46,7 @@ impl DiffusionPlanner {
             resample,
             total_budget: None,
             refine: crate::planner::Refine::default(),
+            candidates: 1,
             refine_gpu: None,
             engine,
             cache: Mutex::new(None),
@@ -59,6 +63,13 @@ impl DiffusionPlanner {
         self.refine = r;
         self.refine_gpu = gpu;
         self
+    }
+
+    /// The planner sampling `n` teams per plan and keeping the best by J (1: one sample).
+    pub fn with_candidates(mut self, n: usize) -> Result<Self> {
+        crate::limits::count("candidates", n, 1, crate::limits::MAX_CANDIDATES)?;
+        self.candidates = n;
+        Ok(self)
     }
 
     /// The planner with each trajectory cut to `cap` px (None: uncut).
@@ -94,20 +105,29 @@ impl DiffusionPlanner {
         }
         let encode_s = t0.elapsed().as_secs_f64();
         let sampler = &cache.as_ref().expect("just set").1;
-        let opts = SampleOpts { seed, ..self.opts.clone() };
-        let (mut set, mut timing) = sampler.sample(&self.engine, Some(starts), &opts, None)?;
-        timing.encode_s = encode_s;
-        for t in &mut set.trajectories {
-            let first = t.poses[0];
-            // the cut keeps the network's pose spacing unless outputs are resampled anyway
-            let spacing = self.resample.unwrap_or(t.path_length() / (t.poses.len().max(2) - 1) as f64);
-            match (self.total_budget, self.resample) {
-                (Some(cap), _) if spacing > 0.0 => t.poses = crate::planner::fit_length(&t.poses, cap, spacing),
-                (_, Some(sp)) => t.poses = crate::planner::resample_spacing(&t.poses, sp),
-                _ => continue,
+        let mut best: Option<(f64, TrajectorySet)> = None;
+        let mut timing = PlanTiming::default();
+        for c in 0..self.candidates {
+            let opts = SampleOpts { seed: candidate_seed(seed, c), ..self.opts.clone() };
+            let (mut set, t) = sampler.sample(&self.engine, Some(starts), &opts, None)?;
+            timing.sample_s += t.sample_s;
+            timing.steps += t.steps;
+            timing.guided_steps += t.guided_steps;
+            self.cut(&mut set);
+            if self.candidates == 1 {
+                best = Some((0.0, set));
+                break;
             }
-            t.poses[0].theta = first.theta;
+            let poses: Vec<Vec<Pose>> = set.trajectories.iter().map(|t| t.poses.clone()).collect();
+            let j = crate::reference::visibility::objective(belief, &poses, &self.opts.sensor);
+            tracing::debug!(candidate = c, j, "diffusion candidate");
+            // the first of equals is kept, so the choice does not depend on float ties' order
+            if best.as_ref().is_none_or(|(bj, _)| j > *bj) {
+                best = Some((j, set));
+            }
         }
+        let (_, mut set) = best.expect("at least one candidate");
+        timing.encode_s = encode_s;
         if self.refine.iterations > 0 {
             let mut remaining: Vec<f64> = belief.weights().into_iter().map(f64::from).collect();
             for t in &mut set.trajectories {
@@ -123,6 +143,33 @@ impl DiffusionPlanner {
             }
         }
         Ok((set, timing))
+    }
+}
+
+impl DiffusionPlanner {
+    /// Cuts each sampled trajectory to `total_budget` and/or respaces it to `resample`.
+    fn cut(&self, set: &mut TrajectorySet) {
+        for t in &mut set.trajectories {
+            let first = t.poses[0];
+            // the cut keeps the network's pose spacing unless outputs are resampled anyway
+            let spacing = self.resample.unwrap_or(t.path_length() / (t.poses.len().max(2) - 1) as f64);
+            match (self.total_budget, self.resample) {
+                (Some(cap), _) if spacing > 0.0 => t.poses = crate::planner::fit_length(&t.poses, cap, spacing),
+                (_, Some(sp)) => t.poses = crate::planner::resample_spacing(&t.poses, sp),
+                _ => continue,
+            }
+            t.poses[0].theta = first.theta;
+        }
+    }
+}
+
+/// The sampling seed of candidate `c` of a plan seeded `seed`: the plan's own seed for the
+/// first, so one candidate is the plain planner.
+pub fn candidate_seed(seed: u64, c: usize) -> u64 {
+    if c == 0 {
+        seed
+    } else {
+        crate::seeds::map_seed(seed ^ 0x4341_4E44, c)
     }
 }
 
