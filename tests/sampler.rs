@@ -296,5 +296,25 @@ fn candidates_keep_the_team_of_highest_j_among_their_seeds() {
     assert_eq!(four.trajectories, singles[best].trajectories, "J of the candidates {js:?}");
     assert!(j(&four) >= js[0]);
     assert_eq!(timing.steps, 40, "four samplings of 10 steps");
+    assert!(timing.total_s >= timing.sample_s && timing.sample_s > 0.0, "{timing:?}");
     assert!(planner(1).with_candidates(0).is_err());
+    // two threads plan on one planner at once: they take turns on its sampler, and the time
+    // each reports leaves out its wait, so the two fit in the wall time of both
+    let shared = planner(2);
+    let go = std::sync::Barrier::new(2);
+    let t0 = std::time::Instant::now();
+    let measured: Vec<f64> = std::thread::scope(|sc| {
+        let hs: Vec<_> = (0..2)
+            .map(|i| {
+                let (shared, go, belief, starts) = (&shared, &go, &belief, &starts);
+                sc.spawn(move || {
+                    go.wait();
+                    shared.plan_measured(belief, starts, i).unwrap().1
+                })
+            })
+            .collect();
+        hs.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    let wall = t0.elapsed().as_secs_f64();
+    assert!(measured.iter().sum::<f64>() <= wall, "{measured:?} in {wall} s");
 }

@@ -4,7 +4,6 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 use rayon::prelude::*;
 use serde::Serialize;
@@ -102,9 +101,9 @@ pub fn run(
                 for &k in &spec.ks {
                     let seed = crate::seeds::map_seed(spec.seed, m.index);
                     let starts = random_starts(belief.height, belief.width, k, seed);
-                    let t0 = Instant::now();
-                    let trajs = p.plan(&belief, &starts, seed)?;
-                    let planning_s = t0.elapsed().as_secs_f64();
+                    // the planner's own time: the diffusion planner's wait for its shared
+                    // sampler (maps plan in parallel) is not planning
+                    let (trajs, planning_s) = p.plan_measured(&belief, &starts, seed)?;
                     let sums = score(&belief, &trajs)?;
                     let mt = Metrics::from_sums(&sums, &trajs, &spec.sensor, belief.height, belief.width);
                     let u = &mt.union;
@@ -213,7 +212,8 @@ pub fn report(rows: &[Row], spec_line: &str) -> String {
     s.push_str(
         "\nNorm. Det. = P_det of the union of the team; Path Len. = total length (px); Expl. Eff. = \
          Norm. Det. / total length; Avg. columns average over the team's trajectories. Planning time is \
-         per (map, planner, K) task, with maps planned in parallel on all cores.\n",
+         per (map, planner, K) task, with maps planned in parallel on all cores (the diffusion \
+         planner's maps take turns on its one sampler; the wait is not counted).\n",
     );
     s
 }

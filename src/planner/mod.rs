@@ -54,6 +54,14 @@ pub trait Planner: Sync {
 pub trait TeamPlanner: Sync {
     fn name(&self) -> String;
     fn plan(&self, belief: &BeliefMap, starts: &[Pose], seed: u64) -> Result<TrajectorySet>;
+    /// Plans and returns the seconds the plan took, not counting any wait for a resource
+    /// the planner shares between threads (the diffusion planner's one sampler); by default
+    /// the wall time of [`TeamPlanner::plan`].
+    fn plan_measured(&self, belief: &BeliefMap, starts: &[Pose], seed: u64) -> Result<(TrajectorySet, f64)> {
+        let t0 = std::time::Instant::now();
+        let set = self.plan(belief, starts, seed)?;
+        Ok((set, t0.elapsed().as_secs_f64()))
+    }
 }
 
 /// A single-agent planner run agent after agent (see [`plan_team`]).

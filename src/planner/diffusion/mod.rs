@@ -142,6 +142,7 @@ impl DiffusionPlanner {
                 )?;
             }
         }
+        timing.total_s = t0.elapsed().as_secs_f64();
         Ok((set, timing))
     }
 }
@@ -179,5 +180,8 @@ impl crate::planner::TeamPlanner for DiffusionPlanner {
     }
     fn plan(&self, belief: &BeliefMap, starts: &[Pose], seed: u64) -> Result<TrajectorySet> {
         self.plan_timed(belief, starts, seed).map(|r| r.0)
+    }
+    fn plan_measured(&self, belief: &BeliefMap, starts: &[Pose], seed: u64) -> Result<(TrajectorySet, f64)> {
+        self.plan_timed(belief, starts, seed).map(|(set, t)| (set, t.total_s))
     }
 }

@@ -273,6 +273,9 @@ pub struct GpuSampler {
 pub struct PlanTiming {
     pub encode_s: f64,
     pub sample_s: f64,
+    /// The whole plan from the moment the planner had its sampler (encoders, every
+    /// candidate's sampling, cuts, selection and refinement); 0 where only sampling ran.
+    pub total_s: f64,
     pub steps: usize,
     pub guided_steps: usize,
 }
@@ -475,7 +478,10 @@ impl GpuSampler {
                 Trajectory { id: b as u32, poses }
             })
             .collect();
-        Ok((TrajectorySet { trajectories }, PlanTiming { encode_s: 0.0, sample_s, steps: steps.len(), guided_steps }))
+        Ok((
+            TrajectorySet { trajectories },
+            PlanTiming { encode_s: 0.0, sample_s, total_s: 0.0, steps: steps.len(), guided_steps },
+        ))
     }
 }
 
