@@ -107,14 +107,14 @@ impl DiffusionPlanner {
         let sampler = &cache.as_ref().expect("just set").1;
         let mut best: Option<(f64, TrajectorySet)> = None;
         let mut timing = PlanTiming::default();
-        for c in 0..self.candidates {
+        for c in 0..self.candidates.max(1) {
             let opts = SampleOpts { seed: candidate_seed(seed, c), ..self.opts.clone() };
             let (mut set, t) = sampler.sample(&self.engine, Some(starts), &opts, None)?;
             timing.sample_s += t.sample_s;
             timing.steps += t.steps;
             timing.guided_steps += t.guided_steps;
             self.cut(&mut set);
-            if self.candidates == 1 {
+            if self.candidates <= 1 {
                 best = Some((0.0, set));
                 break;
             }
