@@ -187,9 +187,11 @@ fn plans_of_a_network_on_a_box_filtered_belief_are_in_the_map_frame() {
         let p = tr.poses[0];
         assert!((p.x - st.x).abs() < 1e-2 && (p.y - st.y).abs() < 1e-2, "start {p:?} vs {st:?}");
     }
-    // the random network's scribbles spread over the whole map, not a quarter of it
+    // the random network's scribbles spread over the whole map, not a quarter of it (the bug
+    // put every pose there; one seed in a hundred gave exactly half, which the old bound of
+    // more than half refused: DIFFIPPO_TEST_SEED=1798205602275249147)
     let far = a.trajectories.iter().flat_map(|t| &t.poses).filter(|q| q.x > 128.0 || q.y > 128.0).count();
-    assert!(far > T, "{far} of {} poses beyond the upper-left quarter", 2 * T);
+    assert!(far >= T / 2, "{far} of {} poses beyond the upper-left quarter", 2 * T);
 }
 
 /// J unguided, at guidance scale 0.05 and at scale 2 of the plans of `seeds` (deterministic
