@@ -59,6 +59,9 @@ impl std::str::FromStr for Threshold {
 /// issue 25 on the held-out towns (BENCHMARKS.md).
 pub const BELIEF_WINDOW: usize = 112;
 pub const BELIEF_DENSE: f64 = 0.5;
+/// Windows per GPU batch, at most, for `belief` and [`BeliefParams`]' default (64 made the
+/// default 289-window map 0.86x as long as 16 on llvmpipe, BENCHMARKS.md).
+pub const BELIEF_BATCH: usize = 64;
 
 #[derive(Debug, Clone, Serialize)]
 pub struct BeliefParams {
@@ -92,7 +95,7 @@ impl Default for BeliefParams {
             size: 256,
             templates: vec!["an aerial photo of {}".into()],
             negatives: Vec::new(),
-            batch: 64,
+            batch: BELIEF_BATCH,
             dense: 0.0,
         }
     }

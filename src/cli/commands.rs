@@ -9,7 +9,7 @@ use super::args::{parse_pose, planner_name, DiffusionArgs, PlannerOpts, ScaleArg
 use super::print_json;
 use crate::app;
 use crate::app::plan::PlannerName;
-use crate::belief::openvocab::{BELIEF_DENSE, BELIEF_WINDOW};
+use crate::belief::openvocab::{BELIEF_BATCH, BELIEF_DENSE, BELIEF_WINDOW};
 use crate::error::{Error, Result};
 use crate::gpu::LazyEngine;
 use crate::map::BeliefMap;
@@ -693,9 +693,8 @@ pub struct BeliefMapArgs {
     /// Negative query (repeat); scores become the query's softmax probability against them.
     #[arg(long)]
     pub negative: Vec<String>,
-    /// Windows per GPU batch, at most (the windows run in batches of equal size; 64 made the
-    /// default 289-window map 0.86x as long as 16 on llvmpipe, BENCHMARKS.md).
-    #[arg(long, default_value_t = 64)]
+    /// Windows per GPU batch, at most (the windows run in batches of equal size).
+    #[arg(long, default_value_t = BELIEF_BATCH)]
     pub batch: usize,
     /// Weight of the dense (per-patch) map added to the window map, both standardised; 0 is
     /// the paper's window mean [default: 0.5; `run`: 0, the fire's best (BENCHMARKS.md)].

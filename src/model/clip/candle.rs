@@ -11,9 +11,14 @@ fn ce(e: candle_core::Error) -> Error {
     Error::invalid("candle CLIP reference", e.to_string())
 }
 
+/// One of the weights' tensors as a candle tensor on `dev`.
+pub fn candle_tensor(t: &crate::model::tensors::Tensor, dev: &Device) -> candle_core::Result<Tensor> {
+    Tensor::from_vec(t.data.clone(), t.shape.as_slice(), dev)
+}
+
 /// `w`'s tensors as candle tensors on `dev`, by name (what a `VarBuilder::from_tensors` takes).
 pub fn candle_tensors(w: &ClipWeights, dev: &Device) -> candle_core::Result<std::collections::HashMap<String, Tensor>> {
-    w.tensors.iter().map(|(n, t)| Ok((n.clone(), Tensor::from_vec(t.data.clone(), t.shape.as_slice(), dev)?))).collect()
+    w.tensors.iter().map(|(n, t)| Ok((n.clone(), candle_tensor(t, dev)?))).collect()
 }
 
 pub struct CandleClip {

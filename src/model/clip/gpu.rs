@@ -81,10 +81,7 @@ pub const VALUE_HEAD: &str = "vision_model.value_head";
 fn value_head(w: &ClipWeights, last: &LayerPaths) -> Result<Vec<(String, Tensor)>> {
     let dev = candle_core::Device::Cpu;
     let ce = |e: candle_core::Error| Error::invalid("clip", format!("folding the value head: {e}"));
-    let get = |p: &str, part: &str| {
-        let t = &w.tensors[&format!("{p}.{part}")];
-        candle_core::Tensor::from_vec(t.data.clone(), t.shape.as_slice(), &dev).map_err(ce)
-    };
+    let get = |p: &str, part: &str| super::candle::candle_tensor(&w.tensors[&format!("{p}.{part}")], &dev).map_err(ce);
     let (wv, bv) = (get(&last.v_proj, "weight")?, get(&last.v_proj, "bias")?);
     let (wo, bo) = (get(&last.out_proj, "weight")?, get(&last.out_proj, "bias")?);
     let d = bv.dim(0).map_err(ce)?;

@@ -107,20 +107,23 @@ impl DiffusionPlanner {
         let sampler = &cache.as_ref().expect("just set").1;
         let mut best: Option<(f64, TrajectorySet)> = None;
         let mut timing = PlanTiming::default();
-        for c in 0..self.candidates.max(1) {
+        let n = self.candidates.max(1);
+        for c in 0..n {
             let opts = SampleOpts { seed: candidate_seed(seed, c), ..self.opts.clone() };
             let (mut set, t) = sampler.sample(&self.engine, Some(starts), &opts, None)?;
             timing.sample_s += t.sample_s;
             timing.steps += t.steps;
             timing.guided_steps += t.guided_steps;
             self.cut(&mut set);
-            if self.candidates <= 1 {
-                best = Some((0.0, set));
-                break;
-            }
-            let poses: Vec<Vec<Pose>> = set.trajectories.iter().map(|t| t.poses.clone()).collect();
-            let j = crate::reference::visibility::objective(belief, &poses, &self.opts.sensor);
-            tracing::debug!(candidate = c, j, "diffusion candidate");
+            // a single sample needs no score
+            let j = if n == 1 {
+                0.0
+            } else {
+                let poses: Vec<Vec<Pose>> = set.trajectories.iter().map(|t| t.poses.clone()).collect();
+                let j = crate::reference::visibility::objective(belief, &poses, &self.opts.sensor);
+                tracing::debug!(candidate = c, j, "diffusion candidate");
+                j
+            };
             // the first of equals is kept, so the choice does not depend on float ties' order
             if best.as_ref().is_none_or(|(bj, _)| j > *bj) {
                 best = Some((j, set));
@@ -145,9 +148,7 @@ impl DiffusionPlanner {
         timing.total_s = t0.elapsed().as_secs_f64();
         Ok((set, timing))
     }
-}
 
-impl DiffusionPlanner {
     /// Cuts each sampled trajectory to `total_budget` and/or respaces it to `resample`.
     fn cut(&self, set: &mut TrajectorySet) {
         for t in &mut set.trajectories {
