@@ -20,6 +20,9 @@ pub const MAX_TEAM: usize = 1024;
 /// Most candidate teams one diffusion plan samples (`--candidates`; sampled one after
 /// another, so time, not memory, bounds it).
 pub const MAX_CANDIDATES: usize = 1024;
+/// Most GPU samplers (devices) one diffusion planner opens (`benchmark --samplers`; each
+/// holds a copy of the network).
+pub const MAX_SAMPLERS: usize = 64;
 /// Largest batch of a GPU pass (windows, maps, trajectories).
 pub const MAX_BATCH: usize = 65536;
 /// Largest count of maps, towns or runs one command makes.
@@ -137,6 +140,11 @@ pub mod parse {
     /// Candidate teams of one diffusion plan, 1..=[`MAX_CANDIDATES`].
     pub fn candidates(s: &str) -> std::result::Result<usize, String> {
         ranged(s, 1, MAX_CANDIDATES)
+    }
+
+    /// GPU samplers of a diffusion planner, 1..=[`MAX_SAMPLERS`].
+    pub fn samplers(s: &str) -> std::result::Result<usize, String> {
+        ranged(s, 1, MAX_SAMPLERS)
     }
 
     /// An image side or 0 (none), 0..=16384 pixels.

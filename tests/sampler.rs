@@ -320,3 +320,45 @@ fn candidates_keep_the_team_of_highest_j_among_their_seeds() {
     let wall = t0.elapsed().as_secs_f64();
     assert!(measured.iter().sum::<f64>() <= wall, "{measured:?} in {wall} s");
 }
+
+#[test]
+fn plans_from_several_threads_sample_side_by_side_as_they_would_alone() {
+    use diffippo_gpu::planner::diffusion::DiffusionPlanner;
+    use diffippo_gpu::planner::TeamPlanner;
+    let Some(engine) = common::engine() else { return };
+    let s = seed();
+    let engine = std::sync::Arc::new(engine);
+    let weights = Weights::random(&UnetConfig::tiny(), s).unwrap();
+    let beliefs: Vec<_> = (0..4).map(|i| synthetic::gaussians(SIZE, SIZE, 3, s ^ i)).collect();
+    let starts = vec![Pose::new(5.0, 6.0, 0.3)];
+    let planner = |n: usize| DiffusionPlanner::new(engine.clone(), weights.clone(), opts(0, 0.5), None).with_samplers(n);
+    assert!(planner(0).is_err(), "no sampler at all is refused");
+    let alone = planner(1).unwrap();
+    let want: Vec<_> = beliefs.iter().enumerate().map(|(i, b)| alone.plan(b, &starts, i as u64).unwrap()).collect();
+    assert_eq!(alone.samplers_made(), 1);
+    // four threads on a planner of two samplers: each plan as it was alone, on at most two
+    // devices, and both devices used (the four start together)
+    let pair = planner(2).unwrap();
+    let go = std::sync::Barrier::new(4);
+    let got: Vec<_> = std::thread::scope(|sc| {
+        let hs: Vec<_> = beliefs
+            .iter()
+            .enumerate()
+            .map(|(i, b)| {
+                let (pair, go, starts) = (&pair, &go, &starts);
+                sc.spawn(move || {
+                    go.wait();
+                    pair.plan(b, starts, i as u64).unwrap()
+                })
+            })
+            .collect();
+        hs.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    assert_eq!(pair.samplers_made(), 2);
+    for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+        assert_eq!(g.trajectories, w.trajectories, "map {i}");
+    }
+    // the samplers are reused: a later plan makes no third device
+    assert_eq!(pair.plan(&beliefs[0], &starts, 0).unwrap().trajectories, want[0].trajectories);
+    assert_eq!(pair.samplers_made(), 2);
+}

@@ -93,6 +93,9 @@ pub struct Diffusion {
     pub sample: SampleOpts,
     /// Teams sampled per plan; the best by J is kept (1: one sample).
     pub candidates: usize,
+    /// GPU samplers (devices) for plans run from several threads at once (1: plans take
+    /// turns on one).
+    pub samplers: usize,
 }
 
 /// The team planner `name`: classical planners decoupled agent by agent with `sensor`
@@ -114,7 +117,8 @@ pub fn team_planner(
         let p = DiffusionPlanner::new(engine.get()?, d.weights.clone(), d.sample.clone(), resample)
             .with_total_budget(classical.total_budget)?
             .with_refine(classical.refine, refine_gpu)
-            .with_candidates(d.candidates)?;
+            .with_candidates(d.candidates)?
+            .with_samplers(d.samplers)?;
         return Ok(Box::new(p));
     }
     Ok(Box::new(Decoupled {

@@ -574,6 +574,7 @@ fn run_into(
         weights: d.weights.clone(),
         sample: crate::planner::diffusion::SampleOpts { sensor, ..d.sample.clone() },
         candidates: d.candidates,
+        samplers: d.samplers,
     });
     for &r in &round_px {
         let mut c = s.classical.clone();

@@ -251,7 +251,7 @@ impl DiffusionArgs {
                 ));
             }
         }
-        Ok(Some(Diffusion { weights, sample, candidates: self.candidates }))
+        Ok(Some(Diffusion { weights, sample, candidates: self.candidates, samplers: 1 }))
     }
 }
 

@@ -839,6 +839,11 @@ pub struct BenchmarkArgs {
     pub opts: PlannerOpts,
     #[command(flatten)]
     pub diffusion: DiffusionArgs,
+    /// GPU samplers of the diffusion planner, each on its own device of the adapter with its
+    /// own copy of the network, so that maps planned on different threads sample side by
+    /// side (1: they take turns on one).
+    #[arg(long, default_value_t = 2, value_parser = crate::limits::parse::samplers, help_heading = "Diffusion planner")]
+    pub samplers: usize,
     #[command(flatten)]
     pub sensor: SensorArgs,
     /// Score with the f64 CPU twin instead of the GPU.
@@ -889,7 +894,7 @@ pub fn benchmark(gpu: &LazyEngine, a: &BenchmarkArgs) -> Result<()> {
     let refine_gpu = if a.cpu { None } else { app::plan::refine_objective(&classical, a.opts.refine_cpu, gpu)? };
     let mut planners = Vec::new();
     for &p in &a.planners {
-        let d = a.diffusion.for_planner(p, sensor)?;
+        let d = a.diffusion.for_planner(p, sensor)?.map(|d| app::plan::Diffusion { samplers: a.samplers, ..d });
         let resample = Some(a.opts.spacing);
         let rg = refine_gpu.clone();
         planners.push(app::plan::team_planner(p, &classical, d.as_ref(), a.budget, sensor, resample, gpu, rg)?);

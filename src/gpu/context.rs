@@ -62,6 +62,8 @@ pub struct GpuContext {
     pub queue: wgpu::Queue,
     pub info: wgpu::AdapterInfo,
     pub limits: wgpu::Limits,
+    /// The adapter the device was opened on ([`GpuContext::sibling`] opens another on it).
+    adapter: wgpu::Adapter,
     /// First error captured outside an error scope, or the device-lost reason.
     errors: Arc<Mutex<Option<String>>>,
     /// The first buffer asked for past one binding (label, bytes): made as a placeholder
@@ -215,7 +217,16 @@ impl GpuContext {
     pub fn new(wanted: Option<&str>) -> Result<Self> {
         let adapters = all_adapters();
         let idx = pick(&adapters, wanted)?;
-        let adapter = &adapters[idx];
+        Self::open(&adapters[idx])
+    }
+
+    /// A second device (and queue) on this context's adapter: work submitted to it runs beside
+    /// this one's instead of queueing behind it (lavapipe runs each queue on its own thread).
+    pub fn sibling(&self) -> Result<Self> {
+        Self::open(&self.adapter)
+    }
+
+    fn open(adapter: &wgpu::Adapter) -> Result<Self> {
         let info = adapter.get_info();
         let limits = adapter.limits();
         let desc = wgpu::DeviceDescriptor {
@@ -249,7 +260,7 @@ impl GpuContext {
             }
         });
         tracing::debug!(adapter = %info.name, backend = ?info.backend, "opened GPU device");
-        Ok(GpuContext { device, queue, info, limits, errors, oversize: Default::default() })
+        Ok(GpuContext { device, queue, info, limits, adapter: adapter.clone(), errors, oversize: Default::default() })
     }
 
     /// Largest storage buffer binding, in bytes.

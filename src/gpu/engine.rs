@@ -36,6 +36,12 @@ impl Engine {
         Engine { ctx, sets: Mutex::new(HashMap::new()), options: HashMap::new() }
     }
 
+    /// An engine on a second device of the same adapter, with the same kernel options (its
+    /// kernels are built anew on first use).
+    pub fn sibling(&self) -> Result<Self> {
+        Ok(Engine { ctx: self.ctx.sibling()?, sets: Mutex::new(HashMap::new()), options: self.options.clone() })
+    }
+
     /// Builds kernel set `K` with `options` instead of its defaults, when it is first asked for.
     pub fn with_options<K: KernelSet>(mut self, options: K::Options) -> Self {
         self.options.insert(TypeId::of::<K>(), Arc::new(options));

@@ -8,7 +8,7 @@ pub mod schedule;
 pub use sampler::{GpuSampler, GuidanceWeight, PlanTiming, SampleOpts};
 pub use schedule::{Sampler, Schedule, StepCoefs};
 
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Condvar, Mutex};
 
 use crate::error::{Error, Result};
 use crate::gpu::Engine;
@@ -17,8 +17,9 @@ use crate::model::unet::Weights;
 use crate::trajectory::{Pose, TrajectorySet};
 
 /// The diffusion planner as a team planner: the K trajectories of a team are one batch,
-/// sampled jointly with guidance on their union. Reuses the sampler of the last (K, H, W)
-/// shape across plans.
+/// sampled jointly with guidance on their union. Keeps up to `samplers` GPU samplers, each on
+/// its own device of the adapter, so that plans asked for from several threads run side by
+/// side; a sampler is reused across plans of its (K, H, W) shape.
 pub struct DiffusionPlanner {
     pub weights: Weights,
     pub opts: SampleOpts,
@@ -35,7 +36,23 @@ pub struct DiffusionPlanner {
     pub candidates: usize,
     refine_gpu: Option<Arc<crate::planner::refine::GpuObjective>>,
     engine: Arc<Engine>,
-    cache: Mutex<Option<((usize, usize, usize), GpuSampler)>>,
+    /// Samplers (devices) at most; a plan waits for a free one beyond that.
+    samplers: usize,
+    pool: Mutex<Pool>,
+    freed: Condvar,
+}
+
+/// A device of the planner and the sampler of the last shape it planned.
+struct Slot {
+    engine: Arc<Engine>,
+    sampler: Option<((usize, usize, usize), GpuSampler)>,
+}
+
+#[derive(Default)]
+struct Pool {
+    idle: Vec<Slot>,
+    /// Slots made so far (idle or in use).
+    made: usize,
 }
 
 impl DiffusionPlanner {
@@ -49,8 +66,61 @@ impl DiffusionPlanner {
             candidates: 1,
             refine_gpu: None,
             engine,
-            cache: Mutex::new(None),
+            samplers: 1,
+            pool: Mutex::new(Pool::default()),
+            freed: Condvar::new(),
         }
+    }
+
+    /// The planner with up to `n` samplers, each on its own device (the first on the planner's
+    /// engine) and holding its own copy of the network, for plans run from several threads at
+    /// once (`benchmark --samplers`). One plan uses one sampler.
+    pub fn with_samplers(mut self, n: usize) -> Result<Self> {
+        crate::limits::count("samplers", n, 1, crate::limits::MAX_SAMPLERS)?;
+        self.samplers = n;
+        Ok(self)
+    }
+
+    /// Samplers (devices) made so far: at most `samplers`, and no more than plans ever ran
+    /// at once.
+    pub fn samplers_made(&self) -> usize {
+        self.pool.lock().map_or(0, |p| p.made)
+    }
+
+    /// A free slot, preferring one whose sampler has `key`'s shape; a new one while fewer
+    /// than `samplers` exist; else waits for one.
+    fn take_slot(&self, key: (usize, usize, usize)) -> Result<Slot> {
+        let poisoned = || Error::Gpu("diffusion planner lock poisoned".into());
+        let mut pool = self.pool.lock().map_err(|_| poisoned())?;
+        loop {
+            if !pool.idle.is_empty() {
+                let i = pool.idle.iter().position(|s| s.sampler.as_ref().is_some_and(|(k, _)| *k == key));
+                let i = i.unwrap_or(pool.idle.len() - 1);
+                return Ok(pool.idle.swap_remove(i));
+            }
+            if pool.made < self.samplers.max(1) {
+                let first = pool.made == 0;
+                pool.made += 1;
+                drop(pool);
+                let engine = if first { Ok(self.engine.clone()) } else { self.engine.sibling().map(Arc::new) };
+                return engine.map(|engine| Slot { engine, sampler: None }).inspect_err(|_| {
+                    if let Ok(mut p) = self.pool.lock() {
+                        p.made -= 1;
+                    }
+                    self.freed.notify_one();
+                });
+            }
+            pool = self.freed.wait(pool).map_err(|_| poisoned())?;
+        }
+    }
+
+    /// Returns a slot to the pool (after a failed plan too: its device stays usable, and a
+    /// sampler of a failed plan is dropped).
+    fn give_slot(&self, slot: Slot) {
+        if let Ok(mut p) = self.pool.lock() {
+            p.idle.push(slot);
+        }
+        self.freed.notify_one();
     }
 
     /// The planner with its sampled plans refined by `r` (J and its gradient from `gpu`, or
@@ -83,34 +153,45 @@ impl DiffusionPlanner {
         Ok(self)
     }
 
-    /// Plans and also returns the sampler's timing.
+    /// Plans and also returns the sampler's timing; the time counts from when a sampler was
+    /// free (a plan waiting for another's sampler is not planning).
     pub fn plan_timed(&self, belief: &BeliefMap, starts: &[Pose], seed: u64) -> Result<(TrajectorySet, PlanTiming)> {
-        let mut cache = self.cache.lock().map_err(|_| Error::Gpu("diffusion planner lock poisoned".into()))?;
         let key = (starts.len(), belief.height, belief.width);
+        let mut slot = self.take_slot(key)?;
+        let r = self.plan_on(&mut slot, key, belief, starts, seed);
+        if r.is_err() {
+            slot.sampler = None;
+        }
+        self.give_slot(slot);
+        r
+    }
+
+    fn plan_on(
+        &self,
+        slot: &mut Slot,
+        key: (usize, usize, usize),
+        belief: &BeliefMap,
+        starts: &[Pose],
+        seed: u64,
+    ) -> Result<(TrajectorySet, PlanTiming)> {
         let t0 = std::time::Instant::now();
-        match &mut *cache {
-            Some((k, s)) if *k == key => s.set_belief(&self.engine, belief)?,
-            _ => {
+        let engine = slot.engine.clone();
+        match &mut slot.sampler {
+            Some((k, s)) if *k == key => s.set_belief(&engine, belief)?,
+            cache => {
                 *cache = None;
-                let s = GpuSampler::new(
-                    &self.engine,
-                    &self.weights,
-                    belief,
-                    starts.len(),
-                    self.opts.horizon,
-                    self.opts.sensor,
-                )?;
+                let s = GpuSampler::new(&engine, &self.weights, belief, starts.len(), self.opts.horizon, self.opts.sensor)?;
                 *cache = Some((key, s));
             }
         }
         let encode_s = t0.elapsed().as_secs_f64();
-        let sampler = &cache.as_ref().expect("just set").1;
+        let sampler = &slot.sampler.as_ref().expect("just set").1;
         let mut best: Option<(f64, TrajectorySet)> = None;
         let mut timing = PlanTiming::default();
         let n = self.candidates.max(1);
         for c in 0..n {
             let opts = SampleOpts { seed: candidate_seed(seed, c), ..self.opts.clone() };
-            let (mut set, t) = sampler.sample(&self.engine, Some(starts), &opts, None)?;
+            let (mut set, t) = sampler.sample(&engine, Some(starts), &opts, None)?;
             timing.sample_s += t.sample_s;
             timing.steps += t.steps;
             timing.guided_steps += t.guided_steps;
