@@ -268,8 +268,8 @@ fn guidance_weights_follow_their_definitions() {
 }
 
 #[test]
-fn candidates_keep_the_team_of_highest_j_among_their_seeds() {
-    use diffippo_gpu::planner::diffusion::{candidate_seed, DiffusionPlanner};
+fn candidates_are_teams_of_one_batch_and_the_best_by_j_is_kept() {
+    use diffippo_gpu::planner::diffusion::{candidate_batches, DiffusionPlanner, CANDIDATE_BATCH};
     use diffippo_gpu::planner::TeamPlanner;
     let Some(engine) = common::engine() else { return };
     let s = seed();
@@ -284,20 +284,49 @@ fn candidates_keep_the_team_of_highest_j_among_their_seeds() {
             .with_candidates(n)
             .unwrap()
     };
-    let one = planner(1);
+    assert_eq!(candidate_batches(4, 2), (1, 4), "four teams of two in one batch");
+    assert_eq!(candidate_batches(20, 1), (2, 10), "batches as even as can be");
+    assert_eq!(candidate_batches(3, CANDIDATE_BATCH + 1), (3, 1), "a team beyond a batch: one at a time");
+    // the four teams of one grouped sampling, each guided on its own union; the first is the
+    // plain plan's (the batch changes nothing for it)
+    let mut grouped = GpuSampler::grouped(&engine, &weights, &belief, 2, 4, T, Sensor::default()).unwrap();
+    let (all, _) = grouped.plan(&engine, &belief, &starts, &opts(7, 0.5)).unwrap();
+    assert_eq!(all.trajectories.len(), 8);
+    let plain = planner(1);
+    let mut cut = |teams: &[diffippo_gpu::trajectory::Trajectory]| {
+        // the planner's cut, through a one-candidate planner on the team's own poses
+        let mut ts = diffippo_gpu::trajectory::TrajectorySet { trajectories: teams.to_vec() };
+        for (i, t) in ts.trajectories.iter_mut().enumerate() {
+            t.id = i as u32;
+            t.poses = diffippo_gpu::planner::fit_length(&t.poses, 60.0, t.path_length() / (t.poses.len() - 1) as f64);
+            t.poses[0].theta = teams[i].poses[0].theta;
+        }
+        ts
+    };
+    let teams: Vec<_> = all.trajectories.chunks(2).map(&mut cut).collect();
+    // the same up to the float rounding of a larger batch (the GEMMs' sums are not batch-invariant)
+    let alone = plain.plan(&belief, &starts, 7).unwrap();
+    for (a, b) in teams[0].trajectories.iter().zip(&alone.trajectories) {
+        assert_eq!(a.poses.len(), b.poses.len(), "team 0 is the plain plan");
+        for (p, q) in a.poses.iter().zip(&b.poses) {
+            let close = |u: f64, v: f64| (u - v).abs() <= 1e-3 + 1e-4 * v.abs();
+            assert!(close(p.x, q.x) && close(p.y, q.y) && close(p.theta, q.theta), "team 0 is the plain plan: {p:?} {q:?}");
+        }
+    }
+    for team in &teams {
+        assert_eq!(team.trajectories[0].poses[0], teams[0].trajectories[0].poses[0], "every team keeps the starts");
+    }
     let j = |t: &diffippo_gpu::trajectory::TrajectorySet| {
         let p: Vec<Vec<Pose>> = t.trajectories.iter().map(|t| t.poses.clone()).collect();
         objective(&belief, &p, &Sensor::default())
     };
-    let singles: Vec<_> = (0..4).map(|c| one.plan(&belief, &starts, candidate_seed(7, c)).unwrap()).collect();
-    let js: Vec<f64> = singles.iter().map(&j).collect();
-    assert_eq!(candidate_seed(7, 0), 7, "the first candidate is the plain plan");
-    assert!(js.windows(2).any(|w| w[0] != w[1]), "candidates' seeds give other teams: {js:?}");
+    let js: Vec<f64> = teams.iter().map(&j).collect();
+    assert!(js.windows(2).any(|w| w[0] != w[1]), "the teams differ: {js:?}");
     let best = (0..4).fold(0, |b, c| if js[c] > js[b] { c } else { b });
     let (four, timing) = planner(4).plan_timed(&belief, &starts, 7).unwrap();
-    assert_eq!(four.trajectories, singles[best].trajectories, "J of the candidates {js:?}");
+    assert_eq!(four.trajectories, teams[best].trajectories, "J of the candidates {js:?}");
     assert!(j(&four) >= js[0]);
-    assert_eq!(timing.steps, 40, "four samplings of 10 steps");
+    assert_eq!(timing.steps, 10, "one sampling of 10 steps for the four");
     assert!(timing.total_s >= timing.sample_s && timing.sample_s > 0.0, "{timing:?}");
     assert!(planner(1).with_candidates(0).is_err());
     // two threads plan on one planner at once: they take turns on its sampler, and the time

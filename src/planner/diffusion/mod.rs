@@ -31,8 +31,9 @@ pub struct DiffusionPlanner {
     /// Coverage-gradient refinement of the sampled team, drone after drone on the belief the
     /// earlier drones left (`--refine`, as for the classical planners; off by default).
     pub refine: crate::planner::Refine,
-    /// Teams sampled per plan (seeds [`candidate_seed`]); the one with the highest union J on
-    /// the belief, after the `total_budget` cut, is kept and then refined (`--candidates`).
+    /// Teams sampled per plan, as batches of one network batch each ([`candidate_batches`],
+    /// seeds [`candidate_seed`]); the one with the highest union J on the belief, after the
+    /// `total_budget` cut, is kept and then refined (`--candidates`).
     pub candidates: usize,
     refine_gpu: Option<Arc<crate::planner::refine::GpuObjective>>,
     engine: Arc<Engine>,
@@ -42,10 +43,27 @@ pub struct DiffusionPlanner {
     freed: Condvar,
 }
 
+/// A sampler's shape: team size, map height and width, teams sampled together.
+type Shape = (usize, usize, usize, usize);
+
+/// Most trajectories one batched sampling of candidate teams holds (`--candidates`): teams
+/// beyond it are sampled in further batches. On llvmpipe a batch of 4 single-drone
+/// candidates costs about 1.5x one (BENCHMARKS.md).
+pub const CANDIDATE_BATCH: usize = 16;
+
+/// How `n` candidate teams of `team` drones are sampled: (batches, teams per batch), the
+/// batches as even as can be (the last batch's extra teams are sampled but not candidates).
+pub fn candidate_batches(n: usize, team: usize) -> (usize, usize) {
+    let n = n.max(1);
+    let most = (CANDIDATE_BATCH / team.max(1)).clamp(1, n);
+    let batches = n.div_ceil(most);
+    (batches, n.div_ceil(batches))
+}
+
 /// A device of the planner and the sampler of the last shape it planned.
 struct Slot {
     engine: Arc<Engine>,
-    sampler: Option<((usize, usize, usize), GpuSampler)>,
+    sampler: Option<(Shape, GpuSampler)>,
 }
 
 #[derive(Default)]
@@ -89,7 +107,7 @@ impl DiffusionPlanner {
 
     /// A free slot, preferring one whose sampler has `key`'s shape; a new one while fewer
     /// than `samplers` exist; else waits for one.
-    fn take_slot(&self, key: (usize, usize, usize)) -> Result<Slot> {
+    fn take_slot(&self, key: Shape) -> Result<Slot> {
         let poisoned = || Error::Gpu("diffusion planner lock poisoned".into());
         let mut pool = self.pool.lock().map_err(|_| poisoned())?;
         loop {
@@ -156,7 +174,8 @@ impl DiffusionPlanner {
     /// Plans and also returns the sampler's timing; the time counts from when a sampler was
     /// free (a plan waiting for another's sampler is not planning).
     pub fn plan_timed(&self, belief: &BeliefMap, starts: &[Pose], seed: u64) -> Result<(TrajectorySet, PlanTiming)> {
-        let key = (starts.len(), belief.height, belief.width);
+        let (_, groups) = candidate_batches(self.candidates, starts.len());
+        let key = (starts.len(), belief.height, belief.width, groups);
         let mut slot = self.take_slot(key)?;
         let r = self.plan_on(&mut slot, key, belief, starts, seed);
         if r.is_err() {
@@ -169,7 +188,7 @@ impl DiffusionPlanner {
     fn plan_on(
         &self,
         slot: &mut Slot,
-        key: (usize, usize, usize),
+        key: Shape,
         belief: &BeliefMap,
         starts: &[Pose],
         seed: u64,
@@ -180,7 +199,8 @@ impl DiffusionPlanner {
             Some((k, s)) if *k == key => s.set_belief(&engine, belief)?,
             cache => {
                 *cache = None;
-                let s = GpuSampler::new(&engine, &self.weights, belief, starts.len(), self.opts.horizon, self.opts.sensor)?;
+                let (team, groups) = (key.0, key.3);
+                let s = GpuSampler::grouped(&engine, &self.weights, belief, team, groups, self.opts.horizon, self.opts.sensor)?;
                 *cache = Some((key, s));
             }
         }
@@ -189,25 +209,38 @@ impl DiffusionPlanner {
         let mut best: Option<(f64, TrajectorySet)> = None;
         let mut timing = PlanTiming::default();
         let n = self.candidates.max(1);
-        for c in 0..n {
-            let opts = SampleOpts { seed: candidate_seed(seed, c), ..self.opts.clone() };
-            let (mut set, t) = sampler.sample(&engine, Some(starts), &opts, None)?;
+        let (batches, per) = candidate_batches(n, starts.len());
+        for b in 0..batches {
+            // batch b: candidates b per .. (b + 1) per, one sampling seeded candidate_seed(seed, b)
+            let opts = SampleOpts { seed: candidate_seed(seed, b), ..self.opts.clone() };
+            let (all, t) = sampler.sample(&engine, Some(starts), &opts, None)?;
             timing.sample_s += t.sample_s;
             timing.steps += t.steps;
             timing.guided_steps += t.guided_steps;
-            self.cut(&mut set);
-            // a single sample needs no score
-            let j = if n == 1 {
-                0.0
-            } else {
-                let poses: Vec<Vec<Pose>> = set.trajectories.iter().map(|t| t.poses.clone()).collect();
-                let j = crate::reference::visibility::objective(belief, &poses, &self.opts.sensor);
-                tracing::debug!(candidate = c, j, "diffusion candidate");
-                j
-            };
-            // the first of equals is kept, so the choice does not depend on float ties' order
-            if best.as_ref().is_none_or(|(bj, _)| j > *bj) {
-                best = Some((j, set));
+            let mut teams = all.trajectories.chunks(starts.len());
+            for c in (b * per..(b + 1) * per).take_while(|&c| c < n) {
+                let team = teams.next().expect("a sampling holds `per` teams");
+                let mut set = TrajectorySet {
+                    trajectories: team
+                        .iter()
+                        .enumerate()
+                        .map(|(i, t)| crate::trajectory::Trajectory { id: i as u32, poses: t.poses.clone() })
+                        .collect(),
+                };
+                self.cut(&mut set);
+                // a single sample needs no score
+                let j = if n == 1 {
+                    0.0
+                } else {
+                    let poses: Vec<Vec<Pose>> = set.trajectories.iter().map(|t| t.poses.clone()).collect();
+                    let j = crate::reference::visibility::objective(belief, &poses, &self.opts.sensor);
+                    tracing::debug!(candidate = c, j, "diffusion candidate");
+                    j
+                };
+                // the first of equals is kept, so the choice does not depend on float ties' order
+                if best.as_ref().is_none_or(|(bj, _)| j > *bj) {
+                    best = Some((j, set));
+                }
             }
         }
         let (_, mut set) = best.expect("at least one candidate");
@@ -246,13 +279,13 @@ impl DiffusionPlanner {
     }
 }
 
-/// The sampling seed of candidate `c` of a plan seeded `seed`: the plan's own seed for the
-/// first, so one candidate is the plain planner.
-pub fn candidate_seed(seed: u64, c: usize) -> u64 {
-    if c == 0 {
+/// The sampling seed of batch `b` of a plan's candidate teams ([`candidate_batches`]) seeded
+/// `seed`: the plan's own seed for the first, whose first team is thus the plain planner's.
+pub fn candidate_seed(seed: u64, b: usize) -> u64 {
+    if b == 0 {
         seed
     } else {
-        crate::seeds::map_seed(seed ^ 0x4341_4E44, c)
+        crate::seeds::map_seed(seed ^ 0x4341_4E44, b)
     }
 }
 

@@ -253,13 +253,19 @@ pub fn decode_pose(c: [f32; 4], w: usize, h: usize) -> Pose {
     Pose::new(x, y, (c[2] as f64).atan2(c[3] as f64))
 }
 
-/// Everything one plan shape needs on the GPU, reusable across plans of that shape.
+/// Everything one plan shape needs on the GPU, reusable across plans of that shape: one
+/// network batch of `groups` teams of `team` trajectories, each team guided by the J of its
+/// own union (one visibility plan a team).
 pub struct GpuSampler {
     pub net: GpuUnet,
     kernels: Arc<NnKernels>,
     vis_kernels: Arc<VisibilityKernels>,
     diff: Arc<DiffKernels>,
-    vis: VisibilityPlan,
+    vis: Vec<VisibilityPlan>,
+    team: usize,
+    /// With several teams: every team's raw poses (as a visibility plan's pose buffer) and
+    /// every team's gradient, copied to and from the teams' own plans.
+    grouped: Option<(wgpu::Buffer, wgpu::Buffer)>,
     init_op: Dispatch,
     poses_op: Dispatch,
     step_op: Dispatch,
@@ -290,13 +296,44 @@ impl GpuSampler {
         horizon: usize,
         sensor: Sensor,
     ) -> Result<Self> {
+        Self::grouped(engine, weights, belief, k, 1, horizon, sensor)
+    }
+
+    /// Builds the network for `groups` teams of `team` trajectories sampled as one batch,
+    /// each team guided on its own union: the first team's trajectories are those a
+    /// [`GpuSampler::new`] sampler of `team` samples for the same seed (up to the float
+    /// rounding of a larger batch: the GEMMs' sums are not batch-invariant), the others' come
+    /// from other noise.
+    pub fn grouped(
+        engine: &Engine,
+        weights: &Weights,
+        belief: &BeliefMap,
+        team: usize,
+        groups: usize,
+        horizon: usize,
+        sensor: Sensor,
+    ) -> Result<Self> {
         let ctx = &engine.ctx;
+        if team == 0 || groups == 0 {
+            return Err(Error::invalid("trajectories", "a sampler needs at least one team of one trajectory"));
+        }
+        let k = team * groups;
         let kernels = engine.kernels::<NnKernels>()?;
         let (h, w) = (belief.height, belief.width);
         let net = GpuUnet::new(ctx, &kernels, weights, k, horizon, h, w)?;
         net.set_belief(ctx, &kernels, &belief.weights())?;
         let vis_kernels = engine.kernels::<VisibilityKernels>()?;
-        let vis = VisibilityPlan::new(ctx, &vis_kernels, belief, &vec![horizon; k], sensor, None)?;
+        let vis = (0..groups)
+            .map(|_| VisibilityPlan::new(ctx, &vis_kernels, belief, &vec![horizon; team], sensor, None))
+            .collect::<Result<Vec<_>>>()?;
+        let grouped = (groups > 1).then(|| {
+            let p = k * horizon;
+            (scratch(ctx, "team poses", p * 8), scratch(ctx, "team grads", p * 4))
+        });
+        let (pose_out, grad_in) = match &grouped {
+            Some((poses, grads)) => (poses, grads),
+            None => (vis[0].pose_buffer(), vis[0].grad_buffer()),
+        };
         let c = weights.config.transition_dim;
         if c != 4 {
             return Err(Error::invalid("network config", format!("transition_dim {c}: poses need 4 channels")));
@@ -319,7 +356,7 @@ impl GpuSampler {
             DiffKernel::Poses,
             &none,
             DiffInputs { x_t: Some(&net.x), eps: Some(&net.eps), ..Default::default() },
-            vis.pose_buffer(),
+            pose_out,
             k * horizon,
         );
         let step_op = diff.dispatch(
@@ -330,7 +367,7 @@ impl GpuSampler {
                 x_t: Some(&net.x),
                 eps: Some(&net.eps),
                 starts: Some(&starts),
-                pose_grad: Some(vis.grad_buffer()),
+                pose_grad: Some(grad_in),
             },
             &x_next,
             n,
@@ -342,6 +379,8 @@ impl GpuSampler {
             vis_kernels,
             diff,
             vis,
+            team,
+            grouped,
             init_op,
             poses_op,
             step_op,
@@ -377,11 +416,24 @@ impl GpuSampler {
     /// Replaces the belief (same size): uploads it and reruns the encoders.
     pub fn set_belief(&mut self, engine: &Engine, belief: &BeliefMap) -> Result<()> {
         let ctx = &engine.ctx;
-        self.vis.set_belief(ctx, belief)?;
+        for v in &mut self.vis {
+            v.set_belief(ctx, belief)?;
+        }
         self.net.set_belief(ctx, &self.kernels, &belief.weights())
     }
 
-    /// Samples K trajectories from `starts` (one per trajectory; None: free start).
+    /// Trajectories of one team.
+    pub fn team(&self) -> usize {
+        self.team
+    }
+
+    /// Teams sampled together.
+    pub fn groups(&self) -> usize {
+        self.vis.len()
+    }
+
+    /// Samples every team's trajectories from `starts` (one per trajectory of a team, the
+    /// same for every team; None: free start): team g's are trajectories g K .. (g + 1) K.
     pub fn sample(
         &self,
         engine: &Engine,
@@ -396,10 +448,11 @@ impl GpuSampler {
         let (h, w) = self.net.full;
         let n = k * c * t;
         if let Some(s) = starts {
-            if s.len() != k {
-                return Err(Error::invalid("starts", format!("{} start poses for {k} trajectories", s.len())));
+            if s.len() != self.team {
+                let team = self.team;
+                return Err(Error::invalid("starts", format!("{} start poses for {team} trajectories", s.len())));
             }
-            let enc: Vec<f32> = s.iter().flat_map(|p| encode_pose(p, w, h)).collect();
+            let enc: Vec<f32> = s.iter().cycle().take(k).flat_map(|p| encode_pose(p, w, h)).collect();
             ctx.queue.write_buffer(&self.starts, 0, bytemuck::cast_slice(&enc));
         }
         if opts.guidance_every == 0 {
@@ -413,7 +466,9 @@ impl GpuSampler {
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         self.diff.record(&mut enc, &self.init_op);
         ctx.queue.submit([enc.finish()]);
-        let banded = self.vis.n_bands() > 1;
+        let banded = self.vis[0].n_bands() > 1;
+        // bytes of one team's poses (vec4 each)
+        let team_bytes = (self.team * t * 16) as u64;
         let mut guided_steps = 0;
         let dummy_grad: [f32; 0] = [];
         for (i, coefs) in steps.iter().enumerate() {
@@ -443,19 +498,29 @@ impl GpuSampler {
             self.net.record(&self.kernels, &mut enc);
             if guided {
                 self.diff.record(&mut enc, &self.poses_op);
+                if let Some((poses, _)) = &self.grouped {
+                    // raw poses sit after the K T prepared ones, in both layouts
+                    let raw = (k * t * 16) as u64;
+                    for (g, v) in self.vis.iter().enumerate() {
+                        enc.copy_buffer_to_buffer(poses, raw + g as u64 * team_bytes, v.pose_buffer(), team_bytes, team_bytes);
+                    }
+                }
                 if !banded {
-                    self.vis.record_gradient(&self.vis_kernels, &mut enc);
+                    self.vis.iter().for_each(|v| _ = v.record_gradient(&self.vis_kernels, &mut enc));
                 }
             }
             if guided && banded {
                 // maps beyond one binding: the banded visibility path reads back its sums
                 ctx.queue.submit([enc.finish()]);
-                self.vis.execute(
-                    ctx,
-                    &self.vis_kernels,
-                    VisRequest { gradient: true, union_map: false, traj_maps: false },
-                )?;
+                for v in &self.vis {
+                    v.execute(ctx, &self.vis_kernels, VisRequest { gradient: true, union_map: false, traj_maps: false })?;
+                }
                 enc = ctx.device.create_command_encoder(&Default::default());
+            }
+            if let (true, Some((_, grads))) = (guided, &self.grouped) {
+                for (g, v) in self.vis.iter().enumerate() {
+                    enc.copy_buffer_to_buffer(v.grad_buffer(), 0, grads, g as u64 * team_bytes, team_bytes);
+                }
             }
             self.diff.record(&mut enc, &self.step_op);
             enc.copy_buffer_to_buffer(&self.x_next, 0, &self.net.x, 0, (n * 4) as u64);
