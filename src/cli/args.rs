@@ -190,9 +190,8 @@ pub struct DiffusionArgs {
     #[arg(long, default_value_t = 0.0)]
     pub smooth_scale: f64,
     /// Teams sampled per plan as one network batch (of at most 16 trajectories; more teams
-    /// take more batches), each guided on its own union, the first the plain plan: the one
-    /// whose union objective J on the belief is highest is kept (before --refine). 1 = the
-    /// paper's single sample.
+    /// take more batches), each guided on its own union: the one whose union objective J on
+    /// the belief is highest is kept (before --refine). 1 = the paper's single sample.
     #[arg(long, default_value_t = 1, value_parser = crate::limits::parse::candidates)]
     pub candidates: usize,
 }

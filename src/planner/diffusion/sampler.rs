@@ -300,10 +300,10 @@ impl GpuSampler {
     }
 
     /// Builds the network for `groups` teams of `team` trajectories sampled as one batch,
-    /// each team guided on its own union: the first team's trajectories are those a
-    /// [`GpuSampler::new`] sampler of `team` samples for the same seed (up to the float
-    /// rounding of a larger batch: the GEMMs' sums are not batch-invariant), the others' come
-    /// from other noise.
+    /// each team guided on its own union. The first team starts from the noise a
+    /// [`GpuSampler::new`] sampler of `team` draws for the same seed, the others from other
+    /// noise; the first is that sampler's plan up to the float rounding of a larger batch (the
+    /// GEMMs' sums are not batch-invariant), which a long sampling can grow into another plan.
     pub fn grouped(
         engine: &Engine,
         weights: &Weights,
