@@ -310,7 +310,10 @@ fn candidates_are_teams_of_one_batch_and_the_best_by_j_is_kept() {
         assert_eq!(a.poses.len(), b.poses.len(), "team 0 is the plain plan");
         for (p, q) in a.poses.iter().zip(&b.poses) {
             let close = |u: f64, v: f64| (u - v).abs() <= 1e-3 + 1e-4 * v.abs();
-            assert!(close(p.x, q.x) && close(p.y, q.y) && close(p.theta, q.theta), "team 0 is the plain plan: {p:?} {q:?}");
+            assert!(
+                close(p.x, q.x) && close(p.y, q.y) && close(p.theta, q.theta),
+                "team 0 is the plain plan: {p:?} {q:?}"
+            );
         }
     }
     for team in &teams {
@@ -360,7 +363,8 @@ fn plans_from_several_threads_sample_side_by_side_as_they_would_alone() {
     let weights = Weights::random(&UnetConfig::tiny(), s).unwrap();
     let beliefs: Vec<_> = (0..4).map(|i| synthetic::gaussians(SIZE, SIZE, 3, s ^ i)).collect();
     let starts = vec![Pose::new(5.0, 6.0, 0.3)];
-    let planner = |n: usize| DiffusionPlanner::new(engine.clone(), weights.clone(), opts(0, 0.5), None).with_samplers(n);
+    let planner =
+        |n: usize| DiffusionPlanner::new(engine.clone(), weights.clone(), opts(0, 0.5), None).with_samplers(n);
     assert!(planner(0).is_err(), "no sampler at all is refused");
     let alone = planner(1).unwrap();
     let want: Vec<_> = beliefs.iter().enumerate().map(|(i, b)| alone.plan(b, &starts, i as u64).unwrap()).collect();

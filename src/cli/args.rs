@@ -251,7 +251,12 @@ impl DiffusionArgs {
                 ));
             }
         }
-        Ok(Some(Diffusion { weights, sample, candidates: self.candidates, samplers: 1 }))
+        Ok(Some(Diffusion {
+            weights,
+            sample,
+            candidates: self.candidates,
+            samplers: crate::planner::diffusion::DEFAULT_SAMPLERS,
+        }))
     }
 }
 

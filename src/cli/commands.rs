@@ -842,7 +842,7 @@ pub struct BenchmarkArgs {
     /// GPU samplers of the diffusion planner, each on its own device of the adapter with its
     /// own copy of the network, so that maps planned on different threads sample side by
     /// side (1: they take turns on one).
-    #[arg(long, default_value_t = 2, value_parser = crate::limits::parse::samplers, help_heading = "Diffusion planner")]
+    #[arg(long, default_value_t = crate::planner::diffusion::DEFAULT_SAMPLERS, value_parser = crate::limits::parse::samplers, help_heading = "Diffusion planner")]
     pub samplers: usize,
     #[command(flatten)]
     pub sensor: SensorArgs,

@@ -46,6 +46,11 @@ pub struct DiffusionPlanner {
 /// A sampler's shape: team size, map height and width, teams sampled together.
 type Shape = (usize, usize, usize, usize);
 
+/// Samplers (devices) a planner of `plan`, `run` and `benchmark` keeps by default: two let
+/// plans of two threads run side by side (one single-drone plan keeps about one core of
+/// llvmpipe busy); a second is made only when two plans run at once.
+pub const DEFAULT_SAMPLERS: usize = 2;
+
 /// Most trajectories one batched sampling of candidate teams holds (`--candidates`): teams
 /// beyond it are sampled in further batches. On llvmpipe a batch of 4 single-drone
 /// candidates costs about 1.5x one (BENCHMARKS.md).
@@ -200,7 +205,15 @@ impl DiffusionPlanner {
             cache => {
                 *cache = None;
                 let (team, groups) = (key.0, key.3);
-                let s = GpuSampler::grouped(&engine, &self.weights, belief, team, groups, self.opts.horizon, self.opts.sensor)?;
+                let s = GpuSampler::grouped(
+                    &engine,
+                    &self.weights,
+                    belief,
+                    team,
+                    groups,
+                    self.opts.horizon,
+                    self.opts.sensor,
+                )?;
                 *cache = Some((key, s));
             }
         }

@@ -363,12 +363,7 @@ impl GpuSampler {
             ctx,
             DiffKernel::Step,
             &none,
-            DiffInputs {
-                x_t: Some(&net.x),
-                eps: Some(&net.eps),
-                starts: Some(&starts),
-                pose_grad: Some(grad_in),
-            },
+            DiffInputs { x_t: Some(&net.x), eps: Some(&net.eps), starts: Some(&starts), pose_grad: Some(grad_in) },
             &x_next,
             n,
         );
@@ -502,7 +497,13 @@ impl GpuSampler {
                     // raw poses sit after the K T prepared ones, in both layouts
                     let raw = (k * t * 16) as u64;
                     for (g, v) in self.vis.iter().enumerate() {
-                        enc.copy_buffer_to_buffer(poses, raw + g as u64 * team_bytes, v.pose_buffer(), team_bytes, team_bytes);
+                        enc.copy_buffer_to_buffer(
+                            poses,
+                            raw + g as u64 * team_bytes,
+                            v.pose_buffer(),
+                            team_bytes,
+                            team_bytes,
+                        );
                     }
                 }
                 if !banded {
@@ -513,7 +514,11 @@ impl GpuSampler {
                 // maps beyond one binding: the banded visibility path reads back its sums
                 ctx.queue.submit([enc.finish()]);
                 for v in &self.vis {
-                    v.execute(ctx, &self.vis_kernels, VisRequest { gradient: true, union_map: false, traj_maps: false })?;
+                    v.execute(
+                        ctx,
+                        &self.vis_kernels,
+                        VisRequest { gradient: true, union_map: false, traj_maps: false },
+                    )?;
                 }
                 enc = ctx.device.create_command_encoder(&Default::default());
             }
