@@ -253,6 +253,46 @@ fn benchmark_runs_the_diffusion_planner_and_benches_smoke() {
     assert!(o.status.success(), "{}", stderr(&o));
     let csv = std::fs::read_to_string(rep.join("per_map.csv")).unwrap();
     assert_eq!(csv.lines().filter(|l| l.contains(",diffusion,")).count(), 4, "{csv}");
+    // one sampler for both maps (they take turns) plans the same as the default two side by
+    // side; none is refused
+    let base = [
+        "benchmark",
+        "--dataset",
+        s(&ds),
+        "--planners",
+        "diffusion",
+        "--k",
+        "1,2",
+        "--weights",
+        s(&w),
+        "--horizon",
+        "16",
+        "--sampler",
+        "ddim",
+        "--steps",
+        "4",
+        "--json",
+    ];
+    let one = dir.path().join("one");
+    let o = run(&[&base[..], &["--samplers", "1", "--out", s(&one)]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let p_dets = |csv: &str| -> Vec<String> {
+        let mut r = csv::Reader::from_reader(csv.as_bytes());
+        let h = r.headers().unwrap().clone();
+        let [map, planner, k, p] = ["map", "planner", "k", "p_det"].map(|c| h.iter().position(|x| x == c).unwrap());
+        let mut v: Vec<String> = r
+            .records()
+            .map(|x| x.unwrap())
+            .filter(|x| &x[planner] == "diffusion")
+            .map(|x| format!("{} {} {}", &x[map], &x[k], &x[p]))
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(p_dets(&std::fs::read_to_string(one.join("per_map.csv")).unwrap()), p_dets(&csv));
+    let o = run(&[&base[..], &["--samplers", "0", "--out", s(&dir.path().join("none"))]].concat());
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--samplers"), "{}", stderr(&o));
     let o = run(&[
         "bench",
         "unet",
