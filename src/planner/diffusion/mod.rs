@@ -76,6 +76,8 @@ struct Pool {
     idle: Vec<Slot>,
     /// Slots made so far (idle or in use).
     made: usize,
+    /// The adapter refused a further device: plans share the slots there are.
+    no_sibling: bool,
 }
 
 impl DiffusionPlanner {
@@ -121,17 +123,23 @@ impl DiffusionPlanner {
                 let i = i.unwrap_or(pool.idle.len() - 1);
                 return Ok(pool.idle.swap_remove(i));
             }
-            if pool.made < self.samplers.max(1) {
+            if pool.made < self.samplers.max(1) && !pool.no_sibling {
                 let first = pool.made == 0;
                 pool.made += 1;
                 drop(pool);
-                let engine = if first { Ok(self.engine.clone()) } else { self.engine.sibling().map(Arc::new) };
-                return engine.map(|engine| Slot { engine, sampler: None }).inspect_err(|_| {
-                    if let Ok(mut p) = self.pool.lock() {
-                        p.made -= 1;
+                if first {
+                    return Ok(Slot { engine: self.engine.clone(), sampler: None });
+                }
+                match self.engine.sibling() {
+                    Ok(e) => return Ok(Slot { engine: Arc::new(e), sampler: None }),
+                    Err(e) => {
+                        tracing::warn!(error = %e, "no second device for another diffusion sampler: plans take turns");
+                        pool = self.pool.lock().map_err(|_| poisoned())?;
+                        pool.made -= 1;
+                        pool.no_sibling = true;
+                        continue;
                     }
-                    self.freed.notify_one();
-                });
+                }
             }
             pool = self.freed.wait(pool).map_err(|_| poisoned())?;
         }
