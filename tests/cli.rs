@@ -305,6 +305,40 @@ fn dataset_render_and_benchmark_report_as_json_and_the_old_flag_names_still_work
     let rows = j["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 4, "2 maps x 2 team sizes: {j}");
     assert!(rows.iter().all(|r| r["p_det"].as_f64().is_some_and(|p| (0.0..=1.0).contains(&p))));
+    assert!(rows.iter().all(|r| r["planner"] == "lawnmower"), "{j}");
+    // refined rows are named so: a merge with the plain planner's keeps both
+    let refined = dir.path().join("refined");
+    let o = run(&[
+        "benchmark",
+        "--dataset",
+        ds.to_str().unwrap(),
+        "--planners",
+        "lawnmower",
+        "--budget",
+        "60",
+        "--refine",
+        "2",
+        "--refine-cpu",
+        "--cpu",
+        "--out",
+        refined.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(j["rows"].as_array().unwrap().iter().all(|r| r["planner"] == "lawnmower+refine"), "{j}");
+    let merged = dir.path().join("merged");
+    let o = run(&[
+        "benchmark-merge",
+        "--from",
+        out.to_str().unwrap(),
+        refined.to_str().unwrap(),
+        "--out",
+        merged.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let report = std::fs::read_to_string(merged.join("report.md")).unwrap();
+    assert!(report.contains("| lawnmower |") && report.contains("| lawnmower+refine |"), "{report}");
     demo(dir.path());
     let png = dir.path().join("r.png");
     let o = run(&[

@@ -332,6 +332,7 @@ fn candidates_are_teams_of_one_batch_and_the_best_by_j_is_kept() {
     assert_eq!(timing.steps, 10, "one sampling of 10 steps for the four");
     assert!(timing.total_s >= timing.sample_s && timing.sample_s > 0.0, "{timing:?}");
     assert!(planner(1).with_candidates(0).is_err());
+    assert_eq!((planner(1).name(), planner(4).name()), ("diffusion".to_string(), "diffusion+best4".to_string()));
     // two threads plan on one planner at once: they take turns on its sampler, and the time
     // each reports leaves out its wait, so the two fit in the wall time of both
     let shared = planner(2);

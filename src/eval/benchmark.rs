@@ -213,7 +213,9 @@ pub fn report(rows: &[Row], spec_line: &str) -> String {
         "\nNorm. Det. = P_det of the union of the team; Path Len. = total length (px); Expl. Eff. = \
          Norm. Det. / total length; Avg. columns average over the team's trajectories. Planning time is \
          per (map, planner, K) task, with maps planned in parallel on all cores (the diffusion \
-         planner's maps take turns on its one sampler; the wait is not counted).\n",
+         planner's maps share its samplers, `--samplers`; a wait for one is not counted). \
+         `+refine`: refined by the coverage gradient (`--refine`); `+bestN`: the best of N sampled \
+         teams (`--candidates`).\n",
     );
     s
 }

@@ -91,7 +91,9 @@ impl Default for TeamOpts {
 
 impl TeamPlanner for Decoupled {
     fn name(&self) -> String {
-        self.planner.name().to_string()
+        // refined rows must not merge with the plain planner's in a report
+        let refined = if self.team.refine.iterations > 0 { "+refine" } else { "" };
+        format!("{}{refined}", self.planner.name())
     }
     fn plan(&self, belief: &BeliefMap, starts: &[Pose], seed: u64) -> Result<TrajectorySet> {
         plan_team_with(self.planner.as_ref(), belief, starts, self.budget, self.spacing, self.sensor, seed, &self.team)

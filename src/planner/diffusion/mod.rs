@@ -313,7 +313,10 @@ pub fn candidate_seed(seed: u64, b: usize) -> u64 {
 
 impl crate::planner::TeamPlanner for DiffusionPlanner {
     fn name(&self) -> String {
-        "diffusion".into()
+        // the paper's single sample is "diffusion"; candidates and refinement say so
+        let best = if self.candidates > 1 { format!("+best{}", self.candidates) } else { String::new() };
+        let refined = if self.refine.iterations > 0 { "+refine" } else { "" };
+        format!("diffusion{best}{refined}")
     }
     fn plan(&self, belief: &BeliefMap, starts: &[Pose], seed: u64) -> Result<TrajectorySet> {
         self.plan_timed(belief, starts, seed).map(|r| r.0)
