@@ -304,18 +304,11 @@ fn candidates_are_teams_of_one_batch_and_the_best_by_j_is_kept() {
         ts
     };
     let teams: Vec<_> = all.trajectories.chunks(2).map(&mut cut).collect();
-    // the same up to the float rounding of a larger batch (the GEMMs' sums are not batch-invariant)
-    let alone = plain.plan(&belief, &starts, 7).unwrap();
-    for (a, b) in teams[0].trajectories.iter().zip(&alone.trajectories) {
-        assert_eq!(a.poses.len(), b.poses.len(), "team 0 is the plain plan");
-        for (p, q) in a.poses.iter().zip(&b.poses) {
-            let close = |u: f64, v: f64| (u - v).abs() <= 1e-3 + 1e-4 * v.abs();
-            assert!(
-                close(p.x, q.x) && close(p.y, q.y) && close(p.theta, q.theta),
-                "team 0 is the plain plan: {p:?} {q:?}"
-            );
-        }
-    }
+    assert_eq!(
+        teams[0].trajectories,
+        plain.plan(&belief, &starts, 7).unwrap().trajectories,
+        "team 0 is the plain plan"
+    );
     for team in &teams {
         assert_eq!(team.trajectories[0].poses[0], teams[0].trajectories[0].poses[0], "every team keeps the starts");
     }

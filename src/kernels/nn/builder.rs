@@ -34,6 +34,9 @@ pub struct Builder<'a> {
     pub w: &'a HashMap<String, wgpu::Buffer>,
     pub graph: Graph,
     pub batch: usize,
+    /// The batch whose Winograd tile choice the block convolutions follow (`batch` unless set):
+    /// a batch of several teams runs each team's sums as that team alone would.
+    pub tile_batch: usize,
     /// im2col scratch of the direct GEMM path, shared by the ops (grown on demand).
     col: Option<(wgpu::Buffer, usize)>,
     /// Bytes of the scratch buffers (activations, im2col) allocated through [`Builder::scratch`].
@@ -69,6 +72,7 @@ impl<'a> Builder<'a> {
             w,
             graph: Graph::new(ctx),
             batch,
+            tile_batch: batch,
             col: None,
             scratch_bytes: Default::default(),
             act_bytes: Default::default(),
@@ -391,7 +395,7 @@ impl<'a> Builder<'a> {
             return out;
         }
         let block = self.kernels.gemm == GemmPath::Direct && !transposed && (k, stride, pad) == (5, 1, 2);
-        if let Some(tile) = self.kernels.winograd.tile(self.batch, x.t).filter(|_| block) {
+        if let Some(tile) = self.kernels.winograd.tile(self.tile_batch, x.t).filter(|_| block) {
             // the block convolutions, by Winograd
             let b = if bias { Some(self.wb(&bname)) } else { None };
             self.conv1d_winograd(tile, p, x, x2, cout, b, res, &out);

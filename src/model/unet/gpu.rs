@@ -283,8 +283,26 @@ impl GpuUnet {
         height: usize,
         width: usize,
     ) -> Result<Self> {
+        Self::with_tile_batch(ctx, kernels, w, batch, batch, horizon, height, width)
+    }
+
+    /// The network for `batch` trajectories whose convolutions pick their Winograd tiles as a
+    /// batch of `tile_batch` would: with `tile_batch` a team's size, each team of a batch of
+    /// teams gets the very sums it gets alone (the tile choice is the one batch-dependent
+    /// order of sums in the step).
+    #[allow(clippy::too_many_arguments)]
+    pub fn with_tile_batch(
+        ctx: &GpuContext,
+        kernels: &NnKernels,
+        w: &Weights,
+        batch: usize,
+        tile_batch: usize,
+        horizon: usize,
+        height: usize,
+        width: usize,
+    ) -> Result<Self> {
         let cfg = w.config.clone();
-        if batch == 0 {
+        if batch == 0 || tile_batch == 0 {
             return Err(Error::invalid("k", "the batch needs at least one trajectory"));
         }
         let div = 1usize << cfg.n_down();
@@ -308,7 +326,7 @@ impl GpuUnet {
         if tokens > 2048 {
             return Err(Error::invalid("network config", format!("{tokens} belief tokens; at most 2048")));
         }
-        let forms = BlockForms::Network { batch, horizon, mode: kernels.winograd };
+        let forms = BlockForms::Network { batch: tile_batch, horizon, mode: kernels.winograd };
         let (wbufs, offsets, cond_rows) = upload_weights(ctx, w, kernels.gemm, forms)?;
         // the module tree names and sizes every layer
         let (net, _) = CandleUnet::skeleton(&cfg)?;
@@ -396,6 +414,7 @@ impl GpuUnet {
 
         // ---- per-step network ----
         let mut sb = Builder::new(ctx, kernels, &wbufs, b);
+        sb.tile_batch = tile_batch;
         // the step's row of the table, copied in by `record`, serves every batch row
         let cond = Cond { buf: scratch(ctx, "cond", cond_rows), row_stride: 0, offsets };
 

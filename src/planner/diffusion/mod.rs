@@ -301,8 +301,7 @@ impl DiffusionPlanner {
 }
 
 /// The sampling seed of batch `b` of a plan's candidate teams ([`candidate_batches`]) seeded
-/// `seed`: the plan's own seed for the first, whose first team thus starts from the plain
-/// plan's noise.
+/// `seed`: the plan's own seed for the first, whose first team is thus the plain plan.
 pub fn candidate_seed(seed: u64, b: usize) -> u64 {
     if b == 0 {
         seed

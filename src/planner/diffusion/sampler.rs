@@ -300,10 +300,10 @@ impl GpuSampler {
     }
 
     /// Builds the network for `groups` teams of `team` trajectories sampled as one batch,
-    /// each team guided on its own union. The first team starts from the noise a
-    /// [`GpuSampler::new`] sampler of `team` draws for the same seed, the others from other
-    /// noise; the first is that sampler's plan up to the float rounding of a larger batch (the
-    /// GEMMs' sums are not batch-invariant), which a long sampling can grow into another plan.
+    /// each team guided on its own union. The first team's trajectories are those a
+    /// [`GpuSampler::new`] sampler of `team` samples for the same seed, bit for bit (the
+    /// network picks its Winograd tiles for a team, not for the batch); the others come from
+    /// other noise.
     pub fn grouped(
         engine: &Engine,
         weights: &Weights,
@@ -320,7 +320,8 @@ impl GpuSampler {
         let k = team * groups;
         let kernels = engine.kernels::<NnKernels>()?;
         let (h, w) = (belief.height, belief.width);
-        let net = GpuUnet::new(ctx, &kernels, weights, k, horizon, h, w)?;
+        // each team's sums as alone: the first team is the plain plan's, bit for bit
+        let net = GpuUnet::with_tile_batch(ctx, &kernels, weights, k, team, horizon, h, w)?;
         net.set_belief(ctx, &kernels, &belief.weights())?;
         let vis_kernels = engine.kernels::<VisibilityKernels>()?;
         let vis = (0..groups)
