@@ -230,49 +230,17 @@ fn benchmark_runs_the_diffusion_planner_and_benches_smoke() {
     let ds = dir.path().join("ds");
     let o = run(&["dataset", "--kind", "gaussians", "--count", "2", "--size", "32", "--seed", "4", "--out", s(&ds)]);
     assert!(o.status.success(), "{}", stderr(&o));
+    // the arguments of every benchmark run here
+    let common =
+        ["--dataset", s(&ds), "--k", "1,2", "--weights", s(&w), "--horizon", "16", "--sampler", "ddim", "--steps", "4"];
     let rep = dir.path().join("rep");
-    let o = run(&[
-        "benchmark",
-        "--dataset",
-        s(&ds),
-        "--planners",
-        "diffusion,lawnmower",
-        "--k",
-        "1,2",
-        "--weights",
-        s(&w),
-        "--horizon",
-        "16",
-        "--sampler",
-        "ddim",
-        "--steps",
-        "4",
-        "--out",
-        s(&rep),
-    ]);
+    let o = run(&[&["benchmark", "--planners", "diffusion,lawnmower"][..], &common, &["--out", s(&rep)]].concat());
     assert!(o.status.success(), "{}", stderr(&o));
     let csv = std::fs::read_to_string(rep.join("per_map.csv")).unwrap();
     assert_eq!(csv.lines().filter(|l| l.contains(",diffusion,")).count(), 4, "{csv}");
     // one sampler for both maps (they take turns) plans the same as the default two side by
     // side; none is refused
-    let base = [
-        "benchmark",
-        "--dataset",
-        s(&ds),
-        "--planners",
-        "diffusion",
-        "--k",
-        "1,2",
-        "--weights",
-        s(&w),
-        "--horizon",
-        "16",
-        "--sampler",
-        "ddim",
-        "--steps",
-        "4",
-        "--json",
-    ];
+    let base = [&["benchmark", "--planners", "diffusion", "--json"][..], &common].concat();
     let one = dir.path().join("one");
     let o = run(&[&base[..], &["--samplers", "1", "--out", s(&one)]].concat());
     assert!(o.status.success(), "{}", stderr(&o));

@@ -418,16 +418,6 @@ impl GpuSampler {
         self.net.set_belief(ctx, &self.kernels, &belief.weights())
     }
 
-    /// Trajectories of one team.
-    pub fn team(&self) -> usize {
-        self.team
-    }
-
-    /// Teams sampled together.
-    pub fn groups(&self) -> usize {
-        self.vis.len()
-    }
-
     /// Samples every team's trajectories from `starts` (one per trajectory of a team, the
     /// same for every team; None: free start): team g's are trajectories g K .. (g + 1) K.
     pub fn sample(
